@@ -1,0 +1,407 @@
+"""Aperture functions and their two discretisations (DESIGN §2).
+
+One aperture function ``a(s)`` on the normalised lens disk serves every model:
+
+* :meth:`Aperture.footprint` rasterises it at a signed blur radius ``c`` with
+  exact per-pixel area coverage, normalised to sum 1 in float64.  The
+  footprint is in *gather* form: ``out(x) = sum_d F[d] P(x + d)``, the same
+  direction as a ray ``x + c s`` (DESIGN §2, "Rays"); for a point-symmetric
+  aperture this is ordinary convolution ``h * P``, and for an asymmetric one
+  the sign of ``c`` mirrors it, as the thin lens does.
+* :meth:`Aperture.samples` gives weighted points ``s`` for the ray model.
+
+Apertures: :class:`Disk` (uniform pillbox, the default), :class:`Gaussian`
+(``sigma = |c| / 2``, the standard deviation per axis of a uniform disk of
+radius ``|c|``, truncated at ``3 sigma = 1.5 |c|``) and :class:`Polygon`
+(``n`` straight blades inscribed in the unit circle, rotated by
+``rotation`` radians; y points down).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import cached_property
+
+import numpy as np
+
+from ._validate import finite_real
+
+__all__ = ["Aperture", "Disk", "Gaussian", "Polygon", "Footprint", "get_aperture", "APERTURES"]
+
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+def _check_radius(radius) -> float:
+    r = finite_real("radius", radius)
+    return r
+
+
+# ---------------------------------------------------------------------------
+# Footprint: the discretised kernel plus the structure the backends exploit
+# ---------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class Footprint:
+    """A normalised gather kernel ``weights[dy + half, dx + half]`` (float64).
+
+    ``kind`` tells a backend which fast path is exact for it: ``"identity"``
+    (radius 0), ``"separable"`` (``weights == outer(w1d, w1d)``) or
+    ``"spans"`` (every row is one run of equal full-coverage weight plus a
+    few fractional taps; any kernel qualifies, a disk or a convex polygon
+    has O(r) fractional taps).
+    """
+
+    weights: np.ndarray
+    kind: str
+    w1d: np.ndarray | None = None
+    coc: float = 0.0
+    aperture: str = ""
+
+    @property
+    def half(self) -> int:
+        return self.weights.shape[0] // 2
+
+    @cached_property
+    def rows(self):
+        """Per kernel row: ``(dy, span_lo, span_hi, span_weight, tap_dx, tap_w)``.
+
+        ``span_lo..span_hi`` (inclusive, offsets in x) is the longest run of
+        the row's largest weight; ``span_hi < span_lo`` when the row has no
+        run worth it.  ``tap_dx``/``tap_w`` are the remaining non-zero taps.
+        """
+        h = self.half
+        out = []
+        for j in range(self.weights.shape[0]):
+            row = self.weights[j]
+            nz = np.nonzero(row)[0]
+            if nz.size == 0:
+                continue
+            wmax = row.max()
+            full = np.nonzero(row == wmax)[0]
+            # the longest contiguous run of the maximum weight
+            lo = hi = None
+            if full.size >= 3:
+                breaks = np.nonzero(np.diff(full) != 1)[0]
+                starts = np.concatenate(([0], breaks + 1))
+                ends = np.concatenate((breaks, [full.size - 1]))
+                k = int(np.argmax(ends - starts))
+                lo, hi = int(full[starts[k]]), int(full[ends[k]])
+            if lo is None:
+                taps = nz
+                out.append((j - h, 0, -1, 0.0, taps - h, row[taps].copy()))
+            else:
+                taps = nz[(nz < lo) | (nz > hi)]
+                out.append((j - h, lo - h, hi - h, float(wmax), taps - h, row[taps].copy()))
+        return out
+
+    @property
+    def n_fractional_taps(self) -> int:
+        return int(sum(len(r[4]) for r in self.rows))
+
+
+def _identity() -> Footprint:
+    return Footprint(np.ones((1, 1)), "identity", np.ones(1), 0.0, "")
+
+
+class Aperture:
+    """Base class. Subclasses define ``coverage`` and ``support``."""
+
+    name = "aperture"
+    #: support radius of ``a(s)`` in units of ``|c|``
+    support = 1.0
+
+    def footprint(self, coc) -> Footprint:
+        """Normalised float64 gather kernel at signed radius ``coc`` (pixels)."""
+        c = _check_radius(coc)
+        if c == 0.0:
+            return _identity()
+        fp = self._footprint(c)
+        s = fp.weights.sum()
+        if not (s > 0 and math.isfinite(s)):
+            return _identity()
+        w = fp.weights
+        t = 0  # trim all-zero outer rings (a symmetric trim keeps the kernel centred)
+        while w.shape[0] - 2 * t > 1:
+            ring = np.concatenate([w[t, t:w.shape[1] - t], w[-1 - t, t:w.shape[1] - t],
+                                   w[t:w.shape[0] - t, t], w[t:w.shape[0] - t, -1 - t]])
+            if np.any(ring != 0):
+                break
+            t += 1
+        if t:
+            w = w[t:w.shape[0] - t, t:w.shape[1] - t]
+            w1 = fp.w1d[t:fp.w1d.size - t] if fp.w1d is not None else None
+            kind = fp.kind if w.shape[0] > 1 else "identity"
+            fp = Footprint(np.ascontiguousarray(w), kind, w1, fp.coc, fp.aperture)
+        return fp
+
+    def kernel(self, radius) -> np.ndarray:
+        """The normalised float64 kernel at radius ``|radius|`` (sums to 1)."""
+        return self.footprint(radius).weights
+
+    def samples(self, n: int, coc_sign: float = 1.0):
+        """``n``-ish aperture points ``s`` (shape ``(m, 2)``, x then y) and weights summing to 1."""
+        raise NotImplementedError
+
+    def key(self):
+        return (self.name,)
+
+    def __repr__(self):
+        return f"{type(self).__name__}()"
+
+
+def _vogel(n: int, radius: float = 1.0):
+    i = np.arange(n, dtype=np.float64)
+    rho = radius * np.sqrt((i + 0.5) / n)
+    th = i * GOLDEN_ANGLE
+    return np.stack([rho * np.cos(th), rho * np.sin(th)], axis=1)
+
+
+def _check_samples(n) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"samples must be a positive integer, got {n!r}")
+    return int(n)
+
+
+# --- disk --------------------------------------------------------------------
+def _corner_area(x, y, r):
+    """Signed area of ``[0, x] x [0, y]`` inside the disk of radius ``r`` (odd in x and y)."""
+    sx, sy = np.sign(x), np.sign(y)
+    x = np.minimum(np.abs(x), r)
+    y = np.minimum(np.abs(y), r)
+    inside = x * x + y * y <= r * r
+    u = np.sqrt(np.maximum(r * r - y * y, 0.0))
+    u = np.minimum(u, x)
+
+    def prim(t):  # integral of sqrt(r^2 - t^2) from 0 to t
+        return 0.5 * (t * np.sqrt(np.maximum(r * r - t * t, 0.0)) + r * r * np.arcsin(np.clip(t / r, -1.0, 1.0)))
+
+    area = np.where(inside, x * y, u * y + prim(x) - prim(u))
+    return sx * sy * area
+
+
+def disk_coverage(r: float, half: int | None = None) -> np.ndarray:
+    """Exact area of each unit pixel ``[d - 1/2, d + 1/2]^2`` inside the disk of radius ``r``.
+
+    Pixels wholly inside get exactly 1.0 and wholly outside exactly 0.0, so
+    the span structure is exact.
+    """
+    r = abs(float(r))
+    if half is None:
+        half = int(math.floor(r + 0.5))
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    x0, x1 = d - 0.5, d + 0.5
+    X0, Y0 = np.meshgrid(x0, x0)
+    X1, Y1 = np.meshgrid(x1, x1)
+    a = (_corner_area(X1, Y1, r) - _corner_area(X0, Y1, r)
+         - _corner_area(X1, Y0, r) + _corner_area(X0, Y0, r))
+    ax, ay = np.abs(np.meshgrid(d, d)[0]), np.abs(np.meshgrid(d, d)[1])
+    far = (ax + 0.5) ** 2 + (ay + 0.5) ** 2 <= r * r
+    near = np.maximum(ax - 0.5, 0.0) ** 2 + np.maximum(ay - 0.5, 0.0) ** 2 >= r * r
+    a = np.where(far, 1.0, np.where(near, 0.0, np.clip(a, 0.0, 1.0)))
+    return a
+
+
+class Disk(Aperture):
+    """Uniform circular aperture (pillbox PSF, thesis eq. 2.3).
+
+    Examples
+    --------
+    >>> k = Disk().kernel(1.5)
+    >>> k.shape, round(float(k.sum()), 15)
+    ((5, 5), 1.0)
+    >>> Disk().kernel(0.3).tolist()     # a disk inside one pixel is the identity
+    [[1.0]]
+    """
+
+    name = "disk"
+
+    def _footprint(self, c):
+        cov = disk_coverage(c)
+        w = cov / cov.sum()
+        return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
+
+    def samples(self, n, coc_sign=1.0):
+        n = _check_samples(n)
+        return _vogel(n), np.full(n, 1.0 / n)
+
+
+# --- Gaussian ------------------------------------------------------------------
+def _gauss1d(sigma: float) -> np.ndarray:
+    h = int(math.ceil(3.0 * sigma))
+    if h == 0:
+        return np.ones(1)
+    i = np.arange(-h, h + 1, dtype=np.float64)
+    z = 1.0 / (sigma * math.sqrt(2.0))
+    erf = np.vectorize(math.erf)
+    g = 0.5 * (erf((i + 0.5) * z) - erf((i - 0.5) * z))
+    return g / g.sum()
+
+
+class Gaussian(Aperture):
+    """Gaussian aperture: ``sigma = |c| / 2`` (per-axis standard deviation of the
+    uniform disk of radius ``|c|``), truncated at ``3 sigma``.
+
+    The kernel is the exact pixel integral of the Gaussian, separable, each
+    1-D factor normalised in float64.
+
+    Examples
+    --------
+    >>> k = Gaussian().kernel(2.0)
+    >>> k.shape, round(float(k.sum()), 15)
+    ((7, 7), 1.0)
+    """
+
+    name = "gaussian"
+    support = 1.5
+
+    def _footprint(self, c):
+        g = _gauss1d(abs(c) / 2.0)
+        w = np.outer(g, g)
+        return Footprint(w, "separable" if g.size > 1 else "identity", g, c, self.name)
+
+    def samples(self, n, coc_sign=1.0):
+        n = _check_samples(n)
+        s = _vogel(n, radius=self.support)
+        w = np.exp(-np.sum(s * s, axis=1) / (2 * 0.25))
+        return s, w / w.sum()
+
+
+# --- polygon ---------------------------------------------------------------------
+def _clip_halfplane(px, py, cnt, a, b, c):
+    """Clip many polygons (padded vertex arrays) to ``a x + b y <= c``."""
+    P, V = px.shape
+    nx = np.zeros((P, V + 1))
+    ny = np.zeros((P, V + 1))
+    ncnt = np.zeros(P, dtype=np.int64)
+    rows = np.arange(P)
+    for i in range(V):
+        valid = i < cnt
+        j = np.where(i + 1 < cnt, i + 1, 0)
+        x0, y0 = px[:, i], py[:, i]
+        x1, y1 = px[rows, j], py[rows, j]
+        d0 = a * x0 + b * y0 - c
+        d1 = a * x1 + b * y1 - c
+        in0, in1 = d0 <= 0, d1 <= 0
+        # keep the start vertex when inside
+        k = valid & in0
+        nx[rows[k], ncnt[k]] = x0[k]
+        ny[rows[k], ncnt[k]] = y0[k]
+        ncnt += k
+        # add the crossing when the edge crosses the line
+        cross = valid & (in0 != in1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(cross, d0 / (d0 - d1), 0.0)
+        nx[rows[cross], ncnt[cross]] = (x0 + t * (x1 - x0))[cross]
+        ny[rows[cross], ncnt[cross]] = (y0 + t * (y1 - y0))[cross]
+        ncnt += cross
+    return nx, ny, ncnt
+
+
+def _shoelace(px, py, cnt):
+    P, V = px.shape
+    idx = np.arange(V)
+    nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
+    rows = np.arange(P)[:, None]
+    x1, y1 = px[rows, nxt], py[rows, nxt]
+    term = px * y1 - x1 * py
+    term = np.where(idx[None, :] < cnt[:, None], term, 0.0)
+    return 0.5 * np.abs(term.sum(axis=1))
+
+
+class Polygon(Aperture):
+    """Regular ``blades``-sided aperture inscribed in the unit circle.
+
+    ``rotation`` (radians) turns the first vertex from the +x axis towards +y
+    (image y points down).  Coverage is the exact area of each pixel inside
+    the polygon (polygon clipping), normalised in float64.
+
+    Examples
+    --------
+    >>> k = Polygon(6).kernel(4.0)
+    >>> k.shape, round(float(k.sum()), 15)
+    ((9, 9), 1.0)
+    """
+
+    name = "polygon"
+
+    def __init__(self, blades: int = 6, rotation: float = 0.0):
+        if isinstance(blades, bool) or not isinstance(blades, (int, np.integer)) or blades < 3:
+            raise ValueError(f"blades must be an integer >= 3, got {blades!r}")
+        self.blades = int(blades)
+        self.rotation = finite_real("rotation", rotation)
+
+    def key(self):
+        return (self.name, self.blades, self.rotation)
+
+    def __repr__(self):
+        return f"Polygon(blades={self.blades}, rotation={self.rotation!r})"
+
+    def vertices(self, scale=1.0):
+        t = self.rotation + 2 * math.pi * np.arange(self.blades) / self.blades
+        return scale * np.stack([np.cos(t), np.sin(t)], axis=1)
+
+    def _footprint(self, c):
+        verts = self.vertices(c)  # a ray x + c s: gather footprint scaled by signed c
+        half = int(math.floor(abs(c) + 0.5))
+        d = np.arange(-half, half + 1, dtype=np.float64)
+        X, Y = np.meshgrid(d, d)
+        X, Y = X.ravel(), Y.ravel()
+        P = X.size
+        # start from the polygon itself for every pixel and clip it by the pixel box
+        px = np.tile(verts[:, 0], (P, 1))
+        py = np.tile(verts[:, 1], (P, 1))
+        cnt = np.full(P, self.blades, dtype=np.int64)
+        for (a, b, cc) in ((1.0, 0.0, X + 0.5), (-1.0, 0.0, -(X - 0.5)),
+                           (0.0, 1.0, Y + 0.5), (0.0, -1.0, -(Y - 0.5))):
+            px, py, cnt = _clip_halfplane(px, py, cnt, a, b, cc)
+        area = _shoelace(px, py, cnt).reshape(2 * half + 1, 2 * half + 1)
+        # exact 0 / 1 for pixels wholly outside / inside (keeps the span structure exact)
+        n = np.stack([np.cos(self.rotation + math.pi * (2 * np.arange(self.blades) + 1) / self.blades),
+                      np.sin(self.rotation + math.pi * (2 * np.arange(self.blades) + 1) / self.blades)], 1)
+        if c < 0:
+            n = -n
+        apo = abs(c) * math.cos(math.pi / self.blades)
+        Xg, Yg = np.meshgrid(d, d)
+        corners = [(-0.5, -0.5), (-0.5, 0.5), (0.5, -0.5), (0.5, 0.5)]
+        inside = np.ones_like(area, dtype=bool)
+        for (ox, oy) in corners:
+            proj = (Xg + ox)[..., None] * n[:, 0] + (Yg + oy)[..., None] * n[:, 1]
+            inside &= np.all(proj <= apo, axis=-1)
+        area = np.where(inside, 1.0, np.clip(area, 0.0, 1.0))
+        area[area < 1e-15] = 0.0
+        w = area / area.sum()
+        return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
+
+    def samples(self, n, coc_sign=1.0):
+        n = _check_samples(n)
+        frac = self.blades * math.sin(2 * math.pi / self.blades) / (2 * math.pi)
+        m = int(math.ceil(n / frac)) + 8
+        s = _vogel(m)
+        verts = self.vertices()
+        inside = np.ones(m, dtype=bool)
+        for i in range(self.blades):
+            a, b = verts[i], verts[(i + 1) % self.blades]
+            cross = (b[0] - a[0]) * (s[:, 1] - a[1]) - (b[1] - a[1]) * (s[:, 0] - a[0])
+            inside &= cross >= 0
+        s = s[inside]
+        return s, np.full(len(s), 1.0 / len(s))
+
+
+APERTURES = {"disk": Disk, "gaussian": Gaussian, "polygon": Polygon}
+
+
+def get_aperture(aperture) -> Aperture:
+    """Resolve ``"disk"``, ``"gaussian"``, ``"polygon"`` / ``"polygon:N"`` or an :class:`Aperture`."""
+    if isinstance(aperture, Aperture):
+        return aperture
+    if isinstance(aperture, str):
+        name, _, arg = aperture.partition(":")
+        if name in APERTURES:
+            if arg:
+                if name != "polygon":
+                    raise ValueError(f"aperture {aperture!r}: only 'polygon:N' takes a parameter")
+                try:
+                    return Polygon(int(arg))
+                except ValueError:
+                    raise ValueError(f"aperture {aperture!r}: 'polygon:N' needs an integer N >= 3") from None
+            return APERTURES[name]()
+    raise ValueError(f"aperture must be one of {sorted(APERTURES)} (or 'polygon:N', or an Aperture), got {aperture!r}")

@@ -1,0 +1,151 @@
+"""OpenCL runtime of one backend instance: context, queue, programs, kernels.
+
+* The context and queue are injected or resolved lazily (never at import),
+  honouring ``PYOPENCL_CTX`` through :func:`pyopencl.create_some_context`.
+* Each ``.cl`` file is built once per (file, options) for this context and
+  each ``cl.Kernel`` object is fetched once and cached on this instance (no
+  ``lru_cache`` on methods, which would keep contexts alive).
+* A build failure raises :class:`~defocus_cl.errors.KernelBuildError` with
+  the file, options, device name and build log, chained to pyopencl's error.
+* Accuracy-critical kernels are built without any fast/unsafe math flag;
+  :data:`FORBIDDEN_OPTIONS` lists the flags this module refuses.
+"""
+from __future__ import annotations
+
+import importlib.resources
+import os
+
+from ..errors import BackendUnavailableError, KernelBuildError
+
+FORBIDDEN_OPTIONS = ("-cl-fast-relaxed-math", "-cl-unsafe-math-optimizations",
+                     "-cl-finite-math-only", "-cl-mad-enable", "-cl-no-signed-zeros")
+
+
+def kernel_source(filename: str) -> str:
+    """Text of ``kernels/<filename>`` as installed in the package."""
+    return importlib.resources.files("defocus_cl.kernels").joinpath(filename).read_text()
+
+
+def kernel_files() -> list[str]:
+    return sorted(p.name for p in importlib.resources.files("defocus_cl.kernels").iterdir()
+                  if p.name.endswith(".cl"))
+
+
+def _import_cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise BackendUnavailableError(
+            "backend 'opencl' needs pyopencl: pip install 'pyopencl[pocl]'") from exc
+    return cl
+
+
+class CLRuntime:
+    """Context, queue and kernel cache of one OpenCL backend."""
+
+    def __init__(self, context=None, queue=None):
+        self._context = context if context is not None else (queue.context if queue is not None else None)
+        self._queue = queue
+        self._programs = {}
+        self._kernels = {}
+
+    # -- lazily resolved handles ------------------------------------------
+    @property
+    def cl(self):
+        return _import_cl()
+
+    @property
+    def context(self):
+        if self._context is None:
+            cl = _import_cl()
+            try:
+                if os.environ.get("PYOPENCL_CTX") is not None:
+                    self._context = cl.create_some_context(interactive=False)
+                else:
+                    self._context = _default_context(cl)
+            except cl.Error as exc:
+                raise BackendUnavailableError(
+                    f"no usable OpenCL device ({exc}); install PoCL with "
+                    "pip install 'pyopencl[pocl]' or a GPU driver's ICD, or use backend='numpy'") from exc
+        return self._context
+
+    @property
+    def queue(self):
+        if self._queue is None:
+            self._queue = self.cl.CommandQueue(self.context)
+        return self._queue
+
+    @property
+    def device(self):
+        return self.queue.device
+
+    def describe(self) -> str:
+        d = self.device
+        return f"{d.platform.name.strip()} / {d.name.strip()} ({d.version.strip()})"
+
+    # -- programs and kernels -----------------------------------------------
+    def program(self, filename: str, options=()):
+        options = tuple(options)
+        bad = [o for o in options if o in FORBIDDEN_OPTIONS]
+        if bad:
+            raise ValueError(f"refusing unsafe OpenCL build options {bad} for {filename}")
+        key = (filename, options)
+        prg = self._programs.get(key)
+        if prg is None:
+            cl = self.cl
+            src = kernel_source(filename)
+            try:
+                prg = cl.Program(self.context, src).build(options=list(options))
+            except cl.Error as exc:
+                raise KernelBuildError(filename, options, self.device.name.strip(), str(exc)) from exc
+            self._programs[key] = prg
+        return prg
+
+    def kernel(self, filename: str, name: str, options=()):
+        key = (filename, tuple(options), name)
+        k = self._kernels.get(key)
+        if k is None:
+            k = getattr(self.program(filename, options), name)
+            self._kernels[key] = k
+        return k
+
+    def max_work_group_size(self, kernel) -> int:
+        cl = self.cl
+        dev = self.device
+        return min(dev.max_work_group_size,
+                   kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev))
+
+    def local_size_2d(self, kernel, preferred=(16, 16)):
+        """A 2-D work-group shape within the device's and the kernel's limits."""
+        limit = self.max_work_group_size(kernel)
+        dims = self.device.max_work_item_sizes
+        lx, ly = min(preferred[0], dims[0]), min(preferred[1], dims[1])
+        while lx * ly > limit:
+            if ly >= lx and ly > 1:
+                ly //= 2
+            elif lx > 1:
+                lx //= 2
+        return max(lx, 1), max(ly, 1)
+
+    def local_size_1d(self, kernel, preferred=64) -> int:
+        return max(1, min(preferred, self.max_work_group_size(kernel), self.device.max_work_item_sizes[0]))
+
+
+def _default_context(cl):
+    """First GPU if any, else the first device of any platform."""
+    platforms = cl.get_platforms()
+    if not platforms:
+        raise cl.Error("no OpenCL platform found (PLATFORM_NOT_FOUND_KHR)")
+    for dtype in (cl.device_type.GPU, cl.device_type.ALL):
+        for p in platforms:
+            try:
+                devs = p.get_devices(device_type=dtype)
+            except cl.Error:
+                continue
+            if devs:
+                return cl.Context([devs[0]])
+    raise cl.Error("no OpenCL device found")
+
+
+def round_up(n: int, m: int) -> int:
+    return ((n + m - 1) // m) * m

@@ -1,0 +1,128 @@
+"""Thin-lens camera: signed circle of confusion in pixels (DESIGN §2).
+
+For focal length ``f``, f-number ``N``, focus distance ``d_o`` and pixel
+pitch ``p`` (all SI, metres)::
+
+    R_A = f / (2 N)              aperture radius
+    d_i = f d_o / (d_o - f)      sensor distance of the focused plane
+    K   = R_A d_i / p            pixels per dioptre of defocus
+    c(z) = K (1/d_o - 1/z)
+
+``c > 0`` behind the focus plane, ``c < 0`` in front of it, ``c = 0`` in
+focus; ``c`` grows with ``z``.  Layers keep the thesis' constant-``d_i``
+approximation (§3.1): all layers are aligned on the sensor grid.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ._validate import finite_positive
+
+__all__ = ["ThinLens"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ThinLens:
+    """A thin-lens camera in SI units.
+
+    Parameters
+    ----------
+    focal_length : float
+        Focal length in metres (``0.05`` is 50 mm).
+    f_number : float
+        Aperture f-number ``N`` (> 0).
+    focus_distance : float
+        Distance of the plane in focus, metres; must exceed ``focal_length``.
+    pixel_pitch : float
+        Size of one sensor pixel, metres.
+
+    Examples
+    --------
+    >>> cam = ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0,
+    ...                pixel_pitch=5e-6)
+    >>> round(cam.coc(4.0), 2), round(cam.coc(1.0), 2)
+    (32.05, -64.1)
+    >>> round(cam.depth_at_coc(cam.coc(3.0)), 12)
+    3.0
+    """
+
+    focal_length: float
+    f_number: float
+    focus_distance: float
+    pixel_pitch: float
+
+    def __post_init__(self):
+        f = finite_positive("focal_length", self.focal_length)
+        n = finite_positive("f_number", self.f_number)
+        d = finite_positive("focus_distance", self.focus_distance)
+        p = finite_positive("pixel_pitch", self.pixel_pitch)
+        if d <= f:
+            raise ValueError(
+                f"focus_distance must exceed focal_length ({f!r} m), got {self.focus_distance!r} m")
+        for name, v in (("focal_length", f), ("f_number", n), ("focus_distance", d), ("pixel_pitch", p)):
+            object.__setattr__(self, name, v)
+
+    @classmethod
+    def from_sensor_width(cls, *, focal_length, f_number, focus_distance, sensor_width, image_width):
+        """Camera whose pixel pitch is ``sensor_width / image_width``."""
+        sw = finite_positive("sensor_width", sensor_width)
+        if isinstance(image_width, bool) or not isinstance(image_width, (int, np.integer)) or image_width <= 0:
+            raise ValueError(f"image_width must be a positive integer, got {image_width!r}")
+        return cls(focal_length=focal_length, f_number=f_number,
+                   focus_distance=focus_distance, pixel_pitch=sw / int(image_width))
+
+    # -- derived quantities -------------------------------------------------
+    @property
+    def aperture_radius(self) -> float:
+        """``R_A = f / (2N)`` in metres."""
+        return self.focal_length / (2.0 * self.f_number)
+
+    @property
+    def sensor_distance(self) -> float:
+        """``d_i = f d_o / (d_o - f)`` in metres."""
+        return self.focal_length * self.focus_distance / (self.focus_distance - self.focal_length)
+
+    @property
+    def coc_scale(self) -> float:
+        """``K = R_A d_i / p``: pixels of blur radius per dioptre."""
+        return self.aperture_radius * self.sensor_distance / self.pixel_pitch
+
+    def with_focus(self, focus_distance) -> "ThinLens":
+        """The same camera focused at ``focus_distance``."""
+        return dataclasses.replace(self, focus_distance=focus_distance)
+
+    def with_f_number(self, f_number) -> "ThinLens":
+        return dataclasses.replace(self, f_number=f_number)
+
+    # -- the map between depth and blur -----------------------------------
+    def coc(self, depth):
+        """Signed circle-of-confusion radius in pixels of a plane at ``depth`` m.
+
+        Accepts a scalar or an array; raises ``ValueError`` for a depth that is
+        not finite and positive.
+        """
+        z = np.asarray(depth, dtype=np.float64)
+        if not np.all(np.isfinite(z)) or np.any(z <= 0):
+            raise ValueError(f"depth must be finite and > 0 (metres), got {depth!r}")
+        c = self.coc_scale * (1.0 / self.focus_distance - 1.0 / z)
+        return float(c) if np.ndim(c) == 0 else c
+
+    def depth_at_coc(self, coc):
+        """Inverse of :meth:`coc`: the depth in metres whose signed radius is ``coc``.
+
+        ``coc`` must be below ``K / d_o`` (the radius of a plane at infinity);
+        at exactly that value the depth is ``inf``.
+        """
+        c = np.asarray(coc, dtype=np.float64)
+        if not np.all(np.isfinite(c)):
+            raise ValueError(f"coc must be finite, got {coc!r}")
+        inv = 1.0 / self.focus_distance - c / self.coc_scale
+        if np.any(inv < 0):
+            limit = self.coc_scale / self.focus_distance
+            raise ValueError(f"coc must be <= {limit:.6g} px (a plane at infinity) for this camera, got {coc!r}")
+        with np.errstate(divide="ignore"):
+            z = np.where(inv == 0, math.inf, 1.0 / np.where(inv == 0, 1.0, inv))
+        return float(z) if np.ndim(z) == 0 else z

@@ -1,0 +1,24 @@
+"""Exceptions raised by defocus_cl."""
+from __future__ import annotations
+
+
+class DefocusError(Exception):
+    """Base class of the errors defocus_cl raises itself."""
+
+
+class BackendUnavailableError(DefocusError, RuntimeError):
+    """The requested backend cannot run here (e.g. no OpenCL platform)."""
+
+
+class KernelBuildError(DefocusError, RuntimeError):
+    """An OpenCL program failed to build; carries the file, options, device and build log."""
+
+    def __init__(self, filename, options, device, log):
+        self.filename, self.options, self.device, self.log = filename, tuple(options), device, log
+        super().__init__(
+            f"OpenCL build of {filename} failed on device {device!r} with options "
+            f"{' '.join(self.options) or '(none)'}:\n{log}")
+
+
+class DeviceMemoryError(DefocusError, MemoryError):
+    """A buffer does not fit the device; names requested and available bytes."""
