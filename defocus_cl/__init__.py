@@ -1,0 +1,25 @@
+"""defocus_cl: optical defocus of layered depth scenes.
+
+Every model of Coombs (2007) — convolution, multicomponent blur, Coombs'
+alpha/EPC model with its border correction, reversed projection blur —
+plus a ray-traced thin-lens reference, on hand-written OpenCL kernels with
+a NumPy float64 reference backend.  Importing this package imports neither
+pyopencl nor OpenImageIO.
+
+>>> import defocus_cl as dc
+>>> cam = dc.ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0, pixel_pitch=5e-6)
+>>> round(cam.coc(4.0), 2)
+32.05
+"""
+from .aperture import Aperture, Disk, Gaussian, Polygon, get_aperture
+from .camera import ThinLens
+from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
+from .models import BOUNDARIES, MODELS, available_backends, blur, get_backend, render
+from .scene import Layer, Scene
+
+__version__ = "0.1.0"
+
+__all__ = ["ThinLens", "Layer", "Scene", "render", "blur", "available_backends", "get_backend",
+           "Aperture", "Disk", "Gaussian", "Polygon", "get_aperture", "MODELS", "BOUNDARIES",
+           "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
+           "__version__"]

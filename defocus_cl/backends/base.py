@@ -1,0 +1,86 @@
+"""The backend protocol: the few primitives every model is written against.
+
+An *image* is a backend-owned handle to an ``(H, W, 4)`` premultiplied RGBA
+array (NumPy float64 array, or an OpenCL float4 buffer).  Models in
+:mod:`defocus_cl.models` use only these methods, so each model exists once.
+
+Registry: :func:`get_backend` builds a backend by name; availability is
+checked lazily (importing this module imports neither pyopencl nor OIIO).
+"""
+from __future__ import annotations
+
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from ..aperture import Footprint
+
+
+@runtime_checkable
+class Backend(Protocol):
+    name: str
+    #: dtype of what :meth:`download` returns
+    dtype: np.dtype
+
+    def upload(self, rgba: np.ndarray):
+        """Host ``(H, W, 4)`` float64 array -> image."""
+
+    def download(self, img) -> np.ndarray:
+        """Image -> host ``(H, W, 4)`` array of :attr:`dtype`."""
+
+    def convolve(self, img, footprint: Footprint):
+        """Same-size, zero-padded gather convolution ``h * img`` (all four channels)."""
+
+    def beta(self, shape, footprint: Footprint):
+        """The EPC normaliser ``h * 1_image`` for an image of ``shape`` (an opaque handle)."""
+
+    def composite(self, acc, hp, beta=None):
+        """Back-to-front step ``acc <- hp' + (1 - hp'.a) acc`` with ``hp' = hp / beta`` when
+        ``beta`` is given (0 where ``beta == 0``), ``hp'.a`` clamped to ``[0, 1]``.
+        ``acc`` may be ``None`` (the back layer: returns ``hp'``). May reuse ``acc``/``hp``."""
+
+    def under(self, acc, layer):
+        """Front-to-back in-focus step for MCB: returns ``q = (1 - acc.a) layer`` and
+        updates ``acc <- acc + q`` in place (``acc`` starts as zeros)."""
+
+    def add(self, a, b):
+        """``a + b``; may reuse ``a``."""
+
+    def zeros(self, shape):
+        """A zero image of ``(H, W)``."""
+
+    def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray):
+        """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
+        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the image."""
+
+    def describe(self) -> str:
+        """One line naming the backend and its device."""
+
+
+_FACTORIES = {}
+
+
+def register(name: str, factory, probe):
+    """``factory(**options)`` builds the backend; ``probe()`` returns None if usable, else the reason."""
+    _FACTORIES[name] = (factory, probe)
+
+
+def _ensure_registered():
+    if not _FACTORIES:
+        from . import numpy_backend, opencl_backend  # noqa: F401  (they register themselves)
+
+
+def unavailable_reason(name: str):
+    _ensure_registered()
+    return _FACTORIES[name][1]()
+
+
+def available_backends() -> list[str]:
+    """Names of the backends that work here, e.g. ``['numpy', 'opencl']``."""
+    _ensure_registered()
+    return [n for n, (_, probe) in _FACTORIES.items() if probe() is None]
+
+
+def backend_names() -> list[str]:
+    _ensure_registered()
+    return list(_FACTORIES)

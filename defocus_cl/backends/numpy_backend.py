@@ -1,0 +1,173 @@
+"""NumPy float64 backend: the reference every OpenCL kernel is tested against.
+
+Convolution is spatial (no FFT), so pixels whose exact value is 0 stay 0 and
+non-negative data stays non-negative:
+
+* ``spans`` footprints (disk, polygon, any kernel): per kernel row, one run of
+  equal weight from float64 row prefix sums plus the fractional taps;
+* ``separable`` footprints (Gaussian): two 1-D passes;
+* ``identity``: a copy, bit for bit.
+
+The ray gather samples each layer bilinearly at ``x + c_k s`` with zero
+outside the frame.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..aperture import Footprint
+from .base import register
+
+
+def _pad(img, h):
+    H, W, C = img.shape
+    pad = np.zeros((H + 2 * h, W + 2 * h, C))
+    pad[h:h + H, h:h + W] = img
+    return pad
+
+
+def convolve_spans(img: np.ndarray, fp: Footprint) -> np.ndarray:
+    H, W, C = img.shape
+    h = fp.half
+    pad = _pad(img, h)
+    Q = np.zeros((H + 2 * h, W + 2 * h + 1, C))
+    np.cumsum(pad, axis=1, out=Q[:, 1:])
+    out = np.zeros((H, W, C))
+    tmp = np.empty((H, W, C))
+    for dy, lo, hi, w, tdx, tw in fp.rows:
+        r0 = h + dy
+        if hi >= lo:
+            np.subtract(Q[r0:r0 + H, h + hi + 1:h + hi + 1 + W], Q[r0:r0 + H, h + lo:h + lo + W], out=tmp)
+            tmp *= w
+            out += tmp
+        for dx, wt in zip(tdx.tolist(), tw.tolist()):
+            np.multiply(pad[r0:r0 + H, h + dx:h + dx + W], wt, out=tmp)
+            out += tmp
+    return out
+
+
+def convolve_separable(img: np.ndarray, w1d: np.ndarray) -> np.ndarray:
+    H, W, C = img.shape
+    h = w1d.size // 2
+    pad = np.zeros((H, W + 2 * h, C))
+    pad[:, h:h + W] = img
+    mid = np.zeros((H, W, C))
+    for i, wt in enumerate(w1d.tolist()):
+        mid += wt * pad[:, i:i + W]
+    pad = np.zeros((H + 2 * h, W, C))
+    pad[h:h + H] = mid
+    out = np.zeros((H, W, C))
+    for i, wt in enumerate(w1d.tolist()):
+        out += wt * pad[i:i + H]
+    return out
+
+
+def convolve(img: np.ndarray, fp: Footprint) -> np.ndarray:
+    """Same-size zero-padded gather convolution of an ``(H, W, C)`` float64 array."""
+    if fp.kind == "identity":
+        return img.copy()
+    if fp.kind == "separable":
+        return convolve_separable(img, fp.w1d)
+    return convolve_spans(img, fp)
+
+
+def _bilinear_shift(pad, p, H, W, dx, dy):
+    """Values at ``x + (dx, dy)`` of the image stored in ``pad`` with a zero margin ``p``."""
+    ix, iy = math.floor(dx), math.floor(dy)
+    fx, fy = dx - ix, dy - iy
+    y0, x0 = p + iy, p + ix
+    a = pad[y0:y0 + H, x0:x0 + W]
+    if fx == 0.0 and fy == 0.0:
+        return a
+    b = pad[y0:y0 + H, x0 + 1:x0 + 1 + W]
+    c = pad[y0 + 1:y0 + 1 + H, x0:x0 + W]
+    d = pad[y0 + 1:y0 + 1 + H, x0 + 1:x0 + 1 + W]
+    return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
+
+
+def ray_gather(layers, cocs, samples, weights):
+    """Reference ray gather (DESIGN §3), float64.
+
+    ``out = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s) / sum_s w_s`` with
+    ``T_k = prod_{j<k} (1 - A_j(x + c_j s))``.  Layers with ``c_k = 0`` are
+    factored as ``P_k(x) * sum_s w_s T_k / sum_s w_s``, so an opaque in-focus
+    front layer comes out exactly.
+    """
+    H, W, _ = layers[0].shape
+    reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
+    p = int(math.ceil(reach)) + 2
+    pads = [None if c == 0 else _pad(l, p) for l, c in zip(layers, cocs)]
+    acc = np.zeros((H, W, 4))
+    tau = [np.zeros((H, W)) if c == 0 else None for c in cocs]
+    wsum = 0.0
+    T = np.empty((H, W))
+    for (sx, sy), w in zip(samples.tolist(), weights.tolist()):
+        T.fill(1.0)
+        wsum += w
+        for k, c in enumerate(cocs):
+            if c == 0:
+                v = layers[k]
+                tau[k] += w * T
+            else:
+                v = _bilinear_shift(pads[k], p, H, W, c * sx, c * sy)
+                acc += (w * T)[..., None] * v
+            T *= 1.0 - v[..., 3]
+            if not T.any():
+                break
+    out = acc / wsum
+    for k, c in enumerate(cocs):
+        if c == 0:
+            out += (tau[k] / wsum)[..., None] * layers[k]
+    return out
+
+
+class NumpyBackend:
+    """Float64 reference backend (images are ``(H, W, 4)`` NumPy arrays)."""
+
+    name = "numpy"
+    dtype = np.dtype(np.float64)
+
+    def upload(self, rgba):
+        return np.array(rgba, dtype=np.float64, order="C")
+
+    def download(self, img):
+        return img
+
+    def zeros(self, shape):
+        return np.zeros(tuple(shape) + (4,))
+
+    def convolve(self, img, footprint):
+        return convolve(img, footprint)
+
+    def beta(self, shape, footprint):
+        return convolve(np.ones(tuple(shape) + (1,)), footprint)
+
+    def composite(self, acc, hp, beta=None):
+        if beta is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                hp = np.where(beta > 0, hp / np.where(beta > 0, beta, 1.0), 0.0)
+        a = np.clip(hp[..., 3:4], 0.0, 1.0)
+        if acc is None:
+            hp[..., 3:4] = a
+            return hp
+        return hp + (1.0 - a) * acc
+
+    def under(self, acc, layer):
+        q = (1.0 - acc[..., 3:4]) * layer
+        acc += q
+        return q
+
+    def add(self, a, b):
+        a += b
+        return a
+
+    def rpb(self, layers, cocs, samples, weights):
+        return ray_gather(list(layers), list(cocs), np.asarray(samples, np.float64), np.asarray(weights, np.float64))
+
+    def describe(self):
+        return "numpy (float64 reference, host CPU)"
+
+
+register("numpy", lambda **kw: NumpyBackend(), lambda: None)

@@ -1,0 +1,334 @@
+"""The defocus models of DESIGN §3, written once against the backend protocol.
+
+``P_k`` premultiplied colour (+ alpha in channel 3), ``h_k`` the footprint of
+radius ``|c_k|``, layers front (0) to back (n-1):
+
+* ``convolve``  the flattened (all-in-focus) image blurred with one kernel,
+  that of the plane covering most of the visible image: the naive baseline;
+* ``mcb``       ``I = sum_k h_k * (T_k P_k)``, ``T_k = prod_{j<k} (1 - A_j)``;
+* ``coombs``    ``C <- h_k * P_k + (1 - h_k * A_k) C`` from ``C = h_{n-1} * P_{n-1}``
+  (thesis eqs. 3.4-3.5 without their division, §3.2.2 back to front);
+  ``boundary="epc"`` divides every blurred layer by ``beta_k = h_k * 1``
+  (eqs. 3.7-3.8, Appendix A);
+* ``rpb``       the ray gather, the thin-lens ray-traced reference when
+  ``samples`` is large;
+* ``auto``      the cheapest model that is exact for the scene, else ``rpb``
+  (see :func:`choose_model`).
+"""
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+
+from .aperture import Aperture, get_aperture
+from .backends import base
+from .errors import BackendUnavailableError
+from .scene import Layer, Scene
+from ._validate import choice, finite_real
+
+__all__ = ["render", "blur", "available_backends", "get_backend", "MODELS", "BOUNDARIES",
+           "DEFAULT_SAMPLES", "choose_model", "default_samples", "coombs_literal"]
+
+MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
+BOUNDARIES = ("zero", "epc")
+BACKENDS = ("numpy", "opencl", "auto")
+#: aperture samples of ``rpb`` when ``samples=None``: at least this many ...
+DEFAULT_SAMPLES = 256
+
+available_backends = base.available_backends
+
+_default_instances: dict = {}
+_instances_by_queue = weakref.WeakKeyDictionary()
+
+
+def get_backend(backend="numpy", *, context=None, queue=None, quiet=False):
+    """Resolve ``backend`` (a name or an instance) to a backend instance.
+
+    ``"auto"`` is OpenCL when a device exists, else NumPy with a one-line
+    notice on stderr.  OpenCL instances are reused per context/queue, so
+    programs are built once.
+    """
+    if not isinstance(backend, str):
+        if isinstance(backend, base.Backend):
+            return backend
+        raise TypeError(f"backend must be one of {list(BACKENDS)} or a backend instance, got {backend!r}")
+    choice("backend", backend, set(BACKENDS))
+    base._ensure_registered()
+    if backend == "auto":
+        reason = base.unavailable_reason("opencl")
+        if reason is None:
+            backend = "opencl"
+        else:
+            if not quiet:
+                import sys
+                print(f"defocus_cl: no OpenCL device ({reason}); backend='auto' fell back to NumPy",
+                      file=sys.stderr)
+            backend = "numpy"
+    if backend == "numpy":
+        return _default_instances.setdefault("numpy", base._FACTORIES["numpy"][0]())
+    reason = base.unavailable_reason("opencl")
+    if reason is not None and context is None and queue is None:
+        raise BackendUnavailableError(f"backend 'opencl' is not available: {reason}")
+    factory = base._FACTORIES["opencl"][0]
+    key = queue if queue is not None else context
+    if key is None:
+        inst = _default_instances.get("opencl")
+        if inst is None:
+            inst = _default_instances["opencl"] = factory()
+        return inst
+    inst = _instances_by_queue.get(key)
+    if inst is None:
+        inst = factory(context=context, queue=queue)
+        _instances_by_queue[key] = inst
+    return inst
+
+
+def default_samples(cocs, aperture: Aperture) -> int:
+    """Aperture samples used by ``rpb`` when ``samples=None``.
+
+    ``max(DEFAULT_SAMPLES, 4 * pi * r)`` for the largest radius ``r``: the
+    sample spacing on the blur disk stays below about half a pixel.
+    """
+    r = max((abs(c) for c in cocs), default=0.0) * aperture.support
+    return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
+
+
+def choose_model(scene: Scene) -> str:
+    """The model ``auto`` runs for a whole scene.
+
+    ``coombs`` equals the ray model exactly when at most one layer is out of
+    focus and that layer is the back one, or when every layer in front of a
+    defocused one is in focus and opaque where it has any coverage... in
+    general we only claim the simple exact cases: a single plane (plain
+    convolution) and all layers but the back one in focus (coombs).  Any
+    other scene runs ``rpb``.
+    """
+    cocs = scene.cocs
+    if len(cocs) == 1:
+        return "convolve"
+    if all(c == 0 for c in cocs[:-1]):
+        return "coombs"
+    return "rpb"
+
+
+def _dominant_coc(scene: Scene) -> float:
+    """The coc of the layer with the largest visible coverage (in focus)."""
+    T = np.ones(scene.shape)
+    best, best_cov = scene.cocs[-1], -1.0
+    for lay, c in zip(scene.layers, scene.cocs):
+        a = lay.rgba[..., 3]
+        cov = float((T * a).sum())
+        if cov > best_cov:
+            best, best_cov = c, cov
+        T = T * (1.0 - a)
+    return best
+
+
+def _as_scene(scene) -> Scene:
+    if isinstance(scene, Scene):
+        return scene
+    if isinstance(scene, Layer):
+        return Scene([scene])
+    if isinstance(scene, (list, tuple)) and scene and all(isinstance(l, Layer) for l in scene):
+        return Scene(list(scene))
+    raise TypeError(f"scene must be a defocus_cl.Scene (or a list of Layer), got {type(scene).__name__}")
+
+
+def _check_samples(samples):
+    if samples is None:
+        return None
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ValueError(f"samples must be a positive integer or None, got {samples!r}")
+    return int(samples)
+
+
+def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
+           samples=None, context=None, queue=None):
+    """Render the defocused image of a layered scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    model : {"convolve", "mcb", "coombs", "rpb", "auto"}
+    aperture : {"disk", "gaussian", "polygon", "polygon:N"} or Aperture
+    boundary : {"zero", "epc"}
+        Zero padding at the frame, or energy-preserving normalisation
+        (thesis eqs. 3.7-3.8).  ``rpb`` supports ``"zero"`` only.
+    backend : {"numpy", "opencl", "auto"} or a backend instance
+    samples : int, optional
+        Aperture samples of ``rpb`` (default :func:`default_samples`).
+    context, queue : pyopencl objects, optional
+        Run on this OpenCL context/queue.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 4)
+        Premultiplied RGBA; float64 from NumPy, float32 from OpenCL.
+
+    Examples
+    --------
+    >>> import numpy as np, defocus_cl as dc
+    >>> fg = np.zeros((8, 8, 4)); fg[:, :4] = [0.75, 0.75, 0.75, 1.0]
+    >>> bg = np.full((8, 8, 4), 0.5); bg[..., 3] = 1.0
+    >>> scene = dc.Scene([dc.Layer(fg, coc=0.0), dc.Layer(bg, coc=2.0)])
+    >>> out = dc.render(scene, model="coombs")
+    >>> bool(np.array_equal(out[:, :4], fg[:, :4]))   # the in-focus occluder is exact
+    True
+    """
+    sc = _as_scene(scene)
+    choice("model", model, set(MODELS))
+    choice("boundary", boundary, set(BOUNDARIES))
+    ap = get_aperture(aperture)
+    samples = _check_samples(samples)
+    be = get_backend(backend, context=context, queue=queue)
+    if model == "auto":
+        model = choose_model(sc)
+    if model == "rpb" and boundary != "zero":
+        raise ValueError("boundary='epc' is defined for the convolution models; model='rpb' traces rays "
+                         "and treats the outside of the frame as empty: use boundary='zero'")
+    fn = {"convolve": _convolve, "mcb": _mcb, "coombs": _coombs, "rpb": _rpb}[model]
+    return fn(be, sc, ap, boundary, samples)
+
+
+def _normalised(be, img, fp, shape, boundary):
+    h = be.convolve(img, fp)
+    if boundary == "epc" and fp.kind != "identity":
+        return be.composite(None, h, be.beta(shape, fp))
+    return h
+
+
+def _convolve(be, sc, ap, boundary, samples):
+    fp = ap.footprint(_dominant_coc(sc))
+    img = be.upload(sc.composite())
+    return be.download(_normalised(be, img, fp, sc.shape, boundary))
+
+
+def _mcb(be, sc, ap, boundary, samples):
+    acc = be.zeros(sc.shape)
+    out = None
+    for lay, c in zip(sc.layers, sc.cocs):
+        q = be.under(acc, be.upload(lay.rgba))
+        h = _normalised(be, q, ap.footprint(c), sc.shape, boundary)
+        out = h if out is None else be.add(out, h)
+    return be.download(out)
+
+
+def _coombs(be, sc, ap, boundary, samples):
+    acc = None
+    for lay, c in zip(reversed(sc.layers), reversed(sc.cocs)):
+        fp = ap.footprint(c)
+        hp = be.convolve(be.upload(lay.rgba), fp)
+        beta = be.beta(sc.shape, fp) if (boundary == "epc" and fp.kind != "identity") else None
+        acc = be.composite(acc, hp, beta)
+    return be.download(acc)
+
+
+def _rpb(be, sc, ap, boundary, samples):
+    cocs = sc.cocs
+    if all(c == 0 for c in cocs):
+        s, w = np.zeros((1, 2)), np.ones(1)
+    else:
+        n = samples if samples is not None else default_samples(cocs, ap)
+        s, w = ap.samples(n)
+    layers = [be.upload(l.rgba) for l in sc.layers]
+    return be.download(be.rpb(layers, cocs, s, w))
+
+
+def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mode="same",
+         context=None, queue=None):
+    """Blur one plane with the aperture's kernel at ``radius`` pixels.
+
+    ``image`` is ``(H, W)`` or ``(H, W, C)`` with ``C <= 4``; every channel is
+    convolved with the same kernel (zero padding; ``boundary="epc"``
+    renormalises at the frame).  ``mode="full"`` returns the ``(H + 2h, W + 2h)``
+    result, which conserves the image's sum.  Returns float64 (NumPy) or
+    float32 (OpenCL) with the input's channel layout.
+
+    Examples
+    --------
+    >>> import numpy as np, defocus_cl as dc
+    >>> img = np.zeros((9, 9)); img[4, 4] = 1.0
+    >>> out = dc.blur(img, 2.0, mode="full")
+    >>> out.shape, round(float(out.sum()), 12)
+    ((13, 13), 1.0)
+    >>> bool(np.array_equal(dc.blur(img, 0.0), img))
+    True
+    """
+    r = finite_real("radius", radius)
+    if r < 0:
+        raise ValueError(f"radius must be >= 0 pixels, got {radius!r}")
+    choice("boundary", boundary, set(BOUNDARIES))
+    choice("mode", mode, {"same", "full"})
+    if mode == "full" and boundary == "epc":
+        raise ValueError("mode='full' with boundary='epc' is undefined: the EPC normaliser is zero outside the frame")
+    ap = get_aperture(aperture)
+    a = np.asarray(image.get() if hasattr(image, "get") and not isinstance(image, np.ndarray) else image)
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"image has unsupported dtype {a.dtype}; use a float array")
+    if np.issubdtype(a.dtype, np.integer):
+        raise TypeError(f"image has integer dtype {a.dtype}; convert to linear float first")
+    squeeze = a.ndim == 2
+    if squeeze:
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"image must have shape (H, W) or (H, W, C) with 1 <= C <= 4, got {np.shape(image)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"image has {int(np.count_nonzero(~np.isfinite(a)))} non-finite value(s)")
+    fp = ap.footprint(r)
+    H, W, C = a.shape
+    if mode == "full":
+        h = fp.half
+        full = np.zeros((H + 2 * h, W + 2 * h, C))
+        full[h:h + H, h:h + W] = a
+        a = full
+        H, W = a.shape[:2]
+    x = np.zeros((H, W, 4))
+    x[..., :C] = a
+    be = get_backend(backend, context=context, queue=queue)
+    out = be.download(_normalised(be, be.upload(x), fp, (H, W), boundary))
+    out = out[..., :C]
+    return out[..., 0] if squeeze else out
+
+
+# ---------------------------------------------------------------------------
+# Test-only: the literal form of thesis eq. 3.5 (EPC division, then times alpha)
+# ---------------------------------------------------------------------------
+def coombs_literal(scene: Scene, *, aperture="disk", conv="spatial", guard=False):
+    """Thesis eq. 3.5 as written, for tests: ``EPC = (h_f * P_f) / alpha``,
+    ``C <- alpha EPC + (1 - alpha) C`` with ``alpha = h_f * A_f``, float64.
+
+    ``conv="fft"`` convolves with an FFT (its ~1e-17 noise makes tiny
+    normalisers); ``guard=False`` divides unguarded, so ``alpha = 0`` gives
+    NaN.  Returns ``(image, epc_maps)``, the EPC image of each front layer.
+    The shipped models never divide by alpha.
+    """
+    from .backends.numpy_backend import convolve as spatial
+    ap = get_aperture(aperture)
+    sc = _as_scene(scene)
+
+    def conv_fn(img, fp):
+        if conv == "spatial":
+            return spatial(img, fp)
+        h = fp.half
+        H, W, C = img.shape
+        sh = (H + 2 * h, W + 2 * h)
+        k = fp.weights[::-1, ::-1]
+        F = np.fft.rfft2(img, s=sh, axes=(0, 1)) * np.fft.rfft2(k, s=sh)[..., None]
+        full = np.fft.irfft2(F, s=sh, axes=(0, 1))
+        return full[h:h + H, h:h + W]
+
+    C = conv_fn(sc.layers[-1].rgba, ap.footprint(sc.cocs[-1]))
+    epcs = []
+    for lay, c in zip(reversed(sc.layers[:-1]), reversed(sc.cocs[:-1])):
+        hp = conv_fn(lay.rgba, ap.footprint(c))
+        alpha = hp[..., 3:4]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if guard:
+                epc = np.where(alpha > 0, hp / np.where(alpha > 0, alpha, 1.0), 0.0)
+            else:
+                epc = hp / alpha
+        epcs.append(epc)
+        C = alpha * epc + (1.0 - alpha) * C
+    return C, epcs[::-1]

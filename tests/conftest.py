@@ -1,0 +1,76 @@
+"""Shared fixtures: one suite run against every backend, NumPy float64 as the oracle.
+
+``backend`` is parametrised over ``"numpy"`` and ``"opencl"``.  With
+``CI=true`` a missing OpenCL device is a failure, never a skip.  The OpenCL
+platform and device are printed in the pytest header.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+#: the one tolerance table: relative L2 against float64, by backend
+REL_L2 = {"numpy": 1e-12, "opencl": 1e-6}
+#: per-pixel relative error allowed in dark pixels of HDR data, by backend
+HDR_REL = {"numpy": 1e-10, "opencl": 1e-5}
+
+
+def rel_l2(a, b) -> float:
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    den = np.sqrt(np.sum(b * b))
+    num = np.sqrt(np.sum((a - b) ** 2))
+    return float(num / den) if den > 0 else float(num)
+
+
+def assert_close(actual, expected, backend: str, *, factor: float = 1.0, what: str = ""):
+    """``actual`` within the backend's relative L2 tolerance (times ``factor``) of ``expected``."""
+    err = rel_l2(actual, expected)
+    tol = REL_L2[backend] * factor
+    assert np.all(np.isfinite(actual)), f"{what}: non-finite output on {backend}"
+    assert err <= tol, f"{what}: relative L2 {err:.3g} > {tol:.3g} on {backend}"
+
+
+def _opencl_status():
+    from defocus_cl.backends import base
+    reason = base.unavailable_reason("opencl")
+    if reason is not None:
+        return None, reason
+    from defocus_cl.models import get_backend
+    try:
+        be = get_backend("opencl")
+        return be.describe(), None
+    except Exception as exc:  # reported, and fails under CI
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def pytest_report_header(config):
+    desc, reason = _opencl_status()
+    if desc:
+        return [f"defocus_cl OpenCL device: {desc}"]
+    return [f"defocus_cl OpenCL device: NONE ({reason})" + ("  -- CI=true: OpenCL tests will FAIL" if IN_CI else "")]
+
+
+def require_opencl():
+    desc, reason = _opencl_status()
+    if desc is None:
+        if IN_CI:
+            pytest.fail(f"CI=true but no OpenCL device is usable: {reason}")
+        pytest.skip(f"no OpenCL device: {reason}")
+
+
+@pytest.fixture(params=["numpy", "opencl"])
+def backend(request):
+    """Name of the backend under test; OpenCL is required under CI=true."""
+    if request.param == "opencl":
+        require_opencl()
+    return request.param
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20070101)
