@@ -18,7 +18,7 @@ radius ``|c_k|``, layers front (0) to back (n-1):
 from __future__ import annotations
 
 import math
-import weakref
+from collections import OrderedDict
 
 import numpy as np
 
@@ -40,7 +40,10 @@ DEFAULT_SAMPLES = 256
 available_backends = base.available_backends
 
 _default_instances: dict = {}
-_instances_by_queue = weakref.WeakKeyDictionary()
+#: backends for injected queues/contexts: the few most recent, so programs are built once
+#: per queue without keeping every context a program ever passed alive
+_instances_by_queue: "OrderedDict[int, tuple]" = OrderedDict()
+_QUEUE_CACHE_SIZE = 4
 
 
 def get_backend(backend="numpy", *, context=None, queue=None, quiet=False):
@@ -78,10 +81,14 @@ def get_backend(backend="numpy", *, context=None, queue=None, quiet=False):
         if inst is None:
             inst = _default_instances["opencl"] = factory()
         return inst
-    inst = _instances_by_queue.get(key)
-    if inst is None:
-        inst = factory(context=context, queue=queue)
-        _instances_by_queue[key] = inst
+    hit = _instances_by_queue.get(id(key))
+    if hit is not None and hit[0] is key:
+        _instances_by_queue.move_to_end(id(key))
+        return hit[1]
+    inst = factory(context=context, queue=queue)
+    _instances_by_queue[id(key)] = (key, inst)
+    while len(_instances_by_queue) > _QUEUE_CACHE_SIZE:
+        _instances_by_queue.popitem(last=False)
     return inst
 
 
@@ -193,9 +200,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
 
 
 def _normalised(be, img, fp, shape, boundary):
+    """``h * img``, divided by ``beta = h * 1`` when ``boundary == "epc"``."""
     h = be.convolve(img, fp)
     if boundary == "epc" and fp.kind != "identity":
-        return be.composite(None, h, be.beta(shape, fp))
+        return be.epc_divide(h, be.beta(shape, fp))
     return h
 
 
@@ -264,7 +272,9 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     if mode == "full" and boundary == "epc":
         raise ValueError("mode='full' with boundary='epc' is undefined: the EPC normaliser is zero outside the frame")
     ap = get_aperture(aperture)
-    a = np.asarray(image.get() if hasattr(image, "get") and not isinstance(image, np.ndarray) else image)
+    if _is_device_array(image):
+        return _blur_device(image, ap.footprint(r), boundary, mode, backend, context, queue)
+    a = np.asarray(image)
     if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise TypeError(f"image has unsupported dtype {a.dtype}; use a float array")
     if np.issubdtype(a.dtype, np.integer):
@@ -290,6 +300,23 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     out = be.download(_normalised(be, be.upload(x), fp, (H, W), boundary))
     out = out[..., :C]
     return out[..., 0] if squeeze else out
+
+
+def _is_device_array(x) -> bool:
+    return type(x).__module__.startswith("pyopencl")
+
+
+def _blur_device(image, fp, boundary, mode, backend, context, queue):
+    """``dc.blur`` of a ``pyopencl.array.Array``: stays on the device, returns one."""
+    if backend not in ("opencl", "auto") and not (hasattr(backend, "name") and backend.name == "opencl"):
+        raise ValueError(f"a pyopencl array needs backend='opencl', got backend={backend!r}")
+    if mode != "same":
+        raise ValueError("device arrays support mode='same' only")
+    if image.ndim != 3 or image.shape[2] != 4 or image.dtype != np.float32:
+        raise ValueError(f"a device image must be (H, W, 4) float32, got shape {image.shape} dtype {image.dtype}")
+    be = get_backend("opencl" if isinstance(backend, str) else backend, context=context,
+                     queue=queue if queue is not None else image.queue)
+    return _normalised(be, be.upload(image), fp, image.shape[:2], boundary)
 
 
 # ---------------------------------------------------------------------------

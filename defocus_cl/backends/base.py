@@ -39,6 +39,9 @@ class Backend(Protocol):
         ``beta`` is given (0 where ``beta == 0``), ``hp'.a`` clamped to ``[0, 1]``.
         ``acc`` may be ``None`` (the back layer: returns ``hp'``). May reuse ``acc``/``hp``."""
 
+    def epc_divide(self, hp, beta):
+        """``hp / beta`` (exactly 0 where ``beta == 0``), alpha clamped to ``[0, 1]``."""
+
     def under(self, acc, layer):
         """Front-to-back in-focus step for MCB: returns ``q = (1 - acc.a) layer`` and
         updates ``acc <- acc + q`` in place (``acc`` starts as zeros)."""

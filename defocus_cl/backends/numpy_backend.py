@@ -154,6 +154,12 @@ class NumpyBackend:
             return hp
         return hp + (1.0 - a) * acc
 
+    def epc_divide(self, hp, beta):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(beta > 0, hp / np.where(beta > 0, beta, 1.0), 0.0)
+        np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
+        return out
+
     def under(self, acc, layer):
         q = (1.0 - acc[..., 3:4]) * layer
         acc += q

@@ -1,15 +1,173 @@
-"""OpenCL backend (placeholder registration until the kernels land)."""
+"""OpenCL backend: hand-written kernels (``kernels/*.cl``) launched through pyopencl.
+
+Images are ``pyopencl.array.Array`` objects of shape ``(H, W, 4)`` float32
+(row-major float4 RGBA) that stay on the device between layers: a render
+uploads each layer once and downloads the result once.  The context and
+queue are injected or resolved lazily (``PYOPENCL_CTX`` honoured, nothing
+happens at import); programs are built once per backend instance and their
+``cl.Kernel`` objects cached (:class:`~defocus_cl.backends.cl_runtime.CLRuntime`).
+No fast-math build flag is used anywhere.
+
+Kernels: convolution (:mod:`~defocus_cl.backends.cl_convolve`), ``composite``
+(coombs step fused with the EPC division), ``epc_divide``, ``mcb_under``,
+``accumulate`` and ``rpb_gather``.
+"""
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from .base import register
+from .cl_runtime import CLRuntime, round_up
+
+_probe_cache: dict = {}
 
 
 def _probe():
-    return "the OpenCL backend is not built yet"
+    """None when an OpenCL device is usable, else the reason (cached per process)."""
+    if "reason" not in _probe_cache:
+        try:
+            import pyopencl as cl
+        except ImportError:
+            _probe_cache["reason"] = "pyopencl is not installed (pip install 'pyopencl[pocl]')"
+        else:
+            try:
+                devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+                _probe_cache["reason"] = None if devices else "no OpenCL device found"
+            except cl.Error as exc:
+                _probe_cache["reason"] = f"no OpenCL platform found ({exc})"
+    return _probe_cache["reason"]
 
 
-def _factory(**kw):
-    raise RuntimeError("not yet")
+class OpenCLBackend:
+    """Float32 OpenCL backend implementing :class:`~defocus_cl.backends.base.Backend`."""
+
+    name = "opencl"
+    dtype = np.dtype(np.float32)
+
+    def __init__(self, context=None, queue=None):
+        self.rt = CLRuntime(context=context, queue=queue)
+        self._conv = None
+        self.bytes_uploaded = 0
+        self.bytes_downloaded = 0
+
+    # -- plumbing ---------------------------------------------------------------
+    @property
+    def queue(self):
+        return self.rt.queue
+
+    @property
+    def conv(self):
+        if self._conv is None:
+            from .cl_convolve import ConvolutionEngine
+            self._conv = ConvolutionEngine(self.rt)
+        return self._conv
+
+    def describe(self):
+        return f"opencl: {self.rt.describe()}"
+
+    def _array(self):
+        import pyopencl.array as cla
+        return cla
+
+    def _launch1d(self, kernel, n, *args):
+        ls = self.rt.local_size_1d(kernel, 64)
+        return kernel(self.queue, (round_up(n, ls),), (ls,), *args)
+
+    def _k(self, filename, name, options=()):
+        return self.rt.kernel(filename, name, options)
+
+    # -- protocol -------------------------------------------------------------------
+    def upload(self, rgba):
+        cla = self._array()
+        if isinstance(rgba, cla.Array):
+            if rgba.dtype != np.float32 or rgba.ndim != 3 or rgba.shape[2] != 4 or not rgba.flags.c_contiguous:
+                raise TypeError(f"device image must be a C-contiguous (H, W, 4) float32 pyopencl array, "
+                                f"got shape {rgba.shape} dtype {rgba.dtype}")
+            return rgba.copy(queue=self.queue)
+        host = np.ascontiguousarray(rgba, dtype=np.float32)
+        self.bytes_uploaded += host.nbytes
+        return cla.to_device(self.queue, host)
+
+    def download(self, img):
+        out = img.get(queue=self.queue)
+        self.bytes_downloaded += out.nbytes
+        return out
+
+    def zeros(self, shape):
+        cla = self._array()
+        return cla.zeros(self.queue, tuple(shape) + (4,), np.float32)
+
+    def empty_like(self, img):
+        return self._array().empty_like(img)
+
+    def convolve(self, img, footprint):
+        if footprint.kind == "identity":
+            return img.copy(queue=self.queue)
+        H, W = img.shape[:2]
+        out = self.empty_like(img)
+        self.conv.convolve(img.data, out.data, H, W, footprint)
+        return out
+
+    def beta(self, shape, footprint):
+        cla = self._array()
+        H, W = shape
+        out = cla.empty(self.queue, (H, W), np.float32)
+        self.conv.beta(out.data, H, W, footprint)
+        return out
+
+    def composite(self, acc, hp, beta=None):
+        n = hp.shape[0] * hp.shape[1]
+        k = self._k("composite.cl", "composite")
+        target = acc if acc is not None else hp
+        self._launch1d(k, n, target.data, hp.data, (beta if beta is not None else hp).data,
+                       np.int32(n), np.int32(acc is not None), np.int32(beta is not None))
+        return target
+
+    def epc_divide(self, hp, beta):
+        n = hp.shape[0] * hp.shape[1]
+        self._launch1d(self._k("epc_divide.cl", "epc_divide"), n, hp.data, hp.data, beta.data, np.int32(n))
+        return hp
+
+    def under(self, acc, layer):
+        n = layer.shape[0] * layer.shape[1]
+        self._launch1d(self._k("mcb_under.cl", "mcb_under"), n, acc.data, layer.data, np.int32(n))
+        return layer
+
+    def add(self, a, b):
+        n = a.shape[0] * a.shape[1]
+        self._launch1d(self._k("accumulate.cl", "accumulate"), n, a.data, b.data, np.int32(n))
+        return a
+
+    def rpb(self, layers, cocs, samples, weights):
+        import pyopencl as cl
+        cla = self._array()
+        H, W = layers[0].shape[:2]
+        L = len(layers)
+        plane = H * W
+        stack = cla.empty(self.queue, (L, H, W, 4), np.float32)
+        for k, lay in enumerate(layers):
+            cl.enqueue_copy(self.queue, stack.data, lay.data, dst_offset=k * plane * 16, byte_count=plane * 16)
+        samples = np.asarray(samples, np.float64)
+        weights = np.asarray(weights, np.float64)
+        off = samples[:, None, :] * np.asarray(cocs, np.float64)[None, :, None]  # (S, L, 2) in float64
+        ioff = np.floor(off)
+        taps = np.concatenate([ioff, off - ioff], axis=2).astype(np.float32)  # (ox, oy, fx, fy)
+        focus = [k for k, c in enumerate(cocs) if c == 0]
+        focus_layer = focus[0] if focus else -1
+        taps_d = cla.to_device(self.queue, np.ascontiguousarray(taps.reshape(-1, 4)))
+        w_d = cla.to_device(self.queue, weights.astype(np.float32))
+        in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
+        k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",))
+        out = cla.empty(self.queue, (H, W, 4), np.float32)
+        lx, ly = self.rt.local_size_2d(k, (16, 8))
+        k(self.queue, (round_up(W, lx), round_up(H, ly)), (lx, ly), out.data, stack.data, taps_d.data,
+          w_d.data, np.int32(len(weights)), np.int32(L), np.int32(H), np.int32(W), np.int32(focus_layer))
+        return out
+
+    def finish(self):
+        self.queue.finish()
 
 
-register("opencl", _factory, _probe)
+register("opencl", lambda **kw: OpenCLBackend(**kw), _probe)

@@ -1,0 +1,107 @@
+/* rpb_gather.cl -- reversed projection blur by ray gather (DESIGN §3, "rpb").
+ *
+ * Math, per output pixel x (front layer k = 0 first):
+ *     I(x) = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s)  /  sum_s w_s
+ *     T_k  = prod_{j<k} (1 - A_j(x + c_j s))
+ * Layers are sampled bilinearly, zero outside the frame.  A ray stops as soon as
+ * it is opaque (T == 0).  The layer `focus_layer` (coc exactly 0, at most one after
+ * merging; -1 if none) is factored out: its term is P_f(x) * sum_s w_s T_f / sum_s w_s,
+ * so an opaque in-focus front layer comes out exactly.  Sums are compensated
+ * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
+ *
+ * Buffers:
+ *   out     n = H*W float4, row-major premultiplied RGBA
+ *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back
+ *   taps    n_samples * n_layers float4 (ox, oy, fx, fy): the ray offset c_k s split on
+ *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
+ *           and fraction (fx, fy) in [0, 1): tap = x + (ox, oy), weights from (fx, fy)
+ *   weights n_samples floats w_s
+ * -D switches:
+ *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
+ *                                    exceed the device's constant buffer size)
+ * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py).
+ */
+#ifndef SAMPLES_IN_CONSTANT
+#define SAMPLES_IN_CONSTANT 1
+#endif
+#if SAMPLES_IN_CONSTANT
+#define SAMPLE_SPACE __constant
+#else
+#define SAMPLE_SPACE __global
+#endif
+
+inline float4 fetch(__global const float4 *img, const int H, const int W, const int x, const int y)
+{
+    return (x >= 0 && x < W && y >= 0 && y < H) ? img[y * W + x] : (float4)(0.0f);
+}
+
+inline void kahan4(float4 *sum, float4 *comp, const float4 v)
+{
+    const float4 y = v - *comp;
+    const float4 t = *sum + y;
+    *comp = (t - *sum) - y;
+    *sum = t;
+}
+
+inline void kahan1(float *sum, float *comp, const float v)
+{
+    const float y = v - *comp;
+    const float t = *sum + y;
+    *comp = (t - *sum) - y;
+    *sum = t;
+}
+
+__kernel void rpb_gather(__global float4 *out,
+                         __global const float4 *layers,
+                         SAMPLE_SPACE const float4 *taps,
+                         SAMPLE_SPACE const float *weights,
+                         const int n_samples,
+                         const int n_layers,
+                         const int H,
+                         const int W,
+                         const int focus_layer)
+{
+    const int x = get_global_id(0);
+    const int y = get_global_id(1);
+    if (x >= W || y >= H)
+        return;
+    const int plane = H * W;
+    float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f);
+    float tau = 0.0f, tau_c = 0.0f, wsum = 0.0f, wsum_c = 0.0f;
+    const float focus_alpha = focus_layer >= 0 ? layers[focus_layer * plane + y * W + x].w : 0.0f;
+
+    for (int s = 0; s < n_samples; ++s) {
+        const float w = weights[s];
+        kahan1(&wsum, &wsum_c, w);
+        float T = 1.0f;
+        for (int k = 0; k < n_layers; ++k) {
+            float a;
+            if (k == focus_layer) {
+                kahan1(&tau, &tau_c, w * T);
+                a = focus_alpha;
+            } else {
+                const float4 t = taps[s * n_layers + k];
+                const int x0 = x + (int)t.x;
+                const int y0 = y + (int)t.y;
+                const float fx = t.z, fy = t.w;
+                __global const float4 *img = layers + k * plane;
+                float4 v = fetch(img, H, W, x0, y0);
+                if (fx != 0.0f || fy != 0.0f) {
+                    const float4 v10 = fetch(img, H, W, x0 + 1, y0);
+                    const float4 v01 = fetch(img, H, W, x0, y0 + 1);
+                    const float4 v11 = fetch(img, H, W, x0 + 1, y0 + 1);
+                    v = (1.0f - fy) * ((1.0f - fx) * v + fx * v10) + fy * ((1.0f - fx) * v01 + fx * v11);
+                }
+                kahan4(&acc, &acc_c, (w * T) * v);
+                a = v.w;
+            }
+            T = T * (1.0f - a);
+            if (T == 0.0f)
+                break;
+        }
+    }
+    float4 r = acc / wsum;
+    if (focus_layer >= 0)
+        r = r + (tau / wsum) * layers[focus_layer * plane + y * W + x];
+    out[y * W + x] = r;
+}

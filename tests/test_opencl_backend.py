@@ -1,0 +1,137 @@
+"""The OpenCL backend itself: kernels shipped and building, errors, device plumbing."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import defocus_cl as dc
+from defocus_cl.backends import cl_runtime
+from defocus_cl.errors import BackendUnavailableError, KernelBuildError
+
+from conftest import IN_CI, REL_L2, rel_l2, require_opencl
+
+#: every kernel the package launches, by file
+EXPECTED_KERNELS = {
+    "composite.cl": {"composite"},
+    "epc_divide.cl": {"epc_divide"},
+    "mcb_under.cl": {"mcb_under"},
+    "accumulate.cl": {"accumulate"},
+    "rpb_gather.cl": {"rpb_gather"},
+}
+
+
+@pytest.fixture
+def clb():
+    require_opencl()
+    return dc.get_backend("opencl")
+
+
+def _kernels_in(src):
+    return set(re.findall(r"__kernel\s+void\s+(\w+)", src))
+
+
+def test_every_expected_kernel_is_installed():
+    files = cl_runtime.kernel_files()
+    for fname, names in EXPECTED_KERNELS.items():
+        assert fname in files, f"{fname} missing from the installed package ({files})"
+        assert names <= _kernels_in(cl_runtime.kernel_source(fname)), fname
+
+
+def test_every_kernel_file_has_a_header_and_builds_alone(clb):
+    for fname in cl_runtime.kernel_files():
+        src = cl_runtime.kernel_source(fname)
+        assert src.lstrip().startswith("/*"), f"{fname} lacks its header comment"
+        assert _kernels_in(src), f"{fname} declares no __kernel"
+        clb.rt.program(fname)  # defaults only: every -D switch has an #ifndef default
+
+
+def test_program_and_kernel_objects_are_cached(clb):
+    k1 = clb.rt.kernel("composite.cl", "composite")
+    k2 = clb.rt.kernel("composite.cl", "composite")
+    assert k1 is k2
+    assert clb.rt.program("composite.cl") is clb.rt.program("composite.cl")
+
+
+def test_build_failure_raises_our_error_with_log_and_device(clb, monkeypatch):
+    monkeypatch.setattr(cl_runtime, "kernel_source", lambda f: "__kernel void broken(__global float *x) { x[0] = y; }")
+    rt = cl_runtime.CLRuntime(context=clb.rt.context)
+    with pytest.raises(KernelBuildError) as info:
+        rt.program("broken.cl", ("-DFOO=1",))
+    err = info.value
+    assert err.filename == "broken.cl" and "-DFOO=1" in str(err)
+    assert clb.rt.device.name.strip() in str(err)
+    assert "y" in err.log and err.__cause__ is not None
+
+
+def test_unsafe_math_options_are_refused(clb):
+    with pytest.raises(ValueError, match="fast-relaxed-math"):
+        clb.rt.program("composite.cl", ("-cl-fast-relaxed-math",))
+
+
+def test_import_touches_neither_pyopencl_nor_oiio():
+    code = "import sys, defocus_cl; print('pyopencl' in sys.modules, 'OpenImageIO' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]
+
+
+def test_auto_falls_back_to_numpy_with_a_notice(monkeypatch, capsys):
+    from defocus_cl.backends import base
+    monkeypatch.setitem(base._FACTORIES, "opencl", (base._FACTORIES["opencl"][0], lambda: "no OpenCL platform found"))
+    be = dc.get_backend("auto")
+    assert be.name == "numpy"
+    err = capsys.readouterr().err
+    assert "fell back to NumPy" in err and err.count("\n") == 1
+    with pytest.raises(BackendUnavailableError, match="no OpenCL platform"):
+        dc.get_backend("opencl")
+
+
+def test_injected_context_and_queue_are_used(clb):
+    import pyopencl as cl
+    ctx = cl.Context([clb.rt.device])
+    q = cl.CommandQueue(ctx)
+    be = dc.get_backend("opencl", queue=q)
+    assert be.rt.queue is q and be.rt.context is ctx
+    assert dc.get_backend("opencl", queue=q) is be  # programs are built once per queue
+    img = np.random.default_rng(0).random((9, 11, 4))
+    out = dc.blur(img, 2.5, backend="opencl", queue=q)
+    ref = dc.blur(img, 2.5, backend="numpy")
+    assert rel_l2(out, ref) <= REL_L2["opencl"]
+
+
+def test_pyopencl_ctx_is_honoured(clb, monkeypatch):
+    monkeypatch.setenv("PYOPENCL_CTX", "0")
+    rt = cl_runtime.CLRuntime()
+    assert rt.context.devices[0].platform.name == __import__("pyopencl").get_platforms()[0].name
+
+
+def test_one_upload_per_layer_and_one_download_per_render(clb):
+    rng = np.random.default_rng(3)
+    layers = []
+    for k, c in enumerate((-3.0, 0.0, 4.0)):
+        a = rng.random((16, 20, 4))
+        a[..., 3] = rng.random((16, 20)) > 0.4
+        a[..., :3] *= a[..., 3:]
+        layers.append(dc.Layer(a, coc=c))
+    scene = dc.Scene(layers)
+    be = dc.backends.opencl_backend.OpenCLBackend(context=clb.rt.context)
+    for model in ("coombs", "mcb", "rpb"):
+        up0, down0 = be.bytes_uploaded, be.bytes_downloaded
+        dc.render(scene, model=model, backend=be, samples=16)
+        assert be.bytes_uploaded - up0 == 3 * 16 * 20 * 16, model
+        assert be.bytes_downloaded - down0 == 16 * 20 * 16, model
+
+
+def test_device_arrays_in_and_out(clb):
+    import pyopencl.array as cla
+    rng = np.random.default_rng(4)
+    host = rng.random((12, 17, 4)).astype(np.float32)
+    dev = cla.to_device(clb.queue, host)
+    out = dc.blur(dev, 3.0, backend="opencl")
+    assert isinstance(out, cla.Array) and out.shape == (12, 17, 4)
+    ref = dc.blur(host.astype(np.float64), 3.0, backend="numpy")
+    assert rel_l2(out.get(), ref) <= REL_L2["opencl"]
