@@ -12,8 +12,10 @@ radius ``|c_k|``, layers front (0) to back (n-1):
   (eqs. 3.7-3.8, Appendix A);
 * ``rpb``       the ray gather, the thin-lens ray-traced reference when
   ``samples`` is large;
-* ``auto``      the cheapest model that is exact for the scene, else ``rpb``
-  (see :func:`choose_model`).
+* ``auto``      tile by tile: ``coombs`` (which is the plain convolution where
+  one opaque plane covers the footprint) wherever it equals the ray model,
+  ``rpb`` only in tiles where two defocused layers interact
+  (:func:`classify_tiles`).
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ from .scene import Layer, Scene
 from ._validate import choice, finite_real
 
 __all__ = ["render", "blur", "available_backends", "get_backend", "MODELS", "BOUNDARIES",
-           "DEFAULT_SAMPLES", "choose_model", "default_samples", "coombs_literal"]
+           "DEFAULT_SAMPLES", "classify_tiles", "default_samples", "coombs_literal"]
 
 MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
 BOUNDARIES = ("zero", "epc")
@@ -102,24 +104,6 @@ def default_samples(cocs, aperture: Aperture) -> int:
     return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
 
 
-def choose_model(scene: Scene) -> str:
-    """The model ``auto`` runs for a whole scene.
-
-    ``coombs`` equals the ray model exactly when at most one layer is out of
-    focus and that layer is the back one, or when every layer in front of a
-    defocused one is in focus and opaque where it has any coverage... in
-    general we only claim the simple exact cases: a single plane (plain
-    convolution) and all layers but the back one in focus (coombs).  Any
-    other scene runs ``rpb``.
-    """
-    cocs = scene.cocs
-    if len(cocs) == 1:
-        return "convolve"
-    if all(c == 0 for c in cocs[:-1]):
-        return "coombs"
-    return "rpb"
-
-
 def _dominant_coc(scene: Scene) -> float:
     """The coc of the layer with the largest visible coverage (in focus)."""
     T = np.ones(scene.shape)
@@ -190,12 +174,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     ap = get_aperture(aperture)
     samples = _check_samples(samples)
     be = get_backend(backend, context=context, queue=queue)
-    if model == "auto":
-        model = choose_model(sc)
-    if model == "rpb" and boundary != "zero":
-        raise ValueError("boundary='epc' is defined for the convolution models; model='rpb' traces rays "
+    if model in ("rpb", "auto") and boundary != "zero":
+        raise ValueError(f"boundary='epc' is defined for the convolution models; model={model!r} traces rays "
                          "and treats the outside of the frame as empty: use boundary='zero'")
-    fn = {"convolve": _convolve, "mcb": _mcb, "coombs": _coombs, "rpb": _rpb}[model]
+    fn = {"convolve": _convolve, "mcb": _mcb, "coombs": _coombs, "rpb": _rpb, "auto": _auto}[model]
     return fn(be, sc, ap, boundary, samples)
 
 
@@ -223,25 +205,110 @@ def _mcb(be, sc, ap, boundary, samples):
     return be.download(out)
 
 
-def _coombs(be, sc, ap, boundary, samples):
+def _coombs_on(be, sc, ap, boundary, layers):
     acc = None
-    for lay, c in zip(reversed(sc.layers), reversed(sc.cocs)):
+    for img, c in zip(reversed(layers), reversed(sc.cocs)):
         fp = ap.footprint(c)
-        hp = be.convolve(be.upload(lay.rgba), fp)
+        hp = be.convolve(img, fp)
         beta = be.beta(sc.shape, fp) if (boundary == "epc" and fp.kind != "identity") else None
         acc = be.composite(acc, hp, beta)
-    return be.download(acc)
+    return acc
+
+
+def _coombs(be, sc, ap, boundary, samples):
+    return be.download(_coombs_on(be, sc, ap, boundary, [be.upload(l.rgba) for l in sc.layers]))
+
+
+def _ray_samples(sc, ap, samples):
+    if all(c == 0 for c in sc.cocs):
+        return np.zeros((1, 2)), np.ones(1)
+    return ap.samples(samples if samples is not None else default_samples(sc.cocs, ap))
 
 
 def _rpb(be, sc, ap, boundary, samples):
-    cocs = sc.cocs
-    if all(c == 0 for c in cocs):
-        s, w = np.zeros((1, 2)), np.ones(1)
-    else:
-        n = samples if samples is not None else default_samples(cocs, ap)
-        s, w = ap.samples(n)
+    s, w = _ray_samples(sc, ap, samples)
     layers = [be.upload(l.rgba) for l in sc.layers]
-    return be.download(be.rpb(layers, cocs, s, w))
+    return be.download(be.rpb(layers, sc.cocs, s, w))
+
+
+def _auto(be, sc, ap, boundary, samples):
+    labels = classify_tiles(sc, ap)
+    layers = [be.upload(l.rgba) for l in sc.layers]
+    out = _coombs_on(be, sc, ap, boundary, layers)
+    ty, tx = np.nonzero(labels == "rpb")
+    if ty.size:
+        s, w = _ray_samples(sc, ap, samples)
+        tiles = [(int(x) * AUTO_TILE, int(y) * AUTO_TILE) for y, x in zip(ty, tx)]
+        out = be.rpb(layers, sc.cocs, s, w, out=out, tiles=tiles, tile_size=AUTO_TILE)
+    return be.download(out)
+
+
+#: tile edge (pixels) of the ``auto`` model's classification
+AUTO_TILE = 16
+
+
+def _block_minmax(a: np.ndarray, tile: int):
+    """Min and max of ``a`` over each ``tile`` block (edge-replicated to whole blocks)."""
+    H, W = a.shape
+    ny, nx = -(-H // tile), -(-W // tile)
+    p = np.pad(a, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
+    return p.min(axis=(1, 3)), p.max(axis=(1, 3))
+
+
+def _dilate_blocks(m: np.ndarray, nb: int, fn):
+    """Running ``fn`` (np.minimum / np.maximum) over a (2 nb + 1)^2 block neighbourhood."""
+    if nb == 0:
+        return m
+    ny, nx = m.shape
+    pad = np.pad(m, nb, mode="edge")
+    out = m.copy()
+    for dy in range(-nb, nb + 1):
+        for dx in range(-nb, nb + 1):
+            out = fn(out, pad[nb + dy:nb + dy + ny, nb + dx:nb + dx + nx])
+    return out
+
+
+def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
+    """Per ``tile``-square block, the model ``auto`` runs there: an array of
+    ``"convolve"``, ``"coombs"`` or ``"rpb"``.
+
+    A ray through pixel x meets layer j within ``|c_j|`` (times the
+    aperture's support) of x.  Coombs' model equals the ray model exactly
+    unless some defocused layer j has non-uniform alpha within that reach
+    *and* a defocused layer lies behind it (thesis §4.1: an occluder or a
+    background in focus makes it exact).  Such tiles are ``rpb``; a tile
+    whose front-most visible layer is opaque over its whole reach is
+    ``convolve`` (every model is that plane's convolution there); the rest
+    are ``coombs``.  The frame edge is not treated as an occlusion edge
+    (alpha is edge-replicated for the classification).
+    """
+    sc = _as_scene(scene)
+    ap = get_aperture(aperture)
+    cocs = sc.cocs
+    mins, maxs = [], []
+    for lay, c in zip(sc.layers, cocs):
+        lo, hi = _block_minmax(lay.rgba[..., 3], tile)
+        nb = -(-(int(math.ceil(abs(c) * ap.support)) + 1) // tile) if c != 0 else 0
+        mins.append(_dilate_blocks(lo, nb, np.minimum))
+        maxs.append(_dilate_blocks(hi, nb, np.maximum))
+    ny, nx = mins[0].shape
+    labels = np.full((ny, nx), "coombs", dtype="<U8")
+    n = len(cocs)
+    undecided = np.ones((ny, nx), dtype=bool)
+    first_visible = np.ones((ny, nx), dtype=bool)
+    for j in range(n):
+        lo, hi = mins[j], maxs[j]
+        visible = undecided & (hi > 0)
+        if cocs[j] != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
+            interact = visible & (lo < hi)
+            labels[interact] = "rpb"
+            undecided &= ~interact
+            visible &= ~interact
+        opaque = visible & (lo == 1)
+        labels[opaque & first_visible] = "convolve"
+        undecided &= ~opaque
+        first_visible &= ~visible
+    return labels
 
 
 def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mode="same",

@@ -9,8 +9,13 @@
  * so an opaque in-focus front layer comes out exactly.  Sums are compensated
  * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
  *
+ * Work: a 3-D range (tile_size, tile_size, n_tiles); work-item (i, j, t) computes pixel
+ * (tiles[2t] + i, tiles[2t+1] + j) when inside the frame.  Pixels of tiles not listed
+ * are left untouched, so `auto` renders coombs everywhere and rays only where needed.
+ *
  * Buffers:
- *   out     n = H*W float4, row-major premultiplied RGBA
+ *   out     n = H*W float4, row-major premultiplied RGBA (written only inside the tiles)
+ *   tiles   2 * n_tiles ints, the (x, y) origin of each tile
  *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back
  *   taps    n_samples * n_layers float4 (ox, oy, fx, fy): the ray offset c_k s split on
  *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
@@ -52,6 +57,8 @@ inline void kahan1(float *sum, float *comp, const float v)
 }
 
 __kernel void rpb_gather(__global float4 *out,
+                         __global const int *tiles,
+                         const int tile_size,
                          __global const float4 *layers,
                          SAMPLE_SPACE const float4 *taps,
                          SAMPLE_SPACE const float *weights,
@@ -61,8 +68,12 @@ __kernel void rpb_gather(__global float4 *out,
                          const int W,
                          const int focus_layer)
 {
-    const int x = get_global_id(0);
-    const int y = get_global_id(1);
+    const int t = get_global_id(2);
+    const int i = get_global_id(0), j = get_global_id(1);
+    if (i >= tile_size || j >= tile_size)
+        return;
+    const int x = tiles[2 * t] + i;
+    const int y = tiles[2 * t + 1] + j;
     if (x >= W || y >= H)
         return;
     const int plane = H * W;

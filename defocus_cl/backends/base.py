@@ -52,9 +52,12 @@ class Backend(Protocol):
     def zeros(self, shape):
         """A zero image of ``(H, W)``."""
 
-    def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray):
+    def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
+            *, out=None, tiles=None, tile_size: int = 64):
         """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
-        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the image."""
+        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the image.
+        With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares) only those pixels
+        are computed, written into ``out`` (which holds the rest)."""
 
     def describe(self) -> str:
         """One line naming the backend and its device."""

@@ -169,8 +169,24 @@ class NumpyBackend:
         a += b
         return a
 
-    def rpb(self, layers, cocs, samples, weights):
-        return ray_gather(list(layers), list(cocs), np.asarray(samples, np.float64), np.asarray(weights, np.float64))
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=64):
+        samples = np.asarray(samples, np.float64)
+        weights = np.asarray(weights, np.float64)
+        if tiles is None:
+            return ray_gather(list(layers), list(cocs), samples, weights)
+        H, W = layers[0].shape[:2]
+        if out is None:
+            out = np.zeros((H, W, 4))
+        reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
+        halo = int(math.ceil(reach)) + 2
+        for (x0, y0) in tiles:
+            x1, y1 = min(x0 + tile_size, W), min(y0 + tile_size, H)
+            cx0, cy0 = max(x0 - halo, 0), max(y0 - halo, 0)
+            cx1, cy1 = min(x1 + halo, W), min(y1 + halo, H)
+            crop = [l[cy0:cy1, cx0:cx1] for l in layers]
+            r = ray_gather(crop, list(cocs), samples, weights)
+            out[y0:y1, x0:x1] = r[y0 - cy0:y1 - cy0, x0 - cx0:x1 - cx0]
+        return out
 
     def describe(self):
         return "numpy (float64 reference, host CPU)"

@@ -140,7 +140,7 @@ class OpenCLBackend:
         self._launch1d(self._k("accumulate.cl", "accumulate"), n, a.data, b.data, np.int32(n))
         return a
 
-    def rpb(self, layers, cocs, samples, weights):
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=64):
         import pyopencl as cl
         cla = self._array()
         H, W = layers[0].shape[:2]
@@ -160,10 +160,18 @@ class OpenCLBackend:
         w_d = cla.to_device(self.queue, weights.astype(np.float32))
         in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
         k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",))
-        out = cla.empty(self.queue, (H, W, 4), np.float32)
+        if out is None:
+            out = cla.empty(self.queue, (H, W, 4), np.float32)
+        if tiles is None:
+            tiles = [(x, y) for y in range(0, H, tile_size) for x in range(0, W, tile_size)]
+        if len(tiles) == 0:
+            return out
+        tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
         lx, ly = self.rt.local_size_2d(k, (16, 8))
-        k(self.queue, (round_up(W, lx), round_up(H, ly)), (lx, ly), out.data, stack.data, taps_d.data,
-          w_d.data, np.int32(len(weights)), np.int32(L), np.int32(H), np.int32(W), np.int32(focus_layer))
+        ts = int(tile_size)
+        k(self.queue, (round_up(ts, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
+          np.int32(ts), stack.data, taps_d.data, w_d.data, np.int32(len(weights)), np.int32(L),
+          np.int32(H), np.int32(W), np.int32(focus_layer))
         return out
 
     def finish(self):
