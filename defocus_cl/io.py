@@ -1,0 +1,490 @@
+"""Image files through OpenImageIO: the only module that imports it (lazily).
+
+Everything that leaves :func:`read_image` is **linear, premultiplied RGBA**,
+``(H, W, 4)`` float32, whatever the file held:
+
+* float files (EXR half/float, float TIFF) are taken as linear; EXR is
+  premultiplied by definition, other files as their header says;
+* 8/16-bit files (PNG, TIFF, JPEG) are sRGB-encoded (unless the header names
+  a linear colour space) with straight alpha (PNG always; TIFF as marked).
+
+OIIO's own alpha handling is switched off on both sides
+(``oiio:UnassociatedAlpha = 1``): by default it premultiplies 8-bit data on
+read *in the encoded space* and un-premultiplies on write, which would be a
+second, gamma-wrong conversion.  Here the one path is: decode to float,
+un-premultiply if the file was premultiplied-and-encoded, sRGB to linear on
+straight colour, then premultiply exactly once.  Writing PNG/TIFF is the
+reverse: un-premultiply, clip to ``[0, 1]``, linear to sRGB, quantise, and
+write with straight alpha.
+
+OIIO reports errors by return value, not exceptions (``ImageInput.open``
+returns ``None``; a truncated EXR opens fine and fails only in
+``read_image``): every call is checked and a failure raises
+:class:`ImageIOError` naming the file.  Every write goes to a temporary name
+in the output's directory and is renamed into place, so a failed or
+interrupted write never leaves a broken or half-overwritten file.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+
+import numpy as np
+
+from .errors import DefocusError
+
+__all__ = ["ImageIOError", "read_image", "read_header", "read_parts", "write_image", "write_parts",
+           "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
+           "ATTR_PREFIX"]
+
+#: largest finite float16
+HALF_MAX = 65504.0
+#: prefix of the header attributes this package writes
+ATTR_PREFIX = "defocus_cl:"
+#: output extensions and the OIIO format name that writes them
+OUTPUT_FORMATS = {".exr": "openexr", ".png": "png", ".tif": "tiff", ".tiff": "tiff"}
+_DEFAULT_BITS = {"png": 8, "tiff": 16}
+_VALID_BITS = {"png": (8, 16), "tiff": (8, 16, 32)}
+
+
+class ImageIOError(DefocusError, OSError):
+    """A file could not be read or written; the message names the file."""
+
+
+def _oiio():
+    try:
+        import OpenImageIO as oiio
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImageIOError("reading and writing images needs OpenImageIO: pip install OpenImageIO") from exc
+    return oiio
+
+
+# ---------------------------------------------------------------------------
+# sRGB transfer functions (IEC 61966-2-1), float64
+# ---------------------------------------------------------------------------
+def srgb_to_linear(v):
+    """sRGB-encoded values in ``[0, 1]`` to linear light."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.where(v <= 0.04045, v / 12.92, ((np.maximum(v, 0.04045) + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(v):
+    """Linear values in ``[0, 1]`` to sRGB encoding."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.where(v <= 0.0031308, v * 12.92, 1.055 * np.maximum(v, 0.0031308) ** (1.0 / 2.4) - 0.055)
+
+
+# ---------------------------------------------------------------------------
+# header attributes
+# ---------------------------------------------------------------------------
+def _decode_value(v):
+    # OIIO's Python binding stores float attributes as float32 (no double):
+    # return the shortest decimal that names that float32, so 1.2 reads 1.2.
+    if isinstance(v, float):
+        return float(str(np.float32(v)))
+    return v
+
+
+def _set_attributes(spec, attributes):
+    for key, value in (attributes or {}).items():
+        if isinstance(value, (bool, np.bool_)):
+            spec.attribute(key, int(value))
+        elif isinstance(value, (int, np.integer)):
+            spec.attribute(key, int(value))
+        elif isinstance(value, (float, np.floating)):
+            spec.attribute(key, float(value))
+        elif isinstance(value, str):
+            spec.attribute(key, value)
+        elif value is None:
+            continue
+        else:
+            raise TypeError(f"header attribute {key!r}: value {value!r} is not a str, int or float")
+
+
+def _our_attributes(spec) -> dict:
+    return {p.name: _decode_value(p.value) for p in spec.extra_attribs if p.name.startswith(ATTR_PREFIX)}
+
+
+# ---------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------
+def _check_readable(path) -> str:
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ImageIOError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise ImageIOError(f"{path}: is a directory, not an image file")
+    if os.path.getsize(path) == 0:
+        raise ImageIOError(f"{path}: file is empty")
+    return path
+
+
+@contextlib.contextmanager
+def _open_input(path):
+    oiio = _oiio()
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # we premultiply, once, after linearising
+    inp = oiio.ImageInput.open(path, config)
+    if inp is None:
+        msg = oiio.geterror() or "unknown format or unreadable file"
+        raise ImageIOError(f"{path}: cannot open as an image: {msg}")
+    try:
+        yield inp
+    finally:
+        inp.close()
+
+
+def _read_pixels(inp, path, subimage):
+    oiio = _oiio()
+    if subimage and not inp.seek_subimage(subimage, 0):
+        raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+    spec = inp.spec()
+    data = inp.read_image(format="float")
+    err = inp.geterror() if inp.has_error else ""
+    if data is None or err:
+        err = err or oiio.geterror() or "read failed"
+        raise ImageIOError(f"{path}: cannot read pixels (truncated or corrupt file?): {err}")
+    data = np.asarray(data, dtype=np.float32)
+    if data.ndim == 2:
+        data = data[..., None]
+    if data.shape != (spec.height, spec.width, spec.nchannels):
+        raise ImageIOError(f"{path}: read {data.shape} pixels, header says "
+                           f"{(spec.height, spec.width, spec.nchannels)}")
+    return spec, data
+
+
+def _pick_channels(spec, data, path):
+    """``(colour (H, W, 3), alpha (H, W) or None)`` from a file's channels."""
+    names = [str(n) for n in spec.channelnames]
+    n = spec.nchannels
+    alpha_ch = spec.alpha_channel
+    if n > 4 or (n == 4 and alpha_ch != 3) or (n == 2 and alpha_ch != 1):
+        idx = {nm.upper(): i for i, nm in enumerate(names)}
+        if all(c in idx for c in "RGB"):
+            col = data[..., [idx["R"], idx["G"], idx["B"]]]
+            a = data[..., idx["A"]] if "A" in idx else None
+            return col, a
+        if "Y" in idx:
+            col = np.repeat(data[..., idx["Y"]][..., None], 3, axis=2)
+            return col, (data[..., idx["A"]] if "A" in idx else None)
+        raise ImageIOError(f"{path}: cannot find R, G, B (or Y) channels among {names}")
+    if n == 1:
+        return np.repeat(data, 3, axis=2), None
+    if n == 2:
+        return np.repeat(data[..., :1], 3, axis=2), data[..., 1]
+    if n == 3:
+        return data, None
+    return data[..., :3], data[..., 3]
+
+
+def _is_linear_name(cs: str) -> bool:
+    cs = cs.lower()
+    return cs in ("linear", "scene_linear") or cs.startswith("lin_") or cs.startswith("linear")
+
+
+def _file_convention(spec):
+    """``(integer_encoded, straight)`` of what OIIO handed back."""
+    integer = spec.format.basetype not in (_oiio().BASETYPE.FLOAT, _oiio().BASETYPE.HALF,
+                                           _oiio().BASETYPE.DOUBLE)
+    straight = spec.get_int_attribute("oiio:UnassociatedAlpha", 0) == 1
+    return integer, straight
+
+
+def read_image(path, *, alpha="auto", colorspace="auto", subimage=0):
+    """Read an image file as linear premultiplied RGBA.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        EXR (half/float), TIFF, PNG or JPEG (anything OIIO reads).
+    alpha : {"auto", "straight", "premultiplied"}
+        How the file's colour relates to its alpha.  ``"auto"`` trusts the
+        format and header (EXR premultiplied, PNG straight, TIFF as marked);
+        the others override it for files that break their format's rules.
+    colorspace : {"auto", "srgb", "linear"}
+        ``"auto"``: 8/16-bit data is sRGB unless the header names a linear
+        space; float data is linear.
+    subimage : int
+        Part (multi-part EXR) or subimage to read.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 4), float32
+        Premultiplied linear RGBA; alpha is 1 where the file has none.
+
+    Raises
+    ------
+    ImageIOError
+        Missing, truncated, corrupt or unreadable file (names the file).
+    """
+    if alpha not in ("auto", "straight", "premultiplied"):
+        raise ValueError(f"alpha must be one of ['auto', 'premultiplied', 'straight'], got {alpha!r}")
+    if colorspace not in ("auto", "srgb", "linear"):
+        raise ValueError(f"colorspace must be one of ['auto', 'linear', 'srgb'], got {colorspace!r}")
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        spec, data = _read_pixels(inp, path, subimage)
+    return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+
+
+def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
+    col, a = _pick_channels(spec, data, path)
+    integer, straight = _file_convention(spec)
+    if alpha != "auto":
+        straight = alpha == "straight"
+    if colorspace == "auto":
+        srgb = integer and not _is_linear_name(spec.get_string_attribute("oiio:ColorSpace", ""))
+    else:
+        srgb = colorspace == "srgb"
+    col = col.astype(np.float64)
+    a64 = None if a is None else a.astype(np.float64)
+    if srgb:
+        if a64 is not None and not straight:
+            # premultiplied in the encoded space: undo it before decoding
+            with np.errstate(divide="ignore", invalid="ignore"):
+                col = np.where(a64[..., None] > 0, col / np.where(a64 > 0, a64, 1.0)[..., None], 0.0)
+            straight = True
+        col = srgb_to_linear(col)
+    out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
+    if a64 is None:
+        out[..., :3] = col
+        out[..., 3] = 1.0
+    else:
+        out[..., :3] = col * a64[..., None] if straight else col
+        out[..., 3] = a64
+    return out
+
+
+def read_header(path, *, subimage=0) -> dict:
+    """The ``defocus_cl:*`` attributes of a file's header (floats as their shortest decimal)."""
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        if subimage and not inp.seek_subimage(subimage, 0):
+            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        return _our_attributes(inp.spec())
+
+
+def read_parts(path, *, alpha="auto", colorspace="auto"):
+    """Every part/subimage of a file: a list of ``(name, attributes, rgba)``.
+
+    ``name`` is the part's ``name`` (EXR) or ``oiio:subimagename``, else
+    ``None``; ``attributes`` its ``defocus_cl:*`` header attributes; ``rgba``
+    as from :func:`read_image`.
+    """
+    path = _check_readable(path)
+    parts = []
+    with _open_input(path) as inp:
+        k = 0
+        while True:
+            if k and not inp.seek_subimage(k, 0):
+                break
+            spec, data = _read_pixels(inp, path, 0)
+            name = spec.get_string_attribute("name", "") or spec.get_string_attribute("oiio:subimagename", "")
+            parts.append((name or None, _our_attributes(spec),
+                          _to_linear_premultiplied(spec, data, path, alpha, colorspace)))
+            k += 1
+    return parts
+
+
+# ---------------------------------------------------------------------------
+# writing
+# ---------------------------------------------------------------------------
+def _format_of(path: str) -> str:
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in OUTPUT_FORMATS:
+        raise ValueError(f"{path}: cannot write {ext or 'files without an extension'!r}; "
+                         f"use one of {sorted(OUTPUT_FORMATS)}")
+    return OUTPUT_FORMATS[ext]
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
+
+    On any exception (including ``KeyboardInterrupt``) the temporary file is
+    removed and an existing ``path`` is left untouched.  The temporary name
+    keeps the extension, so writers that pick a format by name still work.
+    """
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise ImageIOError(f"{path}: directory {directory} does not exist")
+    if os.path.isdir(path):
+        raise ImageIOError(f"{path}: is a directory")
+    base = os.path.basename(path)
+    stem, ext = os.path.splitext(base)
+    tmp = os.path.join(directory, f".{stem}.tmp-{os.getpid()}-{secrets.token_hex(4)}{ext}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+def _as_output_array(image, path) -> np.ndarray:
+    if hasattr(image, "get") and not isinstance(image, np.ndarray):  # pyopencl.array.Array
+        image = image.get()
+    a = np.asarray(image)
+    if a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.floating):
+        raise TypeError(f"{path}: image must be a float array (linear premultiplied), got dtype {a.dtype}")
+    if a.ndim == 2:  # OIIO writes a 2-D array transposed: make it (H, W, 1)
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"{path}: image must have shape (H, W) or (H, W, C) with C in 1..4, got {a.shape}")
+    return a
+
+
+def _channel_layout(nch):
+    return {1: (("Y",), -1), 2: (("Y", "A"), 1), 3: (("R", "G", "B"), -1), 4: (("R", "G", "B", "A"), 3)}[nch]
+
+
+def _exr_data(a, path, half):
+    if half not in (False, True, "clip"):
+        raise ValueError(f"half must be False, True or 'clip', got {half!r}")
+    data = np.ascontiguousarray(a, dtype=np.float32)
+    if half:
+        finite = np.isfinite(data)
+        over = finite & (np.abs(data) > HALF_MAX)
+        if over.any():
+            if half != "clip":
+                big = float(np.abs(data[over]).max())
+                raise ValueError(f"{path}: {int(over.sum())} value(s) (up to {big:.6g}) do not fit a half EXR "
+                                 f"(|v| <= {HALF_MAX:g}); write float (half=False) or clip (half='clip')")
+            data = np.where(over, np.sign(data) * HALF_MAX, data).astype(np.float32)
+    return data, ("half" if half else "float")
+
+
+def _encoded_data(a, path, bits):
+    """Premultiplied linear float -> straight sRGB (integers) or float for TIFF 32."""
+    a = a.astype(np.float64)
+    nch = a.shape[2]
+    bad = ~np.isfinite(a)
+    if bad.any() and bits != 32:
+        raise ValueError(f"{path}: {int(bad.sum())} NaN/Inf value(s) cannot be written to a {bits}-bit file; "
+                         "write EXR to keep them")
+    if bits == 32:
+        return np.ascontiguousarray(a, dtype=np.float32), "float", False
+    if nch in (2, 4):
+        al = np.clip(a[..., -1:], 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            col = np.where(al > 0, a[..., :-1] / np.where(al > 0, al, 1.0), 0.0)
+        col = linear_to_srgb(np.clip(col, 0.0, 1.0))
+        enc = np.concatenate([col, al], axis=2)
+    else:
+        enc = linear_to_srgb(np.clip(a, 0.0, 1.0))
+    top = (1 << bits) - 1
+    q = np.rint(enc * top)
+    dtype = np.uint8 if bits == 8 else np.uint16
+    return np.ascontiguousarray(q.astype(dtype)), ("uint8" if bits == 8 else "uint16"), True
+
+
+def _prepare(path, image, *, half, bits, attributes, name=None):
+    """``(spec, pixels)`` for one image/part."""
+    oiio = _oiio()
+    fmt = _format_of(path)
+    a = _as_output_array(image, path)
+    h, w, nch = a.shape
+    if fmt == "openexr":
+        if bits is not None:
+            raise ValueError(f"{path}: bits= applies to PNG/TIFF; EXR takes half=False/True/'clip'")
+        data, typename = _exr_data(a, path, half)
+        straight = False
+    else:
+        if half:
+            raise ValueError(f"{path}: half= applies to EXR only")
+        bits = _DEFAULT_BITS[fmt] if bits is None else bits
+        if bits not in _VALID_BITS[fmt]:
+            raise ValueError(f"{path}: bits must be one of {list(_VALID_BITS[fmt])} for {fmt}, got {bits!r}")
+        data, typename, straight = _encoded_data(a, path, bits)
+    spec = oiio.ImageSpec(w, h, nch, typename)
+    names, alpha_ch = _channel_layout(nch)
+    spec.channelnames = names
+    spec.alpha_channel = alpha_ch
+    if fmt != "openexr":
+        spec.attribute("oiio:UnassociatedAlpha", 1 if straight else 0)  # OIIO must not touch alpha
+        spec.attribute("oiio:ColorSpace", "sRGB" if straight else "lin_rec709")
+    if name is not None:
+        spec.attribute("name", str(name))
+        spec.attribute("oiio:subimagename", str(name))
+    _set_attributes(spec, attributes)
+    return spec, data
+
+
+def _write_oiio(path, tmp, items):
+    """Write ``[(spec, pixels), ...]`` (one per part) to ``tmp``; errors name ``path``."""
+    oiio = _oiio()
+    out = oiio.ImageOutput.create(tmp)
+    if out is None:
+        raise ImageIOError(f"{path}: no writer for this format: {oiio.geterror()}")
+    try:
+        if len(items) > 1 and not out.supports("multiimage"):
+            raise ImageIOError(f"{path}: the {out.format_name()} format cannot hold {len(items)} parts")
+        specs = [s for s, _ in items]
+        for k, (spec, data) in enumerate(items):
+            if k == 0:
+                ok = out.open(tmp, specs) if len(items) > 1 else out.open(tmp, spec)
+            else:
+                ok = out.open(tmp, spec, "AppendSubimage")
+            if not ok:
+                raise ImageIOError(f"{path}: cannot open for writing: {out.geterror() or oiio.geterror()}")
+            if not out.write_image(data):
+                raise ImageIOError(f"{path}: write failed: {out.geterror() or oiio.geterror()}")
+    finally:
+        closed = out.close()
+    if not closed:
+        raise ImageIOError(f"{path}: write failed on close: {out.geterror() or oiio.geterror()}")
+
+
+def write_image(path, image, *, half=False, bits=None, attributes=None):
+    """Write a linear premultiplied image, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.exr``, ``.png``, ``.tif``/``.tiff``.
+    image : array_like, shape (H, W), (H, W, C) with C in 1..4
+        Linear colour, premultiplied by alpha (the last channel of 2/4).
+        A 2-D array is written as one channel.
+    half : {False, True, "clip"}
+        EXR only: float (default) or half.  ``True`` raises ``ValueError`` if
+        any finite value exceeds 65504; ``"clip"`` clips such values.  NaN
+        and Inf are kept either way.
+    bits : {8, 16} (PNG), {8, 16, 32} (TIFF)
+        Integer outputs are un-premultiplied, clipped to ``[0, 1]``,
+        sRGB-encoded and quantised, with straight alpha; they refuse NaN/Inf.
+        TIFF 32 is float, linear, premultiplied.  Defaults: PNG 8, TIFF 16.
+    attributes : dict, optional
+        Header attributes (str/int/float), e.g. ``{"defocus_cl:model": "rpb"}``.
+    """
+    path = os.fspath(path)
+    item = _prepare(path, image, half=half, bits=bits, attributes=attributes)
+    with atomic_path(path) as tmp:
+        _write_oiio(path, tmp, [item])
+    return path
+
+
+def write_parts(path, parts, *, half=False, attributes=None):
+    """Write a multi-part EXR atomically: ``parts`` is ``[(name, image, part_attributes), ...]``.
+
+    ``attributes`` go into every part's header, ``part_attributes`` into one.
+    """
+    path = os.fspath(path)
+    if _format_of(path) != "openexr":
+        raise ValueError(f"{path}: layered output must be an .exr file")
+    parts = list(parts)
+    if not parts:
+        raise ValueError(f"{path}: no parts to write")
+    names = [str(n) for n, _, _ in parts]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{path}: part names must be unique, got {names}")
+    items = []
+    for name, image, attrs in parts:
+        merged = dict(attributes or {})
+        merged.update(attrs or {})
+        items.append(_prepare(path, image, half=half, bits=None, attributes=merged, name=name))
+    with atomic_path(path) as tmp:
+        _write_oiio(path, tmp, items)
+    return path

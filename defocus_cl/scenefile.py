@@ -1,0 +1,319 @@
+"""Scene files: a TOML description, or a layered (multi-part) EXR.
+
+TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
+
+    [camera]                      # needed when a layer gives a depth
+    focal_length = 0.085          # metres: 85 mm
+    f_number = 1.4
+    focus_distance = 2.0
+    sensor_width = 0.036          # or pixel_pitch = 9.375e-5 (metres)
+
+    [defaults]                    # optional; the command line overrides them
+    model = "coombs"              # convolve | mcb | coombs | rpb | auto
+    aperture = "disk"             # disk | gaussian | polygon | polygon:N
+    boundary = "epc"              # zero | epc
+    samples = 128                 # rpb aperture samples
+
+    [[layers]]                    # any order; sorted by depth
+    name = "foreground"           # optional (default: the image's stem)
+    image = "fg.png"
+    depth = 1.2                   # or coc = -9.5 (signed pixels, < 0 in front)
+    alpha = "auto"                # auto | straight | premultiplied
+    colorspace = "auto"           # auto | srgb | linear
+    subimage = 0                  # optional: part of a multi-part file
+
+Layered EXR: one part per layer, each with a float attribute
+``defocus_cl:depth`` (metres) or ``defocus_cl:coc`` (pixels) and a part
+name; the camera is ``defocus_cl:focal_length``, ``defocus_cl:f_number``,
+``defocus_cl:focus_distance`` and ``defocus_cl:pixel_pitch`` (all four, or
+none) and the defaults ``defocus_cl:default_model`` etc., read from the
+first part.  :func:`save_layered_exr` writes one.
+
+Every error is a :class:`SceneFileError` naming the file and the key.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import os
+
+from . import io as dio
+from .aperture import get_aperture
+from .camera import ThinLens
+from .errors import DefocusError
+from .scene import Layer, Scene
+
+try:  # Python >= 3.11
+    import tomllib as _toml
+except ImportError:  # pragma: no cover - Python 3.10
+    import tomli as _toml
+
+__all__ = ["SceneFile", "SceneFileError", "load_scene", "save_layered_exr", "camera_attributes",
+           "DEFAULT_KEYS"]
+
+_MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")  # models.MODELS, without importing the models
+_BOUNDARIES = ("zero", "epc")
+TOP_KEYS = ("camera", "defaults", "layers")
+CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
+LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage")
+DEFAULT_KEYS = ("model", "aperture", "boundary", "samples")
+_CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
+
+
+class SceneFileError(DefocusError, ValueError):
+    """A scene file is missing, malformed or inconsistent; the message names the file and key."""
+
+
+@dataclasses.dataclass
+class SceneFile:
+    """A scene loaded from a file: the :class:`Scene` plus the file's render defaults."""
+
+    scene: Scene
+    defaults: dict
+    path: str
+
+    @property
+    def camera(self):
+        return self.scene.camera
+
+
+# ---------------------------------------------------------------------------
+# value checks
+# ---------------------------------------------------------------------------
+def _number(path, where, key, value, *, positive=False):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SceneFileError(f"{path}: {where} {key} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise SceneFileError(f"{path}: {where} {key} must be finite, got {value!r}")
+    if positive and v <= 0:
+        raise SceneFileError(f"{path}: {where} {key} must be > 0, got {value!r}")
+    return v
+
+
+def _string(path, where, key, value, valid=None):
+    if not isinstance(value, str):
+        raise SceneFileError(f"{path}: {where} {key} must be a string, got {value!r}")
+    if valid is not None and value not in valid:
+        raise SceneFileError(f"{path}: {where} {key} must be one of {list(valid)}, got {value!r}")
+    return value
+
+
+def _unknown(path, where, table, valid):
+    extra = [k for k in table if k not in valid]
+    if extra:
+        raise SceneFileError(f"{path}: unknown key {extra[0]!r} in {where} (valid keys: {', '.join(valid)})")
+
+
+def _check_defaults(path, where, raw: dict) -> dict:
+    out = {}
+    for key, value in raw.items():
+        if key == "model":
+            out[key] = _string(path, where, key, value, _MODELS)
+        elif key == "boundary":
+            out[key] = _string(path, where, key, value, _BOUNDARIES)
+        elif key == "aperture":
+            _string(path, where, key, value)
+            try:
+                get_aperture(value)
+            except ValueError as exc:
+                raise SceneFileError(f"{path}: {where} aperture: {exc}") from None
+            out[key] = value
+        elif key == "samples":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise SceneFileError(f"{path}: {where} samples must be a positive integer, got {value!r}")
+            out[key] = int(value)
+    return out
+
+
+def _camera(path, raw, image_width):
+    where = "[camera]"
+    if not isinstance(raw, dict):
+        raise SceneFileError(f"{path}: camera must be a table ([camera]), got {raw!r}")
+    _unknown(path, where, raw, CAMERA_KEYS)
+    for key in ("focal_length", "f_number", "focus_distance"):
+        if key not in raw:
+            raise SceneFileError(f"{path}: {where} is missing {key}")
+    vals = {k: _number(path, where, k, raw[k], positive=True) for k in raw}
+    if vals["focal_length"] >= 1.0:
+        raise SceneFileError(f"{path}: {where} focal_length is in metres (50 mm is 0.05), got {raw['focal_length']!r}")
+    if ("pixel_pitch" in vals) == ("sensor_width" in vals):
+        raise SceneFileError(f"{path}: {where} needs exactly one of pixel_pitch or sensor_width (metres)")
+    try:
+        if "pixel_pitch" in vals:
+            return ThinLens(focal_length=vals["focal_length"], f_number=vals["f_number"],
+                            focus_distance=vals["focus_distance"], pixel_pitch=vals["pixel_pitch"])
+        return ThinLens.from_sensor_width(focal_length=vals["focal_length"], f_number=vals["f_number"],
+                                          focus_distance=vals["focus_distance"],
+                                          sensor_width=vals["sensor_width"], image_width=image_width)
+    except ValueError as exc:
+        raise SceneFileError(f"{path}: {where} {exc}") from None
+
+
+# ---------------------------------------------------------------------------
+# TOML
+# ---------------------------------------------------------------------------
+def _load_toml(path):
+    try:
+        with open(path, "rb") as fh:
+            doc = _toml.load(fh)
+    except _toml.TOMLDecodeError as exc:
+        raise SceneFileError(f"{path}: invalid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SceneFileError(f"{path}: not a text file: {exc}") from None
+    _unknown(path, "the top level", doc, TOP_KEYS)
+    base = os.path.dirname(os.path.abspath(path))
+
+    raw_layers = doc.get("layers")
+    if raw_layers is None:
+        raise SceneFileError(f"{path}: no layers: add one [[layers]] table per layer")
+    if not isinstance(raw_layers, list) or not all(isinstance(t, dict) for t in raw_layers):
+        raise SceneFileError(f"{path}: layers must be an array of tables ([[layers]]), got {raw_layers!r}")
+    if not raw_layers:
+        raise SceneFileError(f"{path}: layers is empty: add one [[layers]] table per layer")
+
+    layers_in = []
+    for i, t in enumerate(raw_layers):
+        where = f"layers[{i}]"
+        _unknown(path, where, t, LAYER_KEYS)
+        if "image" not in t:
+            raise SceneFileError(f"{path}: {where} is missing image (a path relative to the scene file)")
+        img = _string(path, where, "image", t["image"])
+        if ("depth" in t) == ("coc" in t):
+            raise SceneFileError(f"{path}: {where} needs exactly one of depth (metres) or coc (signed pixels)")
+        depth = coc = None
+        if "depth" in t:
+            depth = _number(path, where, "depth", t["depth"], positive=True)
+        else:
+            coc = _number(path, where, "coc", t["coc"])
+        alpha = _string(path, where, "alpha", t.get("alpha", "auto"), ("auto", "straight", "premultiplied"))
+        cs = _string(path, where, "colorspace", t.get("colorspace", "auto"), ("auto", "srgb", "linear"))
+        sub = t.get("subimage", 0)
+        if isinstance(sub, bool) or not isinstance(sub, int) or sub < 0:
+            raise SceneFileError(f"{path}: {where} subimage must be an integer >= 0, got {sub!r}")
+        name = t.get("name")
+        if name is not None:
+            name = _string(path, where, "name", name)
+        full = img if os.path.isabs(img) else os.path.join(base, img)
+        try:
+            rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
+        except dio.ImageIOError as exc:
+            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
+        name = name or os.path.splitext(os.path.basename(img))[0]
+        layers_in.append((where, name, rgba, depth, coc))
+
+    defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise SceneFileError(f"{path}: defaults must be a table ([defaults]), got {defaults!r}")
+    _unknown(path, "[defaults]", defaults, DEFAULT_KEYS)
+    defaults = _check_defaults(path, "[defaults]", defaults)
+
+    camera = None
+    if "camera" in doc:
+        camera = _camera(path, doc["camera"], layers_in[0][2].shape[1])
+    elif any(d is not None for _, _, _, d, _ in layers_in):
+        first = next(w for w, _, _, d, _ in layers_in if d is not None)
+        raise SceneFileError(f"{path}: {first} gives a depth but the file has no [camera] "
+                             "(add one, or give the layer a coc in pixels)")
+    return _build(path, layers_in, camera, defaults)
+
+
+def _build(path, layers_in, camera, defaults):
+    layers = []
+    for where, name, rgba, depth, coc in layers_in:
+        try:
+            layers.append(Layer(rgba, depth=depth, coc=coc, name=name))
+        except (ValueError, TypeError) as exc:
+            raise SceneFileError(f"{path}: {where}: {exc}") from None
+    names = [lay.name for lay in layers]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup is not None:
+        raise SceneFileError(f"{path}: layer name {dup!r} is used twice; give each layer its own name")
+    try:
+        scene = Scene(layers, camera=camera)
+    except (ValueError, TypeError) as exc:
+        raise SceneFileError(f"{path}: {exc}") from None
+    return SceneFile(scene=scene, defaults=defaults, path=path)
+
+
+# ---------------------------------------------------------------------------
+# layered EXR
+# ---------------------------------------------------------------------------
+def camera_attributes(camera) -> dict:
+    """Header attributes describing ``camera`` (empty for ``None``)."""
+    if camera is None:
+        return {}
+    return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
+
+
+def _load_exr(path):
+    try:
+        parts = dio.read_parts(path)
+    except dio.ImageIOError as exc:
+        raise SceneFileError(str(exc)) from None
+    P = dio.ATTR_PREFIX
+    layers_in = []
+    for k, (name, attrs, rgba) in enumerate(parts):
+        where = f"part {k}" + (f" ({name!r})" if name else "")
+        depth, coc = attrs.get(P + "depth"), attrs.get(P + "coc")
+        if (depth is None) == (coc is None):
+            raise SceneFileError(f"{path}: {where} needs exactly one float attribute {P}depth (metres) or "
+                                 f"{P}coc (signed pixels); it has "
+                                 f"{sorted(attrs) or 'no defocus_cl attributes'}")
+        key = P + ("depth" if depth is not None else "coc")
+        val = _number(path, where, key, depth if depth is not None else coc, positive=depth is not None)
+        layers_in.append((where, name or f"part{k}", rgba,
+                          val if depth is not None else None, val if coc is not None else None))
+    first = parts[0][1]
+    present = [a for a in _CAM_ATTRS if P + a in first]
+    camera = None
+    if present:
+        missing = [P + a for a in _CAM_ATTRS if P + a not in first]
+        if missing:
+            raise SceneFileError(f"{path}: part 0 has a partial camera: missing {', '.join(missing)}")
+        try:
+            camera = ThinLens(**{a: _number(path, "part 0", P + a, first[P + a], positive=True)
+                                 for a in _CAM_ATTRS})
+        except ValueError as exc:
+            raise SceneFileError(f"{path}: part 0 camera: {exc}") from None
+    elif any(d is not None for _, _, _, d, _ in layers_in):
+        raise SceneFileError(f"{path}: parts give {P}depth but part 0 has no camera attributes "
+                             f"({', '.join(P + a for a in _CAM_ATTRS)})")
+    raw = {key: first[P + "default_" + key] for key in DEFAULT_KEYS if P + "default_" + key in first}
+    defaults = _check_defaults(path, "part 0", raw)
+    return _build(path, layers_in, camera, defaults)
+
+
+def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
+    """Write ``scene`` as a layered EXR (one part per input layer), atomically."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a defocus_cl.Scene, got {type(scene).__name__}")
+    P = dio.ATTR_PREFIX
+    common = camera_attributes(scene.camera)
+    for key, value in (defaults or {}).items():
+        if key not in DEFAULT_KEYS:
+            raise ValueError(f"unknown default {key!r} (valid: {', '.join(DEFAULT_KEYS)})")
+        if value is not None:
+            common[P + "default_" + key] = value
+    parts = []
+    for lay in scene.input_layers:
+        attrs = {P + "depth": lay.depth} if lay.depth is not None else {P + "coc": lay.coc}
+        parts.append((lay.name, lay.rgba, attrs))
+    return dio.write_parts(path, parts, half=half, attributes=common)
+
+
+def load_scene(path) -> SceneFile:
+    """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise SceneFileError(f"{path}: no such scene file")
+    if os.path.isdir(path):
+        raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".toml":
+        return _load_toml(path)
+    if ext == ".exr":
+        return _load_exr(path)
+    raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
+                         "or a layered .exr")
