@@ -216,6 +216,8 @@ class Disk(Aperture):
 
     def _footprint(self, c):
         cov = disk_coverage(c)
+        if not cov.sum() > 0:  # r**2 underflows (|c| < ~1e-160): the r -> 0 limit, without 0/0
+            return _identity()
         w = cov / cov.sum()
         return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
 
@@ -368,6 +370,8 @@ class Polygon(Aperture):
             inside &= np.all(proj <= apo, axis=-1)
         area = np.where(inside, 1.0, np.clip(area, 0.0, 1.0))
         area[area < 1e-15] = 0.0
+        if not area.sum() > 0:  # a polygon far inside one pixel: the r -> 0 limit, without 0/0
+            return _identity()
         w = area / area.sum()
         return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
 

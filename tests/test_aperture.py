@@ -1,0 +1,317 @@
+"""Apertures: exact-area kernels, their fast-path structure, and ray samples
+(DESIGN §2 "Aperture"; HARD_CASES "Convolution")."""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+import defocus_cl as dc
+from defocus_cl.aperture import Footprint, disk_coverage
+
+SUBPIXEL_RADII = [1e-6, 0.0625, 0.3, 0.5, 0.999, 1.0, 1.001, math.sqrt(2) - 1e-6, math.sqrt(2), math.sqrt(2) + 1e-6]
+
+
+def embed(k, n):
+    """Centre kernel ``k`` (odd size) in an ``n x n`` zero array."""
+    out = np.zeros((n, n))
+    o = (n - k.shape[0]) // 2
+    out[o:o + k.shape[0], o:o + k.shape[1]] = k
+    return out
+
+
+def pixel_area_in_disk(dx, dy, r):
+    """Area of the unit pixel centred at (dx, dy) inside the disk of radius r, by 1-D quadrature."""
+    x0, x1, y0, y1 = dx - 0.5, dx + 0.5, dy - 0.5, dy + 0.5
+    a, b = max(x0, -r), min(x1, r)
+    if a >= b:
+        return 0.0
+
+    def chord(x):
+        h = math.sqrt(max(r * r - x * x, 0.0))
+        return max(0.0, min(y1, h) - max(y0, -h))
+
+    pts = [p for p in (-r, r, -math.sqrt(max(r * r - y0 * y0, 0)), math.sqrt(max(r * r - y0 * y0, 0)),
+                       -math.sqrt(max(r * r - y1 * y1, 0)), math.sqrt(max(r * r - y1 * y1, 0))) if a < p < b]
+    val, _ = integrate.quad(chord, a, b, points=pts or None, epsabs=1e-13, epsrel=1e-12, limit=200)
+    return val
+
+
+# ---------------------------------------------------------------------------
+# disk
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("r", [0.3, 0.75, 1.0, 2.5, 4.7])
+def test_disk_coverage_is_exact_area(r):
+    cov = disk_coverage(r)
+    h = cov.shape[0] // 2
+    exact = np.array([[pixel_area_in_disk(dx, dy, r) for dx in range(-h, h + 1)] for dy in range(-h, h + 1)])
+    np.testing.assert_allclose(cov, exact, rtol=0, atol=1e-10)
+    assert cov.sum() == pytest.approx(math.pi * r * r, rel=1e-12)       # the pieces add up to the disk
+    k = dc.Disk().kernel(r)
+    np.testing.assert_allclose(embed(k, cov.shape[0]), exact / exact.sum(), rtol=0, atol=1e-10)
+
+
+def test_disk_coverage_exact_zeros_and_ones():
+    cov = disk_coverage(6.3)
+    h = cov.shape[0] // 2
+    d = np.arange(-h, h + 1)
+    X, Y = np.meshgrid(d, d)
+    inside = (np.abs(X) + 0.5) ** 2 + (np.abs(Y) + 0.5) ** 2 <= 6.3 ** 2
+    outside = np.maximum(np.abs(X) - 0.5, 0) ** 2 + np.maximum(np.abs(Y) - 0.5, 0) ** 2 >= 6.3 ** 2
+    assert np.all(cov[inside] == 1.0) and np.all(cov[outside] == 0.0)
+    assert np.all((cov >= 0) & (cov <= 1))
+
+
+@pytest.mark.parametrize("r", [0.7, 1.5, 3.2, 9.9, 17.0, 40.5])
+def test_kernels_sum_to_one_in_float64(r):
+    for ap in (dc.Disk(), dc.Gaussian(), dc.Polygon(6), dc.Polygon(5, rotation=0.3)):
+        k = ap.kernel(r)
+        assert k.dtype == np.float64 and k.shape[0] == k.shape[1] and k.shape[0] % 2 == 1
+        assert abs(k.sum() - 1.0) <= 4e-15, (ap, r, k.sum() - 1.0)
+        assert np.all(k >= 0)
+        assert math.fsum(k.astype(np.float32).astype(np.float64).ravel()) <= 1 + 1e-6   # float32 copy cannot push alpha over 1 by much
+
+
+@pytest.mark.parametrize("r", SUBPIXEL_RADII)
+def test_subpixel_radii_finite_and_normalised(r):
+    for ap in (dc.Disk(), dc.Gaussian(), dc.Polygon(6)):
+        for c in (r, -r):
+            k = ap.kernel(c)
+            assert np.all(np.isfinite(k)), (ap, c)
+            assert abs(k.sum() - 1.0) <= 4e-15, (ap, c)
+            assert np.all(k >= 0)
+
+
+def test_disk_kernel_is_continuous_in_r():
+    # the kernel as a function of r: a step of dr changes it by O(dr)
+    # (near sqrt(2) the corner pixels appear with weight ~ dr^2; near 0.5 the
+    # four edge neighbours appear with weight ~ dr^1.5)
+    n = 9
+    for r in SUBPIXEL_RADII + [0.5 + 1e-9, 1.5, 2.5 - 1e-9]:
+        for dr in (1e-5, 1e-7):
+            a = embed(dc.Disk().kernel(r), n)
+            b = embed(dc.Disk().kernel(r + dr), n)
+            assert np.abs(a - b).sum() <= 10 * dr + 1e-14, (r, dr, np.abs(a - b).sum())
+
+
+def test_tiny_disk_is_the_identity_not_nan():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")          # no 0/0 when r**2 underflows
+        for r in (1e-300, 1e-170, 1e-12, 1e-6, 0.0625, 0.3, 0.5):
+            assert dc.Disk().kernel(r).tolist() == [[1.0]]
+            assert dc.Polygon(6).kernel(r).tolist() == [[1.0]]
+            assert dc.Gaussian().kernel(r).tolist() == [[1.0]]
+    assert dc.Disk().kernel(0.5 + 1e-6).shape == (3, 3)          # neighbours appear continuously
+
+
+@pytest.mark.parametrize("ap", [dc.Disk(), dc.Gaussian(), dc.Polygon(6)])
+def test_radius_zero_is_identity(ap):
+    fp = ap.footprint(0.0)
+    assert fp.kind == "identity" and fp.weights.tolist() == [[1.0]]
+    assert ap.footprint(-0.0).kind == "identity"
+
+
+@pytest.mark.parametrize("r,aperture", [(0.0, "disk"), (0.0, "gaussian"), (0.0, "polygon"),
+                                        (1e-6, "disk"), (1e-6, "gaussian"), (1e-6, "polygon"),
+                                        (0.3, "disk"), (0.3, "polygon:6")])   # footprint inside one pixel
+def test_blur_identity_is_bit_for_bit(rng, r, aperture):
+    img = rng.random((16, 17, 3)) * 1e3
+    out = dc.blur(img, r, aperture=aperture)
+    assert np.array_equal(out, img)
+
+
+@pytest.mark.parametrize("bad,pattern", [(-1.0, r"radius must be >= 0 pixels, got -1\.0"),
+                                         (-1e-9, r"got -1e-09"),
+                                         (float("nan"), r"radius must be finite, got nan"),
+                                         (float("inf"), r"radius must be finite, got inf"),
+                                         (float("-inf"), r"radius must be finite, got -inf")])
+def test_blur_rejects_bad_radius_naming_it(bad, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        dc.blur(np.ones((8, 8)), bad)
+
+
+@pytest.mark.parametrize("ap", [dc.Disk(), dc.Gaussian(), dc.Polygon(7)])
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_kernel_rejects_nonfinite_radius_naming_it(ap, bad):
+    with pytest.raises(ValueError, match=r"radius must be finite, got " + repr(bad)):
+        ap.kernel(bad)
+    with pytest.raises(ValueError, match=r"radius must be finite"):
+        ap.footprint(bad)
+
+
+def test_signed_radius_mirrors_the_footprint():
+    # Footprints are signed (a ray x + c s): c < 0 is the point reflection.
+    for ap in (dc.Disk(), dc.Gaussian(), dc.Polygon(5, rotation=0.2)):
+        k, km = ap.kernel(4.3), ap.kernel(-4.3)
+        np.testing.assert_allclose(km, k[::-1, ::-1], rtol=0, atol=1e-15)
+    k5 = dc.Polygon(5).kernel(4.3)
+    assert not np.allclose(k5, k5[::-1, ::-1])                      # a pentagon really is asymmetric
+
+
+# ---------------------------------------------------------------------------
+# Gaussian: sigma = r / 2 (the per-axis standard deviation of the disk of radius r)
+# ---------------------------------------------------------------------------
+def second_moments(k):
+    h = k.shape[0] // 2
+    d = np.arange(-h, h + 1)
+    X, Y = np.meshgrid(d, d)
+    return (k * X * X).sum(), (k * Y * Y).sum(), (k * X * Y).sum(), (k * X).sum(), (k * Y).sum()
+
+
+@pytest.mark.parametrize("r", [2.0, 4.0, 7.3, 12.0])
+def test_gaussian_sigma_is_half_the_radius(r):
+    k = dc.Gaussian().kernel(r)
+    vx, vy, cxy, mx, my = second_moments(k)
+    sigma = r / 2
+    # the pixel-integrated Gaussian has variance sigma^2 + 1/12 (the box), minus
+    # what truncation at 3 sigma cuts away (2.7 % of sigma^2 for a continuous
+    # Gaussian; the pixel edges sit a little further out)
+    assert vx == pytest.approx(vy, rel=1e-13) and abs(cxy) < 1e-13 and abs(mx) < 1e-13 and abs(my) < 1e-13
+    expected = sigma ** 2 + 1 / 12
+    assert 0.96 * expected <= vx <= expected, (vx, expected)
+    # and the same per-axis second moment as the disk kernel of the same radius
+    dvx = second_moments(dc.Disk().kernel(r))[0]
+    # (sampling disk * box at the integers adds an Euler-Maclaurin term that is 3 % at r = 2)
+    assert dvx == pytest.approx(r * r / 4 + 1 / 12, rel=0.035 if r < 3 else 6e-3)
+    assert vx == pytest.approx(dvx, rel=0.06)
+    assert k.shape[0] == 2 * math.ceil(1.5 * r) + 1                    # truncated at 3 sigma
+
+
+def test_gaussian_is_separable():
+    fp = dc.Gaussian().footprint(5.0)
+    assert fp.kind == "separable"
+    assert np.array_equal(fp.weights, np.outer(fp.w1d, fp.w1d))
+    assert abs(fp.w1d.sum() - 1) < 4e-16
+
+
+# ---------------------------------------------------------------------------
+# Polygon
+# ---------------------------------------------------------------------------
+def supersampled_polygon(poly, c, half, ss=64):
+    """Coverage by ``ss x ss`` point samples per pixel (error ~ perimeter / ss)."""
+    verts = poly.vertices(c)
+    n = 2 * half + 1
+    u = (np.arange(ss) + 0.5) / ss - 0.5
+    d = np.arange(-half, half + 1)
+    xs = (d[:, None] + u[None, :]).ravel()
+    X, Y = np.meshgrid(xs, xs)
+    inside = np.ones_like(X, bool)
+    sgn = 1.0 if c > 0 else 1.0       # scaling by c < 0 is a point reflection: orientation kept
+    for i in range(len(verts)):
+        a, b = verts[i], verts[(i + 1) % len(verts)]
+        cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
+        inside &= sgn * cross >= 0
+    return inside.reshape(n, ss, n, ss).mean(axis=(1, 3))
+
+
+@pytest.mark.parametrize("blades,rotation,c", [(6, 0.0, 4.0), (5, 0.4, 3.3), (3, 1.0, -5.5), (8, 0.1, 2.2)])
+def test_polygon_coverage_matches_supersampling(blades, rotation, c):
+    poly = dc.Polygon(blades, rotation=rotation)
+    k = poly.kernel(c)
+    half = k.shape[0] // 2
+    cov = supersampled_polygon(poly, c, half)
+    np.testing.assert_allclose(k, cov / cov.sum(), rtol=0, atol=3e-3 / (math.pi * c * c) * 4)
+    # the coverage total is the polygon's area
+    area = 0.5 * blades * c * c * math.sin(2 * math.pi / blades)
+    assert cov.sum() == pytest.approx(area, rel=3e-3)
+
+
+def test_polygon_rotation():
+    p0 = dc.Polygon(6).kernel(5.0)
+    np.testing.assert_allclose(dc.Polygon(6, rotation=math.pi / 3).kernel(5.0), p0, atol=1e-14)   # symmetry
+    np.testing.assert_allclose(p0, p0[::-1], atol=1e-14)                     # mirror symmetries of a hexagon
+    np.testing.assert_allclose(p0, p0[:, ::-1], atol=1e-14)                  # with a vertex on the x axis
+    # turning the blades by +90 degrees (x -> -y, y -> x with y down) turns the kernel:
+    # K'[y', x'] = K[-x', y'], i.e. np.rot90(K, -1)
+    k = dc.Polygon(5, rotation=0.25).kernel(5.0)
+    kr = dc.Polygon(5, rotation=0.25 + math.pi / 2).kernel(5.0)
+    np.testing.assert_allclose(kr, np.rot90(k, -1), atol=1e-14)
+    assert not np.allclose(kr, k, atol=1e-6)
+    # a many-bladed polygon approaches the disk
+    np.testing.assert_allclose(dc.Polygon(64).kernel(6.0), dc.Disk().kernel(6.0), atol=2e-4)
+
+
+@pytest.mark.parametrize("bad", [2, 0, -6, 2.5, True, "6", None])
+def test_polygon_blades_validation(bad):
+    with pytest.raises(ValueError, match=r"blades must be an integer >= 3, got " + repr(bad).replace(".", r"\.")):
+        dc.Polygon(bad)
+
+
+def test_polygon_rotation_validation_and_names():
+    with pytest.raises(ValueError, match=r"rotation must be finite, got nan"):
+        dc.Polygon(6, rotation=float("nan"))
+    assert dc.get_aperture("polygon:7").blades == 7
+    for bad in ("polygon:2", "polygon:x", "gaussian:3", "hexagon", ""):
+        with pytest.raises(ValueError, match=repr(bad)):
+            dc.get_aperture(bad)
+    with pytest.raises(ValueError, match=r"\['disk', 'gaussian', 'polygon'\]"):
+        dc.get_aperture("hexagon")
+
+
+# ---------------------------------------------------------------------------
+# aperture samples for the ray model
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("ap", [dc.Disk(), dc.Gaussian(), dc.Polygon(6), dc.Polygon(5, rotation=0.7)])
+@pytest.mark.parametrize("n", [1, 7, 64, 1000])
+def test_samples_weights_and_support(ap, n):
+    s, w = ap.samples(n)
+    assert s.ndim == 2 and s.shape[1] == 2 and s.shape[0] == w.shape[0] >= 1
+    assert np.all(w > 0) and abs(w.sum() - 1) < 1e-12
+    rho = np.hypot(s[:, 0], s[:, 1])
+    assert np.all(rho <= ap.support + 1e-12)
+    if isinstance(ap, dc.Polygon):
+        v = ap.vertices()
+        for i in range(ap.blades):
+            a, b = v[i], v[(i + 1) % ap.blades]
+            assert np.all((b[0] - a[0]) * (s[:, 1] - a[1]) - (b[1] - a[1]) * (s[:, 0] - a[0]) >= -1e-12)
+        if n >= 64:
+            assert abs(len(s) - n) <= 0.1 * n + 8
+
+
+@pytest.mark.parametrize("ap", [dc.Disk(), dc.Gaussian(), dc.Polygon(6)])
+def test_samples_represent_the_aperture(ap):
+    # the weighted sample cloud has the aperture's centroid (0) and per-axis second moment
+    s, w = ap.samples(4000)
+    assert abs((w * s[:, 0]).sum()) < 2e-3 and abs((w * s[:, 1]).sum()) < 2e-3
+    m2 = (w * s[:, 0] ** 2).sum()
+    # disk: 1/4.  Gaussian (sigma 1/2 in aperture units) truncated *radially* at
+    # 3 sigma: E[r^2 | r < 3 sigma] / 2 = sigma^2 (1 - 4.5 e^-4.5 / (1 - e^-4.5)).
+    # Regular hexagon inscribed in the unit circle: 5/24 per axis.
+    g = 0.25 * (1 - 4.5 * math.exp(-4.5) / (1 - math.exp(-4.5)))
+    expected = {"disk": 0.25, "gaussian": g, "polygon": 5 / 24}[ap.name]
+    assert m2 == pytest.approx(expected, rel=0.01)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.0, True, None])
+def test_samples_count_validation(bad):
+    with pytest.raises(ValueError, match=r"samples must be a positive integer, got " + repr(bad).replace(".", r"\.")):
+        dc.Disk().samples(bad)
+
+
+# ---------------------------------------------------------------------------
+# Footprint.rows: the span structure reconstructs the kernel exactly
+# ---------------------------------------------------------------------------
+def rebuild(fp: Footprint):
+    h = fp.half
+    k = np.zeros_like(fp.weights)
+    for dy, lo, hi, w, tdx, tw in fp.rows:
+        if hi >= lo:
+            k[dy + h, lo + h:hi + h + 1] = w
+        for dx, t in zip(tdx, tw):
+            assert k[dy + h, dx + h] == 0.0     # no tap overlaps the span or another tap
+            k[dy + h, dx + h] = t
+    return k
+
+
+@pytest.mark.parametrize("c", [0.7, 1.0, 1.5, math.sqrt(2), 3.3, -6.0, 11.25, 24.0])
+def test_footprint_rows_reconstruct_kernel(c):
+    for ap in (dc.Disk(), dc.Polygon(6), dc.Polygon(5, rotation=0.3), dc.Gaussian()):
+        fp = ap.footprint(c)
+        assert np.array_equal(rebuild(fp), fp.weights), (ap, c)
+        if isinstance(ap, dc.Disk) and abs(c) >= 3:
+            assert fp.kind == "spans"
+            # O(r) fractional taps, not O(r^2)
+            assert fp.n_fractional_taps <= 12 * abs(c) + 8, (c, fp.n_fractional_taps)
