@@ -1,0 +1,567 @@
+"""``defocus-cl``: the command line (also ``python -m defocus_cl``).
+
+Commands::
+
+    defocus-cl demo    [-o defocus_demo.png] [--size 384x256] [--save-scene layers.exr] [render options]
+    defocus-cl render  SCENE -o OUT [--focus D] [--f-number N] [render options] [--half] [--bits B]
+    defocus-cl sweep   SCENE --focus A:B:N -o frames/out.%04d.exr [--start 1] [--force] [render options]
+    defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
+    defocus-cl pack    SCENE -o layers.exr [--half]
+    defocus-cl info
+
+Render options: ``--model --aperture --boundary --backend --samples``.
+``SCENE`` is a ``.toml`` scene file or a layered ``.exr``.  Errors print one
+line (``--debug`` shows the traceback) and exit 1; Ctrl-C exits 130.
+Every output is written to a temporary name and renamed into place.
+
+To add a command, write ``_add_<name>(sub)`` registering a subparser with
+``set_defaults(func=...)`` and list it in :data:`COMMANDS`.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+from . import __version__
+
+PROG = "defocus-cl"
+DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "zero", "samples": None}
+DEMO_DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "epc", "samples": None}
+
+
+class CLIError(Exception):
+    """A usage problem found after parsing; printed as one line."""
+
+
+# ---------------------------------------------------------------------------
+# shared helpers
+# ---------------------------------------------------------------------------
+def _render_options(p, *, focus=True):
+    g = p.add_argument_group("render options (override the scene file's [defaults])")
+    g.add_argument("--model", choices=["convolve", "mcb", "coombs", "rpb", "auto"],
+                   help="defocus model (default: the scene's, else coombs)")
+    g.add_argument("--aperture", metavar="A", help="disk | gaussian | polygon | polygon:N (default disk)")
+    g.add_argument("--boundary", choices=["zero", "epc"], help="frame boundary (default zero)")
+    g.add_argument("--backend", default="auto", choices=["auto", "opencl", "numpy"],
+                   help="compute backend (default auto: OpenCL if a device exists)")
+    g.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb/auto")
+    if focus:
+        g.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
+    g.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show tracebacks on errors")
+
+
+def _positive_float(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {s!r}")
+    return v
+
+
+def _positive_int(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
+def _settings(args, file_defaults, base=DEFAULTS):
+    """model/aperture/boundary/samples: command line, else scene file, else ``base``."""
+    out = dict(base)
+    out.update({k: v for k, v in (file_defaults or {}).items() if v is not None})
+    for k in ("model", "aperture", "boundary", "samples"):
+        v = getattr(args, k, None)
+        if v is not None:
+            out[k] = v
+    return out
+
+
+def _load(path):
+    from .scenefile import load_scene
+    return load_scene(path)
+
+
+def _camera_for(scene, args, source, *, focus=None):
+    """The scene with ``--focus``/``--f-number`` applied."""
+    focus = getattr(args, "focus", None) if focus is None else focus
+    fnum = getattr(args, "f_number", None)
+    if focus is None and fnum is None:
+        return scene
+    if scene.camera is None:
+        raise CLIError(f"{source}: --focus/--f-number need a camera, but the scene has none "
+                       "(its layers give coc in pixels)")
+    if all(lay.depth is None for lay in scene.input_layers):
+        print(f"{PROG}: warning: {source}: every layer gives a coc, so --focus/--f-number change nothing",
+              file=sys.stderr)
+    cam = scene.camera
+    if focus is not None:
+        cam = cam.with_focus(focus)
+    if fnum is not None:
+        cam = cam.with_f_number(fnum)
+    return scene.with_camera(cam)
+
+
+def _backend(name):
+    from .models import get_backend
+    return get_backend(name)
+
+
+def _render(scene, settings, backend):
+    from .models import render
+    t0 = time.perf_counter()
+    out = render(scene, model=settings["model"], aperture=settings["aperture"],
+                 boundary=settings["boundary"], backend=backend, samples=settings["samples"])
+    return out, time.perf_counter() - t0
+
+
+def _attributes(scene, settings, backend, source):
+    from .scenefile import camera_attributes
+    P = "defocus_cl:"
+    attrs = {P + "version": __version__, P + "model": settings["model"], P + "aperture": str(settings["aperture"]),
+             P + "boundary": settings["boundary"], P + "backend": backend.describe(),
+             P + "cocs": ",".join(f"{c:.6g}" for c in scene.cocs)}
+    if settings["samples"] is not None:
+        attrs[P + "samples"] = int(settings["samples"])
+    if source:
+        attrs[P + "scene"] = os.path.basename(source)
+    attrs.update(camera_attributes(scene.camera))
+    return attrs
+
+
+def _write(path, image, attrs, args):
+    from .io import write_image
+    half = getattr(args, "half", False)
+    bits = getattr(args, "bits", None)
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".exr" and bits is not None:
+        raise CLIError(f"{path}: --bits applies to PNG/TIFF outputs; EXR is float (or --half)")
+    if ext != ".exr" and half:
+        raise CLIError(f"{path}: --half applies to EXR outputs only")
+    return write_image(path, image, half=half, bits=bits, attributes=attrs)
+
+
+def _summary(settings, backend, scene, seconds, out):
+    cocs = ", ".join(f"{c:.3g}" for c in scene.cocs)
+    lines = [("model", f"{settings['model']} (aperture {settings['aperture']}, boundary {settings['boundary']}"
+                       + (f", {settings['samples']} samples" if settings["samples"] else "") + ")"),
+             ("backend", backend.name),
+             ("device", backend.describe()),
+             ("size", f"{scene.width} x {scene.height} px, {len(scene)} layers (coc {cocs} px)"),
+             ("time", f"{seconds:.3f} s"),
+             ("wrote", out)]
+    for k, v in lines:
+        print(f"{k:<8} {v}")
+
+
+def _output_option(p, default=None, help="output file (.exr, .png, .tif)"):
+    p.add_argument("-o", "--output", required=default is None, default=default, metavar="OUT", help=help)
+
+
+# ---------------------------------------------------------------------------
+# demo
+# ---------------------------------------------------------------------------
+def _parse_size(s):
+    try:
+        w, h = (int(v) for v in s.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 384x256, got {s!r}") from None
+    if w < 8 or h < 8 or w > 16384 or h > 16384:
+        raise argparse.ArgumentTypeError(f"size must be between 8x8 and 16384x16384, got {s!r}")
+    return w, h
+
+
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="render the built-in layered scene (no input files)",
+                       description="Render the built-in 3-layer scene (brick wall with lights at 10 m, a ball "
+                                   "in focus at 2 m, a leafy branch at 1.2 m) through an 85 mm f/1.4 lens.")
+    _output_option(p, "defocus_demo.png", "output image (default defocus_demo.png)")
+    p.add_argument("--size", type=_parse_size, default=None, metavar="WxH", help="image size (default 384x256)")
+    p.add_argument("--save-scene", metavar="EXR", help="also write the demo's layers as a layered EXR")
+    _render_options(p)
+    p.add_argument("--half", action="store_true", help="write a half-float EXR")
+    p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args):
+    from .demo import DEMO_SIZE, demo_scene
+    w, h = args.size or DEMO_SIZE
+    scene = _camera_for(demo_scene(w, h), args, "demo")
+    settings = _settings(args, None, DEMO_DEFAULTS)
+    if args.save_scene:
+        from .scenefile import save_layered_exr
+        save_layered_exr(args.save_scene, scene, defaults=settings)
+    be = _backend(args.backend)
+    out, secs = _render(scene, settings, be)
+    _write(args.output, out, _attributes(scene, settings, be, "demo"), args)
+    _summary(settings, be, scene, secs, args.output)
+    if args.save_scene:
+        print(f"{'scene':<8} {args.save_scene}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# render
+# ---------------------------------------------------------------------------
+def _add_render(sub):
+    p = sub.add_parser("render", help="render a scene file to an image",
+                       description="Render SCENE (.toml or layered .exr) to OUT (.exr float, .png/.tif sRGB).")
+    p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
+    _output_option(p)
+    _render_options(p)
+    p.add_argument("--half", action="store_true", help="write a half-float EXR (fails if a value exceeds 65504)")
+    p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG (8, 16) / TIFF (8, 16, 32) bit depth")
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args):
+    sf = _load(args.scene)
+    scene = _camera_for(sf.scene, args, args.scene)
+    settings = _settings(args, sf.defaults)
+    be = _backend(args.backend)
+    out, secs = _render(scene, settings, be)
+    _write(args.output, out, _attributes(scene, settings, be, args.scene), args)
+    _summary(settings, be, scene, secs, args.output)
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# sweep
+# ---------------------------------------------------------------------------
+def parse_range(s):
+    """``"A:B:N"`` -> N focus distances from A to B metres (inclusive)."""
+    parts = s.split(":")
+    if len(parts) != 3:
+        raise CLIError(f"--focus {s!r}: expected A:B:N (from A to B metres in N frames), e.g. 1.5:6:24")
+    try:
+        a, b = float(parts[0]), float(parts[1])
+        n = int(parts[2])
+    except ValueError:
+        raise CLIError(f"--focus {s!r}: A and B must be numbers (metres) and N an integer") from None
+    if not (math.isfinite(a) and math.isfinite(b)) or a <= 0 or b <= 0:
+        raise CLIError(f"--focus {s!r}: focus distances must be finite and > 0 metres")
+    if n < 1:
+        raise CLIError(f"--focus {s!r}: N must be >= 1 frames, got {n}")
+    if n == 1:
+        return [a]
+    return [a + (b - a) * i / (n - 1) for i in range(n)]
+
+
+def frame_path(pattern, number):
+    try:
+        p1, p2 = pattern % number, pattern % (number + 1)
+    except (TypeError, ValueError):
+        p1 = p2 = None
+    if p1 is None or p1 == p2:
+        raise CLIError(f"-o {pattern!r}: needs one frame-number field such as %04d (e.g. frames/out.%04d.exr)")
+    return p1
+
+
+class Progress:
+    """A plain-text progress bar on stderr (redrawn in place on a terminal)."""
+
+    def __init__(self, total, stream=None, width=24):
+        self.total, self.width = total, width
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+        self.rendered = 0
+        self._len = 0
+
+    def update(self, done, note="", rendered=False):
+        self.rendered += bool(rendered)
+        k = int(round(self.width * done / max(self.total, 1)))
+        bar = "#" * k + "-" * (self.width - k)
+        elapsed = time.perf_counter() - self.t0
+        rate = f"  {elapsed / self.rendered:.2f} s/frame" if self.rendered else ""
+        left = self.total - done
+        eta = f"  ETA {elapsed / self.rendered * left:.0f} s" if self.rendered and left else ""
+        line = f"sweep [{bar}] {done}/{self.total}  {note}{rate}{eta}"
+        if self.tty:
+            self.stream.write("\r" + line.ljust(self._len))
+            self._len = len(line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self):
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _add_sweep(sub):
+    p = sub.add_parser("sweep", help="render a focus pull as numbered frames (resumable)",
+                       description="Render SCENE refocused from A to B metres in N frames. Frames that already "
+                                   "exist are skipped, so an interrupted sweep resumes where it stopped.")
+    p.add_argument("scene", metavar="SCENE")
+    p.add_argument("--focus", required=True, metavar="A:B:N", help="focus from A to B metres in N frames")
+    _output_option(p, help="frame pattern with a number field, e.g. frames/out.%%04d.exr")
+    p.add_argument("--start", type=int, default=1, help="number of the first frame (default 1)")
+    p.add_argument("--force", action="store_true", help="re-render frames that already exist")
+    _render_options(p, focus=False)
+    p.add_argument("--half", action="store_true", help="write half-float EXR frames")
+    p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
+    p.set_defaults(func=cmd_sweep)
+
+
+def _check_existing(path, focus):
+    """True if ``path`` is a finished frame of this sweep (EXR headers are checked)."""
+    if not os.path.exists(path):
+        return False
+    if os.path.splitext(path)[1].lower() == ".exr":
+        from .io import read_header
+        import numpy as np
+        try:
+            hdr = read_header(path)
+        except Exception as exc:
+            raise CLIError(f"{path}: exists but cannot be read ({exc}); remove it or pass --force") from None
+        got = hdr.get("defocus_cl:focus_distance")
+        if got is not None and float(np.float32(got)) != float(np.float32(focus)):
+            raise CLIError(f"{path}: exists but was rendered at focus {got:g} m, not {focus:g} m; "
+                           "remove it or pass --force")
+    return True
+
+
+def cmd_sweep(args):
+    focuses = parse_range(args.focus)
+    paths = [frame_path(args.output, args.start + i) for i in range(len(focuses))]
+    sf = _load(args.scene)
+    if sf.scene.camera is None:
+        raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")
+    settings = _settings(args, sf.defaults)
+    directory = os.path.dirname(os.path.abspath(paths[0]))
+    os.makedirs(directory, exist_ok=True)
+    be = None
+    prog = Progress(len(paths))
+    skipped = 0
+    try:
+        for i, (focus, path) in enumerate(zip(focuses, paths)):
+            if not args.force and _check_existing(path, focus):
+                skipped += 1
+                prog.update(i + 1, f"focus {focus:.4g} m (exists, skipped)")
+                continue
+            scene = _camera_for(sf.scene, args, args.scene, focus=focus)
+            if be is None:
+                be = _backend(args.backend)
+            out, _ = _render(scene, settings, be)
+            _write(path, out, _attributes(scene, settings, be, args.scene), args)
+            prog.update(i + 1, f"focus {focus:.4g} m", rendered=True)
+    finally:
+        prog.close()
+    done = len(paths) - skipped
+    print(f"sweep: {done} frame(s) rendered, {skipped} existing skipped: {paths[0]} .. {paths[-1]}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# compare
+# ---------------------------------------------------------------------------
+COMPARE = (("in focus", None, None), ("convolve", "convolve", "zero"), ("mcb", "mcb", "zero"),
+           ("coombs", "coombs", "zero"), ("coombs epc", "coombs", "epc"), ("rpb", "rpb", "zero"))
+
+
+def _add_compare(sub):
+    p = sub.add_parser("compare", help="every model side by side, with intensity profiles",
+                       description="Render SCENE with every model and write one labelled contact sheet with a "
+                                   "one-row intensity profile under each image (rpb, the ray-traced reference, "
+                                   "dashed in every profile).")
+    p.add_argument("scene", metavar="SCENE")
+    _output_option(p, help="sheet image (.png, .tif or .exr)")
+    p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
+    p.add_argument("--aperture", metavar="A", help="aperture (default: the scene's, else disk)")
+    p.add_argument("--backend", default="auto", choices=["auto", "opencl", "numpy"])
+    p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb")
+    p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
+    p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
+    p.add_argument("--no-matplotlib", action="store_true", help="draw with NumPy even if matplotlib is installed")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_compare)
+
+
+def cmd_compare(args):
+    from . import _sheet
+    sf = _load(args.scene)
+    scene = _camera_for(sf.scene, args, args.scene)
+    settings = _settings(args, sf.defaults)
+    row = scene.height // 2 if args.row is None else args.row
+    if not 0 <= row < scene.height:
+        raise CLIError(f"--row {row}: must be within 0..{scene.height - 1} for {args.scene}")
+    be = _backend(args.backend)
+    panels, times = [], []
+    for label, model, boundary in COMPARE:
+        if model is None:
+            panels.append((label, scene.composite()))
+            continue
+        s = dict(settings, model=model, boundary=boundary)
+        out, secs = _render(scene, s, be)
+        times.append(f"{label} {secs:.2f}s")
+        if model == "rpb" and settings["samples"]:
+            label = f"rpb {settings['samples']} samples"
+        panels.append((label, out))
+    cam = scene.camera
+    title = os.path.basename(args.scene)
+    if cam is not None:
+        title += (f"  f={cam.focal_length * 1000:g}mm f/{cam.f_number:g} focus {cam.focus_distance:g}m")
+    title += f"  aperture {settings['aperture']}  backend {be.name}"
+    sheet = _sheet.draw(panels, row, title=title, reference=len(panels) - 1,
+                        use_matplotlib=False if args.no_matplotlib else None)
+    from .io import srgb_to_linear, write_image
+    write_image(args.output, srgb_to_linear(sheet), attributes={"defocus_cl:version": __version__})
+    print(f"compare: {len(panels)} panels, profiles of row {row}, {'; '.join(times)}")
+    print(f"{'wrote':<8} {args.output}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# pack
+# ---------------------------------------------------------------------------
+def _add_pack(sub):
+    p = sub.add_parser("pack", help="write a scene as one layered EXR",
+                       description="Write SCENE as a multi-part EXR: one part per layer with its "
+                                   "defocus_cl:depth or defocus_cl:coc, the camera and the defaults; "
+                                   "readable as a SCENE by every command.")
+    p.add_argument("scene", metavar="SCENE")
+    _output_option(p, help="layered .exr")
+    p.add_argument("--half", action="store_true", help="half-float parts")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_pack)
+
+
+def cmd_pack(args):
+    from .scenefile import save_layered_exr
+    sf = _load(args.scene)
+    save_layered_exr(args.output, sf.scene, defaults=sf.defaults, half=args.half)
+    print(f"pack: {len(sf.scene.input_layers)} layer(s) -> {args.output}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# info
+# ---------------------------------------------------------------------------
+def _add_info(sub):
+    p = sub.add_parser("info", help="OpenCL platforms and devices, what 'auto' picks, versions")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_info)
+
+
+def _version(mod):
+    try:
+        from importlib.metadata import version
+        return version(mod)
+    except Exception:
+        return None
+
+
+def cmd_info(args):
+    import platform
+    import numpy as np
+    print(f"defocus_cl {__version__}  (python {platform.python_version()}, numpy {np.__version__})")
+    try:
+        import OpenImageIO as oiio
+        fmts = oiio.get_string_attribute("format_list").split(",")
+        want = [f for f in ("openexr", "png", "tiff", "jpeg") if f in fmts]
+        print(f"OpenImageIO {oiio.__version__}  (formats used here: {', '.join(want)})")
+    except ImportError:
+        print("OpenImageIO: not installed (pip install OpenImageIO): image files cannot be read or written")
+    try:
+        import pyopencl as cl
+    except ImportError:
+        print("pyopencl: not installed (pip install 'pyopencl[pocl]')")
+        cl = None
+    if cl is not None:
+        print(f"pyopencl {cl.VERSION_TEXT}")
+        if os.environ.get("PYOPENCL_CTX") is not None:
+            print(f"PYOPENCL_CTX={os.environ['PYOPENCL_CTX']!r}")
+        try:
+            platforms = cl.get_platforms()
+        except cl.Error as exc:
+            platforms = []
+            print(f"OpenCL platforms: none ({exc}); install PoCL (pip install 'pyopencl[pocl]') or a GPU driver")
+        if platforms:
+            print("OpenCL platforms:")
+        for i, pf in enumerate(platforms):
+            print(f"  [{i}] {pf.name.strip()}  ({pf.version.strip()})")
+            try:
+                devices = pf.get_devices()
+            except cl.Error as exc:
+                print(f"      no devices ({exc})")
+                continue
+            for j, d in enumerate(devices):
+                kind = cl.device_type.to_string(d.type)
+                print(f"      [{j}] {d.name.strip()}  [{kind}] {d.max_compute_units} compute units, "
+                      f"{d.global_mem_size / 2**30:.1f} GiB, max alloc {d.max_mem_alloc_size / 2**30:.1f} GiB, "
+                      f"max work-group {d.max_work_group_size}, {d.version.strip()}")
+    from .models import available_backends, get_backend
+    print(f"backends available: {', '.join(available_backends())}")
+    try:
+        be = get_backend("auto", quiet=True)
+        print(f"backend 'auto' picks: {be.name}: {be.describe()}")
+    except Exception as exc:
+        print(f"backend 'auto' fails: {type(exc).__name__}: {exc}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# main
+# ---------------------------------------------------------------------------
+#: subcommand registrars, in --help order (a future ``bench`` goes here)
+COMMANDS = [_add_demo, _add_render, _add_sweep, _add_compare, _add_pack, _add_info]
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Optical defocus of layered depth scenes (Coombs 2007 models, OpenCL).",
+        epilog="Run 'defocus-cl demo' to render the built-in scene.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--debug", action="store_true", default=False, help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def _one_line(exc):
+    msg = str(exc).strip() or type(exc).__name__
+    first, _, rest = msg.partition("\n")
+    return first + (" [...] (--debug shows all)" if rest.strip() else "")
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"{PROG}: interrupted (no partial output was left)", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        from .errors import DefocusError
+        if isinstance(exc, (CLIError, DefocusError, ValueError, TypeError, OSError)):
+            print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        else:
+            print(f"{PROG}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+                  "(rerun with --debug for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
