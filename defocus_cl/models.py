@@ -15,7 +15,10 @@ radius ``|c_k|``, layers front (0) to back (n-1):
 * ``auto``      tile by tile: ``coombs`` (which is the plain convolution where
   one opaque plane covers the footprint) wherever it equals the ray model,
   ``rpb`` only in tiles where two defocused layers interact
-  (:func:`classify_tiles`).
+  (:func:`defocus_cl.plan.classify_tiles`).
+
+:func:`render` plans (:mod:`defocus_cl.plan`) and runs :func:`execute`:
+there is no other code path.
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ from .scene import Layer, Scene
 from ._validate import choice, finite_real
 
 __all__ = ["render", "blur", "available_backends", "get_backend", "MODELS", "BOUNDARIES",
-           "DEFAULT_SAMPLES", "classify_tiles", "default_samples", "coombs_literal"]
+           "DEFAULT_SAMPLES", "default_samples", "coombs_literal", "execute"]
 
 MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
 BOUNDARIES = ("zero", "epc")
@@ -136,7 +139,7 @@ def _check_samples(samples):
 
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
-           samples=None, context=None, queue=None):
+           samples=None, max_device_bytes=None, context=None, queue=None):
     """Render the defocused image of a layered scene.
 
     Parameters
@@ -149,7 +152,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
         (thesis eqs. 3.7-3.8).  ``rpb`` supports ``"zero"`` only.
     backend : {"numpy", "opencl", "auto"} or a backend instance
     samples : int, optional
-        Aperture samples of ``rpb`` (default :func:`default_samples`).
+        Aperture samples of ``rpb`` and of ``auto``'s ray tiles (default :func:`default_samples`).
+    max_device_bytes : int, optional
+        Device memory one pass may use; larger renders run tile by tile with
+        halos (same image).  See :func:`defocus_cl.plan`.
     context, queue : pyopencl objects, optional
         Run on this OpenCL context/queue.
 
@@ -168,147 +174,128 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     >>> bool(np.array_equal(out[:, :4], fg[:, :4]))   # the in-focus occluder is exact
     True
     """
+    from .plan import plan as make_plan
+    be = get_backend(backend, context=context, queue=queue)
+    p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
+                  max_device_bytes=max_device_bytes, _backend_obj=be)
+    return execute(p, scene, be)
+
+
+def _validated(scene, model, aperture, boundary, backend, samples, context, queue, backend_obj=None):
+    """Validate render options once, at the boundary."""
     sc = _as_scene(scene)
     choice("model", model, set(MODELS))
     choice("boundary", boundary, set(BOUNDARIES))
     ap = get_aperture(aperture)
     samples = _check_samples(samples)
-    be = get_backend(backend, context=context, queue=queue)
     if model in ("rpb", "auto") and boundary != "zero":
         raise ValueError(f"boundary='epc' is defined for the convolution models; model={model!r} traces rays "
                          "and treats the outside of the frame as empty: use boundary='zero'")
-    fn = {"convolve": _convolve, "mcb": _mcb, "coombs": _coombs, "rpb": _rpb, "auto": _auto}[model]
-    return fn(be, sc, ap, boundary, samples)
+    be = backend_obj if backend_obj is not None else get_backend(backend, context=context, queue=queue)
+    return sc, ap, samples, be
+
+
+def _flattened(sc: Scene) -> Scene:
+    """The all-in-focus image as one plane at the dominant layer's coc (``convolve``)."""
+    return Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
+
+
+def _uniform_labels(sc: Scene, ap: Aperture, model: str) -> np.ndarray:
+    from .plan import classify_tiles
+    labels = classify_tiles(sc, ap)
+    out = np.where(labels == "empty", "empty", model).astype("<U8")
+    if model == "coombs":  # where one opaque plane covers the footprint coombs *is* its convolution
+        out[labels == "convolve"] = "convolve"
+    return out
+
+
+def _ray_samples(cocs, ap, n):
+    if all(c == 0 for c in cocs):
+        return np.zeros((1, 2)), np.ones(1)
+    return ap.samples(n)
+
+
+def execute(plan, scene, backend=None):
+    """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image."""
+    be = get_backend(plan.backend if backend is None else backend)
+    sc = _as_scene(scene)
+    if plan.model == "convolve":
+        sc = _flattened(sc)
+    H, W = plan.shape
+    if sc.shape != (H, W):
+        raise ValueError(f"the plan is for a {W}x{H} scene, got {sc.width}x{sc.height}")
+    single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W)
+    out = None if single else np.zeros((H, W, 4), dtype=be.dtype)
+    for p in plan.passes:
+        res = be.download(_run_pass(be, sc, plan.aperture, plan, p))
+        if single:
+            return res
+        y0, y1, x0, x1 = p.region
+        out[y0:y1, x0:x1] = res
+    return out
+
+
+def _crop(box):
+    y0, y1, x0, x1 = box
+    return slice(y0, y1), slice(x0, x1)
+
+
+def _run_pass(be, sc, ap, plan, p):
+    """One pass of a plan: coombs / convolve / rpb / auto (mcb below)."""
+    from .plan import AUTO_TILE
+    ry0, ry1, rx0, rx1 = p.region
+    rshape = (ry1 - ry0, rx1 - rx0)
+    live = [op for op in p.ops if op.window is not None]
+    if plan.model == "mcb":
+        return _run_mcb(be, sc, ap, plan, p, live, rshape)
+    acc = be.zeros(rshape)
+    uploaded = {}
+    for op in reversed(live):  # back to front
+        img = be.upload(sc.layers[op.layer].rgba[_crop(op.window)])
+        uploaded[op.layer] = img
+        if plan.model == "rpb":
+            continue
+        fp = ap.footprint(op.coc)
+        wy0, wy1, wx0, wx1 = op.window
+        hp = img if fp.kind == "identity" else be.convolve(img, fp)
+        beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
+        oy0, oy1, ox0, ox1 = op.region
+        be.composite(acc, hp, beta, dst=(oy0 - ry0, ox0 - rx0), src=(oy0 - wy0, ox0 - wx0),
+                     size=(oy1 - oy0, ox1 - ox0))
+    if plan.model in ("rpb", "auto") and p.rpb_tiles:
+        # every live layer of a ray pass is uploaded over the pass window
+        wy0, _, wx0, _ = p.window
+        ks = sorted(uploaded)
+        cocs = [plan.cocs[k] for k in ks]
+        s, w = _ray_samples(cocs, ap, plan.samples)
+        tiles = [(x - rx0, y - ry0) for (x, y) in p.rpb_tiles]
+        be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
+               origin=(ry0 - wy0, rx0 - wx0))
+    return acc
+
+
+def _run_mcb(be, sc, ap, plan, p, live, rshape):
+    ry0, ry1, rx0, rx1 = p.region
+    wy0, wy1, wx0, wx1 = p.window
+    wshape = (wy1 - wy0, wx1 - wx0)
+    focus = be.zeros(wshape)  # in-focus accumulation: focus.a = 1 - T_k
+    out = be.zeros(rshape)
+    for op in live:  # front to back
+        q = be.under(focus, be.upload(sc.layers[op.layer].rgba[_crop(p.window)]))
+        fp = ap.footprint(op.coc)
+        h = _normalised(be, q, fp, wshape, plan.boundary)
+        be.add(out, h, dst=(0, 0), src=(ry0 - wy0, rx0 - wx0), size=rshape)
+    return out
 
 
 def _normalised(be, img, fp, shape, boundary):
     """``h * img``, divided by ``beta = h * 1`` when ``boundary == "epc"``."""
+    if fp.kind == "identity":
+        return img
     h = be.convolve(img, fp)
-    if boundary == "epc" and fp.kind != "identity":
+    if boundary == "epc":
         return be.epc_divide(h, be.beta(shape, fp))
     return h
-
-
-def _convolve(be, sc, ap, boundary, samples):
-    fp = ap.footprint(_dominant_coc(sc))
-    img = be.upload(sc.composite())
-    return be.download(_normalised(be, img, fp, sc.shape, boundary))
-
-
-def _mcb(be, sc, ap, boundary, samples):
-    acc = be.zeros(sc.shape)
-    out = None
-    for lay, c in zip(sc.layers, sc.cocs):
-        q = be.under(acc, be.upload(lay.rgba))
-        h = _normalised(be, q, ap.footprint(c), sc.shape, boundary)
-        out = h if out is None else be.add(out, h)
-    return be.download(out)
-
-
-def _coombs_on(be, sc, ap, boundary, layers):
-    acc = None
-    for img, c in zip(reversed(layers), reversed(sc.cocs)):
-        fp = ap.footprint(c)
-        hp = be.convolve(img, fp)
-        beta = be.beta(sc.shape, fp) if (boundary == "epc" and fp.kind != "identity") else None
-        acc = be.composite(acc, hp, beta)
-    return acc
-
-
-def _coombs(be, sc, ap, boundary, samples):
-    return be.download(_coombs_on(be, sc, ap, boundary, [be.upload(l.rgba) for l in sc.layers]))
-
-
-def _ray_samples(sc, ap, samples):
-    if all(c == 0 for c in sc.cocs):
-        return np.zeros((1, 2)), np.ones(1)
-    return ap.samples(samples if samples is not None else default_samples(sc.cocs, ap))
-
-
-def _rpb(be, sc, ap, boundary, samples):
-    s, w = _ray_samples(sc, ap, samples)
-    layers = [be.upload(l.rgba) for l in sc.layers]
-    return be.download(be.rpb(layers, sc.cocs, s, w))
-
-
-def _auto(be, sc, ap, boundary, samples):
-    labels = classify_tiles(sc, ap)
-    layers = [be.upload(l.rgba) for l in sc.layers]
-    out = _coombs_on(be, sc, ap, boundary, layers)
-    ty, tx = np.nonzero(labels == "rpb")
-    if ty.size:
-        s, w = _ray_samples(sc, ap, samples)
-        tiles = [(int(x) * AUTO_TILE, int(y) * AUTO_TILE) for y, x in zip(ty, tx)]
-        out = be.rpb(layers, sc.cocs, s, w, out=out, tiles=tiles, tile_size=AUTO_TILE)
-    return be.download(out)
-
-
-#: tile edge (pixels) of the ``auto`` model's classification
-AUTO_TILE = 16
-
-
-def _block_minmax(a: np.ndarray, tile: int):
-    """Min and max of ``a`` over each ``tile`` block (edge-replicated to whole blocks)."""
-    H, W = a.shape
-    ny, nx = -(-H // tile), -(-W // tile)
-    p = np.pad(a, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
-    return p.min(axis=(1, 3)), p.max(axis=(1, 3))
-
-
-def _dilate_blocks(m: np.ndarray, nb: int, fn):
-    """Running ``fn`` (np.minimum / np.maximum) over a (2 nb + 1)^2 block neighbourhood."""
-    if nb == 0:
-        return m
-    ny, nx = m.shape
-    pad = np.pad(m, nb, mode="edge")
-    out = m.copy()
-    for dy in range(-nb, nb + 1):
-        for dx in range(-nb, nb + 1):
-            out = fn(out, pad[nb + dy:nb + dy + ny, nb + dx:nb + dx + nx])
-    return out
-
-
-def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
-    """Per ``tile``-square block, the model ``auto`` runs there: an array of
-    ``"convolve"``, ``"coombs"`` or ``"rpb"``.
-
-    A ray through pixel x meets layer j within ``|c_j|`` (times the
-    aperture's support) of x.  Coombs' model equals the ray model exactly
-    unless some defocused layer j has non-uniform alpha within that reach
-    *and* a defocused layer lies behind it (thesis §4.1: an occluder or a
-    background in focus makes it exact).  Such tiles are ``rpb``; a tile
-    whose front-most visible layer is opaque over its whole reach is
-    ``convolve`` (every model is that plane's convolution there); the rest
-    are ``coombs``.  The frame edge is not treated as an occlusion edge
-    (alpha is edge-replicated for the classification).
-    """
-    sc = _as_scene(scene)
-    ap = get_aperture(aperture)
-    cocs = sc.cocs
-    mins, maxs = [], []
-    for lay, c in zip(sc.layers, cocs):
-        lo, hi = _block_minmax(lay.rgba[..., 3], tile)
-        nb = -(-(int(math.ceil(abs(c) * ap.support)) + 1) // tile) if c != 0 else 0
-        mins.append(_dilate_blocks(lo, nb, np.minimum))
-        maxs.append(_dilate_blocks(hi, nb, np.maximum))
-    ny, nx = mins[0].shape
-    labels = np.full((ny, nx), "coombs", dtype="<U8")
-    n = len(cocs)
-    undecided = np.ones((ny, nx), dtype=bool)
-    first_visible = np.ones((ny, nx), dtype=bool)
-    for j in range(n):
-        lo, hi = mins[j], maxs[j]
-        visible = undecided & (hi > 0)
-        if cocs[j] != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
-            interact = visible & (lo < hi)
-            labels[interact] = "rpb"
-            undecided &= ~interact
-            visible &= ~interact
-        opaque = visible & (lo == 1)
-        labels[opaque & first_visible] = "convolve"
-        undecided &= ~opaque
-        first_visible &= ~visible
-    return labels
 
 
 def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mode="same",

@@ -1,13 +1,18 @@
-/* accumulate.cl -- sum of two images (MCB adds the blurred components).
+/* accumulate.cl -- add one image region into another (MCB sums its blurred components).
  *
- * Math, per pixel i:   a[i] = a[i] + b[i]
- * Buffers: a, b: row-major float4 RGBA, n = H*W pixels.
- * No -D switches.  Launched by OpenCLBackend.add (defocus_cl/backends/opencl_backend.py).
+ * Math, per pixel (i, j) of a w x h region:   a[dst] = a[dst] + b[src]
+ * Buffers (row-major float4 RGBA): a with pitch a_pitch, region origin (a_x0, a_y0);
+ *   b with pitch b_pitch, region origin (b_x0, b_y0).
+ * Work: 2-D range covering (w, h).  No -D switches.
+ * Launched by OpenCLBackend.add (defocus_cl/backends/opencl_backend.py).
  */
-__kernel void accumulate(__global float4 *a, __global const float4 *b, const int n)
+__kernel void accumulate(__global float4 *a, const int a_pitch, const int a_x0, const int a_y0,
+                         __global const float4 *b, const int b_pitch, const int b_x0, const int b_y0,
+                         const int w, const int h)
 {
-    const int i = get_global_id(0);
-    if (i >= n)
+    const int i = get_global_id(0), j = get_global_id(1);
+    if (i >= w || j >= h)
         return;
-    a[i] = a[i] + b[i];
+    const int d = (a_y0 + j) * a_pitch + a_x0 + i;
+    a[d] = a[d] + b[(b_y0 + j) * b_pitch + b_x0 + i];
 }

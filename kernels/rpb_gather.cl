@@ -9,14 +9,16 @@
  * so an opaque in-focus front layer comes out exactly.  Sums are compensated
  * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
  *
- * Work: a 3-D range (tile_size, tile_size, n_tiles); work-item (i, j, t) computes pixel
- * (tiles[2t] + i, tiles[2t+1] + j) when inside the frame.  Pixels of tiles not listed
- * are left untouched, so `auto` renders coombs everywhere and rays only where needed.
+ * Work: a 3-D range (tile_size, tile_size, n_tiles); work-item (i, j, t) computes output
+ * pixel (tiles[2t] + i, tiles[2t+1] + j) when inside the out_w x out_h output.  Pixels of
+ * tiles not listed are left untouched, so `auto` renders coombs everywhere and rays only
+ * where needed.  Output pixel (x, y) looks at layer pixel (x + ox, y + oy): the layers may
+ * cover a larger window (a halo) than the output.
  *
  * Buffers:
- *   out     n = H*W float4, row-major premultiplied RGBA (written only inside the tiles)
+ *   out     out_w*out_h float4, row-major premultiplied RGBA (written only inside the tiles)
  *   tiles   2 * n_tiles ints, the (x, y) origin of each tile
- *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back
+ *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back (H x W window)
  *   taps    n_samples * n_layers float4 (ox, oy, fx, fy): the ray offset c_k s split on
  *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
  *           and fraction (fx, fy) in [0, 1): tap = x + (ox, oy), weights from (fx, fy)
@@ -66,15 +68,22 @@ __kernel void rpb_gather(__global float4 *out,
                          const int n_layers,
                          const int H,
                          const int W,
-                         const int focus_layer)
+                         const int focus_layer,
+                         const int out_w,
+                         const int out_h,
+                         const int ox,
+                         const int oy)
 {
     const int t = get_global_id(2);
     const int i = get_global_id(0), j = get_global_id(1);
     if (i >= tile_size || j >= tile_size)
         return;
-    const int x = tiles[2 * t] + i;
-    const int y = tiles[2 * t + 1] + j;
-    if (x >= W || y >= H)
+    const int xo = tiles[2 * t] + i;
+    const int yo = tiles[2 * t + 1] + j;
+    if (xo >= out_w || yo >= out_h)
+        return;
+    const int x = xo + ox, y = yo + oy;
+    if (x < 0 || y < 0 || x >= W || y >= H)
         return;
     const int plane = H * W;
     float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f);
@@ -114,5 +123,5 @@ __kernel void rpb_gather(__global float4 *out,
     float4 r = acc / wsum;
     if (focus_layer >= 0)
         r = r + (tau / wsum) * layers[focus_layer * plane + y * W + x];
-    out[y * W + x] = r;
+    out[yo * out_w + xo] = r;
 }

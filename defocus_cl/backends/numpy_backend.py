@@ -144,15 +144,20 @@ class NumpyBackend:
     def beta(self, shape, footprint):
         return convolve(np.ones(tuple(shape) + (1,)), footprint)
 
-    def composite(self, acc, hp, beta=None):
+    def composite(self, acc, hp, beta=None, *, dst=(0, 0), src=(0, 0), size=None):
+        h, w = size if size is not None else hp.shape[:2]
+        v = hp[src[0]:src[0] + h, src[1]:src[1] + w]
         if beta is not None:
+            b = beta[src[0]:src[0] + h, src[1]:src[1] + w]
             with np.errstate(divide="ignore", invalid="ignore"):
-                hp = np.where(beta > 0, hp / np.where(beta > 0, beta, 1.0), 0.0)
-        a = np.clip(hp[..., 3:4], 0.0, 1.0)
-        if acc is None:
-            hp[..., 3:4] = a
-            return hp
-        return hp + (1.0 - a) * acc
+                v = np.where(b > 0, v / np.where(b > 0, b, 1.0), 0.0)
+        a = np.clip(v[..., 3:4], 0.0, 1.0)
+        region = acc[dst[0]:dst[0] + h, dst[1]:dst[1] + w]
+        res = (1.0 - a) * region
+        res[..., :3] += v[..., :3]
+        res[..., 3:4] += a
+        region[...] = res
+        return acc
 
     def epc_divide(self, hp, beta):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -165,27 +170,46 @@ class NumpyBackend:
         acc += q
         return q
 
-    def add(self, a, b):
-        a += b
+    def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
+        h, w = size if size is not None else b.shape[:2]
+        a[dst[0]:dst[0] + h, dst[1]:dst[1] + w] += b[src[0]:src[0] + h, src[1]:src[1] + w]
         return a
 
-    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=64):
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0)):
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
-        if tiles is None:
-            return ray_gather(list(layers), list(cocs), samples, weights)
         H, W = layers[0].shape[:2]
+        oy, ox = origin
         if out is None:
             out = np.zeros((H, W, 4))
+        oh, ow = out.shape[:2]
+        if tiles is None:
+            tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
         reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
         halo = int(math.ceil(reach)) + 2
-        for (x0, y0) in tiles:
-            x1, y1 = min(x0 + tile_size, W), min(y0 + tile_size, H)
-            cx0, cy0 = max(x0 - halo, 0), max(y0 - halo, 0)
-            cx1, cy1 = min(x1 + halo, W), min(y1 + halo, H)
-            crop = [l[cy0:cy1, cx0:cx1] for l in layers]
-            r = ray_gather(crop, list(cocs), samples, weights)
-            out[y0:y1, x0:x1] = r[y0 - cy0:y1 - cy0, x0 - cx0:x1 - cx0]
+        # merge tiles of one tile row into runs: fewer, larger gathers
+        rows = {}
+        for (x, y) in tiles:
+            rows.setdefault(y, []).append(x)
+        for y0, xs in rows.items():
+            xs.sort()
+            runs, start, prev = [], xs[0], xs[0]
+            for x in xs[1:]:
+                if x != prev + tile_size:
+                    runs.append((start, prev + tile_size))
+                    start = x
+                prev = x
+            runs.append((start, prev + tile_size))
+            y1 = min(y0 + tile_size, oh)
+            for x0, x1 in runs:
+                x1 = min(x1, ow)
+                # layer-window coordinates of this run, with its halo
+                ly0, ly1, lx0, lx1 = y0 + oy, y1 + oy, x0 + ox, x1 + ox
+                cy0, cy1 = max(ly0 - halo, 0), min(ly1 + halo, H)
+                cx0, cx1 = max(lx0 - halo, 0), min(lx1 + halo, W)
+                crop = [l[cy0:cy1, cx0:cx1] for l in layers]
+                r = ray_gather(crop, list(cocs), samples, weights)
+                out[y0:y1, x0:x1] = r[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
         return out
 
     def describe(self):

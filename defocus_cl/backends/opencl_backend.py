@@ -117,13 +117,17 @@ class OpenCLBackend:
         self.conv.beta(out.data, H, W, footprint)
         return out
 
-    def composite(self, acc, hp, beta=None):
-        n = hp.shape[0] * hp.shape[1]
+    def _launch2d(self, kernel, w, h, *args):
+        lx, ly = self.rt.local_size_2d(kernel, (16, 8))
+        return kernel(self.queue, (round_up(w, lx), round_up(h, ly)), (lx, ly), *args)
+
+    def composite(self, acc, hp, beta=None, *, dst=(0, 0), src=(0, 0), size=None):
+        h, w = size if size is not None else hp.shape[:2]
         k = self._k("composite.cl", "composite")
-        target = acc if acc is not None else hp
-        self._launch1d(k, n, target.data, hp.data, (beta if beta is not None else hp).data,
-                       np.int32(n), np.int32(acc is not None), np.int32(beta is not None))
-        return target
+        self._launch2d(k, w, h, acc.data, np.int32(acc.shape[1]), np.int32(dst[1]), np.int32(dst[0]),
+                       hp.data, (beta if beta is not None else hp).data, np.int32(hp.shape[1]),
+                       np.int32(src[1]), np.int32(src[0]), np.int32(w), np.int32(h), np.int32(beta is not None))
+        return acc
 
     def epc_divide(self, hp, beta):
         n = hp.shape[0] * hp.shape[1]
@@ -135,12 +139,14 @@ class OpenCLBackend:
         self._launch1d(self._k("mcb_under.cl", "mcb_under"), n, acc.data, layer.data, np.int32(n))
         return layer
 
-    def add(self, a, b):
-        n = a.shape[0] * a.shape[1]
-        self._launch1d(self._k("accumulate.cl", "accumulate"), n, a.data, b.data, np.int32(n))
+    def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
+        h, w = size if size is not None else b.shape[:2]
+        k = self._k("accumulate.cl", "accumulate")
+        self._launch2d(k, w, h, a.data, np.int32(a.shape[1]), np.int32(dst[1]), np.int32(dst[0]),
+                       b.data, np.int32(b.shape[1]), np.int32(src[1]), np.int32(src[0]), np.int32(w), np.int32(h))
         return a
 
-    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=64):
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0)):
         import pyopencl as cl
         cla = self._array()
         H, W = layers[0].shape[:2]
@@ -162,8 +168,9 @@ class OpenCLBackend:
         k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",))
         if out is None:
             out = cla.empty(self.queue, (H, W, 4), np.float32)
+        oh, ow = out.shape[:2]
         if tiles is None:
-            tiles = [(x, y) for y in range(0, H, tile_size) for x in range(0, W, tile_size)]
+            tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
         if len(tiles) == 0:
             return out
         tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
@@ -171,7 +178,8 @@ class OpenCLBackend:
         ts = int(tile_size)
         k(self.queue, (round_up(ts, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
           np.int32(ts), stack.data, taps_d.data, w_d.data, np.int32(len(weights)), np.int32(L),
-          np.int32(H), np.int32(W), np.int32(focus_layer))
+          np.int32(H), np.int32(W), np.int32(focus_layer), np.int32(ow), np.int32(oh),
+          np.int32(origin[1]), np.int32(origin[0]))
         return out
 
     def finish(self):

@@ -1,0 +1,391 @@
+"""The scheduler: plan what a render needs, then run exactly that plan.
+
+:func:`plan` inspects a scene and returns a :class:`Plan` -- plain data that
+prints readably -- listing per pass (a region of the frame that fits the
+device), per layer and per tile which operation runs where, the buffers it
+needs and their bytes, and an estimated cost.  :func:`execute` runs a plan on
+a backend; :func:`defocus_cl.render` is ``execute(plan(...))`` with no other
+code path.
+
+What the planner skips (each is exact, and tested):
+
+* radius 0: no convolution, the layer is composited as it is;
+* layers of equal depth: merged in focus by :class:`~defocus_cl.Scene`;
+* a layer hidden behind an opaque layer in front over the whole reach of its
+  rays (including through that layer's defocused edge): culled;
+* every layer's work cropped to its content's bounding box dilated by its
+  blur radius;
+* transparent tiles (no layer content within reach): no rays.
+
+``model="auto"`` classifies 16-px tiles by how the layers interact within
+the rays' reach (:func:`classify_tiles`); only tiles where two defocused
+layers interact across an alpha edge run the ray model.
+
+A render whose buffers exceed the device budget -- the smaller of
+``max_device_bytes``, half the device's global memory, and (per buffer) its
+``max_mem_alloc_size`` -- is split into passes over square regions with a
+halo of the largest reach; the result equals the untiled render.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .aperture import Aperture, Footprint, get_aperture
+from .scene import Scene
+
+__all__ = ["Plan", "Pass", "LayerOp", "plan", "execute", "classify_tiles", "AUTO_TILE"]
+
+#: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
+AUTO_TILE = 16
+PIXEL_BYTES = 16  # float4 float32 on the device (the NumPy backend uses twice that)
+
+
+Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
+
+
+def _dilate(box: Box, r: int, limit: Box) -> Box:
+    y0, y1, x0, x1 = box
+    ly0, ly1, lx0, lx1 = limit
+    return (max(y0 - r, ly0), min(y1 + r, ly1), max(x0 - r, lx0), min(x1 + r, lx1))
+
+
+def _intersect(a: Box, b: Box) -> Box | None:
+    y0, y1, x0, x1 = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
+    return (y0, y1, x0, x1) if (y0 < y1 and x0 < x1) else None
+
+
+def _area(b: Box | None) -> int:
+    return 0 if b is None else (b[1] - b[0]) * (b[3] - b[2])
+
+
+def _bbox(rgba: np.ndarray) -> Box | None:
+    nz = np.any(rgba != 0, axis=2)
+    rows = np.nonzero(nz.any(axis=1))[0]
+    if rows.size == 0:
+        return None
+    cols = np.nonzero(nz.any(axis=0))[0]
+    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+
+
+@dataclasses.dataclass
+class LayerOp:
+    """What happens to one layer in one pass."""
+
+    layer: int
+    name: str
+    coc: float
+    op: str          # "convolve", "composite" (radius 0), "cull" (hidden), "empty" (no content here)
+    path: str        # footprint kind: "identity", "spans", "separable"; "-" when nothing runs
+    radius: float
+    reach: int       # pixels a ray or kernel reaches from its centre
+    window: Box | None   # input crop uploaded (frame coordinates)
+    region: Box | None   # output pixels it changes (frame coordinates)
+    bytes: int
+    cost: float
+
+    def __str__(self):
+        where = "-" if self.region is None else f"out y{self.region[0]}:{self.region[1]} x{self.region[2]}:{self.region[3]}"
+        return (f"  layer {self.layer} {self.name!r:<12} coc {self.coc:+8.3f}  {self.op:<9} {self.path:<9} "
+                f"{where:<28} {self.bytes / 2**20:8.2f} MiB  cost {self.cost:.3g}")
+
+
+@dataclasses.dataclass
+class Pass:
+    """One device-resident unit of work: an output region and its input window."""
+
+    region: Box
+    window: Box
+    ops: list
+    tiles: np.ndarray        # labels of the AUTO_TILE tiles covering `region`
+    rpb_tiles: list          # (x, y) origins (frame coordinates) of tiles run by rays
+    bytes: int
+    cost: float
+
+
+@dataclasses.dataclass
+class Plan:
+    """Plain-data description of a render (see the module docs)."""
+
+    shape: tuple
+    model: str
+    aperture: Aperture
+    boundary: str
+    samples: int
+    backend: str
+    passes: list
+    budget: int | None
+    cocs: list
+    names: list
+
+    @property
+    def model_counts(self) -> dict:
+        """Tiles per model: ``{"convolve": n, "coombs": n, "rpb": n}`` (``mcb`` when it runs)."""
+        counts = {}
+        for p in self.passes:
+            labels, n = np.unique(p.tiles, return_counts=True)
+            for lab, k in zip(labels.tolist(), n.tolist()):
+                if lab != "empty":
+                    counts[lab] = counts.get(lab, 0) + k
+        for key in ("convolve", "coombs", "rpb"):
+            counts.setdefault(key, 0)
+        return counts
+
+    @property
+    def peak_device_bytes(self) -> int:
+        return max(p.bytes for p in self.passes)
+
+    @property
+    def estimated_cost(self) -> float:
+        return float(sum(p.cost for p in self.passes))
+
+    @property
+    def ops(self):
+        return [op for p in self.passes for op in p.ops]
+
+    def __str__(self):
+        H, W = self.shape
+        lines = [f"Plan: {self.model} on {W}x{H}, {len(self.cocs)} layer(s), aperture {self.aperture!r}, "
+                 f"boundary {self.boundary}, backend {self.backend}"
+                 + (f", {self.samples} ray samples" if self.samples else ""),
+                 f"  passes {len(self.passes)}, peak device memory {self.peak_device_bytes / 2**20:.2f} MiB"
+                 + (f" (budget {self.budget / 2**20:.2f} MiB)" if self.budget else "")
+                 + f", estimated cost {self.estimated_cost:.3g} tap-pixels",
+                 f"  tiles ({AUTO_TILE} px): " + ", ".join(f"{k} {v}" for k, v in sorted(self.model_counts.items()))]
+        for i, p in enumerate(self.passes):
+            r = p.region
+            lines.append(f" pass {i}: out y{r[0]}:{r[1]} x{r[2]}:{r[3]}, {len(p.rpb_tiles)} ray tiles, "
+                         f"{p.bytes / 2**20:.2f} MiB")
+            lines.extend(str(op) for op in p.ops)
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# tile classification for ``auto``
+# ---------------------------------------------------------------------------
+def _block_minmax(a: np.ndarray, tile: int):
+    """Min and max of ``a`` over each ``tile`` block (edge-replicated to whole blocks)."""
+    H, W = a.shape
+    ny, nx = -(-H // tile), -(-W // tile)
+    p = np.pad(a, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
+    return p.min(axis=(1, 3)), p.max(axis=(1, 3))
+
+
+def _dilate_blocks(m: np.ndarray, nb: int, fn):
+    """Running ``fn`` (np.minimum / np.maximum) over a (2 nb + 1)^2 block neighbourhood."""
+    if nb == 0:
+        return m
+    ny, nx = m.shape
+    pad = np.pad(m, nb, mode="edge")
+    out = m.copy()
+    for dy in range(-nb, nb + 1):
+        for dx in range(-nb, nb + 1):
+            out = fn(out, pad[nb + dy:nb + dy + ny, nb + dx:nb + dx + nx])
+    return out
+
+
+def _reach(c: float, ap: Aperture) -> int:
+    return 0 if c == 0 else int(math.ceil(abs(c) * ap.support)) + 1
+
+
+def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
+    """Per ``tile``-square block, what ``auto`` runs there: ``"convolve"``,
+    ``"coombs"``, ``"rpb"`` or ``"empty"``.
+
+    A ray through pixel x meets layer j within ``reach_j = |c_j| * support``
+    of x.  Coombs' model equals the ray model exactly unless some defocused
+    layer j has non-uniform alpha within that reach *and* a defocused layer
+    lies behind it (thesis §4.1: an occluder or a background in focus makes
+    it exact).  Such tiles are ``rpb``; a tile whose front-most visible layer
+    is opaque over its whole reach is ``convolve`` (every model is that
+    plane's convolution there); a tile no layer reaches is ``empty``; the
+    rest are ``coombs``.  The frame edge is not an occlusion edge (alpha is
+    edge-replicated for the classification).
+    """
+    ap = get_aperture(aperture)
+    cocs = scene.cocs
+    n = len(cocs)
+    mins, maxs, anys = [], [], []
+    for lay, c in zip(scene.layers, cocs):
+        a = lay.rgba[..., 3]
+        lo, hi = _block_minmax(a, tile)
+        nb = -(-_reach(c, ap) // tile)
+        mins.append(_dilate_blocks(lo, nb, np.minimum))
+        maxs.append(_dilate_blocks(hi, nb, np.maximum))
+        content = np.any(lay.rgba != 0, axis=2).astype(np.float64)
+        anys.append(_dilate_blocks(_block_minmax(content, tile)[1], nb, np.maximum))
+    ny, nx = mins[0].shape
+    labels = np.full((ny, nx), "coombs", dtype="<U8")
+    undecided = np.ones((ny, nx), dtype=bool)
+    first_visible = np.ones((ny, nx), dtype=bool)
+    for j in range(n):
+        lo, hi = mins[j], maxs[j]
+        visible = undecided & (hi > 0)
+        if cocs[j] != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
+            interact = visible & (lo < hi)
+            labels[interact] = "rpb"
+            undecided &= ~interact
+            visible &= ~interact
+        opaque = visible & (lo == 1)
+        labels[opaque & first_visible] = "convolve"
+        undecided &= ~opaque
+        first_visible &= ~visible
+    nothing = np.all(np.stack(anys) == 0, axis=0)
+    labels[nothing] = "empty"
+    return labels
+
+
+# ---------------------------------------------------------------------------
+# planning
+# ---------------------------------------------------------------------------
+def _conv_cost(fp: Footprint, pixels: int) -> float:
+    if fp.kind == "identity":
+        return float(pixels)
+    if fp.kind == "separable":
+        return float(pixels * 2 * fp.w1d.size)
+    return float(pixels * (len(fp.rows) + fp.n_fractional_taps))
+
+
+def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
+    """Layer k is hidden if one layer in front is opaque over every point its rays can reach."""
+    box = bboxes[k]
+    if box is None:
+        return True
+    H, W = scene.shape
+    frame = (0, H, 0, W)
+    for j in range(k):
+        need = _dilate(box, _reach(cocs[k], ap) + _reach(cocs[j], ap), (-10**9, 10**9, -10**9, 10**9))
+        if need[0] < 0 or need[2] < 0 or need[1] > H or need[3] > W:
+            continue  # rays leave the frame there: nothing in front covers them
+        a = scene.layers[j].rgba[need[0]:need[1], need[2]:need[3], 3]
+        if a.size and np.all(a == 1.0):
+            return True
+    return False
+
+
+def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
+    H, W = scene.shape
+    frame = (0, H, 0, W)
+    ops, need_bytes, cost = [], 0, 0.0
+    cocs = scene.cocs
+    for k, (lay, c) in enumerate(zip(scene.layers, cocs)):
+        fp = ap.footprint(c)
+        r = _reach(c, ap)
+        name = lay.name or str(k)
+        if culled[k]:
+            ops.append(LayerOp(k, name, c, "cull", "-", abs(c), r, None, None, 0, 0.0))
+            continue
+        box = bboxes[k]
+        out = None if box is None else _intersect(_dilate(box, r, frame), region)
+        if out is None:
+            ops.append(LayerOp(k, name, c, "empty", "-", abs(c), r, None, None, 0, 0.0))
+            continue
+        if model in ("rpb", "auto", "mcb"):  # layers resident over the whole pass window
+            win = _dilate(region, max(_reach(cc, ap) for cc in cocs), frame)
+        else:
+            win = _dilate(out, r, frame)
+        px = _area(win)
+        nbytes = px * pixel_bytes * (2 if fp.kind == "identity" else 3)  # layer + result (+ scratch)
+        if boundary == "epc" and fp.kind != "identity":
+            nbytes += px * 4
+        op = "composite" if fp.kind == "identity" else "convolve"
+        if model == "rpb":
+            op, nbytes = "rays", px * pixel_bytes * 2   # layer + its copy in the ray stack
+        ops.append(LayerOp(k, name, c, op, fp.kind if model != "rpb" else "bilinear", abs(c), r, win, out,
+                           nbytes, _conv_cost(fp, px) if model != "rpb" else 0.0))
+        cost += ops[-1].cost
+    live = [o for o in ops if o.window is not None]
+    if model in ("rpb", "auto"):
+        need_bytes = sum(o.bytes for o in live)         # every layer stays resident for the rays
+    else:
+        # coombs/mcb/convolve: uploads stay resident; the scratch of one convolution at a time
+        need_bytes = sum(_area(o.window) * pixel_bytes for o in live) + max(
+            [o.bytes - _area(o.window) * pixel_bytes for o in live], default=0)
+    need_bytes += _area(region) * pixel_bytes * (2 if model == "mcb" else 1)  # accumulator(s)
+    if model == "mcb":
+        need_bytes += _area(_dilate(region, max((_reach(c, ap) for c in cocs), default=0), frame)) * pixel_bytes
+    return ops, need_bytes, cost
+
+
+def _device_budget(backend, max_device_bytes):
+    budget, per_buffer = max_device_bytes, None
+    dev = getattr(getattr(backend, "rt", None), "device", None)
+    if dev is not None:
+        g = int(dev.global_mem_size) // 2
+        budget = g if budget is None else min(budget, g)
+        per_buffer = int(dev.max_mem_alloc_size)
+    return budget, per_buffer
+
+
+def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy", samples=None,
+         max_device_bytes=None, context=None, queue=None, _backend_obj=None) -> Plan:
+    """Plan a render; takes the same options as :func:`defocus_cl.render`.
+
+    ``max_device_bytes`` caps the device memory one pass may use; bigger
+    renders are split into passes.
+
+    Examples
+    --------
+    >>> import numpy as np, defocus_cl as dc
+    >>> fg = np.zeros((64, 64, 4)); fg[:, :32] = 1.0
+    >>> bg = np.ones((64, 64, 4))
+    >>> p = dc.plan(dc.Scene([dc.Layer(fg, coc=0.0), dc.Layer(bg, coc=5.0)]), model="auto")
+    >>> p.model_counts["rpb"]          # the occluder is in focus: coombs is exact
+    0
+    """
+    from . import models  # validation shared with render
+    sc, ap, samples, be = models._validated(scene, model, aperture, boundary, backend, samples,
+                                            context, queue, _backend_obj)
+    H, W = sc.shape
+    frame = (0, H, 0, W)
+    cocs = sc.cocs
+    if model == "convolve":
+        sc = models._flattened(sc)
+        cocs = sc.cocs
+    pixel_bytes = 2 * PIXEL_BYTES if be.name == "numpy" else PIXEL_BYTES
+    bboxes = [_bbox(l.rgba) for l in sc.layers]
+    culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
+    if model == "rpb" or model == "auto":
+        n = samples if samples is not None else models.default_samples(cocs, ap)
+        n_samples = 1 if all(c == 0 for c in cocs) else n
+    else:
+        n_samples = 0
+    if model == "auto":
+        labels = classify_tiles(sc, ap)
+    else:
+        labels = models._uniform_labels(sc, ap, model)
+
+    budget, per_buffer = _device_budget(be, max_device_bytes)
+    # choose the largest square pass that fits (the whole frame when it does)
+    size = max(H, W)
+    while True:
+        regions = [(y, min(y + size, H), x, min(x + size, W)) for y in range(0, H, size) for x in range(0, W, size)]
+        passes = []
+        for reg in regions:
+            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, bboxes, culled, pixel_bytes)
+            ty0, ty1 = reg[0] // AUTO_TILE, -(-reg[1] // AUTO_TILE)
+            tx0, tx1 = reg[2] // AUTO_TILE, -(-reg[3] // AUTO_TILE)
+            tl = labels[ty0:ty1, tx0:tx1]
+            rpb_tiles = [(int(x) * AUTO_TILE, int(y) * AUTO_TILE)
+                         for y, x in zip(*np.nonzero(labels == "rpb")) if ty0 <= y < ty1 and tx0 <= x < tx1]
+            if model in ("rpb", "auto"):
+                npx = len(rpb_tiles) * AUTO_TILE * AUTO_TILE
+                cost += npx * n_samples * len(cocs) * 4.0
+                nbytes += n_samples * len(cocs) * 16 + len(rpb_tiles) * 8
+            passes.append(Pass(reg, _dilate(reg, max([_reach(c, ap) for c in cocs]), frame), ops, tl,
+                               rpb_tiles, nbytes, cost))
+        biggest = max(p.bytes for p in passes)
+        biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
+        fits = (budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)
+        if fits:
+            break
+        if size <= AUTO_TILE:
+            from .errors import DeviceMemoryError
+            raise DeviceMemoryError(
+                f"a {AUTO_TILE}x{AUTO_TILE} pass still needs {biggest} bytes of device memory; "
+                f"the budget is {budget} bytes (max_device_bytes={max_device_bytes!r})")
+        size = max(AUTO_TILE, (size // 2 // AUTO_TILE) * AUTO_TILE or AUTO_TILE)
+    return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
+                budget, list(cocs), [l.name for l in sc.layers])
