@@ -130,7 +130,7 @@ def _attributes(scene, settings, backend, source):
     attrs = {P + "version": __version__, P + "model": settings["model"], P + "aperture": str(settings["aperture"]),
              P + "boundary": settings["boundary"], P + "backend": backend.describe(),
              P + "cocs": ",".join(f"{c:.6g}" for c in scene.cocs)}
-    if settings["samples"] is not None:
+    if settings["samples"] is not None and settings["model"] in ("rpb", "auto"):
         attrs[P + "samples"] = int(settings["samples"])
     if source:
         attrs[P + "scene"] = os.path.basename(source)
@@ -153,7 +153,8 @@ def _write(path, image, attrs, args):
 def _summary(settings, backend, scene, seconds, out):
     cocs = ", ".join(f"{c:.3g}" for c in scene.cocs)
     lines = [("model", f"{settings['model']} (aperture {settings['aperture']}, boundary {settings['boundary']}"
-                       + (f", {settings['samples']} samples" if settings["samples"] else "") + ")"),
+                       + (f", {settings['samples']} samples" if settings["samples"] and settings["model"] in ("rpb", "auto")
+                          else "") + ")"),
              ("backend", backend.name),
              ("device", backend.describe()),
              ("size", f"{scene.width} x {scene.height} px, {len(scene)} layers (coc {cocs} px)"),
