@@ -282,6 +282,8 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
     out = be.zeros(rshape)
     for op in live:  # front to back
         q = be.under(focus, be.upload(sc.layers[op.layer].rgba[_crop(p.window)]))
+        if op.region is None:  # only attenuates the layers behind in this pass
+            continue
         fp = ap.footprint(op.coc)
         h = _normalised(be, q, fp, wshape, plan.boundary)
         be.add(out, h, dst=(0, 0), src=(ry0 - wy0, rx0 - wx0), size=rshape)

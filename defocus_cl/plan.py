@@ -280,7 +280,13 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
         box = bboxes[k]
         out = None if box is None else _intersect(_dilate(box, r, frame), region)
         if out is None:
-            ops.append(LayerOp(k, name, c, "empty", "-", abs(c), r, None, None, 0, 0.0))
+            pass_win = _dilate(region, max(_reach(cc, ap) for cc in cocs), frame)
+            if model == "mcb" and box is not None and _intersect(box, pass_win) is not None:
+                # its in-focus alpha still attenuates the layers behind inside the window
+                ops.append(LayerOp(k, name, c, "attenuate", "-", abs(c), r, pass_win, None,
+                                   _area(pass_win) * pixel_bytes, float(_area(pass_win))))
+            else:
+                ops.append(LayerOp(k, name, c, "empty", "-", abs(c), r, None, None, 0, 0.0))
             continue
         if model in ("rpb", "auto", "mcb"):  # layers resident over the whole pass window
             win = _dilate(region, max(_reach(cc, ap) for cc in cocs), frame)
@@ -320,11 +326,13 @@ def _device_budget(backend, max_device_bytes):
 
 
 def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy", samples=None,
-         max_device_bytes=None, context=None, queue=None, _backend_obj=None) -> Plan:
+         max_device_bytes=None, context=None, queue=None, optimise=True, _backend_obj=None) -> Plan:
     """Plan a render; takes the same options as :func:`defocus_cl.render`.
 
     ``max_device_bytes`` caps the device memory one pass may use; bigger
-    renders are split into passes.
+    renders are split into passes.  ``optimise=False`` turns off culling,
+    cropping and empty-tile skipping (every layer over the whole frame): the
+    image is the same, which the tests check.
 
     Examples
     --------
@@ -345,8 +353,12 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         sc = models._flattened(sc)
         cocs = sc.cocs
     pixel_bytes = 2 * PIXEL_BYTES if be.name == "numpy" else PIXEL_BYTES
-    bboxes = [_bbox(l.rgba) for l in sc.layers]
-    culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
+    if optimise:
+        bboxes = [_bbox(l.rgba) for l in sc.layers]
+        culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
+    else:
+        bboxes = [frame] * len(cocs)
+        culled = [False] * len(cocs)
     if model == "rpb" or model == "auto":
         n = samples if samples is not None else models.default_samples(cocs, ap)
         n_samples = 1 if all(c == 0 for c in cocs) else n
@@ -356,6 +368,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         labels = classify_tiles(sc, ap)
     else:
         labels = models._uniform_labels(sc, ap, model)
+    if not optimise:
+        labels = np.where(labels == "empty", "rpb" if model == "rpb" else "coombs", labels)
 
     budget, per_buffer = _device_budget(be, max_device_bytes)
     # choose the largest square pass that fits (the whole frame when it does)

@@ -1,0 +1,190 @@
+"""The scheduler: what the plan skips is skipped, and the image does not change."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import defocus_cl as dc
+from defocus_cl.plan import AUTO_TILE, classify_tiles
+
+from conftest import REL_L2, assert_close, rel_l2
+
+
+def _layer(rng, mask, coc, name=None):
+    a = rng.random(mask.shape + (4,))
+    a[..., 3] = mask
+    a[..., :3] *= mask[..., None]
+    return dc.Layer(a, coc=coc, name=name)
+
+
+def _grid(h, w):
+    return np.mgrid[:h, :w]
+
+
+class CountingBackend:
+    """Wraps a backend and counts the primitive calls a render makes."""
+
+    def __init__(self, inner):
+        self.inner, self.calls = inner, []
+        self.name, self.dtype = inner.name, inner.dtype
+
+    def __getattr__(self, item):
+        fn = getattr(self.inner, item)
+
+        def wrapped(*a, **k):
+            self.calls.append((item, a, k))
+            return fn(*a, **k)
+        return wrapped
+
+    def count(self, item):
+        return sum(1 for c in self.calls if c[0] == item)
+
+
+@pytest.fixture
+def be(backend):
+    return dc.get_backend(backend)
+
+
+def test_plan_prints_and_counts(rng):
+    yy, xx = _grid(64, 80)
+    sc = dc.Scene([_layer(rng, (xx < 40).astype(float), -3.0, "fg"), _layer(rng, np.ones((64, 80)), 4.0, "bg")])
+    p = dc.plan(sc, model="auto", samples=32)
+    text = str(p)
+    assert "Plan: auto on 80x64" in text and "'fg'" in text and "MiB" in text
+    counts = p.model_counts
+    assert set(counts) >= {"convolve", "coombs", "rpb"}
+    assert sum(counts.values()) == 4 * 5  # 16-px tiles of 64x80
+    assert counts["rpb"] > 0 and counts["convolve"] > 0
+    assert p.peak_device_bytes > 0 and p.estimated_cost > 0
+
+
+def test_radius_zero_runs_no_convolution(be, rng):
+    yy, xx = _grid(40, 40)
+    sc = dc.Scene([_layer(rng, (xx < 20).astype(float), 0.0), _layer(rng, np.ones((40, 40)), 0.0 + 3.0)])
+    cb = CountingBackend(be)
+    out = dc.render(sc, model="coombs", backend=cb)
+    assert cb.count("convolve") == 1  # only the defocused background
+    p = dc.plan(sc, model="coombs")
+    assert [op.op for op in p.ops] == ["composite", "convolve"]
+    ref = dc.render(sc, model="coombs", backend=be.name)
+    assert np.array_equal(out, ref)
+
+
+def test_equal_depth_layers_are_merged_before_planning(rng):
+    yy, xx = _grid(32, 32)
+    a = _layer(rng, (xx < 16).astype(float), 2.0)
+    b = _layer(rng, (xx >= 16).astype(float), 2.0)
+    p = dc.plan(dc.Scene([a, b]), model="coombs")
+    assert len(p.ops) == 1
+
+
+def test_hidden_layer_is_culled_and_image_unchanged(be, rng):
+    h = w = 96
+    yy, xx = _grid(h, w)
+    front = _layer(rng, np.ones((h, w)), -2.0, "wall")  # opaque everywhere
+    hidden = _layer(rng, (((xx - 48) ** 2 + (yy - 48) ** 2) < 15 ** 2).astype(float), 3.0, "hidden")
+    back = _layer(rng, np.ones((h, w)), 5.0, "back")
+    sc = dc.Scene([front, hidden, back])
+    p = dc.plan(sc, model="coombs", backend=be.name)
+    ops = {op.name: op.op for op in p.ops}
+    # the hidden disk is covered by the wall over its whole reach; the back layer reaches the frame edge
+    assert ops["hidden"] == "cull"
+    cb = CountingBackend(be)
+    out = dc.render(sc, model="coombs", backend=cb)
+    full = dc.execute(dc.plan(sc, model="coombs", optimise=False, backend=be.name), sc, be)
+    assert cb.count("upload") < 3
+    assert rel_l2(out, full) <= REL_L2[be.name]
+
+
+def test_work_is_cropped_to_content_and_image_unchanged(be, rng):
+    h, w = 120, 140
+    yy, xx = _grid(h, w)
+    small = _layer(rng, (((xx - 30) ** 2 + (yy - 30) ** 2) < 10 ** 2).astype(float), -4.0, "small")
+    back = _layer(rng, np.ones((h, w)), 2.5, "back")
+    sc = dc.Scene([small, back])
+    for model in ("coombs", "convolve"):
+        p = dc.plan(sc, model=model, backend=be.name)
+        if model == "coombs":
+            op = [o for o in p.ops if o.name == "small"][0]
+            y0, y1, x0, x1 = op.window
+            assert (y1 - y0) * (x1 - x0) < 0.1 * h * w, op.window
+        out = dc.render(sc, model=model, backend=be.name)
+        full = dc.execute(dc.plan(sc, model=model, optimise=False, backend=be.name), sc, be)
+        assert rel_l2(out, full) <= REL_L2[be.name], model
+
+
+def test_transparent_tiles_get_no_rays(be, rng):
+    h, w = 96, 96
+    yy, xx = _grid(h, w)
+    blob = _layer(rng, (((xx - 20) ** 2 + (yy - 20) ** 2) < 8 ** 2).astype(float), -3.0)
+    blob2 = _layer(rng, (((xx - 24) ** 2 + (yy - 24) ** 2) < 10 ** 2).astype(float), 3.0)
+    sc = dc.Scene([blob, blob2])
+    p = dc.plan(sc, model="rpb", samples=32, backend=be.name)
+    assert 0 < len(p.passes[0].rpb_tiles) < (h // AUTO_TILE) * (w // AUTO_TILE) // 2
+    out = dc.render(sc, model="rpb", samples=32, backend=be.name)
+    full = dc.execute(dc.plan(sc, model="rpb", samples=32, optimise=False, backend=be.name), sc, be)
+    assert rel_l2(out, full) <= REL_L2[be.name]
+    assert np.all(out[60:, 60:] == 0)
+
+
+def _smooth(h, w, phase):
+    yy, xx = _grid(h, w).astype(float)
+    img = np.ones((h, w, 4))
+    img[..., 0] = 0.5 + 0.4 * np.sin(yy / 7.0 + phase)
+    img[..., 1] = 0.5 + 0.3 * np.cos((xx + yy) / 11.0 + phase)
+    img[..., 2] = 0.5 + 0.4 * np.cos(xx / 9.0 - phase)
+    return img
+
+
+def test_auto_with_in_focus_occluder_runs_no_rays_and_equals_rpb(be):
+    h, w = 96, 112
+    yy, xx = _grid(h, w)
+    fg = _smooth(h, w, 0.3) * (((xx - 50) ** 2 + (yy - 45) ** 2) < 25 ** 2)[..., None]
+    sc = dc.Scene([dc.Layer(fg, coc=0.0), dc.Layer(_smooth(h, w, 1.1), coc=5.0)])
+    p = dc.plan(sc, model="auto", backend=be.name)
+    assert p.model_counts["rpb"] == 0
+    auto = dc.render(sc, model="auto", backend=be.name)
+    rpb = dc.render(sc, model="rpb", samples=1024, backend=be.name)
+    rpb2 = dc.render(sc, model="rpb", samples=4096, backend=be.name)
+    m = 8
+    sampling = np.abs(rpb - rpb2)[m:-m, m:-m].max()
+    assert np.abs(auto - rpb)[m:-m, m:-m].max() <= 2 * sampling + 1e-4
+
+
+def test_auto_has_no_seams_between_tiles_of_different_models(be):
+    # smooth textures so that the ray model converges quickly; both planes defocused
+    h, w = 96, 96
+    yy, xx = _grid(h, w)
+    fg = _smooth(h, w, 0.0) * (xx < 48)[..., None]
+    sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(_smooth(h, w, 2.0), coc=4.0)])
+    labels = classify_tiles(sc)
+    assert {"rpb", "convolve"} <= set(labels.ravel().tolist())
+    auto = dc.render(sc, model="auto", samples=2048, backend=be.name)
+    ref = dc.render(sc, model="rpb", samples=2048, backend=be.name)
+    # inside the frame (away from its zero-padded edge) auto and rpb agree everywhere:
+    # no jump where a coombs tile meets an rpb tile
+    m = 8
+    d = np.abs(auto - ref)[m:-m, m:-m]
+    assert d.max() < 2e-3, d.max()
+
+
+def test_tiled_render_equals_untiled(be, rng):
+    h, w = 100, 90
+    yy, xx = _grid(h, w)
+    layers = [_layer(rng, (((xx - 40) ** 2 + (yy - 50) ** 2) < 20 ** 2).astype(float), -3.5),
+              _layer(rng, ((xx > 50) & (yy > 20)).astype(float) * 0.8, 0.0),
+              _layer(rng, np.ones((h, w)), 4.5)]
+    sc = dc.Scene(layers)
+    for model, bd in (("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("rpb", "zero"), ("auto", "zero")):
+        untiled = dc.render(sc, model=model, boundary=bd, samples=48, backend=be.name)
+        budget = dc.plan(sc, model=model, boundary=bd, samples=48, backend=be.name).peak_device_bytes // 3
+        p = dc.plan(sc, model=model, boundary=bd, samples=48, backend=be.name, max_device_bytes=budget)
+        assert len(p.passes) > 1 and p.peak_device_bytes <= budget
+        tiled = dc.execute(p, sc, be)
+        assert rel_l2(tiled, untiled) <= 1e-6 if be.name == "opencl" else rel_l2(tiled, untiled) <= 1e-12, model
+
+
+def test_budget_too_small_names_the_bytes(rng):
+    sc = dc.Scene([_layer(rng, np.ones((64, 64)), 3.0)])
+    with pytest.raises(dc.DeviceMemoryError, match="bytes"):
+        dc.plan(sc, model="coombs", max_device_bytes=1000)
