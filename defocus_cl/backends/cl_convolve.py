@@ -1,0 +1,336 @@
+"""OpenCL convolution engine: same-size, zero-padded gather convolution of
+float4 RGBA images with a :class:`~defocus_cl.aperture.Footprint`.
+
+``out[y, x] = sum_{dy, dx} F[dy + h, dx + h] * P[y + dy, x + dx]`` (zero
+outside the image), colour and alpha in one pass, float32 on the device with
+float64 weights rounded to float32 *after* their float64 normalisation.
+
+Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
+
+* ``identity`` - a buffer copy, bit for bit.
+* ``separable`` - two 1-D passes (Gaussian), through one scratch image.
+* ``spans`` - O(r): every kernel row is a run of the common full-coverage
+  weight (a row span, read from compensated double-single row prefix sums,
+  ``kernels/convolve_prefix.cl``) plus a few fractional taps
+  (``kernels/convolve_spans.cl``).  Span sums of non-negative data keep
+  float32 relative accuracy next to HDR highlights, and are exactly 0 where
+  the support is 0.
+* ``direct`` - every non-zero weight as a tap (the spans kernel without
+  spans); chosen when its measured cost model says it is faster (small radii).
+
+Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
+:meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
+"""
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cl_runtime import round_up
+
+__all__ = ["ConvolutionEngine", "ConvolutionPlan"]
+
+SPANS_FILE = "convolve_spans.cl"
+PREFIX_FILE = "convolve_prefix.cl"
+BETA_FILE = "convolve_beta.cl"
+
+#: pixels per work-item along x in convolve_spans.cl (4 float16 strips)
+STRIP = 16
+
+# Cost model (time per output pixel, in units of one fractional tap), measured
+# on PoCL 3.0 / 2-core Xeon (benchmarks/bench_blur.py); :meth:`calibrate`
+# re-measures it on the current device.
+DEFAULT_COSTS = {"tap": 1.0, "span": 4.0, "prefix": 40.0}
+
+#: spans no longer than this are cheaper as taps
+MIN_SPAN = 4
+
+
+@dataclass
+class ConvolutionPlan:
+    """What :meth:`ConvolutionEngine.convolve` runs for one footprint (plain data)."""
+
+    path: str                     # "identity" | "separable" | "spans" | "direct"
+    half: int
+    n_spans: int = 0
+    n_taps: int = 0
+    span_weight: float = 0.0
+    cost: dict = field(default_factory=dict)
+    # device tables, filled lazily: name -> cl.Buffer
+    buffers: dict = field(default_factory=dict, repr=False)
+    host: dict = field(default_factory=dict, repr=False)
+
+
+def _footprint_key(fp):
+    w = np.ascontiguousarray(fp.weights, dtype=np.float64)
+    return (fp.kind, w.shape, hashlib.blake2b(w.tobytes(), digest_size=16).digest())
+
+
+def _span_decomposition(fp):
+    """Spans sharing one weight plus fractional taps (host float64 -> float32 tables)."""
+    rows = fp.rows
+    weights = [r[3] for r in rows if r[2] - r[1] + 1 > MIN_SPAN]
+    if not weights:
+        return None
+    vals, counts = np.unique(np.asarray(weights, dtype=np.float64), return_counts=True)
+    wspan = float(vals[np.argmax(counts)])
+    spans, tdy, tdx, tw = [], [], [], []
+    for (dy, lo, hi, w, tap_dx, tap_w) in rows:
+        if hi - lo + 1 > MIN_SPAN and w == wspan:
+            spans.append((dy, lo, hi, 0))
+        elif hi >= lo:
+            for dx in range(lo, hi + 1):
+                tdy.append(dy), tdx.append(dx), tw.append(w)
+        for dx, wt in zip(tap_dx, tap_w):
+            tdy.append(dy), tdx.append(int(dx)), tw.append(float(wt))
+    return (wspan, np.asarray(spans, dtype=np.int32).reshape(-1, 4),
+            np.asarray(tdy, dtype=np.int64), np.asarray(tdx, dtype=np.int64),
+            np.asarray(tw, dtype=np.float64))
+
+
+def _direct_taps(weights):
+    h = weights.shape[0] // 2
+    dy, dx = np.nonzero(weights)
+    return dy - h, dx - h, weights[dy, dx]
+
+
+def _tap_tables(dy, dx, w):
+    t = np.stack([np.asarray(dy), np.asarray(dx)], axis=1).astype(np.int32).reshape(-1, 2)
+    return np.ascontiguousarray(t), np.asarray(w, dtype=np.float64).astype(np.float32)
+
+
+class ConvolutionEngine:
+    """Convolution of float4 device images with aperture footprints.
+
+    Parameters
+    ----------
+    runtime : CLRuntime
+        Supplies the context, queue and the kernel cache.
+    rows_per_item : int, optional
+        Output rows per work-item of the spans kernel (a tuning knob; the
+        strip is 16 pixels wide).
+    costs : dict, optional
+        Cost model used to pick ``spans`` or ``direct``; see :meth:`calibrate`.
+    """
+
+    def __init__(self, runtime, *, rows_per_item: int | None = None, costs: dict | None = None,
+                 max_plans: int = 64):
+        self.runtime = runtime
+        self._plans: OrderedDict = OrderedDict()
+        self._max_plans = int(max_plans)
+        self._scratch: dict = {}
+        self.costs = dict(DEFAULT_COSTS if costs is None else costs)
+        self._rows_per_item = rows_per_item
+        self.last_path = None
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def cl(self):
+        return self.runtime.cl
+
+    def _is_cpu(self) -> bool:
+        cl = self.cl
+        return bool(self.runtime.device.type & cl.device_type.CPU)
+
+    def _options(self):
+        # 16-byte aligned float16 moves and 512-bit vectors: CPU devices only
+        return ("-DDC_UNALIGNED_VEC=1", "-DDC_WIDE=1") if self._is_cpu() else ()
+
+    def _k(self, filename, name, options=()):
+        return self.runtime.kernel(filename, name, options)
+
+    @property
+    def rows_per_item(self) -> int:
+        if self._rows_per_item is None:
+            self._rows_per_item = 16 if self._is_cpu() else 2
+        return self._rows_per_item
+
+    def _buffer(self, name, nbytes):
+        """Scratch buffer of at least ``nbytes`` (grown, never shrunk)."""
+        cur = self._scratch.get(name)
+        if cur is None or cur.size < nbytes:
+            cur = self.cl.Buffer(self.runtime.context, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 16))
+            self._scratch[name] = cur
+        return cur
+
+    def _upload(self, arr):
+        cl = self.cl
+        arr = np.ascontiguousarray(arr)
+        if arr.size == 0:
+            arr = np.zeros(4, dtype=arr.dtype)
+        return cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=arr)
+
+    def release(self):
+        """Drop cached plans and scratch buffers."""
+        self._plans.clear()
+        self._scratch.clear()
+
+    # ------------------------------------------------------------------ plans
+    def plan(self, footprint) -> ConvolutionPlan:
+        """The (cached) plan for ``footprint``: path, table sizes, estimated cost."""
+        key = _footprint_key(footprint)
+        p = self._plans.get(key)
+        if p is not None:
+            self._plans.move_to_end(key)
+            return p
+        p = self._make_plan(footprint)
+        self._plans[key] = p
+        while len(self._plans) > self._max_plans:
+            self._plans.popitem(last=False)
+        return p
+
+    def _make_plan(self, fp) -> ConvolutionPlan:
+        w = np.asarray(fp.weights, dtype=np.float64)
+        if w.ndim != 2 or w.shape[0] != w.shape[1] or w.shape[0] % 2 != 1:
+            raise ValueError(f"footprint weights must be a square odd-sized 2-D array, got shape {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError("footprint weights must be finite and non-negative")
+        h = w.shape[0] // 2
+        if fp.kind == "identity" or (h == 0 and w[0, 0] == 1.0):
+            return ConvolutionPlan("identity", 0)
+        c = self.costs
+        if fp.kind == "separable" and fp.w1d is not None:
+            g = np.asarray(fp.w1d, dtype=np.float64)
+            gh = g.size // 2
+            k = np.arange(-gh, gh + 1)
+            nz = g != 0
+            rows = _tap_tables(np.zeros(nz.sum(), np.int64), k[nz], g[nz])
+            cols = _tap_tables(k[nz], np.zeros(nz.sum(), np.int64), g[nz])
+            return ConvolutionPlan("separable", gh, n_taps=2 * int(nz.sum()),
+                                   cost={"separable": 2 * c["tap"] * nz.sum()},
+                                   host={"rows": rows, "cols": cols})
+        ddy, ddx, dw = _direct_taps(w)
+        cost = {"direct": c["tap"] * ddy.size}
+        dec = _span_decomposition(fp)
+        host = {"direct": _tap_tables(ddy, ddx, dw)}
+        if dec is not None:
+            wspan, spans, tdy, tdx, tw = dec
+            cost["spans"] = c["prefix"] + c["span"] * len(spans) + c["tap"] * tdy.size
+            host["spans"] = spans
+            host["taps"] = _tap_tables(tdy, tdx, tw)
+        else:
+            wspan, spans = 0.0, np.zeros((0, 4), np.int32)
+        if dec is not None and cost["spans"] < cost["direct"]:
+            return ConvolutionPlan("spans", h, len(spans), int(tdy.size), float(np.float32(wspan)), cost, host=host)
+        return ConvolutionPlan("direct", h, 0, int(ddy.size), 0.0, cost, host=host)
+
+    def _tables(self, p: ConvolutionPlan, name):
+        b = p.buffers.get(name)
+        if b is None:
+            arr = p.host[name]
+            b = tuple(self._upload(a) for a in arr) if isinstance(arr, tuple) else self._upload(arr)
+            p.buffers[name] = b
+        return b
+
+    # ------------------------------------------------------------------ launch
+    def _check(self, src, dst, height, width):
+        H, W = int(height), int(width)
+        if H < 1 or W < 1:
+            raise ValueError(f"image size must be at least 1x1, got {height}x{width}")
+        need = H * W * 16
+        if dst is src or dst == src:
+            raise ValueError("dst must be a different buffer from src")
+        for nm, b in (("src", src), ("dst", dst)):
+            if b.size < need:
+                raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
+        return H, W
+
+    def _taps_launch(self, src, hi, lo, dst, H, W, h, pitch, spans, nspans, wspan, taps, ntaps,
+                     ty, tx, wait_for):
+        cl = self.cl
+        k = self._k(SPANS_FILE, "convolve_spans", self._options())
+        rpi = self.rows_per_item
+        lx, ly = self.runtime.local_size_2d(k, preferred=(8, 1) if self._is_cpu() else (16, 4))
+        gx = round_up(-(-W // STRIP), lx)
+        gy = round_up(-(-H // rpi), ly)
+        i32 = np.int32
+        return k(self.runtime.queue, (gx, gy), (lx, ly), src, hi, lo, dst,
+                 i32(H), i32(W), i32(h), i32(pitch), i32(rpi), i32(ty), i32(tx),
+                 spans, i32(nspans), np.float32(wspan), taps[0], taps[1], i32(ntaps),
+                 wait_for=wait_for)
+
+    def _prefix(self, src, H, W, h, wait_for):
+        k = self._k(PREFIX_FILE, "convolve_prefix")
+        rows = round_up(H, 2) + 2 * h
+        pitch = round_up(W, STRIP) + 2 * h + 1
+        nbytes = rows * pitch * 16
+        hi = self._buffer("prefix_hi", nbytes)
+        lo = self._buffer("prefix_lo", nbytes)
+        ls = self.runtime.local_size_1d(k, preferred=4 if self._is_cpu() else 64)
+        i32 = np.int32
+        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, hi, lo,
+               i32(H), i32(W), i32(h), i32(pitch), i32(rows), wait_for=wait_for)
+        return hi, lo, pitch, ev
+
+    def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None):
+        """Enqueue ``dst = footprint * src`` (zero padding); returns the last event.
+
+        ``src``/``dst``: distinct ``cl.Buffer`` of ``height*width`` float4.
+        ``path`` forces ``"direct"`` or ``"spans"`` (tests, benchmarks).
+        """
+        H, W = self._check(src, dst, height, width)
+        p = self.plan(footprint)
+        if path is not None and path not in ("direct", "spans", "identity", "separable"):
+            raise ValueError(f"path must be 'direct' or 'spans', got {path!r}")
+        kind = p.path
+        if path is not None and kind in ("direct", "spans"):
+            kind = "spans" if (path == "spans" and "spans" in p.host) else "direct"
+        self.last_path = kind
+        cl = self.cl
+        q = self.runtime.queue
+        if kind == "identity":
+            return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
+        if kind == "separable":
+            tmp = self._buffer("separable_tmp", H * W * 16)
+            rows, cols = self._tables(p, "rows"), self._tables(p, "cols")
+            dummy = self._tables(p, "rows")[0]
+            n = len(p.host["rows"][1])
+            ev = self._taps_launch(src, src, src, tmp, H, W, 0, 0, dummy, 0, 0.0, rows, n,
+                                   0, p.half, wait_for)
+            return self._taps_launch(tmp, tmp, tmp, dst, H, W, 0, 0, dummy, 0, 0.0, cols, n,
+                                     p.half, 0, [ev])
+        if kind == "direct":
+            taps = self._tables(p, "direct")
+            return self._taps_launch(src, src, src, dst, H, W, 0, 0, taps[0], 0, 0.0, taps,
+                                     len(p.host["direct"][1]), p.half, p.half, wait_for)
+        # spans
+        hi, lo, pitch, ev = self._prefix(src, H, W, p.half, wait_for)
+        spans = self._tables(p, "spans")
+        taps = self._tables(p, "taps")
+        return self._taps_launch(src, hi, lo, dst, H, W, p.half, pitch, spans, len(p.host["spans"]),
+                                 p.span_weight, taps, len(p.host["taps"][1]), p.half, p.half, [ev])
+
+    def beta(self, dst, height, width, footprint, wait_for=None):
+        """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.
+
+        ``dst``: ``cl.Buffer`` of ``height*width`` **float32** (one value per
+        pixel, row-major).  Exactly 1.0 wherever the footprint lies inside
+        the image.
+        """
+        H, W = int(height), int(width)
+        if H < 1 or W < 1:
+            raise ValueError(f"image size must be at least 1x1, got {height}x{width}")
+        if dst.size < H * W * 4:
+            raise ValueError(f"dst holds {dst.size} bytes, {H}x{W} float32 needs {H * W * 4}")
+        p = self.plan(footprint)
+        if "sat" not in p.host:
+            w = np.asarray(footprint.weights, dtype=np.float64)
+            n = w.shape[0]
+            s = np.zeros((n + 1, n + 1))
+            s[1:, 1:] = np.cumsum(np.cumsum(w, axis=0), axis=1)
+            s_hi = s.astype(np.float32)
+            s_lo = (s - s_hi.astype(np.float64)).astype(np.float32)
+            p.host["sat"] = (s_hi, s_lo, n // 2)
+        s_hi, s_lo, h = p.host["sat"]
+        b = p.buffers.get("sat")
+        if b is None:
+            b = p.buffers["sat"] = (self._upload(s_hi), self._upload(s_lo))
+        k = self._k(BETA_FILE, "convolve_beta")
+        lx, ly = self.runtime.local_size_2d(k, preferred=(64, 1) if self._is_cpu() else (16, 16))
+        i32 = np.int32
+        return k(self.runtime.queue, (round_up(W, lx), round_up(H, ly)), (lx, ly), dst,
+                 i32(H), i32(W), i32(h), b[0], b[1], wait_for=wait_for)
