@@ -140,6 +140,8 @@ def _camera(path, raw, image_width):
         raise SceneFileError(f"{path}: {where} focal_length is in metres (50 mm is 0.05), got {raw['focal_length']!r}")
     if ("pixel_pitch" in vals) == ("sensor_width" in vals):
         raise SceneFileError(f"{path}: {where} needs exactly one of pixel_pitch or sensor_width (metres)")
+    if image_width is None and "sensor_width" in vals:
+        image_width = 1  # validation pass: the real width comes with the first image
     try:
         if "pixel_pitch" in vals:
             return ThinLens(focal_length=vals["focal_length"], f_number=vals["f_number"],
@@ -173,7 +175,8 @@ def _load_toml(path):
     if not raw_layers:
         raise SceneFileError(f"{path}: layers is empty: add one [[layers]] table per layer")
 
-    layers_in = []
+    # 1. structure and values of every key, before any image is read
+    specs = []
     for i, t in enumerate(raw_layers):
         where = f"layers[{i}]"
         _unknown(path, where, t, LAYER_KEYS)
@@ -195,13 +198,7 @@ def _load_toml(path):
         name = t.get("name")
         if name is not None:
             name = _string(path, where, "name", name)
-        full = img if os.path.isabs(img) else os.path.join(base, img)
-        try:
-            rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
-        except dio.ImageIOError as exc:
-            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
-        name = name or os.path.splitext(os.path.basename(img))[0]
-        layers_in.append((where, name, rgba, depth, coc))
+        specs.append((where, img, name, depth, coc, alpha, cs, sub))
 
     defaults = doc.get("defaults", {})
     if not isinstance(defaults, dict):
@@ -209,13 +206,25 @@ def _load_toml(path):
     _unknown(path, "[defaults]", defaults, DEFAULT_KEYS)
     defaults = _check_defaults(path, "[defaults]", defaults)
 
-    camera = None
-    if "camera" in doc:
-        camera = _camera(path, doc["camera"], layers_in[0][2].shape[1])
-    elif any(d is not None for _, _, _, d, _ in layers_in):
-        first = next(w for w, _, _, d, _ in layers_in if d is not None)
+    raw_cam = doc.get("camera")
+    if raw_cam is None and any(d is not None for _, _, _, d, *_ in specs):
+        first = next(w for w, _, _, d, *_ in specs if d is not None)
         raise SceneFileError(f"{path}: {first} gives a depth but the file has no [camera] "
                              "(add one, or give the layer a coc in pixels)")
+    if raw_cam is not None:
+        _camera(path, raw_cam, None)  # keys and values; sensor_width needs the image width below
+
+    # 2. the images
+    layers_in = []
+    for where, img, name, depth, coc, alpha, cs, sub in specs:
+        full = img if os.path.isabs(img) else os.path.join(base, img)
+        try:
+            rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
+        except dio.ImageIOError as exc:
+            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
+        name = name or os.path.splitext(os.path.basename(img))[0]
+        layers_in.append((where, name, rgba, depth, coc))
+    camera = None if raw_cam is None else _camera(path, raw_cam, layers_in[0][2].shape[1])
     return _build(path, layers_in, camera, defaults)
 
 

@@ -1,0 +1,231 @@
+"""Scene files: TOML and layered EXR (defocus_cl.scenefile)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import defocus_cl as dc
+from defocus_cl import io as dio
+from defocus_cl.scenefile import SceneFileError, load_scene, save_layered_exr
+
+pytest.importorskip("OpenImageIO")
+
+CAMERA = """
+[camera]
+focal_length = 0.05
+f_number = 2.0
+focus_distance = 2.0
+pixel_pitch = 2e-5
+"""
+
+
+def _layers(d, h=6, w=8):
+    """A straight-alpha 8-bit PNG foreground and a float EXR background in ``d``."""
+    fg = np.zeros((h, w, 4), np.float32)
+    fg[:, : w // 2] = [0.2, 0.1, 0.05, 1.0]
+    fg[1, -1] = [0.1, 0.1, 0.1, 0.5]
+    bg = np.random.default_rng(0).random((h, w, 4)).astype(np.float32)
+    bg[..., 3] = 1.0
+    bg[0, 0, 0] = 1e5  # HDR survives in EXR
+    dio.write_image(d / "fg.png", fg)
+    dio.write_image(d / "bg.exr", bg)
+    return dio.read_image(d / "fg.png"), bg
+
+
+def _write(d, text, name="scene.toml"):
+    p = d / name
+    p.write_text(text)
+    return p
+
+
+def _scene_text(extra_layer="", camera=CAMERA, defaults=""):
+    return camera + defaults + f"""
+[[layers]]
+name = "fg"
+image = "fg.png"
+depth = 1.0
+{extra_layer}
+[[layers]]
+image = "bg.exr"
+depth = 5.0
+"""
+
+
+def test_toml_scene_loads_png_and_exr_layers_relative_to_the_file(tmp_path, monkeypatch):
+    fg, bg = _layers(tmp_path)
+    p = _write(tmp_path, _scene_text(defaults='[defaults]\nmodel = "rpb"\nsamples = 16\nboundary = "zero"\n'))
+    monkeypatch.chdir(os.path.dirname(tmp_path))  # paths resolve against the file, not the cwd
+    sf = load_scene(p)
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5)
+    assert sf.camera == cam
+    assert sf.defaults == {"model": "rpb", "samples": 16, "boundary": "zero"}
+    assert [lay.name for lay in sf.scene.layers] == ["fg", "bg"]
+    assert sf.scene.cocs == [cam.coc(1.0), cam.coc(5.0)]
+    np.testing.assert_array_equal(sf.scene.layers[0].rgba, fg)
+    np.testing.assert_array_equal(sf.scene.layers[1].rgba, bg)  # 1e5 included
+    out = dc.render(sf.scene, model="coombs", backend="numpy")
+    assert out.shape == (6, 8, 4) and np.all(np.isfinite(out))
+
+
+def test_sensor_width_gives_pixel_pitch_from_image_width(tmp_path):
+    _layers(tmp_path)
+    cam = CAMERA.replace("pixel_pitch = 2e-5", "sensor_width = 0.036")
+    sf = load_scene(_write(tmp_path, _scene_text(camera=cam)))
+    assert sf.camera.pixel_pitch == pytest.approx(0.036 / 8)
+
+
+def test_coc_layers_need_no_camera(tmp_path):
+    _layers(tmp_path)
+    sf = load_scene(_write(tmp_path, """
+[[layers]]
+image = "fg.png"
+coc = -3.5
+alpha = "straight"
+[[layers]]
+image = "bg.exr"
+coc = 2
+colorspace = "linear"
+"""))
+    assert sf.camera is None and sf.scene.cocs == [-3.5, 2.0] and sf.defaults == {}
+
+
+def test_example_scene_in_the_repository_loads():
+    here = os.path.join(os.path.dirname(__file__), os.pardir, "examples", "scene", "scene.toml")
+    if not os.path.exists(here):
+        pytest.skip("examples/scene not present")
+    sf = load_scene(here)
+    assert len(sf.scene) == 3 and sf.camera is not None and sf.defaults["model"] == "coombs"
+
+
+# ---------------------------------------------------------------------------
+# rejected scene files: errors name the file and the key
+# ---------------------------------------------------------------------------
+BAD = [
+    ("nonsense = [", r"invalid TOML"),
+    (CAMERA, r"no layers"),
+    ("layers = []\n" + CAMERA, r"layers is empty"),
+    ("layers = 3\n" + CAMERA, r"layers must be an array of tables"),
+    (CAMERA + "[layers]\nimage = 'fg.png'", r"layers must be an array of tables"),
+    (_scene_text() + "\n[extra]\n", r"unknown key 'extra' in the top level"),
+    (_scene_text(extra_layer="opacity = 1"), r"unknown key 'opacity' in layers\[0\]"),
+    (_scene_text(camera=CAMERA + "iso = 100\n"), r"unknown key 'iso' in \[camera\]"),
+    (_scene_text(defaults="[defaults]\nbackend = 'opencl'\n"), r"unknown key 'backend' in \[defaults\]"),
+    (_scene_text(defaults="[defaults]\nmodel = 'fast'\n"), r"\[defaults\] model must be one of.*'fast'"),
+    (_scene_text(defaults="[defaults]\nboundary = 'wrap'\n"), r"\[defaults\] boundary must be one of"),
+    (_scene_text(defaults="[defaults]\naperture = 'heart'\n"), r"\[defaults\] aperture.*'heart'"),
+    (_scene_text(defaults="[defaults]\nsamples = 0\n"), r"\[defaults\] samples must be a positive integer"),
+    (_scene_text(defaults="[defaults]\nsamples = 2.5\n"), r"samples must be a positive integer"),
+    (_scene_text(extra_layer="coc = 3"), r"layers\[0\] needs exactly one of depth .* or coc"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\n", r"layers\[0\] needs exactly one of depth"),
+    (CAMERA + "[[layers]]\ndepth = 1\n", r"layers\[0\] is missing image"),
+    (CAMERA + "[[layers]]\nimage = 3\ndepth = 1\n", r"layers\[0\] image must be a string"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = -1\n", r"layers\[0\] depth must be > 0, got -1"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 0\n", r"layers\[0\] depth must be > 0"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 'far'\n", r"layers\[0\] depth must be a number, got 'far'"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = nan\n", r"layers\[0\] depth must be finite"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = true\n", r"depth must be a number"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ncoc = inf\n", r"layers\[0\] coc must be finite"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\nalpha = 'assoc'\n", r"layers\[0\] alpha must be one of"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\ncolorspace = 'p3'\n", r"colorspace must be one of"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\nsubimage = -1\n", r"subimage must be an integer"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\nsubimage = 2\n", r"layers\[0\] image 'fg.png'.*no subimage"),
+    (CAMERA + "[[layers]]\nimage = 'missing.png'\ndepth = 1\n",
+     r"layers\[0\] image 'missing.png': .*missing\.png: no such file"),
+    (CAMERA + "[[layers]]\nimage = 'junk.png'\ndepth = 1\n", r"layers\[0\] image 'junk.png'.*cannot open"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\n[[layers]]\nimage = 'small.exr'\ndepth = 3\n",
+     r"layer 'small'.*differs"),
+    (CAMERA + "[[layers]]\nimage = 'fg.png'\ndepth = 1\n[[layers]]\nimage = 'fg.png'\ndepth = 3\n",
+     r"layer name 'fg' is used twice"),
+    ("[[layers]]\nimage = 'fg.png'\ndepth = 1\n", r"layers\[0\] gives a depth but the file has no \[camera\]"),
+    ("[camera]\nfocal_length = 0.05\nf_number = 2\n[[layers]]\nimage = 'fg.png'\ncoc = 1\n",
+     r"\[camera\] is missing focus_distance"),
+    (CAMERA.replace("pixel_pitch = 2e-5", "") + "[[layers]]\nimage = 'fg.png'\ncoc = 1\n",
+     r"\[camera\] needs exactly one of pixel_pitch or sensor_width"),
+    (CAMERA + "sensor_width = 0.036\n[[layers]]\nimage = 'fg.png'\ncoc = 1\n", r"needs exactly one of pixel_pitch"),
+    (CAMERA.replace("0.05", "50") + "[[layers]]\nimage = 'fg.png'\ncoc = 1\n",
+     r"\[camera\] focal_length is in metres \(50 mm is 0.05\), got 50"),
+    (CAMERA.replace("f_number = 2.0", "f_number = 0") + "[[layers]]\nimage = 'fg.png'\ncoc = 1\n",
+     r"\[camera\] f_number must be > 0"),
+    (CAMERA.replace("focus_distance = 2.0", "focus_distance = 0.04") + "[[layers]]\nimage = 'fg.png'\ncoc = 1\n",
+     r"\[camera\] focus_distance must exceed focal_length"),
+    ("camera = 3\n[[layers]]\nimage = 'fg.png'\ncoc = 1\n", r"camera must be a table"),
+]
+
+
+@pytest.mark.parametrize("text,match", BAD, ids=[f"bad{i}" for i in range(len(BAD))])
+def test_rejected_scene_files_name_the_file_and_key(tmp_path, text, match):
+    _layers(tmp_path)
+    dio.write_image(tmp_path / "small.exr", np.ones((3, 3, 4), np.float32))
+    (tmp_path / "junk.png").write_bytes(b"not a png at all" * 4)
+    p = _write(tmp_path, text, "bad.toml")
+    with pytest.raises(SceneFileError, match=match) as info:
+        load_scene(p)
+    assert str(p) in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_rejected_paths(tmp_path):
+    with pytest.raises(SceneFileError, match=r"nope\.toml: no such scene file"):
+        load_scene(tmp_path / "nope.toml")
+    with pytest.raises(SceneFileError, match="is a directory"):
+        load_scene(tmp_path)
+    (tmp_path / "scene.yaml").write_text("layers: []")
+    with pytest.raises(SceneFileError, match=r"scene\.yaml: unknown scene file type '\.yaml'"):
+        load_scene(tmp_path / "scene.yaml")
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(SceneFileError, match=r"bin\.toml"):
+        load_scene(tmp_path / "bin.toml")
+
+
+# ---------------------------------------------------------------------------
+# layered EXR
+# ---------------------------------------------------------------------------
+def test_layered_exr_roundtrip(tmp_path):
+    _layers(tmp_path)
+    sf = load_scene(_write(tmp_path, _scene_text(defaults='[defaults]\nmodel = "mcb"\naperture = "polygon:6"\n')))
+    save_layered_exr(tmp_path / "layers.exr", sf.scene, defaults=sf.defaults)
+    back = load_scene(tmp_path / "layers.exr")
+    assert back.camera == sf.camera
+    assert back.defaults == {"model": "mcb", "aperture": "polygon:6"}
+    assert [lay.name for lay in back.scene.input_layers] == ["fg", "bg"]
+    assert [lay.depth for lay in back.scene.input_layers] == [1.0, 5.0]
+    assert back.scene.cocs == sf.scene.cocs
+    for a, b in zip(sf.scene.layers, back.scene.layers):
+        np.testing.assert_array_equal(a.rgba.astype(np.float32), b.rgba)
+
+
+def test_layered_exr_with_coc_layers_and_no_camera(tmp_path):
+    rng = np.random.default_rng(1)
+    scene = dc.Scene([dc.Layer(rng.random((4, 5, 4)) * [1, 1, 1, 0] + [0, 0, 0, 1], coc=-2.5, name="near"),
+                      dc.Layer(np.ones((4, 5, 4)), coc=3.0, name="far")])
+    save_layered_exr(tmp_path / "c.exr", scene)
+    back = load_scene(tmp_path / "c.exr")
+    assert back.camera is None and back.scene.cocs == [-2.5, 3.0]
+    assert [lay.name for lay in back.scene.layers] == ["near", "far"]
+
+
+def test_layered_exr_rejections(tmp_path):
+    img = np.ones((3, 4, 4), np.float32)
+    dio.write_parts(tmp_path / "nodepth.exr", [("a", img, {"defocus_cl:depth": 1.0}), ("b", img, {})])
+    with pytest.raises(SceneFileError, match=r"nodepth\.exr: part 1 \('b'\) needs exactly one .*defocus_cl:depth"):
+        load_scene(tmp_path / "nodepth.exr")
+    dio.write_image(tmp_path / "plain.exr", img)
+    with pytest.raises(SceneFileError, match=r"plain\.exr: part 0 needs"):
+        load_scene(tmp_path / "plain.exr")
+    dio.write_parts(tmp_path / "nocam.exr", [("a", img, {"defocus_cl:depth": 1.0})])
+    with pytest.raises(SceneFileError, match=r"nocam\.exr: parts give defocus_cl:depth but part 0 has no camera"):
+        load_scene(tmp_path / "nocam.exr")
+    dio.write_parts(tmp_path / "partial.exr", [("a", img, {"defocus_cl:coc": 1.0, "defocus_cl:f_number": 2.0})])
+    with pytest.raises(SceneFileError, match=r"partial\.exr: part 0 has a partial camera: missing defocus_cl:focal_length"):
+        load_scene(tmp_path / "partial.exr")
+    dio.write_parts(tmp_path / "neg.exr", [("a", img, {"defocus_cl:depth": -1.0})])
+    with pytest.raises(SceneFileError, match=r"neg\.exr: part 0 \('a'\) defocus_cl:depth must be > 0"):
+        load_scene(tmp_path / "neg.exr")
+    data = (tmp_path / "plain.exr").read_bytes()
+    (tmp_path / "trunc.exr").write_bytes(data[: len(data) // 2])
+    with pytest.raises(SceneFileError, match=r"trunc\.exr"):
+        load_scene(tmp_path / "trunc.exr")
+    with pytest.raises(ValueError, match="unknown default"):
+        save_layered_exr(tmp_path / "x.exr", dc.Scene([dc.Layer(img, coc=0.0)]), defaults={"speed": 1})
