@@ -123,5 +123,6 @@ __kernel void rpb_gather(__global float4 *out,
     float4 r = acc / wsum;
     if (focus_layer >= 0)
         r = r + (tau / wsum) * layers[focus_layer * plane + y * W + x];
+    r.w = clamp(r.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
     out[yo * out_w + xo] = r;
 }

@@ -120,6 +120,7 @@ def ray_gather(layers, cocs, samples, weights):
     for k, c in enumerate(cocs):
         if c == 0:
             out += (tau[k] / wsum)[..., None] * layers[k]
+    np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])  # coverage of a ray bundle; rounding may pass 1
     return out
 
 
