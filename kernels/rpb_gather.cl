@@ -9,8 +9,9 @@
  * so an opaque in-focus front layer comes out exactly.  Sums are compensated
  * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
  *
- * Work: a 3-D range (tile_size, tile_size, n_tiles); work-item (i, j, t) computes output
- * pixel (tiles[2t] + i, tiles[2t+1] + j) when inside the out_w x out_h output.  Pixels of
+ * Work: a 3-D range (tile_size / 4, tile_size, n_tiles); work-item (i, j, t) computes the
+ * output pixels (tiles[2t] + 4i + 0..3, tiles[2t+1] + j) inside the out_w x out_h output
+ * (tile_size must be a multiple of 4).  Pixels of
  * tiles not listed are left untouched, so `auto` renders coombs everywhere and rays only
  * where needed.  Output pixel (x, y) looks at layer pixel (x + ox, y + oy): the layers may
  * cover a larger window (a halo) than the output.
@@ -58,6 +59,44 @@ inline void kahan1(float *sum, float *comp, const float v)
     *sum = t;
 }
 
+/* 4 consecutive pixels (x .. x+3, y) of one layer as a float16, zero outside the frame */
+inline float16 fetch4(__global const float4 *img, const int H, const int W, const int x, const int y)
+{
+    if (y >= 0 && y < H && x >= 0 && x + 3 < W)
+        return vload16(0, (__global const float *)(img + y * W + x));
+    return (float16)(fetch(img, H, W, x, y), fetch(img, H, W, x + 1, y),
+                     fetch(img, H, W, x + 2, y), fetch(img, H, W, x + 3, y));
+}
+
+inline void kahan16(float16 *sum, float16 *comp, const float16 v)
+{
+    const float16 y = v - *comp;
+    const float16 t = *sum + y;
+    *comp = (t - *sum) - y;
+    *sum = t;
+}
+
+inline void kahan4v(float4 *sum, float4 *comp, const float4 v)
+{
+    const float4 y = v - *comp;
+    const float4 t = *sum + y;
+    *comp = (t - *sum) - y;
+    *sum = t;
+}
+
+inline float16 spread(const float4 v)
+{
+    return (float16)(v.xxxx, v.yyyy, v.zzzz, v.wwww);
+}
+
+inline float4 alphas(const float16 v)
+{
+    return (float4)(v.s3, v.s7, v.sb, v.sf);
+}
+
+/* Each work-item computes 4 consecutive pixels of a row: every ray of one aperture
+ * sample has the same offset for all of them, so the taps are two contiguous
+ * float16 loads per row -- explicit vector code, which is what PoCL runs fast. */
 __kernel void rpb_gather(__global float4 *out,
                          __global const int *tiles,
                          const int tile_size,
@@ -75,7 +114,7 @@ __kernel void rpb_gather(__global float4 *out,
                          const int oy)
 {
     const int t = get_global_id(2);
-    const int i = get_global_id(0), j = get_global_id(1);
+    const int i = 4 * get_global_id(0), j = get_global_id(1);
     if (i >= tile_size || j >= tile_size)
         return;
     const int xo = tiles[2 * t] + i;
@@ -83,46 +122,53 @@ __kernel void rpb_gather(__global float4 *out,
     if (xo >= out_w || yo >= out_h)
         return;
     const int x = xo + ox, y = yo + oy;
-    if (x < 0 || y < 0 || x >= W || y >= H)
-        return;
     const int plane = H * W;
-    float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f);
-    float tau = 0.0f, tau_c = 0.0f, wsum = 0.0f, wsum_c = 0.0f;
-    const float focus_alpha = focus_layer >= 0 ? layers[focus_layer * plane + y * W + x].w : 0.0f;
+    float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f);
+    float4 tau = (float4)(0.0f), tau_c = (float4)(0.0f);
+    float wsum = 0.0f, wsum_c = 0.0f;
+    const float4 focus_alpha = focus_layer >= 0 ? alphas(fetch4(layers + focus_layer * plane, H, W, x, y))
+                                                : (float4)(0.0f);
 
     for (int s = 0; s < n_samples; ++s) {
         const float w = weights[s];
         kahan1(&wsum, &wsum_c, w);
-        float T = 1.0f;
+        float4 T = (float4)(1.0f);
         for (int k = 0; k < n_layers; ++k) {
-            float a;
+            float4 a;
             if (k == focus_layer) {
-                kahan1(&tau, &tau_c, w * T);
+                kahan4v(&tau, &tau_c, w * T);
                 a = focus_alpha;
             } else {
-                const float4 t = taps[s * n_layers + k];
-                const int x0 = x + (int)t.x;
-                const int y0 = y + (int)t.y;
-                const float fx = t.z, fy = t.w;
+                const float4 tp = taps[s * n_layers + k];
+                const int x0 = x + (int)tp.x;
+                const int y0 = y + (int)tp.y;
+                const float fx = tp.z, fy = tp.w;
                 __global const float4 *img = layers + k * plane;
-                float4 v = fetch(img, H, W, x0, y0);
+                float16 v = fetch4(img, H, W, x0, y0);
                 if (fx != 0.0f || fy != 0.0f) {
-                    const float4 v10 = fetch(img, H, W, x0 + 1, y0);
-                    const float4 v01 = fetch(img, H, W, x0, y0 + 1);
-                    const float4 v11 = fetch(img, H, W, x0 + 1, y0 + 1);
+                    const float16 v10 = fetch4(img, H, W, x0 + 1, y0);
+                    const float16 v01 = fetch4(img, H, W, x0, y0 + 1);
+                    const float16 v11 = fetch4(img, H, W, x0 + 1, y0 + 1);
                     v = (1.0f - fy) * ((1.0f - fx) * v + fx * v10) + fy * ((1.0f - fx) * v01 + fx * v11);
                 }
-                kahan4(&acc, &acc_c, (w * T) * v);
-                a = v.w;
+                kahan16(&acc, &acc_c, spread(w * T) * v);
+                a = alphas(v);
             }
             T = T * (1.0f - a);
-            if (T == 0.0f)
+            if (all(T == (float4)(0.0f)))
                 break;
         }
     }
-    float4 r = acc / wsum;
+    float16 r = acc / wsum;
     if (focus_layer >= 0)
-        r = r + (tau / wsum) * layers[focus_layer * plane + y * W + x];
-    r.w = clamp(r.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
-    out[yo * out_w + xo] = r;
+        r = r + spread(tau / wsum) * fetch4(layers + focus_layer * plane, H, W, x, y);
+    float rr[16];
+    vstore16(r, 0, rr);
+    for (int p = 0; p < 4; ++p) {
+        if (xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
+            float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
+            v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
+            out[yo * out_w + xo + p] = v;
+        }
+    }
 }

@@ -176,7 +176,10 @@ class OpenCLBackend:
         tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
         lx, ly = self.rt.local_size_2d(k, (16, 8))
         ts = int(tile_size)
-        k(self.queue, (round_up(ts, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
+        if ts % 4:
+            raise ValueError(f"rpb tile_size must be a multiple of 4, got {ts}")
+        lx = min(lx, ts // 4)
+        k(self.queue, (round_up(ts // 4, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
           np.int32(ts), stack.data, taps_d.data, w_d.data, np.int32(len(weights)), np.int32(L),
           np.int32(H), np.int32(W), np.int32(focus_layer), np.int32(ow), np.int32(oh),
           np.int32(origin[1]), np.int32(origin[0]))
