@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 import time
 
@@ -258,14 +259,15 @@ def parse_range(s):
     return [a + (b - a) * i / (n - 1) for i in range(n)]
 
 
+_FRAME_FIELD = re.compile(r"%[-+ #0]*\d*[diu]")
+
+
 def frame_path(pattern, number):
-    try:
-        p1, p2 = pattern % number, pattern % (number + 1)
-    except (TypeError, ValueError):
-        p1 = p2 = None
-    if p1 is None or p1 == p2:
+    """``pattern`` (one printf integer field such as ``%04d``) filled with ``number``."""
+    rest = pattern.replace("%%", "")
+    if len(_FRAME_FIELD.findall(rest)) != 1 or rest.count("%") != 1:
         raise CLIError(f"-o {pattern!r}: needs one frame-number field such as %04d (e.g. frames/out.%04d.exr)")
-    return p1
+    return pattern % number
 
 
 class Progress:
@@ -343,12 +345,14 @@ def cmd_sweep(args):
     settings = _settings(args, sf.defaults)
     directory = os.path.dirname(os.path.abspath(paths[0]))
     os.makedirs(directory, exist_ok=True)
+    # check every existing frame first: a mismatch fails before anything is rendered
+    exists = [False if args.force else _check_existing(p, f) for p, f in zip(paths, focuses)]
     be = None
     prog = Progress(len(paths))
     skipped = 0
     try:
         for i, (focus, path) in enumerate(zip(focuses, paths)):
-            if not args.force and _check_existing(path, focus):
+            if exists[i] and os.path.exists(path):
                 skipped += 1
                 prog.update(i + 1, f"focus {focus:.4g} m (exists, skipped)")
                 continue

@@ -1,0 +1,369 @@
+"""The ``defocus-cl`` command line (defocus_cl.cli), on tiny scenes and the NumPy backend."""
+from __future__ import annotations
+
+import io as _io
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from defocus_cl import cli
+from defocus_cl import io as dio
+from defocus_cl.scenefile import SceneFileError
+
+pytest.importorskip("OpenImageIO")
+
+NP = ["--backend", "numpy"]
+
+
+@pytest.fixture()
+def scene_dir(tmp_path):
+    """A 12x10 TOML scene: straight-alpha PNG foreground, float EXR background with a 1e7 highlight."""
+    h, w = 10, 12
+    fg = np.zeros((h, w, 4), np.float32)
+    fg[:, :5] = [0.3, 0.2, 0.1, 1.0]
+    bg = np.random.default_rng(0).random((h, w, 4)).astype(np.float32)
+    bg[..., 3] = 1.0
+    bg[2, 9, :3] = 1e7
+    dio.write_image(tmp_path / "fg.png", fg)
+    dio.write_image(tmp_path / "bg.exr", bg)
+    (tmp_path / "scene.toml").write_text("""
+[camera]
+focal_length = 0.05
+f_number = 2.0
+focus_distance = 2.0
+pixel_pitch = 2e-4
+
+[defaults]
+model = "mcb"
+boundary = "epc"
+
+[[layers]]
+name = "fg"
+image = "fg.png"
+depth = 1.0
+
+[[layers]]
+name = "bg"
+image = "bg.exr"
+depth = 6.0
+""")
+    (tmp_path / "coc.toml").write_text("""
+[[layers]]
+image = "fg.png"
+coc = -1.5
+[[layers]]
+image = "bg.exr"
+coc = 2.0
+""")
+    return tmp_path
+
+
+def run(args, capsys):
+    rc = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _one_line_error(rc, err, match):
+    assert rc == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("defocus-cl: error: "), err
+    assert match in lines[0], err
+    assert "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------
+# demo
+# ---------------------------------------------------------------------------
+def test_demo_writes_an_image_and_reports(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc, out, err = run(["demo", "--size", "48x32", *NP], capsys)
+    assert rc == 0, err
+    img = dio.read_image(tmp_path / "defocus_demo.png")
+    assert img.shape == (32, 48, 4) and np.all(img[..., 3] == 1)
+    assert img[..., :3].std() > 0.01  # not blank
+    for word in ("model", "coombs", "backend", "numpy", "device", "48 x 32 px", "3 layers", "time", "wrote"):
+        assert word in out
+    assert os.listdir(tmp_path) == ["defocus_demo.png"]
+
+
+def test_demo_save_scene_is_a_layered_exr_that_renders_the_same(tmp_path, capsys):
+    rc, _, err = run(["demo", "--size", "40x24", "-o", tmp_path / "d.exr", "--save-scene", tmp_path / "l.exr", *NP],
+                     capsys)
+    assert rc == 0, err
+    rc, _, err = run(["render", tmp_path / "l.exr", "-o", tmp_path / "r.exr", *NP], capsys)
+    assert rc == 0, err
+    np.testing.assert_allclose(dio.read_image(tmp_path / "r.exr"), dio.read_image(tmp_path / "d.exr"),
+                               rtol=1e-6, atol=1e-6)
+    assert dio.read_header(tmp_path / "r.exr")["defocus_cl:boundary"] == "epc"  # the demo's defaults travel
+
+
+def test_demo_runs_with_no_arguments_as_a_program(tmp_path):
+    """The README's 'run it' command: default backend 'auto', no input file."""
+    r = subprocess.run([sys.executable, "-m", "defocus_cl", "demo", "--size", "64x40"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "defocus_demo.png").exists()
+    assert "backend" in r.stdout and "device" in r.stdout
+
+
+# ---------------------------------------------------------------------------
+# render
+# ---------------------------------------------------------------------------
+def test_render_exr_carries_camera_and_model(scene_dir, capsys):
+    out = scene_dir / "out.exr"
+    rc, stdout, err = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
+    assert rc == 0, err
+    hdr = dio.read_header(out)
+    assert hdr["defocus_cl:model"] == "mcb" and hdr["defocus_cl:boundary"] == "epc"  # the file's defaults
+    assert hdr["defocus_cl:focal_length"] == 0.05 and hdr["defocus_cl:focus_distance"] == 2.0
+    assert hdr["defocus_cl:f_number"] == 2.0 and hdr["defocus_cl:pixel_pitch"] == 2e-4
+    assert hdr["defocus_cl:backend"].startswith("numpy")
+    img = dio.read_image(out)
+    assert img.shape == (10, 12, 4) and np.all(np.isfinite(img))
+    assert img.max() > 1e5  # the 1e7 highlight stays HDR in EXR
+
+    # command-line options override the file
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", out, "--model", "rpb", "--samples", "8",
+                      "--boundary", "zero", "--focus", "3", "--f-number", "4", "--aperture", "polygon:5", *NP],
+                     capsys)
+    assert rc == 0, err
+    hdr = dio.read_header(out)
+    assert (hdr["defocus_cl:model"], hdr["defocus_cl:samples"], hdr["defocus_cl:aperture"]) == ("rpb", 8, "polygon:5")
+    assert hdr["defocus_cl:focus_distance"] == 3.0 and hdr["defocus_cl:f_number"] == 4.0
+
+
+def test_render_png_and_half_exr(scene_dir, capsys):
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", scene_dir / "o.png", *NP], capsys)
+    assert rc == 0, err
+    assert dio.read_image(scene_dir / "o.png").shape == (10, 12, 4)
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", scene_dir / "h.exr", "--half", *NP], capsys)
+    _one_line_error(rc, err, "do not fit a half EXR")
+    assert not (scene_dir / "h.exr").exists()
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", scene_dir / "h.png", "--half", *NP], capsys)
+    _one_line_error(rc, err, "--half applies to EXR")
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", scene_dir / "o16.png", "--bits", "16", *NP], capsys)
+    assert rc == 0, err
+
+
+def test_pack_then_render_equals_render_of_the_toml(scene_dir, capsys):
+    rc, _, err = run(["pack", scene_dir / "scene.toml", "-o", scene_dir / "layers.exr"], capsys)
+    assert rc == 0, err
+    for src, dst in (("scene.toml", "a.exr"), ("layers.exr", "b.exr")):
+        rc, _, err = run(["render", scene_dir / src, "-o", scene_dir / dst, *NP], capsys)
+        assert rc == 0, err
+    assert np.array_equal(dio.read_image(scene_dir / "a.exr"), dio.read_image(scene_dir / "b.exr"))
+
+
+def test_render_coc_scene_and_focus_needs_a_camera(scene_dir, capsys):
+    rc, _, err = run(["render", scene_dir / "coc.toml", "-o", scene_dir / "c.exr", *NP], capsys)
+    assert rc == 0, err
+    assert "defocus_cl:focal_length" not in dio.read_header(scene_dir / "c.exr")
+    rc, _, err = run(["render", scene_dir / "coc.toml", "-o", scene_dir / "d.exr", "--focus", "3", *NP], capsys)
+    _one_line_error(rc, err, "need a camera")
+
+
+@pytest.mark.parametrize("args,match", [
+    (["render", "{d}/missing.toml", "-o", "{d}/o.exr"], "missing.toml: no such scene file"),
+    (["render", "{d}/scene.toml", "-o", "{d}/o.jpg"], "cannot write '.jpg'"),
+    (["render", "{d}/scene.toml", "-o", "{d}/nodir/o.exr"], "does not exist"),
+    (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--focus", "0.01"], "focus_distance must exceed"),
+    (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--aperture", "heart"], "aperture must be one of"),
+    (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--model", "rpb", "--boundary", "epc"], "boundary='epc'"),
+    (["render", "{d}/bg.exr", "-o", "{d}/o.exr"], "needs exactly one float attribute defocus_cl:depth"),
+    (["render", "{d}/fg.png", "-o", "{d}/o.exr"], "unknown scene file type '.png'"),
+])
+def test_errors_are_one_line_without_traceback(scene_dir, capsys, args, match):
+    args = [a.format(d=scene_dir) for a in args] + NP
+    before = sorted(os.listdir(scene_dir))
+    rc, _, err = run(args, capsys)
+    _one_line_error(rc, err, match)
+    assert sorted(os.listdir(scene_dir)) == before
+
+
+def test_debug_shows_the_exception(scene_dir, capsys):
+    with pytest.raises(SceneFileError, match="no such scene file"):
+        cli.main(["render", str(scene_dir / "missing.toml"), "-o", str(scene_dir / "o.exr"), "--debug", *NP])
+    with pytest.raises(SceneFileError):
+        cli.main(["--debug", "render", str(scene_dir / "missing.toml"), "-o", str(scene_dir / "o.exr"), *NP])
+
+
+def test_bad_scene_file_error_names_file_and_key(scene_dir, capsys):
+    (scene_dir / "bad.toml").write_text("[[layers]]\nimage = 'fg.png'\ndepth = 'far'\n")
+    rc, _, err = run(["render", scene_dir / "bad.toml", "-o", scene_dir / "o.exr", *NP], capsys)
+    _one_line_error(rc, err, "bad.toml: layers[0] depth must be a number, got 'far'")
+
+
+def test_failed_or_interrupted_render_leaves_the_old_output(scene_dir, capsys, monkeypatch):
+    out = scene_dir / "keep.exr"
+    rc, _, _ = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
+    assert rc == 0
+    before = out.read_bytes()
+    import defocus_cl.models as models
+
+    def boom(*a, **k):
+        raise RuntimeError("device lost\nsecond line of detail")
+
+    monkeypatch.setattr(models, "render", boom)
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", out, "--model", "coombs", *NP], capsys)
+    assert rc == 1 and "internal error: RuntimeError: device lost" in err and "--debug" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(models, "render", interrupt)
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
+    assert rc == 130 and "interrupted" in err
+    assert out.read_bytes() == before
+    assert not [f for f in os.listdir(scene_dir) if ".tmp-" in f]
+
+    # the interruption during the write itself
+    def interrupted_write(path, tmp, items):
+        with open(tmp, "wb") as fh:
+            fh.write(b"partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.undo()
+    monkeypatch.setattr(dio, "_write_oiio", interrupted_write)
+    rc, _, err = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
+    assert rc == 130
+    assert out.read_bytes() == before
+    assert not [f for f in os.listdir(scene_dir) if ".tmp-" in f]
+
+
+# ---------------------------------------------------------------------------
+# sweep
+# ---------------------------------------------------------------------------
+def test_sweep_renders_frames_with_progress_and_resumes(scene_dir, capsys):
+    pattern = scene_dir / "frames" / "f.%04d.exr"
+    args = ["sweep", scene_dir / "scene.toml", "--focus", "1.5:4.5:3", "-o", pattern, "--model", "coombs", *NP]
+    rc, out, err = run(args, capsys)
+    assert rc == 0, err
+    frames = [scene_dir / "frames" / f"f.{i:04d}.exr" for i in (1, 2, 3)]
+    assert [dio.read_header(f)["defocus_cl:focus_distance"] for f in frames] == [1.5, 3.0, 4.5]
+    assert err.count("sweep [") == 3 and "3/3" in err and "s/frame" in err
+    assert "3 frame(s) rendered, 0 existing skipped" in out
+
+    mtimes = [f.stat().st_mtime_ns for f in frames]
+    rc, out, err = run(args, capsys)
+    assert rc == 0 and "0 frame(s) rendered, 3 existing skipped" in out and "skipped" in err
+    assert [f.stat().st_mtime_ns for f in frames] == mtimes
+
+    frames[1].unlink()  # an interrupted sweep: resume renders only what is missing
+    rc, out, _ = run(args, capsys)
+    assert rc == 0 and "1 frame(s) rendered, 2 existing skipped" in out
+    assert frames[0].stat().st_mtime_ns == mtimes[0]
+
+    # a different range does not silently reuse frames of another focus
+    rc, _, err = run(["sweep", scene_dir / "scene.toml", "--focus", "1.5:6:3", "-o", pattern, *NP], capsys)
+    _one_line_error(rc, err, "rendered at focus 3 m, not 3.75 m")
+    rc, out, err = run(["sweep", scene_dir / "scene.toml", "--focus", "1.5:6:3", "-o", pattern, "--force", *NP],
+                       capsys)
+    assert rc == 0 and "3 frame(s) rendered" in out
+    assert dio.read_header(frames[1])["defocus_cl:focus_distance"] == 3.75
+
+
+def test_sweep_png_frames_and_start(scene_dir, capsys):
+    rc, _, err = run(["sweep", scene_dir / "scene.toml", "--focus", "2:2:1", "-o", scene_dir / "p_%03d.png",
+                      "--start", "7", *NP], capsys)
+    assert rc == 0, err
+    assert (scene_dir / "p_007.png").exists()
+
+
+@pytest.mark.parametrize("focus,pattern,match", [
+    ("1:2", "f.%04d.exr", "expected A:B:N"),
+    ("a:2:3", "f.%04d.exr", "must be numbers"),
+    ("0:2:3", "f.%04d.exr", "finite and > 0"),
+    ("1:2:0", "f.%04d.exr", "N must be >= 1"),
+    ("1:2:3", "f.exr", "needs one frame-number field"),
+    ("1:2:3", "f.%s.exr", "needs one frame-number field"),
+])
+def test_sweep_rejects_bad_ranges_and_patterns(scene_dir, capsys, focus, pattern, match):
+    rc, _, err = run(["sweep", scene_dir / "scene.toml", "--focus", focus, "-o", scene_dir / pattern, *NP], capsys)
+    _one_line_error(rc, err, match)
+
+
+def test_sweep_needs_a_camera(scene_dir, capsys):
+    rc, _, err = run(["sweep", scene_dir / "coc.toml", "--focus", "1:2:2", "-o", scene_dir / "f%d.exr", *NP], capsys)
+    _one_line_error(rc, err, "needs a camera")
+
+
+def test_progress_redraws_in_place_on_a_terminal():
+    class TTY(_io.StringIO):
+        def isatty(self):
+            return True
+
+    s = TTY()
+    p = cli.Progress(2, stream=s)
+    p.update(1, "a", rendered=True)
+    p.update(2, "b", rendered=True)
+    p.close()
+    text = s.getvalue()
+    assert text.count("\r") == 2 and text.endswith("\n") and "2/2" in text
+
+
+# ---------------------------------------------------------------------------
+# compare, info, entry points
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["matplotlib", "numpy-flag", "no-matplotlib-installed"])
+def test_compare_sheet(scene_dir, capsys, monkeypatch, mode):
+    args = ["compare", scene_dir / "scene.toml", "-o", scene_dir / "sheet.png", "--samples", "8", "--row", "3", *NP]
+    if mode == "matplotlib":
+        pytest.importorskip("matplotlib")
+    elif mode == "numpy-flag":
+        args.append("--no-matplotlib")
+    else:
+        monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    rc, out, err = run(args, capsys)
+    assert rc == 0, err
+    sheet = dio.read_image(scene_dir / "sheet.png")
+    assert sheet.shape[1] > 6 * 12 and sheet.shape[0] > 10  # six panels side by side, plus profiles
+    assert "6 panels" in out and "row 3" in out
+
+
+def test_compare_rejects_a_row_outside_the_image(scene_dir, capsys):
+    rc, _, err = run(["compare", scene_dir / "scene.toml", "-o", scene_dir / "s.png", "--row", "10", *NP], capsys)
+    _one_line_error(rc, err, "--row 10: must be within 0..9")
+
+
+def test_numpy_font_covers_the_labels():
+    from defocus_cl import _sheet
+    m = _sheet.text_mask("rpb 64 samples (f/1.4)", scale=1)
+    assert m.shape == (7, 22 * 6 - 1) and m.any()
+
+
+def test_info(capsys):
+    rc, out, err = run(["info"], capsys)
+    assert rc == 0, err
+    assert "defocus_cl" in out and "OpenImageIO" in out and "backend 'auto'" in out
+    assert "backends available:" in out and "numpy" in out
+
+
+def test_no_command_prints_help(capsys):
+    rc, _, err = run([], capsys)
+    assert rc == 2 and "demo" in err and "render" in err
+
+
+def test_python_dash_m_and_console_script():
+    r = subprocess.run([sys.executable, "-m", "defocus_cl", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "sweep" in r.stdout and "compare" in r.stdout
+    exe = shutil.which("defocus-cl") or os.path.join(os.path.dirname(sys.executable), "defocus-cl")
+    if not os.path.exists(exe):
+        pytest.skip("defocus-cl console script not installed in this environment")
+    r = subprocess.run([exe, "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and "defocus-cl" in r.stdout
+
+
+def test_help_does_not_import_oiio_or_pyopencl():
+    code = ("import sys\nfrom defocus_cl import cli\n"
+            "try:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "bad = [m for m in ('OpenImageIO', 'pyopencl') if m in sys.modules]\n"
+            "sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
