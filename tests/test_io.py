@@ -378,3 +378,13 @@ def test_import_defocus_cl_imports_neither_oiio_nor_pyopencl():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_associated_alpha_8bit_tiff_is_decoded_in_straight_colour(tmp_path):
+    data = np.array([[[100, 100, 100, 128], [200, 50, 0, 255]]], np.uint8)  # premultiplied, sRGB-encoded
+    _raw_write(tmp_path / "assoc.tif", data, "uint8", straight=False)
+    out = dio.read_image(tmp_path / "assoc.tif")
+    a = 128 / 255
+    np.testing.assert_allclose(out[0, 0, :3], dio.srgb_to_linear(100 / 255 / a) * a, rtol=1e-6)
+    np.testing.assert_allclose(out[0, 1, :3], dio.srgb_to_linear(data[0, 1, :3] / 255), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(out[0, :, 3], [a, 1.0], rtol=1e-7)
