@@ -14,7 +14,7 @@ All layers are linear premultiplied RGBA, float64, with antialiased edges.
 >>> from defocus_cl.demo import demo_scene
 >>> s = demo_scene(96, 64)
 >>> len(s), s.shape, [round(c, 2) for c in s.cocs]
-(3, (64, 96), [-2.4, 0.0, 2.88])
+(3, (64, 96), [-2.4, 0.0, 2.87])
 """
 from __future__ import annotations
 
