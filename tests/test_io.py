@@ -388,3 +388,18 @@ def test_associated_alpha_8bit_tiff_is_decoded_in_straight_colour(tmp_path):
     np.testing.assert_allclose(out[0, 0, :3], dio.srgb_to_linear(100 / 255 / a) * a, rtol=1e-6)
     np.testing.assert_allclose(out[0, 1, :3], dio.srgb_to_linear(data[0, 1, :3] / 255), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(out[0, :, 3], [a, 1.0], rtol=1e-7)
+
+
+def test_white_disk_png_with_straight_alpha_has_no_dark_fringe_after_blur(tmp_path):
+    import defocus_cl as dc
+    y, x = np.mgrid[0:24, 0:24]
+    cover = np.clip(7.5 - np.hypot(x - 11.5, y - 11.5), 0, 1)  # antialiased edge
+    data = np.zeros((24, 24, 4), np.uint8)
+    data[..., :3] = 255  # straight white everywhere, as paint programs save it
+    data[..., 3] = np.rint(cover * 255).astype(np.uint8)
+    _raw_write(tmp_path / "disk.png", data, "uint8")
+    rgba = dio.read_image(tmp_path / "disk.png")
+    out = dc.blur(rgba.astype(np.float64), 3.0, backend="numpy")
+    a = out[..., 3]
+    m = a > 1e-3
+    np.testing.assert_allclose(out[..., :3][m] / a[m][:, None], 1.0, rtol=1e-6)
