@@ -214,7 +214,7 @@ class NumpyBackend:
         return out
 
     def describe(self):
-        return "numpy (float64 reference, host CPU)"
+        return "NumPy float64 reference (host CPU)"
 
 
 register("numpy", lambda **kw: NumpyBackend(), lambda: None)

@@ -65,7 +65,7 @@ class OpenCLBackend:
         return self._conv
 
     def describe(self):
-        return f"opencl: {self.rt.describe()}"
+        return self.rt.describe()
 
     def _array(self):
         import pyopencl.array as cla
