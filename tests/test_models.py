@@ -8,6 +8,7 @@ seconds.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -17,7 +18,9 @@ from scipy.signal import fftconvolve
 
 import defocus_cl as dc
 from defocus_cl.aperture import Aperture, Disk, Footprint
-from defocus_cl.backends.numpy_backend import convolve as np_convolve
+
+dc.available_backends()   # fill the backend registry first: see test_backend_registry_is_import_order_independent
+from defocus_cl.backends.numpy_backend import convolve as np_convolve  # noqa: E402
 from defocus_cl.models import coombs_literal
 
 from conftest import REL_L2, assert_close, rel_l2
@@ -508,7 +511,7 @@ def test_rendered_alpha_stays_in_unit_interval(backend, seed, c, model, boundary
     # (mcb is left out on purpose: sum_k h_k * (T_k A_k) exceeds 1 next to a
     # sharp occluder -- the alpha side of its Mach-band artifact, 1.46 at the
     # eq. 2.8 edge with r = 8; reported, not asserted either way)
-    if model == "rpb":
+    if model in ("rpb", "auto"):       # the ray model (and auto, which may use it) is zero-padded only
         boundary = "zero"
     rng = np.random.default_rng(seed)
     layers = []
@@ -535,5 +538,22 @@ def test_rpb_alpha_never_exceeds_one(backend, c_f, c_b):
     sc = dc.Scene([dc.Layer(f, coc=c_f), dc.Layer(np.ones((20, 24, 4)), coc=c_b)])
     out = as64(dc.render(sc, model="rpb", backend=backend, samples=32))
     assert out[..., 3].max() <= 1.0, repr(out[..., 3].max())
-    np.testing.assert_allclose(out[2:-2, 2:-2, 3] if c_f == 0 else out[5:-5, 5:-5, 3], 1.0, rtol=0,
-                               atol=abs_tol(backend))
+    b = int(math.ceil(max(abs(c_f), abs(c_b)))) + 1       # the frame's zero padding aside
+    np.testing.assert_allclose(out[b:-b, b:-b, 3], 1.0, rtol=0, atol=abs_tol(backend))
+
+
+def test_backend_registry_is_import_order_independent():
+    """Importing the NumPy backend module first (as a test or a user reaching
+    for its ``convolve`` does) registered only 'numpy': ``_ensure_registered``
+    skips the import as soon as the registry is non-empty, so
+    ``unavailable_reason('opencl')`` raised ``KeyError: 'opencl'`` and
+    ``available_backends()`` forgot OpenCL."""
+    import subprocess
+    code = ("import defocus_cl.backends.numpy_backend\n"
+            "import defocus_cl as dc\n"
+            "from defocus_cl.backends import base\n"
+            "base.unavailable_reason('opencl')\n"
+            "print(sorted(base.backend_names()))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "['numpy', 'opencl']", r.stdout
