@@ -216,7 +216,8 @@ class Scene:
         shape = layers[0].shape
         for lay in layers[1:]:
             if lay.shape != shape:
-                raise ValueError(f"{lay.label}: shape {lay.rgba.shape} differs from {layers[0].label}'s {layers[0].rgba.shape}")
+                raise ValueError(f"{lay.label}: shape {lay.rgba.shape} differs from {layers[0].label} "
+                                 f"(shape {layers[0].rgba.shape})")
         self.camera = camera
         self.input_layers = layers
         cocs = [lay.coc_with(camera) for lay in layers]

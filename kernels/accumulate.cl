@@ -1,6 +1,8 @@
 /* accumulate.cl -- add one image region into another (MCB sums its blurred components).
  *
- * Math, per pixel (i, j) of a w x h region:   a[dst] = a[dst] + b[src]
+ * Math, per pixel (i, j) of a w x h region:   a[dst] = a[dst] + b[src], then a.w clamped
+ * to [0, 1]: the summed alpha of MCB's overlapping components passes 1 next to an edge, and
+ * since every component's alpha is >= 0, clamping each partial sum equals clamping the total.
  * Buffers (row-major float4 RGBA): a with pitch a_pitch, region origin (a_x0, a_y0);
  *   b with pitch b_pitch, region origin (b_x0, b_y0).
  * Work: 2-D range covering (w, h).  No -D switches.
@@ -14,5 +16,7 @@ __kernel void accumulate(__global float4 *a, const int a_pitch, const int a_x0, 
     if (i >= w || j >= h)
         return;
     const int d = (a_y0 + j) * a_pitch + a_x0 + i;
-    a[d] = a[d] + b[(b_y0 + j) * b_pitch + b_x0 + i];
+    float4 v = a[d] + b[(b_y0 + j) * b_pitch + b_x0 + i];
+    v.w = clamp(v.w, 0.0f, 1.0f);
+    a[d] = v;
 }

@@ -34,10 +34,12 @@ class Backend(Protocol):
     def beta(self, shape, footprint: Footprint):
         """The EPC normaliser ``h * 1_image`` for an image of ``shape`` (an opaque handle)."""
 
-    def composite(self, acc, hp, beta=None):
-        """Back-to-front step ``acc <- hp' + (1 - hp'.a) acc`` with ``hp' = hp / beta`` when
-        ``beta`` is given (0 where ``beta == 0``), ``hp'.a`` clamped to ``[0, 1]``.
-        ``acc`` may be ``None`` (the back layer: returns ``hp'``). May reuse ``acc``/``hp``."""
+    def composite(self, acc, hp, beta=None, *, dst=(0, 0), src=(0, 0), size=None):
+        """Back-to-front coombs step on a region: ``acc <- hp' + (1 - hp'.a) acc`` with
+        ``hp' = hp / beta`` when ``beta`` is given (exactly 0 where ``beta == 0``) and
+        ``hp'.a`` clamped to ``[0, 1]``.  The ``size = (h, w)`` region starts at ``dst``
+        ``(y, x)`` in ``acc`` and at ``src`` in ``hp``/``beta`` (default: all of ``hp``).
+        Returns ``acc``, updated in place."""
 
     def epc_divide(self, hp, beta):
         """``hp / beta`` (exactly 0 where ``beta == 0``), alpha clamped to ``[0, 1]``."""
@@ -46,18 +48,20 @@ class Backend(Protocol):
         """Front-to-back in-focus step for MCB: returns ``q = (1 - acc.a) layer`` and
         updates ``acc <- acc + q`` in place (``acc`` starts as zeros)."""
 
-    def add(self, a, b):
-        """``a + b``; may reuse ``a``."""
+    def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
+        """``a += b`` on a region (as in :meth:`composite`), alpha clamped to ``[0, 1]``
+        (MCB's sum of components passes 1 at edges).  Returns ``a``."""
 
     def zeros(self, shape):
         """A zero image of ``(H, W)``."""
 
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
-            *, out=None, tiles=None, tile_size: int = 64):
+            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0)):
         """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
-        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the image.
-        With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares) only those pixels
-        are computed, written into ``out`` (which holds the rest)."""
+        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the layers.
+        With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
+        those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
+        ``(y, x)`` looks at layer pixel ``(y, x) + origin`` (layers may carry a halo)."""
 
     def describe(self) -> str:
         """One line naming the backend and its device."""
@@ -72,7 +76,7 @@ def register(name: str, factory, probe):
 
 
 def _ensure_registered():
-    if not _FACTORIES:
+    if "numpy" not in _FACTORIES or "opencl" not in _FACTORIES:
         from . import numpy_backend, opencl_backend  # noqa: F401  (they register themselves)
 
 

@@ -173,7 +173,9 @@ class NumpyBackend:
 
     def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
         h, w = size if size is not None else b.shape[:2]
-        a[dst[0]:dst[0] + h, dst[1]:dst[1] + w] += b[src[0]:src[0] + h, src[1]:src[1] + w]
+        region = a[dst[0]:dst[0] + h, dst[1]:dst[1] + w]
+        region += b[src[0]:src[0] + h, src[1]:src[1] + w]
+        np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0)):
