@@ -1,48 +1,35 @@
 /* convolve_spans.cl -- O(r) gather convolution: row spans + fractional taps.
  *
- * Math.  out[y][x] = wspan * sum_s SPAN(y + dy_s, x + a_s .. x + b_s)
+ * Math.  out[y][x] = sum_s wspan * SPAN(y + dy_s; x + a_s .. x + b_s)
  *                  + sum_t w_t * P[y + dy_t][x + dx_t]        (zero padding)
- * SPAN is read from the compensated prefix pair (hi, lo) written by
- * convolve_prefix.cl:  (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]), c1 = x+b+h+1,
- * c0 = x+a+h.  All spans share one weight (the full-coverage weight of an
- * area-coverage kernel); the host demotes other spans to taps.
+ * with SPAN read from the compensated prefix pair of convolve_layout.cl:
+ *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h.
+ * All spans share one weight (the full-coverage weight of an area-coverage
+ * kernel: the host demotes other spans to taps).  With nspans = 0 this is
+ * the direct convolution (small or arbitrary kernels, and each 1-D pass of
+ * a separable kernel); hi/lo are then not read.
  *
- * Buffers (row-major, float4 = premultiplied RGBA):
- *   src  H*W          the image (taps read it; guarded at the borders)
- *   hi, lo  (round_up(H, 2) + 2h) * pitch, pitch >= round_up(W, 16) + 2h + 1
- *   dst  H*W          output (dst != src)
- *   spans  int4 (dy, a, b, 0) per span;  taps int2 (dy, dx) + float w per tap
- *   ty, tx  bounds of |dy|, |dx| over the taps (selects the unguarded path)
- * With nspans = 0 this is the direct convolution (small or arbitrary
- * kernels, and each 1-D pass of a separable kernel); hi/lo are then not read.
- * One work-item computes a strip of 16 pixels x rows_per_item rows, 2 rows
- * at a time, with 8 float16 accumulators per table (explicit vector code is
- * what PoCL turns into AVX; scalar code runs ~15x slower).  Global size
- * (ceil(W/16), ceil(H/rows_per_item)) rounded up to the work-group; every
- * read is inside its buffer (padding or guards), every write is guarded.
+ * Buffers.  lay, hi, lo: the quarter-interleaved padded layout of
+ * convolve_layout.cl, rows*pitch float16 (lane k of element (yp, jp) is
+ * pixel (yp - h, k*Q + jp - h)), rows >= round_up(H, 4) + 2h, pitch >=
+ * round_up(Q, 4) + 2h + 1.  dst: H*W float4, row-major (dst != src).
+ * spans: int4 (dy, a, b, 0); taps: int2 (dy, dx) and float w, |dy|,|dx| <= h.
+ *
+ * One work-item computes 4 consecutive j (16 pixels, 4 per quarter) x
+ * rows_per_item rows (a multiple of 4), 4 rows at a time, 16 float16
+ * accumulators (more hide the FMA latency; fewer halve the speed):
+ * explicit float16 code is what PoCL turns into full-width AVX.  Every read
+ * is inside the padded buffers; every write is guarded.  Global size
+ * (ceil(Q/4), ceil(H/rows_per_item)) rounded up to the work-group.
  *
  * -D switches:
- *   DC_UNALIGNED_VEC  1: load/store float16 through a 16-byte aligned
- *                     typedef (one vector move on CPUs; vload16 is an
- *                     out-of-line call in PoCL 3.0); 0 (default): vload16.
- *   DC_WIDE           1: ask clang for 512-bit vectors (min_vector_width);
- *                     0 (default) leaves the compiler's choice.
- * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._spans.
+ *   DC_WIDE  1: ask clang for 512-bit vectors (min_vector_width(512));
+ *            0 (default) leaves the compiler's choice (256-bit on AVX-512
+ *            CPUs, which halves throughput here).
+ * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._taps.
  */
-#ifndef DC_UNALIGNED_VEC
-#define DC_UNALIGNED_VEC 0
-#endif
 #ifndef DC_WIDE
 #define DC_WIDE 0
-#endif
-
-#if DC_UNALIGNED_VEC
-typedef float16 dc_f16u __attribute__((aligned(16)));
-#define LD16(p) (*(__global const dc_f16u *)(p))
-#define ST16(p, v) (*(__global dc_f16u *)(p) = (v))
-#else
-#define LD16(p) vload16(0, (__global const float *)(p))
-#define ST16(p, v) vstore16((v), 0, (__global float *)(p))
 #endif
 #if DC_WIDE
 #define DC_ATTR __attribute__((min_vector_width(512)))
@@ -50,96 +37,71 @@ typedef float16 dc_f16u __attribute__((aligned(16)));
 #define DC_ATTR
 #endif
 
-/* guarded load of the 4 pixels (yy, xx .. xx+3): zero outside the image */
-inline float16 dc_load16_guarded(__global const float4 *src, int H, int W, int yy, int xx)
+inline void dc_store(__global float4 *dst, int H, int W, int Q, int y, int j, float16 v)
 {
-    float4 v[4];
-    for (int k = 0; k < 4; ++k) {
-        int xk = xx + k;
-        bool ok = (yy >= 0) && (yy < H) && (xk >= 0) && (xk < W);
-        int yc = clamp(yy, 0, H - 1), xc = clamp(xk, 0, W - 1);
-        float4 t = src[(size_t)yc * W + xc];
-        v[k] = ok ? t : (float4)(0.0f);
-    }
-    return (float16)(v[0], v[1], v[2], v[3]);
-}
-
-#define DC_SPAN(o) ((LD16(hb + (o)) - LD16(ha + (o))) + (LD16(lb + (o)) - LD16(la + (o))))
-
-inline void dc_store_strip(__global float4 *dst, int H, int W, int y, int x0,
-                           float16 a0, float16 a1, float16 a2, float16 a3)
-{
-    if (y >= H)
+    if (y >= H || j >= Q)
         return;
-    __global float4 *d = dst + (size_t)y * W + x0;
-    if (x0 + 16 <= W) {
-        ST16(d, a0); ST16(d + 4, a1); ST16(d + 8, a2); ST16(d + 12, a3);
-    } else {
-        float4 r[16] = {a0.s0123, a0.s4567, a0.s89ab, a0.scdef, a1.s0123, a1.s4567, a1.s89ab, a1.scdef,
-                        a2.s0123, a2.s4567, a2.s89ab, a2.scdef, a3.s0123, a3.s4567, a3.s89ab, a3.scdef};
-        for (int i = 0; i < 16; ++i)
-            if (x0 + i < W)
-                d[i] = r[i];
-    }
+    __global float4 *d = dst + (size_t)y * W + j;
+    d[0] = v.s0123;
+    if (j + Q < W) d[Q] = v.s4567;
+    if (j + 2 * Q < W) d[2 * Q] = v.s89ab;
+    if (j + 3 * Q < W) d[3 * Q] = v.scdef;
 }
 
-__kernel DC_ATTR void convolve_spans(__global const float4 *src, __global const float4 *hi,
-                                     __global const float4 *lo, __global float4 *dst,
-                                     int H, int W, int h, int pitch, int rows_per_item, int ty, int tx,
+#define DC_SPAN(g) ((hb[g] - ha[g]) + (lb[g] - la[g]))
+
+__kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hi,
+                                     __global const float16 *lo, __global float4 *dst,
+                                     int H, int W, int Q, int h, int pitch, int rows_per_item,
                                      __global const int4 *spans, int nspans, float wspan,
                                      __global const int2 *taps, __global const float *tapw, int ntaps)
 {
-    int x0 = get_global_id(0) * 16;
+    int j0 = get_global_id(0) * 4;
     int ys = get_global_id(1) * rows_per_item;
-    if (x0 >= W || ys >= H)
+    if (j0 >= Q || ys >= H)
         return;
-    int ye = min(ys + rows_per_item, H);
-    bool xin = (x0 - tx >= 0) && (x0 + 16 + tx <= W);
-    for (int y0 = ys; y0 < ye; y0 += 2) {
-        /* spans: S = sum of span sums (all share wspan) */
-        float16 s00 = 0.0f, s01 = 0.0f, s02 = 0.0f, s03 = 0.0f;
-        float16 s10 = 0.0f, s11 = 0.0f, s12 = 0.0f, s13 = 0.0f;
-        size_t base = (size_t)(y0 + h) * pitch + (size_t)(x0 + h);
+    int ye = ys + rows_per_item < H ? ys + rows_per_item : H;
+    for (int y0 = ys; y0 < ye; y0 += 4) {
+        ptrdiff_t base = (ptrdiff_t)(y0 + h) * pitch + (j0 + h);
+        /* 16 accumulators: 4 rows x 4 j (each j = 4 pixels, one per quarter) */
+        float16 a00 = 0.0f, a01 = 0.0f, a02 = 0.0f, a03 = 0.0f;
+        float16 a10 = 0.0f, a11 = 0.0f, a12 = 0.0f, a13 = 0.0f;
+        float16 a20 = 0.0f, a21 = 0.0f, a22 = 0.0f, a23 = 0.0f;
+        float16 a30 = 0.0f, a31 = 0.0f, a32 = 0.0f, a33 = 0.0f;
         for (int i = 0; i < nspans; ++i) {
             int4 t = spans[i];
-            size_t r0 = (size_t)((ptrdiff_t)base + (ptrdiff_t)t.x * pitch);
-            __global const float4 *hb = hi + r0 + t.z + 1, *ha = hi + r0 + t.y;
-            __global const float4 *lb = lo + r0 + t.z + 1, *la = lo + r0 + t.y;
-            s00 += DC_SPAN(0); s01 += DC_SPAN(4); s02 += DC_SPAN(8); s03 += DC_SPAN(12);
-            hb += pitch; ha += pitch; lb += pitch; la += pitch;
-            s10 += DC_SPAN(0); s11 += DC_SPAN(4); s12 += DC_SPAN(8); s13 += DC_SPAN(12);
+            ptrdiff_t r0 = base + (ptrdiff_t)t.x * pitch;
+            __global const float16 *hb = hi + r0 + t.z + 1, *ha = hi + r0 + t.y;
+            __global const float16 *lb = lo + r0 + t.z + 1, *la = lo + r0 + t.y;
+#define DC_SROW(A0, A1, A2, A3) \
+            A0 += wspan * DC_SPAN(0); A1 += wspan * DC_SPAN(1); \
+            A2 += wspan * DC_SPAN(2); A3 += wspan * DC_SPAN(3); \
+            hb += pitch; ha += pitch; lb += pitch; la += pitch
+            DC_SROW(a00, a01, a02, a03);
+            DC_SROW(a10, a11, a12, a13);
+            DC_SROW(a20, a21, a22, a23);
+            DC_SROW(a30, a31, a32, a33);
+#undef DC_SROW
         }
-        /* fractional taps */
-        float16 t00 = 0.0f, t01 = 0.0f, t02 = 0.0f, t03 = 0.0f;
-        float16 t10 = 0.0f, t11 = 0.0f, t12 = 0.0f, t13 = 0.0f;
-        if (xin && y0 - ty >= 0 && y0 + 1 + ty < H) {
-            __global const float4 *pc = src + (size_t)y0 * W + x0;
-            for (int i = 0; i < ntaps; ++i) {
-                int2 t = taps[i];
-                float w = tapw[i];
-                __global const float4 *p = pc + (ptrdiff_t)t.x * W + t.y;
-                t00 += w * LD16(p); t01 += w * LD16(p + 4); t02 += w * LD16(p + 8); t03 += w * LD16(p + 12);
-                p += W;
-                t10 += w * LD16(p); t11 += w * LD16(p + 4); t12 += w * LD16(p + 8); t13 += w * LD16(p + 12);
-            }
-        } else {
-            for (int i = 0; i < ntaps; ++i) {
-                int2 t = taps[i];
-                float w = tapw[i];
-                int yy = y0 + t.x, xx = x0 + t.y;
-                t00 += w * dc_load16_guarded(src, H, W, yy, xx);
-                t01 += w * dc_load16_guarded(src, H, W, yy, xx + 4);
-                t02 += w * dc_load16_guarded(src, H, W, yy, xx + 8);
-                t03 += w * dc_load16_guarded(src, H, W, yy, xx + 12);
-                t10 += w * dc_load16_guarded(src, H, W, yy + 1, xx);
-                t11 += w * dc_load16_guarded(src, H, W, yy + 1, xx + 4);
-                t12 += w * dc_load16_guarded(src, H, W, yy + 1, xx + 8);
-                t13 += w * dc_load16_guarded(src, H, W, yy + 1, xx + 12);
-            }
+        for (int i = 0; i < ntaps; ++i) {
+            int2 t = taps[i];
+            float w = tapw[i];
+            __global const float16 *p = lay + base + (ptrdiff_t)t.x * pitch + t.y;
+#define DC_TROW(A0, A1, A2, A3) \
+            A0 += w * p[0]; A1 += w * p[1]; A2 += w * p[2]; A3 += w * p[3]; p += pitch
+            DC_TROW(a00, a01, a02, a03);
+            DC_TROW(a10, a11, a12, a13);
+            DC_TROW(a20, a21, a22, a23);
+            DC_TROW(a30, a31, a32, a33);
+#undef DC_TROW
         }
-        dc_store_strip(dst, H, W, y0, x0, wspan * s00 + t00, wspan * s01 + t01,
-                       wspan * s02 + t02, wspan * s03 + t03);
-        dc_store_strip(dst, H, W, y0 + 1, x0, wspan * s10 + t10, wspan * s11 + t11,
-                       wspan * s12 + t12, wspan * s13 + t13);
+#define DC_OROW(Y, A0, A1, A2, A3) \
+        dc_store(dst, H, W, Q, Y, j0, A0); dc_store(dst, H, W, Q, Y, j0 + 1, A1); \
+        dc_store(dst, H, W, Q, Y, j0 + 2, A2); dc_store(dst, H, W, Q, Y, j0 + 3, A3)
+        DC_OROW(y0, a00, a01, a02, a03);
+        DC_OROW(y0 + 1, a10, a11, a12, a13);
+        DC_OROW(y0 + 2, a20, a21, a22, a23);
+        DC_OROW(y0 + 3, a30, a31, a32, a33);
+#undef DC_OROW
     }
 }

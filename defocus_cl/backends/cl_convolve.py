@@ -34,16 +34,18 @@ from .cl_runtime import round_up
 __all__ = ["ConvolutionEngine", "ConvolutionPlan"]
 
 SPANS_FILE = "convolve_spans.cl"
-PREFIX_FILE = "convolve_prefix.cl"
+LAYOUT_FILE = "convolve_layout.cl"
 BETA_FILE = "convolve_beta.cl"
 
-#: pixels per work-item along x in convolve_spans.cl (4 float16 strips)
-STRIP = 16
 
 # Cost model (time per output pixel, in units of one fractional tap), measured
 # on PoCL 3.0 / 2-core Xeon (benchmarks/bench_blur.py); :meth:`calibrate`
 # re-measures it on the current device.
 DEFAULT_COSTS = {"tap": 1.0, "span": 4.0, "prefix": 40.0}
+
+#: the direct path is never chosen for more taps than this: a float32 sum of n
+#: equal small terms drifts ~n*eps/4 (HDR dark pixels need 1e-5)
+MAX_DIRECT = 512
 
 #: spans no longer than this are cheaper as taps
 MIN_SPAN = 4
@@ -136,8 +138,8 @@ class ConvolutionEngine:
         return bool(self.runtime.device.type & cl.device_type.CPU)
 
     def _options(self):
-        # 16-byte aligned float16 moves and 512-bit vectors: CPU devices only
-        return ("-DDC_UNALIGNED_VEC=1", "-DDC_WIDE=1") if self._is_cpu() else ()
+        # 512-bit vectors: CPU devices only
+        return ("-DDC_WIDE=1",) if self._is_cpu() else ()
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
@@ -145,7 +147,7 @@ class ConvolutionEngine:
     @property
     def rows_per_item(self) -> int:
         if self._rows_per_item is None:
-            self._rows_per_item = 16 if self._is_cpu() else 2
+            self._rows_per_item = 4
         return self._rows_per_item
 
     def _buffer(self, name, nbytes):
@@ -214,9 +216,10 @@ class ConvolutionEngine:
             host["taps"] = _tap_tables(tdy, tdx, tw)
         else:
             wspan, spans = 0.0, np.zeros((0, 4), np.int32)
-        if dec is not None and cost["spans"] < cost["direct"]:
+        # a float32 sum of more than MAX_DIRECT taps drifts past 1e-6 relative
+        if dec is not None and (cost["spans"] < cost["direct"] or ddy.size > MAX_DIRECT):
             return ConvolutionPlan("spans", h, len(spans), int(tdy.size), float(np.float32(wspan)), cost, host=host)
-        return ConvolutionPlan("direct", h, 0, int(ddy.size), 0.0, cost, host=host)
+        return ConvolutionPlan("direct", h, 0, int(ddy.size), float(np.float32(wspan)), cost, host=host)
 
     def _tables(self, p: ConvolutionPlan, name):
         b = p.buffers.get(name)
@@ -239,32 +242,37 @@ class ConvolutionEngine:
                 raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
         return H, W
 
-    def _taps_launch(self, src, hi, lo, dst, H, W, h, pitch, spans, nspans, wspan, taps, ntaps,
-                     ty, tx, wait_for):
-        cl = self.cl
+    def _taps(self, lay, hi, lo, dst, H, W, Q, h, pitch, spans, nspans, wspan, taps, ntaps, wait_for):
         k = self._k(SPANS_FILE, "convolve_spans", self._options())
         rpi = self.rows_per_item
         lx, ly = self.runtime.local_size_2d(k, preferred=(8, 1) if self._is_cpu() else (16, 4))
-        gx = round_up(-(-W // STRIP), lx)
+        gx = round_up(-(-Q // 4), lx)
         gy = round_up(-(-H // rpi), ly)
         i32 = np.int32
-        return k(self.runtime.queue, (gx, gy), (lx, ly), src, hi, lo, dst,
-                 i32(H), i32(W), i32(h), i32(pitch), i32(rpi), i32(ty), i32(tx),
+        return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hi, lo, dst,
+                 i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(rpi),
                  spans, i32(nspans), np.float32(wspan), taps[0], taps[1], i32(ntaps),
                  wait_for=wait_for)
 
-    def _prefix(self, src, H, W, h, wait_for):
-        k = self._k(PREFIX_FILE, "convolve_prefix")
-        rows = round_up(H, 2) + 2 * h
-        pitch = round_up(W, STRIP) + 2 * h + 1
-        nbytes = rows * pitch * 16
-        hi = self._buffer("prefix_hi", nbytes)
-        lo = self._buffer("prefix_lo", nbytes)
+    def _layout(self, src, H, W, h, want_prefix, wait_for, tag=""):
+        """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
+        k = self._k(LAYOUT_FILE, "convolve_layout")
+        Q = -(-W // 4)
+        rows = round_up(H, 4) + 2 * h
+        pitch = round_up(Q, 4) + 2 * h + 1
+        nbytes = rows * pitch * 64
+        lay = self._buffer("layout" + tag, nbytes)
+        if want_prefix:
+            hi = self._buffer("prefix_hi", nbytes)
+            lo = self._buffer("prefix_lo", nbytes)
+        else:
+            hi = lo = lay
         ls = self.runtime.local_size_1d(k, preferred=4 if self._is_cpu() else 64)
         i32 = np.int32
-        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, hi, lo,
-               i32(H), i32(W), i32(h), i32(pitch), i32(rows), wait_for=wait_for)
-        return hi, lo, pitch, ev
+        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, lay, hi, lo,
+               i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(rows), i32(1 if want_prefix else 0),
+               wait_for=wait_for)
+        return lay, hi, lo, Q, pitch, ev
 
     def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None):
         """Enqueue ``dst = footprint * src`` (zero padding); returns the last event.
@@ -287,22 +295,22 @@ class ConvolutionEngine:
         if kind == "separable":
             tmp = self._buffer("separable_tmp", H * W * 16)
             rows, cols = self._tables(p, "rows"), self._tables(p, "cols")
-            dummy = self._tables(p, "rows")[0]
             n = len(p.host["rows"][1])
-            ev = self._taps_launch(src, src, src, tmp, H, W, 0, 0, dummy, 0, 0.0, rows, n,
-                                   0, p.half, wait_for)
-            return self._taps_launch(tmp, tmp, tmp, dst, H, W, 0, 0, dummy, 0, 0.0, cols, n,
-                                     p.half, 0, [ev])
+            h = p.half
+            lay, _, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
+            ev = self._taps(lay, lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0, 0.0, rows, n, [ev])
+            lay, _, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
+            return self._taps(lay, lay, lay, dst, H, W, Q, h, pitch, cols[0], 0, 0.0, cols, n, [ev])
         if kind == "direct":
             taps = self._tables(p, "direct")
-            return self._taps_launch(src, src, src, dst, H, W, 0, 0, taps[0], 0, 0.0, taps,
-                                     len(p.host["direct"][1]), p.half, p.half, wait_for)
-        # spans
-        hi, lo, pitch, ev = self._prefix(src, H, W, p.half, wait_for)
+            lay, _, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
+            return self._taps(lay, lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0, 0.0, taps,
+                              len(p.host["direct"][1]), [ev])
+        lay, hi, lo, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
         spans = self._tables(p, "spans")
         taps = self._tables(p, "taps")
-        return self._taps_launch(src, hi, lo, dst, H, W, p.half, pitch, spans, len(p.host["spans"]),
-                                 p.span_weight, taps, len(p.host["taps"][1]), p.half, p.half, [ev])
+        return self._taps(lay, hi, lo, dst, H, W, Q, p.half, pitch, spans, len(p.host["spans"]),
+                          p.span_weight, taps, len(p.host["taps"][1]), [ev])
 
     def beta(self, dst, height, width, footprint, wait_for=None):
         """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.

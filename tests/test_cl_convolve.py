@@ -1,0 +1,239 @@
+"""OpenCL convolution engine against a brute-force float64 reference.
+
+``DEFOCUS_CL_TINY=1`` keeps every image tiny (for Oclgrind runs, see
+``benchmarks/results/bench_blur.md``); without it the suite also covers
+larger images and radii.  With ``CI=true`` a missing OpenCL device fails.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from defocus_cl.aperture import Disk, Gaussian, Polygon
+
+TINY = os.environ.get("DEFOCUS_CL_TINY", "") not in ("", "0")
+IN_CI = os.environ.get("CI", "").lower() == "true"
+REL = 1e-6       # relative L2, float32 vs float64, [0, 1] data
+HDR_REL = 1e-5   # per pixel, dark HDR pixels
+
+
+# --------------------------------------------------------------------- helpers
+def reference_convolve(img64, footprint):
+    """Float64 zero-padded gather convolution, by brute force (test oracle)."""
+    img64 = np.asarray(img64, np.float64)
+    w = np.asarray(footprint.weights, np.float64)
+    h = w.shape[0] // 2
+    H, W = img64.shape[:2]
+    pad = np.zeros((H + 2 * h, W + 2 * h) + img64.shape[2:])
+    pad[h:h + H, h:h + W] = img64
+    out = np.zeros_like(img64)
+    for i, j in zip(*np.nonzero(w)):
+        out += w[i, j] * pad[i:i + H, j:j + W]
+    return out
+
+
+def rel_l2(a, b):
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    den = np.linalg.norm(b)
+    return float(np.linalg.norm(a - b) / den) if den > 0 else float(np.linalg.norm(a))
+
+
+@pytest.fixture(scope="module")
+def engine():
+    from defocus_cl.backends.cl_runtime import CLRuntime
+    from defocus_cl.errors import BackendUnavailableError
+    try:
+        import pyopencl  # noqa: F401
+        rt = CLRuntime()
+        rt.queue
+    except (ImportError, BackendUnavailableError) as exc:
+        if IN_CI:
+            pytest.fail(f"CI=true but no OpenCL device: {exc}")
+        pytest.skip(f"no OpenCL device: {exc}")
+    from defocus_cl.backends.cl_convolve import ConvolutionEngine
+    return ConvolutionEngine(rt)
+
+
+def run(engine, img, fp, path=None):
+    import pyopencl as cl
+    rt = engine.runtime
+    img = np.ascontiguousarray(img, dtype=np.float32)
+    H, W = img.shape[:2]
+    mf = cl.mem_flags
+    src = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=img)
+    dst = cl.Buffer(rt.context, mf.READ_WRITE, H * W * 16)
+    engine.convolve(src, dst, H, W, fp, path=path).wait()
+    out = np.empty((H, W, 4), np.float32)
+    cl.enqueue_copy(rt.queue, out, dst).wait()
+    return out
+
+
+def rng_img(H, W, seed=0):
+    return np.random.default_rng(seed).random((H, W, 4))
+
+
+SIZES = [(1, 1), (1, 9), (9, 1), (2, 2), (3, 7), (5, 8)]
+if not TINY:
+    SIZES += [(1, 65), (65, 1), (17, 63), (20, 64), (11, 65), (8, 1023), (6, 1025), (70, 90)]
+RADII = [0.3, 0.5, 0.999, 1.0, 1.001, math.sqrt(2) - 1e-6, math.sqrt(2) + 1e-6, 2.0, 8.0]
+if not TINY:
+    RADII += [32.0, 96.0]
+PATHS = [None, "direct", "spans"]
+
+
+# ----------------------------------------------------------------------- cases
+@pytest.mark.parametrize("r", RADII)
+@pytest.mark.parametrize("path", PATHS)
+def test_disk_radii(engine, r, path):
+    if path == "direct" and r > 40:
+        pytest.skip("a 29 000-tap float32 direct sum drifts past 1e-6; the planner never picks it")
+    H, W = (13, 21) if TINY else (40, 230)
+    img = rng_img(H, W, 1)
+    fp = Disk().footprint(r)
+    out = run(engine, img, fp, path)
+    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+
+
+@pytest.mark.parametrize("HW", SIZES)
+@pytest.mark.parametrize("r", [1.0, 2.0, 8.0] if TINY else [1.0, 2.0, 8.0, 32.0])
+@pytest.mark.parametrize("path", PATHS)
+def test_sizes_and_tails(engine, HW, r, path):
+    """Odd sizes, widths around the 16-pixel strip, radius larger than the image."""
+    img = rng_img(*HW, seed=HW[0] * 1000 + HW[1])
+    fp = Disk().footprint(r)
+    out = run(engine, img, fp, path)
+    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+
+
+@pytest.mark.parametrize("aperture,r", [
+    (Gaussian(), 1.0), (Gaussian(), 4.0), (Polygon(5, 0.3), 3.0), (Polygon(6), 3.0),
+    (Polygon(5, 0.3), -3.0),
+] + ([] if TINY else [(Gaussian(), 16.0), (Polygon(5, 0.3), 20.0), (Polygon(6), 20.0)]))
+@pytest.mark.parametrize("path", PATHS)
+def test_other_apertures(engine, aperture, r, path):
+    img = rng_img(12, 19, 3) if TINY else rng_img(50, 77, 3)
+    fp = aperture.footprint(r)
+    out = run(engine, img, fp, path)
+    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+
+
+def test_identity_is_bit_exact(engine):
+    img = rng_img(5, 7, 4).astype(np.float32)
+    img[0, 0] = [np.inf, -0.0, 1e-40, 3.0]
+    out = run(engine, img, Disk().footprint(0.0))
+    assert out.tobytes() == img.tobytes()
+    out = run(engine, img, Gaussian().footprint(0.0))
+    assert out.tobytes() == img.tobytes()
+
+
+@pytest.mark.parametrize("r,path", [(2.0, "direct"), (8.0, "direct"), (12.0, "direct"),
+                                    (2.0, "spans"), (8.0, "spans"), (12.0, None)]
+                         + ([] if TINY else [(32.0, "spans"), (96.0, None)]))
+def test_hdr_dark_pixels(engine, r, path):
+    """1e-3 background with 1e4 highlights: dark pixels within 1e-5 relative.
+
+    Bright pixels: float32 accumulation of many small terms onto a large
+    partial sum drifts a few 1e-6 (measured 2.5e-6 at r=32), hence the 1e-5
+    relative L2 bound here (the [0, 1] data tests hold 1e-6).
+    """
+    H, W = (24, 60) if TINY else ((260, 300) if r > 40 else (96, 400))
+    img = np.full((H, W, 4), 1e-3)
+    rng = np.random.default_rng(5)
+    ys, xs = rng.integers(0, H, 6), rng.integers(0, W // 3, 6)
+    img[ys, xs] = 1e4
+    fp = Disk().footprint(r)
+    ref = reference_convolve(img, fp)
+    out = run(engine, img, fp, path).astype(np.float64)
+    yy, xx = np.mgrid[:H, :W]
+    d = np.full((H, W), np.inf)
+    for y, x in zip(ys, xs):
+        d = np.minimum(d, np.hypot(yy - y, xx - x))
+    dark = d > fp.half * math.sqrt(2) + 1
+    assert dark.sum() > 0
+    rel = np.abs(out - ref)[dark] / ref[dark]
+    assert rel.max() <= HDR_REL, rel.max()
+    assert rel_l2(out, ref) <= 1e-5
+
+
+@pytest.mark.parametrize("path", ["direct", "spans"])
+def test_exact_zero_far_from_support(engine, path):
+    H, W = (20, 40) if TINY else (60, 200)
+    img = np.zeros((H, W, 4))
+    img[:4, :6] = np.random.default_rng(6).random((4, 6, 4)) * 1e4
+    fp = Disk().footprint(5.0)
+    out = run(engine, img, fp, path)
+    yy, xx = np.mgrid[:H, :W]
+    far = (yy > 3 + fp.half) | (xx > 5 + fp.half)
+    assert np.all(out[far] == 0.0)
+    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+
+
+def test_constant_stays_constant_inside(engine):
+    img = np.full((30, 40, 4), 0.7)
+    fp = Disk().footprint(6.0)
+    out = run(engine, img, fp)
+    h = fp.half
+    assert np.allclose(out[h:-h, h:-h], 0.7, rtol=2e-6, atol=0)
+
+
+# ------------------------------------------------------------------------ beta
+@pytest.mark.parametrize("HW", [(1, 1), (2, 2), (7, 9)] + ([] if TINY else [(40, 65)]))
+@pytest.mark.parametrize("fp_factory", [lambda: Disk().footprint(3.0), lambda: Disk().footprint(0.0),
+                                        lambda: Gaussian().footprint(2.0), lambda: Polygon(5, 0.3).footprint(4.0)])
+def test_beta(engine, HW, fp_factory):
+    import pyopencl as cl
+    fp = fp_factory()
+    H, W = HW
+    rt = engine.runtime
+    dst = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, H * W * 4)
+    engine.beta(dst, H, W, fp).wait()
+    out = np.empty((H, W), np.float32)
+    cl.enqueue_copy(rt.queue, out, dst).wait()
+    ref = reference_convolve(np.ones((H, W)), fp)
+    assert np.max(np.abs(out - ref) / ref) <= 1e-6
+    h = fp.half
+    if H > 2 * h and W > 2 * h:
+        assert np.all(out[h:H - h, h:W - h] == 1.0)
+
+
+# ------------------------------------------------------------------- contracts
+def test_rejects_bad_buffers(engine):
+    import pyopencl as cl
+    rt = engine.runtime
+    a = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, 4 * 4 * 16)
+    b = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, 4 * 4 * 16)
+    fp = Disk().footprint(1.0)
+    with pytest.raises(ValueError, match="different buffer"):
+        engine.convolve(a, a, 4, 4, fp)
+    with pytest.raises(ValueError, match="needs"):
+        engine.convolve(a, b, 5, 4, fp)
+    with pytest.raises(ValueError, match="at least 1x1"):
+        engine.convolve(a, b, 0, 4, fp)
+    with pytest.raises(ValueError, match="path"):
+        engine.convolve(a, b, 4, 4, fp, path="fft")
+
+
+def test_plan_and_tables_are_cached(engine):
+    fp = Disk().footprint(8.0)
+    p1 = engine.plan(fp)
+    p2 = engine.plan(Disk().footprint(8.0))
+    assert p1 is p2
+    run(engine, rng_img(20, 20), fp)
+    bufs = dict(p1.buffers)
+    run(engine, rng_img(20, 20), fp)
+    assert all(p1.buffers[k] is v for k, v in bufs.items())
+    assert p1.path in ("spans", "direct")
+    assert engine.plan(Disk().footprint(0.0)).path == "identity"
+    assert engine.plan(Gaussian().footprint(3.0)).path == "separable"
+
+
+def test_kernels_build_alone(engine):
+    """Every engine kernel file builds with its defaults and with the CPU options."""
+    for fn, name in [("convolve_spans.cl", "convolve_spans"), ("convolve_layout.cl", "convolve_layout"),
+                     ("convolve_beta.cl", "convolve_beta")]:
+        engine.runtime.kernel(fn, name)
+    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1",))
