@@ -115,7 +115,14 @@ class Aperture:
         if c == 0.0:
             return _identity()
         fp = self._footprint(c)
-        s = fp.weights.sum()
+        wts = np.asarray(fp.weights, dtype=np.float64)
+        if not np.all(np.isfinite(wts)):
+            raise ValueError(f"aperture {self.name!r}: kernel at radius {c!r} has "
+                             f"{int(np.count_nonzero(~np.isfinite(wts)))} non-finite weight(s)")
+        if wts.size and wts.min() < 0:
+            raise ValueError(f"aperture {self.name!r}: kernel at radius {c!r} has negative weight "
+                             f"{float(wts.min())!r}; apertures must be non-negative")
+        s = wts.sum()
         if not (s > 0 and math.isfinite(s)):
             return _identity()
         w = fp.weights
