@@ -201,12 +201,13 @@ def _flattened(sc: Scene) -> Scene:
 
 
 def _uniform_labels(sc: Scene, ap: Aperture, model: str) -> np.ndarray:
-    from .plan import classify_tiles
-    labels = classify_tiles(sc, ap)
-    out = np.where(labels == "empty", "empty", model).astype("<U8")
-    if model == "coombs":  # where one opaque plane covers the footprint coombs *is* its convolution
-        out[labels == "convolve"] = "convolve"
-    return out
+    """Tile labels of a model that runs everywhere: rays skip tiles nothing reaches."""
+    from .plan import AUTO_TILE, COOMBS, EMPTY, RPB, _tile_labels, reached_pixels
+    if model == "rpb":
+        labels = _tile_labels(np.where(reached_pixels(sc, ap), RPB, EMPTY).astype(np.int8), AUTO_TILE)
+        return labels
+    H, W = sc.shape
+    return np.full((-(-H // AUTO_TILE), -(-W // AUTO_TILE)), model, dtype="<U8")
 
 
 def _ray_samples(cocs, ap, n):

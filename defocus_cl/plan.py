@@ -39,7 +39,7 @@ from .scene import Scene
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "execute", "classify_tiles", "AUTO_TILE"]
 
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
-AUTO_TILE = 16
+AUTO_TILE = 8
 PIXEL_BYTES = 16  # float4 float32 on the device (the NumPy backend uses twice that)
 
 
@@ -165,76 +165,103 @@ class Plan:
 # ---------------------------------------------------------------------------
 # tile classification for ``auto``
 # ---------------------------------------------------------------------------
-def _block_minmax(a: np.ndarray, tile: int):
-    """Min and max of ``a`` over each ``tile`` block (edge-replicated to whole blocks)."""
-    H, W = a.shape
-    ny, nx = -(-H // tile), -(-W // tile)
-    p = np.pad(a, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
-    return p.min(axis=(1, 3)), p.max(axis=(1, 3))
+def _running(a: np.ndarray, r: int, axis: int, fn) -> np.ndarray:
+    """Running ``fn`` (np.minimum / np.maximum) over a window of ``2 r + 1`` along ``axis``,
+    edge-replicated; O(1) per pixel (van Herk / Gil-Werman block prefix and suffix)."""
+    if r <= 0:
+        return a
+    k = 2 * r + 1
+    a = np.moveaxis(a, axis, -1)
+    n = a.shape[-1]
+    extra = (-(n + 2 * r)) % k
+    p = np.pad(a, [(0, 0)] * (a.ndim - 1) + [(r, r + extra)], mode="edge")
+    m = p.shape[-1]
+    blocks = p.reshape(p.shape[:-1] + (m // k, k))
+    g = fn.accumulate(blocks, axis=-1).reshape(p.shape)
+    h = fn.accumulate(blocks[..., ::-1], axis=-1)[..., ::-1].reshape(p.shape)
+    out = fn(h[..., :n], g[..., k - 1:k - 1 + n])
+    return np.moveaxis(out, -1, axis)
 
 
-def _dilate_blocks(m: np.ndarray, nb: int, fn):
-    """Running ``fn`` (np.minimum / np.maximum) over a (2 nb + 1)^2 block neighbourhood."""
-    if nb == 0:
-        return m
-    ny, nx = m.shape
-    pad = np.pad(m, nb, mode="edge")
-    out = m.copy()
-    for dy in range(-nb, nb + 1):
-        for dx in range(-nb, nb + 1):
-            out = fn(out, pad[nb + dy:nb + dy + ny, nb + dx:nb + dx + nx])
-    return out
+def _square_filter(a: np.ndarray, r: int, fn) -> np.ndarray:
+    return _running(_running(a, r, 0, fn), r, 1, fn)
 
 
 def _reach(c: float, ap: Aperture) -> int:
     return 0 if c == 0 else int(math.ceil(abs(c) * ap.support)) + 1
 
 
-def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
-    """Per ``tile``-square block, what ``auto`` runs there: ``"convolve"``,
-    ``"coombs"``, ``"rpb"`` or ``"empty"``.
+#: pixel classes of :func:`classify_pixels`
+EMPTY, CONVOLVE, COOMBS, RPB = 0, 1, 2, 3
+_NAMES = np.array(["empty", "convolve", "coombs", "rpb"])
+
+
+def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
+    """Per pixel, what ``auto`` needs there (``EMPTY``, ``CONVOLVE``, ``COOMBS``, ``RPB``).
 
     A ray through pixel x meets layer j within ``reach_j = |c_j| * support``
     of x.  Coombs' model equals the ray model exactly unless some defocused
     layer j has non-uniform alpha within that reach *and* a defocused layer
     lies behind it (thesis §4.1: an occluder or a background in focus makes
-    it exact).  Such tiles are ``rpb``; a tile whose front-most visible layer
-    is opaque over its whole reach is ``convolve`` (every model is that
-    plane's convolution there); a tile no layer reaches is ``empty``; the
-    rest are ``coombs``.  The frame edge is not an occlusion edge (alpha is
-    edge-replicated for the classification).
+    it exact).  Such pixels need rays; where the front-most visible layer is
+    opaque over its whole reach every model is that plane's convolution;
+    where no layer reaches there is nothing to do.  Reaches are squares (a
+    superset of the disk) and the frame edge is not an occlusion edge (alpha
+    is edge-replicated).
     """
     ap = get_aperture(aperture)
     cocs = scene.cocs
     n = len(cocs)
-    mins, maxs, anys = [], [], []
-    for lay, c in zip(scene.layers, cocs):
-        a = lay.rgba[..., 3]
-        lo, hi = _block_minmax(a, tile)
-        nb = -(-_reach(c, ap) // tile)
-        mins.append(_dilate_blocks(lo, nb, np.minimum))
-        maxs.append(_dilate_blocks(hi, nb, np.maximum))
-        content = np.any(lay.rgba != 0, axis=2).astype(np.float64)
-        anys.append(_dilate_blocks(_block_minmax(content, tile)[1], nb, np.maximum))
-    ny, nx = mins[0].shape
-    labels = np.full((ny, nx), "coombs", dtype="<U8")
-    undecided = np.ones((ny, nx), dtype=bool)
-    first_visible = np.ones((ny, nx), dtype=bool)
-    for j in range(n):
-        lo, hi = mins[j], maxs[j]
+    H, W = scene.shape
+    labels = np.full((H, W), COOMBS, dtype=np.int8)
+    undecided = np.ones((H, W), dtype=bool)
+    first_visible = np.ones((H, W), dtype=bool)
+    reached = np.zeros((H, W), dtype=bool)
+    for j, (lay, c) in enumerate(zip(scene.layers, cocs)):
+        r = _reach(c, ap)
+        a = lay.rgba[..., 3].astype(np.float32)
+        lo = _square_filter(a, r, np.minimum)
+        hi = _square_filter(a, r, np.maximum)
+        content = np.any(lay.rgba != 0, axis=2)
+        reached |= _square_filter(content, r, np.maximum)
         visible = undecided & (hi > 0)
-        if cocs[j] != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
+        if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
             interact = visible & (lo < hi)
-            labels[interact] = "rpb"
+            labels[interact] = RPB
             undecided &= ~interact
             visible &= ~interact
         opaque = visible & (lo == 1)
-        labels[opaque & first_visible] = "convolve"
+        labels[opaque & first_visible] = CONVOLVE
         undecided &= ~opaque
         first_visible &= ~visible
-    nothing = np.all(np.stack(anys) == 0, axis=0)
-    labels[nothing] = "empty"
+    labels[~reached] = EMPTY
     return labels
+
+
+def reached_pixels(scene: Scene, aperture="disk") -> np.ndarray:
+    """Pixels within reach of some layer's content (the rest of the image is exactly 0)."""
+    ap = get_aperture(aperture)
+    reached = np.zeros(scene.shape, dtype=bool)
+    for lay, c in zip(scene.layers, scene.cocs):
+        reached |= _square_filter(np.any(lay.rgba != 0, axis=2), _reach(c, ap), np.maximum)
+    return reached
+
+
+def _tile_labels(pixels: np.ndarray, tile: int) -> np.ndarray:
+    """A tile needs rays if any pixel does; it is empty / convolve only if all its pixels are."""
+    H, W = pixels.shape
+    ny, nx = -(-H // tile), -(-W // tile)
+    p = np.pad(pixels, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
+    hi = p.max(axis=(1, 3))
+    lo = p.min(axis=(1, 3))
+    out = np.where(hi == RPB, RPB, np.where(hi == lo, hi, np.maximum(hi, COOMBS)))
+    return _NAMES[out].astype("<U8")
+
+
+def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
+    """Per ``tile``-square block, what ``auto`` runs there: ``"convolve"``, ``"coombs"``,
+    ``"rpb"`` or ``"empty"`` (from :func:`classify_pixels`: rays where any pixel needs them)."""
+    return _tile_labels(classify_pixels(scene, aperture), tile)
 
 
 # ---------------------------------------------------------------------------

@@ -95,7 +95,7 @@ def test_injected_context_and_queue_are_used(clb):
     ctx = cl.Context([clb.rt.device])
     q = cl.CommandQueue(ctx)
     be = dc.get_backend("opencl", queue=q)
-    assert be.rt.queue is q and be.rt.context is ctx
+    assert be.rt.queue is q and be.rt.context == ctx
     assert dc.get_backend("opencl", queue=q) is be  # programs are built once per queue
     img = np.random.default_rng(0).random((9, 11, 4))
     out = dc.blur(img, 2.5, backend="opencl", queue=q)

@@ -53,7 +53,7 @@ def test_plan_prints_and_counts(rng):
     assert "Plan: auto on 80x64" in text and "'fg'" in text and "MiB" in text
     counts = p.model_counts
     assert set(counts) >= {"convolve", "coombs", "rpb"}
-    assert sum(counts.values()) == 4 * 5  # 16-px tiles of 64x80
+    assert sum(counts.values()) == (-(-64 // AUTO_TILE)) * (-(-80 // AUTO_TILE))
     assert counts["rpb"] > 0 and counts["convolve"] > 0
     assert p.peak_device_bytes > 0 and p.estimated_cost > 0
 
