@@ -139,7 +139,7 @@ def _check_samples(samples):
 
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
-           samples=None, max_device_bytes=None, context=None, queue=None):
+           samples=None, max_device_bytes=None, device_output=False, context=None, queue=None):
     """Render the defocused image of a layered scene.
 
     Parameters
@@ -156,6 +156,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     max_device_bytes : int, optional
         Device memory one pass may use; larger renders run tile by tile with
         halos (same image).  See :func:`defocus_cl.plan`.
+    device_output : bool
+        Return a ``pyopencl.array.Array`` left on the device (OpenCL only).
+        Layers made from ``pyopencl.array.Array`` inputs are validated once
+        on the host and then copied on the device, not uploaded again.
     context, queue : pyopencl objects, optional
         Run on this OpenCL context/queue.
 
@@ -178,7 +182,7 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     be = get_backend(backend, context=context, queue=queue)
     p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
                   max_device_bytes=max_device_bytes, _backend_obj=be)
-    return execute(p, scene, be)
+    return execute(p, scene, be, device_output=device_output)
 
 
 def _validated(scene, model, aperture, boundary, backend, samples, context, queue, backend_obj=None):
@@ -216,9 +220,12 @@ def _ray_samples(cocs, ap, n):
     return ap.samples(n)
 
 
-def execute(plan, scene, backend=None):
-    """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image."""
+def execute(plan, scene, backend=None, *, device_output=False):
+    """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image
+    (a ``pyopencl.array.Array`` when ``device_output`` is true)."""
     be = get_backend(plan.backend if backend is None else backend)
+    if device_output and be.name != "opencl":
+        raise ValueError(f"device_output=True needs the OpenCL backend, got backend {be.name!r}")
     sc = _as_scene(scene)
     if plan.model == "convolve":
         sc = _flattened(sc)
@@ -228,12 +235,12 @@ def execute(plan, scene, backend=None):
     single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W)
     out = None if single else np.zeros((H, W, 4), dtype=be.dtype)
     for p in plan.passes:
-        res = be.download(_run_pass(be, sc, plan.aperture, plan, p))
+        res = _run_pass(be, sc, plan.aperture, plan, p)
         if single:
-            return res
+            return res if device_output else be.download(res)
         y0, y1, x0, x1 = p.region
-        out[y0:y1, x0:x1] = res
-    return out
+        out[y0:y1, x0:x1] = be.download(res)
+    return be.upload(out) if device_output else out
 
 
 def _crop(box):
@@ -252,7 +259,7 @@ def _run_pass(be, sc, ap, plan, p):
     acc = be.zeros(rshape)
     uploaded = {}
     for op in reversed(live):  # back to front
-        img = be.upload(sc.layers[op.layer].rgba[_crop(op.window)])
+        img = _upload_layer(be, sc.layers[op.layer], op.window)
         uploaded[op.layer] = img
         if plan.model == "rpb":
             continue
@@ -275,6 +282,17 @@ def _run_pass(be, sc, ap, plan, p):
     return acc
 
 
+def _upload_layer(be, layer, window):
+    """The layer's pixels inside ``window`` on the backend: a device-to-device copy when the
+    layer came from a pyopencl array on this context and the window is the whole frame."""
+    dev = getattr(layer, "device_rgba", None)
+    H, W = layer.shape
+    if (dev is not None and be.name == "opencl" and tuple(window) == (0, H, 0, W)
+            and dev.context.int_ptr == be.rt.context.int_ptr):
+        return be.upload(dev)
+    return be.upload(layer.rgba[_crop(window)])
+
+
 def _run_mcb(be, sc, ap, plan, p, live, rshape):
     ry0, ry1, rx0, rx1 = p.region
     wy0, wy1, wx0, wx1 = p.window
@@ -282,7 +300,7 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
     focus = be.zeros(wshape)  # in-focus accumulation: focus.a = 1 - T_k
     out = be.zeros(rshape)
     for op in live:  # front to back
-        q = be.under(focus, be.upload(sc.layers[op.layer].rgba[_crop(p.window)]))
+        q = be.under(focus, _upload_layer(be, sc.layers[op.layer], p.window))
         if op.region is None:  # only attenuates the layers behind in this pass
             continue
         fp = ap.footprint(op.coc)

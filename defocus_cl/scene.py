@@ -100,6 +100,9 @@ class Layer:
             coc = finite_real(f"{label}: coc", coc)
         self.depth, self._coc = depth, coc
 
+        device = rgba if (type(rgba).__module__.startswith("pyopencl") and alpha is None
+                          and alpha_mode == "premultiplied" and getattr(rgba, "dtype", None) == np.float32
+                          and getattr(rgba, "ndim", 0) == 3 and rgba.shape[2] == 4) else None
         a = _as_float_image(label, rgba, "rgba")
         if a.ndim != 3:
             raise ValueError(f"{label}: rgba must have shape (H, W, C) with C in {{1, 3, 4}}, got shape {a.shape}")
@@ -154,6 +157,9 @@ class Layer:
                 warnings.warn(f"{label}: {n} pixel(s) with NaN/Inf colour set to 0", RuntimeWarning, stacklevel=2)
                 out[..., :3][rest] = 0.0
         self.rgba = out
+        #: a pyopencl (H, W, 4) float32 array this layer came from, when validation left it as
+        #: it was: an OpenCL render on its context copies it on the device instead of uploading
+        self.device_rgba = device if (device is not None and np.array_equal(out, a)) else None
 
     @property
     def label(self) -> str:
@@ -228,6 +234,7 @@ class Scene:
                 prev = merged[-1]
                 m = Layer.__new__(Layer)
                 m.name, m.depth, m._coc = f"{prev.name}+{layers[i].name}", prev.depth, prev._coc
+                m.device_rgba = None
                 m.rgba = _over(prev.rgba, layers[i].rgba)
                 merged[-1] = m
             else:

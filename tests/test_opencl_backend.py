@@ -135,3 +135,27 @@ def test_device_arrays_in_and_out(clb):
     assert isinstance(out, cla.Array) and out.shape == (12, 17, 4)
     ref = dc.blur(host.astype(np.float64), 3.0, backend="numpy")
     assert rel_l2(out.get(), ref) <= REL_L2["opencl"]
+
+
+def test_render_takes_and_returns_device_arrays(clb):
+    import pyopencl.array as cla
+    rng = np.random.default_rng(5)
+    fg = rng.random((20, 24, 4)).astype(np.float32)
+    fg[..., 3] = (rng.random((20, 24)) > 0.5)
+    fg[..., :3] *= fg[..., 3:]
+    bg = rng.random((20, 24, 4)).astype(np.float32)
+    bg[..., 3] = 1
+    dev = [cla.to_device(clb.queue, a) for a in (fg, bg)]
+    scene = dc.Scene([dc.Layer(dev[0], coc=-2.0), dc.Layer(dev[1], coc=3.0)])
+    assert all(l.device_rgba is not None for l in scene.layers)
+    be = dc.backends.opencl_backend.OpenCLBackend(context=clb.rt.context)
+    scene_host = dc.Scene([dc.Layer(fg, coc=-2.0), dc.Layer(bg, coc=3.0)])
+    for model in ("coombs", "rpb", "auto"):
+        up0 = be.bytes_uploaded
+        out = dc.render(scene, model=model, backend=be, samples=32, device_output=True)
+        assert isinstance(out, cla.Array) and out.shape == (20, 24, 4)
+        assert be.bytes_uploaded == up0, "device layers must not be uploaded from the host"
+        ref = dc.render(scene_host, model=model, backend="numpy", samples=32)
+        assert rel_l2(out.get(), ref) <= REL_L2["opencl"], model
+    with pytest.raises(ValueError, match="device_output"):
+        dc.render(scene_host, backend="numpy", device_output=True)
