@@ -1,8 +1,25 @@
 """OpenCL convolution engine against a brute-force float64 reference.
 
-``DEFOCUS_CL_TINY=1`` keeps every image tiny (for Oclgrind runs, see
-``benchmarks/results/bench_blur.md``); without it the suite also covers
-larger images and radii.  With ``CI=true`` a missing OpenCL device fails.
+``DEFOCUS_CL_TINY=1`` keeps every image tiny (for Oclgrind runs); without it
+the suite also covers larger images and radii.  With ``CI=true`` a missing
+OpenCL device fails.
+
+Under Oclgrind (Debian package ``oclgrind``, 21.10; it installs no ICD file,
+so point pyopencl's ICD loader at one)::
+
+    mkdir -p /tmp/oclgrind-icd
+    echo /usr/lib/oclgrind/liboclgrind-rt-icd.so > /tmp/oclgrind-icd/oclgrind.icd
+    OCL_ICD_VENDORS=/tmp/oclgrind-icd PYOPENCL_CTX=0 \
+    OCLGRIND_MAX_WGSIZE=256 OCLGRIND_LOCAL_MEM_SIZE=49152 \
+    OCLGRIND_CHECK_API=1 OCLGRIND_DATA_RACES=1 DEFOCUS_CL_TINY=1 \
+    python -m pytest -q -s tests/test_cl_convolve.py 2>&1 | tee oclgrind.log
+    ! grep -E "Invalid (read|write)|data race|Uninitialized" oclgrind.log
+
+(``-s`` lets Oclgrind's reports reach the log; ``PYOPENCL_CTX=0`` picks the
+Oclgrind platform, listed first with that ICD directory.  The 8
+``clGetDeviceInfo CL_INVALID_VALUE`` API notes come from pyopencl probing
+parameters Oclgrind 21.10 does not know; ``OCLGRIND_UNINITIALIZED=1``
+crashes Oclgrind 21.10 itself.)  ~11 s, 121 tests.
 """
 from __future__ import annotations
 

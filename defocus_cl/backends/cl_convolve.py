@@ -16,7 +16,11 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
   float32 relative accuracy next to HDR highlights, and are exactly 0 where
   the support is 0.
 * ``direct`` - every non-zero weight as a tap (the spans kernel without
-  spans); chosen when its measured cost model says it is faster (small radii).
+  spans); chosen when the cost model says it is faster (small radii), never
+  for more than ``MAX_DIRECT`` taps.
+
+Both tap paths read a quarter-interleaved, zero-padded copy of the image
+(``kernels/convolve_layout.cl``): aligned float16 loads, no border guards.
 
 Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
 :meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
@@ -38,9 +42,10 @@ LAYOUT_FILE = "convolve_layout.cl"
 BETA_FILE = "convolve_beta.cl"
 
 
-# Cost model (time per output pixel, in units of one fractional tap), measured
-# on PoCL 3.0 / 2-core Xeon (benchmarks/bench_blur.py); :meth:`calibrate`
-# re-measures it on the current device.
+# Cost model (time per output pixel, in units of one tap = one aligned float16
+# load + FMA).  From microbenchmarks on PoCL 3.0 / 2-core Rocket Lake Xeon:
+# the kernels are load-bound (~1.3 zmm loads per cycle), a span is 4 loads,
+# the layout+prefix pass costs about 40 taps.  No on-device calibration yet.
 DEFAULT_COSTS = {"tap": 1.0, "span": 4.0, "prefix": 40.0}
 
 #: the direct path is never chosen for more taps than this: a float32 sum of n
@@ -115,7 +120,7 @@ class ConvolutionEngine:
         Output rows per work-item of the spans kernel (a tuning knob; the
         strip is 16 pixels wide).
     costs : dict, optional
-        Cost model used to pick ``spans`` or ``direct``; see :meth:`calibrate`.
+        Cost model used to pick ``spans`` or ``direct`` (see ``DEFAULT_COSTS``).
     """
 
     def __init__(self, runtime, *, rows_per_item: int | None = None, costs: dict | None = None,
