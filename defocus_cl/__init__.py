@@ -24,3 +24,16 @@ __all__ = ["ThinLens", "Layer", "Scene", "render", "blur", "plan", "Plan", "exec
            "Aperture", "Disk", "Gaussian", "Polygon", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]
+
+# Files and scene files load OpenImageIO; they are reached lazily so that
+# `import defocus_cl` imports neither OpenImageIO nor pyopencl.
+_LAZY = {"read_image": "io", "write_image": "io", "ImageIOError": "io",
+         "load_scene": "scenefile"}
+
+
+def __getattr__(name):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'defocus_cl' has no attribute {name!r}")
+    import importlib
+    return getattr(importlib.import_module(f".{mod}", __name__), name)
