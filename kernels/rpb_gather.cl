@@ -43,14 +43,6 @@ inline float4 fetch(__global const float4 *img, const int H, const int W, const 
     return (x >= 0 && x < W && y >= 0 && y < H) ? img[y * W + x] : (float4)(0.0f);
 }
 
-inline void kahan4(float4 *sum, float4 *comp, const float4 v)
-{
-    const float4 y = v - *comp;
-    const float4 t = *sum + y;
-    *comp = (t - *sum) - y;
-    *sum = t;
-}
-
 inline void kahan1(float *sum, float *comp, const float v)
 {
     const float y = v - *comp;
@@ -76,7 +68,7 @@ inline void kahan16(float16 *sum, float16 *comp, const float16 v)
     *sum = t;
 }
 
-inline void kahan4v(float4 *sum, float4 *comp, const float4 v)
+inline void kahan4(float4 *sum, float4 *comp, const float4 v)
 {
     const float4 y = v - *comp;
     const float4 t = *sum + y;
@@ -136,7 +128,7 @@ __kernel void rpb_gather(__global float4 *out,
         for (int k = 0; k < n_layers; ++k) {
             float4 a;
             if (k == focus_layer) {
-                kahan4v(&tau, &tau_c, w * T);
+                kahan4(&tau, &tau_c, w * T);
                 a = focus_alpha;
             } else {
                 const float4 tp = taps[s * n_layers + k];
