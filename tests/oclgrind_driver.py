@@ -1,0 +1,150 @@
+"""Exercise every OpenCL kernel on tiny and odd sizes; run under Oclgrind.
+
+Run by tests/test_oclgrind.py as::
+
+    oclgrind --max-wgsize 256 --local-mem-size 49152 --check-api --data-races \\
+             --log LOG python tests/oclgrind_driver.py [--broken]
+
+The ``oclgrind`` wrapper LD_PRELOADs Oclgrind's OpenCL runtime, which
+overrides the ICD loader bundled in pyopencl's wheel, so the only platform
+pyopencl sees is the Oclgrind simulator.  Every report Oclgrind makes goes
+to LOG; the test fails when LOG is not empty.  The driver itself also checks
+each result against the NumPy float64 backend (a kernel could be wrong
+without an invalid access) and exits non-zero on a mismatch.
+
+``--broken`` launches a deliberately out-of-bounds kernel first, to prove the
+harness does catch invalid reads.  ``--quick`` runs a smaller set.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+BROKEN_SRC = """
+__kernel void oob(__global const float *src, __global float *dst, const int n)
+{
+    const int i = get_global_id(0);
+    dst[i] = src[i + n];          /* reads n floats past the end of src */
+}
+"""
+
+
+def check(name, got, ref, tol=2e-6):
+    got = np.asarray(got, np.float64)
+    ref = np.asarray(ref, np.float64)
+    if got.shape != ref.shape or not np.all(np.isfinite(got)):
+        print(f"MISMATCH {name}: shape {got.shape} vs {ref.shape} / non-finite", flush=True)
+        return 1
+    den = max(float(np.sqrt(np.sum(ref * ref))), 1e-30)
+    err = float(np.sqrt(np.sum((got - ref) ** 2))) / den
+    if err > tol:
+        print(f"MISMATCH {name}: relative L2 {err:.3g}", flush=True)
+        return 1
+    return 0
+
+
+def broken(be):
+    import pyopencl as cl
+    ctx, q = be.rt.context, be.rt.queue
+    prg = cl.Program(ctx, BROKEN_SRC).build()
+    n = 16
+    src = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=np.ones(n, np.float32))
+    dst = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, n * 4)
+    prg.oob(q, (n,), (n,), src, dst, np.int32(n))
+    q.finish()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--broken", action="store_true")
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+
+    import pyopencl as cl
+    import defocus_cl as dc
+    from defocus_cl.aperture import Disk, Gaussian, Polygon
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+
+    platforms = [p.name for p in cl.get_platforms()]
+    print("platforms:", platforms, flush=True)
+    if not any("Oclgrind" in p for p in platforms):
+        print("Oclgrind platform not found: run this under the oclgrind wrapper", flush=True)
+        return 3
+    be = OpenCLBackend()
+    print("device:", be.describe(), "max work-group", be.rt.device.max_work_group_size,
+          "local mem", be.rt.device.local_mem_size, flush=True)
+    if args.broken:
+        broken(be)
+
+    rng = np.random.default_rng(7)
+    bad = 0
+    sizes = [(1, 1), (1, 9), (9, 1), (2, 2), (3, 7), (2, 9), (1, 65)]
+    if args.quick:
+        sizes = [(1, 1), (1, 9), (9, 1), (3, 7)]
+    radii = {"disk": [0.7, 1.6, 3.3, 12.0], "gaussian": [0.6, 2.0, 9.0], "polygon:6": [2.5, 11.0]}
+
+    # --- convolution: every aperture and path, tiny and odd sizes, radius >> image
+    for (h, w) in sizes:
+        img = rng.random((h, w, 4))
+        for aperture, rs in radii.items():
+            for r in rs:
+                for boundary in ("zero", "epc"):
+                    ref = dc.blur(img, r, aperture=aperture, boundary=boundary, backend="numpy")
+                    got = dc.blur(img, r, aperture=aperture, boundary=boundary, backend=be)
+                    bad += check(f"blur {h}x{w} {aperture} r={r} {boundary}", got, ref)
+        # forced direct / spans paths of the engine
+        for r in (1.6, 3.3, 7.5):
+            fp = Disk().footprint(r)
+            ref = dc.blur(img, r, backend="numpy")
+            for path in ("direct", "spans"):
+                src = be.upload(img)
+                out = be.empty_like(src)
+                be.conv.convolve(src.data, out.data, h, w, fp, path=path)
+                bad += check(f"engine {path} {h}x{w} r={r}", be.download(out), ref)
+        # the EPC normaliser alone
+        for fp in (Disk().footprint(5.0), Gaussian().footprint(3.0), Polygon(5).footprint(4.0)):
+            ref = dc.get_backend("numpy").beta((h, w), fp)[..., 0]
+            bad += check(f"beta {h}x{w} {fp.aperture}", be.download(be.beta((h, w), fp)), ref)
+
+    # --- every model on tiny scenes (composite, epc_divide, mcb_under, accumulate, rpb_gather)
+    scene_sizes = [(1, 1), (1, 9), (9, 1), (7, 9)] if not args.quick else [(1, 1), (7, 9)]
+    for (h, w) in scene_sizes:
+        fg = rng.random((h, w, 4))
+        fg[..., 3] = (rng.random((h, w)) < 0.5) * rng.random((h, w))
+        fg[..., :3] *= fg[..., 3:]
+        mid = rng.random((h, w, 4))
+        mid[..., :3] *= mid[..., 3:]
+        bgl = rng.random((h, w, 4))
+        bgl[..., 3] = 1.0
+        scenes = {
+            "two": dc.Scene([dc.Layer(fg, coc=-2.5), dc.Layer(bgl, coc=3.0)]),
+            "focus": dc.Scene([dc.Layer(fg, coc=0.0), dc.Layer(bgl, coc=6.0)]),
+            "three": dc.Scene([dc.Layer(fg, coc=-4.0), dc.Layer(mid, coc=1.2), dc.Layer(bgl, coc=9.0)]),
+        }
+        for sname, sc in scenes.items():
+            for model, boundary in (("convolve", "zero"), ("mcb", "zero"), ("mcb", "epc"), ("coombs", "zero"),
+                                    ("coombs", "epc"), ("rpb", "zero"), ("auto", "zero")):
+                kw = dict(model=model, boundary=boundary, samples=8)
+                ref = dc.render(sc, backend="numpy", **kw)
+                got = dc.render(sc, backend=be, **kw)
+                bad += check(f"render {sname} {h}x{w} {model} {boundary}", got, ref, tol=1e-5)
+    # a 40x44 scene: several auto tiles, a partial last tile, tiled passes under a budget
+    h, w = 40, 44
+    fg = np.zeros((h, w, 4))
+    fg[:, :19] = [0.4, 0.3, 0.2, 1.0]
+    bgl = rng.random((h, w, 4))
+    bgl[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(fg, coc=-2.0), dc.Layer(bgl, coc=2.5)])
+    ref = dc.render(sc, model="auto", samples=8, backend="numpy")
+    bad += check("render auto 40x44", dc.render(sc, model="auto", samples=8, backend=be), ref, tol=1e-5)
+    p = dc.plan(sc, model="coombs", backend=be, max_device_bytes=dc.plan(sc, backend=be).peak_device_bytes // 2)
+    bad += check("tiled coombs 40x44", dc.execute(p, sc, be), dc.render(sc, backend="numpy"), tol=1e-5)
+    be.finish()
+    print(f"done: {bad} mismatch(es)", flush=True)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
