@@ -206,7 +206,7 @@ def _flattened(sc: Scene) -> Scene:
 
 def _uniform_labels(sc: Scene, ap: Aperture, model: str) -> np.ndarray:
     """Tile labels of a model that runs everywhere: rays skip tiles nothing reaches."""
-    from .plan import AUTO_TILE, COOMBS, EMPTY, RPB, _tile_labels, reached_pixels
+    from .plan import AUTO_TILE, EMPTY, RPB, _tile_labels, reached_pixels
     if model == "rpb":
         labels = _tile_labels(np.where(reached_pixels(sc, ap), RPB, EMPTY).astype(np.int8), AUTO_TILE)
         return labels

@@ -36,7 +36,7 @@ import numpy as np
 from .aperture import Aperture, Footprint, get_aperture
 from .scene import Scene
 
-__all__ = ["Plan", "Pass", "LayerOp", "plan", "execute", "classify_tiles", "AUTO_TILE"]
+__all__ = ["Plan", "Pass", "LayerOp", "plan", "classify_tiles", "classify_pixels", "AUTO_TILE"]
 
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
 AUTO_TILE = 8
@@ -281,7 +281,6 @@ def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
     if box is None:
         return True
     H, W = scene.shape
-    frame = (0, H, 0, W)
     for j in range(k):
         need = _dilate(box, _reach(cocs[k], ap) + _reach(cocs[j], ap), (-10**9, 10**9, -10**9, 10**9))
         if need[0] < 0 or need[2] < 0 or need[1] > H or need[3] > W:

@@ -1,7 +1,6 @@
 """The OpenCL backend itself: kernels shipped and building, errors, device plumbing."""
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 import sys
@@ -13,7 +12,7 @@ import defocus_cl as dc
 from defocus_cl.backends import cl_runtime
 from defocus_cl.errors import BackendUnavailableError, KernelBuildError
 
-from conftest import IN_CI, REL_L2, rel_l2, require_opencl
+from conftest import REL_L2, rel_l2, require_opencl
 
 #: every kernel the package launches, by file
 EXPECTED_KERNELS = {

@@ -7,7 +7,7 @@ import pytest
 import defocus_cl as dc
 from defocus_cl.plan import AUTO_TILE, classify_tiles
 
-from conftest import REL_L2, assert_close, rel_l2
+from conftest import REL_L2, rel_l2
 
 
 def _layer(rng, mask, coc, name=None):

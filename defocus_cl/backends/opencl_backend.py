@@ -14,8 +14,6 @@ Kernels: convolution (:mod:`~defocus_cl.backends.cl_convolve`), ``composite``
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .base import register
