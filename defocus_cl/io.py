@@ -120,17 +120,31 @@ def _check_readable(path) -> str:
     return path
 
 
+def _message(getter) -> str:
+    """An OIIO error message; a corrupt file can put bytes that are not UTF-8
+    into it (an attribute name), which the binding fails to decode."""
+    try:
+        return getter()
+    except UnicodeDecodeError:
+        return "(error message not decodable: corrupt header?)"
+
+
 @contextlib.contextmanager
 def _open_input(path):
     oiio = _oiio()
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # we premultiply, once, after linearising
-    inp = oiio.ImageInput.open(path, config)
+    try:
+        inp = oiio.ImageInput.open(path, config)
+    except UnicodeDecodeError as exc:
+        raise ImageIOError(f"{path}: cannot open as an image: undecodable text in its header ({exc})") from None
     if inp is None:
-        msg = oiio.geterror() or "unknown format or unreadable file"
+        msg = _message(oiio.geterror) or "unknown format or unreadable file"
         raise ImageIOError(f"{path}: cannot open as an image: {msg}")
     try:
         yield inp
+    except UnicodeDecodeError as exc:  # channel/attribute names of a corrupt header
+        raise ImageIOError(f"{path}: corrupt file: undecodable text in its header ({exc})") from None
     finally:
         inp.close()
 
@@ -141,9 +155,9 @@ def _read_pixels(inp, path, subimage):
         raise ImageIOError(f"{path}: has no subimage/part {subimage}")
     spec = inp.spec()
     data = inp.read_image(format="float")
-    err = inp.geterror() if inp.has_error else ""
+    err = _message(inp.geterror) if inp.has_error else ""
     if data is None or err:
-        err = err or oiio.geterror() or "read failed"
+        err = err or _message(oiio.geterror) or "read failed"
         raise ImageIOError(f"{path}: cannot read pixels (truncated or corrupt file?): {err}")
     data = np.asarray(data, dtype=np.float32)
     if data.ndim == 2:
