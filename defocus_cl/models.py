@@ -278,7 +278,7 @@ def _run_pass(be, sc, ap, plan, p):
         s, w = _ray_samples(cocs, ap, plan.samples)
         tiles = [(x - rx0, y - ry0) for (x, y) in p.rpb_tiles]
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
-               origin=(ry0 - wy0, rx0 - wx0))
+               origin=(ry0 - wy0, rx0 - wx0), mask=p.ray_mask)
     return acc
 
 

@@ -101,6 +101,7 @@ class Pass:
     ops: list
     tiles: np.ndarray        # labels of the AUTO_TILE tiles covering `region`
     rpb_tiles: list          # (x, y) origins (frame coordinates) of tiles run by rays
+    ray_mask: np.ndarray | None  # region-shaped: the pixels of those tiles that need rays (None: all)
     bytes: int
     cost: float
 
@@ -203,7 +204,8 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     of x.  Coombs' model equals the ray model exactly unless some defocused
     layer j has non-uniform alpha within that reach *and* a defocused layer
     lies behind it (thesis §4.1: an occluder or a background in focus makes
-    it exact).  Such pixels need rays; where the front-most visible layer is
+    it exact); "non-uniform" is tested as "some content and some pixel not
+    opaque within reach", a superset that only ever adds rays.  Such pixels need rays; where the front-most visible layer is
     opaque over its whole reach every model is that plane's convolution;
     where no layer reaches there is nothing to do.  Reaches are squares (a
     superset of the disk) and the frame edge is not an occlusion edge (alpha
@@ -219,18 +221,20 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     reached = np.zeros((H, W), dtype=bool)
     for j, (lay, c) in enumerate(zip(scene.layers, cocs)):
         r = _reach(c, ap)
-        a = lay.rgba[..., 3].astype(np.float32)
-        lo = _square_filter(a, r, np.minimum)
-        hi = _square_filter(a, r, np.maximum)
-        content = np.any(lay.rgba != 0, axis=2)
-        reached |= _square_filter(content, r, np.maximum)
-        visible = undecided & (hi > 0)
+        # Two boolean running filters per layer: "some content within reach" and "some
+        # pixel not opaque within reach".  Both together mean the alpha is not uniform
+        # (a superset: a uniformly half-transparent region also counts, which only costs
+        # rays, never accuracy); emissive colour under alpha 0 counts as content.
+        content = _bool_reach(np.any(lay.rgba != 0, axis=2), r)
+        notfull = _bool_reach(lay.rgba[..., 3] < 1.0, r)
+        reached |= content
+        visible = undecided & content
         if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
-            interact = visible & (lo < hi)
+            interact = visible & notfull
             labels[interact] = RPB
             undecided &= ~interact
             visible &= ~interact
-        opaque = visible & (lo == 1)
+        opaque = visible & ~notfull
         labels[opaque & first_visible] = CONVOLVE
         undecided &= ~opaque
         first_visible &= ~visible
@@ -238,12 +242,21 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     return labels
 
 
+def _bool_reach(mask: np.ndarray, r: int) -> np.ndarray:
+    """Pixels with some ``True`` of ``mask`` within the square of half-size ``r`` (edge-replicated)."""
+    if not mask.any():
+        return mask
+    if mask.all():
+        return mask
+    return _square_filter(mask, r, np.logical_or)
+
+
 def reached_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     """Pixels within reach of some layer's content (the rest of the image is exactly 0)."""
     ap = get_aperture(aperture)
     reached = np.zeros(scene.shape, dtype=bool)
     for lay, c in zip(scene.layers, scene.cocs):
-        reached |= _square_filter(np.any(lay.rgba != 0, axis=2), _reach(c, ap), np.maximum)
+        reached |= _bool_reach(np.any(lay.rgba != 0, axis=2), _reach(c, ap))
     return reached
 
 
@@ -390,8 +403,11 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         n_samples = 1 if all(c == 0 for c in cocs) else n
     else:
         n_samples = 0
+    ray_mask = None
     if model == "auto":
-        labels = classify_tiles(sc, ap)
+        pixels = classify_pixels(sc, ap)
+        labels = _tile_labels(pixels, AUTO_TILE)
+        ray_mask = pixels == RPB  # inside the ray tiles, only these pixels need rays
     else:
         labels = models._uniform_labels(sc, ap, model)
     if not optimise:
@@ -410,12 +426,13 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
             tl = labels[ty0:ty1, tx0:tx1]
             rpb_tiles = [(int(x) * AUTO_TILE, int(y) * AUTO_TILE)
                          for y, x in zip(*np.nonzero(labels == "rpb")) if ty0 <= y < ty1 and tx0 <= x < tx1]
+            mask = None if ray_mask is None else ray_mask[reg[0]:reg[1], reg[2]:reg[3]]
             if model in ("rpb", "auto"):
-                npx = len(rpb_tiles) * AUTO_TILE * AUTO_TILE
+                npx = len(rpb_tiles) * AUTO_TILE * AUTO_TILE if mask is None else int(mask.sum())
                 cost += npx * n_samples * len(cocs) * 4.0
                 nbytes += n_samples * len(cocs) * 16 + len(rpb_tiles) * 8
             passes.append(Pass(reg, _dilate(reg, max([_reach(c, ap) for c in cocs]), frame), ops, tl,
-                               rpb_tiles, nbytes, cost))
+                               rpb_tiles, mask, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
         fits = (budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)

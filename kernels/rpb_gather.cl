@@ -19,6 +19,8 @@
  * Buffers:
  *   out     out_w*out_h float4, row-major premultiplied RGBA (written only inside the tiles)
  *   tiles   2 * n_tiles ints, the (x, y) origin of each tile
+ *   mask    out_w*out_h bytes when has_mask: only pixels with mask != 0 are computed and
+ *           written (a work-item whose 4 pixels are all unmasked returns at once)
  *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back (H x W window)
  *   taps    n_samples * n_layers float4 (ox, oy, fx, fy): the ray offset c_k s split on
  *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
@@ -103,7 +105,9 @@ __kernel void rpb_gather(__global float4 *out,
                          const int out_w,
                          const int out_h,
                          const int ox,
-                         const int oy)
+                         const int oy,
+                         __global const uchar *mask,
+                         const int has_mask)
 {
     const int t = get_global_id(2);
     const int i = 4 * get_global_id(0), j = get_global_id(1);
@@ -114,6 +118,16 @@ __kernel void rpb_gather(__global float4 *out,
     if (xo >= out_w || yo >= out_h)
         return;
     const int x = xo + ox, y = yo + oy;
+    uchar want[4] = {1, 1, 1, 1};
+    if (has_mask) {
+        int any = 0;
+        for (int p = 0; p < 4; ++p) {
+            want[p] = (xo + p < out_w) ? mask[yo * out_w + xo + p] : 0;
+            any |= want[p];
+        }
+        if (!any)
+            return;
+    }
     const int plane = H * W;
     float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f);
     float4 tau = (float4)(0.0f), tau_c = (float4)(0.0f);
@@ -157,7 +171,7 @@ __kernel void rpb_gather(__global float4 *out,
     float rr[16];
     vstore16(r, 0, rr);
     for (int p = 0; p < 4; ++p) {
-        if (xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
+        if (want[p] && xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
             float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
             v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
             out[yo * out_w + xo + p] = v;

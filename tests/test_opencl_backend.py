@@ -21,6 +21,9 @@ EXPECTED_KERNELS = {
     "mcb_under.cl": {"mcb_under"},
     "accumulate.cl": {"accumulate"},
     "rpb_gather.cl": {"rpb_gather"},
+    "convolve_layout.cl": {"convolve_layout"},
+    "convolve_spans.cl": {"convolve_spans"},
+    "convolve_beta.cl": {"convolve_beta"},
 }
 
 
@@ -31,7 +34,7 @@ def clb():
 
 
 def _kernels_in(src):
-    return set(re.findall(r"__kernel\s+void\s+(\w+)", src))
+    return set(re.findall(r"__kernel\s+(?:\w+\s+)*?void\s+(\w+)", src))
 
 
 def test_every_expected_kernel_is_installed():

@@ -56,12 +56,13 @@ class Backend(Protocol):
         """A zero image of ``(H, W)``."""
 
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
-            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0)):
+            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0), mask=None):
         """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
         (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the layers.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
         those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
-        ``(y, x)`` looks at layer pixel ``(y, x) + origin`` (layers may carry a halo)."""
+        ``(y, x)`` looks at layer pixel ``(y, x) + origin`` (layers may carry a halo).  A boolean
+        ``mask`` shaped like ``out`` limits the written pixels further."""
 
     def describe(self) -> str:
         """One line naming the backend and its device."""

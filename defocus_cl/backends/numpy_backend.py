@@ -178,7 +178,8 @@ class NumpyBackend:
         np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
-    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0)):
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
+            mask=None):
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         H, W = layers[0].shape[:2]
@@ -211,8 +212,12 @@ class NumpyBackend:
                 cy0, cy1 = max(ly0 - halo, 0), min(ly1 + halo, H)
                 cx0, cx1 = max(lx0 - halo, 0), min(lx1 + halo, W)
                 crop = [l[cy0:cy1, cx0:cx1] for l in layers]
-                r = ray_gather(crop, list(cocs), samples, weights)
-                out[y0:y1, x0:x1] = r[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                r = ray_gather(crop, list(cocs), samples, weights)[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                if mask is None:
+                    out[y0:y1, x0:x1] = r
+                else:
+                    m = mask[y0:y1, x0:x1]
+                    out[y0:y1, x0:x1][m] = r[m]
         return out
 
     def describe(self):

@@ -144,7 +144,8 @@ class OpenCLBackend:
                        b.data, np.int32(b.shape[1]), np.int32(src[1]), np.int32(src[0]), np.int32(w), np.int32(h))
         return a
 
-    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0)):
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
+            mask=None):
         import pyopencl as cl
         cla = self._array()
         H, W = layers[0].shape[:2]
@@ -172,6 +173,10 @@ class OpenCLBackend:
         if len(tiles) == 0:
             return out
         tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
+        if mask is not None and mask.shape != (oh, ow):
+            raise ValueError(f"rpb mask shape {mask.shape} differs from the output's {(oh, ow)}")
+        mask_d = cla.to_device(self.queue, np.ascontiguousarray(mask if mask is not None else np.ones((1, 1), bool),
+                                                                 dtype=np.uint8))
         lx, ly = self.rt.local_size_2d(k, (16, 8))
         ts = int(tile_size)
         if ts % 4:
@@ -180,7 +185,7 @@ class OpenCLBackend:
         k(self.queue, (round_up(ts // 4, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
           np.int32(ts), stack.data, taps_d.data, w_d.data, np.int32(len(weights)), np.int32(L),
           np.int32(H), np.int32(W), np.int32(focus_layer), np.int32(ow), np.int32(oh),
-          np.int32(origin[1]), np.int32(origin[0]))
+          np.int32(origin[1]), np.int32(origin[0]), mask_d.data, np.int32(mask is not None))
         return out
 
     def finish(self):
