@@ -234,12 +234,15 @@ def execute(plan, scene, backend=None, *, device_output=False):
         raise ValueError(f"the plan is for a {W}x{H} scene, got {sc.width}x{sc.height}")
     single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W)
     out = None if single else np.zeros((H, W, 4), dtype=be.dtype)
+    if plan.budget is not None and getattr(be, "scratch_bytes", 0) > plan.budget - plan.peak_device_bytes:
+        be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
     for p in plan.passes:
         res = _run_pass(be, sc, plan.aperture, plan, p)
         if single:
             return res if device_output else be.download(res)
         y0, y1, x0, x1 = p.region
         out[y0:y1, x0:x1] = be.download(res)
+        del res  # before the next pass allocates
     return be.upload(out) if device_output else out
 
 
@@ -258,9 +261,11 @@ def _run_pass(be, sc, ap, plan, p):
         return _run_mcb(be, sc, ap, plan, p, live, rshape)
     acc = be.zeros(rshape)
     uploaded = {}
+    rays = plan.model in ("rpb", "auto") and bool(p.rpb_tiles)
     for op in reversed(live):  # back to front
         img = _upload_layer(be, sc.layers[op.layer], op.window)
-        uploaded[op.layer] = img
+        if rays:
+            uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
             continue
         fp = ap.footprint(op.coc)
@@ -270,7 +275,8 @@ def _run_pass(be, sc, ap, plan, p):
         oy0, oy1, ox0, ox1 = op.region
         be.composite(acc, hp, beta, dst=(oy0 - ry0, ox0 - rx0), src=(oy0 - wy0, ox0 - wx0),
                      size=(oy1 - oy0, ox1 - ox0))
-    if plan.model in ("rpb", "auto") and p.rpb_tiles:
+        del img, hp, beta  # one layer step on the device at a time
+    if rays:
         # every live layer of a ray pass is uploaded over the pass window
         wy0, _, wx0, _ = p.window
         ks = sorted(uploaded)
@@ -306,6 +312,7 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
         fp = ap.footprint(op.coc)
         h = _normalised(be, q, fp, wshape, plan.boundary)
         be.add(out, h, dst=(0, 0), src=(ry0 - wy0, rx0 - wx0), size=rshape)
+        del q, h  # one layer step on the device at a time
     return out
 
 

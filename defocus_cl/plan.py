@@ -332,7 +332,8 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
         else:
             win = _dilate(out, r, frame)
         px = _area(win)
-        nbytes = px * pixel_bytes * (2 if fp.kind == "identity" else 3)  # layer + result (+ scratch)
+        # transient bytes of this layer's step: its upload, the blurred copy, beta
+        nbytes = px * pixel_bytes * (1 if fp.kind == "identity" else 2)
         if boundary == "epc" and fp.kind != "identity":
             nbytes += px * 4
         op = "composite" if fp.kind == "identity" else "convolve"
@@ -342,16 +343,35 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
                            nbytes, _conv_cost(fp, px) if model != "rpb" else 0.0))
         cost += ops[-1].cost
     live = [o for o in ops if o.window is not None]
-    if model in ("rpb", "auto"):
-        need_bytes = sum(o.bytes for o in live)         # every layer stays resident for the rays
+    plane = lambda box: _area(box) * pixel_bytes  # noqa: E731
+    region_bytes = plane(region)
+    # the convolution engine keeps scratch planes sized for the largest window it saw
+    scratch = max([_scratch_bytes(o.window, ap.footprint(o.coc)) for o in live if o.op == "convolve"],
+                  default=0) if pixel_bytes == PIXEL_BYTES else 0
+    if model == "rpb":
+        need_bytes = sum(o.bytes for o in live)            # every layer + the ray stack
+    elif model == "auto":
+        # every layer stays resident for the rays, plus the ray stack, plus one blurred copy
+        need_bytes = 2 * sum(plane(o.window) for o in live) + max(
+            [o.bytes - plane(o.window) for o in live], default=0)
     else:
-        # coombs/mcb/convolve: uploads stay resident; the scratch of one convolution at a time
-        need_bytes = sum(_area(o.window) * pixel_bytes for o in live) + max(
-            [o.bytes - _area(o.window) * pixel_bytes for o in live], default=0)
-    need_bytes += _area(region) * pixel_bytes * (2 if model == "mcb" else 1)  # accumulator(s)
-    if model == "mcb":
-        need_bytes += _area(_dilate(region, max((_reach(c, ap) for c in cocs), default=0), frame)) * pixel_bytes
+        # coombs / convolve / mcb: one layer step at a time
+        need_bytes = max([o.bytes for o in live], default=0)
+    need_bytes += region_bytes + scratch                    # the accumulator
+    if model == "mcb":                                       # in-focus accumulation over the window
+        need_bytes += plane(_dilate(region, max((_reach(c, ap) for c in cocs), default=0), frame))
     return ops, need_bytes, cost
+
+
+def _scratch_bytes(window, fp) -> int:
+    """Upper bound of the OpenCL convolution engine's scratch for one window: a padded
+    layout plane and the two (hi, lo) prefix planes, float4, rows and columns padded."""
+    if fp.kind == "identity":
+        return 0
+    h = fp.half
+    rows = window[1] - window[0] + 2 * h + 4
+    cols = window[3] - window[2] + 2 * h + 64
+    return 3 * rows * cols * PIXEL_BYTES
 
 
 def _device_budget(backend, max_device_bytes):

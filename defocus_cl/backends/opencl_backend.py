@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+import weakref
+
 from .base import register
 from .cl_runtime import CLRuntime, round_up
 
@@ -49,6 +51,9 @@ class OpenCLBackend:
         self._conv = None
         self.bytes_uploaded = 0
         self.bytes_downloaded = 0
+        #: device bytes held by the arrays this backend made: now, and the most at once
+        self.live_bytes = 0
+        self.peak_bytes = 0
 
     # -- plumbing ---------------------------------------------------------------
     @property
@@ -69,6 +74,32 @@ class OpenCLBackend:
         import pyopencl.array as cla
         return cla
 
+    def _track(self, arr):
+        """Count ``arr``'s device bytes until it is garbage-collected."""
+        n = int(arr.nbytes)
+        self.live_bytes += n
+        self.peak_bytes = max(self.peak_bytes, self.live_bytes + self.scratch_bytes)
+        weakref.finalize(arr, self._untrack, n)
+        return arr
+
+    def _untrack(self, n):
+        self.live_bytes -= n
+
+    @property
+    def scratch_bytes(self) -> int:
+        """Device bytes cached by the convolution engine (its scratch planes)."""
+        if self._conv is None:
+            return 0
+        return int(sum(b.size for b in getattr(self._conv, "_scratch", {}).values()))
+
+    def release_scratch(self):
+        """Free the convolution engine's cached scratch planes and weight tables."""
+        if self._conv is not None:
+            self._conv.release()
+
+    def reset_peak(self):
+        self.peak_bytes = self.live_bytes + self.scratch_bytes
+
     def _launch1d(self, kernel, n, *args):
         ls = self.rt.local_size_1d(kernel, 64)
         return kernel(self.queue, (round_up(n, ls),), (ls,), *args)
@@ -83,10 +114,10 @@ class OpenCLBackend:
             if rgba.dtype != np.float32 or rgba.ndim != 3 or rgba.shape[2] != 4 or not rgba.flags.c_contiguous:
                 raise TypeError(f"device image must be a C-contiguous (H, W, 4) float32 pyopencl array, "
                                 f"got shape {rgba.shape} dtype {rgba.dtype}")
-            return rgba.copy(queue=self.queue)
+            return self._track(rgba.copy(queue=self.queue))
         host = np.ascontiguousarray(rgba, dtype=np.float32)
         self.bytes_uploaded += host.nbytes
-        return cla.to_device(self.queue, host)
+        return self._track(cla.to_device(self.queue, host))
 
     def download(self, img):
         out = img.get(queue=self.queue)
@@ -95,14 +126,14 @@ class OpenCLBackend:
 
     def zeros(self, shape):
         cla = self._array()
-        return cla.zeros(self.queue, tuple(shape) + (4,), np.float32)
+        return self._track(cla.zeros(self.queue, tuple(shape) + (4,), np.float32))
 
     def empty_like(self, img):
-        return self._array().empty_like(img)
+        return self._track(self._array().empty_like(img))
 
     def convolve(self, img, footprint):
         if footprint.kind == "identity":
-            return img.copy(queue=self.queue)
+            return self._track(img.copy(queue=self.queue))
         H, W = img.shape[:2]
         out = self.empty_like(img)
         self.conv.convolve(img.data, out.data, H, W, footprint)
@@ -111,7 +142,7 @@ class OpenCLBackend:
     def beta(self, shape, footprint):
         cla = self._array()
         H, W = shape
-        out = cla.empty(self.queue, (H, W), np.float32)
+        out = self._track(cla.empty(self.queue, (H, W), np.float32))
         self.conv.beta(out.data, H, W, footprint)
         return out
 
@@ -151,7 +182,7 @@ class OpenCLBackend:
         H, W = layers[0].shape[:2]
         L = len(layers)
         plane = H * W
-        stack = cla.empty(self.queue, (L, H, W, 4), np.float32)
+        stack = self._track(cla.empty(self.queue, (L, H, W, 4), np.float32))
         for k, lay in enumerate(layers):
             cl.enqueue_copy(self.queue, stack.data, lay.data, dst_offset=k * plane * 16, byte_count=plane * 16)
         samples = np.asarray(samples, np.float64)
@@ -166,7 +197,7 @@ class OpenCLBackend:
         in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
         k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",))
         if out is None:
-            out = cla.empty(self.queue, (H, W, 4), np.float32)
+            out = self._track(cla.empty(self.queue, (H, W, 4), np.float32))
         oh, ow = out.shape[:2]
         if tiles is None:
             tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
