@@ -8,6 +8,7 @@ Commands::
     defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
     defocus-cl pack    SCENE -o layers.exr [--half]
     defocus-cl info
+    defocus-cl bench   [--quick] [-o DIR] [--doc FILE]   (needs pip install 'defocus_cl[bench]')
 
 Render options: ``--model --aperture --boundary --backend --samples``.
 ``SCENE`` is a ``.toml`` scene file or a layered ``.exr``.  Errors print one
@@ -518,10 +519,35 @@ def cmd_info(args):
 
 
 # ---------------------------------------------------------------------------
+# bench
+# ---------------------------------------------------------------------------
+def _add_bench(sub):
+    from . import bench  # numpy and the standard library only; the bench extra is imported when it runs
+    p = sub.add_parser("bench", help="speed against error: every model, aperture and backend (BENCHMARKS.md)",
+                       description="Render a fixed suite of scenes built from scikit-image's photographs in the "
+                                   "thesis' five focus cases with every model, aperture and backend; time each "
+                                   "render and score it against converged rpb; measure scaling; write "
+                                   "BENCHMARKS.md, plots and comparison sheets. The full run takes about 20 "
+                                   "minutes on 2 cores; --quick checks the pipeline in under a minute. Needs "
+                                   f"{bench.INSTALL_HINT}.")
+    bench.add_arguments(p)
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args):
+    from . import bench
+    missing = bench.missing_dependencies()
+    if missing:
+        raise CLIError(f"bench needs {', '.join(missing)} (the bench extra): {bench.INSTALL_HINT}")
+    return bench.run(args)
+
+
+# ---------------------------------------------------------------------------
 # main
 # ---------------------------------------------------------------------------
-#: subcommand registrars, in --help order (a future ``bench`` goes here)
-COMMANDS = [_add_demo, _add_render, _add_sweep, _add_compare, _add_pack, _add_info]
+#: subcommand registrars, in --help order
+COMMANDS = [_add_demo, _add_render, _add_sweep, _add_compare, _add_pack, _add_info, _add_bench]
 
 
 def build_parser():
