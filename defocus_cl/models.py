@@ -367,7 +367,8 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise ValueError(f"image must have shape (H, W) or (H, W, C) with 1 <= C <= 4, got {np.shape(image)}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"image has {int(np.count_nonzero(~np.isfinite(a)))} non-finite value(s)")
+        n = int(np.count_nonzero(~np.isfinite(a).all(axis=2)))
+        raise ValueError(f"image has {n} pixel(s) with non-finite (NaN/Inf) values")
     fp = ap.footprint(r)
     H, W, C = a.shape
     if mode == "full":
@@ -398,7 +399,11 @@ def _blur_device(image, fp, boundary, mode, backend, context, queue):
         raise ValueError(f"a device image must be (H, W, 4) float32, got shape {image.shape} dtype {image.dtype}")
     be = get_backend("opencl" if isinstance(backend, str) else backend, context=context,
                      queue=queue if queue is not None else image.queue)
-    return _normalised(be, be.upload(image), fp, image.shape[:2], boundary)
+    img = be.upload(image)
+    bad = be.count_nonfinite(img)  # the NaN/Inf policy holds on the device too
+    if bad:
+        raise ValueError(f"image has {bad} pixel(s) with non-finite (NaN/Inf) values")
+    return _normalised(be, img, fp, image.shape[:2], boundary)
 
 
 # ---------------------------------------------------------------------------

@@ -331,12 +331,10 @@ def test_epc_nonfinite_where_support_is_one_raises_naming_layer_and_count(backen
     img = np.ones((6, 6, 3))
     img[1, 1, 1] = np.nan
     img[2, 2, 0] = -np.inf
-    with pytest.raises(ValueError, match=r"image has 2 non-finite value\(s\)"):
+    with pytest.raises(ValueError, match=r"image has 2 pixel\(s\) with non-finite \(NaN/Inf\) values"):
         dc.blur(img, 2.0, backend=backend)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: dc.blur of a pyopencl.array.Array skips the NaN/Inf policy "
-                                       "(models._blur_device never checks): NaN spreads over the footprint silently")
 def test_epc_nonfinite_policy_holds_for_device_arrays():
     require_opencl()
     import pyopencl.array as cla

@@ -21,6 +21,7 @@ EXPECTED_KERNELS = {
     "mcb_under.cl": {"mcb_under"},
     "accumulate.cl": {"accumulate"},
     "rpb_gather.cl": {"rpb_gather"},
+    "count_nonfinite.cl": {"count_nonfinite"},
     "convolve_layout.cl": {"convolve_layout"},
     "convolve_spans.cl": {"convolve_spans"},
     "convolve_beta.cl": {"convolve_beta"},

@@ -92,6 +92,14 @@ class OpenCLBackend:
             return 0
         return int(sum(b.size for b in getattr(self._conv, "_scratch", {}).values()))
 
+    def count_nonfinite(self, img) -> int:
+        """Pixels of a device image with any NaN/Inf channel (counted on the device)."""
+        cla = self._array()
+        n = img.shape[0] * img.shape[1]
+        count = cla.zeros(self.queue, 1, np.int32)
+        self._launch1d(self._k("count_nonfinite.cl", "count_nonfinite"), n, img.data, np.int32(n), count.data)
+        return int(count.get()[0])
+
     def release_scratch(self):
         """Free the convolution engine's cached scratch planes and weight tables."""
         if self._conv is not None:
