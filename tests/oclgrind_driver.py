@@ -141,6 +141,16 @@ def main(argv=None) -> int:
     bad += check("render auto 40x44", dc.render(sc, model="auto", samples=8, backend=be), ref, tol=1e-5)
     p = dc.plan(sc, model="coombs", backend=be, max_device_bytes=dc.plan(sc, backend=be).peak_device_bytes // 2)
     bad += check("tiled coombs 40x44", dc.execute(p, sc, be), dc.render(sc, backend="numpy"), tol=1e-5)
+    # device arrays in and out: count_nonfinite, the device-to-device layer copy
+    import pyopencl.array as cla
+    dev = cla.to_device(be.queue, rng.random((3, 7, 4)).astype(np.float32))
+    got = dc.blur(dev, 1.6, backend=be).get()
+    bad += check("blur device 3x7", got, dc.blur(dev.get().astype(np.float64), 1.6, backend="numpy"))
+    nan = dev.get()
+    nan[1, 2, 0] = np.nan
+    if be.count_nonfinite(cla.to_device(be.queue, nan)) != 1:
+        print("MISMATCH count_nonfinite", flush=True)
+        bad += 1
     be.finish()
     print(f"done: {bad} mismatch(es)", flush=True)
     return 1 if bad else 0
