@@ -130,7 +130,7 @@ def _attributes(scene, settings, backend, source):
     from .scenefile import camera_attributes
     P = "defocus_cl:"
     attrs = {P + "version": __version__, P + "model": settings["model"], P + "aperture": str(settings["aperture"]),
-             P + "boundary": settings["boundary"], P + "backend": backend.describe(),
+             P + "boundary": settings["boundary"], P + "backend": f"{backend.name}: {backend.describe()}",
              P + "cocs": ",".join(f"{c:.6g}" for c in scene.cocs)}
     if settings["samples"] is not None and settings["model"] in ("rpb", "auto"):
         attrs[P + "samples"] = int(settings["samples"])
