@@ -48,27 +48,77 @@ inline void dc_store(__global float4 *dst, int H, int W, int Q, int y, int j, fl
     if (j + 3 * Q < W) d[3 * Q] = v.scdef;
 }
 
+/* the partial sum dc_store wrote (zeros where dc_store writes nothing) */
+inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, int j)
+{
+    float16 v = (float16)(0.0f);
+    if (y >= H || j >= Q)
+        return v;
+    __global const float4 *d = dst + (size_t)y * W + j;
+    v.s0123 = d[0];
+    if (j + Q < W) v.s4567 = d[Q];
+    if (j + 2 * Q < W) v.s89ab = d[2 * Q];
+    if (j + 3 * Q < W) v.scdef = d[3 * Q];
+    return v;
+}
+
 #define DC_SPAN(g) ((hb[g] - ha[g]) + (lb[g] - la[g]))
+
+#ifndef DC_TILE_JB
+#define DC_TILE_JB 1
+#endif
 
 __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hi,
                                      __global const float16 *lo, __global float4 *dst,
-                                     int H, int W, int Q, int h, int pitch, int rows_per_item,
-                                     __global const int4 *spans, int nspans, float wspan,
-                                     __global const int2 *taps, __global const float *tapw, int ntaps)
+                                     int H, int W, int Q, int h, int pitch, int tile_rows,
+                                     __global const int4 *spans, float wspan,
+                                     __global const int2 *taps, __global const float *tapw,
+                                     __global const int2 *chunks, int nchunks)
 {
-    int j0 = get_global_id(0) * 4;
-    int ys = get_global_id(1) * rows_per_item;
-    if (j0 >= Q || ys >= H)
+    int jt = get_global_id(0) * (4 * DC_TILE_JB);
+    int yt = get_global_id(1) * tile_rows;
+    if (jt >= Q || yt >= H)
         return;
-    int ye = ys + rows_per_item < H ? ys + rows_per_item : H;
-    for (int y0 = ys; y0 < ye; y0 += 4) {
+    int ye = yt + tile_rows < H ? yt + tile_rows : H;
+    int njb = (Q - jt + 3) / 4 < DC_TILE_JB ? (Q - jt + 3) / 4 : DC_TILE_JB;
+#if DC_TILE_JB > 1
+    /* partial sums of the tile's 4-row band between kernel-row chunks
+     * (private memory: L1 on CPUs) */
+    float16 acc[DC_TILE_JB * 16];
+#endif
+    for (int y0 = yt; y0 < ye; y0 += 4)
+    for (int c = 0; c < nchunks; ++c) {
+        int s0 = chunks[c].x, s1 = chunks[c + 1].x;
+        int t0 = chunks[c].y, t1 = chunks[c + 1].y;
+        for (int jb = 0; jb < njb; ++jb) {
+        int j0 = jt + 4 * jb;
         ptrdiff_t base = (ptrdiff_t)(y0 + h) * pitch + (j0 + h);
         /* 16 accumulators: 4 rows x 4 j (each j = 4 pixels, one per quarter) */
         float16 a00 = 0.0f, a01 = 0.0f, a02 = 0.0f, a03 = 0.0f;
         float16 a10 = 0.0f, a11 = 0.0f, a12 = 0.0f, a13 = 0.0f;
         float16 a20 = 0.0f, a21 = 0.0f, a22 = 0.0f, a23 = 0.0f;
         float16 a30 = 0.0f, a31 = 0.0f, a32 = 0.0f, a33 = 0.0f;
-        for (int i = 0; i < nspans; ++i) {
+#if DC_TILE_JB > 1
+        __private float16 *ap = acc + 16 * jb;
+        if (c > 0) {
+            a00 = ap[0]; a01 = ap[1]; a02 = ap[2]; a03 = ap[3];
+            a10 = ap[4]; a11 = ap[5]; a12 = ap[6]; a13 = ap[7];
+            a20 = ap[8]; a21 = ap[9]; a22 = ap[10]; a23 = ap[11];
+            a30 = ap[12]; a31 = ap[13]; a32 = ap[14]; a33 = ap[15];
+        }
+#else
+        if (c > 0) {
+#define DC_IROW(Y, A0, A1, A2, A3) \
+            A0 = dc_load(dst, H, W, Q, Y, j0); A1 = dc_load(dst, H, W, Q, Y, j0 + 1); \
+            A2 = dc_load(dst, H, W, Q, Y, j0 + 2); A3 = dc_load(dst, H, W, Q, Y, j0 + 3)
+            DC_IROW(y0, a00, a01, a02, a03);
+            DC_IROW(y0 + 1, a10, a11, a12, a13);
+            DC_IROW(y0 + 2, a20, a21, a22, a23);
+            DC_IROW(y0 + 3, a30, a31, a32, a33);
+#undef DC_IROW
+        }
+#endif
+        for (int i = s0; i < s1; ++i) {
             int4 t = spans[i];
             ptrdiff_t r0 = base + (ptrdiff_t)t.x * pitch;
             __global const float16 *hb = hi + r0 + t.z + 1, *ha = hi + r0 + t.y;
@@ -83,7 +133,7 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_SROW(a30, a31, a32, a33);
 #undef DC_SROW
         }
-        for (int i = 0; i < ntaps; ++i) {
+        for (int i = t0; i < t1; ++i) {
             int2 t = taps[i];
             float w = tapw[i];
             __global const float16 *p = lay + base + (ptrdiff_t)t.x * pitch + t.y;
@@ -95,6 +145,15 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_TROW(a30, a31, a32, a33);
 #undef DC_TROW
         }
+#if DC_TILE_JB > 1
+        if (c + 1 < nchunks) {
+            ap[0] = a00; ap[1] = a01; ap[2] = a02; ap[3] = a03;
+            ap[4] = a10; ap[5] = a11; ap[6] = a12; ap[7] = a13;
+            ap[8] = a20; ap[9] = a21; ap[10] = a22; ap[11] = a23;
+            ap[12] = a30; ap[13] = a31; ap[14] = a32; ap[15] = a33;
+            continue;
+        }
+#endif
 #define DC_OROW(Y, A0, A1, A2, A3) \
         dc_store(dst, H, W, Q, Y, j0, A0); dc_store(dst, H, W, Q, Y, j0 + 1, A1); \
         dc_store(dst, H, W, Q, Y, j0 + 2, A2); dc_store(dst, H, W, Q, Y, j0 + 3, A3)
@@ -103,5 +162,6 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
         DC_OROW(y0 + 2, a20, a21, a22, a23);
         DC_OROW(y0 + 3, a30, a31, a32, a33);
 #undef DC_OROW
+        }
     }
 }

@@ -254,3 +254,21 @@ def test_kernels_build_alone(engine):
                      ("convolve_beta.cl", "convolve_beta")]:
         engine.runtime.kernel(fn, name)
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1",))
+    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1", "-DDC_TILE_JB=8"))
+
+
+@pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4)])
+@pytest.mark.parametrize("r,path", [(2.0, "direct"), (5.0, "spans"), (8.0, None)])
+def test_tilings(engine, tiling, r, path):
+    """Every work-item tile / kernel-row chunk shape gives the same answer: the
+    GPU default (4, 4, one chunk), partial sums read back from dst between
+    chunks (tile 4), private partial sums (wider tiles), ragged tiles and chunks."""
+    from defocus_cl.backends.cl_convolve import ConvolutionEngine
+    eng = ConvolutionEngine(engine.runtime, tiling=tiling)
+    H, W = (13, 37) if TINY else (45, 203)
+    img = rng_img(H, W, 7)
+    fp = Disk().footprint(r)
+    out = run(eng, img, fp, path)
+    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    g = Gaussian().footprint(2.0)
+    assert rel_l2(run(eng, img, g), reference_convolve(img, g)) <= REL

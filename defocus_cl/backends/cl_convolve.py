@@ -28,6 +28,7 @@ Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
 from __future__ import annotations
 
 import hashlib
+import os
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -93,7 +94,9 @@ def _span_decomposition(fp):
                 tdy.append(dy), tdx.append(dx), tw.append(w)
         for dx, wt in zip(tap_dx, tap_w):
             tdy.append(dy), tdx.append(int(dx)), tw.append(float(wt))
-    return (wspan, np.asarray(spans, dtype=np.int32).reshape(-1, 4),
+    spans = np.asarray(spans, dtype=np.int32).reshape(-1, 4)
+    spans = np.ascontiguousarray(spans[np.argsort(spans[:, 0], kind="stable")])
+    return (wspan, spans,
             np.asarray(tdy, dtype=np.int64), np.asarray(tdx, dtype=np.int64),
             np.asarray(tw, dtype=np.float64))
 
@@ -105,8 +108,11 @@ def _direct_taps(weights):
 
 
 def _tap_tables(dy, dx, w):
-    t = np.stack([np.asarray(dy), np.asarray(dx)], axis=1).astype(np.int32).reshape(-1, 2)
-    return np.ascontiguousarray(t), np.asarray(w, dtype=np.float64).astype(np.float32)
+    """int2 (dy, dx) and float32 weights, sorted by dy (the kernel runs kernel rows in chunks)."""
+    dy, dx, w = np.asarray(dy).reshape(-1), np.asarray(dx).reshape(-1), np.asarray(w, np.float64).reshape(-1)
+    o = np.argsort(dy, kind="stable")
+    t = np.stack([dy[o], dx[o]], axis=1).astype(np.int32).reshape(-1, 2)
+    return np.ascontiguousarray(t), np.ascontiguousarray(w[o].astype(np.float32))
 
 
 class ConvolutionEngine:
@@ -124,13 +130,14 @@ class ConvolutionEngine:
     """
 
     def __init__(self, runtime, *, rows_per_item: int | None = None, costs: dict | None = None,
-                 max_plans: int = 64):
+                 max_plans: int = 64, tiling: tuple | None = None):
         self.runtime = runtime
         self._plans: OrderedDict = OrderedDict()
         self._max_plans = int(max_plans)
         self._scratch: dict = {}
         self.costs = dict(DEFAULT_COSTS if costs is None else costs)
         self._rows_per_item = rows_per_item
+        self._tiling_arg = tiling
         self.last_path = None
 
     # ------------------------------------------------------------------ setup
@@ -145,6 +152,9 @@ class ConvolutionEngine:
     def _options(self):
         # 512-bit vectors: CPU devices only
         return ("-DDC_WIDE=1",) if self._is_cpu() else ()
+
+    def _span_options(self, tj):
+        return self._options() + (f"-DDC_TILE_JB={tj // 4}",)
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
@@ -247,16 +257,59 @@ class ConvolutionEngine:
                 raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
         return H, W
 
-    def _taps(self, lay, hi, lo, dst, H, W, Q, h, pitch, spans, nspans, wspan, taps, ntaps, wait_for):
-        k = self._k(SPANS_FILE, "convolve_spans", self._options())
-        rpi = self.rows_per_item
-        lx, ly = self.runtime.local_size_2d(k, preferred=(8, 1) if self._is_cpu() else (16, 4))
-        gx = round_up(-(-Q // 4), lx)
-        gy = round_up(-(-H // rpi), ly)
+    #: CPU tiling (tile_j, tile_rows, chunk_rows) for footprints up to ``SMALL_HALF``
+    #: rows from the centre and beyond (measured on PoCL / 2-core Xeon, 2048^2):
+    #: a small footprint's band fits L1 as is; a larger one is cut into chunks of
+    #: kernel rows, swept over a 32-wide tile, its partial sums in private memory.
+    SMALL_HALF = 3
+    CPU_TILING = ((4, 4, 1 << 30), (32, 64, 4))
+    GPU_TILING = (4, 4, 1 << 30)
+
+    def _tiling(self, half=0):
+        """(tile_j, tile_rows, chunk_rows) of the spans kernel for this device and footprint."""
+        if self._tiling_arg is not None:
+            tj, tr, ck = self._tiling_arg
+        elif self._is_cpu():
+            tj, tr, ck = self.CPU_TILING[0 if half <= self.SMALL_HALF else 1]
+            env = os.environ.get("DEFOCUS_CL_CONV_TILE")
+            if env:
+                tj, tr, ck = (int(v) for v in env.split(","))
+        else:
+            tj, tr, ck = self.GPU_TILING
+        return (round_up(max(int(tj), 4), 4), round_up(max(int(tr), 4), 4), max(int(ck), 1))
+
+    def _chunk_table(self, p, name, span_dy, tap_dy, chunk_rows):
+        """int2 (first span, first tap) of each kernel-row chunk, plus the end."""
+        key = ("chunks", name, chunk_rows)
+        b = p.buffers.get(key)
+        if b is None:
+            span_dy = np.asarray(span_dy, np.int64)
+            tap_dy = np.asarray(tap_dy, np.int64)
+            lo_dy = min([p.half * -1] + [int(v) for v in span_dy[:1]] + [int(v) for v in tap_dy[:1]])
+            edges = np.arange(lo_dy, p.half + chunk_rows + 1, chunk_rows)
+            cs = np.searchsorted(span_dy, edges, side="left")
+            ct = np.searchsorted(tap_dy, edges, side="left")
+            tab = np.stack([cs, ct], axis=1)
+            # drop empty chunks (keep the first row and the end)
+            keep = [0] + [i for i in range(1, len(tab)) if (tab[i] != tab[i - 1]).any()]
+            tab = tab[keep]
+            if len(tab) < 2:
+                tab = np.array([[0, 0], [0, 0]])
+            tab[-1] = (span_dy.size, tap_dy.size)
+            arr = np.ascontiguousarray(tab, dtype=np.int32)
+            b = p.buffers[key] = (self._upload(arr), len(arr) - 1)
+        return b
+
+    def _taps(self, lay, hi, lo, dst, H, W, Q, h, pitch, spans, wspan, taps, chunks, wait_for):
+        tj, tr, _ = self._tiling(h)
+        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj))
+        lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (16, 4))
+        gx = round_up(-(-Q // tj), lx)
+        gy = round_up(-(-H // tr), ly)
         i32 = np.int32
         return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hi, lo, dst,
-                 i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(rpi),
-                 spans, i32(nspans), np.float32(wspan), taps[0], taps[1], i32(ntaps),
+                 i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(tr),
+                 spans, np.float32(wspan), taps[0], taps[1], chunks[0], i32(chunks[1]),
                  wait_for=wait_for)
 
     def _layout(self, src, H, W, h, want_prefix, wait_for, tag=""):
@@ -297,25 +350,28 @@ class ConvolutionEngine:
         q = self.runtime.queue
         if kind == "identity":
             return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
+        ck = self._tiling(p.half)[2]
         if kind == "separable":
             tmp = self._buffer("separable_tmp", H * W * 16)
             rows, cols = self._tables(p, "rows"), self._tables(p, "cols")
-            n = len(p.host["rows"][1])
             h = p.half
+            nt = len(p.host["rows"][1])
+            crow = self._chunk_table(p, "rows", [], np.zeros(nt), ck)
+            ccol = self._chunk_table(p, "cols", [], p.host["cols"][0][:, 0], ck)
             lay, _, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
-            ev = self._taps(lay, lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0, 0.0, rows, n, [ev])
+            ev = self._taps(lay, lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0.0, rows, crow, [ev])
             lay, _, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
-            return self._taps(lay, lay, lay, dst, H, W, Q, h, pitch, cols[0], 0, 0.0, cols, n, [ev])
+            return self._taps(lay, lay, lay, dst, H, W, Q, h, pitch, cols[0], 0.0, cols, ccol, [ev])
         if kind == "direct":
             taps = self._tables(p, "direct")
+            ch = self._chunk_table(p, "direct", [], p.host["direct"][0][:, 0], ck)
             lay, _, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
-            return self._taps(lay, lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0, 0.0, taps,
-                              len(p.host["direct"][1]), [ev])
+            return self._taps(lay, lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0.0, taps, ch, [ev])
         lay, hi, lo, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
         spans = self._tables(p, "spans")
         taps = self._tables(p, "taps")
-        return self._taps(lay, hi, lo, dst, H, W, Q, p.half, pitch, spans, len(p.host["spans"]),
-                          p.span_weight, taps, len(p.host["taps"][1]), [ev])
+        ch = self._chunk_table(p, "spans", p.host["spans"][:, 0], p.host["taps"][0][:, 0], ck)
+        return self._taps(lay, hi, lo, dst, H, W, Q, p.half, pitch, spans, p.span_weight, taps, ch, [ev])
 
     def beta(self, dst, height, width, footprint, wait_for=None):
         """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.
