@@ -149,7 +149,9 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     aperture : {"disk", "gaussian", "polygon", "polygon:N"} or Aperture
     boundary : {"zero", "epc"}
         Zero padding at the frame, or energy-preserving normalisation
-        (thesis eqs. 3.7-3.8).  ``rpb`` supports ``"zero"`` only.
+        (thesis eqs. 3.7-3.8).  For the ray model (``rpb`` and ``auto``'s ray
+        tiles) ``"epc"`` means rays leaving the frame see its nearest edge
+        pixel: the scene is taken to continue past the frame.
     backend : {"numpy", "opencl", "auto"} or a backend instance
     samples : int, optional
         Aperture samples of ``rpb`` and of ``auto``'s ray tiles (default :func:`default_samples`).
@@ -192,9 +194,6 @@ def _validated(scene, model, aperture, boundary, backend, samples, context, queu
     choice("boundary", boundary, set(BOUNDARIES))
     ap = get_aperture(aperture)
     samples = _check_samples(samples)
-    if model in ("rpb", "auto") and boundary != "zero":
-        raise ValueError(f"boundary='epc' is defined for the convolution models; model={model!r} traces rays "
-                         "and treats the outside of the frame as empty: use boundary='zero'")
     be = backend_obj if backend_obj is not None else get_backend(backend, context=context, queue=queue)
     return sc, ap, samples, be
 
@@ -284,7 +283,8 @@ def _run_pass(be, sc, ap, plan, p):
         s, w = _ray_samples(cocs, ap, plan.samples)
         tiles = [(x - rx0, y - ry0) for (x, y) in p.rpb_tiles]
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
-               origin=(ry0 - wy0, rx0 - wx0), mask=p.ray_mask)
+               origin=(ry0 - wy0, rx0 - wx0), mask=p.ray_mask,
+               edges="clamp" if plan.boundary == "epc" else "zero")
     return acc
 
 

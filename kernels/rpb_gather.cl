@@ -29,10 +29,16 @@
  * -D switches:
  *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
  *                                    exceed the device's constant buffer size)
+ *   CLAMP_EDGES (default 0)          0: rays leaving the layers see nothing (zero padding);
+ *                                    1: they see the nearest edge pixel (boundary="epc": the
+ *                                    scene is taken to continue past the frame)
  * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py).
  */
 #ifndef SAMPLES_IN_CONSTANT
 #define SAMPLES_IN_CONSTANT 1
+#endif
+#ifndef CLAMP_EDGES
+#define CLAMP_EDGES 0
 #endif
 #if SAMPLES_IN_CONSTANT
 #define SAMPLE_SPACE __constant
@@ -42,7 +48,11 @@
 
 inline float4 fetch(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
+#if CLAMP_EDGES
+    return img[clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
+#else
     return (x >= 0 && x < W && y >= 0 && y < H) ? img[y * W + x] : (float4)(0.0f);
+#endif
 }
 
 inline void kahan1(float *sum, float *comp, const float v)

@@ -174,7 +174,6 @@ def test_render_coc_scene_and_focus_needs_a_camera(scene_dir, capsys):
     (["render", "{d}/scene.toml", "-o", "{d}/nodir/o.exr"], "does not exist"),
     (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--focus", "0.01"], "focus_distance must exceed"),
     (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--aperture", "heart"], "aperture must be one of"),
-    (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--model", "rpb", "--boundary", "epc"], "boundary='epc'"),
     (["render", "{d}/bg.exr", "-o", "{d}/o.exr"], "needs exactly one float attribute defocus_cl:depth"),
     (["render", "{d}/fg.png", "-o", "{d}/o.exr"], "unknown scene file type '.png'"),
 ])

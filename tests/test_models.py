@@ -310,6 +310,31 @@ def test_epc_beats_zero_padding_at_the_border(backend, c_f, c_b):
     assert err["epc"] < err["zero"] / 10, err
 
 
+@pytest.mark.parametrize("model", ["rpb", "auto"])
+def test_ray_models_with_epc_see_the_scene_continue_past_the_frame(backend, model):
+    """For rays, boundary="epc" means rays leaving the frame see its edge pixel: against a
+    scene that continues past the frame it beats zero padding in the border band, and
+    inside the frame it changes nothing."""
+    n, m = 96, 20
+    fg, bg = textures(seed=5, n=n, smooth=2.0)
+    c_f, c_b = -3.0, 5.0
+    big = dc.Scene([dc.Layer(fg, coc=c_f), dc.Layer(bg, coc=c_b)])
+    crop = (slice(m, n - m), slice(m, n - m))
+    small = dc.Scene([dc.Layer(fg[crop], coc=c_f), dc.Layer(bg[crop], coc=c_b)])
+    truth = as64(dc.render(big, model="rpb", samples=256, backend=backend))[crop]
+    R = int(math.ceil(max(abs(c_f), abs(c_b)))) + 1
+    band = np.zeros(truth.shape[:2], bool)
+    band[:R], band[-R:], band[:, :R], band[:, -R:] = True, True, True, True
+    err = {}
+    for bnd in ("zero", "epc"):
+        out = as64(dc.render(small, model=model, boundary=bnd, samples=256, backend=backend))
+        err[bnd] = float(np.sqrt(np.mean((out - truth)[band] ** 2)))
+        inner = np.abs(out - truth)[~band]
+        assert inner.max() < (2e-3 if model == "auto" else 1e-6), (bnd, inner.max())
+    assert err["zero"] > 0.05, err
+    assert err["epc"] < err["zero"] / 4, err
+
+
 # ---------------------------------------------------------------------------
 # HARD_CASES: layers and compositing
 # ---------------------------------------------------------------------------
@@ -445,7 +470,6 @@ def test_invalid_names_raise_listing_valid_ones(backend):
         (dict(model="rpb", samples=0), r"samples must be a positive integer or None, got 0"),
         (dict(model="rpb", samples=1.5), r"samples must be a positive integer or None, got 1\.5"),
         (dict(model="rpb", samples=-4), r"got -4"),
-        (dict(model="rpb", boundary="epc"), r"boundary='zero'"),
     ]
     for kw, pat in cases:
         with pytest.raises(ValueError, match=pat):

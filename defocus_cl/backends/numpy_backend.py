@@ -87,18 +87,23 @@ def _bilinear_shift(pad, p, H, W, dx, dy):
     return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
 
 
-def ray_gather(layers, cocs, samples, weights):
+def ray_gather(layers, cocs, samples, weights, edges="zero"):
     """Reference ray gather (DESIGN §3), float64.
 
     ``out = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s) / sum_s w_s`` with
     ``T_k = prod_{j<k} (1 - A_j(x + c_j s))``.  Layers with ``c_k = 0`` are
     factored as ``P_k(x) * sum_s w_s T_k / sum_s w_s``, so an opaque in-focus
-    front layer comes out exactly.
+    front layer comes out exactly.  ``edges="zero"``: rays leaving the layers
+    see nothing; ``"clamp"``: they see the nearest edge pixel (the scene is
+    taken to continue past the frame).
     """
     H, W, _ = layers[0].shape
     reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
     p = int(math.ceil(reach)) + 2
-    pads = [None if c == 0 else _pad(l, p) for l, c in zip(layers, cocs)]
+    if edges == "clamp":
+        pads = [None if c == 0 else np.pad(l, ((p, p), (p, p), (0, 0)), mode="edge") for l, c in zip(layers, cocs)]
+    else:
+        pads = [None if c == 0 else _pad(l, p) for l, c in zip(layers, cocs)]
     acc = np.zeros((H, W, 4))
     tau = [np.zeros((H, W)) if c == 0 else None for c in cocs]
     wsum = 0.0
@@ -179,7 +184,7 @@ class NumpyBackend:
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
-            mask=None):
+            mask=None, edges="zero"):
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         H, W = layers[0].shape[:2]
@@ -212,7 +217,7 @@ class NumpyBackend:
                 cy0, cy1 = max(ly0 - halo, 0), min(ly1 + halo, H)
                 cx0, cx1 = max(lx0 - halo, 0), min(lx1 + halo, W)
                 crop = [l[cy0:cy1, cx0:cx1] for l in layers]
-                r = ray_gather(crop, list(cocs), samples, weights)[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                r = ray_gather(crop, list(cocs), samples, weights, edges)[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
                 if mask is None:
                     out[y0:y1, x0:x1] = r
                 else:

@@ -184,7 +184,7 @@ class OpenCLBackend:
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
-            mask=None):
+            mask=None, edges="zero"):
         import pyopencl as cl
         cla = self._array()
         H, W = layers[0].shape[:2]
@@ -203,7 +203,8 @@ class OpenCLBackend:
         taps_d = cla.to_device(self.queue, np.ascontiguousarray(taps.reshape(-1, 4)))
         w_d = cla.to_device(self.queue, weights.astype(np.float32))
         in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
-        k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",))
+        k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",
+                                                     f"-DCLAMP_EDGES={int(edges == 'clamp')}"))
         if out is None:
             out = self._track(cla.empty(self.queue, (H, W, 4), np.float32))
         oh, ow = out.shape[:2]
