@@ -9,7 +9,7 @@
  * so an opaque in-focus front layer comes out exactly.  Sums are compensated
  * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
  *
- * Work: a 3-D range (tile_size / 4, tile_size, n_tiles); work-item (i, j, t) computes the
+ * Work: a 3-D range (tile_size / 4, tile_size, >= n_tiles); work-item (i, j, t) computes the
  * output pixels (tiles[2t] + 4i + 0..3, tiles[2t+1] + j) inside the out_w x out_h output
  * (tile_size must be a multiple of 4).  Pixels of
  * tiles not listed are left untouched, so `auto` renders coombs everywhere and rays only
@@ -103,6 +103,7 @@ inline float4 alphas(const float16 v)
  * float16 loads per row -- explicit vector code, which is what PoCL runs fast. */
 __kernel void rpb_gather(__global float4 *out,
                          __global const int *tiles,
+                         const int n_tiles,
                          const int tile_size,
                          __global const float4 *layers,
                          SAMPLE_SPACE const float4 *taps,
@@ -121,7 +122,7 @@ __kernel void rpb_gather(__global float4 *out,
 {
     const int t = get_global_id(2);
     const int i = 4 * get_global_id(0), j = get_global_id(1);
-    if (i >= tile_size || j >= tile_size)
+    if (t >= n_tiles || i >= tile_size || j >= tile_size)
         return;
     const int xo = tiles[2 * t] + i;
     const int yo = tiles[2 * t + 1] + j;

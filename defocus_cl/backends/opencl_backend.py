@@ -217,15 +217,22 @@ class OpenCLBackend:
             raise ValueError(f"rpb mask shape {mask.shape} differs from the output's {(oh, ow)}")
         mask_d = cla.to_device(self.queue, np.ascontiguousarray(mask if mask is not None else np.ones((1, 1), bool),
                                                                  dtype=np.uint8))
-        lx, ly = self.rt.local_size_2d(k, (16, 8))
         ts = int(tile_size)
         if ts % 4:
             raise ValueError(f"rpb tile_size must be a multiple of 4, got {ts}")
-        lx = min(lx, ts // 4)
-        k(self.queue, (round_up(ts // 4, lx), round_up(ts, ly), len(tiles)), (lx, ly, 1), out.data, tiles_d.data,
-          np.int32(ts), stack.data, taps_d.data, w_d.data, np.int32(len(weights)), np.int32(L),
-          np.int32(H), np.int32(W), np.int32(focus_layer), np.int32(ow), np.int32(oh),
-          np.int32(origin[1]), np.int32(origin[0]), mask_d.data, np.int32(mask is not None))
+        # a work-group spans (ts/4) x ts work-items of a tile and as many tiles as fit 64
+        # work-items (a GPU wants whole warps; PoCL runs each group as one vector loop)
+        limit = self.rt.max_work_group_size(k)
+        dims = self.rt.device.max_work_item_sizes
+        lx = min(ts // 4, dims[0], limit)
+        ly = min(ts, dims[1], max(1, limit // lx))
+        lz = max(1, min(dims[2], 64 // (lx * ly), limit // (lx * ly), len(tiles)))
+        n_tiles = len(tiles)
+        k(self.queue, (round_up(ts // 4, lx), round_up(ts, ly), round_up(n_tiles, lz)), (lx, ly, lz), out.data,
+          tiles_d.data, np.int32(n_tiles), np.int32(ts), stack.data, taps_d.data, w_d.data,
+          np.int32(len(weights)), np.int32(L), np.int32(H), np.int32(W), np.int32(focus_layer),
+          np.int32(ow), np.int32(oh), np.int32(origin[1]), np.int32(origin[0]), mask_d.data,
+          np.int32(mask is not None))
         return out
 
     def finish(self):
