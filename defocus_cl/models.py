@@ -261,6 +261,8 @@ def _run_pass(be, sc, ap, plan, p):
     acc = be.zeros(rshape)
     uploaded = {}
     rays = plan.model in ("rpb", "auto") and bool(p.rpb_tiles)
+    if plan.model == "rpb" and not rays:
+        return acc  # nothing reaches this pass
     for op in reversed(live):  # back to front
         img = _upload_layer(be, sc.layers[op.layer], op.window)
         if rays:
