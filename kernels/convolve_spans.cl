@@ -15,17 +15,31 @@
  * round_up(Q, 4) + 2h + 1.  dst: H*W float4, row-major (dst != src).
  * spans: int4 (dy, a, b, 0); taps: int2 (dy, dx) and float w, |dy|,|dx| <= h.
  *
- * One work-item computes 4 consecutive j (16 pixels, 4 per quarter) x
- * rows_per_item rows (a multiple of 4), 4 rows at a time, 16 float16
- * accumulators (more hide the FMA latency; fewer halve the speed):
- * explicit float16 code is what PoCL turns into full-width AVX.  Every read
- * is inside the padded buffers; every write is guarded.  Global size
- * (ceil(Q/4), ceil(H/rows_per_item)) rounded up to the work-group.
+ * Work.  The register block is 4 consecutive j (16 pixels, 4 per quarter)
+ * x 4 rows, 16 float16 accumulators (more hide the FMA latency; fewer halve
+ * the speed): explicit float16 code is what PoCL turns into full-width AVX.
+ * One work-item owns a tile of 4*DC_TILE_JB j x tile_rows rows (both
+ * multiples of 4) and runs the kernel rows in chunks (`chunks`: int2 (first
+ * span, first tap) of each chunk, nchunks + 1 entries; spans and taps sorted
+ * by dy), so the input rows live between reuses are (chunk + 3), not 2r + 4:
+ *   DC_CHUNK_OUTER 0: band (4 rows) by band; within a band chunk by chunk,
+ *                     sweeping the tile's j; partial sums between chunks in
+ *                     private memory (DC_TILE_JB > 1) or dst (DC_TILE_JB 1);
+ *   DC_CHUNK_OUTER 1: chunk by chunk, each swept over all the tile's bands
+ *                     (consecutive bands share chunk - 1 input rows);
+ *                     partial sums in dst.
+ * dst holds only this work-item's own partial sums (tiles do not overlap),
+ * so no synchronisation is needed.  Every read is inside the padded buffers
+ * (rows < round_up(H, 4) + 2h, columns < round_up(Q, 4) + 2h + 1); every
+ * write is guarded.  Global size (ceil(Q / (4*DC_TILE_JB)), ceil(H /
+ * tile_rows)) rounded up to the work-group.
  *
  * -D switches:
  *   DC_WIDE  1: ask clang for 512-bit vectors (min_vector_width(512));
  *            0 (default) leaves the compiler's choice (256-bit on AVX-512
  *            CPUs, which halves throughput here).
+ *   DC_TILE_JB  j blocks of 4 per work-item tile (default 1: the GPU shape).
+ *   DC_CHUNK_OUTER  loop order, above (default 0).
  * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._taps.
  */
 #ifndef DC_WIDE
@@ -67,6 +81,9 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
 #ifndef DC_TILE_JB
 #define DC_TILE_JB 1
 #endif
+#ifndef DC_CHUNK_OUTER
+#define DC_CHUNK_OUTER 0
+#endif
 
 __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hi,
                                      __global const float16 *lo, __global float4 *dst,
@@ -81,13 +98,18 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
         return;
     int ye = yt + tile_rows < H ? yt + tile_rows : H;
     int njb = (Q - jt + 3) / 4 < DC_TILE_JB ? (Q - jt + 3) / 4 : DC_TILE_JB;
-#if DC_TILE_JB > 1
+#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
     /* partial sums of the tile's 4-row band between kernel-row chunks
      * (private memory: L1 on CPUs) */
     float16 acc[DC_TILE_JB * 16];
 #endif
+#if DC_CHUNK_OUTER
+    for (int c = 0; c < nchunks; ++c)
+    for (int y0 = yt; y0 < ye; y0 += 4) {
+#else
     for (int y0 = yt; y0 < ye; y0 += 4)
     for (int c = 0; c < nchunks; ++c) {
+#endif
         int s0 = chunks[c].x, s1 = chunks[c + 1].x;
         int t0 = chunks[c].y, t1 = chunks[c + 1].y;
         for (int jb = 0; jb < njb; ++jb) {
@@ -98,7 +120,7 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
         float16 a10 = 0.0f, a11 = 0.0f, a12 = 0.0f, a13 = 0.0f;
         float16 a20 = 0.0f, a21 = 0.0f, a22 = 0.0f, a23 = 0.0f;
         float16 a30 = 0.0f, a31 = 0.0f, a32 = 0.0f, a33 = 0.0f;
-#if DC_TILE_JB > 1
+#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
         __private float16 *ap = acc + 16 * jb;
         if (c > 0) {
             a00 = ap[0]; a01 = ap[1]; a02 = ap[2]; a03 = ap[3];
@@ -145,7 +167,7 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_TROW(a30, a31, a32, a33);
 #undef DC_TROW
         }
-#if DC_TILE_JB > 1
+#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
         if (c + 1 < nchunks) {
             ap[0] = a00; ap[1] = a01; ap[2] = a02; ap[3] = a03;
             ap[4] = a10; ap[5] = a11; ap[6] = a12; ap[7] = a13;

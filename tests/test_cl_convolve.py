@@ -255,14 +255,17 @@ def test_kernels_build_alone(engine):
         engine.runtime.kernel(fn, name)
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1",))
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1", "-DDC_TILE_JB=8"))
+    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_TILE_JB=8", "-DDC_CHUNK_OUTER=1"))
 
 
-@pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4)])
+@pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4),
+                                    (4, 8, 2, 1), (12, 8, 3, 1), (32, 64, 8, 1)])
 @pytest.mark.parametrize("r,path", [(2.0, "direct"), (5.0, "spans"), (8.0, None)])
 def test_tilings(engine, tiling, r, path):
     """Every work-item tile / kernel-row chunk shape gives the same answer: the
     GPU default (4, 4, one chunk), partial sums read back from dst between
-    chunks (tile 4), private partial sums (wider tiles), ragged tiles and chunks."""
+    chunks (tile 4, and every chunk-outer order), private partial sums (wider
+    band-outer tiles), ragged tiles and chunks."""
     from defocus_cl.backends.cl_convolve import ConvolutionEngine
     eng = ConvolutionEngine(engine.runtime, tiling=tiling)
     H, W = (13, 37) if TINY else (45, 203)

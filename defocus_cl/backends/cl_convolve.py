@@ -21,6 +21,10 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
 
 Both tap paths read a quarter-interleaved, zero-padded copy of the image
 (``kernels/convolve_layout.cl``): aligned float16 loads, no border guards.
+On CPUs the spans kernel works on tiles of 32 j x 64 rows and runs the
+kernel rows in chunks (see ``_tiling`` and ``kernels/convolve_spans.cl``):
+loads, not arithmetic, bound it, and a chunk keeps the rows in use between
+reuses in L1/L2.
 
 Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
 :meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
@@ -153,8 +157,8 @@ class ConvolutionEngine:
         # 512-bit vectors: CPU devices only
         return ("-DDC_WIDE=1",) if self._is_cpu() else ()
 
-    def _span_options(self, tj):
-        return self._options() + (f"-DDC_TILE_JB={tj // 4}",)
+    def _span_options(self, tj, outer=0):
+        return self._options() + (f"-DDC_TILE_JB={tj // 4}", f"-DDC_CHUNK_OUTER={outer}")
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
@@ -257,26 +261,33 @@ class ConvolutionEngine:
                 raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
         return H, W
 
-    #: CPU tiling (tile_j, tile_rows, chunk_rows) for footprints up to ``SMALL_HALF``
-    #: rows from the centre and beyond (measured on PoCL / 2-core Xeon, 2048^2):
-    #: a small footprint's band fits L1 as is; a larger one is cut into chunks of
-    #: kernel rows, swept over a 32-wide tile, its partial sums in private memory.
+    #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up
+    #: to ``SMALL_HALF`` rows from the centre and beyond; measured on PoCL /
+    #: 2-core Xeon at 2048^2 (benchmarks/results/bench_blur.md).  A small
+    #: footprint's 4x4 item fits L1 as is.  A larger one runs its kernel rows
+    #: in chunks: each chunk swept over all the bands of a 32-wide, 64-tall
+    #: tile (``chunk_outer``: consecutive bands share (chunk+3) input rows in
+    #: L1/L2; partial sums go back to dst between chunks), which beats
+    #: finishing one band at a time (2r+4 rows x 6 windows per band: 2.7 MB
+    #: at r=96, out of L2) by ~1.5x at r=96.
     SMALL_HALF = 3
-    CPU_TILING = ((4, 4, 1 << 30), (32, 64, 4))
-    GPU_TILING = (4, 4, 1 << 30)
+    CPU_TILING = ((4, 4, 1 << 30, 0), (32, 64, 8, 1))
+    GPU_TILING = (4, 4, 1 << 30, 0)
 
     def _tiling(self, half=0):
-        """(tile_j, tile_rows, chunk_rows) of the spans kernel for this device and footprint."""
+        """(tile_j, tile_rows, chunk_rows, chunk_outer) of the spans kernel."""
         if self._tiling_arg is not None:
-            tj, tr, ck = self._tiling_arg
+            t = tuple(self._tiling_arg)
         elif self._is_cpu():
-            tj, tr, ck = self.CPU_TILING[0 if half <= self.SMALL_HALF else 1]
-            env = os.environ.get("DEFOCUS_CL_CONV_TILE")
+            t = self.CPU_TILING[0 if half <= self.SMALL_HALF else 1]
+            env = os.environ.get("DEFOCUS_CL_CONV_TILE")  # tuning only
             if env:
-                tj, tr, ck = (int(v) for v in env.split(","))
+                t = tuple(int(v) for v in env.split(","))
         else:
-            tj, tr, ck = self.GPU_TILING
-        return (round_up(max(int(tj), 4), 4), round_up(max(int(tr), 4), 4), max(int(ck), 1))
+            t = self.GPU_TILING
+        tj, tr, ck = t[:3]
+        outer = int(t[3]) if len(t) > 3 else 0
+        return (round_up(max(int(tj), 4), 4), round_up(max(int(tr), 4), 4), max(int(ck), 1), 1 if outer else 0)
 
     def _chunk_table(self, p, name, span_dy, tap_dy, chunk_rows):
         """int2 (first span, first tap) of each kernel-row chunk, plus the end."""
@@ -301,8 +312,8 @@ class ConvolutionEngine:
         return b
 
     def _taps(self, lay, hi, lo, dst, H, W, Q, h, pitch, spans, wspan, taps, chunks, wait_for):
-        tj, tr, _ = self._tiling(h)
-        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj))
+        tj, tr, _, outer = self._tiling(h)
+        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj, outer))
         lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (16, 4))
         gx = round_up(-(-Q // tj), lx)
         gy = round_up(-(-H // tr), ly)
