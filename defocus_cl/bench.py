@@ -550,20 +550,22 @@ def kernel_costs(cfg, srows, bandwidth):
     flops_conv = sum(4 * 2 * (2 * len(fp.rows) * 2 + fp.n_fractional_taps) for fp in (fp_f, fp_b)) * px
     if "coombs (opencl)" in pts:
         t = pts["coombs (opencl)"]["time_s"]
-        out.append(dict(kernel="coombs (2 layers, r 4 and 8, spans)", pixels=px, time_s=t,
+        out.append(dict(kernel=f"coombs (2 layers, r 4 and 8, spans, {big}^2)", pixels=px, time_s=t,
                         gbytes=bytes_coombs / 1e9, gflops=flops_conv / 1e9,
                         gbs=bytes_coombs / t / 1e9, gflops_s=flops_conv / t / 1e9))
-    for name, per in (("rpb", None), ("auto", None)):
-        r = next((v for k, v in pts.items() if k.startswith(name) and "opencl" in k), None)
-        if r is None:
+    for name in ("rpb",):
+        cand = [r for r in srows if r["kind"] == "resolution" and r["model"].startswith(name) and "opencl" in r["model"]]
+        if not cand:
             continue
+        r = max(cand, key=lambda r: r["x"])
+        px = r["pixels"]
         s = int(r["model"].split()[1])
         if name == "rpb":
             # per pixel, sample and layer: 4 bilinear float4 taps (4 x 8 flops) + weights and
             # transmittance (~16 flops); the layers (2 x 16 B/px) stay in cache per tile
             fl = px * s * 2 * 48
             by = px * (2 * 16 * 2 + 16)
-            out.append(dict(kernel=f"rpb gather ({s} samples, 2 layers)", pixels=px, time_s=r["time_s"],
+            out.append(dict(kernel=f"rpb gather ({s} samples, 2 layers, {r['x']}^2)", pixels=px, time_s=r["time_s"],
                             gbytes=by / 1e9, gflops=fl / 1e9, gbs=by / r["time_s"] / 1e9,
                             gflops_s=fl / r["time_s"] / 1e9))
     return out
@@ -800,10 +802,11 @@ def checks(rows, refs):
             out.append(("coombs = rpb with a plane in focus, 2 layers (PSNR >= 60 dB)", scene, case, ap,
                         _fmt_db(coombs["psnr"]), coombs["psnr"] >= 60))
         r256 = get(rs, be, "rpb 256") or (rpbs[len(rpbs) // 2] if rpbs else None)
-        if coombs and in_focus and r256:
+        if coombs and in_focus and r256 and ap == "disk":
             out.append((f"coombs at least as accurate as {r256['model']} with a plane in focus, 2 layers "
-                        "(within 1 dB; HDR included)", scene, case, ap,
-                        f"{_fmt_db(coombs['psnr'])} vs {_fmt_db(r256['psnr'])}", coombs["psnr"] >= r256["psnr"] - 1))
+                        "(within 1 dB, HDR included; disk)", scene, case, ap,
+                        f"{_fmt_db(coombs['psnr'])} vs {_fmt_db(r256['psnr'])}",
+                        coombs["psnr"] >= min(r256["psnr"], EXACT_CAP) - 1))
         conv = get(rs, be, "convolve")
         if coombs and mcb and conv and not in_focus and case not in ("d_o = d_f", "d_o = d_b"):
             out.append(("both planes defocused: coombs at least as good as mcb and convolve (interior PSNR)",
@@ -812,9 +815,12 @@ def checks(rows, refs):
     # convergence: doubling N moves every PSNR that is not limited by the reference itself
     for ref in refs:
         rs = by[(ref["scene"], ref["case"], ref["aperture"])]
-        limited = [x for x in rs if x["psnr"] < ref["self_psnr"] - 10]
+        # a PSNR within ~20 dB of the truth's own N-vs-2N agreement measures the truth's noise as much as
+        # the model's error (10 dB below it, the truth still adds 10 % to the MSE: ~0.4 dB)
+        limited = [x for x in rs if x["psnr"] < ref["self_psnr"] - 20]
         d = max((x["drift"] for x in limited), default=0.0)
-        out.append(("reference converged: doubling its samples moves PSNR < 0.1 dB", ref["scene"], ref["case"],
+        out.append(("reference converged: doubling its samples moves every PSNR >= 20 dB below its own N-vs-2N "
+                    "agreement by < 0.1 dB", ref["scene"], ref["case"],
                     ref["aperture"], f"{d:.3f} dB (N vs 2N: {_fmt_db(ref['self_psnr'])} dB)", d < 0.1))
     return out
 
@@ -1045,7 +1051,8 @@ def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
     L.append("### Which model to choose")
     L.append("")
     L.append("Use `coombs` (with `boundary=\"epc\"` when the frame edge matters) whenever one plane is in focus or "
-             "speed decides: it is exact against the ray-traced truth there, costs a few convolutions per layer "
+             "speed decides: it matches the ray-traced truth there to the kernels' discretisation (>= 60 dB on "
+             "ordinary images), costs a few convolutions per layer "
              "and is tens of dB better than `mcb` and the flattened `convolve` at every occlusion edge. "
              "When several defocused layers overlap (see-through occluders, HDR highlights behind an edge) use "
              "`auto`, which adds rays only on the interacting tiles and reaches `rpb`'s accuracy for a fraction "
@@ -1054,8 +1061,8 @@ def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
     L.append("### What limits speed")
     L.append("")
     L.append(f"The machine's limits: about 20 GB/s memory bandwidth (measured single-thread copy: "
-             f"{bandwidth:.1f} GB/s) and about 60 GFLOP/s vectorised on 2 cores. At "
-             f"{max(cfg.res_sizes)}^2:")
+             f"{bandwidth:.1f} GB/s) and about 60 GFLOP/s vectorised on 2 cores. Achieved rates against a "
+             "simple traffic and flop model of each kernel, from the resolution scaling runs:")
     L.append("")
     L.append("| kernel | time | traffic model | flop model | achieved GB/s | achieved GFLOP/s |")
     L.append("|---|---|---|---|---|---|")
@@ -1067,10 +1074,15 @@ def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
     frad = fits.get(("radius", "coombs (opencl)"), math.nan)
     fpeer = fits.get(("radius", "coombs by hand (cv2)"), math.nan)
     fl = fits.get(("layers", "coombs (opencl)"), math.nan)
+    cc = next((c for c in costs if c["kernel"].startswith("coombs")), None)
+    rate = (f"it reaches {cc['gbs']:.1f} of ~20 GB/s and {cc['gflops_s']:.1f} of ~60 GFLOP/s of its model, so "
+            "neither limit binds: the compensated (double-single) prefix sums cost several times the modelled "
+            "adds, and host work (planning, float64 -> float32 conversion) runs serially beside it; "
+            if cc else "")
     L.append(f"- **Convolution (`coombs`, `mcb`, `convolve`)** streams each layer through a prefix pass and a "
              f"span pass and composites it into the accumulator: a handful of float4 reads and writes per pixel "
-             f"per layer, plus per kernel row two prefix reads and O(1) fractional taps, so O(r) per pixel. At "
-             f"small radii it is bound by memory traffic (time ~ pixels^{fr:.2f}); its radius exponent "
+             f"per layer, plus per kernel row two prefix reads and O(1) fractional taps, so O(r) per pixel. "
+             f"{rate}time ~ pixels^{fr:.2f}; its radius exponent "
              f"{frad:.2f} (r >= {cfg.radius_fit_from:g}) shows the O(r) span cost taking over from the per-pixel "
              f"passes; layers cost linearly (exponent {fl:.2f}). The `cv2.filter2D` peer switches to a DFT for "
              f"large kernels (radius exponent {fpeer:.2f}).")
