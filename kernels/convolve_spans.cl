@@ -3,14 +3,17 @@
  * Math.  out[y][x] = sum_s wspan * SPAN(y + dy_s; x + a_s .. x + b_s)
  *                  + sum_t w_t * P[y + dy_t][x + dx_t]        (zero padding)
  * with SPAN read from the compensated prefix pair of convolve_layout.cl:
- *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h.
+ *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h,
+ * DC_TRIPLE 1 (the spans path): L, hi and lo interleaved in one buffer,
+ * lay = hl, element e of L at [3e], of hi at [3e + 1], of lo at [3e + 2];
+ * DC_TRIPLE 0 (taps only): lay is L alone, hl is not read.
  * All spans share one weight (the full-coverage weight of an area-coverage
  * kernel: the host demotes other spans to taps).  With nspans = 0 this is
  * the direct convolution (small or arbitrary kernels, and each 1-D pass of
  * a separable kernel); hi/lo are then not read.
  *
- * Buffers.  lay, hi, lo: the quarter-interleaved padded layout of
- * convolve_layout.cl, rows*pitch float16 (lane k of element (yp, jp) is
+ * Buffers.  lay, hl: the quarter-interleaved padded layout of
+ * convolve_layout.cl, rows*pitch elements of float16 (lane k of element (yp, jp) is
  * pixel (yp - h, k*Q + jp - h)), rows >= round_up(H, 4) + 2h, pitch >=
  * round_up(Q, 4) + 2h + 1.  dst: H*W float4, row-major (dst != src).
  * spans: int4 (dy, a, b, 0); taps: int2 (dy, dx) and float w, |dy|,|dx| <= h.
@@ -40,6 +43,7 @@
  *            CPUs, which halves throughput here).
  *   DC_TILE_JB  j blocks of 4 per work-item tile (default 1: the GPU shape).
  *   DC_CHUNK_OUTER  loop order, above (default 0).
+ *   DC_TRIPLE  1: L/hi/lo interleaved (stride 3), above; 0 (default): L alone.
  * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._taps.
  */
 #ifndef DC_WIDE
@@ -76,7 +80,19 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
     return v;
 }
 
-#define DC_SPAN(g) ((hb[g] - ha[g]) + (lb[g] - la[g]))
+#ifndef DC_TRIPLE
+#define DC_TRIPLE 0
+#endif
+#if DC_TRIPLE
+#define DC_LS 3
+#define DC_HS 3
+#define DC_HOFF 1
+#else
+#define DC_LS 1
+#define DC_HS 2
+#define DC_HOFF 0
+#endif
+#define DC_SPAN(g) ((hb[DC_HS * (g)] - ha[DC_HS * (g)]) + (hb[DC_HS * (g) + 1] - ha[DC_HS * (g) + 1]))
 
 #ifndef DC_TILE_JB
 #define DC_TILE_JB 1
@@ -85,8 +101,8 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
 #define DC_CHUNK_OUTER 0
 #endif
 
-__kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hi,
-                                     __global const float16 *lo, __global float4 *dst,
+__kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hl,
+                                     __global float4 *dst,
                                      int H, int W, int Q, int h, int pitch, int tile_rows,
                                      __global const int4 *spans, float wspan,
                                      __global const int2 *taps, __global const float *tapw,
@@ -143,12 +159,12 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
         for (int i = s0; i < s1; ++i) {
             int4 t = spans[i];
             ptrdiff_t r0 = base + (ptrdiff_t)t.x * pitch;
-            __global const float16 *hb = hi + r0 + t.z + 1, *ha = hi + r0 + t.y;
-            __global const float16 *lb = lo + r0 + t.z + 1, *la = lo + r0 + t.y;
+            __global const float16 *hb = hl + DC_HS * (r0 + t.z + 1) + DC_HOFF;
+            __global const float16 *ha = hl + DC_HS * (r0 + t.y) + DC_HOFF;
 #define DC_SROW(A0, A1, A2, A3) \
             A0 += wspan * DC_SPAN(0); A1 += wspan * DC_SPAN(1); \
             A2 += wspan * DC_SPAN(2); A3 += wspan * DC_SPAN(3); \
-            hb += pitch; ha += pitch; lb += pitch; la += pitch
+            hb += DC_HS * pitch; ha += DC_HS * pitch
             DC_SROW(a00, a01, a02, a03);
             DC_SROW(a10, a11, a12, a13);
             DC_SROW(a20, a21, a22, a23);
@@ -158,9 +174,10 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
         for (int i = t0; i < t1; ++i) {
             int2 t = taps[i];
             float w = tapw[i];
-            __global const float16 *p = lay + base + (ptrdiff_t)t.x * pitch + t.y;
+            __global const float16 *p = lay + DC_LS * (base + (ptrdiff_t)t.x * pitch + t.y);
 #define DC_TROW(A0, A1, A2, A3) \
-            A0 += w * p[0]; A1 += w * p[1]; A2 += w * p[2]; A3 += w * p[3]; p += pitch
+            A0 += w * p[0]; A1 += w * p[DC_LS]; A2 += w * p[2 * DC_LS]; A3 += w * p[3 * DC_LS]; \
+            p += DC_LS * pitch
             DC_TROW(a00, a01, a02, a03);
             DC_TROW(a10, a11, a12, a13);
             DC_TROW(a20, a21, a22, a23);

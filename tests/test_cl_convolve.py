@@ -256,6 +256,7 @@ def test_kernels_build_alone(engine):
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1",))
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1", "-DDC_TILE_JB=8"))
     engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_TILE_JB=8", "-DDC_CHUNK_OUTER=1"))
+    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_TILE_JB=8", "-DDC_TRIPLE=1"))
 
 
 @pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4),

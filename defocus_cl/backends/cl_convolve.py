@@ -157,8 +157,8 @@ class ConvolutionEngine:
         # 512-bit vectors: CPU devices only
         return ("-DDC_WIDE=1",) if self._is_cpu() else ()
 
-    def _span_options(self, tj, outer=0):
-        return self._options() + (f"-DDC_TILE_JB={tj // 4}", f"-DDC_CHUNK_OUTER={outer}")
+    def _span_options(self, tj, outer=0, triple=0):
+        return self._options() + (f"-DDC_TILE_JB={tj // 4}", f"-DDC_CHUNK_OUTER={outer}", f"-DDC_TRIPLE={triple}")
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
@@ -311,14 +311,14 @@ class ConvolutionEngine:
             b = p.buffers[key] = (self._upload(arr), len(arr) - 1)
         return b
 
-    def _taps(self, lay, hi, lo, dst, H, W, Q, h, pitch, spans, wspan, taps, chunks, wait_for):
+    def _taps(self, lay, hl, dst, H, W, Q, h, pitch, spans, wspan, taps, chunks, wait_for, triple=0):
         tj, tr, _, outer = self._tiling(h)
-        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj, outer))
+        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj, outer, triple))
         lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (16, 4))
         gx = round_up(-(-Q // tj), lx)
         gy = round_up(-(-H // tr), ly)
         i32 = np.int32
-        return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hi, lo, dst,
+        return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hl, dst,
                  i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(tr),
                  spans, np.float32(wspan), taps[0], taps[1], chunks[0], i32(chunks[1]),
                  wait_for=wait_for)
@@ -330,18 +330,18 @@ class ConvolutionEngine:
         rows = round_up(H, 4) + 2 * h
         pitch = round_up(Q, 4) + 2 * h + 1
         nbytes = rows * pitch * 64
-        lay = self._buffer("layout" + tag, nbytes)
         if want_prefix:
-            hi = self._buffer("prefix_hi", nbytes)
-            lo = self._buffer("prefix_lo", nbytes)
+            # lay, hi, lo interleaved (stride 3): a span end and the taps
+            # beside it share pages and neighbouring lines
+            lay = hl = self._buffer("layout_prefix", 3 * nbytes)
         else:
-            hi = lo = lay
+            lay = hl = self._buffer("layout" + tag, nbytes)
         ls = self.runtime.local_size_1d(k, preferred=4 if self._is_cpu() else 64)
         i32 = np.int32
-        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, lay, hi, lo,
+        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, lay,
                i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(rows), i32(1 if want_prefix else 0),
                wait_for=wait_for)
-        return lay, hi, lo, Q, pitch, ev
+        return lay, hl, Q, pitch, ev
 
     def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None):
         """Enqueue ``dst = footprint * src`` (zero padding); returns the last event.
@@ -369,20 +369,20 @@ class ConvolutionEngine:
             nt = len(p.host["rows"][1])
             crow = self._chunk_table(p, "rows", [], np.zeros(nt), ck)
             ccol = self._chunk_table(p, "cols", [], p.host["cols"][0][:, 0], ck)
-            lay, _, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
-            ev = self._taps(lay, lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0.0, rows, crow, [ev])
-            lay, _, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
-            return self._taps(lay, lay, lay, dst, H, W, Q, h, pitch, cols[0], 0.0, cols, ccol, [ev])
+            lay, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
+            ev = self._taps(lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0.0, rows, crow, [ev])
+            lay, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
+            return self._taps(lay, lay, dst, H, W, Q, h, pitch, cols[0], 0.0, cols, ccol, [ev])
         if kind == "direct":
             taps = self._tables(p, "direct")
             ch = self._chunk_table(p, "direct", [], p.host["direct"][0][:, 0], ck)
-            lay, _, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
-            return self._taps(lay, lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0.0, taps, ch, [ev])
-        lay, hi, lo, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
+            lay, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
+            return self._taps(lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0.0, taps, ch, [ev])
+        lay, hl, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
         spans = self._tables(p, "spans")
         taps = self._tables(p, "taps")
         ch = self._chunk_table(p, "spans", p.host["spans"][:, 0], p.host["taps"][0][:, 0], ck)
-        return self._taps(lay, hi, lo, dst, H, W, Q, p.half, pitch, spans, p.span_weight, taps, ch, [ev])
+        return self._taps(lay, hl, dst, H, W, Q, p.half, pitch, spans, p.span_weight, taps, ch, [ev], triple=1)
 
     def beta(self, dst, height, width, footprint, wait_for=None):
         """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.
