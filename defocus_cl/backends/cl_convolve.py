@@ -21,8 +21,8 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
 
 Both tap paths read a quarter-interleaved, zero-padded copy of the image
 (``kernels/convolve_layout.cl``): aligned float16 loads, no border guards.
-On CPUs the spans kernel works on tiles of 32 j x 64 rows and runs the
-kernel rows in chunks (see ``_tiling`` and ``kernels/convolve_spans.cl``):
+On CPUs the spans kernel works on tiles of 64 j x 64 rows and runs the
+kernel rows in chunks of 16 (see ``_tiling`` and ``kernels/convolve_spans.cl``):
 loads, not arithmetic, bound it, and a chunk keeps the rows in use between
 reuses in L1/L2.
 
@@ -263,15 +263,16 @@ class ConvolutionEngine:
 
     #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up
     #: to ``SMALL_HALF`` rows from the centre and beyond; measured on PoCL /
-    #: 2-core Xeon at 2048^2 (benchmarks/results/bench_blur.md).  A small
-    #: footprint's 4x4 item fits L1 as is.  A larger one runs its kernel rows
-    #: in chunks: each chunk swept over all the bands of a 32-wide, 64-tall
-    #: tile (``chunk_outer``: consecutive bands share (chunk+3) input rows in
-    #: L1/L2; partial sums go back to dst between chunks), which beats
-    #: finishing one band at a time (2r+4 rows x 6 windows per band: 2.7 MB
-    #: at r=96, out of L2) by ~1.5x at r=96.
+    #: 2-core Xeon at 2048^2 (CPU time, engines side by side in one process).
+    #: A small footprint's 4x4 item fits L1 as is.  A larger one runs its
+    #: kernel rows in chunks of 16, each chunk swept over all the bands of a
+    #: 64-wide, 64-tall tile (``chunk_outer``: consecutive bands share 15 of
+    #: their 19 input rows in L1/L2; partial sums go back to dst between
+    #: chunks).  Finishing one band at a time instead (2r+4 rows x 6 windows
+    #: per band: 2.7 MB at r=96, out of L2) was 1.5x slower at r=96; chunks of
+    #: 4 / 8 / 32 rows 1.1-1.7x slower; tiles 16 or 32 wide a few % slower.
     SMALL_HALF = 3
-    CPU_TILING = ((4, 4, 1 << 30, 0), (32, 64, 8, 1))
+    CPU_TILING = ((4, 4, 1 << 30, 0), (64, 64, 16, 1))
     GPU_TILING = (4, 4, 1 << 30, 0)
 
     def _tiling(self, half=0):
