@@ -45,13 +45,20 @@ def machine_info(rt):
     }
 
 
-def median_time(fn, repeat):
+def median_time(fn, repeat, cpu=None):
+    """Median wall time of ``fn`` after one warm-up; ``cpu`` (a list) gets the
+    median process CPU time too (all threads: less sensitive to other jobs on
+    a shared machine than the wall time)."""
     fn()  # warm-up (kernel build, table upload, allocation)
-    ts = []
+    ts, cs = [], []
     for _ in range(repeat):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if cpu is not None:
+        cpu.append(float(np.median(cs)))
     return float(np.median(ts))
 
 
@@ -99,7 +106,8 @@ def main(argv=None):
             eng.convolve(src, dst, N, N, fp)
             q.finish()
 
-        t_cl = median_time(run_cl, args.repeat)
+        cpu = []
+        t_cl = median_time(run_cl, args.repeat, cpu)
         out = np.empty_like(img)
         cl.enqueue_copy(q, out, dst).wait()
         e_cl = rel_l2(out, ref)
@@ -111,7 +119,8 @@ def main(argv=None):
             nonlocal o_cv
             o_cv = cv2.filter2D(img, -1, k32, borderType=cv2.BORDER_CONSTANT)
 
-        t_cv = median_time(run_cv, args.repeat)
+        cpu_cv = []
+        t_cv = median_time(run_cv, args.repeat, cpu_cv)
         e_cv = rel_l2(o_cv, ref)
 
         t_fft = e_fft = float("nan")
@@ -125,7 +134,7 @@ def main(argv=None):
             t_fft = median_time(run_fft, max(3, args.repeat // 2) if r > 32 else args.repeat)
             e_fft = rel_l2(o_fft, ref)
         rows.append(dict(r=r, path=plan.path, spans=plan.n_spans, taps=plan.n_taps,
-                         t_cl=t_cl, e_cl=e_cl, t_cv=t_cv, e_cv=e_cv, t_fft=t_fft, e_fft=e_fft))
+                         t_cl=t_cl, e_cl=e_cl, c_cl=cpu[0], c_cv=cpu_cv[0], t_cv=t_cv, e_cv=e_cv, t_fft=t_fft, e_fft=e_fft))
         print(f"r={r:g}: opencl {t_cl * 1e3:.1f} ms ({plan.path}), cv2 {t_cv * 1e3:.1f} ms, "
               f"fft {t_fft * 1e3:.1f} ms", flush=True)
 
@@ -133,16 +142,30 @@ def main(argv=None):
     lines += [f"- **{k}**: {v}" for k, v in info.items()]
     lines += [f"- medians of {args.repeat} runs after a warm-up; error = relative L2 against a "
               "float64 FFT reference of the same float32 input", ""]
-    lines.append("| r | opencl path (spans+taps) | opencl ms | rel L2 | cv2.filter2D ms | rel L2 | "
-                 "speed-up vs cv2 | scipy fftconvolve ms | rel L2 |")
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+    lines.append("| r | opencl path (spans+taps) | opencl ms | opencl CPU ms | rel L2 | cv2.filter2D ms | "
+                 "cv2 CPU ms | rel L2 | speed-up vs cv2 (wall) | scipy fftconvolve ms | rel L2 |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for d in rows:
         lines.append(f"| {d['r']:g} | {d['path']} ({d['spans']}+{d['taps']}) | {d['t_cl'] * 1e3:.1f} | "
-                     f"{d['e_cl']:.2e} | {d['t_cv'] * 1e3:.1f} | {d['e_cv']:.2e} | "
-                     f"{d['t_cv'] / d['t_cl']:.2f}x | {d['t_fft'] * 1e3:.1f} | {d['e_fft']:.2e} |")
+                     f"{d['c_cl'] * 1e3:.1f} | {d['e_cl']:.2e} | {d['t_cv'] * 1e3:.1f} | {d['c_cv'] * 1e3:.1f} | "
+                     f"{d['e_cv']:.2e} | {d['t_cv'] / d['t_cl']:.2f}x | {d['t_fft'] * 1e3:.1f} | {d['e_fft']:.2e} |")
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    lines += ["", "CPU ms = process CPU time (all threads); wall = what a user waits for.",
+              f"Load average after the run: {' '.join(f'{x:.2f}' for x in load)}."]
     by_r = {d["r"]: d for d in rows}
+    # issue 3's targets: speed-up vs cv2.filter2D at relative L2 <= 1e-6
+    targets = {2.0: 1.0, 8.0: 5.0, 32.0: 2.0, 96.0: 1.0}
+    lines += ["", "## Targets (issue 3)", "", "| target | measured | met |", "|---|---|---|"]
+    for r, want in targets.items():
+        if r in by_r:
+            d = by_r[r]
+            got = d["t_cv"] / d["t_cl"]
+            ok = got >= want and d["e_cl"] <= 1e-6
+            lines.append(f"| r={r:g}: >= {want:g}x cv2.filter2D, rel L2 <= 1e-6 | {got:.2f}x, {d['e_cl']:.1e} | "
+                         f"{'yes' if ok else 'no'} |")
     if 8.0 in by_r and 96.0 in by_r:
-        lines += ["", f"time(r=96) / time(r=8), opencl: {by_r[96.0]['t_cl'] / by_r[8.0]['t_cl']:.2f}"]
+        ratio = by_r[96.0]['t_cl'] / by_r[8.0]['t_cl']
+        lines.append(f"| time(r=96) / time(r=8) <= 12 | {ratio:.2f} | {'yes' if ratio <= 12 else 'no'} |")
     text = "\n".join(lines) + "\n"
     print(text)
     out = pathlib.Path(args.out)
