@@ -19,7 +19,7 @@ so point pyopencl's ICD loader at one)::
 Oclgrind platform, listed first with that ICD directory.  The 8
 ``clGetDeviceInfo CL_INVALID_VALUE`` API notes come from pyopencl probing
 parameters Oclgrind 21.10 does not know; ``OCLGRIND_UNINITIALIZED=1``
-crashes Oclgrind 21.10 itself.)  ~11 s, 121 tests.
+crashes Oclgrind 21.10 itself.)  ~12 s, 148 tests.
 """
 from __future__ import annotations
 
@@ -260,7 +260,7 @@ def test_kernels_build_alone(engine):
 
 
 @pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4),
-                                    (4, 8, 2, 1), (12, 8, 3, 1), (32, 64, 8, 1)])
+                                    (4, 8, 2, 1), (12, 8, 3, 1), (32, 64, 8, 1), (64, 64, 16, 1)])
 @pytest.mark.parametrize("r,path", [(2.0, "direct"), (5.0, "spans"), (8.0, None)])
 def test_tilings(engine, tiling, r, path):
     """Every work-item tile / kernel-row chunk shape gives the same answer: the
