@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 from functools import cached_property
 
 import numpy as np
@@ -29,6 +30,8 @@ from ._validate import finite_real
 __all__ = ["Aperture", "Disk", "Gaussian", "Polygon", "Footprint", "get_aperture", "APERTURES"]
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+_FOOTPRINTS: "OrderedDict[tuple, Footprint]" = OrderedDict()
+_FOOTPRINT_CACHE_SIZE = 64
 
 
 def _check_radius(radius) -> float:
@@ -110,10 +113,28 @@ class Aperture:
     support = 1.0
 
     def footprint(self, coc) -> Footprint:
-        """Normalised float64 gather kernel at signed radius ``coc`` (pixels)."""
+        """Normalised float64 gather kernel at signed radius ``coc`` (pixels).
+
+        Footprints are cached (the most recent few, by aperture and radius) and read-only:
+        a render asks for each layer's more than once, and a polygon's clipping is not free."""
         c = _check_radius(coc)
         if c == 0.0:
             return _identity()
+        if type(self) not in (Disk, Gaussian, Polygon):  # a user's aperture: its key may not say it all
+            return self._make_footprint(c)
+        key = (type(self), self.key(), c)
+        fp = _FOOTPRINTS.get(key)
+        if fp is not None:
+            _FOOTPRINTS.move_to_end(key)
+            return fp
+        fp = self._make_footprint(c)
+        fp.weights.flags.writeable = False
+        _FOOTPRINTS[key] = fp
+        while len(_FOOTPRINTS) > _FOOTPRINT_CACHE_SIZE:
+            _FOOTPRINTS.popitem(last=False)
+        return fp
+
+    def _make_footprint(self, c) -> Footprint:
         fp = self._footprint(c)
         wts = np.asarray(fp.weights, dtype=np.float64)
         if not np.all(np.isfinite(wts)):

@@ -260,7 +260,7 @@ def _run_pass(be, sc, ap, plan, p):
         return _run_mcb(be, sc, ap, plan, p, live, rshape)
     acc = be.zeros(rshape)
     uploaded = {}
-    rays = plan.model in ("rpb", "auto") and bool(p.rpb_tiles)
+    rays = plan.model in ("rpb", "auto") and len(p.rpb_tiles) > 0
     if plan.model == "rpb" and not rays:
         return acc  # nothing reaches this pass
     for op in reversed(live):  # back to front
@@ -283,7 +283,7 @@ def _run_pass(be, sc, ap, plan, p):
         ks = sorted(uploaded)
         cocs = [plan.cocs[k] for k in ks]
         s, w = _ray_samples(cocs, ap, plan.samples)
-        tiles = [(x - rx0, y - ry0) for (x, y) in p.rpb_tiles]
+        tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
                origin=(ry0 - wy0, rx0 - wx0), mask=p.ray_mask,
                edges="clamp" if plan.boundary == "epc" else "zero")

@@ -61,8 +61,17 @@ def _area(b: Box | None) -> int:
     return 0 if b is None else (b[1] - b[0]) * (b[3] - b[2])
 
 
-def _bbox(rgba: np.ndarray) -> Box | None:
-    nz = np.any(rgba != 0, axis=2)
+def _content(layer) -> np.ndarray:
+    """Pixels where the layer holds anything (any channel non-zero), computed once per layer."""
+    m = getattr(layer, "_content_mask", None)
+    if m is None:
+        m = np.any(layer.rgba != 0, axis=2)
+        layer._content_mask = m
+    return m
+
+
+def _bbox(layer) -> Box | None:
+    nz = _content(layer)
     rows = np.nonzero(nz.any(axis=1))[0]
     if rows.size == 0:
         return None
@@ -100,7 +109,7 @@ class Pass:
     window: Box
     ops: list
     tiles: np.ndarray        # labels of the AUTO_TILE tiles covering `region`
-    rpb_tiles: list          # (x, y) origins (frame coordinates) of tiles run by rays
+    rpb_tiles: np.ndarray    # (n, 2) int32: (x, y) origins (frame coordinates) of tiles run by rays
     ray_mask: np.ndarray | None  # region-shaped: the pixels of those tiles that need rays (None: all)
     bytes: int
     cost: float
@@ -166,28 +175,6 @@ class Plan:
 # ---------------------------------------------------------------------------
 # tile classification for ``auto``
 # ---------------------------------------------------------------------------
-def _running(a: np.ndarray, r: int, axis: int, fn) -> np.ndarray:
-    """Running ``fn`` (np.minimum / np.maximum) over a window of ``2 r + 1`` along ``axis``,
-    edge-replicated; O(1) per pixel (van Herk / Gil-Werman block prefix and suffix)."""
-    if r <= 0:
-        return a
-    k = 2 * r + 1
-    a = np.moveaxis(a, axis, -1)
-    n = a.shape[-1]
-    extra = (-(n + 2 * r)) % k
-    p = np.pad(a, [(0, 0)] * (a.ndim - 1) + [(r, r + extra)], mode="edge")
-    m = p.shape[-1]
-    blocks = p.reshape(p.shape[:-1] + (m // k, k))
-    g = fn.accumulate(blocks, axis=-1).reshape(p.shape)
-    h = fn.accumulate(blocks[..., ::-1], axis=-1)[..., ::-1].reshape(p.shape)
-    out = fn(h[..., :n], g[..., k - 1:k - 1 + n])
-    return np.moveaxis(out, -1, axis)
-
-
-def _square_filter(a: np.ndarray, r: int, fn) -> np.ndarray:
-    return _running(_running(a, r, 0, fn), r, 1, fn)
-
-
 def _reach(c: float, ap: Aperture) -> int:
     return 0 if c == 0 else int(math.ceil(abs(c) * ap.support)) + 1
 
@@ -225,7 +212,7 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
         # pixel not opaque within reach".  Both together mean the alpha is not uniform
         # (a superset: a uniformly half-transparent region also counts, which only costs
         # rays, never accuracy); emissive colour under alpha 0 counts as content.
-        content = _bool_reach(np.any(lay.rgba != 0, axis=2), r)
+        content = _bool_reach(_content(lay), r)
         notfull = _bool_reach(lay.rgba[..., 3] < 1.0, r)
         reached |= content
         visible = undecided & content
@@ -243,12 +230,18 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
 
 
 def _bool_reach(mask: np.ndarray, r: int) -> np.ndarray:
-    """Pixels with some ``True`` of ``mask`` within the square of half-size ``r`` (edge-replicated)."""
-    if not mask.any():
+    """Pixels with some ``True`` of ``mask`` within the square of half-size ``r`` (edge-replicated).
+
+    Separable window counts from integer prefix sums: exact, and a few contiguous passes."""
+    if r <= 0 or not mask.any() or mask.all():
         return mask
-    if mask.all():
-        return mask
-    return _square_filter(mask, r, np.logical_or)
+    H, W = mask.shape
+    # window counts are at most 2r + 1, so prefix sums modulo 2^8 (2^16) give them exactly
+    dt = np.uint8 if 2 * r + 1 < 256 else np.uint16
+    c = np.cumsum(np.pad(mask, ((r + 1, r), (0, 0)), mode="edge"), axis=0, dtype=dt)
+    rows = (c[2 * r + 1:] - c[:H]) != 0
+    c = np.cumsum(np.pad(rows, ((0, 0), (r + 1, r)), mode="edge"), axis=1, dtype=dt)
+    return (c[:, 2 * r + 1:] - c[:, :W]) != 0
 
 
 def reached_pixels(scene: Scene, aperture="disk") -> np.ndarray:
@@ -256,7 +249,7 @@ def reached_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     ap = get_aperture(aperture)
     reached = np.zeros(scene.shape, dtype=bool)
     for lay, c in zip(scene.layers, scene.cocs):
-        reached |= _bool_reach(np.any(lay.rgba != 0, axis=2), _reach(c, ap))
+        reached |= _bool_reach(_content(lay), _reach(c, ap))
     return reached
 
 
@@ -413,7 +406,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         cocs = sc.cocs
     pixel_bytes = 2 * PIXEL_BYTES if be.name == "numpy" else PIXEL_BYTES
     if optimise:
-        bboxes = [_bbox(l.rgba) for l in sc.layers]
+        bboxes = [_bbox(l) for l in sc.layers]
         culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
     else:
         bboxes = [frame] * len(cocs)
@@ -444,8 +437,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
             ty0, ty1 = reg[0] // AUTO_TILE, -(-reg[1] // AUTO_TILE)
             tx0, tx1 = reg[2] // AUTO_TILE, -(-reg[3] // AUTO_TILE)
             tl = labels[ty0:ty1, tx0:tx1]
-            rpb_tiles = [(int(x) * AUTO_TILE, int(y) * AUTO_TILE)
-                         for y, x in zip(*np.nonzero(labels == "rpb")) if ty0 <= y < ty1 and tx0 <= x < tx1]
+            ty, tx = np.nonzero(tl == "rpb")
+            rpb_tiles = np.stack([(tx + tx0) * AUTO_TILE, (ty + ty0) * AUTO_TILE], axis=1).astype(np.int32)
             mask = None if ray_mask is None else ray_mask[reg[0]:reg[1], reg[2]:reg[3]]
             if model in ("rpb", "auto"):
                 npx = len(rpb_tiles) * AUTO_TILE * AUTO_TILE if mask is None else int(mask.sum())

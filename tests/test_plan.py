@@ -188,3 +188,15 @@ def test_budget_too_small_names_the_bytes(rng):
     sc = dc.Scene([_layer(rng, np.ones((64, 64)), 3.0)])
     with pytest.raises(dc.DeviceMemoryError, match="bytes"):
         dc.plan(sc, model="coombs", max_device_bytes=1000)
+
+
+def test_reach_filter_matches_brute_force(rng):
+    from defocus_cl.plan import _bool_reach
+    for shape, r in (((37, 53), 3), ((1, 9), 2), ((9, 1), 4), ((30, 40), 130), ((12, 300), 129)):
+        m = rng.random(shape) > 0.97
+        pad = np.pad(m, r, mode="edge")
+        brute = np.zeros(shape, bool)
+        for dy in range(2 * r + 1):
+            for dx in range(2 * r + 1):
+                brute |= pad[dy:dy + shape[0], dx:dx + shape[1]]
+        assert np.array_equal(_bool_reach(m, r), brute), (shape, r)
