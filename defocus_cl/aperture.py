@@ -176,10 +176,10 @@ class Aperture:
         return f"{type(self).__name__}()"
 
 
-def _vogel(n: int, radius: float = 1.0):
+def _vogel(n: int, radius: float = 1.0, rotation: float = 0.0):
     i = np.arange(n, dtype=np.float64)
     rho = radius * np.sqrt((i + 0.5) / n)
-    th = i * GOLDEN_ANGLE
+    th = i * GOLDEN_ANGLE + rotation
     return np.stack([rho * np.cos(th), rho * np.sin(th)], axis=1)
 
 
@@ -242,6 +242,14 @@ class Disk(Aperture):
 
     name = "disk"
 
+    def __init__(self, *, sample_rotation: float = 0.0):
+        #: turns the ray model's sample spiral (not the aperture): two renders with different
+        #: rotations have independent sampling errors (a reference should not share the spiral)
+        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
+
+    def key(self):
+        return (self.name, self.sample_rotation)
+
     def _footprint(self, c):
         cov = disk_coverage(c)
         if not cov.sum() > 0:  # r**2 underflows (|c| < ~1e-160): the r -> 0 limit, without 0/0
@@ -251,7 +259,7 @@ class Disk(Aperture):
 
     def samples(self, n, coc_sign=1.0):
         n = _check_samples(n)
-        return _vogel(n), np.full(n, 1.0 / n)
+        return _vogel(n, rotation=self.sample_rotation), np.full(n, 1.0 / n)
 
 
 # --- Gaussian ------------------------------------------------------------------
@@ -283,6 +291,12 @@ class Gaussian(Aperture):
     name = "gaussian"
     support = 1.5
 
+    def __init__(self, *, sample_rotation: float = 0.0):
+        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
+
+    def key(self):
+        return (self.name, self.sample_rotation)
+
     def _footprint(self, c):
         g = _gauss1d(abs(c) / 2.0)
         w = np.outer(g, g)
@@ -290,7 +304,7 @@ class Gaussian(Aperture):
 
     def samples(self, n, coc_sign=1.0):
         n = _check_samples(n)
-        s = _vogel(n, radius=self.support)
+        s = _vogel(n, radius=self.support, rotation=self.sample_rotation)
         w = np.exp(-np.sum(s * s, axis=1) / (2 * 0.25))
         return s, w / w.sum()
 
@@ -353,14 +367,15 @@ class Polygon(Aperture):
 
     name = "polygon"
 
-    def __init__(self, blades: int = 6, rotation: float = 0.0):
+    def __init__(self, blades: int = 6, rotation: float = 0.0, *, sample_rotation: float = 0.0):
         if isinstance(blades, bool) or not isinstance(blades, (int, np.integer)) or blades < 3:
             raise ValueError(f"blades must be an integer >= 3, got {blades!r}")
         self.blades = int(blades)
         self.rotation = finite_real("rotation", rotation)
+        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
 
     def key(self):
-        return (self.name, self.blades, self.rotation)
+        return (self.name, self.blades, self.rotation, self.sample_rotation)
 
     def __repr__(self):
         return f"Polygon(blades={self.blades}, rotation={self.rotation!r})"
@@ -407,7 +422,7 @@ class Polygon(Aperture):
         n = _check_samples(n)
         frac = self.blades * math.sin(2 * math.pi / self.blades) / (2 * math.pi)
         m = int(math.ceil(n / frac)) + 8
-        s = _vogel(m)
+        s = _vogel(m, rotation=self.sample_rotation)
         verts = self.vertices()
         inside = np.ones(m, dtype=bool)
         for i in range(self.blades):

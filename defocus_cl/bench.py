@@ -348,6 +348,19 @@ def _log(msg):
     print(msg, flush=True)
 
 
+#: the truth's sample spiral is turned by this angle (radians) against the models' spirals, so
+#: its residual sampling error is independent of theirs (sharing the spiral correlates them)
+REFERENCE_SAMPLE_ROTATION = 1.0
+
+
+def reference_aperture(name):
+    """The aperture ``name`` with the truth's own (turned) sample spiral; same footprint."""
+    ap = dc.get_aperture(name)
+    if isinstance(ap, dc.Polygon):
+        return dc.Polygon(ap.blades, ap.rotation, sample_rotation=REFERENCE_SAMPLE_ROTATION)
+    return type(ap)(sample_rotation=REFERENCE_SAMPLE_ROTATION)
+
+
 def run_suite(cfg: Config, backends, ref_backend, log=_log):
     """Every scene x focus case x aperture x backend x model. Returns (rows, refs, sheets)."""
     suite = build_suite(cfg.size)
@@ -361,10 +374,12 @@ def run_suite(cfg: Config, backends, ref_backend, log=_log):
                 sc = spec.scene(camera_for(cfg.size, d_o))
                 interior, band, reach = masks(sc, aperture)
                 t0 = time.perf_counter()
-                ref = dc.render(sc, model="rpb", aperture=aperture, samples=N, backend=ref_backend)
+                ref = dc.render(sc, model="rpb", aperture=reference_aperture(aperture), samples=N,
+                                backend=ref_backend)
                 t_ref = time.perf_counter() - t0
                 t0 = time.perf_counter()
-                ref2 = dc.render(sc, model="rpb", aperture=aperture, samples=N2, backend=ref_backend)
+                ref2 = dc.render(sc, model="rpb", aperture=reference_aperture(aperture), samples=N2,
+                                 backend=ref_backend)
                 t_ref2 = time.perf_counter() - t0
                 auto_plan = dc.plan(sc, model="auto", aperture=aperture)
                 counts = auto_plan.model_counts

@@ -316,3 +316,18 @@ def test_footprint_rows_reconstruct_kernel(c):
             assert fp.kind == "spans"
             # O(r) fractional taps, not O(r^2)
             assert fp.n_fractional_taps <= 12 * abs(c) + 8, (c, fp.n_fractional_taps)
+
+
+@pytest.mark.parametrize("make", [lambda **k: dc.Disk(**k), lambda **k: dc.Gaussian(**k),
+                                  lambda **k: dc.Polygon(5, 0.3, **k)])
+def test_sample_rotation_turns_only_the_ray_samples(make):
+    a, b = make(), make(sample_rotation=1.0)
+    assert np.array_equal(a.footprint(4.5).weights, b.footprint(4.5).weights)
+    sa, wa = a.samples(200)
+    sb, wb = b.samples(200)
+    assert abs(wb.sum() - 1) < 1e-12 and not np.allclose(sa[: min(len(sa), len(sb))], sb[: min(len(sa), len(sb))])
+    # same radial distribution: the spiral is turned, not reshaped
+    if type(a) is not dc.Polygon:
+        np.testing.assert_allclose(np.sort(np.hypot(*sa.T)), np.sort(np.hypot(*sb.T)), atol=1e-12)
+    with pytest.raises(ValueError, match="sample_rotation"):
+        make(sample_rotation=float("nan"))
