@@ -107,7 +107,12 @@ PATHS = [None, "direct", "spans"]
 @pytest.mark.parametrize("path", PATHS)
 def test_disk_radii(engine, r, path):
     if path == "direct" and r > 40:
-        pytest.skip("a 29 000-tap float32 direct sum drifts past 1e-6; the planner never picks it")
+        # a 29 000-tap float32 direct sum drifts past 1e-6: the planner must never pick it
+        from defocus_cl.backends.cl_convolve import MAX_DIRECT
+        fp = Disk().footprint(r)
+        assert np.count_nonzero(fp.weights) > MAX_DIRECT
+        assert engine.plan(fp).path != "direct"
+        return
     H, W = (13, 21) if TINY else (40, 230)
     img = rng_img(H, W, 1)
     fp = Disk().footprint(r)
