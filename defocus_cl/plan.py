@@ -338,9 +338,11 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
     live = [o for o in ops if o.window is not None]
     plane = lambda box: _area(box) * pixel_bytes  # noqa: E731
     region_bytes = plane(region)
-    # the convolution engine keeps scratch planes sized for the largest window it saw
-    scratch = max([_scratch_bytes(o.window, ap.footprint(o.coc)) for o in live if o.op == "convolve"],
-                  default=0) if pixel_bytes == PIXEL_BYTES else 0
+    # the convolution engine keeps scratch planes sized for the largest window it saw, one set
+    # per path (spans: layout + prefix pair; direct/separable: layout; separable: a temp plane)
+    convs = [o for o in live if o.op == "convolve"] if pixel_bytes == PIXEL_BYTES else []
+    scratch = sum(max([_scratch_bytes(o.window, ap.footprint(o.coc), part) for o in convs], default=0)
+                  for part in ("spans", "layout", "separable"))
     if model == "rpb":
         need_bytes = sum(o.bytes for o in live)            # every layer + the ray stack
     elif model == "auto":
@@ -356,15 +358,20 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
     return ops, need_bytes, cost
 
 
-def _scratch_bytes(window, fp) -> int:
-    """Upper bound of the OpenCL convolution engine's scratch for one window: a padded
-    layout plane and the two (hi, lo) prefix planes, float4, rows and columns padded."""
+def _scratch_bytes(window, fp, part) -> int:
+    """Upper bound of one part of the OpenCL convolution engine's scratch for a window (it
+    mirrors ConvolutionEngine._layout: quarter-interleaved float16 columns padded by the
+    kernel's half-width on each side of every quarter, rows padded to 4 plus 2h)."""
     if fp.kind == "identity":
         return 0
     h = fp.half
-    rows = window[1] - window[0] + 2 * h + 4
-    cols = window[3] - window[2] + 2 * h + 64
-    return 3 * rows * cols * PIXEL_BYTES
+    hh, ww = window[1] - window[0], window[3] - window[2]
+    plane = (hh + 2 * h + 4) * (ww + 8 * h + 24) * PIXEL_BYTES
+    if part == "spans":
+        return 3 * plane if fp.kind == "spans" else 0
+    if part == "layout":
+        return plane
+    return hh * ww * PIXEL_BYTES if fp.kind == "separable" else 0
 
 
 def _device_budget(backend, max_device_bytes):

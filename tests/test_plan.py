@@ -200,3 +200,28 @@ def test_reach_filter_matches_brute_force(rng):
             for dx in range(2 * r + 1):
                 brute |= pad[dy:dy + shape[0], dx:dx + shape[1]]
         assert np.array_equal(_bool_reach(m, r), brute), (shape, r)
+
+
+@pytest.mark.parametrize("model,boundary,aperture", [("coombs", "zero", "disk"), ("coombs", "epc", "gaussian"),
+                                                      ("mcb", "epc", "disk"), ("auto", "zero", "disk"),
+                                                      ("rpb", "epc", "polygon:6")])
+def test_measured_device_peak_stays_under_the_plans_estimate(model, boundary, aperture, rng):
+    from conftest import require_opencl
+    require_opencl()
+    import gc
+    be = dc.backends.opencl_backend.OpenCLBackend()
+    h, w = 120, 150
+    yy, xx = _grid(h, w)
+    sc = dc.Scene([_layer(rng, (((xx - 60) ** 2 + (yy - 50) ** 2) < 30 ** 2).astype(float), -3.0),
+                   _layer(rng, ((xx > 80) & (yy > 30)).astype(float) * 0.6, 0.0),
+                   _layer(rng, np.ones((h, w)), 9.0)])
+    for budget in (None, 1_500_000):
+        kw = dict(model=model, boundary=boundary, aperture=aperture, samples=16, max_device_bytes=budget)
+        p = dc.plan(sc, backend=be, **kw)
+        be.release_scratch()
+        gc.collect()
+        be.reset_peak()
+        dc.execute(p, sc, be)
+        assert be.peak_bytes <= p.peak_device_bytes, (budget, be.peak_bytes, p.peak_device_bytes)
+        if budget is not None:
+            assert len(p.passes) > 1 and p.peak_device_bytes <= budget
