@@ -147,6 +147,7 @@ def tiling_section(size, budget, lines):
     lines.append("|---|---|---|---|---|---|---|---|---|")
     ok = True
     for model in ("coombs", "auto"):
+        dc.render(sc, model=model, backend=be, samples=64)  # warm-up: kernel builds, content masks
         t0 = time.perf_counter()
         untiled = dc.render(sc, model=model, backend=be, samples=64)
         t_un = time.perf_counter() - t0

@@ -41,6 +41,10 @@ __all__ = ["Plan", "Pass", "LayerOp", "plan", "classify_tiles", "classify_pixels
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
 AUTO_TILE = 8
 PIXEL_BYTES = 16  # float4 float32 on the device (the NumPy backend uses twice that)
+#: largest pass edge (pixels) by default: bigger frames run in passes even when they fit, which
+#: was measured faster (4096^2 auto: 8.0 s in one pass, 1.4 s in 1024^2 passes; each pass skips
+#: the layers and rays nothing in it needs, and its working set stays in cache)
+DEFAULT_MAX_PASS = 1024
 
 
 Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
@@ -385,7 +389,8 @@ def _device_budget(backend, max_device_bytes):
 
 
 def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy", samples=None,
-         max_device_bytes=None, context=None, queue=None, optimise=True, _backend_obj=None) -> Plan:
+         max_device_bytes=None, context=None, queue=None, optimise=True, max_pass=None,
+         _backend_obj=None) -> Plan:
     """Plan a render; takes the same options as :func:`defocus_cl.render`.
 
     ``max_device_bytes`` caps the device memory one pass may use; bigger
@@ -434,8 +439,9 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         labels = np.where(labels == "empty", "rpb" if model == "rpb" else "coombs", labels)
 
     budget, per_buffer = _device_budget(be, max_device_bytes)
+    max_pass = DEFAULT_MAX_PASS if max_pass is None else max(AUTO_TILE, (int(max_pass) // AUTO_TILE) * AUTO_TILE)
     # choose the largest square pass that fits (the whole frame when it does)
-    size = max(H, W)
+    size = min(max(H, W), max_pass)
     while True:
         regions = [(y, min(y + size, H), x, min(x + size, W)) for y in range(0, H, size) for x in range(0, W, size)]
         passes = []
