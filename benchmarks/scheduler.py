@@ -142,14 +142,16 @@ def tiling_section(size, budget, lines):
     be = dc.get_backend("opencl")
     sc = layered_scene(size, (-7.0, -2.5, 3.0, 9.0), seed=3)
     lines.append(f"## Tiling past a device budget ({size}x{size}, 4 layers, OpenCL)\n")
-    lines.append("| model | passes | budget (MiB) | plan peak (MiB) | measured peak (MiB) | untiled (s) | tiled (s) "
+    lines.append("| model | passes | budget (MiB) | plan peak (MiB) | measured peak (MiB) | one pass (s) | tiled (s) "
                  "| max abs diff | rel L2 |")
     lines.append("|---|---|---|---|---|---|---|---|---|")
     ok = True
     for model in ("coombs", "auto"):
-        dc.render(sc, model=model, backend=be, samples=64)  # warm-up: kernel builds, content masks
+        one = dc.plan(sc, model=model, backend=be, samples=64, max_pass=size)  # one pass: untiled
+        assert len(one.passes) == 1
+        dc.execute(one, sc, be)  # warm-up: kernel builds, content masks
         t0 = time.perf_counter()
-        untiled = dc.render(sc, model=model, backend=be, samples=64)
+        untiled = dc.execute(one, sc, be)
         t_un = time.perf_counter() - t0
         p = dc.plan(sc, model=model, backend=be, samples=64, max_device_bytes=budget)
         be.release_scratch()
