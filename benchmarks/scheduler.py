@@ -32,15 +32,8 @@ import defocus_cl as dc
 
 
 def _machine():
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from defocus_cl.bench import cpu_name
+    cpu = cpu_name()
     be = dc.get_backend("opencl")
     import pyopencl
     return (f"{cpu}, {os.cpu_count()} cores; OpenCL: {be.describe()}; Python {platform.python_version()}, "

@@ -172,14 +172,7 @@ def versions():
     return ", ".join(out)
 
 
-def cpu_name():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from defocus_cl.bench import cpu_name  # noqa: E402  (one definition, shared by the benchmarks)
 
 
 def write_markdown(path: Path, rows, checks, *, n, N, N2, cam, t_all):
@@ -213,7 +206,7 @@ def write_markdown(path: Path, rows, checks, *, n, N, N2, cam, t_all):
         f"{r['case'].split(' (')[0]}: " + ", ".join(f"{m} {r['times'][m]:.2f}" for m in names)
         + f", rpb {N} {r['t_ref']:.1f}, rpb {N2} {r['t_ref2']:.1f}" for r in rows) + ".")
     L.append("")
-    L.append(f"`rpb (default)` uses `default_samples` = "
+    L.append("`rpb (default)` uses `default_samples` = "
              + ", ".join(str(r["rpb_default_samples"]) for r in rows) + " samples in the five cases.")
     L.append("")
     L.append("## Issue targets")
