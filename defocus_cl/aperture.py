@@ -161,6 +161,14 @@ class Aperture:
             fp = Footprint(np.ascontiguousarray(w), kind, w1, fp.coc, fp.aperture)
         return fp
 
+    def ray_footprint(self, coc) -> Footprint:
+        """The kernel the ray model (bilinear taps) converges to for one plane.
+
+        It is the aperture smoothed by a bilinear tent; ``auto`` convolves with it outside its
+        ray tiles so the two regions meet without a seam.  Apertures without an exact form
+        return :meth:`footprint`."""
+        return self.footprint(coc)
+
     def kernel(self, radius) -> np.ndarray:
         """The normalised float64 kernel at radius ``|radius|`` (sums to 1)."""
         return self.footprint(radius).weights
@@ -228,6 +236,52 @@ def disk_coverage(r: float, half: int | None = None) -> np.ndarray:
     return a
 
 
+def _corner_moment(x, y, r):
+    """``G(x, y) = int_0^x int_0^y F(s, t) dt ds`` for ``x, y >= 0``, ``F`` the corner area of
+    the disk of radius ``r`` (closed form: the disk's ``(x - u)(y - v)`` moment over
+    ``[0, x] x [0, y]``); even in ``x`` and in ``y``."""
+    xp = np.minimum(x, r)
+    us = np.sqrt(np.maximum(r * r - y * y, 0.0))   # where the disk's edge crosses v = y
+    u1 = np.minimum(xp, us)
+    part1 = 0.5 * y * y * (x * u1 - 0.5 * u1 * u1)
+    a, b = np.minimum(us, xp), xp
+
+    def h(u):
+        return np.sqrt(np.maximum(r * r - u * u, 0.0))
+
+    def h1(u):  # integral of h
+        return 0.5 * (u * h(u) + r * r * np.arcsin(np.clip(u / r, -1.0, 1.0)))
+
+    def h2(u):  # integral of u h
+        return -h(u) ** 3 / 3.0
+
+    def poly(u):  # integral of (x - u)(r^2 - u^2)
+        return x * (r * r * u - u ** 3 / 3.0) - (r * r * u * u / 2.0 - u ** 4 / 4.0)
+
+    part2 = y * (x * (h1(b) - h1(a)) - (h2(b) - h2(a))) - 0.5 * (poly(b) - poly(a))
+    return part1 + np.where(b > a, part2, 0.0)
+
+
+def disk_ray_coverage(r: float) -> np.ndarray:
+    """The disk of radius ``r`` convolved with a bilinear tent, sampled at pixel centres:
+    what rays with bilinear taps converge to (``K(d) = int 1_disk(u) tent(u - d) du``),
+    exactly, as second differences of :func:`_corner_moment`.  Taps whose tent support lies
+    wholly inside (outside) the disk are exactly 1 (0), so the span structure is exact."""
+    r = abs(float(r))
+    half = int(math.floor(r + 1.5))
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    X, Y = np.meshgrid(d, d)
+    k = np.zeros_like(X)
+    coef = {-1: 1.0, 0: -2.0, 1: 1.0}
+    for p in (-1, 0, 1):
+        for q in (-1, 0, 1):
+            k += coef[p] * coef[q] * _corner_moment(np.abs(X + p), np.abs(Y + q), r)
+    ax, ay = np.abs(X), np.abs(Y)
+    inside = (ax + 1) ** 2 + (ay + 1) ** 2 <= r * r
+    outside = np.maximum(ax - 1, 0.0) ** 2 + np.maximum(ay - 1, 0.0) ** 2 >= max(r * r, 1e-300)
+    return np.where(inside, 1.0, np.where(outside, 0.0, np.clip(k, 0.0, 1.0)))
+
+
 class Disk(Aperture):
     """Uniform circular aperture (pillbox PSF, thesis eq. 2.3).
 
@@ -260,6 +314,25 @@ class Disk(Aperture):
     def samples(self, n, coc_sign=1.0):
         n = _check_samples(n)
         return _vogel(n, rotation=self.sample_rotation), np.full(n, 1.0 / n)
+
+    def ray_footprint(self, coc) -> Footprint:
+        c = _check_radius(coc)
+        if c == 0.0:
+            return _identity()
+        key = ("ray", type(self), self.key(), c)
+        fp = _FOOTPRINTS.get(key)
+        if fp is None:
+            k = disk_ray_coverage(c)
+            s = k.sum()
+            if not (s > 0 and math.isfinite(s)):  # a disk far below a pixel: the tent alone, at d = 0
+                return _identity()
+            w = k / s
+            w.flags.writeable = False
+            fp = Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
+            _FOOTPRINTS[key] = fp
+            while len(_FOOTPRINTS) > _FOOTPRINT_CACHE_SIZE:
+                _FOOTPRINTS.popitem(last=False)
+        return fp
 
 
 # --- Gaussian ------------------------------------------------------------------

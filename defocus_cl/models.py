@@ -252,7 +252,7 @@ def _crop(box):
 
 def _run_pass(be, sc, ap, plan, p):
     """One pass of a plan: coombs / convolve / rpb / auto (mcb below)."""
-    from .plan import AUTO_TILE
+    from .plan import AUTO_TILE, _footprint_for
     ry0, ry1, rx0, rx1 = p.region
     rshape = (ry1 - ry0, rx1 - rx0)
     live = [op for op in p.ops if op.window is not None]
@@ -269,7 +269,7 @@ def _run_pass(be, sc, ap, plan, p):
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
             continue
-        fp = ap.footprint(op.coc)
+        fp = _footprint_for(ap, plan.model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
         hp = img if fp.kind == "identity" else be.convolve(img, fp)
         beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None

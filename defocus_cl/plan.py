@@ -307,7 +307,7 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
     ops, need_bytes, cost = [], 0, 0.0
     cocs = scene.cocs
     for k, (lay, c) in enumerate(zip(scene.layers, cocs)):
-        fp = ap.footprint(c)
+        fp = _footprint_for(ap, model, c)
         r = _reach(c, ap)
         name = lay.name or str(k)
         if culled[k]:
@@ -345,7 +345,8 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
     # the convolution engine keeps scratch planes sized for the largest window it saw, one set
     # per path (spans: layout + prefix pair; direct/separable: layout; separable: a temp plane)
     convs = [o for o in live if o.op == "convolve"] if pixel_bytes == PIXEL_BYTES else []
-    scratch = sum(max([_scratch_bytes(o.window, ap.footprint(o.coc), part) for o in convs], default=0)
+    scratch = sum(max([_scratch_bytes(o.window, _footprint_for(ap, model, o.coc), part) for o in convs],
+                      default=0)
                   for part in ("spans", "layout", "separable"))
     if model == "rpb":
         need_bytes = sum(o.bytes for o in live)            # every layer + the ray stack
@@ -360,6 +361,13 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
     if model == "mcb":                                       # in-focus accumulation over the window
         need_bytes += plane(_dilate(region, max((_reach(c, ap) for c in cocs), default=0), frame))
     return ops, need_bytes, cost
+
+
+def _footprint_for(ap: Aperture, model: str, coc: float) -> Footprint:
+    """The kernel a model convolves with: ``auto`` takes the ray model's own converged kernel
+    (the aperture smoothed by the bilinear tent of the ray taps), so its convolution and ray
+    regions agree; every other model the area-coverage kernel."""
+    return ap.ray_footprint(coc) if model == "auto" else ap.footprint(coc)
 
 
 def _scratch_bytes(window, fp, part) -> int:

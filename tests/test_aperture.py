@@ -331,3 +331,47 @@ def test_sample_rotation_turns_only_the_ray_samples(make):
         np.testing.assert_allclose(np.sort(np.hypot(*sa.T)), np.sort(np.hypot(*sb.T)), atol=1e-12)
     with pytest.raises(ValueError, match="sample_rotation"):
         make(sample_rotation=float("nan"))
+
+
+@pytest.mark.parametrize("r", [0.3, 1.0, 2.6, 7.5])
+def test_disk_ray_footprint_is_the_disk_smoothed_by_the_bilinear_tent(r):
+    """What rays with bilinear taps converge to: K(d) = integral of 1_disk(u) tent(u - d)."""
+    fp = dc.Disk().ray_footprint(r)
+    k = fp.weights * math.pi * r * r      # un-normalised: the integral itself
+    assert abs(fp.weights.sum() - 1) < 1e-12 and fp.kind == "spans"
+    h = fp.half
+
+    def tent_cdf(t):  # integral of the tent from -inf to t
+        return 0.0 if t <= -1 else (0.5 * (t + 1) ** 2 if t <= 0 else (1 - 0.5 * (1 - t) ** 2 if t <= 1 else 1.0))
+
+    def column(u, dy):  # integral over the disk's column at u of tent(v - dy), exactly
+        hh = math.sqrt(max(r * r - u * u, 0.0))
+        return tent_cdf(hh - dy) - tent_cdf(-hh - dy)
+
+    for dx, dy in [(0, 0), (1, 0), (int(r), 1), (int(r) + 1, 0), (1, int(r)), (1, 1)]:
+        if max(abs(dx), abs(dy)) > h:
+            continue
+        lo, hi = max(dx - 1, -r), min(dx + 1, r)
+        if lo >= hi:
+            continue
+        # breakpoints: the tent's kink at dx, and where the column's ends cross dy - 1, dy, dy + 1
+        pts = [dx] + [s * math.sqrt(r * r - (dy + e) ** 2) for e in (-1, 0, 1) for s in (-1, 1)
+                      if r * r > (dy + e) ** 2]
+        pts = sorted(p for p in pts if lo < p < hi)
+        val = integrate.quad(lambda u: max(0.0, 1 - abs(u - dx)) * column(u, dy), lo, hi, points=pts or None,
+                             epsabs=1e-13, epsrel=1e-12, limit=200)[0]
+        assert abs(val - k[dy + h, dx + h]) < 1e-9, (r, dx, dy, val, k[dy + h, dx + h])
+
+
+def test_rays_converge_to_the_ray_footprint():
+    rng = np.random.default_rng(9)
+    img = rng.random((40, 44, 4))
+    img[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(img, coc=4.3)])
+    rays = dc.render(sc, model="rpb", samples=8192)
+    conv = dc.get_backend("numpy").convolve(img, dc.Disk().ray_footprint(4.3))
+    area = dc.get_backend("numpy").convolve(img, dc.Disk().footprint(4.3))
+    m = 6
+    err_ray = np.abs(rays - conv)[m:-m, m:-m].max()
+    err_area = np.abs(rays - area)[m:-m, m:-m].max()
+    assert err_ray < 2e-4 and err_ray < err_area / 10, (err_ray, err_area)
