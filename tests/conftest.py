@@ -27,6 +27,21 @@ def rel_l2(a, b) -> float:
     return float(num / den) if den > 0 else float(num)
 
 
+def brute_convolve(img, footprint_or_weights):
+    """Float64 zero-padded gather convolution by brute force: the test oracle, independent of
+    both backends' span/prefix machinery (``out[y, x] = sum w[dy, dx] img[y + dy, x + dx]``)."""
+    w = np.asarray(getattr(footprint_or_weights, "weights", footprint_or_weights), np.float64)
+    img = np.asarray(img, np.float64)
+    h = w.shape[0] // 2
+    H, W = img.shape[:2]
+    pad = np.zeros((H + 2 * h, W + 2 * h) + img.shape[2:])
+    pad[h:h + H, h:h + W] = img
+    out = np.zeros_like(img)
+    for i, j in zip(*np.nonzero(w)):
+        out += w[i, j] * pad[i:i + H, j:j + W]
+    return out
+
+
 def assert_close(actual, expected, backend: str, *, factor: float = 1.0, what: str = ""):
     """``actual`` within the backend's relative L2 tolerance (times ``factor``) of ``expected``."""
     err = rel_l2(actual, expected)

@@ -31,6 +31,8 @@ import pytest
 
 from defocus_cl.aperture import Disk, Gaussian, Polygon
 
+from conftest import brute_convolve, rel_l2
+
 TINY = os.environ.get("DEFOCUS_CL_TINY", "") not in ("", "0")
 IN_CI = os.environ.get("CI", "").lower() == "true"
 REL = 1e-6       # relative L2, float32 vs float64, [0, 1] data
@@ -38,27 +40,6 @@ HDR_REL = 1e-5   # per pixel, dark HDR pixels
 
 
 # --------------------------------------------------------------------- helpers
-def reference_convolve(img64, footprint):
-    """Float64 zero-padded gather convolution, by brute force (test oracle)."""
-    img64 = np.asarray(img64, np.float64)
-    w = np.asarray(footprint.weights, np.float64)
-    h = w.shape[0] // 2
-    H, W = img64.shape[:2]
-    pad = np.zeros((H + 2 * h, W + 2 * h) + img64.shape[2:])
-    pad[h:h + H, h:h + W] = img64
-    out = np.zeros_like(img64)
-    for i, j in zip(*np.nonzero(w)):
-        out += w[i, j] * pad[i:i + H, j:j + W]
-    return out
-
-
-def rel_l2(a, b):
-    a = np.asarray(a, np.float64)
-    b = np.asarray(b, np.float64)
-    den = np.linalg.norm(b)
-    return float(np.linalg.norm(a - b) / den) if den > 0 else float(np.linalg.norm(a))
-
-
 @pytest.fixture(scope="module")
 def engine():
     from defocus_cl.backends.cl_runtime import CLRuntime
@@ -117,7 +98,7 @@ def test_disk_radii(engine, r, path):
     img = rng_img(H, W, 1)
     fp = Disk().footprint(r)
     out = run(engine, img, fp, path)
-    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    assert rel_l2(out, brute_convolve(img, fp)) <= REL
 
 
 @pytest.mark.parametrize("HW", SIZES)
@@ -128,7 +109,7 @@ def test_sizes_and_tails(engine, HW, r, path):
     img = rng_img(*HW, seed=HW[0] * 1000 + HW[1])
     fp = Disk().footprint(r)
     out = run(engine, img, fp, path)
-    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    assert rel_l2(out, brute_convolve(img, fp)) <= REL
 
 
 @pytest.mark.parametrize("aperture,r", [
@@ -140,7 +121,7 @@ def test_other_apertures(engine, aperture, r, path):
     img = rng_img(12, 19, 3) if TINY else rng_img(50, 77, 3)
     fp = aperture.footprint(r)
     out = run(engine, img, fp, path)
-    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    assert rel_l2(out, brute_convolve(img, fp)) <= REL
 
 
 def test_identity_is_bit_exact(engine):
@@ -168,7 +149,7 @@ def test_hdr_dark_pixels(engine, r, path):
     ys, xs = rng.integers(0, H, 6), rng.integers(0, W // 3, 6)
     img[ys, xs] = 1e4
     fp = Disk().footprint(r)
-    ref = reference_convolve(img, fp)
+    ref = brute_convolve(img, fp)
     out = run(engine, img, fp, path).astype(np.float64)
     yy, xx = np.mgrid[:H, :W]
     d = np.full((H, W), np.inf)
@@ -191,7 +172,7 @@ def test_exact_zero_far_from_support(engine, path):
     yy, xx = np.mgrid[:H, :W]
     far = (yy > 3 + fp.half) | (xx > 5 + fp.half)
     assert np.all(out[far] == 0.0)
-    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    assert rel_l2(out, brute_convolve(img, fp)) <= REL
 
 
 def test_constant_stays_constant_inside(engine):
@@ -215,7 +196,7 @@ def test_beta(engine, HW, fp_factory):
     engine.beta(dst, H, W, fp).wait()
     out = np.empty((H, W), np.float32)
     cl.enqueue_copy(rt.queue, out, dst).wait()
-    ref = reference_convolve(np.ones((H, W)), fp)
+    ref = brute_convolve(np.ones((H, W)), fp)
     assert np.max(np.abs(out - ref) / ref) <= 1e-6
     h = fp.half
     if H > 2 * h and W > 2 * h:
@@ -278,6 +259,6 @@ def test_tilings(engine, tiling, r, path):
     img = rng_img(H, W, 7)
     fp = Disk().footprint(r)
     out = run(eng, img, fp, path)
-    assert rel_l2(out, reference_convolve(img, fp)) <= REL
+    assert rel_l2(out, brute_convolve(img, fp)) <= REL
     g = Gaussian().footprint(2.0)
-    assert rel_l2(run(eng, img, g), reference_convolve(img, g)) <= REL
+    assert rel_l2(run(eng, img, g), brute_convolve(img, g)) <= REL

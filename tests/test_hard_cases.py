@@ -27,30 +27,15 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from defocus_cl.aperture import Aperture, Disk, Footprint, Gaussian, Polygon
+from defocus_cl.aperture import Aperture, Footprint
 
-from conftest import HDR_REL, REL_L2, assert_close, rel_l2, require_opencl
+from conftest import HDR_REL, REL_L2, assert_close, brute_convolve, rel_l2, require_opencl
 
 F32 = lambda a: np.asarray(a, np.float32).astype(np.float64)   # noqa: E731  float32-representable copy
 
 
 def as64(a):
     return np.asarray(a, np.float64)
-
-
-def brute(img, fp_or_weights):
-    """Float64 zero-padded gather convolution by brute force: the test oracle
-    (independent of both backends' span/prefix machinery)."""
-    w = np.asarray(getattr(fp_or_weights, "weights", fp_or_weights), np.float64)
-    img = np.asarray(img, np.float64)
-    h = w.shape[0] // 2
-    H, W = img.shape[:2]
-    pad = np.zeros((H + 2 * h, W + 2 * h) + img.shape[2:])
-    pad[h:h + H, h:h + W] = img
-    out = np.zeros_like(img)
-    for i, j in zip(*np.nonzero(w)):
-        out += w[i, j] * pad[i:i + H, j:j + W]
-    return out
 
 
 def rgba(rng, h, w, alpha=None):
@@ -88,7 +73,7 @@ def test_conv_subpixel_radii_finite_normalised_continuous(backend, rng, r, apert
     img = F32(rng.random((9, 11, 3)))
     out = as64(dc.blur(img, r, aperture=aperture, backend=backend))
     assert np.all(np.isfinite(out))
-    assert_close(out, brute(img, ap.footprint(r)), backend, what=f"r={r}")
+    assert_close(out, brute_convolve(img, ap.footprint(r)), backend, what=f"r={r}")
     # continuity: a relative change of 1e-9 in r moves the kernel by O(1e-9 ^ (1/2)) at most
     # (coverage near a tangent pixel corner grows like (dr)^(3/2); normalisation is smooth)
     for dr in (-1e-9, 1e-9):
@@ -108,9 +93,9 @@ def test_conv_radius_larger_than_image_and_tiny_images(backend, rng, shape, aper
     ap = dc.get_aperture(aperture)
     for boundary in ("zero", "epc"):
         out = as64(dc.blur(img, r, aperture=aperture, boundary=boundary, backend=backend))
-        ref = brute(img, ap.footprint(r))
+        ref = brute_convolve(img, ap.footprint(r))
         if boundary == "epc":
-            ref = ref / brute(np.ones(shape + (1,)), ap.footprint(r))
+            ref = ref / brute_convolve(np.ones(shape + (1,)), ap.footprint(r))
         assert out.shape == img.shape
         assert_close(out, ref, backend, what=f"{shape} {aperture} r={r} {boundary}")
     full = as64(dc.blur(img, r, aperture=aperture, mode="full", backend=backend))
@@ -126,7 +111,7 @@ def test_conv_widths_not_multiple_of_workgroup(backend, rng, width):
     for aperture, r in (("disk", 3.3), ("gaussian", 2.0), ("polygon:5", 5.0), ("disk", 0.7)):
         fp = dc.get_aperture(aperture).footprint(r)
         out = as64(dc.blur(img, r, aperture=aperture, backend=backend))
-        ref = brute(img, fp)
+        ref = brute_convolve(img, fp)
         tail = slice(max(0, width - 16), width)
         assert_close(out[:, tail], ref[:, tail], backend, what=f"tail w={width} {aperture}")
         assert_close(out, ref, backend, what=f"w={width} {aperture}")
@@ -152,7 +137,7 @@ def test_conv_hdr_dark_pixels_keep_relative_accuracy(backend, aperture, r):
     PoCL, NumPy 1e-14).  Thorough (engine level): test_cl_convolve::test_hdr_dark_pixels."""
     x = F32(_hdr_image())                               # the same float32 data for both backends
     fp = dc.get_aperture(aperture).footprint(r)
-    ref = brute(x, fp)
+    ref = brute_convolve(x, fp)
     out = as64(dc.blur(x, r, aperture=aperture, backend=backend))
     dark = ref[..., :3] < 1e-2
     assert dark.sum() > 500
@@ -172,7 +157,7 @@ def test_conv_no_fft_path_exact_zeros_stay_zero(backend, rng):
     img[15:25, 5:25] = F32(rng.random((10, 20, 4))) * 1e4
     for aperture, r in (("disk", 6.5), ("gaussian", 5.0), ("polygon:7", 8.0)):
         fp = dc.get_aperture(aperture).footprint(r)
-        ref = brute(img, fp)
+        ref = brute_convolve(img, fp)
         for boundary in ("zero", "epc"):
             out = as64(dc.blur(img, r, aperture=aperture, boundary=boundary, backend=backend))
             assert np.all(out[ref == 0] == 0), (aperture, boundary)
@@ -357,8 +342,8 @@ def test_epc_support_all_ones_is_plain_convolution_inside_renormalised_at_border
     inner = (slice(h, -h), slice(h, -h))
     tol = 1e-15 if backend == "numpy" else 1e-6
     np.testing.assert_allclose(epc[inner], zero[inner], rtol=0, atol=tol)
-    beta = brute(np.ones((30, 37, 1)), fp)
-    assert_close(epc, brute(img, fp) / beta, backend, what="epc = (h*P)/beta")
+    beta = brute_convolve(np.ones((30, 37, 1)), fp)
+    assert_close(epc, brute_convolve(img, fp) / beta, backend, what="epc = (h*P)/beta")
     assert beta.min() >= 0.24                          # DESIGN: beta >= ~1/4 inside the image
 
 
