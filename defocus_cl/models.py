@@ -199,8 +199,13 @@ def _validated(scene, model, aperture, boundary, backend, samples, context, queu
 
 
 def _flattened(sc: Scene) -> Scene:
-    """The all-in-focus image as one plane at the dominant layer's coc (``convolve``)."""
-    return Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
+    """The all-in-focus image as one plane at the dominant layer's coc (``convolve``), made
+    once per scene (plan and execute both need it; a scene's layers do not change)."""
+    flat = getattr(sc, "_flattened_scene", None)
+    if flat is None:
+        flat = Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
+        sc._flattened_scene = flat
+    return flat
 
 
 def _uniform_labels(sc: Scene, ap: Aperture, model: str) -> np.ndarray:

@@ -24,7 +24,9 @@ layers interact across an alpha edge run the ray model.
 A render whose buffers exceed the device budget -- the smaller of
 ``max_device_bytes``, half the device's global memory, and (per buffer) its
 ``max_mem_alloc_size`` -- is split into passes over square regions with a
-halo of the largest reach; the result equals the untiled render.
+halo of the largest reach; the result equals the untiled render.  Frames
+larger than :data:`DEFAULT_MAX_PASS` are split the same way even when they
+fit (``plan(max_pass=...)`` overrides), which measured faster.
 """
 from __future__ import annotations
 
@@ -402,7 +404,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
     """Plan a render; takes the same options as :func:`defocus_cl.render`.
 
     ``max_device_bytes`` caps the device memory one pass may use; bigger
-    renders are split into passes.  ``optimise=False`` turns off culling,
+    renders are split into passes; ``max_pass`` caps a pass's edge (default
+    :data:`DEFAULT_MAX_PASS`).  ``optimise=False`` turns off culling,
     cropping and empty-tile skipping (every layer over the whole frame): the
     image is the same, which the tests check.
 
