@@ -287,9 +287,9 @@ class Disk(Aperture):
 
     Examples
     --------
-    >>> k = Disk().kernel(1.5)
+    >>> k = Disk().kernel(1.5)       # pixels at offset 2 would only touch the disk's rim
     >>> k.shape, round(float(k.sum()), 15)
-    ((5, 5), 1.0)
+    ((3, 3), 1.0)
     >>> Disk().kernel(0.3).tolist()     # a disk inside one pixel is the identity
     [[1.0]]
     """
