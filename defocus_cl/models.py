@@ -45,6 +45,7 @@ DEFAULT_SAMPLES = 256
 available_backends = base.available_backends
 
 _default_instances: dict = {}
+_fallback_noted = False
 #: backends for injected queues/contexts: the few most recent, so programs are built once
 #: per queue without keeping every context a program ever passed alive
 _instances_by_queue: "OrderedDict[int, tuple]" = OrderedDict()
@@ -69,8 +70,9 @@ def get_backend(backend="numpy", *, context=None, queue=None, quiet=False):
         if reason is None:
             backend = "opencl"
         else:
-            if not quiet:
+            if not quiet and not _fallback_noted:  # one line per process, not one per render
                 import sys
+                globals()["_fallback_noted"] = True
                 print(f"defocus_cl: no OpenCL device ({reason}); backend='auto' fell back to NumPy",
                       file=sys.stderr)
             backend = "numpy"

@@ -656,6 +656,7 @@ def test_arrays_no_opencl_platform(monkeypatch, capsys):
     from defocus_cl.backends import base
     base._ensure_registered()
     monkeypatch.setitem(base._FACTORIES, "opencl", (base._FACTORIES["opencl"][0], lambda: "no OpenCL platform found"))
+    monkeypatch.setattr(dc.models, "_fallback_noted", False)
     sc = dc.Scene([dc.Layer(np.ones((4, 4, 4)), coc=1.0)])
     with pytest.raises(dc.BackendUnavailableError, match="backend 'opencl' is not available: no OpenCL platform found"):
         dc.render(sc, backend="opencl")

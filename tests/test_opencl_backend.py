@@ -85,10 +85,13 @@ def test_import_touches_neither_pyopencl_nor_oiio():
 def test_auto_falls_back_to_numpy_with_a_notice(monkeypatch, capsys):
     from defocus_cl.backends import base
     monkeypatch.setitem(base._FACTORIES, "opencl", (base._FACTORIES["opencl"][0], lambda: "no OpenCL platform found"))
+    monkeypatch.setattr(dc.models, "_fallback_noted", False)
     be = dc.get_backend("auto")
     assert be.name == "numpy"
     err = capsys.readouterr().err
     assert "fell back to NumPy" in err and err.count("\n") == 1
+    dc.get_backend("auto")  # one notice per process, not one per render
+    assert capsys.readouterr().err == ""
     with pytest.raises(BackendUnavailableError, match="no OpenCL platform"):
         dc.get_backend("opencl")
 
