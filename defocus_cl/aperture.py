@@ -111,6 +111,9 @@ class Aperture:
     name = "aperture"
     #: support radius of ``a(s)`` in units of ``|c|``
     support = 1.0
+    #: whether :meth:`ray_footprint` is exactly the kernel the ray model converges to (then
+    #: ``auto`` takes a ray pixel's front-layer colour term from the convolution)
+    ray_footprint_exact = False
 
     def footprint(self, coc) -> Footprint:
         """Normalised float64 gather kernel at signed radius ``coc`` (pixels).
@@ -295,6 +298,7 @@ class Disk(Aperture):
     """
 
     name = "disk"
+    ray_footprint_exact = True
 
     def __init__(self, *, sample_rotation: float = 0.0):
         #: turns the ray model's sample spiral (not the aperture): two renders with different

@@ -242,6 +242,8 @@ def execute(plan, scene, backend=None, *, device_output=False):
     out = None if single else np.zeros((H, W, 4), dtype=be.dtype)
     if plan.budget is not None and getattr(be, "scratch_bytes", 0) > plan.budget - plan.peak_device_bytes:
         be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
+    if hasattr(be, "hold_within"):
+        be.hold_within(plan.peak_device_bytes)  # buffers kept for reuse stay within the plan
     for p in plan.passes:
         res = _run_pass(be, sc, plan.aperture, plan, p)
         if single:
@@ -270,6 +272,10 @@ def _run_pass(be, sc, ap, plan, p):
     rays = plan.model in ("rpb", "auto") and len(p.rpb_tiles) > 0
     if plan.model == "rpb" and not rays:
         return acc  # nothing reaches this pass
+    # auto: the front layer's convolution (and with two layers the back's), which the rays
+    # then need not sample
+    keep = plan.shortcut(p) if rays else 0
+    convs = {}
     for op in reversed(live):  # back to front
         img = _upload_layer(be, sc.layers[op.layer], op.window)
         if rays:
@@ -283,6 +289,8 @@ def _run_pass(be, sc, ap, plan, p):
         oy0, oy1, ox0, ox1 = op.region
         be.composite(acc, hp, beta, dst=(oy0 - ry0, ox0 - rx0), src=(oy0 - wy0, ox0 - wx0),
                      size=(oy1 - oy0, ox1 - ox0))
+        if op in live[:keep]:
+            convs[op.layer] = hp
         del img, hp, beta  # one layer step on the device at a time
     if rays:
         # every live layer of a ray pass is uploaded over the pass window
@@ -291,10 +299,26 @@ def _run_pass(be, sc, ap, plan, p):
         cocs = [plan.cocs[k] for k in ks]
         s, w = _ray_samples(cocs, ap, plan.samples)
         tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
+        mask = p.ray_mask
+        if keep == 2:
+            mask = _estimators(mask, sc.layers[ks[0]].rgba[ry0:ry1, rx0:rx1, 3])
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
-               origin=(ry0 - wy0, rx0 - wx0), mask=p.ray_mask,
-               edges="clamp" if plan.boundary == "epc" else "zero")
+               origin=(ry0 - wy0, rx0 - wx0), mask=mask,
+               edges="clamp" if plan.boundary == "epc" else "zero",
+               front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None)
     return acc
+
+
+def _estimators(mask, front_alpha):
+    """``rpb``'s per-pixel estimator for two defocused layers: 2 (``back - E[A_0 P_1]``) where
+    the front is mostly transparent, so that rays through it need no back tap; else 1.  The
+    choice is made per run of 4 output columns (the OpenCL kernel's unit) from the front's
+    in-focus alpha, the same on every backend."""
+    h, w = mask.shape
+    n = -(-w // 4) * 4
+    a = np.pad(front_alpha, ((0, 0), (0, n - w)), mode="edge").reshape(h, n // 4, 4).mean(axis=2)
+    comp = np.repeat(a < 0.5, 4, axis=1)[:, :w]
+    return np.where(mask, np.where(comp, 2, 1), 0).astype(np.uint8)
 
 
 def _upload_layer(be, layer, window):

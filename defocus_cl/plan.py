@@ -17,9 +17,13 @@ What the planner skips (each is exact, and tested):
   blur radius;
 * transparent tiles (no layer content within reach): no rays.
 
-``model="auto"`` classifies 16-px tiles by how the layers interact within
-the rays' reach (:func:`classify_tiles`); only tiles where two defocused
-layers interact across an alpha edge run the ray model.
+``model="auto"`` classifies pixels by how the layers interact within the
+rays' reach (:func:`classify_pixels`, gathered into :data:`AUTO_TILE`-px
+tiles); only pixels where two defocused layers interact across an alpha
+edge run the ray model, and there the rays take the front layer's colour
+(with two layers, the back's too) from the convolutions already computed:
+the same expectation with less sampling error and fewer taps
+(:attr:`Plan.ray_front`).
 
 A render whose buffers exceed the device budget -- the smaller of
 ``max_device_bytes``, half the device's global memory, and (per buffer) its
@@ -135,6 +139,18 @@ class Plan:
     budget: int | None
     cocs: list
     names: list
+    #: ``auto``: the layer whose colour term its rays take from its convolution (-1: none), and
+    #: whether the back layer's is taken too (two defocused layers; see ``Backend.rpb``)
+    ray_front: int = -1
+    ray_pair: bool = False
+
+    def shortcut(self, p: "Pass") -> int:
+        """Convolutions the rays of pass ``p`` use: 0, 1 (the front's) or 2 (front and back).
+
+        Decided for the whole scene, not per pass, so that a tiled render takes the same
+        estimator at every pixel as the untiled one (a layer without content in a pass adds
+        nothing to its rays either way)."""
+        return _pass_shortcut(self.ray_front, self.ray_pair, [o for o in p.ops if o.window is not None])
 
     @property
     def model_counts(self) -> dict:
@@ -170,6 +186,9 @@ class Plan:
                  + (f" (budget {self.budget / 2**20:.2f} MiB)" if self.budget else "")
                  + f", estimated cost {self.estimated_cost:.3g} tap-pixels",
                  f"  tiles ({AUTO_TILE} px): " + ", ".join(f"{k} {v}" for k, v in sorted(self.model_counts.items()))]
+        if self.ray_front >= 0:
+            lines.append(f"  rays take layer {self.ray_front}'s colour"
+                         + (" and the back layer's" if self.ray_pair else "") + " from the convolution")
         for i, p in enumerate(self.passes):
             r = p.region
             lines.append(f" pass {i}: out y{r[0]}:{r[1]} x{r[2]}:{r[3]}, {len(p.rpb_tiles)} ray tiles, "
@@ -303,7 +322,27 @@ def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
     return False
 
 
-def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
+def _ray_shortcut(model, boundary, ap, cocs, bboxes, culled):
+    """``auto``'s ray shortcut for the scene: ``(front, pair)`` (see :attr:`Plan.ray_front`).
+
+    The convolution must be the ray model's own converged kernel and zero-padded like the
+    rays; the front is the front-most layer with content (not culled), and must be defocused."""
+    if model != "auto" or boundary != "zero" or not ap.ray_footprint_exact:
+        return -1, False
+    ks = [k for k in range(len(cocs)) if bboxes[k] is not None and not culled[k]]
+    blurred = [ap.ray_footprint(cocs[k]).kind != "identity" for k in ks]
+    if not ks or not blurred[0]:
+        return -1, False
+    return ks[0], len(ks) == 2 and blurred[1]
+
+
+def _pass_shortcut(front, pair, live) -> int:
+    if front < 0 or not live or live[0].layer != front:
+        return 0
+    return 2 if pair and len(live) == 2 else 1
+
+
+def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, shortcut=(-1, False)):
     H, W = scene.shape
     frame = (0, H, 0, W)
     ops, need_bytes, cost = [], 0, 0.0
@@ -356,6 +395,10 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes):
         # every layer stays resident for the rays, plus the ray stack, plus one blurred copy
         need_bytes = 2 * sum(plane(o.window) for o in live) + max(
             [o.bytes - plane(o.window) for o in live], default=0)
+        keep = _pass_shortcut(*shortcut, live)
+        if keep:
+            # blurred copies the rays use stay resident, with the front's alpha plane
+            need_bytes += sum(plane(o.window) for o in live[:keep]) + plane(live[0].window) // 4
     else:
         # coombs / convolve / mcb: one layer step at a time
         need_bytes = max([o.bytes for o in live], default=0)
@@ -407,7 +450,9 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
     renders are split into passes; ``max_pass`` caps a pass's edge (default
     :data:`DEFAULT_MAX_PASS`).  ``optimise=False`` turns off culling,
     cropping and empty-tile skipping (every layer over the whole frame): the
-    image is the same, which the tests check.
+    image is the same, which the tests check.  It also turns off ``auto``'s ray
+    shortcut (:attr:`Plan.ray_front`), so there its ray pixels differ by the
+    rays' sampling error.
 
     Examples
     --------
@@ -449,6 +494,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
     if not optimise:
         labels = np.where(labels == "empty", "rpb" if model == "rpb" else "coombs", labels)
 
+    shortcut = _ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise else (-1, False)
     budget, per_buffer = _device_budget(be, max_device_bytes)
     max_pass = DEFAULT_MAX_PASS if max_pass is None else max(AUTO_TILE, (int(max_pass) // AUTO_TILE) * AUTO_TILE)
     # choose the largest square pass that fits (the whole frame when it does)
@@ -457,7 +503,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         regions = [(y, min(y + size, H), x, min(x + size, W)) for y in range(0, H, size) for x in range(0, W, size)]
         passes = []
         for reg in regions:
-            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, bboxes, culled, pixel_bytes)
+            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, bboxes, culled, pixel_bytes, shortcut)
             ty0, ty1 = reg[0] // AUTO_TILE, -(-reg[1] // AUTO_TILE)
             tx0, tx1 = reg[2] // AUTO_TILE, -(-reg[3] // AUTO_TILE)
             tl = labels[ty0:ty1, tx0:tx1]
@@ -482,4 +528,4 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
                 f"the budget is {budget} bytes (max_device_bytes={max_device_bytes!r})")
         size = max(AUTO_TILE, (size // 2 // AUTO_TILE) * AUTO_TILE or AUTO_TILE)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
-                budget, list(cocs), [l.name for l in sc.layers])
+                budget, list(cocs), [l.name for l in sc.layers], *shortcut)

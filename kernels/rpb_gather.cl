@@ -6,8 +6,17 @@
  * Layers are sampled bilinearly, zero outside the frame.  A ray stops as soon as
  * it is opaque (T == 0).  The layer `focus_layer` (coc exactly 0, at most one after
  * merging; -1 if none) is factored out: its term is P_f(x) * sum_s w_s T_f / sum_s w_s,
- * so an opaque in-focus front layer comes out exactly.  Sums are compensated
- * (Kahan) so thousands of float32 samples stay within 1e-6 of float64.
+ * so an opaque in-focus front layer comes out exactly.  Sums run plainly over blocks of
+ * BLOCK samples and the block sums are compensated (Kahan), so thousands of float32
+ * samples stay within 1e-6 of float64.
+ *
+ * With front_split != 0 the front layer's colour is not tapped: it comes from the front
+ * layer already convolved with the kernel the ray taps converge to (`front`, computed by the
+ * caller), scaled to the coverage the rays see (front_share), and only the front's alpha is
+ * tapped, from the alpha-only plane `front_alpha`, for the transmittance of the layers
+ * behind.  Same limit, less sampling error, a quarter of the front taps' data.
+ * rpb_gather_pair does the same for exactly two defocused layers with the back's
+ * convolution known too (see there).
  *
  * Work: a 3-D range (tile_size / 4, tile_size, >= n_tiles); work-item (i, j, t) computes the
  * output pixels (tiles[2t] + 4i + 0..3, tiles[2t+1] + j) inside the out_w x out_h output
@@ -26,6 +35,8 @@
  *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
  *           and fraction (fx, fy) in [0, 1): tap = x + (ox, oy), weights from (fx, fy)
  *   weights n_samples floats w_s
+ *   front, front_alpha  H*W float4 / H*W float (layer-window coordinates), read only when
+ *           front_split != 0 (layer 0 must then be defocused: focus_layer != 0)
  * -D switches:
  *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
  *                                    exceed the device's constant buffer size)
@@ -55,14 +66,6 @@ inline float4 fetch(__global const float4 *img, const int H, const int W, const 
 #endif
 }
 
-inline void kahan1(float *sum, float *comp, const float v)
-{
-    const float y = v - *comp;
-    const float t = *sum + y;
-    *comp = (t - *sum) - y;
-    *sum = t;
-}
-
 /* 4 consecutive pixels (x .. x+3, y) of one layer as a float16, zero outside the frame */
 inline float16 fetch4(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
@@ -70,6 +73,24 @@ inline float16 fetch4(__global const float4 *img, const int H, const int W, cons
         return vload16(0, (__global const float *)(img + y * W + x));
     return (float16)(fetch(img, H, W, x, y), fetch(img, H, W, x + 1, y),
                      fetch(img, H, W, x + 2, y), fetch(img, H, W, x + 3, y));
+}
+
+/* alpha of 4 consecutive pixels (x .. x+3, y) of an alpha-only plane, zero outside */
+inline float fetch_a(__global const float *a, const int H, const int W, const int x, const int y)
+{
+#if CLAMP_EDGES
+    return a[clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
+#else
+    return (x >= 0 && x < W && y >= 0 && y < H) ? a[y * W + x] : 0.0f;
+#endif
+}
+
+inline float4 fetch_a4(__global const float *a, const int H, const int W, const int x, const int y)
+{
+    if (y >= 0 && y < H && x >= 0 && x + 3 < W)
+        return vload4(0, a + y * W + x);
+    return (float4)(fetch_a(a, H, W, x, y), fetch_a(a, H, W, x + 1, y),
+                    fetch_a(a, H, W, x + 2, y), fetch_a(a, H, W, x + 3, y));
 }
 
 inline void kahan16(float16 *sum, float16 *comp, const float16 v)
@@ -98,9 +119,88 @@ inline float4 alphas(const float16 v)
     return (float4)(v.s3, v.s7, v.sb, v.sf);
 }
 
+/* the bilinear tap of layer `img` for 4 consecutive pixels at x0 + (0..3), y0 */
+inline float16 tap4(__global const float4 *img, const int H, const int W, const int x0, const int y0,
+                    const float fx, const float fy)
+{
+    float16 v = fetch4(img, H, W, x0, y0);
+    if (fx != 0.0f || fy != 0.0f) {
+        const float16 v10 = fetch4(img, H, W, x0 + 1, y0);
+        const float16 v01 = fetch4(img, H, W, x0, y0 + 1);
+        const float16 v11 = fetch4(img, H, W, x0 + 1, y0 + 1);
+        v = (1.0f - fy) * ((1.0f - fx) * v + fx * v10) + fy * ((1.0f - fx) * v01 + fx * v11);
+    }
+    return v;
+}
+
+/* the same for an alpha-only plane */
+inline float4 tap_a4(__global const float *a, const int H, const int W, const int x0, const int y0,
+                     const float fx, const float fy)
+{
+    float4 v = fetch_a4(a, H, W, x0, y0);
+    if (fx != 0.0f || fy != 0.0f) {
+        const float4 v10 = fetch_a4(a, H, W, x0 + 1, y0);
+        const float4 v01 = fetch_a4(a, H, W, x0, y0 + 1);
+        const float4 v11 = fetch_a4(a, H, W, x0 + 1, y0 + 1);
+        v = (1.0f - fy) * ((1.0f - fx) * v + fx * v10) + fy * ((1.0f - fx) * v01 + fx * v11);
+    }
+    return v;
+}
+
+#ifndef MIN_RATIO_COVERAGE
+#define MIN_RATIO_COVERAGE 1e-3f
+#endif
+
+/* The front layer's share of 4 pixels when its convolution `f` (premultiplied RGBA) is known
+ * and `cov` is its coverage as the rays saw it: colour f.rgb * cov / f.a (a ratio estimator:
+ * the front's colour then errs with the same coverage error as the layers behind, with
+ * opposite sign, as in the plain gather), f.rgb as it is where f.a < MIN_RATIO_COVERAGE
+ * (colour under alpha 0 included); alpha cov. */
+inline float16 front_share(const float16 f, const float4 cov)
+{
+    const float4 fa = alphas(f);
+    const float4 ratio = select((float4)(1.0f), cov / fmax(fa, MIN_RATIO_COVERAGE),
+                                isgreaterequal(fa, (float4)(MIN_RATIO_COVERAGE)));
+    float16 v = spread(ratio) * f;
+    v.s3 = cov.x; v.s7 = cov.y; v.sb = cov.z; v.sf = cov.w;
+    return v;
+}
+
+/* Which pixels of the work-item (x .. x+3 of output row yo) are wanted; returns the largest
+ * mask value among them (0: none). */
+inline int wanted(__global const uchar *mask, const int has_mask, const int xo, const int yo,
+                  const int out_w, uchar want[4])
+{
+    int top = 0;
+    for (int p = 0; p < 4; ++p) {
+        want[p] = (xo + p < out_w) ? (has_mask ? mask[yo * out_w + xo + p] : 1) : 0;
+        top = max(top, (int)want[p]);
+    }
+    return top;
+}
+
+inline void store4(__global float4 *out, const float16 r, const uchar want[4], const int xo, const int yo,
+                   const int out_w, const int x, const int y, const int H, const int W)
+{
+    float rr[16];
+    vstore16(r, 0, rr);
+    for (int p = 0; p < 4; ++p) {
+        if (want[p] && xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
+            float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
+            v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
+            out[yo * out_w + xo + p] = v;
+        }
+    }
+}
+
+/* Samples are summed plainly in blocks of BLOCK and the block sums compensated (Kahan):
+ * as accurate as compensating every sample, without its serial dependency chain. */
+#define BLOCK 16
+
 /* Each work-item computes 4 consecutive pixels of a row: every ray of one aperture
  * sample has the same offset for all of them, so the taps are two contiguous
- * float16 loads per row -- explicit vector code, which is what PoCL runs fast. */
+ * float16 loads per row -- explicit vector code, which is what PoCL runs fast.
+ * `wsum` is sum_s w_s (of the float32 weights, summed on the host in float64). */
 __kernel void rpb_gather(__global float4 *out,
                          __global const int *tiles,
                          const int n_tiles,
@@ -109,6 +209,7 @@ __kernel void rpb_gather(__global float4 *out,
                          SAMPLE_SPACE const float4 *taps,
                          SAMPLE_SPACE const float *weights,
                          const int n_samples,
+                         const float wsum,
                          const int n_layers,
                          const int H,
                          const int W,
@@ -118,7 +219,10 @@ __kernel void rpb_gather(__global float4 *out,
                          const int ox,
                          const int oy,
                          __global const uchar *mask,
-                         const int has_mask)
+                         const int has_mask,
+                         __global const float4 *front,
+                         __global const float *front_alpha,
+                         const int front_split)
 {
     const int t = get_global_id(2);
     const int i = 4 * get_global_id(0), j = get_global_id(1);
@@ -129,63 +233,127 @@ __kernel void rpb_gather(__global float4 *out,
     if (xo >= out_w || yo >= out_h)
         return;
     const int x = xo + ox, y = yo + oy;
-    uchar want[4] = {1, 1, 1, 1};
-    if (has_mask) {
-        int any = 0;
-        for (int p = 0; p < 4; ++p) {
-            want[p] = (xo + p < out_w) ? mask[yo * out_w + xo + p] : 0;
-            any |= want[p];
-        }
-        if (!any)
-            return;
-    }
+    uchar want[4];
+    if (!wanted(mask, has_mask, xo, yo, out_w, want))
+        return;
     const int plane = H * W;
-    float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f);
-    float4 tau = (float4)(0.0f), tau_c = (float4)(0.0f);
-    float wsum = 0.0f, wsum_c = 0.0f;
+    float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
+    float4 tau = (float4)(0.0f), tau_c = (float4)(0.0f), blk_tau = (float4)(0.0f);
+    float4 sa = (float4)(0.0f), sa_c = (float4)(0.0f), blk_sa = (float4)(0.0f);
     const float4 focus_alpha = focus_layer >= 0 ? alphas(fetch4(layers + focus_layer * plane, H, W, x, y))
                                                 : (float4)(0.0f);
 
     for (int s = 0; s < n_samples; ++s) {
         const float w = weights[s];
-        kahan1(&wsum, &wsum_c, w);
         float4 T = (float4)(1.0f);
         for (int k = 0; k < n_layers; ++k) {
             float4 a;
+            const float4 tp = taps[s * n_layers + k];
+            const int x0 = x + (int)tp.x, y0 = y + (int)tp.y;
             if (k == focus_layer) {
-                kahan4(&tau, &tau_c, w * T);
+                blk_tau += w * T;
                 a = focus_alpha;
+            } else if (k == 0 && front_split) {
+                a = tap_a4(front_alpha, H, W, x0, y0, tp.z, tp.w);
+                blk_sa += w * a;
             } else {
-                const float4 tp = taps[s * n_layers + k];
-                const int x0 = x + (int)tp.x;
-                const int y0 = y + (int)tp.y;
-                const float fx = tp.z, fy = tp.w;
-                __global const float4 *img = layers + k * plane;
-                float16 v = fetch4(img, H, W, x0, y0);
-                if (fx != 0.0f || fy != 0.0f) {
-                    const float16 v10 = fetch4(img, H, W, x0 + 1, y0);
-                    const float16 v01 = fetch4(img, H, W, x0, y0 + 1);
-                    const float16 v11 = fetch4(img, H, W, x0 + 1, y0 + 1);
-                    v = (1.0f - fy) * ((1.0f - fx) * v + fx * v10) + fy * ((1.0f - fx) * v01 + fx * v11);
-                }
-                kahan16(&acc, &acc_c, spread(w * T) * v);
+                const float16 v = tap4(layers + k * plane, H, W, x0, y0, tp.z, tp.w);
+                blk += spread(w * T) * v;
                 a = alphas(v);
             }
             T = T * (1.0f - a);
             if (all(T == (float4)(0.0f)))
                 break;
         }
+        if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
+            kahan16(&acc, &acc_c, blk);
+            kahan4(&tau, &tau_c, blk_tau);
+            kahan4(&sa, &sa_c, blk_sa);
+            blk = (float16)(0.0f);
+            blk_tau = blk_sa = (float4)(0.0f);
+        }
     }
     float16 r = acc / wsum;
     if (focus_layer >= 0)
         r = r + spread(tau / wsum) * fetch4(layers + focus_layer * plane, H, W, x, y);
-    float rr[16];
-    vstore16(r, 0, rr);
-    for (int p = 0; p < 4; ++p) {
-        if (want[p] && xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
-            float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
-            v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
-            out[yo * out_w + xo + p] = v;
+    if (front_split)  /* the front's colour from its convolution, its coverage from these rays */
+        r = r + front_share(fetch4(front, H, W, x, y), sa / wsum);
+    store4(out, r, want, xo, yo, out_w, x, y, H, W);
+}
+
+/* Two defocused layers with both convolutions known (`front`, `back`: each layer convolved
+ * with the kernel the ray taps converge to).  Per pixel
+ *     I = F + E[(1 - A_0) P_1]                        (mask value 1), or
+ *     I = F + back - E[A_0 P_1]                       (mask value 2),
+ * F = front_share(front, E[A_0]), expectations over the aperture samples.  Both have the
+ * same limit; a sample whose front taps are all opaque (value 1) or all transparent (value
+ * 2) needs no back tap, so the host picks 2 where the front is mostly transparent.  All
+ * wanted pixels of a work-item carry the same value. */
+__kernel void rpb_gather_pair(__global float4 *out,
+                              __global const int *tiles,
+                              const int n_tiles,
+                              const int tile_size,
+                              __global const float4 *layer1,
+                              SAMPLE_SPACE const float4 *taps,
+                              SAMPLE_SPACE const float *weights,
+                              const int n_samples,
+                              const float wsum,
+                              const int H,
+                              const int W,
+                              const int out_w,
+                              const int out_h,
+                              const int ox,
+                              const int oy,
+                              __global const uchar *mask,
+                              __global const float4 *front,
+                              __global const float *front_alpha,
+                              __global const float4 *back)
+{
+    const int t = get_global_id(2);
+    const int i = 4 * get_global_id(0), j = get_global_id(1);
+    if (t >= n_tiles || i >= tile_size || j >= tile_size)
+        return;
+    const int xo = tiles[2 * t] + i;
+    const int yo = tiles[2 * t + 1] + j;
+    if (xo >= out_w || yo >= out_h)
+        return;
+    const int x = xo + ox, y = yo + oy;
+    uchar want[4];
+    const int mode = wanted(mask, 1, xo, yo, out_w, want);
+    if (!mode)
+        return;
+    const int comp = mode == 2;
+    __global const float4 *img = layer1;
+    float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
+    float4 sa = (float4)(0.0f), sa_c = (float4)(0.0f), blk_sa = (float4)(0.0f);
+    for (int s = 0; s < n_samples; ++s) {
+        const float w = weights[s];
+        const float4 t0 = taps[2 * s];
+        const float4 a = tap_a4(front_alpha, H, W, x + (int)t0.x, y + (int)t0.y, t0.z, t0.w);
+        blk_sa += w * a;
+        const float4 g = comp ? a : 1.0f - a;
+        if (any(g != (float4)(0.0f))) {
+            const float4 t1 = taps[2 * s + 1];
+            blk += spread(w * g) * tap4(img, H, W, x + (int)t1.x, y + (int)t1.y, t1.z, t1.w);
+        }
+        if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
+            kahan16(&acc, &acc_c, blk);
+            kahan4(&sa, &sa_c, blk_sa);
+            blk = (float16)(0.0f);
+            blk_sa = (float4)(0.0f);
         }
     }
+    float16 r = acc / wsum;
+    if (comp)
+        r = fetch4(back, H, W, x, y) - r;
+    r = r + front_share(fetch4(front, H, W, x, y), sa / wsum);
+    store4(out, r, want, xo, yo, out_w, x, y, H, W);
+}
+
+/* The alpha channel of a float4 plane as a float plane (for rpb_gather's front_alpha). */
+__kernel void alpha_plane(__global float *dst, __global const float4 *src, const int n)
+{
+    const int i = get_global_id(0);
+    if (i < n)
+        dst[i] = src[i].w;
 }

@@ -20,7 +20,7 @@ EXPECTED_KERNELS = {
     "epc_divide.cl": {"epc_divide"},
     "mcb_under.cl": {"mcb_under"},
     "accumulate.cl": {"accumulate"},
-    "rpb_gather.cl": {"rpb_gather"},
+    "rpb_gather.cl": {"rpb_gather", "rpb_gather_pair", "alpha_plane"},
     "count_nonfinite.cl": {"count_nonfinite"},
     "convolve_layout.cl": {"convolve_layout"},
     "convolve_spans.cl": {"convolve_spans"},
@@ -165,3 +165,37 @@ def test_render_takes_and_returns_device_arrays(clb):
         assert rel_l2(out.get(), ref) <= REL_L2["opencl"], model
     with pytest.raises(ValueError, match="device_output"):
         dc.render(scene_host, backend="numpy", device_output=True)
+
+
+def test_freed_buffers_are_reused_without_changing_any_image():
+    require_opencl()
+    import gc
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    rng = np.random.default_rng(7)
+
+    def scene(h, w):
+        fg = rng.random((h, w, 4))
+        fg[..., 3] = (rng.random((h, w)) > 0.4).astype(float)
+        fg[..., :3] *= fg[..., 3:]
+        return dc.Scene([dc.Layer(fg, coc=-2.5), dc.Layer(rng.random((h, w, 4)) * [1, 1, 1, 0] + [0, 0, 0, 1],
+                                                                  coc=3.5)])
+    a, b = scene(40, 48), scene(33, 29)
+    be = OpenCLBackend()
+    fresh = {k: dc.render(s, model="auto", samples=16, backend=OpenCLBackend()) for k, s in (("a", a), ("b", b))}
+    first = dc.render(a, model="auto", samples=16, backend=be)
+    gc.collect()
+    held = be.held_bytes
+    assert held > 0                                   # freed buffers are kept for the next render
+    again = dc.render(a, model="auto", samples=16, backend=be)
+    gc.collect()
+    assert be.held_bytes == held                      # ... and reused: nothing new was allocated
+    other = dc.render(b, model="auto", samples=16, backend=be)
+    third = dc.render(a, model="auto", samples=16, backend=be)
+    for img, ref in ((first, fresh["a"]), (again, fresh["a"]), (other, fresh["b"]), (third, fresh["a"])):
+        assert np.array_equal(img, ref)
+    be.release_scratch()
+    assert be.held_bytes == 0 and be.scratch_bytes == 0
+    dc.render(a, model="auto", samples=16, backend=be)
+    gc.collect()
+    be.hold_within(0)
+    assert be.held_bytes == 0

@@ -56,16 +56,56 @@ class Backend(Protocol):
         """A zero image of ``(H, W)``."""
 
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
-            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0), mask=None):
+            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0), mask=None, edges="zero",
+            front=None, back=None):
         """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
         (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the layers.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
         those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
         ``(y, x)`` looks at layer pixel ``(y, x) + origin`` (layers may carry a halo).  A boolean
-        ``mask`` shaped like ``out`` limits the written pixels further."""
+        ``mask`` shaped like ``out`` limits the written pixels further.  ``edges="clamp"``: rays
+        leaving the layers see their edge pixel instead of nothing.
+
+        ``front``: ``layers[0]`` (defocused) already convolved with the kernel the ray taps
+        converge to (:meth:`~defocus_cl.aperture.Aperture.ray_footprint`), same shape as the
+        layers.  The front's colour term is then taken from it and only its alpha is sampled
+        (for the layers behind): the same expectation without that term's sampling error, and
+        cheaper rays.  Needs ``edges="zero"``.
+
+        ``back`` (with ``front``, two layers, both defocused): ``layers[1]`` convolved likewise.
+        ``mask`` then holds an estimator per pixel: 1 = ``front + E[(1 - A_0) P_1]``, 2 =
+        ``front + back - E[A_0 P_1]`` (same expectation; rays whose front taps are all
+        transparent cost nothing there).  The OpenCL kernel takes the choice per 4-pixel run
+        (output columns ``4m .. 4m+3``): the caller gives all wanted pixels of a run one value.
+        In both forms the alpha channel's front coverage comes from the rays, so a ray bundle
+        that ends on opaque layers has coverage 1."""
 
     def describe(self) -> str:
         """One line naming the backend and its device."""
+
+
+def check_front(front, back, layers, cocs, edges, mask):
+    """Validate ``rpb(front=..., back=...)`` (see :meth:`Backend.rpb`)."""
+    if back is not None:
+        if front is None or len(layers) != 2:
+            raise ValueError(f"rpb back= needs front= and exactly two layers, got {len(layers)} layer(s)"
+                             + ("" if front is not None else " and no front"))
+        if cocs[1] == 0:
+            raise ValueError("rpb back= needs a defocused back layer (cocs[1] != 0)")
+        if mask is None:
+            raise ValueError("rpb back= needs a mask of estimator choices (1 or 2 per wanted pixel)")
+        if tuple(back.shape[:2]) != tuple(layers[1].shape[:2]):
+            raise ValueError(f"rpb back shape {tuple(back.shape[:2])} differs from the layers' "
+                             f"{tuple(layers[1].shape[:2])}")
+    if front is None:
+        return
+    if cocs[0] == 0:
+        raise ValueError("rpb front= needs a defocused front layer (cocs[0] != 0); an in-focus one is exact already")
+    if edges != "zero":
+        raise ValueError(f"rpb front= needs edges='zero' (the convolution is zero-padded), got edges={edges!r}")
+    if tuple(front.shape[:2]) != tuple(layers[0].shape[:2]):
+        raise ValueError(f"rpb front shape {tuple(front.shape[:2])} differs from the layers' "
+                         f"{tuple(layers[0].shape[:2])}")
 
 
 _FACTORIES = {}

@@ -139,6 +139,9 @@ class ConvolutionEngine:
         self._plans: OrderedDict = OrderedDict()
         self._max_plans = int(max_plans)
         self._scratch: dict = {}
+        #: called with the bytes a scratch buffer is about to grow by, before it grows (the
+        #: backend frees buffers it holds for reuse so that its device total stays bounded)
+        self.before_grow = None
         self.costs = dict(DEFAULT_COSTS if costs is None else costs)
         self._rows_per_item = rows_per_item
         self._tiling_arg = tiling
@@ -173,6 +176,10 @@ class ConvolutionEngine:
         """Scratch buffer of at least ``nbytes`` (grown, never shrunk)."""
         cur = self._scratch.get(name)
         if cur is None or cur.size < nbytes:
+            if self.before_grow is not None:
+                self.before_grow(max(int(nbytes), 16) - (0 if cur is None else cur.size))
+            if cur is not None:
+                self._scratch.pop(name).release()
             cur = self.cl.Buffer(self.runtime.context, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 16))
             self._scratch[name] = cur
         return cur

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from ..aperture import Footprint
-from .base import register
+from .base import check_front, register
 
 
 def _pad(img, h):
@@ -87,7 +87,20 @@ def _bilinear_shift(pad, p, H, W, dx, dy):
     return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
 
 
-def ray_gather(layers, cocs, samples, weights, edges="zero"):
+#: below this convolved front coverage its colour is taken as it is, not rescaled
+MIN_RATIO_COVERAGE = 1e-3
+
+
+def _coverage_ratio(sampled, exact):
+    """The factor on the front's convolved colour: its coverage as these rays see it over its
+    exact coverage (a ratio estimator: the front's colour then errs with the same coverage
+    error as the layers behind, with opposite sign, as in the plain gather); 1 where the
+    exact coverage is below :data:`MIN_RATIO_COVERAGE` (colour under alpha 0 included)."""
+    ok = exact >= MIN_RATIO_COVERAGE
+    return np.where(ok, sampled / np.where(ok, exact, 1.0), 1.0)
+
+
+def ray_gather(layers, cocs, samples, weights, edges="zero", front=None, back=None, modes=None):
     """Reference ray gather (DESIGN §3), float64.
 
     ``out = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s) / sum_s w_s`` with
@@ -95,7 +108,9 @@ def ray_gather(layers, cocs, samples, weights, edges="zero"):
     factored as ``P_k(x) * sum_s w_s T_k / sum_s w_s``, so an opaque in-focus
     front layer comes out exactly.  ``edges="zero"``: rays leaving the layers
     see nothing; ``"clamp"``: they see the nearest edge pixel (the scene is
-    taken to continue past the frame).
+    taken to continue past the frame).  ``front``, ``back``, ``modes``: see
+    ``Backend.rpb`` (the front's colour term from its convolution; with ``back``, per pixel
+    ``modes == 2`` takes the complementary estimator ``back - E[A_0 P_1]``).
     """
     H, W, _ = layers[0].shape
     reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
@@ -106,6 +121,8 @@ def ray_gather(layers, cocs, samples, weights, edges="zero"):
         pads = [None if c == 0 else _pad(l, p) for l, c in zip(layers, cocs)]
     acc = np.zeros((H, W, 4))
     tau = [np.zeros((H, W)) if c == 0 else None for c in cocs]
+    sa = np.zeros((H, W))       # sampled coverage of the front (when its colour comes from `front`)
+    comp = None if back is None else (modes == 2)
     wsum = 0.0
     T = np.empty((H, W))
     for (sx, sy), w in zip(samples.tolist(), weights.tolist()):
@@ -115,13 +132,22 @@ def ray_gather(layers, cocs, samples, weights, edges="zero"):
             if c == 0:
                 v = layers[k]
                 tau[k] += w * T
+            elif k == 0 and front is not None:
+                v = _bilinear_shift(pads[k][..., 3:], p, H, W, c * sx, c * sy)
+                sa += w * v[..., 0]
             else:
                 v = _bilinear_shift(pads[k], p, H, W, c * sx, c * sy)
-                acc += (w * T)[..., None] * v
-            T *= 1.0 - v[..., 3]
-            if not T.any():
+                g = T if comp is None else np.where(comp, 1.0 - T, T)  # 1 - T = A_0 for two layers
+                acc += (w * g)[..., None] * v
+            T *= 1.0 - v[..., -1]
+            if comp is None and not T.any():
                 break
     out = acc / wsum
+    if comp is not None:
+        out[comp] = back[comp] - out[comp]
+    if front is not None:
+        out[..., :3] += front[..., :3] * _coverage_ratio(sa / wsum, front[..., 3])[..., None]
+        out[..., 3] += sa / wsum
     for k, c in enumerate(cocs):
         if c == 0:
             out += (tau[k] / wsum)[..., None] * layers[k]
@@ -184,7 +210,8 @@ class NumpyBackend:
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
-            mask=None, edges="zero"):
+            mask=None, edges="zero", front=None, back=None):
+        check_front(front, back, layers, cocs, edges, mask)
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         H, W = layers[0].shape[:2]
@@ -217,11 +244,18 @@ class NumpyBackend:
                 cy0, cy1 = max(ly0 - halo, 0), min(ly1 + halo, H)
                 cx0, cx1 = max(lx0 - halo, 0), min(lx1 + halo, W)
                 crop = [l[cy0:cy1, cx0:cx1] for l in layers]
-                r = ray_gather(crop, list(cocs), samples, weights, edges)[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                fr = None if front is None else front[cy0:cy1, cx0:cx1]
+                bk = None if back is None else back[cy0:cy1, cx0:cx1]
+                md = None
+                if back is not None:  # the estimator choices, in layer-window coordinates of the crop
+                    md = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
+                    md[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0] = mask[y0:y1, x0:x1]
+                r = ray_gather(crop, list(cocs), samples, weights, edges, fr, bk, md)[
+                    ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
                 if mask is None:
                     out[y0:y1, x0:x1] = r
                 else:
-                    m = mask[y0:y1, x0:x1]
+                    m = mask[y0:y1, x0:x1] != 0
                     out[y0:y1, x0:x1][m] = r[m]
         return out
 

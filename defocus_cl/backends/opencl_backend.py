@@ -18,8 +18,9 @@ import numpy as np
 
 import weakref
 
-from .base import register
+from .base import check_front, register
 from .cl_runtime import CLRuntime, round_up
+from .numpy_backend import MIN_RATIO_COVERAGE
 
 _probe_cache: dict = {}
 
@@ -52,8 +53,17 @@ class OpenCLBackend:
         self.bytes_uploaded = 0
         self.bytes_downloaded = 0
         #: device bytes held by the arrays this backend made: now, and the most at once
+        #: (``peak_bytes`` counts the recycled buffers held and the engine's scratch too)
         self.live_bytes = 0
         self.peak_bytes = 0
+        #: buffers of freed arrays, by byte size, reused for the next array of that size (a
+        #: fresh buffer costs its first touch: ~1.5 ms per 4 MiB on PoCL)
+        self._held = {}
+        self.held_bytes = 0
+        #: what live + held + scratch may reach before held buffers are given back (None: any
+        #: allocation of a size not held gives them all back, so the sum never passes the
+        #: live peak); ``execute`` sets it to the plan's device estimate
+        self.hold_limit = None
 
     # -- plumbing ---------------------------------------------------------------
     @property
@@ -65,6 +75,7 @@ class OpenCLBackend:
         if self._conv is None:
             from .cl_convolve import ConvolutionEngine
             self._conv = ConvolutionEngine(self.rt)
+            self._conv.before_grow = self._give_back
         return self._conv
 
     def describe(self):
@@ -74,16 +85,52 @@ class OpenCLBackend:
         import pyopencl.array as cla
         return cla
 
-    def _track(self, arr):
-        """Count ``arr``'s device bytes until it is garbage-collected."""
-        n = int(arr.nbytes)
+    def _note_peak(self):
+        self.peak_bytes = max(self.peak_bytes, self.live_bytes + self.held_bytes + self.scratch_bytes)
+
+    def _new(self, shape, dtype=np.float32):
+        """An uninitialised tracked device array; its buffer is a held one of the same size when
+        there is one.  The queue is in order, so work enqueued on a freed array's buffer has
+        run before anything enqueued later writes it again."""
+        import pyopencl as cl
+        shape = tuple(int(d) for d in shape)
+        n = max(int(np.prod(shape)) * np.dtype(dtype).itemsize, 1)
+        free = self._held.get(n)
+        if free:
+            buf = free.pop()
+            self.held_bytes -= n
+        else:
+            self._give_back(n)
+            buf = cl.Buffer(self.rt.context, cl.mem_flags.READ_WRITE, n)
+        arr = self._array().Array(self.queue, shape, dtype, data=buf)
         self.live_bytes += n
-        self.peak_bytes = max(self.peak_bytes, self.live_bytes + self.scratch_bytes)
-        weakref.finalize(arr, self._untrack, n)
+        self._note_peak()
+        weakref.finalize(arr, self._recycle, buf, n)
         return arr
 
-    def _untrack(self, n):
+    def hold_within(self, limit):
+        """Let held buffers stay while live + held + scratch is at most ``limit`` bytes (None:
+        give them all back whenever a size not held is asked for); gives back any excess now."""
+        self.hold_limit = None if limit is None else int(limit)
+        if limit is not None:
+            self._give_back()
+
+    def _recycle(self, buf, n):
         self.live_bytes -= n
+        self._held.setdefault(n, []).append(buf)
+        self.held_bytes += n
+
+    def _give_back(self, need=0):
+        """Free held buffers until ``need`` more bytes fit under ``hold_limit`` (all of them
+        when there is no limit)."""
+        limit = self.hold_limit
+        for size in sorted(self._held, reverse=True):
+            bufs = self._held[size]
+            while bufs and (limit is None or self.live_bytes + self.held_bytes + self.scratch_bytes + need > limit):
+                bufs.pop().release()
+                self.held_bytes -= size
+            if not bufs:
+                del self._held[size]
 
     @property
     def scratch_bytes(self) -> int:
@@ -101,9 +148,13 @@ class OpenCLBackend:
         return int(count.get()[0])
 
     def release_scratch(self):
-        """Free the convolution engine's cached scratch planes and weight tables."""
+        """Free the convolution engine's cached scratch planes and weight tables, and the
+        buffers held for reuse."""
         if self._conv is not None:
             self._conv.release()
+        limit, self.hold_limit = self.hold_limit, None
+        self._give_back()
+        self.hold_limit = limit
 
     def reset_peak(self):
         self.peak_bytes = self.live_bytes + self.scratch_bytes
@@ -122,10 +173,18 @@ class OpenCLBackend:
             if rgba.dtype != np.float32 or rgba.ndim != 3 or rgba.shape[2] != 4 or not rgba.flags.c_contiguous:
                 raise TypeError(f"device image must be a C-contiguous (H, W, 4) float32 pyopencl array, "
                                 f"got shape {rgba.shape} dtype {rgba.dtype}")
-            return self._track(rgba.copy(queue=self.queue))
+            return self._copy(rgba)
         host = np.ascontiguousarray(rgba, dtype=np.float32)
         self.bytes_uploaded += host.nbytes
-        return self._track(cla.to_device(self.queue, host))
+        arr = self._new(host.shape, np.float32)
+        arr.set(host, queue=self.queue)
+        return arr
+
+    def _copy(self, img):
+        import pyopencl as cl
+        arr = self._new(img.shape, img.dtype)
+        cl.enqueue_copy(self.queue, arr.data, img.data, byte_count=int(img.nbytes))
+        return arr
 
     def download(self, img):
         out = img.get(queue=self.queue)
@@ -133,25 +192,29 @@ class OpenCLBackend:
         return out
 
     def zeros(self, shape):
-        cla = self._array()
-        return self._track(cla.zeros(self.queue, tuple(shape) + (4,), np.float32))
+        import pyopencl as cl
+        arr = self._new(tuple(shape) + (4,), np.float32)
+        cl.enqueue_fill_buffer(self.queue, arr.data, np.float32(0), 0, int(arr.nbytes))
+        return arr
 
     def empty_like(self, img):
-        return self._track(self._array().empty_like(img))
+        return self._new(img.shape, img.dtype)
 
     def convolve(self, img, footprint):
         if footprint.kind == "identity":
-            return self._track(img.copy(queue=self.queue))
+            return self._copy(img)
         H, W = img.shape[:2]
         out = self.empty_like(img)
         self.conv.convolve(img.data, out.data, H, W, footprint)
+        self._note_peak()  # the engine's scratch may have grown
         return out
 
     def beta(self, shape, footprint):
         cla = self._array()
         H, W = shape
-        out = self._track(cla.empty(self.queue, (H, W), np.float32))
+        out = self._new((H, W), np.float32)
         self.conv.beta(out.data, H, W, footprint)
+        self._note_peak()
         return out
 
     def _launch2d(self, kernel, w, h, *args):
@@ -184,15 +247,26 @@ class OpenCLBackend:
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
-            mask=None, edges="zero"):
+            mask=None, edges="zero", front=None, back=None):
         import pyopencl as cl
         cla = self._array()
         H, W = layers[0].shape[:2]
+        check_front(front, back, layers, cocs, edges, mask)
         L = len(layers)
         plane = H * W
-        stack = self._track(cla.empty(self.queue, (L, H, W, 4), np.float32))
-        for k, lay in enumerate(layers):
-            cl.enqueue_copy(self.queue, stack.data, lay.data, dst_offset=k * plane * 16, byte_count=plane * 16)
+        if out is None:
+            out = self._new((H, W, 4), np.float32)
+        oh, ow = out.shape[:2]
+        if tiles is None:
+            tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
+        if len(tiles) == 0:
+            return out
+        if back is None:  # the general kernel reads the layers as one stack
+            stack = self._new((L, H, W, 4), np.float32)
+            for k, lay in enumerate(layers):
+                cl.enqueue_copy(self.queue, stack.data, lay.data, dst_offset=k * plane * 16, byte_count=plane * 16)
+        else:             # the pair kernel reads the back layer itself
+            stack = layers[1]
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         off = samples[:, None, :] * np.asarray(cocs, np.float64)[None, :, None]  # (S, L, 2) in float64
@@ -201,22 +275,25 @@ class OpenCLBackend:
         focus = [k for k, c in enumerate(cocs) if c == 0]
         focus_layer = focus[0] if focus else -1
         taps_d = cla.to_device(self.queue, np.ascontiguousarray(taps.reshape(-1, 4)))
-        w_d = cla.to_device(self.queue, weights.astype(np.float32))
+        w32 = weights.astype(np.float32)
+        w_d = cla.to_device(self.queue, w32)
+        wsum = np.float32(np.sum(w32, dtype=np.float64))  # the sum of the weights the kernel reads
         in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
-        k = self._k("rpb_gather.cl", "rpb_gather", (f"-DSAMPLES_IN_CONSTANT={int(in_const)}",
-                                                     f"-DCLAMP_EDGES={int(edges == 'clamp')}"))
-        if out is None:
-            out = self._track(cla.empty(self.queue, (H, W, 4), np.float32))
-        oh, ow = out.shape[:2]
-        if tiles is None:
-            tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
-        if len(tiles) == 0:
-            return out
+        options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DCLAMP_EDGES={int(edges == 'clamp')}",
+                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
+        k = self._k("rpb_gather.cl", "rpb_gather" if back is None else "rpb_gather_pair", options)
         tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
         if mask is not None and mask.shape != (oh, ow):
             raise ValueError(f"rpb mask shape {mask.shape} differs from the output's {(oh, ow)}")
         mask_d = cla.to_device(self.queue, np.ascontiguousarray(mask if mask is not None else np.ones((1, 1), bool),
                                                                  dtype=np.uint8))
+        if front is not None:
+            front_alpha = self._new((H, W), np.float32)
+            self._launch1d(self._k("rpb_gather.cl", "alpha_plane"), plane, front_alpha.data, layers[0].data,
+                           np.int32(plane))
+            front_d, front_alpha_d = front.data, front_alpha.data
+        else:
+            front_d, front_alpha_d = mask_d.data, mask_d.data  # not read
         ts = int(tile_size)
         if ts % 4:
             raise ValueError(f"rpb tile_size must be a multiple of 4, got {ts}")
@@ -228,11 +305,16 @@ class OpenCLBackend:
         ly = min(ts, dims[1], max(1, limit // lx))
         lz = max(1, min(dims[2], 64 // (lx * ly), limit // (lx * ly), len(tiles)))
         n_tiles = len(tiles)
-        k(self.queue, (round_up(ts // 4, lx), round_up(ts, ly), round_up(n_tiles, lz)), (lx, ly, lz), out.data,
-          tiles_d.data, np.int32(n_tiles), np.int32(ts), stack.data, taps_d.data, w_d.data,
-          np.int32(len(weights)), np.int32(L), np.int32(H), np.int32(W), np.int32(focus_layer),
-          np.int32(ow), np.int32(oh), np.int32(origin[1]), np.int32(origin[0]), mask_d.data,
-          np.int32(mask is not None))
+        grid = ((round_up(ts // 4, lx), round_up(ts, ly), round_up(n_tiles, lz)), (lx, ly, lz))
+        head = (out.data, tiles_d.data, np.int32(n_tiles), np.int32(ts), stack.data, taps_d.data, w_d.data,
+                np.int32(len(weights)), wsum)
+        if back is None:
+            k(self.queue, *grid, *head, np.int32(L), np.int32(H), np.int32(W), np.int32(focus_layer),
+              np.int32(ow), np.int32(oh), np.int32(origin[1]), np.int32(origin[0]), mask_d.data,
+              np.int32(mask is not None), front_d, front_alpha_d, np.int32(front is not None))
+        else:
+            k(self.queue, *grid, *head, np.int32(H), np.int32(W), np.int32(ow), np.int32(oh),
+              np.int32(origin[1]), np.int32(origin[0]), mask_d.data, front_d, front_alpha_d, back.data)
         return out
 
     def finish(self):
