@@ -219,9 +219,10 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     it exact); "non-uniform" is tested as "some content and some pixel not
     opaque within reach", a superset that only ever adds rays.  Such pixels need rays; where the front-most visible layer is
     opaque over its whole reach every model is that plane's convolution;
-    where no layer reaches there is nothing to do.  Reaches are squares (a
-    superset of the disk) and the frame edge is not an occlusion edge (alpha
-    is edge-replicated).
+    where no layer reaches there is nothing to do.  A reach is the set of
+    pixels the bilinear taps of aperture points within ``|c_j| * support`` can
+    touch (:func:`_disk_rows`), and the frame edge is not an occlusion edge
+    (alpha is edge-replicated).
     """
     ap = get_aperture(aperture)
     cocs = scene.cocs
@@ -232,13 +233,13 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     first_visible = np.ones((H, W), dtype=bool)
     reached = np.zeros((H, W), dtype=bool)
     for j, (lay, c) in enumerate(zip(scene.layers, cocs)):
-        r = _reach(c, ap)
+        r = abs(c) * ap.support if c != 0 else 0.0
         # Two boolean running filters per layer: "some content within reach" and "some
         # pixel not opaque within reach".  Both together mean the alpha is not uniform
         # (a superset: a uniformly half-transparent region also counts, which only costs
         # rays, never accuracy); emissive colour under alpha 0 counts as content.
-        content = _bool_reach(_content(lay), r)
-        notfull = _bool_reach(lay.rgba[..., 3] < 1.0, r)
+        content = _bool_reach_disk(_content(lay), r)
+        notfull = _bool_reach_disk(lay.rgba[..., 3] < 1.0, r)
         reached |= content
         visible = undecided & content
         if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
@@ -252,6 +253,52 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
         first_visible &= ~visible
     labels[~reached] = EMPTY
     return labels
+
+
+def _disk_rows(radius: float) -> list:
+    """Rows ``(dy, w)`` of the pixel offsets a ray's bilinear taps can reach when its
+    aperture point lies within ``radius`` pixels: offset ``(dx, dy)`` is reached iff the
+    2x2 square of sample positions whose taps include it, ``[dx-1, dx+1] x [dy-1, dy+1]``,
+    meets the disk, i.e. ``max(0, |dx|-1)^2 + max(0, |dy|-1)^2 <= radius^2``; row ``dy``
+    holds ``|dx| <= w``."""
+    r2 = (radius * (1.0 + 1e-12)) ** 2 + 1e-12  # rounding of c * s must not lose a tap
+    n = int(math.floor(radius)) + 1
+    rows = []
+    for dy in range(-n, n + 1):
+        e = max(0, abs(dy) - 1) ** 2
+        if e <= r2:
+            rows.append((dy, 1 + int(math.floor(math.sqrt(r2 - e)))))
+    return rows
+
+
+def _bool_reach_disk(mask: np.ndarray, radius: float) -> np.ndarray:
+    """Pixels with some ``True`` of ``mask`` among the offsets of :func:`_disk_rows`
+    (edge-replicated): the rays' reach of an aperture point within ``radius``, ~25% smaller
+    than its bounding square.  Horizontal runs come from a doubling table (each width is the
+    OR of two table entries), then one OR per row of the disk."""
+    if radius <= 0 or not mask.any() or mask.all():
+        return mask
+    rows = _disk_rows(radius)
+    n = max(abs(dy) for dy, _ in rows)
+    wmax = max(w for _, w in rows)
+    H, W = mask.shape
+    m = np.pad(mask, ((n, n), (wmax, wmax)), mode="edge")
+    # table[k][:, x] = OR of m[:, x .. x + 2^k - 1]
+    table = [m]
+    while 2 ** len(table) <= 2 * wmax + 1:
+        prev, h = table[-1], 2 ** (len(table) - 1)
+        table.append(prev[:, :prev.shape[1] - h] | prev[:, h:])
+    runs = {}
+    for w in sorted({w for _, w in rows}):
+        width = 2 * w + 1
+        k = width.bit_length() - 1
+        t = table[k]
+        a = wmax - w                        # first column of the run for output column 0
+        runs[w] = t[:, a:a + W] | t[:, a + width - 2 ** k:a + width - 2 ** k + W]
+    out = np.zeros((H, W), dtype=bool)
+    for dy, w in rows:
+        out |= runs[w][n + dy:n + dy + H]
+    return out
 
 
 def _bool_reach(mask: np.ndarray, r: int) -> np.ndarray:

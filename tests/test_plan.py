@@ -202,6 +202,31 @@ def test_reach_filter_matches_brute_force(rng):
         assert np.array_equal(_bool_reach(m, r), brute), (shape, r)
 
 
+def test_disk_reach_holds_every_tap_and_matches_brute_force(rng):
+    from defocus_cl.aperture import Disk, Gaussian, Polygon
+    from defocus_cl.plan import _bool_reach_disk, _disk_rows
+    for radius in (0.3, 1.0, 2.5, 6.0, 9.0, 13.7):
+        rows = dict(_disk_rows(radius))
+        # every bilinear tap of every aperture point within the radius is in the reach
+        for ap in (Disk(), Gaussian(), Polygon(5)):
+            s, _ = ap.samples(2048)
+            off = np.floor(s * radius / ap.support)
+            for ex, ey in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                for dx, dy in zip((off[:, 0] + ex).astype(int), (off[:, 1] + ey).astype(int)):
+                    assert dy in rows and abs(dx) <= rows[dy], (radius, ap, dx, dy)
+        # and the filter is the OR over exactly those offsets
+        for shape in ((37, 53), (1, 9), (9, 1), (20, 3)):
+            m = rng.random(shape) > 0.97
+            n = max(abs(dy) for dy in rows)
+            wmax = max(rows.values())
+            pad = np.pad(m, ((n, n), (wmax, wmax)), mode="edge")
+            brute = np.zeros(shape, bool)
+            for dy, w in rows.items():
+                for dx in range(-w, w + 1):
+                    brute |= pad[n + dy:n + dy + shape[0], wmax + dx:wmax + dx + shape[1]]
+            assert np.array_equal(_bool_reach_disk(m, radius), brute), (shape, radius)
+
+
 @pytest.mark.parametrize("model,boundary,aperture", [("coombs", "zero", "disk"), ("coombs", "epc", "gaussian"),
                                                       ("mcb", "epc", "disk"), ("auto", "zero", "disk"),
                                                       ("rpb", "epc", "polygon:6")])
