@@ -34,7 +34,8 @@ import numpy as np
 
 from .errors import DefocusError
 
-__all__ = ["ImageIOError", "read_image", "read_header", "read_parts", "write_image", "write_parts",
+__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
+           "write_parts", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX"]
 
@@ -240,6 +241,112 @@ def read_image(path, *, alpha="auto", colorspace="auto", subimage=0):
     with _open_input(path) as inp:
         spec, data = _read_pixels(inp, path, subimage)
     return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+
+
+def read_spec(path, *, subimage=0):
+    """``(height, width, channel names)`` of a file's image, from its header alone."""
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        if subimage and not inp.seek_subimage(subimage, 0):
+            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        spec = inp.spec()
+        return spec.height, spec.width, [str(n) for n in spec.channelnames]
+
+
+def read_rows(path, y0, y1, *, alpha="auto", colorspace="auto", subimage=0):
+    """Rows ``y0:y1`` of an image file as linear premultiplied RGBA float32 (the same
+    conversion as :func:`read_image`, on those rows only: a large file streams through)."""
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        if subimage and not inp.seek_subimage(subimage, 0):
+            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        spec = inp.spec()
+        if not (0 <= y0 < y1 <= spec.height):
+            raise ValueError(f"{path}: rows {y0}:{y1} outside the image's {spec.height} rows")
+        data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+        err = _message(inp.geterror) if inp.has_error else ""
+        if data is None or err:
+            err = err or _message(_oiio().geterror) or "read failed"
+            raise ImageIOError(f"{path}: cannot read rows {y0}:{y1} (truncated or corrupt file?): {err}")
+        data = np.asarray(data, dtype=np.float32)
+        if data.ndim == 2:
+            data = data[..., None]
+        if data.shape != (y1 - y0, spec.width, spec.nchannels):
+            raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, header says "
+                               f"{(y1 - y0, spec.width, spec.nchannels)}")
+        return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+
+
+class StreamWriter:
+    """Writes an image band by band (rows in order) to a temporary file that replaces
+    ``path`` only when :meth:`close` succeeds; :meth:`abort` (or an exception inside a
+    ``with`` block) removes it and leaves ``path`` untouched.  Same encodings as
+    :func:`write_image`."""
+
+    def __init__(self, path, height, width, channels=4, *, half=False, bits=None, attributes=None):
+        self.path = os.fspath(path)
+        self.height, self.width, self.next_row = int(height), int(width), 0
+        self._half, self._bits = half, bits
+        probe = np.zeros((1, 1, channels), np.float32)
+        spec, _ = _prepare(self.path, probe, half=half, bits=bits, attributes=attributes)
+        spec.width, spec.height = self.width, self.height
+        spec.full_width, spec.full_height = self.width, self.height
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        oiio = _oiio()
+        self._out = oiio.ImageOutput.create(self._tmp)
+        if self._out is None or not self._out.open(self._tmp, spec):
+            err = (self._out.geterror() if self._out is not None else "") or oiio.geterror()
+            self.abort()
+            raise ImageIOError(f"{self.path}: cannot open for writing: {err}")
+
+    def write_rows(self, rows):
+        """Append the next ``len(rows)`` rows (linear premultiplied, ``(h, width, C)``)."""
+        a = _as_output_array(rows, self.path)
+        h = a.shape[0]
+        if a.shape[1] != self.width or self.next_row + h > self.height:
+            raise ValueError(f"{self.path}: rows of shape {a.shape} do not continue a {self.width}x{self.height} "
+                             f"image at row {self.next_row}")
+        if _format_of(self.path) == "openexr":
+            data, _ = _exr_data(a, self.path, self._half)
+        else:
+            bits = _DEFAULT_BITS[_format_of(self.path)] if self._bits is None else self._bits
+            data, _, _ = _encoded_data(a, self.path, bits)
+        if not self._out.write_scanlines(self.next_row, self.next_row + h, 0, data):
+            raise ImageIOError(f"{self.path}: write failed: {self._out.geterror() or _oiio().geterror()}")
+        self.next_row += h
+
+    def close(self):
+        if self.next_row != self.height:
+            self.abort()
+            raise ImageIOError(f"{self.path}: only {self.next_row} of {self.height} rows were written")
+        ok = self._out.close()
+        if not ok:
+            err = self._out.geterror() or _oiio().geterror()
+            self.abort()
+            raise ImageIOError(f"{self.path}: write failed on close: {err}")
+        self._out = None
+        self._ctx.__exit__(None, None, None)
+        return self.path
+
+    def abort(self):
+        if getattr(self, "_out", None) is not None:
+            self._out.close()
+            self._out = None
+        ctx, self._ctx = getattr(self, "_ctx", None), None
+        if ctx is not None:
+            err = ImageIOError(f"{self.path}: write aborted")
+            ctx.__exit__(type(err), err, None)  # removes the temporary file; `path` stays as it was
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
 
 
 def _to_linear_premultiplied(spec, data, path, alpha, colorspace):

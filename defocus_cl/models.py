@@ -30,7 +30,7 @@ import numpy as np
 from .aperture import Aperture, get_aperture
 from .backends import base
 from .errors import BackendUnavailableError
-from .scene import Layer, Scene
+from .scene import Layer, Scene, _LazyLayer, _OverLayer
 from ._validate import choice, finite_real
 
 __all__ = ["render", "blur", "available_backends", "get_backend", "MODELS", "BOUNDARIES",
@@ -109,16 +109,22 @@ def default_samples(cocs, aperture: Aperture) -> int:
     return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
 
 
-def _dominant_coc(scene: Scene) -> float:
-    """The coc of the layer with the largest visible coverage (in focus)."""
-    T = np.ones(scene.shape)
+def _dominant_coc(scene: Scene, band: int = 256) -> float:
+    """The coc of the layer with the largest visible coverage (in focus); bands of rows at a
+    time, so file layers stream through."""
+    H, W = scene.shape
+    cov = np.zeros(len(scene.layers))
+    for y in range(0, H, band):
+        box = (y, min(y + band, H), 0, W)
+        T = np.ones((box[1] - y, W))
+        for k, lay in enumerate(scene.layers):
+            a = lay.region(box)[..., 3]
+            cov[k] += float((T * a).sum())
+            T = T * (1.0 - a)
     best, best_cov = scene.cocs[-1], -1.0
-    for lay, c in zip(scene.layers, scene.cocs):
-        a = lay.rgba[..., 3]
-        cov = float((T * a).sum())
-        if cov > best_cov:
-            best, best_cov = c, cov
-        T = T * (1.0 - a)
+    for c, v in zip(scene.cocs, cov.tolist()):
+        if v > best_cov:
+            best, best_cov = c, v
     return best
 
 
@@ -205,19 +211,12 @@ def _flattened(sc: Scene) -> Scene:
     once per scene (plan and execute both need it; a scene's layers do not change)."""
     flat = getattr(sc, "_flattened_scene", None)
     if flat is None:
-        flat = Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
+        if any(isinstance(l, _LazyLayer) for l in sc.layers):  # composed a region at a time
+            flat = Scene([_OverLayer(sc.layers, "flattened", None, _dominant_coc(sc))])
+        else:
+            flat = Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
         sc._flattened_scene = flat
     return flat
-
-
-def _uniform_labels(sc: Scene, ap: Aperture, model: str) -> np.ndarray:
-    """Tile labels of a model that runs everywhere: rays skip tiles nothing reaches."""
-    from .plan import AUTO_TILE, EMPTY, RPB, _tile_labels, reached_pixels
-    if model == "rpb":
-        labels = _tile_labels(np.where(reached_pixels(sc, ap), RPB, EMPTY).astype(np.int8), AUTO_TILE)
-        return labels
-    H, W = sc.shape
-    return np.full((-(-H // AUTO_TILE), -(-W // AUTO_TILE)), model, dtype="<U8")
 
 
 def _ray_samples(cocs, ap, n):
@@ -301,7 +300,7 @@ def _run_pass(be, sc, ap, plan, p):
         tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
         mask = p.ray_mask
         if keep == 2:
-            mask = _estimators(mask, sc.layers[ks[0]].rgba[ry0:ry1, rx0:rx1, 3])
+            mask = _estimators(mask, sc.layers[ks[0]].region(p.region)[..., 3])
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
                origin=(ry0 - wy0, rx0 - wx0), mask=mask,
                edges="clamp" if plan.boundary == "epc" else "zero",
@@ -329,7 +328,7 @@ def _upload_layer(be, layer, window):
     if (dev is not None and be.name == "opencl" and tuple(window) == (0, H, 0, W)
             and dev.context.int_ptr == be.rt.context.int_ptr):
         return be.upload(dev)
-    return be.upload(layer.rgba[_crop(window)])
+    return be.upload(layer.region(window))
 
 
 def _run_mcb(be, sc, ap, plan, p, live, rshape):

@@ -71,22 +71,8 @@ def _area(b: Box | None) -> int:
     return 0 if b is None else (b[1] - b[0]) * (b[3] - b[2])
 
 
-def _content(layer) -> np.ndarray:
-    """Pixels where the layer holds anything (any channel non-zero), computed once per layer."""
-    m = getattr(layer, "_content_mask", None)
-    if m is None:
-        m = np.any(layer.rgba != 0, axis=2)
-        layer._content_mask = m
-    return m
-
-
 def _bbox(layer) -> Box | None:
-    nz = _content(layer)
-    rows = np.nonzero(nz.any(axis=1))[0]
-    if rows.size == 0:
-        return None
-    cols = np.nonzero(nz.any(axis=0))[0]
-    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+    return layer.content_bbox()
 
 
 @dataclasses.dataclass
@@ -209,7 +195,7 @@ EMPTY, CONVOLVE, COOMBS, RPB = 0, 1, 2, 3
 _NAMES = np.array(["empty", "convolve", "coombs", "rpb"])
 
 
-def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
+def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> np.ndarray:
     """Per pixel, what ``auto`` needs there (``EMPTY``, ``CONVOLVE``, ``COOMBS``, ``RPB``).
 
     A ray through pixel x meets layer j within ``reach_j = |c_j| * support``
@@ -222,12 +208,17 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
     where no layer reaches there is nothing to do.  A reach is the set of
     pixels the bilinear taps of aperture points within ``|c_j| * support`` can
     touch (:func:`_disk_rows`), and the frame edge is not an occlusion edge
-    (alpha is edge-replicated).
+    (alpha is edge-replicated).  ``window`` (``(y0, y1, x0, x1)``) classifies that part of
+    the frame only, from the layers' pixels inside it: its pixels farther than the largest
+    reach from its edges inside the frame come out as in the whole frame (the planner
+    classifies each pass over its window, so that layers are read a window at a time).
     """
     ap = get_aperture(aperture)
     cocs = scene.cocs
     n = len(cocs)
-    H, W = scene.shape
+    if window is None:
+        window = (0, scene.shape[0], 0, scene.shape[1])
+    H, W = window[1] - window[0], window[3] - window[2]
     labels = np.full((H, W), COOMBS, dtype=np.int8)
     undecided = np.ones((H, W), dtype=bool)
     first_visible = np.ones((H, W), dtype=bool)
@@ -238,8 +229,9 @@ def classify_pixels(scene: Scene, aperture="disk") -> np.ndarray:
         # pixel not opaque within reach".  Both together mean the alpha is not uniform
         # (a superset: a uniformly half-transparent region also counts, which only costs
         # rays, never accuracy); emissive colour under alpha 0 counts as content.
-        content = _bool_reach_disk(_content(lay), r)
-        notfull = _bool_reach_disk(lay.rgba[..., 3] < 1.0, r)
+        px = lay.region(window)
+        content = _bool_reach_disk(np.any(px != 0, axis=2), r)
+        notfull = _bool_reach_disk(px[..., 3] < 1.0, r)
         reached |= content
         visible = undecided & content
         if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
@@ -316,12 +308,15 @@ def _bool_reach(mask: np.ndarray, r: int) -> np.ndarray:
     return (c[:, 2 * r + 1:] - c[:, :W]) != 0
 
 
-def reached_pixels(scene: Scene, aperture="disk") -> np.ndarray:
-    """Pixels within reach of some layer's content (the rest of the image is exactly 0)."""
+def reached_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> np.ndarray:
+    """Pixels within reach of some layer's content (the rest of the image is exactly 0);
+    ``window`` as in :func:`classify_pixels`."""
     ap = get_aperture(aperture)
-    reached = np.zeros(scene.shape, dtype=bool)
+    if window is None:
+        window = (0, scene.shape[0], 0, scene.shape[1])
+    reached = np.zeros((window[1] - window[0], window[3] - window[2]), dtype=bool)
     for lay, c in zip(scene.layers, scene.cocs):
-        reached |= _bool_reach(_content(lay), _reach(c, ap))
+        reached |= _bool_reach(np.any(lay.region(window) != 0, axis=2), _reach(c, ap))
     return reached
 
 
@@ -363,10 +358,20 @@ def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
         need = _dilate(box, _reach(cocs[k], ap) + _reach(cocs[j], ap), (-10**9, 10**9, -10**9, 10**9))
         if need[0] < 0 or need[2] < 0 or need[1] > H or need[3] > W:
             continue  # rays leave the frame there: nothing in front covers them
-        a = scene.layers[j].rgba[need[0]:need[1], need[2]:need[3], 3]
-        if a.size and np.all(a == 1.0):
+        if _opaque(scene.layers[j], need):
             return True
     return False
+
+
+def _opaque(layer, box, band=256) -> bool:
+    """Alpha is 1 over all of ``box`` (read in bands of rows; stops at the first gap)."""
+    y0, y1, x0, x1 = box
+    if y1 <= y0 or x1 <= x0:
+        return False
+    for y in range(y0, y1, band):
+        if not np.all(layer.region((y, min(y + band, y1), x0, x1))[..., 3] == 1.0):
+            return False
+    return True
 
 
 def _ray_shortcut(model, boundary, ap, cocs, bboxes, culled):
@@ -455,6 +460,37 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, s
     return ops, need_bytes, cost
 
 
+def _label_pass(p: Pass, sc, ap, model, optimise, n_samples):
+    """Fill in a pass's tile labels, ray tiles and ray mask, and the rays' cost."""
+    reg, win = p.region, p.window
+    inner = _crop_box((reg[0] - win[0], reg[1] - win[0], reg[2] - win[2], reg[3] - win[2]))
+    mask = None
+    if model == "auto":
+        pixels = classify_pixels(sc, ap, win)[inner]
+        mask = pixels == RPB  # inside the ray tiles, only these pixels need rays
+    elif model == "rpb":
+        pixels = np.where(reached_pixels(sc, ap, win)[inner], RPB, EMPTY).astype(np.int8)
+    else:
+        pixels = None
+    if pixels is None:
+        tl = np.full((-(-(reg[1] - reg[0]) // AUTO_TILE), -(-(reg[3] - reg[2]) // AUTO_TILE)), model, dtype="<U8")
+    else:
+        tl = _tile_labels(pixels, AUTO_TILE)
+    if not optimise:
+        tl = np.where(tl == "empty", "rpb" if model == "rpb" else "coombs", tl)
+    ty, tx = np.nonzero(tl == "rpb")
+    p.tiles = tl
+    p.rpb_tiles = np.stack([tx * AUTO_TILE + reg[2], ty * AUTO_TILE + reg[0]], axis=1).astype(np.int32)
+    p.ray_mask = mask
+    if model in ("rpb", "auto"):
+        npx = len(p.rpb_tiles) * AUTO_TILE * AUTO_TILE if mask is None else int(mask.sum())
+        p.cost += npx * n_samples * len(sc.cocs) * 4.0
+
+
+def _crop_box(box):
+    return slice(box[0], box[1]), slice(box[2], box[3])
+
+
 def _footprint_for(ap: Aperture, model: str, coc: float) -> Footprint:
     """The kernel a model convolves with: ``auto`` takes the ray model's own converged kernel
     (the aperture smoothed by the bilinear tent of the ray taps), so its convolution and ray
@@ -531,18 +567,9 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         n_samples = 1 if all(c == 0 for c in cocs) else n
     else:
         n_samples = 0
-    ray_mask = None
-    if model == "auto":
-        pixels = classify_pixels(sc, ap)
-        labels = _tile_labels(pixels, AUTO_TILE)
-        ray_mask = pixels == RPB  # inside the ray tiles, only these pixels need rays
-    else:
-        labels = models._uniform_labels(sc, ap, model)
-    if not optimise:
-        labels = np.where(labels == "empty", "rpb" if model == "rpb" else "coombs", labels)
-
     shortcut = _ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise else (-1, False)
     budget, per_buffer = _device_budget(be, max_device_bytes)
+    reach = max([_reach(c, ap) for c in cocs])
     max_pass = DEFAULT_MAX_PASS if max_pass is None else max(AUTO_TILE, (int(max_pass) // AUTO_TILE) * AUTO_TILE)
     # choose the largest square pass that fits (the whole frame when it does)
     size = min(max(H, W), max_pass)
@@ -551,18 +578,10 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         passes = []
         for reg in regions:
             ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, bboxes, culled, pixel_bytes, shortcut)
-            ty0, ty1 = reg[0] // AUTO_TILE, -(-reg[1] // AUTO_TILE)
-            tx0, tx1 = reg[2] // AUTO_TILE, -(-reg[3] // AUTO_TILE)
-            tl = labels[ty0:ty1, tx0:tx1]
-            ty, tx = np.nonzero(tl == "rpb")
-            rpb_tiles = np.stack([(tx + tx0) * AUTO_TILE, (ty + ty0) * AUTO_TILE], axis=1).astype(np.int32)
-            mask = None if ray_mask is None else ray_mask[reg[0]:reg[1], reg[2]:reg[3]]
-            if model in ("rpb", "auto"):
-                npx = len(rpb_tiles) * AUTO_TILE * AUTO_TILE if mask is None else int(mask.sum())
-                cost += npx * n_samples * len(cocs) * 4.0
-                nbytes += n_samples * len(cocs) * 16 + len(rpb_tiles) * 8
-            passes.append(Pass(reg, _dilate(reg, max([_reach(c, ap) for c in cocs]), frame), ops, tl,
-                               rpb_tiles, mask, nbytes, cost))
+            if model in ("rpb", "auto"):  # the ray tables; every tile listed at most
+                ntiles = -(-(reg[1] - reg[0]) // AUTO_TILE) * -(-(reg[3] - reg[2]) // AUTO_TILE)
+                nbytes += n_samples * len(cocs) * 16 + ntiles * 8
+            passes.append(Pass(reg, _dilate(reg, reach, frame), ops, None, None, None, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
         fits = (budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)
@@ -574,5 +593,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
                 f"a {AUTO_TILE}x{AUTO_TILE} pass still needs {biggest} bytes of device memory; "
                 f"the budget is {budget} bytes (max_device_bytes={max_device_bytes!r})")
         size = max(AUTO_TILE, (size // 2 // AUTO_TILE) * AUTO_TILE or AUTO_TILE)
+    # what runs where, per pass, from the layers' pixels inside its window
+    for p in passes:
+        _label_pass(p, sc, ap, model, optimise, n_samples)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
                 budget, list(cocs), [l.name for l in sc.layers], *shortcut)

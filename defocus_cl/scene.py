@@ -30,7 +30,7 @@ import numpy as np
 from .camera import ThinLens
 from ._validate import choice, finite_real
 
-__all__ = ["Layer", "Scene", "ALPHA_TOLERANCE"]
+__all__ = ["Layer", "FileLayer", "Scene", "ALPHA_TOLERANCE"]
 
 ALPHA_TOLERANCE = 1e-3
 _FLOAT_KINDS = (np.float16, np.float32, np.float64)
@@ -48,6 +48,66 @@ def _as_float_image(name: str, arr, what: str) -> np.ndarray:
         raise TypeError(f"{name}: {what} has unsupported dtype {a.dtype}; use float16, float32 or float64")
     # native byte order, C-contiguous float64 (big-endian / strided / Fortran inputs are fine)
     return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _placement(label, depth, coc):
+    """Validated ``(depth, coc)``: exactly one given."""
+    if (depth is None) == (coc is None):
+        raise ValueError(f"{label}: give exactly one of depth= (metres) or coc= (signed pixels), "
+                         f"got depth={depth!r}, coc={coc!r}")
+    if depth is not None:
+        d = finite_real(f"{label}: depth", depth)
+        if d <= 0:
+            raise ValueError(f"{label}: depth must be > 0 metres, got {depth!r}")
+        depth = d
+    if coc is not None:
+        coc = finite_real(f"{label}: coc", coc)
+    return depth, coc
+
+
+def _validated(label, out, nonfinite, *, warn=True, where=""):
+    """Apply the input policy (module docs) to premultiplied float64 RGBA ``out`` in place."""
+    alpha_v = out[..., 3]
+    if not np.all(np.isfinite(alpha_v)):
+        n = int(np.count_nonzero(~np.isfinite(alpha_v)))
+        raise ValueError(f"{label}: alpha has {n} non-finite pixel(s){where}")
+    lo, hi = float(alpha_v.min()), float(alpha_v.max())
+    if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
+        raise ValueError(f"{label}: alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]{where}")
+    if lo < 0 or hi > 1:
+        if warn:
+            n = int(np.count_nonzero((alpha_v < 0) | (alpha_v > 1)))
+            warnings.warn(f"{label}: {n} alpha value(s) within {ALPHA_TOLERANCE} outside [0, 1] clamped{where}",
+                          RuntimeWarning, stacklevel=3)
+        np.clip(alpha_v, 0.0, 1.0, out=alpha_v)
+    return out
+
+
+def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
+    alpha_v = out[..., 3]
+    bad = ~np.isfinite(out[..., :3])
+    if bad.any():
+        under = bad & (alpha_v[..., None] == 0)
+        out[..., :3][under] = 0.0
+        rest = bad & ~under
+        if rest.any():
+            n = int(np.count_nonzero(rest.any(axis=2)))
+            if nonfinite == "raise":
+                raise ValueError(f"{label}: {n} pixel(s) with alpha > 0 have NaN/Inf colour{where} "
+                                 "(pass nonfinite='zero' to replace them with 0)")
+            if warn:
+                warnings.warn(f"{label}: {n} pixel(s) with NaN/Inf colour set to 0{where}", RuntimeWarning,
+                              stacklevel=3)
+            out[..., :3][rest] = 0.0
+    return out
+
+
+def _content_bbox(rows_any: np.ndarray, cols_any: np.ndarray):
+    rows = np.nonzero(rows_any)[0]
+    if rows.size == 0:
+        return None
+    cols = np.nonzero(cols_any)[0]
+    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
 
 
 class Layer:
@@ -88,17 +148,7 @@ class Layer:
         label = self.label
         choice(f"{label}: alpha_mode", alpha_mode, {"premultiplied", "straight"})
         choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
-        if (depth is None) == (coc is None):
-            raise ValueError(f"{label}: give exactly one of depth= (metres) or coc= (signed pixels), "
-                             f"got depth={depth!r}, coc={coc!r}")
-        if depth is not None:
-            d = finite_real(f"{label}: depth", depth)
-            if d <= 0:
-                raise ValueError(f"{label}: depth must be > 0 metres, got {depth!r}")
-            depth = d
-        if coc is not None:
-            coc = finite_real(f"{label}: coc", coc)
-        self.depth, self._coc = depth, coc
+        self.depth, self._coc = _placement(label, depth, coc)
 
         device = rgba if (type(rgba).__module__.startswith("pyopencl") and alpha is None
                           and alpha_mode == "premultiplied" and getattr(rgba, "dtype", None) == np.float32
@@ -128,34 +178,10 @@ class Layer:
         out[..., :3] = col
         out[..., 3] = al
 
-        # alpha policy
-        alpha_v = out[..., 3]
-        if not np.all(np.isfinite(alpha_v)):
-            n = int(np.count_nonzero(~np.isfinite(alpha_v)))
-            raise ValueError(f"{label}: alpha has {n} non-finite pixel(s)")
-        lo, hi = float(alpha_v.min()), float(alpha_v.max())
-        if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
-            raise ValueError(f"{label}: alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]")
-        if lo < 0 or hi > 1:
-            n = int(np.count_nonzero((alpha_v < 0) | (alpha_v > 1)))
-            warnings.warn(f"{label}: {n} alpha value(s) within {ALPHA_TOLERANCE} outside [0, 1] clamped",
-                          RuntimeWarning, stacklevel=2)
-            np.clip(alpha_v, 0.0, 1.0, out=alpha_v)
+        _validated(label, out, nonfinite)
         if alpha_mode == "straight":
-            out[..., :3] *= alpha_v[..., None]
-        # non-finite colour policy
-        bad = ~np.isfinite(out[..., :3])
-        if bad.any():
-            under = bad & (alpha_v[..., None] == 0)
-            out[..., :3][under] = 0.0
-            rest = bad & ~under
-            if rest.any():
-                n = int(np.count_nonzero(rest.any(axis=2)))
-                if nonfinite == "raise":
-                    raise ValueError(f"{label}: {n} pixel(s) with alpha > 0 have NaN/Inf colour "
-                                     "(pass nonfinite='zero' to replace them with 0)")
-                warnings.warn(f"{label}: {n} pixel(s) with NaN/Inf colour set to 0", RuntimeWarning, stacklevel=2)
-                out[..., :3][rest] = 0.0
+            out[..., :3] *= out[..., 3:4]
+        _colour_policy(label, out, nonfinite)
         self.rgba = out
         #: a pyopencl (H, W, 4) float32 array this layer came from, when validation left it as
         #: it was: an OpenCL render on its context copies it on the device instead of uploading
@@ -168,6 +194,18 @@ class Layer:
     @property
     def shape(self):
         return self.rgba.shape[:2]
+
+    def region(self, box) -> np.ndarray:
+        """Premultiplied float64 RGBA of ``box = (y0, y1, x0, x1)`` (a view; do not modify)."""
+        y0, y1, x0, x1 = box
+        return self.rgba[y0:y1, x0:x1]
+
+    def content_bbox(self):
+        """``(y0, y1, x0, x1)`` around every pixel with any non-zero channel (None: empty)."""
+        if not hasattr(self, "_bbox"):
+            nz = np.any(self.rgba != 0, axis=2)
+            self._bbox = _content_bbox(nz.any(axis=1), nz.any(axis=0))
+        return self._bbox
 
     def coc_with(self, camera: ThinLens | None) -> float:
         if self._coc is not None:
@@ -183,7 +221,111 @@ class Layer:
 
     def __repr__(self):
         where = f"depth={self.depth!r}" if self.depth is not None else f"coc={self._coc!r}"
-        return f"Layer({self.label!r}, shape={self.rgba.shape}, {where})"
+        return f"{type(self).__name__}({self.label!r}, shape={tuple(self.shape) + (4,)}, {where})"
+
+
+class _LazyLayer(Layer):
+    """A layer whose pixels are read (or composed) per region on demand: renders read only
+    the windows their passes need, so host memory stays bounded by the pass size."""
+
+    #: rows read at a time when a whole-frame property is computed
+    BAND_ROWS = 256
+
+    @property
+    def shape(self):
+        return self._shape
+
+    @property
+    def rgba(self):
+        """The whole layer (reads it all: use :meth:`region` for parts)."""
+        H, W = self._shape
+        return self.region((0, H, 0, W))
+
+    def bands(self):
+        """``(y0, pixels)`` of row bands covering the layer, top to bottom."""
+        H, W = self._shape
+        for y in range(0, H, self.BAND_ROWS):
+            yield y, self.region((y, min(y + self.BAND_ROWS, H), 0, W))
+
+    def content_bbox(self):
+        if not hasattr(self, "_bbox"):
+            H, W = self._shape
+            rows, cols = np.zeros(H, bool), np.zeros(W, bool)
+            for y, band in self.bands():
+                nz = np.any(band != 0, axis=2)
+                rows[y:y + nz.shape[0]] = nz.any(axis=1)
+                cols |= nz.any(axis=0)
+            self._bbox = _content_bbox(rows, cols)
+        return self._bbox
+
+
+class FileLayer(_LazyLayer):
+    """A layer read from an image file region by region (OpenImageIO), never whole.
+
+    Same placement (``depth``/``coc``) and input policy as :class:`Layer`; the file is
+    read with :func:`defocus_cl.io.read_rows` (``alpha``, ``colorspace``, ``subimage`` as
+    for :func:`~defocus_cl.io.read_image`).  Construction scans the file once in bands:
+    a bad pixel raises there, naming the file and the rows, before any render starts.
+
+    Examples
+    --------
+    >>> import numpy as np, os, tempfile, defocus_cl as dc
+    >>> path = os.path.join(tempfile.mkdtemp(), "plane.exr")
+    >>> _ = dc.io.write_image(path, np.full((4, 6, 4), 0.5))
+    >>> lay = dc.FileLayer(path, coc=2.0)
+    >>> lay.shape, lay.region((1, 2, 0, 3)).shape
+    ((4, 6), (1, 3, 4))
+    """
+
+    def __init__(self, path, *, depth=None, coc=None, name=None, alpha="auto", colorspace="auto",
+                 subimage=0, nonfinite="raise"):
+        import os
+        from . import io
+        self.path = os.fspath(path)
+        self.name = str(name) if name is not None else os.path.splitext(os.path.basename(self.path))[0]
+        label = self.label
+        choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
+        self.depth, self._coc = _placement(label, depth, coc)
+        self.device_rgba = None
+        self._read = dict(alpha=alpha, colorspace=colorspace, subimage=subimage)
+        self._nonfinite = nonfinite
+        h, w, _ = io.read_spec(self.path, subimage=subimage)
+        self._shape = (h, w)
+        self._checked = False
+        self.content_bbox()   # one pass over the file: validates every pixel, finds the content
+        self._checked = True
+
+    def region(self, box) -> np.ndarray:
+        from . import io
+        y0, y1, x0, x1 = (int(v) for v in box)
+        rows = io.read_rows(self.path, y0, y1, **self._read)[:, x0:x1]
+        out = np.ascontiguousarray(rows, dtype=np.float64)
+        where = f" in rows {y0}:{y1} of {self.path}"
+        _validated(self.label, out, self._nonfinite, warn=not self._checked, where=where)
+        _colour_policy(self.label, out, self._nonfinite, warn=not self._checked, where=where)
+        return out
+
+
+class _OverLayer(_LazyLayer):
+    """Lazy premultiplied *over* of layers (front first), e.g. file layers at equal depth."""
+
+    def __init__(self, parts, name, depth, coc):
+        self.parts, self.name, self.depth, self._coc = list(parts), name, depth, coc
+        self.device_rgba = None
+        self._shape = tuple(parts[0].shape)
+
+    def region(self, box) -> np.ndarray:
+        out = np.array(self.parts[-1].region(box), dtype=np.float64)
+        for lay in reversed(self.parts[:-1]):
+            out = _over(lay.region(box), out)
+        return out
+
+    def content_bbox(self):
+        boxes = [b for b in (p.content_bbox() for p in self.parts) if b is not None]
+        if not boxes:
+            return None
+        return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
+                max(b[3] for b in boxes))
 
 
 def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
@@ -221,9 +363,9 @@ class Scene:
             raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
         shape = layers[0].shape
         for lay in layers[1:]:
-            if lay.shape != shape:
-                raise ValueError(f"{lay.label}: shape {lay.rgba.shape} differs from {layers[0].label} "
-                                 f"(shape {layers[0].rgba.shape})")
+            if tuple(lay.shape) != tuple(shape):
+                raise ValueError(f"{lay.label}: shape {tuple(lay.shape) + (4,)} differs from {layers[0].label} "
+                                 f"(shape {tuple(shape) + (4,)})")
         self.camera = camera
         self.input_layers = layers
         cocs = [lay.coc_with(camera) for lay in layers]
@@ -232,10 +374,15 @@ class Scene:
         for i in order:
             if mcocs and cocs[i] == mcocs[-1]:
                 prev = merged[-1]
-                m = Layer.__new__(Layer)
-                m.name, m.depth, m._coc = f"{prev.name}+{layers[i].name}", prev.depth, prev._coc
-                m.device_rgba = None
-                m.rgba = _over(prev.rgba, layers[i].rgba)
+                name = f"{prev.name}+{layers[i].name}"
+                if isinstance(prev, _LazyLayer) or isinstance(layers[i], _LazyLayer):
+                    parts = (prev.parts if isinstance(prev, _OverLayer) else [prev]) + [layers[i]]
+                    m = _OverLayer(parts, name, prev.depth, prev._coc)
+                else:
+                    m = Layer.__new__(Layer)
+                    m.name, m.depth, m._coc = name, prev.depth, prev._coc
+                    m.device_rgba = None
+                    m.rgba = _over(prev.rgba, layers[i].rgba)
                 merged[-1] = m
             else:
                 merged.append(layers[i])
