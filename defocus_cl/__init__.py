@@ -14,13 +14,13 @@ pyopencl nor OpenImageIO.
 from .aperture import Aperture, Disk, Gaussian, Polygon, get_aperture
 from .camera import ThinLens
 from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
-from .models import BOUNDARIES, MODELS, available_backends, blur, execute, get_backend, render
+from .models import BOUNDARIES, MODELS, available_backends, blur, execute, get_backend, render, render_to_file
 from .plan import Plan, plan
 from .scene import FileLayer, Layer, Scene
 
 __version__ = "0.1.0"
 
-__all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "blur", "plan", "Plan", "execute", "available_backends", "get_backend",
+__all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute", "available_backends", "get_backend",
            "Aperture", "Disk", "Gaussian", "Polygon", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]

@@ -88,9 +88,9 @@ def _settings(args, file_defaults, base=DEFAULTS):
     return out
 
 
-def _load(path):
+def _load(path, stream=False):
     from .scenefile import load_scene
-    return load_scene(path)
+    return load_scene(path, stream=stream)
 
 
 def _camera_for(scene, args, source, *, focus=None):
@@ -118,11 +118,12 @@ def _backend(name):
     return get_backend(name)
 
 
-def _render(scene, settings, backend):
+def _render(scene, settings, backend, max_device_bytes=None):
     from .models import render
     t0 = time.perf_counter()
     out = render(scene, model=settings["model"], aperture=settings["aperture"],
-                 boundary=settings["boundary"], backend=backend, samples=settings["samples"])
+                 boundary=settings["boundary"], backend=backend, samples=settings["samples"],
+                 max_device_bytes=max_device_bytes)
     return out, time.perf_counter() - t0
 
 
@@ -140,16 +141,19 @@ def _attributes(scene, settings, backend, source):
     return attrs
 
 
+def _check_output_flags(path, args):
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".exr" and getattr(args, "bits", None) is not None:
+        raise CLIError(f"{path}: --bits applies to PNG/TIFF outputs; EXR is float (or --half)")
+    if ext != ".exr" and getattr(args, "half", False):
+        raise CLIError(f"{path}: --half applies to EXR outputs only")
+
+
 def _write(path, image, attrs, args):
     from .io import write_image
-    half = getattr(args, "half", False)
-    bits = getattr(args, "bits", None)
-    ext = os.path.splitext(path)[1].lower()
-    if ext == ".exr" and bits is not None:
-        raise CLIError(f"{path}: --bits applies to PNG/TIFF outputs; EXR is float (or --half)")
-    if ext != ".exr" and half:
-        raise CLIError(f"{path}: --half applies to EXR outputs only")
-    return write_image(path, image, half=half, bits=bits, attributes=attrs)
+    _check_output_flags(path, args)
+    return write_image(path, image, half=getattr(args, "half", False), bits=getattr(args, "bits", None),
+                       attributes=attrs)
 
 
 def _summary(settings, backend, scene, seconds, out):
@@ -224,16 +228,32 @@ def _add_render(sub):
     _render_options(p)
     p.add_argument("--half", action="store_true", help="write a half-float EXR (fails if a value exceeds 65504)")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG (8, 16) / TIFF (8, 16, 32) bit depth")
+    p.add_argument("--stream", action="store_true",
+                   help="read the layer images a region at a time and write OUT pass by pass: host memory "
+                        "stays about a band of rows, however large the frame (.toml scenes)")
+    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
+                   help="device memory one pass may use; larger renders run tile by tile (same image)")
     p.set_defaults(func=cmd_render)
 
 
 def cmd_render(args):
-    sf = _load(args.scene)
+    sf = _load(args.scene, stream=args.stream)
     scene = _camera_for(sf.scene, args, args.scene)
     settings = _settings(args, sf.defaults)
     be = _backend(args.backend)
-    out, secs = _render(scene, settings, be)
-    _write(args.output, out, _attributes(scene, settings, be, args.scene), args)
+    budget = None if args.max_device_mb is None else int(args.max_device_mb * 2**20)
+    attrs = _attributes(scene, settings, be, args.scene)
+    if args.stream:
+        from .models import render_to_file
+        _check_output_flags(args.output, args)
+        t0 = time.perf_counter()
+        render_to_file(scene, args.output, model=settings["model"], aperture=settings["aperture"],
+                       boundary=settings["boundary"], backend=be, samples=settings["samples"],
+                       max_device_bytes=budget, half=args.half, bits=args.bits, attributes=attrs)
+        secs = time.perf_counter() - t0
+    else:
+        out, secs = _render(scene, settings, be, max_device_bytes=budget)
+        _write(args.output, out, attrs, args)
     _summary(settings, be, scene, secs, args.output)
     return 0
 

@@ -225,20 +225,26 @@ def _ray_samples(cocs, ap, n):
     return ap.samples(n)
 
 
-def execute(plan, scene, backend=None, *, device_output=False):
+def execute(plan, scene, backend=None, *, device_output=False, sink=None):
     """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image
-    (a ``pyopencl.array.Array`` when ``device_output`` is true)."""
+    (a ``pyopencl.array.Array`` when ``device_output`` is true).
+
+    ``sink``: a callable ``sink(region, pixels)`` that receives each pass's output region
+    ``(y0, y1, x0, x1)`` and its host pixels in plan order (row-major) instead of one
+    assembled image (``execute`` then returns None): the frame is never held whole
+    (:func:`render_to_file` streams it to a file)."""
     be = get_backend(plan.backend if backend is None else backend)
-    if device_output and be.name != "opencl":
-        raise ValueError(f"device_output=True needs the OpenCL backend, got backend {be.name!r}")
+    if device_output and (be.name != "opencl" or sink is not None):
+        raise ValueError(f"device_output=True needs the OpenCL backend and no sink, got backend {be.name!r}"
+                         + (" and a sink" if sink is not None else ""))
     sc = _as_scene(scene)
     if plan.model == "convolve":
         sc = _flattened(sc)
     H, W = plan.shape
     if sc.shape != (H, W):
         raise ValueError(f"the plan is for a {W}x{H} scene, got {sc.width}x{sc.height}")
-    single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W)
-    out = None if single else np.zeros((H, W, 4), dtype=be.dtype)
+    single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W) and sink is None
+    out = None if (single or sink is not None) else np.zeros((H, W, 4), dtype=be.dtype)
     if plan.budget is not None and getattr(be, "scratch_bytes", 0) > plan.budget - plan.peak_device_bytes:
         be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
     if hasattr(be, "hold_within"):
@@ -248,9 +254,64 @@ def execute(plan, scene, backend=None, *, device_output=False):
         if single:
             return res if device_output else be.download(res)
         y0, y1, x0, x1 = p.region
-        out[y0:y1, x0:x1] = be.download(res)
+        if sink is not None:
+            sink(p.region, be.download(res))
+        else:
+            out[y0:y1, x0:x1] = be.download(res)
         del res  # before the next pass allocates
+    if sink is not None:
+        return None
     return be.upload(out) if device_output else out
+
+
+def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, **options):
+    """Render ``scene`` into an image file pass by pass; the frame is never held whole.
+
+    Takes :func:`render`'s options (``model``, ``aperture``, ``boundary``, ``backend``,
+    ``samples``, ``max_device_bytes``) plus ``max_pass`` (:func:`defocus_cl.plan`) and
+    :func:`defocus_cl.io.write_image`'s ``half``/``bits``/``attributes``.  With
+    :class:`~defocus_cl.FileLayer` layers the host holds, besides the plan, about one band
+    of full-width rows per layer and one of the output: ``(pass edge + 2 * reach) * width``
+    pixels, whatever the frame's height.  The file appears only when every row is written
+    (a failure leaves no partial file and an existing file untouched); a non-finite output
+    pixel is an error, not a written value.
+
+    Examples
+    --------
+    >>> import numpy as np, os, tempfile, defocus_cl as dc
+    >>> sc = dc.Scene([dc.Layer(np.ones((40, 30, 4)), coc=3.0)])
+    >>> path = dc.render_to_file(sc, os.path.join(tempfile.mkdtemp(), "out.exr"), max_pass=16)
+    >>> dc.io.read_image(path).shape
+    (40, 30, 4)
+    """
+    from .io import StreamWriter
+    from .plan import plan as make_plan
+    sc = _as_scene(scene)
+    be = get_backend(options.pop("backend", "numpy"), context=options.pop("context", None),
+                     queue=options.pop("queue", None))
+    p = make_plan(sc, max_pass=max_pass, _backend_obj=be, **options)
+    H, W = p.shape
+    band = {"rows": None, "box": None, "left": 0}
+
+    def sink(region, pixels):
+        y0, y1, x0, x1 = region
+        if not np.all(np.isfinite(pixels)):
+            n = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
+            raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
+                                     f"columns {x0}:{x1}; nothing was written")
+        if band["box"] != (y0, y1):
+            band["rows"] = np.zeros((y1 - y0, W, 4), np.float32)
+            band["box"] = (y0, y1)
+            band["left"] = sum(1 for q in p.passes if q.region[:2] == (y0, y1))
+        band["rows"][:, x0:x1] = pixels
+        band["left"] -= 1
+        if band["left"] == 0:
+            writer.write_rows(band["rows"])
+            band["rows"] = None
+
+    with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes) as writer:
+        execute(p, sc, be, sink=sink)
+    return writer.path
 
 
 def _crop(box):

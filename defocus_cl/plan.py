@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from .aperture import Aperture, Footprint, get_aperture
-from .scene import Scene
+from .scene import Scene, _LazyLayer
 
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "classify_tiles", "classify_pixels", "AUTO_TILE"]
 
@@ -73,6 +73,19 @@ def _area(b: Box | None) -> int:
 
 def _bbox(layer) -> Box | None:
     return layer.content_bbox()
+
+
+def _content(layer, window: Box) -> np.ndarray:
+    """Pixels of ``window`` where the layer holds anything (any channel non-zero; colour
+    under alpha 0 counts).  An in-memory layer keeps its whole-frame mask."""
+    whole = tuple(window) == (0, layer.shape[0], 0, layer.shape[1])
+    m = getattr(layer, "_content_mask", None) if whole else None
+    if m is None:
+        px = layer.region(window)
+        m = (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
+        if whole and not isinstance(layer, _LazyLayer):
+            layer._content_mask = m
+    return m
 
 
 @dataclasses.dataclass
@@ -229,9 +242,8 @@ def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) ->
         # pixel not opaque within reach".  Both together mean the alpha is not uniform
         # (a superset: a uniformly half-transparent region also counts, which only costs
         # rays, never accuracy); emissive colour under alpha 0 counts as content.
-        px = lay.region(window)
-        content = _bool_reach_disk(np.any(px != 0, axis=2), r)
-        notfull = _bool_reach_disk(px[..., 3] < 1.0, r)
+        content = _bool_reach_disk(_content(lay, window), r)
+        notfull = _bool_reach_disk(lay.region(window)[..., 3] < 1.0, r)
         reached |= content
         visible = undecided & content
         if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
@@ -316,7 +328,7 @@ def reached_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> 
         window = (0, scene.shape[0], 0, scene.shape[1])
     reached = np.zeros((window[1] - window[0], window[3] - window[2]), dtype=bool)
     for lay, c in zip(scene.layers, scene.cocs):
-        reached |= _bool_reach(np.any(lay.region(window) != 0, axis=2), _reach(c, ap))
+        reached |= _bool_reach(_content(lay, window), _reach(c, ap))
     return reached
 
 
@@ -363,7 +375,7 @@ def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
     return False
 
 
-def _opaque(layer, box, band=256) -> bool:
+def _opaque(layer, box, band=64) -> bool:
     """Alpha is 1 over all of ``box`` (read in bands of rows; stops at the first gap)."""
     y0, y1, x0, x1 = box
     if y1 <= y0 or x1 <= x0:

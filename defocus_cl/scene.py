@@ -229,7 +229,7 @@ class _LazyLayer(Layer):
     the windows their passes need, so host memory stays bounded by the pass size."""
 
     #: rows read at a time when a whole-frame property is computed
-    BAND_ROWS = 256
+    BAND_ROWS = 64
 
     @property
     def shape(self):
@@ -291,15 +291,20 @@ class FileLayer(_LazyLayer):
         self._nonfinite = nonfinite
         h, w, _ = io.read_spec(self.path, subimage=subimage)
         self._shape = (h, w)
+        self._rows = None
         self._checked = False
         self.content_bbox()   # one pass over the file: validates every pixel, finds the content
         self._checked = True
+        self._rows = None
 
     def region(self, box) -> np.ndarray:
         from . import io
         y0, y1, x0, x1 = (int(v) for v in box)
-        rows = io.read_rows(self.path, y0, y1, **self._read)[:, x0:x1]
-        out = np.ascontiguousarray(rows, dtype=np.float64)
+        # the passes of one band of rows share their rows: keep the last rows read (float32)
+        if self._rows is None or self._rows[0] != (y0, y1):
+            self._rows = None  # before reading the next band
+            self._rows = ((y0, y1), io.read_rows(self.path, y0, y1, **self._read))
+        out = np.array(self._rows[1][:, x0:x1], dtype=np.float64)
         where = f" in rows {y0}:{y1} of {self.path}"
         _validated(self.label, out, self._nonfinite, warn=not self._checked, where=where)
         _colour_policy(self.label, out, self._nonfinite, warn=not self._checked, where=where)

@@ -42,7 +42,7 @@ from . import io as dio
 from .aperture import get_aperture
 from .camera import ThinLens
 from .errors import DefocusError
-from .scene import Layer, Scene
+from .scene import FileLayer, Layer, Scene
 
 try:  # Python >= 3.11
     import tomllib as _toml
@@ -156,7 +156,7 @@ def _camera(path, raw, image_width):
 # ---------------------------------------------------------------------------
 # TOML
 # ---------------------------------------------------------------------------
-def _load_toml(path):
+def _load_toml(path, stream=False):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -218,11 +218,16 @@ def _load_toml(path):
     layers_in = []
     for where, img, name, depth, coc, alpha, cs, sub in specs:
         full = img if os.path.isabs(img) else os.path.join(base, img)
+        name = name or os.path.splitext(os.path.basename(img))[0]
         try:
-            rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
+            if stream:  # read region by region at render time (validated here, in bands)
+                rgba = FileLayer(full, depth=depth, coc=coc, name=name, alpha=alpha, colorspace=cs, subimage=sub)
+            else:
+                rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
         except dio.ImageIOError as exc:
             raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
-        name = name or os.path.splitext(os.path.basename(img))[0]
+        except (ValueError, TypeError) as exc:
+            raise SceneFileError(f"{path}: {where}: {exc}") from None
         layers_in.append((where, name, rgba, depth, coc))
     camera = None if raw_cam is None else _camera(path, raw_cam, layers_in[0][2].shape[1])
     return _build(path, layers_in, camera, defaults)
@@ -231,6 +236,9 @@ def _load_toml(path):
 def _build(path, layers_in, camera, defaults):
     layers = []
     for where, name, rgba, depth, coc in layers_in:
+        if isinstance(rgba, Layer):  # a FileLayer, built and validated already
+            layers.append(rgba)
+            continue
         try:
             layers.append(Layer(rgba, depth=depth, coc=coc, name=name))
         except (ValueError, TypeError) as exc:
@@ -312,8 +320,12 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
     return dio.write_parts(path, parts, half=half, attributes=common)
 
 
-def load_scene(path) -> SceneFile:
-    """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`."""
+def load_scene(path, *, stream=False) -> SceneFile:
+    """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
+
+    ``stream=True`` (``.toml`` only): the layers are :class:`~defocus_cl.FileLayer` objects,
+    read region by region when rendered (with :func:`defocus_cl.render_to_file` the frame
+    streams through; the layer files are scanned once here)."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise SceneFileError(f"{path}: no such scene file")
@@ -321,7 +333,10 @@ def load_scene(path) -> SceneFile:
         raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
-        return _load_toml(path)
+        return _load_toml(path, stream)
+    if stream:
+        raise SceneFileError(f"{path}: streaming reads a .toml scene file's layer images; a layered "
+                             f"{ext or '(none)'} file is read whole (load it without stream=True)")
     if ext == ".exr":
         return _load_exr(path)
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "

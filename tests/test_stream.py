@@ -1,0 +1,148 @@
+"""Streaming: layers read from files a region at a time (FileLayer), the output written pass
+by pass (render_to_file), host memory bounded by a band of rows, never a partial file."""
+from __future__ import annotations
+
+import os
+import tracemalloc
+
+import numpy as np
+import pytest
+
+import defocus_cl as dc
+from defocus_cl import cli
+from defocus_cl import io as dio
+
+from conftest import rel_l2
+
+pytest.importorskip("OpenImageIO")
+
+
+def _planes(h, w, n, seed=3):
+    """n premultiplied planes: textured shapes in front of an opaque textured back plane."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:h, :w].astype(float)
+    out = []
+    for k in range(n):
+        img = np.empty((h, w, 4))
+        img[..., 0] = 0.5 + 0.4 * np.sin(xx / (5.0 + k) + k)
+        img[..., 1] = 0.5 + 0.4 * np.cos(yy / (7.0 + k))
+        img[..., 2] = rng.random((h, w)) * 0.5 + 0.25
+        if k == n - 1:
+            a = np.ones((h, w))
+        else:
+            cx, cy = w * (0.3 + 0.2 * k), h * (0.4 + 0.1 * k)
+            a = np.clip(min(h, w) * 0.22 - np.hypot(xx - cx, yy - cy), 0.0, 1.0)
+        img[..., 3] = a
+        img[..., :3] *= a[..., None]
+        out.append(img.astype(np.float32).astype(np.float64))  # exactly what a float EXR holds
+    return out
+
+
+def _files(tmp_path, planes, cocs):
+    paths = []
+    for k, img in enumerate(planes):
+        p = tmp_path / f"plane{k}.exr"
+        dio.write_image(p, img)
+        paths.append(p)
+    file_scene = dc.Scene([dc.FileLayer(p, coc=c) for p, c in zip(paths, cocs)])
+    mem_scene = dc.Scene([dc.Layer(img, coc=c, name=f"plane{k}") for k, (img, c) in enumerate(zip(planes, cocs))])
+    return paths, file_scene, mem_scene
+
+
+def test_file_layer_regions_equal_the_whole_file(tmp_path):
+    rng = np.random.default_rng(1)
+    h, w = 37, 29
+    img = rng.random((h, w, 4)).astype(np.float32)
+    img[..., 3] = (rng.random((h, w)) > 0.3) * rng.random((h, w))
+    img[:5] = 0.0                      # empty rows: the content box starts lower
+    for name, kw in (("a.exr", {}), ("a.png", {}), ("a.tif", {"bits": 16})):
+        path = tmp_path / name
+        dio.write_image(path, img, **kw)
+        whole = dio.read_image(path)
+        lay = dc.FileLayer(path, coc=2.0)
+        assert lay.shape == (h, w) and lay.name == "a"
+        for box in ((0, h, 0, w), (3, 11, 4, 20), (36, 37, 0, 1), (10, 30, 28, 29)):
+            y0, y1, x0, x1 = box
+            assert np.array_equal(lay.region(box), whole[y0:y1, x0:x1].astype(np.float64)), (name, box)
+        assert lay.content_bbox() == dc.Layer(whole, coc=2.0).content_bbox()
+        assert lay.content_bbox()[0] == 5
+
+
+def test_file_layer_errors_name_the_file_and_the_rows(tmp_path):
+    with pytest.raises(dio.ImageIOError, match="missing.exr"):
+        dc.FileLayer(tmp_path / "missing.exr", coc=1.0)
+    img = np.ones((300, 8, 4), np.float32)
+    img[280, 3, 0] = np.nan                       # colour NaN where alpha is 1
+    dio.write_image(tmp_path / "nan.exr", img)
+    with pytest.raises(ValueError, match=r"layer 'nan'.*NaN/Inf colour in rows 256:300 of .*nan\.exr"):
+        dc.FileLayer(tmp_path / "nan.exr", coc=1.0)
+    with pytest.raises(ValueError, match="exactly one of depth"):
+        dc.FileLayer(tmp_path / "nan.exr")
+
+
+@pytest.mark.parametrize("model", ["coombs", "auto", "rpb", "mcb", "convolve"])
+def test_streamed_render_equals_the_in_memory_render(model, backend, tmp_path):
+    planes = _planes(70, 90, 4)
+    # the two middle planes at one depth: merged lazily, in the order given
+    _, file_scene, mem_scene = _files(tmp_path, planes, [-3.0, 1.5, 1.5, 4.0])
+    kw = dict(model=model, samples=16, backend=backend)
+    ref = dc.render(mem_scene, **kw)
+    out = dc.render_to_file(file_scene, tmp_path / "out.exr", max_pass=32, **kw)
+    got = dio.read_image(out)
+    assert len(dc.plan(file_scene, max_pass=32, **kw).passes) == 9
+    assert rel_l2(got, ref) <= 1e-6, model
+
+
+def test_streaming_never_holds_the_frame(tmp_path):
+    h, w, n = 1536, 384, 4
+    _, file_scene, _ = _files(tmp_path, _planes(h, w, n), [-2.5, 1.0, 2.0, 3.5])
+    frame32 = h * w * 4 * 4                     # one full-frame float32 RGBA image
+    tracemalloc.start()
+    try:
+        dc.render_to_file(file_scene, tmp_path / "out.exr", model="coombs", backend="numpy", max_pass=64)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # the in-memory scene alone would hold n float64 frames (n * 2 * frame32)
+    assert peak < frame32, (peak, frame32)
+    ref = dc.render(dc.Scene([dc.Layer(dio.read_image(p), coc=c) for p, c in
+                              zip(sorted(tmp_path.glob("plane*.exr")), [-2.5, 1.0, 2.0, 3.5])]),
+                    model="coombs", backend="numpy")
+    assert rel_l2(dio.read_image(tmp_path / "out.exr"), ref) <= 1e-6
+
+
+def test_a_failed_stream_leaves_no_file_and_keeps_the_old_one(tmp_path, monkeypatch):
+    planes = _planes(40, 48, 2)
+    _, file_scene, _ = _files(tmp_path, planes, [-2.0, 3.0])
+    target = tmp_path / "out.exr"
+    dio.write_image(target, np.zeros((2, 2, 4)))
+    before = target.read_bytes()
+    be = dc.get_backend("numpy")
+    calls = {"n": 0}
+    real = be.download
+
+    def failing(img):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("device lost")
+        return real(img)
+
+    monkeypatch.setattr(be, "download", failing)
+    with pytest.raises(RuntimeError, match="device lost"):
+        dc.render_to_file(file_scene, target, backend=be, max_pass=16)
+    assert target.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["out.exr", "plane0.exr", "plane1.exr"]
+
+
+def test_cli_stream_flag_writes_the_same_image(tmp_path, capsys):
+    planes = _planes(30, 40, 2)
+    for k, img in enumerate(planes):
+        dio.write_image(tmp_path / f"p{k}.exr", img)
+    (tmp_path / "s.toml").write_text('[[layers]]\nimage = "p0.exr"\ncoc = -2.0\n'
+                                     '[[layers]]\nimage = "p1.exr"\ncoc = 3.0\n')
+    args = ["render", tmp_path / "s.toml", "--backend", "numpy", "--model", "auto", "--samples", "8"]
+    assert cli.main([str(a) for a in args + ["-o", tmp_path / "a.exr"]]) == 0
+    assert cli.main([str(a) for a in args + ["-o", tmp_path / "b.exr", "--stream", "--max-device-mb", "0.25"]]) == 0
+    capsys.readouterr()
+    assert rel_l2(dio.read_image(tmp_path / "b.exr"), dio.read_image(tmp_path / "a.exr")) <= 1e-6
+    assert dio.read_header(tmp_path / "b.exr")["defocus_cl:model"] == "auto"
