@@ -249,19 +249,37 @@ def execute(plan, scene, backend=None, *, device_output=False, sink=None):
         be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
     if hasattr(be, "hold_within"):
         be.hold_within(plan.peak_device_bytes)  # buffers kept for reuse stay within the plan
+    def place(region, pixels):
+        if sink is not None:
+            sink(region, pixels)
+        else:
+            y0, y1, x0, x1 = region
+            out[y0:y1, x0:x1] = pixels
+
+    # one pass behind: a pass's result is collected after the next pass is enqueued, so that
+    # a backend with asynchronous transfers prepares the next pass while this one finishes
+    behind = None
     for p in plan.passes:
         res = _run_pass(be, sc, plan.aperture, plan, p)
         if single:
-            return res if device_output else be.download(res)
-        y0, y1, x0, x1 = p.region
-        if sink is not None:
-            sink(p.region, be.download(res))
-        else:
-            out[y0:y1, x0:x1] = be.download(res)
+            if device_output:
+                be.finish()  # the uploads have run: nothing host-side is still referenced
+                return res
+            return be.download(res)
+        wait = be.download_async(res) if hasattr(be, "download_async") else (lambda r=be.download(res): r)
         del res  # before the next pass allocates
+        if behind is not None:
+            place(behind[0], behind[1]())
+        behind = (p.region, wait)
+    if behind is not None:
+        place(behind[0], behind[1]())
     if sink is not None:
         return None
-    return be.upload(out) if device_output else out
+    if device_output:
+        res = be.upload(out)
+        be.finish()
+        return res
+    return out
 
 
 def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, **options):

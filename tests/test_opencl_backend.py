@@ -199,3 +199,27 @@ def test_freed_buffers_are_reused_without_changing_any_image():
     gc.collect()
     be.hold_within(0)
     assert be.held_bytes == 0
+
+
+def test_async_transfers_give_the_same_image_and_release_host_copies():
+    require_opencl()
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    rng = np.random.default_rng(11)
+    h, w = 90, 100
+    fg = rng.random((h, w, 4))
+    fg[..., 3] = (rng.random((h, w)) > 0.5).astype(float)
+    fg[..., :3] *= fg[..., 3:]
+    bg = rng.random((h, w, 4))
+    bg[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(bg, coc=4.0)])
+    sync, asyn = OpenCLBackend(async_transfers=False), OpenCLBackend(async_transfers=True)
+    for model in ("coombs", "auto", "mcb"):
+        imgs = []
+        for be in (sync, asyn):
+            p = dc.plan(sc, model=model, samples=16, backend=be, max_pass=32)
+            assert len(p.passes) == 12         # 3 x 4 passes of 32 px
+            imgs.append(dc.execute(p, sc, be))
+            assert be._pending == []          # every host copy was released once its upload ran
+        assert np.array_equal(imgs[0], imgs[1]), model
+    out = dc.render(sc, model="coombs", backend=asyn, device_output=True)
+    assert asyn._pending == [] and out.shape == (h, w, 4)

@@ -47,8 +47,12 @@ class OpenCLBackend:
     name = "opencl"
     dtype = np.dtype(np.float32)
 
-    def __init__(self, context=None, queue=None):
+    def __init__(self, context=None, queue=None, async_transfers=True):
         self.rt = CLRuntime(context=context, queue=queue)
+        #: enqueue uploads without waiting for them (the host converts the next layer while the
+        #: device works); the host copies stay referenced until the queue has run them
+        self.async_transfers = bool(async_transfers)
+        self._pending = []
         self._conv = None
         self.bytes_uploaded = 0
         self.bytes_downloaded = 0
@@ -177,7 +181,11 @@ class OpenCLBackend:
         host = np.ascontiguousarray(rgba, dtype=np.float32)
         self.bytes_uploaded += host.nbytes
         arr = self._new(host.shape, np.float32)
-        arr.set(host, queue=self.queue)
+        if self.async_transfers:
+            arr.set(host, queue=self.queue, async_=True)
+            self._pending.append(host)
+        else:
+            arr.set(host, queue=self.queue)
         return arr
 
     def _copy(self, img):
@@ -189,7 +197,27 @@ class OpenCLBackend:
     def download(self, img):
         out = img.get(queue=self.queue)
         self.bytes_downloaded += out.nbytes
+        self._pending.clear()  # a blocking read: everything enqueued before it has run
         return out
+
+    def download_async(self, img):
+        """Start copying ``img`` to the host; returns ``wait()`` giving the host array (the
+        queue goes on with what is enqueued next meanwhile)."""
+        import pyopencl as cl
+        if not self.async_transfers:
+            out = self.download(img)
+            return lambda: out
+        host = np.empty(img.shape, img.dtype)
+        ev = cl.enqueue_copy(self.queue, host, img.data, is_blocking=False)
+        self.bytes_downloaded += host.nbytes
+        pending = list(self._pending)
+        self._pending.clear()
+
+        def wait():
+            ev.wait()
+            pending.clear()
+            return host
+        return wait
 
     def zeros(self, shape):
         import pyopencl as cl
@@ -319,6 +347,7 @@ class OpenCLBackend:
 
     def finish(self):
         self.queue.finish()
+        self._pending.clear()
 
 
 register("opencl", lambda **kw: OpenCLBackend(**kw), _probe)
