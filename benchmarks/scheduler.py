@@ -12,9 +12,15 @@ Run:  python benchmarks/scheduler.py [-o benchmarks/results/scheduler.md] [--qui
    `max_device_bytes`: the same image within 1e-6, the passes, the plan's
    peak estimate and the measured peak device allocation, both under the
    budget.
+4. Asynchronous transfers on and off on the same tiled renders (kept only
+   because it measured faster).
+5. Streaming: a tall scene of file layers rendered with `render_to_file`;
+   the host's peak allocation (tracemalloc) against the layers' and one
+   frame's size, and the image against the in-memory render.
 
-Times are medians of 3 runs after a warm-up; `render` downloads its result,
-which waits for the device.  Needs the `bench` extra (scikit-image).
+Times are medians of 3 runs after a warm-up (section 1: of 5, the models
+interleaved); `render` downloads its result, which waits for the device.
+Needs the `bench` extra (scikit-image).
 """
 from __future__ import annotations
 
@@ -99,10 +105,16 @@ def auto_section(size, samples, lines):
         margin = int(max(abs(cf), abs(cb))) + 2
         ref = dc.render(sc, model="rpb", samples=4096, backend="opencl")
         counts = dc.plan(sc, model="auto", backend="opencl", samples=samples).model_counts
-        row = {}
-        for model in ("auto", "rpb", "coombs"):
-            t, out = _timed(lambda m=model: dc.render(sc, model=m, samples=samples, backend="opencl"))
-            row[model] = (t, _psnr(out, ref, margin))
+        row, times, outs = {}, {m: [] for m in ("auto", "rpb", "coombs")}, {}
+        for m in times:  # warm-up
+            outs[m] = dc.render(sc, model=m, samples=samples, backend="opencl")
+        for _ in range(5):  # interleaved, so that load on the machine hits every model alike
+            for m in times:
+                t0 = time.perf_counter()
+                dc.render(sc, model=m, samples=samples, backend="opencl")
+                times[m].append(time.perf_counter() - t0)
+        for m in times:
+            row[m] = (statistics.median(times[m]), _psnr(outs[m], ref, margin))
         for model in ("auto", "rpb", "coombs"):
             t, p = row[model]
             tiles = f"{counts['convolve']} / {counts['coombs']} / {counts['rpb']}" if model == "auto" else ""
@@ -167,12 +179,82 @@ def tiling_section(size, budget, lines):
     return ok
 
 
+def async_section(size, budget, lines):
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    sc = layered_scene(size, (-7.0, -2.5, 3.0, 9.0), seed=3)
+    bes = {"off": OpenCLBackend(async_transfers=False), "on": OpenCLBackend(async_transfers=True)}
+    lines.append(f"## Asynchronous transfers ({size}x{size}, 4 layers, OpenCL)\n")
+    lines.append("| model | passes | off (s) | on (s) | on / off | same image |")
+    lines.append("|---|---|---|---|---|---|")
+    for model, kw in (("coombs", dict(max_device_bytes=budget)), ("coombs", {}),
+                      ("auto", dict(max_device_bytes=budget, samples=64))):
+        times, imgs = {k: [] for k in bes}, {}
+        for k, be in bes.items():
+            imgs[k] = dc.execute(dc.plan(sc, model=model, backend=be, **kw), sc, be)  # warm-up
+        for _ in range(3):
+            for k, be in bes.items():
+                p = dc.plan(sc, model=model, backend=be, **kw)
+                t0 = time.perf_counter()
+                dc.execute(p, sc, be)
+                times[k].append(time.perf_counter() - t0)
+        off, on = statistics.median(times["off"]), statistics.median(times["on"])
+        lines.append(f"| {model} | {len(p.passes)} | {off:.2f} | {on:.2f} | {on / off:.2f} | "
+                     f"{'yes' if np.array_equal(imgs['off'], imgs['on']) else 'NO'} |")
+        del imgs
+    lines.append("")
+
+
+def stream_section(h, w, lines):
+    import tempfile
+    import tracemalloc
+    from defocus_cl import io as dio
+    cocs = (-6.0, -2.0, 3.0, 8.0)
+    mem = layered_scene(w, cocs, seed=5)  # square tiles stacked into a tall frame
+    max_pass = 256
+    lines.append(f"## Streaming file layers ({w} px wide, 4 layers, `render_to_file`, {max_pass}-px passes)\n")
+    lines.append("| frame | model | backend | time (s) | host peak (MiB) | float64 layers (MiB) | one float32 frame "
+                 "(MiB) | rel L2 to in-memory |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rows, runs in ((h // 2, (("coombs", "opencl"),)),
+                           (h, (("coombs", "opencl"), ("auto", "opencl"), ("coombs", "numpy")))):
+            layers = []
+            for k, lay in enumerate(mem.layers):
+                path = os.path.join(tmp, f"L{k}.exr")
+                dio.write_image(path, np.tile(lay.rgba, (-(-rows // w), 1, 1))[:rows])
+                layers.append(dc.FileLayer(path, coc=cocs[k]))
+            fs = dc.Scene(layers)
+            ms = dc.Scene([dc.Layer(dio.read_image(l.path), coc=c) for l, c in zip(layers, cocs)])
+            for model, backend in runs:
+                out = os.path.join(tmp, "out.exr")
+                gc.collect()
+                tracemalloc.start()
+                t0 = time.perf_counter()
+                dc.render_to_file(fs, out, model=model, backend=backend, samples=64, max_pass=max_pass)
+                t = time.perf_counter() - t0
+                _, peak = tracemalloc.get_traced_memory()
+                tracemalloc.stop()
+                ref = dc.render(ms, model=model, backend=backend, samples=64)
+                got = dio.read_image(out).astype(np.float64)
+                rel = float(np.sqrt(((got - ref) ** 2).sum() / (np.asarray(ref, np.float64) ** 2).sum()))
+                lines.append(f"| {w}x{rows} | {model} | {backend} | {t:.2f} | {peak / 2**20:.1f} | "
+                             f"{4 * rows * w * 32 / 2**20:.0f} | {rows * w * 16 / 2**20:.0f} | {rel:.1e} |")
+                del ref, got
+            del fs, ms, layers
+    lines.append("")
+    lines.append("The host peak counts NumPy's allocations (tracemalloc) during the render: the plan, one "
+                 "band of rows per layer (each file layer keeps its last band), the output band, the pass "
+                 "buffers and the conversions of a band as it is read. It depends on the width and the pass "
+                 "size, not on the height.\n")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default=None, help="markdown file to write (default: print)")
     ap.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
     args = ap.parse_args(argv)
     size, big, budget = (128, 512, 4 << 20) if args.quick else (512, 4096, 96 << 20)
+    tall = (512, 128) if args.quick else (4096, 1024)
     lines = ["# Scheduler benchmark", "",
              f"Generated by `python benchmarks/scheduler.py{' --quick' if args.quick else ''}` on "
              f"{time.strftime('%Y-%m-%d')}. Machine: {_machine()}.", ""]
@@ -180,6 +262,8 @@ def main(argv=None):
     auto_section(size, 256, lines)
     models_section(size, lines)
     ok = tiling_section(big, budget, lines)
+    async_section(big, budget, lines)
+    stream_section(*tall, lines)
     lines.append(f"Whole run: {time.perf_counter() - t0:.0f} s.")
     text = "\n".join(lines) + "\n"
     if args.output:
