@@ -29,20 +29,25 @@
  *   out     out_w*out_h float4, row-major premultiplied RGBA (written only inside the tiles)
  *   tiles   2 * n_tiles ints, the (x, y) origin of each tile
  *   mask    out_w*out_h bytes when has_mask: only pixels with mask != 0 are computed and
- *           written (a work-item whose 4 pixels are all unmasked returns at once)
+ *           written (a work-item whose 4 pixels are all unmasked returns at once);
+ *           rpb_gather_pair always has one, whose value (1 or 2) picks the estimator
  *   layers  n_layers * H*W float4, layer k at offset k*H*W, front to back (H x W window)
  *   taps    n_samples * n_layers float4 (ox, oy, fx, fy): the ray offset c_k s split on
  *           the host in float64 into integer part (ox, oy, whole numbers stored as float)
  *           and fraction (fx, fy) in [0, 1): tap = x + (ox, oy), weights from (fx, fy)
- *   weights n_samples floats w_s
+ *   weights n_samples floats w_s; wsum (an argument) is their sum, taken on the host
  *   front, front_alpha  H*W float4 / H*W float (layer-window coordinates), read only when
- *           front_split != 0 (layer 0 must then be defocused: focus_layer != 0)
+ *           front_split != 0 (layer 0 must then be defocused: focus_layer != 0); alpha_plane
+ *           (below) makes front_alpha from layer 0.  rpb_gather_pair takes layer 1 alone
+ *           (layer1) and its convolution (back) instead of the stack
  * -D switches:
  *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
  *                                    exceed the device's constant buffer size)
  *   CLAMP_EDGES (default 0)          0: rays leaving the layers see nothing (zero padding);
  *                                    1: they see the nearest edge pixel (boundary="epc": the
  *                                    scene is taken to continue past the frame)
+ *   MIN_RATIO_COVERAGE (default 1e-3) below this convolved front coverage front_share
+ *                                    keeps the front's colour as it is
  * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py).
  */
 #ifndef SAMPLES_IN_CONSTANT
