@@ -456,10 +456,11 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, s
     if model == "rpb":
         need_bytes = sum(o.bytes for o in live)            # every layer + the ray stack
     elif model == "auto":
-        # every layer stays resident for the rays, plus the ray stack, plus one blurred copy
-        need_bytes = 2 * sum(plane(o.window) for o in live) + max(
-            [o.bytes - plane(o.window) for o in live], default=0)
+        # every layer stays resident for the rays, plus the ray stack (not for the pair kernel,
+        # which reads the two layers themselves), plus one blurred copy
         keep = _pass_shortcut(*shortcut, live)
+        need_bytes = (1 if keep == 2 else 2) * sum(plane(o.window) for o in live) + max(
+            [o.bytes - plane(o.window) for o in live], default=0)
         if keep:
             # blurred copies the rays use stay resident, with the front's alpha plane
             need_bytes += sum(plane(o.window) for o in live[:keep]) + plane(live[0].window) // 4

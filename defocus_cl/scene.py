@@ -23,6 +23,7 @@ Input policy (documented in the README):
 """
 from __future__ import annotations
 
+import copy
 import warnings
 
 import numpy as np
@@ -362,8 +363,10 @@ class Scene:
         for i, lay in enumerate(layers):
             if not isinstance(lay, Layer):
                 raise TypeError(f"layer {i} is {type(lay).__name__}, expected defocus_cl.Layer")
-            if lay.name is None:
+            if lay.name is None:  # named by its index, on a copy: the caller's layer stays as it was
+                lay = copy.copy(lay)
                 lay.name = str(i)
+                layers[i] = lay
         if camera is not None and not isinstance(camera, ThinLens):
             raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
         shape = layers[0].shape

@@ -125,3 +125,21 @@ def test_bad_shortcut_arguments_name_the_problem(backend):
         be.rpb(layers, sc.cocs, s, w, front=f, back=f)
     with pytest.raises(ValueError, match="front shape"):
         be.rpb(layers, sc.cocs, s, w, front=be.zeros((5, 5)))
+
+
+def test_measured_device_peak_of_the_pair_shortcut_stays_under_the_plan():
+    from conftest import require_opencl
+    require_opencl()
+    import gc
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    be = OpenCLBackend()
+    sc = _scene(72, 80)
+    for budget in (None, 900_000):
+        p = dc.plan(sc, model="auto", samples=16, backend=be, max_device_bytes=budget)
+        assert p.ray_pair
+        be.release_scratch()
+        gc.collect()
+        be.reset_peak()
+        dc.execute(p, sc, be)
+        assert be.peak_bytes <= p.peak_device_bytes, (budget, be.peak_bytes, p.peak_device_bytes)
+        assert budget is None or len(p.passes) > 1

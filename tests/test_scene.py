@@ -355,3 +355,11 @@ def test_composite_is_front_over_back(rng):
     s = dc.Scene([dc.Layer(c, coc=4.0), dc.Layer(a, coc=-1.0), dc.Layer(b, coc=1.0)])
     exp = a + (1 - a[..., 3:]) * (b + (1 - b[..., 3:]) * c)
     assert np.array_equal(s.composite(), exp)
+
+
+def test_scene_names_unnamed_layers_without_touching_the_callers():
+    a = dc.Layer(np.ones((2, 2, 4)), coc=1.0)
+    b = dc.Layer(np.ones((2, 2, 4)), coc=-1.0, name="front")
+    sc = dc.Scene([a, b])
+    assert a.name is None                       # the caller's object is unchanged
+    assert [l.name for l in sc.layers] == ["front", "0"]

@@ -192,6 +192,11 @@ class ConvolutionEngine:
         return cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                          hostbuf=arr)
 
+    @property
+    def scratch_bytes(self) -> int:
+        """Device bytes of the cached scratch buffers."""
+        return int(sum(b.size for b in self._scratch.values()))
+
     def release(self):
         """Drop cached plans and scratch buffers."""
         self._plans.clear()

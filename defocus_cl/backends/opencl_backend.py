@@ -141,7 +141,7 @@ class OpenCLBackend:
         """Device bytes cached by the convolution engine (its scratch planes)."""
         if self._conv is None:
             return 0
-        return int(sum(b.size for b in getattr(self._conv, "_scratch", {}).values()))
+        return self._conv.scratch_bytes
 
     def count_nonfinite(self, img) -> int:
         """Pixels of a device image with any NaN/Inf channel (counted on the device)."""
