@@ -230,7 +230,7 @@ def _add_render(sub):
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG (8, 16) / TIFF (8, 16, 32) bit depth")
     p.add_argument("--stream", action="store_true",
                    help="read the layer images a region at a time and write OUT pass by pass: host memory "
-                        "stays about a band of rows, however large the frame (.toml scenes)")
+                        "stays about a band of rows, however large the frame")
     p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
                    help="device memory one pass may use; larger renders run tile by tile (same image)")
     p.set_defaults(func=cmd_render)

@@ -35,7 +35,7 @@ import numpy as np
 from .errors import DefocusError
 
 __all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
-           "write_parts", "StreamWriter",
+           "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX"]
 
@@ -406,6 +406,23 @@ def read_parts(path, *, alpha="auto", colorspace="auto"):
                           _to_linear_premultiplied(spec, data, path, alpha, colorspace)))
             k += 1
     return parts
+
+
+def read_part_headers(path):
+    """Every part/subimage of a file without its pixels: a list of ``(name, attributes)``
+    as in :func:`read_parts`."""
+    path = _check_readable(path)
+    heads = []
+    with _open_input(path) as inp:
+        k = 0
+        while True:
+            if k and not inp.seek_subimage(k, 0):
+                break
+            spec = inp.spec()
+            name = spec.get_string_attribute("name", "") or spec.get_string_attribute("oiio:subimagename", "")
+            heads.append((name or None, _our_attributes(spec)))
+            k += 1
+    return heads
 
 
 # ---------------------------------------------------------------------------

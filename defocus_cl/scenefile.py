@@ -264,9 +264,10 @@ def camera_attributes(camera) -> dict:
     return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
 
 
-def _load_exr(path):
+def _load_exr(path, stream=False):
     try:
-        parts = dio.read_parts(path)
+        # streaming: the headers now, each part's pixels region by region at render time
+        parts = ([(n, a, None) for n, a in dio.read_part_headers(path)] if stream else dio.read_parts(path))
     except dio.ImageIOError as exc:
         raise SceneFileError(str(exc)) from None
     P = dio.ATTR_PREFIX
@@ -280,8 +281,13 @@ def _load_exr(path):
                                  f"{sorted(attrs) or 'no defocus_cl attributes'}")
         key = P + ("depth" if depth is not None else "coc")
         val = _number(path, where, key, depth if depth is not None else coc, positive=depth is not None)
-        layers_in.append((where, name or f"part{k}", rgba,
-                          val if depth is not None else None, val if coc is not None else None))
+        d, c = (val if depth is not None else None), (val if coc is not None else None)
+        if stream:
+            try:
+                rgba = FileLayer(path, depth=d, coc=c, name=name or f"part{k}", subimage=k)
+            except (ValueError, TypeError, dio.ImageIOError) as exc:
+                raise SceneFileError(f"{path}: {where}: {exc}") from None
+        layers_in.append((where, name or f"part{k}", rgba, d, c))
     first = parts[0][1]
     present = [a for a in _CAM_ATTRS if P + a in first]
     camera = None
@@ -323,9 +329,10 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
 def load_scene(path, *, stream=False) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
-    ``stream=True`` (``.toml`` only): the layers are :class:`~defocus_cl.FileLayer` objects,
-    read region by region when rendered (with :func:`defocus_cl.render_to_file` the frame
-    streams through; the layer files are scanned once here)."""
+    ``stream=True``: the layers are :class:`~defocus_cl.FileLayer` objects (one per image
+    file, or per part of a layered EXR), read region by region when rendered (with
+    :func:`defocus_cl.render_to_file` the frame streams through; each layer is scanned once
+    here)."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise SceneFileError(f"{path}: no such scene file")
@@ -334,10 +341,7 @@ def load_scene(path, *, stream=False) -> SceneFile:
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
         return _load_toml(path, stream)
-    if stream:
-        raise SceneFileError(f"{path}: streaming reads a .toml scene file's layer images; a layered "
-                             f"{ext or '(none)'} file is read whole (load it without stream=True)")
     if ext == ".exr":
-        return _load_exr(path)
+        return _load_exr(path, stream)
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
                          "or a layered .exr")

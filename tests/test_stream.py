@@ -146,3 +146,16 @@ def test_cli_stream_flag_writes_the_same_image(tmp_path, capsys):
     capsys.readouterr()
     assert rel_l2(dio.read_image(tmp_path / "b.exr"), dio.read_image(tmp_path / "a.exr")) <= 1e-6
     assert dio.read_header(tmp_path / "b.exr")["defocus_cl:model"] == "auto"
+
+
+def test_layered_exr_streams_part_by_part(tmp_path):
+    from defocus_cl.scenefile import load_scene, save_layered_exr
+    planes = _planes(40, 56, 3)
+    sc = dc.Scene([dc.Layer(p, coc=c, name=f"p{k}") for k, (p, c) in enumerate(zip(planes, [-2.0, 1.0, 3.5]))])
+    save_layered_exr(tmp_path / "layers.exr", sc)
+    streamed = load_scene(tmp_path / "layers.exr", stream=True).scene
+    assert all(isinstance(l, dc.FileLayer) for l in streamed.layers)
+    assert [l.name for l in streamed.layers] == ["p0", "p1", "p2"]
+    whole = load_scene(tmp_path / "layers.exr").scene
+    out = dc.render_to_file(streamed, tmp_path / "out.exr", model="auto", samples=8, max_pass=16)
+    assert rel_l2(dio.read_image(out), dc.render(whole, model="auto", samples=8)) <= 1e-6
