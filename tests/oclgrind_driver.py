@@ -72,6 +72,15 @@ def main(argv=None) -> int:
     if not any("Oclgrind" in p for p in platforms):
         print("Oclgrind platform not found: run this under the oclgrind wrapper", flush=True)
         return 3
+    from defocus_cl.backends.cl_runtime import CLRuntime
+    fetched = set()
+    real_kernel = CLRuntime.kernel
+
+    def recording(self, filename, name, options=()):  # every kernel is fetched to be launched
+        fetched.add(name)
+        return real_kernel(self, filename, name, options)
+    CLRuntime.kernel = recording
+
     be = OpenCLBackend()
     print("device:", be.describe(), "max work-group", be.rt.device.max_work_group_size,
           "local mem", be.rt.device.local_mem_size, flush=True)
@@ -152,6 +161,7 @@ def main(argv=None) -> int:
         print("MISMATCH count_nonfinite", flush=True)
         bad += 1
     be.finish()
+    print("kernels launched:", " ".join(sorted(fetched)), flush=True)
     print(f"done: {bad} mismatch(es)", flush=True)
     return 1 if bad else 0
 

@@ -79,6 +79,12 @@ def test_every_kernel_on_tiny_and_odd_sizes_under_gpu_limits(tmp_path):
     assert not kernel_reports, f"Oclgrind reported:\n{kernel_reports[:4000]}"
     assert not api_reports, "Oclgrind API reports:\n" + "".join(api_reports)[:4000]
     assert r.returncode == 0 and "done: 0 mismatch(es)" in out, out[-4000:]
+    # and "every kernel" means every __kernel in kernels/*.cl
+    from defocus_cl.backends.cl_runtime import kernel_files, kernel_source
+    declared = {k for f in kernel_files() for k in re.findall(r"__kernel\s+(?:\w+\s+)*?void\s+(\w+)",
+                                                             kernel_source(f))}
+    launched = set(re.search(r"kernels launched: ([^\n]*)", out).group(1).split())
+    assert len(declared) >= 11 and declared <= launched, f"never run under Oclgrind: {sorted(declared - launched)}"
 
 
 def test_harness_fails_on_an_out_of_bounds_read(tmp_path):
