@@ -294,8 +294,13 @@ class FileLayer(_LazyLayer):
         self._shape = (h, w)
         self._rows = None
         self._checked = False
-        self.content_bbox()   # one pass over the file: validates every pixel, finds the content
+        with warnings.catch_warnings(record=True) as fixed:
+            warnings.simplefilter("always")
+            self.content_bbox()   # one pass over the file: validates every pixel, finds the content
         self._checked = True
+        if fixed:  # one warning for the file, not one per band
+            more = f" (and {len(fixed) - 1} more band(s))" if len(fixed) > 1 else ""
+            warnings.warn(f"{fixed[0].message}{more}", RuntimeWarning, stacklevel=2)
         self._rows = None
 
     def region(self, box) -> np.ndarray:

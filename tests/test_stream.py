@@ -159,3 +159,13 @@ def test_layered_exr_streams_part_by_part(tmp_path):
     whole = load_scene(tmp_path / "layers.exr").scene
     out = dc.render_to_file(streamed, tmp_path / "out.exr", model="auto", samples=8, max_pass=16)
     assert rel_l2(dio.read_image(out), dc.render(whole, model="auto", samples=8)) <= 1e-6
+
+
+def test_file_layer_fixes_are_reported_once_per_file(tmp_path):
+    img = np.full((200, 6, 4), 0.5, np.float32)
+    img[::10, 0, 3] = 1.0005                       # within the tolerance: clamped, with a warning
+    dio.write_image(tmp_path / "a.exr", img)
+    with pytest.warns(RuntimeWarning) as rec:
+        lay = dc.FileLayer(tmp_path / "a.exr", coc=1.0)
+    assert len(rec) == 1 and "clamped" in str(rec[0].message) and "more band" in str(rec[0].message)
+    assert lay.region((0, 200, 0, 6))[..., 3].max() == 1.0
