@@ -396,33 +396,28 @@ def read_parts(path, *, alpha="auto", colorspace="auto"):
     path = _check_readable(path)
     parts = []
     with _open_input(path) as inp:
-        k = 0
-        while True:
-            if k and not inp.seek_subimage(k, 0):
-                break
+        for name, spec in _each_part(inp):
             spec, data = _read_pixels(inp, path, 0)
-            name = spec.get_string_attribute("name", "") or spec.get_string_attribute("oiio:subimagename", "")
-            parts.append((name or None, _our_attributes(spec),
-                          _to_linear_premultiplied(spec, data, path, alpha, colorspace)))
-            k += 1
+            parts.append((name, _our_attributes(spec), _to_linear_premultiplied(spec, data, path, alpha, colorspace)))
     return parts
+
+
+def _each_part(inp):
+    """``(name or None, spec)`` of each subimage of an open input, seeking to it in turn."""
+    k = 0
+    while k == 0 or inp.seek_subimage(k, 0):
+        spec = inp.spec()
+        name = spec.get_string_attribute("name", "") or spec.get_string_attribute("oiio:subimagename", "")
+        yield name or None, spec
+        k += 1
 
 
 def read_part_headers(path):
     """Every part/subimage of a file without its pixels: a list of ``(name, attributes)``
     as in :func:`read_parts`."""
     path = _check_readable(path)
-    heads = []
     with _open_input(path) as inp:
-        k = 0
-        while True:
-            if k and not inp.seek_subimage(k, 0):
-                break
-            spec = inp.spec()
-            name = spec.get_string_attribute("name", "") or spec.get_string_attribute("oiio:subimagename", "")
-            heads.append((name or None, _our_attributes(spec)))
-            k += 1
-    return heads
+        return [(name, _our_attributes(spec)) for name, spec in _each_part(inp)]
 
 
 # ---------------------------------------------------------------------------

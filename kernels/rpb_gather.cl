@@ -171,6 +171,20 @@ inline float16 front_share(const float16 f, const float4 cov)
     return v;
 }
 
+/* The first output pixel (xo, yo) of this work-item: (tiles[2t] + 4i, tiles[2t+1] + j) for
+ * work-item (i, j, t); 0 when it lies outside its tile, the tile list or the output. */
+inline int item_pixels(__global const int *tiles, const int n_tiles, const int tile_size, const int out_w,
+                       const int out_h, int *xo, int *yo)
+{
+    const int t = get_global_id(2);
+    const int i = 4 * get_global_id(0), j = get_global_id(1);
+    if (t >= n_tiles || i >= tile_size || j >= tile_size)
+        return 0;
+    *xo = tiles[2 * t] + i;
+    *yo = tiles[2 * t + 1] + j;
+    return *xo < out_w && *yo < out_h;
+}
+
 /* Which pixels of the work-item (x .. x+3 of output row yo) are wanted; returns the largest
  * mask value among them (0: none). */
 inline int wanted(__global const uchar *mask, const int has_mask, const int xo, const int yo,
@@ -229,13 +243,8 @@ __kernel void rpb_gather(__global float4 *out,
                          __global const float *front_alpha,
                          const int front_split)
 {
-    const int t = get_global_id(2);
-    const int i = 4 * get_global_id(0), j = get_global_id(1);
-    if (t >= n_tiles || i >= tile_size || j >= tile_size)
-        return;
-    const int xo = tiles[2 * t] + i;
-    const int yo = tiles[2 * t + 1] + j;
-    if (xo >= out_w || yo >= out_h)
+    int xo, yo;
+    if (!item_pixels(tiles, n_tiles, tile_size, out_w, out_h, &xo, &yo))
         return;
     const int x = xo + ox, y = yo + oy;
     uchar want[4];
@@ -314,13 +323,8 @@ __kernel void rpb_gather_pair(__global float4 *out,
                               __global const float *front_alpha,
                               __global const float4 *back)
 {
-    const int t = get_global_id(2);
-    const int i = 4 * get_global_id(0), j = get_global_id(1);
-    if (t >= n_tiles || i >= tile_size || j >= tile_size)
-        return;
-    const int xo = tiles[2 * t] + i;
-    const int yo = tiles[2 * t + 1] + j;
-    if (xo >= out_w || yo >= out_h)
+    int xo, yo;
+    if (!item_pixels(tiles, n_tiles, tile_size, out_w, out_h, &xo, &yo))
         return;
     const int x = xo + ox, y = yo + oy;
     uchar want[4];
