@@ -169,3 +169,24 @@ def test_file_layer_fixes_are_reported_once_per_file(tmp_path):
         lay = dc.FileLayer(tmp_path / "a.exr", coc=1.0)
     assert len(rec) == 1 and "clamped" in str(rec[0].message) and "more band" in str(rec[0].message)
     assert lay.region((0, 200, 0, 6))[..., 3].max() == 1.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_streamed_equals_in_memory_on_random_small_scenes(tmp_path, seed):
+    """Odd sizes, 1-pixel frames, passes smaller than the reach, equal depths, every model."""
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+    n = int(rng.integers(1, 4))
+    cocs = [float(c) for c in rng.choice([-4.5, -1.2, 0.0, 0.7, 2.0, 5.5], size=n)]
+    planes = []
+    for k in range(n):
+        img = rng.random((h, w, 4))
+        img[..., 3] = np.where(rng.random((h, w)) < 0.4, 1.0, np.where(rng.random((h, w)) < 0.4, 0.0, img[..., 3]))
+        img[..., :3] *= img[..., 3:]
+        planes.append(img.astype(np.float32).astype(np.float64))
+    _, file_scene, mem_scene = _files(tmp_path, planes, cocs)
+    model = ["coombs", "auto", "rpb", "mcb", "convolve"][seed % 5]
+    kw = dict(model=model, samples=8, boundary="epc" if seed % 2 and model != "convolve" else "zero")
+    out = dc.render_to_file(file_scene, tmp_path / "o.exr", max_pass=int(rng.choice([8, 16, 24])), **kw)
+    ref = dc.render(mem_scene, **kw)
+    assert rel_l2(dio.read_image(out), ref) <= 1e-6, (h, w, cocs, kw)
