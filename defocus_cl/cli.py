@@ -473,6 +473,34 @@ def cmd_pack(args):
 
 
 # ---------------------------------------------------------------------------
+# plan
+# ---------------------------------------------------------------------------
+def _add_plan(sub):
+    p = sub.add_parser("plan", help="print what a render would run where, and its memory",
+                       description="Print the plan of rendering SCENE (dc.plan): per pass, per layer, "
+                                   "the operation, its region, kernel path and bytes; auto's tiles per "
+                                   "model; the peak device memory. Renders nothing.")
+    p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
+    _render_options(p)
+    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
+                   help="device memory one pass may use (the plan then shows the passes)")
+    p.set_defaults(func=cmd_plan)
+
+
+def cmd_plan(args):
+    from .plan import plan
+    sf = _load(args.scene)
+    scene = _camera_for(sf.scene, args, args.scene)
+    settings = _settings(args, sf.defaults)
+    be = _backend(args.backend)
+    budget = None if args.max_device_mb is None else int(args.max_device_mb * 2**20)
+    p = plan(scene, model=settings["model"], aperture=settings["aperture"], boundary=settings["boundary"],
+             samples=settings["samples"], max_device_bytes=budget, _backend_obj=be)
+    print(p)
+    return 0
+
+
+# ---------------------------------------------------------------------------
 # info
 # ---------------------------------------------------------------------------
 def _add_info(sub):
@@ -567,7 +595,7 @@ def cmd_bench(args):
 # main
 # ---------------------------------------------------------------------------
 #: subcommand registrars, in --help order
-COMMANDS = [_add_demo, _add_render, _add_sweep, _add_compare, _add_pack, _add_info, _add_bench]
+COMMANDS = [_add_demo, _add_render, _add_plan, _add_sweep, _add_compare, _add_pack, _add_info, _add_bench]
 
 
 def build_parser():

@@ -366,3 +366,15 @@ def test_help_does_not_import_oiio_or_pyopencl():
             "sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_plan_prints_what_would_run_and_renders_nothing(scene_dir, capsys):
+    before = sorted(os.listdir(scene_dir))
+    rc, out, err = run(["plan", scene_dir / "coc.toml", "--model", "auto", "--samples", "16", *NP], capsys)
+    assert rc == 0, err
+    assert out.startswith("Plan: auto on 12x10, 2 layer(s)") and "tiles (8 px)" in out and "16 ray samples" in out
+    assert "layer 0" in out and "layer 1" in out
+    assert sorted(os.listdir(scene_dir)) == before
+    rc, out, err = run(["plan", scene_dir / "coc.toml", "--max-device-mb", "0.01", *NP], capsys)
+    assert rc == 0, err
+    assert int(out.split("passes ")[1].split(",")[0]) > 1
