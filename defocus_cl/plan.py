@@ -117,11 +117,24 @@ class Pass:
     region: Box
     window: Box
     ops: list
-    tiles: np.ndarray        # labels of the AUTO_TILE tiles covering `region`
+    tile_codes: np.ndarray   # int8 class (EMPTY, CONVOLVE, ...) of the AUTO_TILE tiles covering `region`
     rpb_tiles: np.ndarray    # (n, 2) int32: (x, y) origins (frame coordinates) of tiles run by rays
-    ray_mask: np.ndarray | None  # region-shaped: the pixels of those tiles that need rays (None: all)
-    bytes: int
+    ray_bits: np.ndarray | None  # bit-packed, region-shaped: the pixels of those tiles that need rays
+    bytes: int                   # (None: all); a plan for a huge frame stays ~1 bit per pixel
     cost: float
+
+    @property
+    def tiles(self) -> np.ndarray:
+        """Labels (``"convolve"``, ``"coombs"``, ``"rpb"``, ``"mcb"``, ``"empty"``) of the tiles."""
+        return _NAMES[self.tile_codes].astype("<U8")
+
+    @property
+    def ray_mask(self) -> np.ndarray | None:
+        """Region-shaped bool: the pixels of the ray tiles that need rays (None: all of them)."""
+        if self.ray_bits is None:
+            return None
+        h, w = self.region[1] - self.region[0], self.region[3] - self.region[2]
+        return np.unpackbits(self.ray_bits, count=h * w).reshape(h, w).astype(bool)
 
 
 @dataclasses.dataclass
@@ -156,10 +169,10 @@ class Plan:
         """Tiles per model: ``{"convolve": n, "coombs": n, "rpb": n}`` (``mcb`` when it runs)."""
         counts = {}
         for p in self.passes:
-            labels, n = np.unique(p.tiles, return_counts=True)
-            for lab, k in zip(labels.tolist(), n.tolist()):
-                if lab != "empty":
-                    counts[lab] = counts.get(lab, 0) + k
+            codes, n = np.unique(p.tile_codes, return_counts=True)
+            for code, k in zip(codes.tolist(), n.tolist()):
+                if code != EMPTY:
+                    counts[str(_NAMES[code])] = counts.get(str(_NAMES[code]), 0) + k
         for key in ("convolve", "coombs", "rpb"):
             counts.setdefault(key, 0)
         return counts
@@ -205,7 +218,8 @@ def _reach(c: float, ap: Aperture) -> int:
 
 #: pixel classes of :func:`classify_pixels`
 EMPTY, CONVOLVE, COOMBS, RPB = 0, 1, 2, 3
-_NAMES = np.array(["empty", "convolve", "coombs", "rpb"])
+_MCB = 4  # a tile label only (mcb runs everywhere)
+_NAMES = np.array(["empty", "convolve", "coombs", "rpb", "mcb"])
 
 
 def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> np.ndarray:
@@ -332,15 +346,18 @@ def reached_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> 
     return reached
 
 
-def _tile_labels(pixels: np.ndarray, tile: int) -> np.ndarray:
+def _tile_codes(pixels: np.ndarray, tile: int) -> np.ndarray:
     """A tile needs rays if any pixel does; it is empty / convolve only if all its pixels are."""
     H, W = pixels.shape
     ny, nx = -(-H // tile), -(-W // tile)
     p = np.pad(pixels, ((0, ny * tile - H), (0, nx * tile - W)), mode="edge").reshape(ny, tile, nx, tile)
     hi = p.max(axis=(1, 3))
     lo = p.min(axis=(1, 3))
-    out = np.where(hi == RPB, RPB, np.where(hi == lo, hi, np.maximum(hi, COOMBS)))
-    return _NAMES[out].astype("<U8")
+    return np.where(hi == RPB, RPB, np.where(hi == lo, hi, np.maximum(hi, COOMBS))).astype(np.int8)
+
+
+def _tile_labels(pixels: np.ndarray, tile: int) -> np.ndarray:
+    return _NAMES[_tile_codes(pixels, tile)].astype("<U8")
 
 
 def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
@@ -486,15 +503,16 @@ def _label_pass(p: Pass, sc, ap, model, optimise, n_samples):
     else:
         pixels = None
     if pixels is None:
-        tl = np.full((-(-(reg[1] - reg[0]) // AUTO_TILE), -(-(reg[3] - reg[2]) // AUTO_TILE)), model, dtype="<U8")
+        code = {"coombs": COOMBS, "convolve": CONVOLVE, "mcb": _MCB}[model]
+        tl = np.full((-(-(reg[1] - reg[0]) // AUTO_TILE), -(-(reg[3] - reg[2]) // AUTO_TILE)), code, np.int8)
     else:
-        tl = _tile_labels(pixels, AUTO_TILE)
+        tl = _tile_codes(pixels, AUTO_TILE)
     if not optimise:
-        tl = np.where(tl == "empty", "rpb" if model == "rpb" else "coombs", tl)
-    ty, tx = np.nonzero(tl == "rpb")
-    p.tiles = tl
+        tl = np.where(tl == EMPTY, RPB if model == "rpb" else COOMBS, tl).astype(np.int8)
+    ty, tx = np.nonzero(tl == RPB)
+    p.tile_codes = tl
     p.rpb_tiles = np.stack([tx * AUTO_TILE + reg[2], ty * AUTO_TILE + reg[0]], axis=1).astype(np.int32)
-    p.ray_mask = mask
+    p.ray_bits = None if mask is None else np.packbits(mask, axis=None)
     if model in ("rpb", "auto"):
         npx = len(p.rpb_tiles) * AUTO_TILE * AUTO_TILE if mask is None else int(mask.sum())
         p.cost += npx * n_samples * len(sc.cocs) * 4.0
