@@ -263,7 +263,15 @@ def read_rows(path, y0, y1, *, alpha="auto", colorspace="auto", subimage=0):
         spec = inp.spec()
         if not (0 <= y0 < y1 <= spec.height):
             raise ValueError(f"{path}: rows {y0}:{y1} outside the image's {spec.height} rows")
-        data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+        if spec.tile_width > 0:  # a tiled file: whole tiles, the rows cut out after
+            th = max(spec.tile_height, 1)
+            t0, t1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
+            data = inp.read_tiles(subimage, 0, spec.x, spec.x + spec.width, spec.y + t0, spec.y + t1,
+                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
+            if data is not None:
+                data = np.asarray(data).reshape(t1 - t0, spec.width, spec.nchannels)[y0 - t0:y1 - t0]
+        else:
+            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
         err = _message(inp.geterror) if inp.has_error else ""
         if data is None or err:
             err = err or _message(_oiio().geterror) or "read failed"

@@ -190,3 +190,22 @@ def test_streamed_equals_in_memory_on_random_small_scenes(tmp_path, seed):
     out = dc.render_to_file(file_scene, tmp_path / "o.exr", max_pass=int(rng.choice([8, 16, 24])), **kw)
     ref = dc.render(mem_scene, **kw)
     assert rel_l2(dio.read_image(out), ref) <= 1e-6, (h, w, cocs, kw)
+
+
+@pytest.mark.parametrize("name", ["tiled.exr", "tiled.tif"])
+def test_file_layer_reads_tiled_files(tmp_path, name):
+    """Tiled EXR/TIFF (common in VFX pipelines) have no scanline access: whole tiles are read."""
+    import OpenImageIO as oiio
+    h, w = 70, 50
+    img = np.random.default_rng(4).random((h, w, 4)).astype(np.float32)
+    spec = oiio.ImageSpec(w, h, 4, "float")
+    spec.tile_width = spec.tile_height = 16
+    spec.channelnames = ("R", "G", "B", "A")
+    spec.alpha_channel = 3
+    path = str(tmp_path / name)
+    out = oiio.ImageOutput.create(path)
+    assert out.open(path, spec) and out.write_image(img) and out.close()
+    lay = dc.FileLayer(path, coc=2.0, alpha="premultiplied")
+    for box in ((0, h, 0, w), (3, 40, 5, 30), (64, 70, 0, 50), (17, 18, 49, 50)):
+        y0, y1, x0, x1 = box
+        assert np.array_equal(lay.region(box), img[y0:y1, x0:x1].astype(np.float64)), box
