@@ -209,3 +209,15 @@ def test_file_layer_reads_tiled_files(tmp_path, name):
     for box in ((0, h, 0, w), (3, 40, 5, 30), (64, 70, 0, 50), (17, 18, 49, 50)):
         y0, y1, x0, x1 = box
         assert np.array_equal(lay.region(box), img[y0:y1, x0:x1].astype(np.float64)), box
+
+
+@pytest.mark.parametrize("ext,kw", [("png", {}), ("png", {"bits": 16}), ("tif", {}), ("tif", {"bits": 32}),
+                                    ("exr", {"half": True}), ("exr", {})])
+def test_streamed_files_equal_write_image_in_every_format(tmp_path, ext, kw):
+    rng = np.random.default_rng(2)
+    a = rng.random((37, 29, 4))
+    a[..., :3] *= a[..., 3:]
+    sc = dc.Scene([dc.Layer(a, coc=2.0)])
+    streamed = dc.render_to_file(sc, tmp_path / f"s.{ext}", max_pass=16, attributes={"defocus_cl:model": "x"}, **kw)
+    whole = dio.write_image(tmp_path / f"w.{ext}", dc.render(sc), **kw)
+    assert np.array_equal(dio.read_image(streamed), dio.read_image(whole))
