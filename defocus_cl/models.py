@@ -318,7 +318,7 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
             raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
                                      f"columns {x0}:{x1}; nothing was written")
         if band["box"] != (y0, y1):
-            band["rows"] = np.zeros((y1 - y0, W, 4), np.float32)
+            band["rows"] = np.zeros((y1 - y0, W, 4), pixels.dtype)  # the backend's precision
             band["box"] = (y0, y1)
             band["left"] = sum(1 for q in p.passes if q.region[:2] == (y0, y1))
         band["rows"][:, x0:x1] = pixels
