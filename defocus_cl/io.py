@@ -244,34 +244,44 @@ def read_image(path, *, alpha="auto", colorspace="auto", subimage=0):
 
 
 def read_spec(path, *, subimage=0):
-    """``(height, width, channel names)`` of a file's image, from its header alone."""
+    """``(height, width, channel names, tile width)`` of a file's image, from its header alone
+    (tile width 0: a scanline file)."""
     path = _check_readable(path)
     with _open_input(path) as inp:
         if subimage and not inp.seek_subimage(subimage, 0):
             raise ImageIOError(f"{path}: has no subimage/part {subimage}")
         spec = inp.spec()
-        return spec.height, spec.width, [str(n) for n in spec.channelnames]
+        return spec.height, spec.width, [str(n) for n in spec.channelnames], int(spec.tile_width)
 
 
-def read_rows(path, y0, y1, *, alpha="auto", colorspace="auto", subimage=0):
-    """Rows ``y0:y1`` of an image file as linear premultiplied RGBA float32 (the same
-    conversion as :func:`read_image`, on those rows only: a large file streams through)."""
+def read_rows(path, y0, y1, x0=0, x1=None, *, alpha="auto", colorspace="auto", subimage=0):
+    """Rows ``y0:y1`` (columns ``x0:x1``, default all) of an image file as linear
+    premultiplied RGBA float32: the same conversion as :func:`read_image`, on that region
+    only, so a large file streams through.  A tiled file is read by the tiles the region
+    overlaps; a scanline file by whole rows, the columns cut out after."""
     path = _check_readable(path)
     with _open_input(path) as inp:
         if subimage and not inp.seek_subimage(subimage, 0):
             raise ImageIOError(f"{path}: has no subimage/part {subimage}")
         spec = inp.spec()
-        if not (0 <= y0 < y1 <= spec.height):
-            raise ValueError(f"{path}: rows {y0}:{y1} outside the image's {spec.height} rows")
-        if spec.tile_width > 0:  # a tiled file: whole tiles, the rows cut out after
-            th = max(spec.tile_height, 1)
-            t0, t1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
-            data = inp.read_tiles(subimage, 0, spec.x, spec.x + spec.width, spec.y + t0, spec.y + t1,
+        x1 = spec.width if x1 is None else x1
+        if not (0 <= y0 < y1 <= spec.height and 0 <= x0 < x1 <= spec.width):
+            raise ValueError(f"{path}: region rows {y0}:{y1}, columns {x0}:{x1} outside the image's "
+                             f"{spec.height} x {spec.width}")
+        if spec.tile_width > 0:  # tiled (OpenEXR refuses scanline access): whole tiles, cut after
+            tw, th = spec.tile_width, max(spec.tile_height, 1)
+            ty0, ty1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
+            tx0, tx1 = (x0 // tw) * tw, min(-(-x1 // tw) * tw, spec.width)
+            data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
                                   spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
             if data is not None:
-                data = np.asarray(data).reshape(t1 - t0, spec.width, spec.nchannels)[y0 - t0:y1 - t0]
+                data = np.asarray(data).reshape(ty1 - ty0, tx1 - tx0, spec.nchannels)
+                data = data[y0 - ty0:y1 - ty0, x0 - tx0:x1 - tx0]
         else:
             data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+            if data is not None:
+                data = np.asarray(data)
+                data = (data if data.ndim == 3 else data[..., None])[:, x0:x1]
         err = _message(inp.geterror) if inp.has_error else ""
         if data is None or err:
             err = err or _message(_oiio().geterror) or "read failed"
@@ -279,26 +289,34 @@ def read_rows(path, y0, y1, *, alpha="auto", colorspace="auto", subimage=0):
         data = np.asarray(data, dtype=np.float32)
         if data.ndim == 2:
             data = data[..., None]
-        if data.shape != (y1 - y0, spec.width, spec.nchannels):
-            raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, header says "
-                               f"{(y1 - y0, spec.width, spec.nchannels)}")
+        if data.shape != (y1 - y0, x1 - x0, spec.nchannels):
+            raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, columns {x0}:{x1}, "
+                               f"header says {(y1 - y0, x1 - x0, spec.nchannels)}")
         return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
 
 
 class StreamWriter:
-    """Writes an image band by band (rows in order) to a temporary file that replaces
-    ``path`` only when :meth:`close` succeeds; :meth:`abort` (or an exception inside a
-    ``with`` block) removes it and leaves ``path`` untouched.  Same encodings as
-    :func:`write_image`."""
+    """Writes an image band by band (rows in order, :meth:`write_rows`) or, with ``tile=T``
+    (EXR), region by region (:meth:`write_region`, regions aligned to ``T``) to a temporary
+    file that replaces ``path`` only when :meth:`close` succeeds, every pixel written;
+    :meth:`abort` (or an exception inside a ``with`` block) removes it and leaves ``path``
+    untouched.  Same encodings as :func:`write_image`."""
 
-    def __init__(self, path, height, width, channels=4, *, half=False, bits=None, attributes=None):
+    def __init__(self, path, height, width, channels=4, *, half=False, bits=None, attributes=None, tile=None):
         self.path = os.fspath(path)
         self.height, self.width, self.next_row = int(height), int(width), 0
         self._half, self._bits = half, bits
+        self.tile = int(tile) if tile else None
+        T = self.tile or 1
+        self._done = np.zeros((-(-self.height // T), -(-self.width // T)), bool) if self.tile else None
         probe = np.zeros((1, 1, channels), np.float32)
         spec, _ = _prepare(self.path, probe, half=half, bits=bits, attributes=attributes)
         spec.width, spec.height = self.width, self.height
         spec.full_width, spec.full_height = self.width, self.height
+        if self.tile:
+            if _format_of(self.path) != "openexr":
+                raise ValueError(f"{self.path}: tiled streaming writes EXR only")
+            spec.tile_width = spec.tile_height = self.tile
         self._ctx = atomic_path(self.path)
         self._tmp = self._ctx.__enter__()
         oiio = _oiio()
@@ -308,26 +326,46 @@ class StreamWriter:
             self.abort()
             raise ImageIOError(f"{self.path}: cannot open for writing: {err}")
 
+    def _encode(self, a):
+        if _format_of(self.path) == "openexr":
+            return _exr_data(a, self.path, self._half)[0]
+        bits = _DEFAULT_BITS[_format_of(self.path)] if self._bits is None else self._bits
+        return _encoded_data(a, self.path, bits)[0]
+
     def write_rows(self, rows):
         """Append the next ``len(rows)`` rows (linear premultiplied, ``(h, width, C)``)."""
         a = _as_output_array(rows, self.path)
         h = a.shape[0]
-        if a.shape[1] != self.width or self.next_row + h > self.height:
+        if self.tile or a.shape[1] != self.width or self.next_row + h > self.height:
             raise ValueError(f"{self.path}: rows of shape {a.shape} do not continue a {self.width}x{self.height} "
-                             f"image at row {self.next_row}")
-        if _format_of(self.path) == "openexr":
-            data, _ = _exr_data(a, self.path, self._half)
-        else:
-            bits = _DEFAULT_BITS[_format_of(self.path)] if self._bits is None else self._bits
-            data, _, _ = _encoded_data(a, self.path, bits)
-        if not self._out.write_scanlines(self.next_row, self.next_row + h, 0, data):
+                             f"scanline image at row {self.next_row}")
+        if not self._out.write_scanlines(self.next_row, self.next_row + h, 0, self._encode(a)):
             raise ImageIOError(f"{self.path}: write failed: {self._out.geterror() or _oiio().geterror()}")
         self.next_row += h
 
+    def write_region(self, y0, y1, x0, x1, pixels):
+        """Write ``pixels`` (``(y1-y0, x1-x0, C)``) at a region aligned to the tile size (its
+        end may be the image's edge instead)."""
+        T = self.tile
+        ok = (T and y0 % T == 0 and x0 % T == 0 and (y1 % T == 0 or y1 == self.height)
+              and (x1 % T == 0 or x1 == self.width) and 0 <= y0 < y1 <= self.height and 0 <= x0 < x1 <= self.width)
+        if not ok:
+            raise ValueError(f"{self.path}: region rows {y0}:{y1}, columns {x0}:{x1} is not aligned to "
+                             f"{T}-px tiles of a {self.width}x{self.height} image")
+        a = _as_output_array(pixels, self.path)
+        if a.shape[:2] != (y1 - y0, x1 - x0):
+            raise ValueError(f"{self.path}: pixels of shape {a.shape} for a {y1 - y0}x{x1 - x0} region")
+        if not self._out.write_tiles(x0, x1, y0, y1, 0, 1, self._encode(a)):
+            raise ImageIOError(f"{self.path}: write failed: {self._out.geterror() or _oiio().geterror()}")
+        self._done[y0 // T:-(-y1 // T), x0 // T:-(-x1 // T)] = True
+
     def close(self):
-        if self.next_row != self.height:
+        missing = (self.height - self.next_row) * self.width if self._done is None else int((~self._done).sum())
+        if missing:
             self.abort()
-            raise ImageIOError(f"{self.path}: only {self.next_row} of {self.height} rows were written")
+            what = "rows" if self._done is None else "tiles"
+            n = self.height - self.next_row if self._done is None else missing
+            raise ImageIOError(f"{self.path}: {n} {what} were never written")
         ok = self._out.close()
         if not ok:
             err = self._out.geterror() or _oiio().geterror()

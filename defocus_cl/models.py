@@ -23,6 +23,7 @@ there is no other code path.
 from __future__ import annotations
 
 import math
+import os
 from collections import OrderedDict
 
 import numpy as np
@@ -287,12 +288,14 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
 
     Takes :func:`render`'s options (``model``, ``aperture``, ``boundary``, ``backend``,
     ``samples``, ``max_device_bytes``) plus ``max_pass`` (:func:`defocus_cl.plan`) and
-    :func:`defocus_cl.io.write_image`'s ``half``/``bits``/``attributes``.  With
-    :class:`~defocus_cl.FileLayer` layers the host holds, besides the plan, about one band
-    of full-width rows per layer and one of the output: ``(pass edge + 2 * reach) * width``
-    pixels, whatever the frame's height.  The file appears only when every row is written
-    (a failure leaves no partial file and an existing file untouched); a non-finite output
-    pixel is an error, not a written value.
+    :func:`defocus_cl.io.write_image`'s ``half``/``bits``/``attributes``.  EXR is written
+    tiled, each pass as it is done; other formats by bands of full rows.  With
+    :class:`~defocus_cl.FileLayer` layers the host holds, besides the plan, the passes'
+    windows -- and per scanline input file one band of ``(pass edge + 2 * reach)`` full rows
+    (tiled files are read by the tiles a pass needs), and for a non-EXR output one band of
+    full rows -- whatever the frame's height.  The file appears only when every pixel is
+    written (a failure leaves no partial file and an existing file untouched); a non-finite
+    output pixel is an error, not a written value.
 
     Examples
     --------
@@ -310,6 +313,12 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     p = make_plan(sc, max_pass=max_pass, _backend_obj=be, **options)
     H, W = p.shape
     band = {"rows": None, "box": None, "left": 0}
+    # EXR is written tiled, each pass as it comes (tiles that divide the pass edge);
+    # other formats by bands of full rows
+    size = p.passes[0].region[1] - p.passes[0].region[0] if len(p.passes) > 1 else 64
+    tile = next((t for t in (64, 32, 16, 8) if size % t == 0), None)
+    if os.path.splitext(os.fspath(path))[1].lower() != ".exr":
+        tile = None
 
     def sink(region, pixels):
         y0, y1, x0, x1 = region
@@ -317,6 +326,9 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
             n = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
             raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
                                      f"columns {x0}:{x1}; nothing was written")
+        if tile:
+            writer.write_region(y0, y1, x0, x1, pixels)
+            return
         if band["box"] != (y0, y1):
             band["rows"] = np.zeros((y1 - y0, W, 4), pixels.dtype)  # the backend's precision
             band["box"] = (y0, y1)
@@ -327,7 +339,7 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
             writer.write_rows(band["rows"])
             band["rows"] = None
 
-    with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes) as writer:
+    with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
         execute(p, sc, be, sink=sink)
     return writer.path
 

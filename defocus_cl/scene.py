@@ -290,7 +290,7 @@ class FileLayer(_LazyLayer):
         self.device_rgba = None
         self._read = dict(alpha=alpha, colorspace=colorspace, subimage=subimage)
         self._nonfinite = nonfinite
-        h, w, _ = io.read_spec(self.path, subimage=subimage)
+        h, w, _, self._tiled = io.read_spec(self.path, subimage=subimage)
         self._shape = (h, w)
         self._rows = None
         self._checked = False
@@ -306,11 +306,15 @@ class FileLayer(_LazyLayer):
     def region(self, box) -> np.ndarray:
         from . import io
         y0, y1, x0, x1 = (int(v) for v in box)
-        # the passes of one band of rows share their rows: keep the last rows read (float32)
-        if self._rows is None or self._rows[0] != (y0, y1):
-            self._rows = None  # before reading the next band
-            self._rows = ((y0, y1), io.read_rows(self.path, y0, y1, **self._read))
-        out = np.array(self._rows[1][:, x0:x1], dtype=np.float64)
+        if self._tiled:  # only the tiles the region overlaps
+            out = np.array(io.read_rows(self.path, y0, y1, x0, x1, **self._read), dtype=np.float64)
+        else:
+            # a scanline file is read by whole rows, and the passes of one band share them:
+            # keep the last rows read (float32)
+            if self._rows is None or self._rows[0] != (y0, y1):
+                self._rows = None  # before reading the next band
+                self._rows = ((y0, y1), io.read_rows(self.path, y0, y1, **self._read))
+            out = np.array(self._rows[1][:, x0:x1], dtype=np.float64)
         where = f" in rows {y0}:{y1} of {self.path}"
         _validated(self.label, out, self._nonfinite, warn=not self._checked, where=where)
         _colour_policy(self.label, out, self._nonfinite, warn=not self._checked, where=where)

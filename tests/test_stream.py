@@ -221,3 +221,56 @@ def test_streamed_files_equal_write_image_in_every_format(tmp_path, ext, kw):
     streamed = dc.render_to_file(sc, tmp_path / f"s.{ext}", max_pass=16, attributes={"defocus_cl:model": "x"}, **kw)
     whole = dio.write_image(tmp_path / f"w.{ext}", dc.render(sc), **kw)
     assert np.array_equal(dio.read_image(streamed), dio.read_image(whole))
+
+
+def _write_tiled(path, img, tile=32):
+    import OpenImageIO as oiio
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, "float")
+    spec.channelnames = ("R", "G", "B", "A")
+    spec.alpha_channel = 3
+    spec.tile_width = spec.tile_height = tile
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(np.asarray(img, np.float32)) and out.close()
+
+
+def test_tiled_inputs_and_exr_output_hold_about_one_pass(tmp_path):
+    """Tiled inputs are read by the tiles a pass needs and EXR output is written tiled, pass by
+    pass: the host then holds about the passes' windows, not bands of full rows."""
+    h, w = 256, 2048
+    planes = _planes(h, w, 4)
+    cocs = [-2.5, 1.0, 2.0, 3.5]
+    for k, img in enumerate(planes):
+        _write_tiled(tmp_path / f"t{k}.exr", img)
+    fs = dc.Scene([dc.FileLayer(tmp_path / f"t{k}.exr", coc=c) for k, c in enumerate(cocs)])
+    frame32 = h * w * 16
+    tracemalloc.start()
+    try:
+        out = dc.render_to_file(fs, tmp_path / "out.exr", model="coombs", backend="numpy", max_pass=64)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < frame32 / 4, (peak, frame32)
+    import OpenImageIO as oiio
+    inp = oiio.ImageInput.open(str(out))
+    assert inp.spec().tile_width == 64
+    inp.close()
+    ref = dc.render(dc.Scene([dc.Layer(p, coc=c) for p, c in zip(planes, cocs)]), model="coombs")
+    assert rel_l2(dio.read_image(out), ref) <= 1e-6
+
+
+def test_tiled_stream_writer_checks_alignment_and_completeness(tmp_path):
+    img = np.random.default_rng(5).random((40, 50, 4)).astype(np.float32)
+    path = tmp_path / "t.exr"
+    with dio.StreamWriter(path, 40, 50, tile=16) as wr:
+        for y0, x0 in ((32, 48), (0, 0), (16, 32), (0, 16), (16, 0), (32, 0), (0, 32), (16, 16), (32, 16),
+                       (32, 32), (0, 48), (16, 48)):   # any order
+            y1, x1 = min(y0 + 16, 40), min(x0 + 16, 50)
+            wr.write_region(y0, y1, x0, x1, img[y0:y1, x0:x1])
+    assert np.array_equal(dio.read_image(path), img)
+    wr = dio.StreamWriter(tmp_path / "u.exr", 40, 50, tile=16)
+    with pytest.raises(ValueError, match="aligned"):
+        wr.write_region(8, 24, 0, 16, img[8:24, :16])
+    wr.write_region(0, 16, 0, 16, img[:16, :16])
+    with pytest.raises(dio.ImageIOError, match="tiles were never written"):
+        wr.close()
+    assert not (tmp_path / "u.exr").exists() and sorted(os.listdir(tmp_path)) == ["t.exr"]
