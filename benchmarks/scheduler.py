@@ -212,16 +212,21 @@ def stream_section(h, w, lines):
     mem = layered_scene(w, cocs, seed=5)  # square tiles stacked into a tall frame
     max_pass = 256
     lines.append(f"## Streaming file layers ({w} px wide, 4 layers, `render_to_file`, {max_pass}-px passes)\n")
-    lines.append("| frame | model | backend | time (s) | host peak (MiB) | float64 layers (MiB) | one float32 frame "
-                 "(MiB) | rel L2 to in-memory |")
-    lines.append("|---|---|---|---|---|---|---|---|")
+    lines.append("| frame | input files | model | backend | time (s) | host peak (MiB) | float64 layers (MiB) "
+                 "| one float32 frame (MiB) | rel L2 to in-memory |")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for rows, runs in ((h // 2, (("coombs", "opencl"),)),
-                           (h, (("coombs", "opencl"), ("auto", "opencl"), ("coombs", "numpy")))):
+        for rows, tiled, runs in ((h // 2, False, (("coombs", "opencl"),)),
+                                  (h, False, (("coombs", "opencl"), ("auto", "opencl"), ("coombs", "numpy"))),
+                                  (h, True, (("coombs", "opencl"), ("auto", "opencl")))):
             layers = []
             for k, lay in enumerate(mem.layers):
                 path = os.path.join(tmp, f"L{k}.exr")
-                dio.write_image(path, np.tile(lay.rgba, (-(-rows // w), 1, 1))[:rows])
+                img = np.tile(lay.rgba, (-(-rows // w), 1, 1))[:rows]
+                if tiled:
+                    _write_tiled_exr(path, img, 64)
+                else:
+                    dio.write_image(path, img)
                 layers.append(dc.FileLayer(path, coc=cocs[k]))
             fs = dc.Scene(layers)
             ms = dc.Scene([dc.Layer(dio.read_image(l.path), coc=c) for l, c in zip(layers, cocs)])
@@ -237,15 +242,28 @@ def stream_section(h, w, lines):
                 ref = dc.render(ms, model=model, backend=backend, samples=64)
                 got = dio.read_image(out).astype(np.float64)
                 rel = float(np.sqrt(((got - ref) ** 2).sum() / (np.asarray(ref, np.float64) ** 2).sum()))
-                lines.append(f"| {w}x{rows} | {model} | {backend} | {t:.2f} | {peak / 2**20:.1f} | "
+                lines.append(f"| {w}x{rows} | {'tiled' if tiled else 'scanline'} EXR | {model} | {backend} | "
+                             f"{t:.2f} | {peak / 2**20:.1f} | "
                              f"{4 * rows * w * 32 / 2**20:.0f} | {rows * w * 16 / 2**20:.0f} | {rel:.1e} |")
                 del ref, got
             del fs, ms, layers
     lines.append("")
-    lines.append("The host peak counts NumPy's allocations (tracemalloc) during the render: the plan, one "
-                 "band of rows per layer (each file layer keeps its last band), the output band, the pass "
-                 "buffers and the conversions of a band as it is read. It depends on the width and the pass "
-                 "size, not on the height.\n")
+    lines.append("The host peak counts NumPy's allocations (tracemalloc) during the render: the plan, the "
+                 "pass buffers and, for scanline input files, one band of full rows per layer (each file "
+                 "layer keeps its last band) with its conversions; tiled inputs are read by the tiles a pass "
+                 "needs, and the EXR output is written tiled, pass by pass. It does not grow with the "
+                 "height.\n")
+
+
+def _write_tiled_exr(path, img, tile):
+    import OpenImageIO as oiio
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, "float")
+    spec.channelnames = ("R", "G", "B", "A")
+    spec.alpha_channel = 3
+    spec.tile_width = spec.tile_height = tile
+    out = oiio.ImageOutput.create(path)
+    if not (out.open(path, spec) and out.write_image(np.asarray(img, np.float32)) and out.close()):
+        raise RuntimeError(f"{path}: tiled write failed")
 
 
 def main(argv=None):
