@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from .aperture import Aperture, Footprint, get_aperture
-from .scene import Scene, _LazyLayer
+from .scene import Scene
 
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "classify_tiles", "classify_pixels", "AUTO_TILE"]
 
@@ -69,23 +69,6 @@ def _intersect(a: Box, b: Box) -> Box | None:
 
 def _area(b: Box | None) -> int:
     return 0 if b is None else (b[1] - b[0]) * (b[3] - b[2])
-
-
-def _bbox(layer) -> Box | None:
-    return layer.content_bbox()
-
-
-def _content(layer, window: Box) -> np.ndarray:
-    """Pixels of ``window`` where the layer holds anything (any channel non-zero; colour
-    under alpha 0 counts).  An in-memory layer keeps its whole-frame mask."""
-    whole = tuple(window) == (0, layer.shape[0], 0, layer.shape[1])
-    m = getattr(layer, "_content_mask", None) if whole else None
-    if m is None:
-        px = layer.region(window)
-        m = (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
-        if whole and not isinstance(layer, _LazyLayer):
-            layer._content_mask = m
-    return m
 
 
 @dataclasses.dataclass
@@ -256,8 +239,9 @@ def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) ->
         # pixel not opaque within reach".  Both together mean the alpha is not uniform
         # (a superset: a uniformly half-transparent region also counts, which only costs
         # rays, never accuracy); emissive colour under alpha 0 counts as content.
-        content = _bool_reach_disk(_content(lay, window), r)
-        notfull = _bool_reach_disk(lay.region(window)[..., 3] < 1.0, r)
+        px = lay.region(window)  # read once: a file layer's region costs a read
+        content = _bool_reach_disk(lay.content(window, px), r)
+        notfull = _bool_reach_disk(px[..., 3] < 1.0, r)
         reached |= content
         visible = undecided & content
         if c != 0 and any(cocs[k] != 0 for k in range(j + 1, n)):
@@ -319,21 +303,6 @@ def _bool_reach_disk(mask: np.ndarray, radius: float) -> np.ndarray:
     return out
 
 
-def _bool_reach(mask: np.ndarray, r: int) -> np.ndarray:
-    """Pixels with some ``True`` of ``mask`` within the square of half-size ``r`` (edge-replicated).
-
-    Separable window counts from integer prefix sums: exact, and a few contiguous passes."""
-    if r <= 0 or not mask.any() or mask.all():
-        return mask
-    H, W = mask.shape
-    # window counts are at most 2r + 1, so prefix sums modulo 2^8 (2^16) give them exactly
-    dt = np.uint8 if 2 * r + 1 < 256 else np.uint16
-    c = np.cumsum(np.pad(mask, ((r + 1, r), (0, 0)), mode="edge"), axis=0, dtype=dt)
-    rows = (c[2 * r + 1:] - c[:H]) != 0
-    c = np.cumsum(np.pad(rows, ((0, 0), (r + 1, r)), mode="edge"), axis=1, dtype=dt)
-    return (c[:, 2 * r + 1:] - c[:, :W]) != 0
-
-
 def reached_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> np.ndarray:
     """Pixels within reach of some layer's content (the rest of the image is exactly 0);
     ``window`` as in :func:`classify_pixels`."""
@@ -342,7 +311,7 @@ def reached_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> 
         window = (0, scene.shape[0], 0, scene.shape[1])
     reached = np.zeros((window[1] - window[0], window[3] - window[2]), dtype=bool)
     for lay, c in zip(scene.layers, scene.cocs):
-        reached |= _bool_reach(_content(lay, window), _reach(c, ap))
+        reached |= _bool_reach_disk(lay.content(window), abs(c) * ap.support)
     return reached
 
 
@@ -423,7 +392,9 @@ def _pass_shortcut(front, pair, live) -> int:
     return 2 if pair and len(live) == 2 else 1
 
 
-def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, shortcut=(-1, False)):
+def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, pixel_bytes, shortcut=(-1, False)):
+    """The layer operations of the pass over ``region`` (``pass_win``: it dilated by the largest
+    reach), their device bytes and cost."""
     H, W = scene.shape
     frame = (0, H, 0, W)
     ops, need_bytes, cost = [], 0, 0.0
@@ -438,7 +409,6 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, s
         box = bboxes[k]
         out = None if box is None else _intersect(_dilate(box, r, frame), region)
         if out is None:
-            pass_win = _dilate(region, max(_reach(cc, ap) for cc in cocs), frame)
             if model == "mcb" and box is not None and _intersect(box, pass_win) is not None:
                 # its in-focus alpha still attenuates the layers behind inside the window
                 ops.append(LayerOp(k, name, c, "attenuate", "-", abs(c), r, pass_win, None,
@@ -447,7 +417,7 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, s
                 ops.append(LayerOp(k, name, c, "empty", "-", abs(c), r, None, None, 0, 0.0))
             continue
         if model in ("rpb", "auto", "mcb"):  # layers resident over the whole pass window
-            win = _dilate(region, max(_reach(cc, ap) for cc in cocs), frame)
+            win = pass_win
         else:
             win = _dilate(out, r, frame)
         px = _area(win)
@@ -486,7 +456,7 @@ def _pass_ops(scene, ap, model, boundary, region, bboxes, culled, pixel_bytes, s
         need_bytes = max([o.bytes for o in live], default=0)
     need_bytes += region_bytes + scratch                    # the accumulator
     if model == "mcb":                                       # in-focus accumulation over the window
-        need_bytes += plane(_dilate(region, max((_reach(c, ap) for c in cocs), default=0), frame))
+        need_bytes += plane(pass_win)
     return ops, need_bytes, cost
 
 
@@ -588,7 +558,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         cocs = sc.cocs
     pixel_bytes = 2 * PIXEL_BYTES if be.name == "numpy" else PIXEL_BYTES
     if optimise:
-        bboxes = [_bbox(l) for l in sc.layers]
+        bboxes = [l.content_bbox() for l in sc.layers]
         culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
     else:
         bboxes = [frame] * len(cocs)
@@ -608,11 +578,12 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         regions = [(y, min(y + size, H), x, min(x + size, W)) for y in range(0, H, size) for x in range(0, W, size)]
         passes = []
         for reg in regions:
-            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, bboxes, culled, pixel_bytes, shortcut)
-            if model in ("rpb", "auto"):  # the ray tables; every tile listed at most
+            win = _dilate(reg, reach, frame)
+            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, win, bboxes, culled, pixel_bytes, shortcut)
+            if model in ("rpb", "auto"):  # the ray tables (every tile listed at most) and pixel mask
                 ntiles = -(-(reg[1] - reg[0]) // AUTO_TILE) * -(-(reg[3] - reg[2]) // AUTO_TILE)
-                nbytes += n_samples * len(cocs) * 16 + ntiles * 8
-            passes.append(Pass(reg, _dilate(reg, reach, frame), ops, None, None, None, nbytes, cost))
+                nbytes += n_samples * (len(cocs) * 16 + 4) + ntiles * 8 + _area(reg)
+            passes.append(Pass(reg, win, ops, None, None, None, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
         fits = (budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)

@@ -66,7 +66,7 @@ def _placement(label, depth, coc):
     return depth, coc
 
 
-def _validated(label, out, nonfinite, *, warn=True, where=""):
+def _validated(label, out, *, warn=True, where=""):
     """Apply the input policy (module docs) to premultiplied float64 RGBA ``out`` in place."""
     alpha_v = out[..., 3]
     if not np.all(np.isfinite(alpha_v)):
@@ -101,6 +101,11 @@ def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
                               stacklevel=3)
             out[..., :3][rest] = 0.0
     return out
+
+
+def _nonzero(px: np.ndarray) -> np.ndarray:
+    """Pixels of ``px`` (``(..., 4)``) with any channel non-zero (colour under alpha 0 counts)."""
+    return (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
 
 
 def _content_bbox(rows_any: np.ndarray, cols_any: np.ndarray):
@@ -179,7 +184,7 @@ class Layer:
         out[..., :3] = col
         out[..., 3] = al
 
-        _validated(label, out, nonfinite)
+        _validated(label, out)
         if alpha_mode == "straight":
             out[..., :3] *= out[..., 3:4]
         _colour_policy(label, out, nonfinite)
@@ -201,10 +206,23 @@ class Layer:
         y0, y1, x0, x1 = box
         return self.rgba[y0:y1, x0:x1]
 
+    def content(self, box=None, pixels=None) -> np.ndarray:
+        """Pixels of ``box`` (default the frame) holding anything: any channel non-zero.
+        ``pixels``: ``region(box)`` when the caller has it already.  The whole frame's mask is
+        kept (an in-memory layer's pixels do not change)."""
+        H, W = self.shape
+        whole = box is None or tuple(box) == (0, H, 0, W)
+        if whole and getattr(self, "_content_mask", None) is not None:
+            return self._content_mask
+        m = _nonzero(self.region(box if box is not None else (0, H, 0, W)) if pixels is None else pixels)
+        if whole:
+            self._content_mask = m
+        return m
+
     def content_bbox(self):
         """``(y0, y1, x0, x1)`` around every pixel with any non-zero channel (None: empty)."""
         if not hasattr(self, "_bbox"):
-            nz = np.any(self.rgba != 0, axis=2)
+            nz = self.content()
             self._bbox = _content_bbox(nz.any(axis=1), nz.any(axis=0))
         return self._bbox
 
@@ -242,18 +260,19 @@ class _LazyLayer(Layer):
         H, W = self._shape
         return self.region((0, H, 0, W))
 
-    def bands(self):
-        """``(y0, pixels)`` of row bands covering the layer, top to bottom."""
-        H, W = self._shape
-        for y in range(0, H, self.BAND_ROWS):
-            yield y, self.region((y, min(y + self.BAND_ROWS, H), 0, W))
+    def content(self, box=None, pixels=None) -> np.ndarray:
+        """As :meth:`Layer.content`, never kept: the frame's mask is what laziness avoids."""
+        if box is None:
+            box = (0, self._shape[0], 0, self._shape[1])
+        return _nonzero(self.region(box) if pixels is None else pixels)
 
     def content_bbox(self):
+        """From one scan of the layer in bands of :attr:`BAND_ROWS` rows."""
         if not hasattr(self, "_bbox"):
             H, W = self._shape
             rows, cols = np.zeros(H, bool), np.zeros(W, bool)
-            for y, band in self.bands():
-                nz = np.any(band != 0, axis=2)
+            for y in range(0, H, self.BAND_ROWS):
+                nz = self.content((y, min(y + self.BAND_ROWS, H), 0, W))
                 rows[y:y + nz.shape[0]] = nz.any(axis=1)
                 cols |= nz.any(axis=0)
             self._bbox = _content_bbox(rows, cols)
@@ -316,7 +335,7 @@ class FileLayer(_LazyLayer):
                 self._rows = ((y0, y1), io.read_rows(self.path, y0, y1, **self._read))
             out = np.array(self._rows[1][:, x0:x1], dtype=np.float64)
         where = f" in rows {y0}:{y1} of {self.path}"
-        _validated(self.label, out, self._nonfinite, warn=not self._checked, where=where)
+        _validated(self.label, out, warn=not self._checked, where=where)
         _colour_policy(self.label, out, self._nonfinite, warn=not self._checked, where=where)
         return out
 

@@ -190,22 +190,10 @@ def test_budget_too_small_names_the_bytes(rng):
         dc.plan(sc, model="coombs", max_device_bytes=1000)
 
 
-def test_reach_filter_matches_brute_force(rng):
-    from defocus_cl.plan import _bool_reach
-    for shape, r in (((37, 53), 3), ((1, 9), 2), ((9, 1), 4), ((30, 40), 130), ((12, 300), 129)):
-        m = rng.random(shape) > 0.97
-        pad = np.pad(m, r, mode="edge")
-        brute = np.zeros(shape, bool)
-        for dy in range(2 * r + 1):
-            for dx in range(2 * r + 1):
-                brute |= pad[dy:dy + shape[0], dx:dx + shape[1]]
-        assert np.array_equal(_bool_reach(m, r), brute), (shape, r)
-
-
 def test_disk_reach_holds_every_tap_and_matches_brute_force(rng):
     from defocus_cl.aperture import Disk, Gaussian, Polygon
     from defocus_cl.plan import _bool_reach_disk, _disk_rows
-    for radius in (0.3, 1.0, 2.5, 6.0, 9.0, 13.7):
+    for radius in (0.3, 1.0, 2.5, 6.0, 9.0, 13.7, 40.0):  # 40: far past the shapes below
         rows = dict(_disk_rows(radius))
         # every bilinear tap of every aperture point within the radius is in the reach
         for ap in (Disk(), Gaussian(), Polygon(5)):
