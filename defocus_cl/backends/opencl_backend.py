@@ -179,8 +179,13 @@ class OpenCLBackend:
                                 f"got shape {rgba.shape} dtype {rgba.dtype}")
             return self._copy(rgba)
         host = np.ascontiguousarray(rgba, dtype=np.float32)
-        self.bytes_uploaded += host.nbytes
-        arr = self._new(host.shape, np.float32)
+        self.bytes_uploaded += host.nbytes  # images only: the count a render's uploads are judged by
+        return self._to_device(host)
+
+    def _to_device(self, host):
+        """A tracked device copy of a contiguous host array (asynchronous when enabled: the
+        host array is kept until the queue has run the copy)."""
+        arr = self._new(host.shape, host.dtype)
         if self.async_transfers:
             arr.set(host, queue=self.queue, async_=True)
             self._pending.append(host)
@@ -238,7 +243,6 @@ class OpenCLBackend:
         return out
 
     def beta(self, shape, footprint):
-        cla = self._array()
         H, W = shape
         out = self._new((H, W), np.float32)
         self.conv.beta(out.data, H, W, footprint)
@@ -277,7 +281,6 @@ class OpenCLBackend:
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
             mask=None, edges="zero", front=None, back=None):
         import pyopencl as cl
-        cla = self._array()
         H, W = layers[0].shape[:2]
         check_front(front, back, layers, cocs, edges, mask)
         L = len(layers)
@@ -302,19 +305,20 @@ class OpenCLBackend:
         taps = np.concatenate([ioff, off - ioff], axis=2).astype(np.float32)  # (ox, oy, fx, fy)
         focus = [k for k, c in enumerate(cocs) if c == 0]
         focus_layer = focus[0] if focus else -1
-        taps_d = cla.to_device(self.queue, np.ascontiguousarray(taps.reshape(-1, 4)))
+        # the ray tables go through the tracked, asynchronous path like the layers (a blocking
+        # to_device here waited for every convolution enqueued before it)
+        taps_d = self._to_device(np.ascontiguousarray(taps.reshape(-1, 4)))
         w32 = weights.astype(np.float32)
-        w_d = cla.to_device(self.queue, w32)
+        w_d = self._to_device(w32)
         wsum = np.float32(np.sum(w32, dtype=np.float64))  # the sum of the weights the kernel reads
         in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DCLAMP_EDGES={int(edges == 'clamp')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
         k = self._k("rpb_gather.cl", "rpb_gather" if back is None else "rpb_gather_pair", options)
-        tiles_d = cla.to_device(self.queue, np.asarray(tiles, np.int32).reshape(-1))
         if mask is not None and mask.shape != (oh, ow):
             raise ValueError(f"rpb mask shape {mask.shape} differs from the output's {(oh, ow)}")
-        mask_d = cla.to_device(self.queue, np.ascontiguousarray(mask if mask is not None else np.ones((1, 1), bool),
-                                                                 dtype=np.uint8))
+        tiles_d = self._to_device(np.ascontiguousarray(np.asarray(tiles, np.int32).reshape(-1)))
+        mask_d = self._to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)), dtype=np.uint8))
         if front is not None:
             front_alpha = self._new((H, W), np.float32)
             self._launch1d(self._k("rpb_gather.cl", "alpha_plane"), plane, front_alpha.data, layers[0].data,
