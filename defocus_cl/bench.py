@@ -1065,19 +1065,27 @@ def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
     L.append("")
     L.append("### Which model to choose")
     L.append("")
+    # coombs against mcb / convolve in the edge band, case by case (measured, not assumed)
+    by_case = {}
+    for r in rows:
+        if r["backend"] == be and r["aperture"] == ap0 and r["model"] in ("coombs", "mcb", "convolve"):
+            by_case.setdefault((r["scene"], r["case"]), {})[r["model"]] = r["psnr_edge"]
+    edge = {m: [c["coombs"] - c[m] for c in by_case.values() if m in c and "coombs" in c
+                and math.isfinite(c["coombs"]) and math.isfinite(c[m])] for m in ("mcb", "convolve")}
+    vs = "; ".join(f"than `{m}` in {sum(d > 0 for d in ds)} of {len(ds)} cases (median {_median(ds):+.1f} dB, "
+                   f"least {min(ds):+.1f} dB)" for m, ds in edge.items() if ds)
     L.append("Use `coombs` (with `boundary=\"epc\"` when the frame edge matters) whenever one plane is in focus or "
-             "speed decides: it matches the ray-traced truth there to the kernels' discretisation (>= 60 dB on "
-             "ordinary images), costs a few convolutions per layer "
-             "and is tens of dB better than `mcb` and the flattened `convolve` at every occlusion edge. "
+             "speed decides: it matches the ray-traced truth there to the kernels' discretisation, costs a few "
+             f"convolutions per layer, and in the edge band it scores better {vs}. "
              "When several defocused layers overlap (see-through occluders, HDR highlights behind an edge) use "
              "`auto`, which adds rays only on the interacting tiles and reaches `rpb`'s accuracy for a fraction "
              "of its time; `rpb` with a few thousand samples is the reference, not a production setting.")
     L.append("")
     L.append("### What limits speed")
     L.append("")
-    L.append(f"The machine's limits: about 20 GB/s memory bandwidth (measured single-thread copy: "
-             f"{bandwidth:.1f} GB/s) and about 60 GFLOP/s vectorised on 2 cores. Achieved rates against a "
-             "simple traffic and flop model of each kernel, from the resolution scaling runs:")
+    L.append(f"The machine's memory bandwidth, measured as a single-thread copy: {bandwidth:.1f} GB/s (no flop "
+             "peak is measured). Achieved rates against a simple traffic and flop model of each kernel, from "
+             "the resolution scaling runs:")
     L.append("")
     L.append("| kernel | time | traffic model | flop model | achieved GB/s | achieved GFLOP/s |")
     L.append("|---|---|---|---|---|---|")
@@ -1090,19 +1098,26 @@ def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
     fpeer = fits.get(("radius", "coombs by hand (cv2)"), math.nan)
     fl = fits.get(("layers", "coombs (opencl)"), math.nan)
     cc = next((c for c in costs if c["kernel"].startswith("coombs")), None)
-    rate = (f"it reaches {cc['gbs']:.1f} of ~20 GB/s and {cc['gflops_s']:.1f} of ~60 GFLOP/s of its model, so "
-            "neither limit binds: the compensated (double-single) prefix sums cost several times the modelled "
-            "adds, and host work (planning, float64 -> float32 conversion) runs serially beside it; "
+    rate = (f"it reaches {cc['gbs']:.1f} of the measured {bandwidth:.1f} GB/s and {cc['gflops_s']:.1f} GFLOP/s "
+            "of its model: the compensated (double-single) prefix sums cost several times the modelled adds, "
+            "and host work (planning, float64 -> float32 conversion) runs serially beside it; "
             if cc else "")
     L.append(f"- **Convolution (`coombs`, `mcb`, `convolve`)** streams each layer through a prefix pass and a "
              f"span pass and composites it into the accumulator: a handful of float4 reads and writes per pixel "
              f"per layer, plus per kernel row two prefix reads and O(1) fractional taps, so O(r) per pixel. "
              f"{rate}time ~ pixels^{fr:.2f}; its radius exponent "
              f"{frad:.2f} (r >= {cfg.radius_fit_from:g}) shows the O(r) span cost taking over from the per-pixel "
-             f"passes; layers cost linearly (exponent {fl:.2f}). The `cv2.filter2D` peer switches to a DFT for "
+             f"passes; time grows as layers^{fl:.2f} (below 1: per-render costs are shared and content boxes "
+             f"are cropped). The `cv2.filter2D` peer switches to a DFT for "
              f"large kernels (radius exponent {fpeer:.2f}).")
-    L.append("- **EPC** adds one beta convolution of a one-channel image per layer and a division: a few "
-             "percent more traffic.")
+    ep = {}
+    for r in rows:
+        if r["aperture"] == ap0 and r["model"] in ("coombs", "coombs+epc"):
+            ep.setdefault(r["backend"], {}).setdefault(r["model"], []).append(r["time_s"])
+    extra = "; ".join(f"{b}: {(_median(m['coombs+epc']) / _median(m['coombs']) - 1) * 100:+.0f}% median time"
+                      for b, m in ep.items() if m.get("coombs") and m.get("coombs+epc"))
+    L.append("- **EPC** adds one beta convolution of a one-channel image per layer and a division"
+             + (f" ({extra})." if extra else "."))
     L.append("- **Ray gather (`rpb`, `auto`'s tiles)** is compute bound: per pixel, sample and layer it takes four "
              "bilinear float4 taps from layers that stay in cache per ray tile, so its time is samples x "
              "layers x pixels x ~48 flops, far from the bandwidth limit. `auto` pays that only on its ray "
