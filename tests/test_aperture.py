@@ -200,11 +200,11 @@ def supersampled_polygon(poly, c, half, ss=64):
     xs = (d[:, None] + u[None, :]).ravel()
     X, Y = np.meshgrid(xs, xs)
     inside = np.ones_like(X, bool)
-    sgn = 1.0 if c > 0 else 1.0       # scaling by c < 0 is a point reflection: orientation kept
+    # scaling by c < 0 is a point reflection: the orientation is kept, so one sign for both
     for i in range(len(verts)):
         a, b = verts[i], verts[(i + 1) % len(verts)]
         cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
-        inside &= sgn * cross >= 0
+        inside &= cross >= 0
     return inside.reshape(n, ss, n, ss).mean(axis=(1, 3))
 
 

@@ -31,29 +31,20 @@ import pytest
 
 from defocus_cl.aperture import Disk, Gaussian, Polygon
 
-from conftest import brute_convolve, rel_l2
+from conftest import HDR_REL as _HDR, REL_L2, brute_convolve, rel_l2, require_opencl
 
 TINY = os.environ.get("DEFOCUS_CL_TINY", "") not in ("", "0")
-IN_CI = os.environ.get("CI", "").lower() == "true"
-REL = 1e-6       # relative L2, float32 vs float64, [0, 1] data
-HDR_REL = 1e-5   # per pixel, dark HDR pixels
+REL = REL_L2["opencl"]       # relative L2, float32 vs float64, [0, 1] data
+HDR_REL = _HDR["opencl"]     # per pixel, dark HDR pixels
 
 
 # --------------------------------------------------------------------- helpers
 @pytest.fixture(scope="module")
 def engine():
-    from defocus_cl.backends.cl_runtime import CLRuntime
-    from defocus_cl.errors import BackendUnavailableError
-    try:
-        import pyopencl  # noqa: F401
-        rt = CLRuntime()
-        rt.queue
-    except (ImportError, BackendUnavailableError) as exc:
-        if IN_CI:
-            pytest.fail(f"CI=true but no OpenCL device: {exc}")
-        pytest.skip(f"no OpenCL device: {exc}")
+    require_opencl()  # fails under CI=true, skips elsewhere
     from defocus_cl.backends.cl_convolve import ConvolutionEngine
-    return ConvolutionEngine(rt)
+    from defocus_cl.backends.cl_runtime import CLRuntime
+    return ConvolutionEngine(CLRuntime())
 
 
 def run(engine, img, fp, path=None):

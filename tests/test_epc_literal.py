@@ -168,6 +168,8 @@ def test_shipped_coombs_is_finite_and_in_range_on_every_band(backend, measured, 
     assert out[..., :3].min() >= 0 and out[..., :3].max() <= 1 + slack
     assert np.all(out[..., :3] <= 0.75 * A[..., None] + slack)
     assert np.all(out[..., :3] >= 0.25 * A[..., None] - slack)
+    if backend == "numpy":
+        return  # the NumPy render is the reference itself: the range checks above are its test
     ref = np.asarray(dc.render(sc, model="coombs", boundary=boundary, backend="numpy"), np.float64)
     assert_close(out, ref, backend, what=f"coombs {boundary}")
     # per band, too: the tiny-alpha bands are the background blurred, to the same tolerance

@@ -177,6 +177,7 @@ def test_layered_exr_scene_fuzz(scene_dir):
     data = good.read_bytes()
     rng = np.random.default_rng(SEED + 1)
     p = scene_dir / "fz.exr"
+    rejected = 0
     for i in range(40):
         b = bytearray(data[: int(rng.integers(1, len(data)))] if i % 2 else data)
         for _ in range(int(rng.integers(0, 6))):
@@ -186,8 +187,10 @@ def test_layered_exr_scene_fuzz(scene_dir):
             load_scene(p)
         except SceneFileError as exc:
             assert "fz.exr" in str(exc)
+            rejected += 1
         except Exception as exc:   # noqa: BLE001
             pytest.fail(f"case {i}: {type(exc).__name__}: {exc}")
+    assert rejected >= 20, rejected   # every truncated file at least: the loader does refuse
 
 
 # ---------------------------------------------------------------------------

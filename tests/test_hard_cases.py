@@ -263,9 +263,7 @@ def test_epc_normaliser_tiny_but_nonzero_stays_in_range(backend, tiny):
     (float32 denormals included).  The FFT version of this failure is measured in test_epc_literal."""
     be = dc.get_backend(backend)
     if backend == "opencl":
-        tiny = float(np.float32(tiny))
-        if tiny == 0:
-            pytest.skip("flushed to zero in float32")
+        tiny = float(np.float32(tiny))  # 1e-45 becomes float32's smallest denormal, 1.4e-45
     val = np.array([0.2, 0.6, 0.9, 1.0])
     hp = np.broadcast_to(val * tiny, (3, 4, 4)).copy()
     beta = np.full((3, 4, 1) if backend == "numpy" else (3, 4), tiny)
@@ -536,7 +534,8 @@ def test_arrays_dtypes_documented_conversion_or_type_error(backend, rng, dtype, 
     if outcome == "ok":
         lay = dc.Layer(arr, coc=1.5)
         assert np.array_equal(lay.rgba, x)
-        assert np.array_equal(dc.blur(arr, 1.5, backend=backend), dc.blur(x, 1.5, backend=backend))
+        if dtype != "float64":  # (float64 is x itself)
+            assert np.array_equal(dc.blur(arr, 1.5, backend=backend), dc.blur(x, 1.5, backend=backend))
         return
     name = np.dtype(dtype).name
     with pytest.raises(outcome, match=r"layer 'q': rgba has (unsupported )?dtype " + name):

@@ -214,7 +214,7 @@ def test_coombs_equals_rpb_when_a_plane_is_in_focus(backend, c_f, c_b):
     assert np.all(diff <= bound + slack), float((diff - bound).max())
     # and that error is small in absolute terms: below 1e-3 RMS, 60+ dB
     assert np.sqrt(np.mean(diff ** 2)) < 1e-3
-    assert diff.max() > 0 or backend != "numpy" or c_f == 0 and c_b == 0
+    assert diff.max() > 0     # the bound is met by a real difference, not by two equal images
 
 
 @pytest.mark.parametrize("c_f,c_b", [(-4.0, 5.0), (4.0, 8.0), (-7.0, -3.0)])
@@ -321,7 +321,8 @@ def test_ray_models_with_epc_see_the_scene_continue_past_the_frame(backend, mode
     big = dc.Scene([dc.Layer(fg, coc=c_f), dc.Layer(bg, coc=c_b)])
     crop = (slice(m, n - m), slice(m, n - m))
     small = dc.Scene([dc.Layer(fg[crop], coc=c_f), dc.Layer(bg[crop], coc=c_b)])
-    truth = as64(dc.render(big, model="rpb", samples=256, backend=backend))[crop]
+    # the truth is the same model on the larger frame: inside, the boundary must change nothing
+    truth = as64(dc.render(big, model=model, samples=256, backend=backend))[crop]
     R = int(math.ceil(max(abs(c_f), abs(c_b)))) + 1
     band = np.zeros(truth.shape[:2], bool)
     band[:R], band[-R:], band[:, :R], band[:, -R:] = True, True, True, True
@@ -329,8 +330,11 @@ def test_ray_models_with_epc_see_the_scene_continue_past_the_frame(backend, mode
     for bnd in ("zero", "epc"):
         out = as64(dc.render(small, model=model, boundary=bnd, samples=256, backend=backend))
         err[bnd] = float(np.sqrt(np.mean((out - truth)[band] ** 2)))
-        inner = np.abs(out - truth)[~band]
-        assert inner.max() < (2e-3 if model == "auto" else 1e-6), (bnd, inner.max())
+        # inside, against the same model and boundary on the larger frame (auto's rays take the
+        # convolution shortcut only with zero padding, so the estimator follows the boundary)
+        same = as64(dc.render(big, model=model, boundary=bnd, samples=256, backend=backend))[crop]
+        inner = np.abs(out - same)[~band]
+        assert inner.max() < 1e-6, (bnd, inner.max())
     assert err["zero"] > 0.05, err
     assert err["epc"] < err["zero"] / 4, err
 

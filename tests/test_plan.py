@@ -148,7 +148,7 @@ def test_auto_with_in_focus_occluder_runs_no_rays_and_equals_rpb(be):
     rpb2 = dc.render(sc, model="rpb", samples=4096, backend=be.name)
     m = 8
     sampling = np.abs(rpb - rpb2)[m:-m, m:-m].max()
-    assert np.abs(auto - rpb)[m:-m, m:-m].max() <= 2 * sampling + 1e-4
+    assert np.abs(auto - rpb)[m:-m, m:-m].max() <= 2 * sampling
 
 
 def test_auto_has_no_seams_between_tiles_of_different_models(be):
@@ -159,13 +159,16 @@ def test_auto_has_no_seams_between_tiles_of_different_models(be):
     sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(_smooth(h, w, 2.0), coc=4.0)])
     labels = classify_tiles(sc)
     assert {"rpb", "convolve"} <= set(labels.ravel().tolist())
-    auto = dc.render(sc, model="auto", samples=2048, backend=be.name)
-    ref = dc.render(sc, model="rpb", samples=2048, backend=be.name)
-    # inside the frame (away from its zero-padded edge) auto and rpb agree everywhere:
-    # no jump where a coombs tile meets an rpb tile
+    auto = dc.render(sc, model="auto", samples=512, backend=be.name)
+    ref = dc.render(sc, model="rpb", samples=512, backend=be.name)
+    ref4 = dc.render(sc, model="rpb", samples=2048, backend=be.name)
+    # inside the frame (away from its zero-padded edge) auto and rpb agree everywhere within
+    # the rays' own sampling error (rpb at 512 against 2048 samples): no jump where a
+    # convolved tile meets a ray tile
     m = 8
+    sampling = np.abs(ref - ref4)[m:-m, m:-m].max()
     d = np.abs(auto - ref)[m:-m, m:-m]
-    assert d.max() < 2e-3, d.max()
+    assert 0 < sampling and d.max() <= 3 * sampling, (d.max(), sampling)
 
 
 def test_tiled_render_equals_untiled(be, rng):
@@ -181,7 +184,7 @@ def test_tiled_render_equals_untiled(be, rng):
         p = dc.plan(sc, model=model, boundary=bd, samples=48, backend=be.name, max_device_bytes=budget)
         assert len(p.passes) > 1 and p.peak_device_bytes <= budget
         tiled = dc.execute(p, sc, be)
-        assert rel_l2(tiled, untiled) <= 1e-6 if be.name == "opencl" else rel_l2(tiled, untiled) <= 1e-12, model
+        assert rel_l2(tiled, untiled) <= REL_L2[be.name], model
 
 
 def test_budget_too_small_names_the_bytes(rng):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings, strategies as st
 
 import defocus_cl as dc
 
@@ -142,7 +142,9 @@ def test_tiled_equals_untiled(backend, seed, cocs, mb, h, w, divisor):
     try:
         p = dc.plan(sc, max_device_bytes=whole.peak_device_bytes // divisor, **kw)
     except dc.DeviceMemoryError:
-        return                                   # the halo alone exceeds that budget: a clear error, not a wrong image
+        event("budget below one pass")           # the halo alone exceeds that budget: a clear error, not a wrong image
+        return
+    assert len(p.passes) > 1                     # the budget did split the frame
     tiled = dc.execute(p, sc, backend)
     assert rel_l2(tiled, untiled) <= REL_L2[backend], (len(p.passes), model, boundary)
     assert np.array_equal(tiled[..., 3] <= 1.0, np.ones((h, w), bool))

@@ -10,7 +10,7 @@ import defocus_cl as dc
 from defocus_cl.aperture import Disk
 from defocus_cl.models import _estimators
 
-from conftest import rel_l2
+from conftest import REL_L2, rel_l2
 
 C_FRONT, C_BACK = -3.2, 4.5
 
@@ -32,8 +32,9 @@ def _scene(h=40, w=48):
     return dc.Scene([dc.Layer(front, coc=C_FRONT), dc.Layer(back, coc=C_BACK)])
 
 
-def _gathers(be, sc, n):
-    """The plain ray gather and its three shortcut forms, at ``n`` samples."""
+def _gathers(be, sc, n, forms=None):
+    """The plain ray gather and its shortcut forms (all, or those named in ``forms``), at ``n``
+    samples."""
     ap = Disk()
     layers = [be.upload(l.rgba) for l in sc.layers]
     cocs = sc.cocs
@@ -43,12 +44,12 @@ def _gathers(be, sc, n):
     h, wd = sc.shape
     ones = np.ones((h, wd), np.uint8)
     chosen = _estimators(np.ones((h, wd), bool), sc.layers[0].rgba[..., 3])
-    out = {"plain": be.rpb(layers, cocs, s, w),
-           "front": be.rpb(layers, cocs, s, w, front=front),
-           "pair 1": be.rpb(layers, cocs, s, w, front=front, back=back, mask=ones),
-           "pair 2": be.rpb(layers, cocs, s, w, front=front, back=back, mask=2 * ones),
-           "pair chosen": be.rpb(layers, cocs, s, w, front=front, back=back, mask=chosen)}
-    return {k: np.asarray(be.download(v), np.float64) for k, v in out.items()}
+    calls = {"plain": lambda: be.rpb(layers, cocs, s, w),
+             "front": lambda: be.rpb(layers, cocs, s, w, front=front),
+             "pair 1": lambda: be.rpb(layers, cocs, s, w, front=front, back=back, mask=ones),
+             "pair 2": lambda: be.rpb(layers, cocs, s, w, front=front, back=back, mask=2 * ones),
+             "pair chosen": lambda: be.rpb(layers, cocs, s, w, front=front, back=back, mask=chosen)}
+    return {k: np.asarray(be.download(f()), np.float64) for k, f in calls.items() if forms is None or k in forms}
 
 
 def _interior(img, m=8):
@@ -67,13 +68,13 @@ def test_every_shortcut_form_converges_to_the_plain_ray_gather(backend):
         d = np.abs(_interior(img - g["plain"])).max()
         assert d <= 3 * sampling + 1e-6, (name, d, sampling)
         # the back layer is opaque: every ray bundle ends on it, so coverage is 1 in every form
-        assert np.abs(_interior(img)[..., 3] - 1.0).max() <= 2e-6, name
+        assert np.abs(_interior(img)[..., 3] - 1.0).max() <= 2 * REL_L2[backend], name
 
 
 def test_shortcut_has_less_sampling_error_than_the_plain_gather(backend):
     be = dc.get_backend(backend)
     sc = _scene()
-    truth = _gathers(be, sc, 8192)["pair chosen"]
+    truth = _gathers(be, sc, 8192, forms=("pair chosen",))["pair chosen"]
     few = _gathers(be, sc, 64)
     # only pixels whose rays cross the alpha edge carry sampling error at all
     edge = np.abs(_interior(few["plain"] - truth)).max(axis=2) > 1e-7
