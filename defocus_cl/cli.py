@@ -118,12 +118,31 @@ def _backend(name):
     return get_backend(name)
 
 
+def _model_options(settings) -> dict:
+    """The render options a command's settings give (model, aperture, boundary, samples)."""
+    return {k: settings[k] for k in ("model", "aperture", "boundary", "samples")}
+
+
+def _budget_option(p):
+    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
+                   help="device memory one pass may use; larger renders run tile by tile (same image)")
+
+
+def _budget(args):
+    mb = getattr(args, "max_device_mb", None)
+    return None if mb is None else int(mb * 2**20)
+
+
+def _prepared(args, *, stream=False):
+    """``(scene, settings, backend)`` of a command on one SCENE file."""
+    sf = _load(args.scene, stream=stream)
+    return _camera_for(sf.scene, args, args.scene), _settings(args, sf.defaults), _backend(args.backend)
+
+
 def _render(scene, settings, backend, max_device_bytes=None):
     from .models import render
     t0 = time.perf_counter()
-    out = render(scene, model=settings["model"], aperture=settings["aperture"],
-                 boundary=settings["boundary"], backend=backend, samples=settings["samples"],
-                 max_device_bytes=max_device_bytes)
+    out = render(scene, backend=backend, max_device_bytes=max_device_bytes, **_model_options(settings))
     return out, time.perf_counter() - t0
 
 
@@ -231,28 +250,22 @@ def _add_render(sub):
     p.add_argument("--stream", action="store_true",
                    help="read the layer images a region at a time and write OUT pass by pass: host memory "
                         "stays about a band of rows, however large the frame")
-    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
-                   help="device memory one pass may use; larger renders run tile by tile (same image)")
+    _budget_option(p)
     p.set_defaults(func=cmd_render)
 
 
 def cmd_render(args):
-    sf = _load(args.scene, stream=args.stream)
-    scene = _camera_for(sf.scene, args, args.scene)
-    settings = _settings(args, sf.defaults)
-    be = _backend(args.backend)
-    budget = None if args.max_device_mb is None else int(args.max_device_mb * 2**20)
+    scene, settings, be = _prepared(args, stream=args.stream)
     attrs = _attributes(scene, settings, be, args.scene)
     if args.stream:
         from .models import render_to_file
         _check_output_flags(args.output, args)
         t0 = time.perf_counter()
-        render_to_file(scene, args.output, model=settings["model"], aperture=settings["aperture"],
-                       boundary=settings["boundary"], backend=be, samples=settings["samples"],
-                       max_device_bytes=budget, half=args.half, bits=args.bits, attributes=attrs)
+        render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
+                       bits=args.bits, attributes=attrs, **_model_options(settings))
         secs = time.perf_counter() - t0
     else:
-        out, secs = _render(scene, settings, be, max_device_bytes=budget)
+        out, secs = _render(scene, settings, be, max_device_bytes=_budget(args))
         _write(args.output, out, attrs, args)
     _summary(settings, be, scene, secs, args.output)
     return 0
@@ -417,13 +430,10 @@ def _add_compare(sub):
 
 def cmd_compare(args):
     from . import _sheet
-    sf = _load(args.scene)
-    scene = _camera_for(sf.scene, args, args.scene)
-    settings = _settings(args, sf.defaults)
+    scene, settings, be = _prepared(args)
     row = scene.height // 2 if args.row is None else args.row
     if not 0 <= row < scene.height:
         raise CLIError(f"--row {row}: must be within 0..{scene.height - 1} for {args.scene}")
-    be = _backend(args.backend)
     panels, times = [], []
     for label, model, boundary in COMPARE:
         if model is None:
@@ -482,21 +492,14 @@ def _add_plan(sub):
                                    "model; the peak device memory. Renders nothing.")
     p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
     _render_options(p)
-    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
-                   help="device memory one pass may use (the plan then shows the passes)")
+    _budget_option(p)
     p.set_defaults(func=cmd_plan)
 
 
 def cmd_plan(args):
     from .plan import plan
-    sf = _load(args.scene)
-    scene = _camera_for(sf.scene, args, args.scene)
-    settings = _settings(args, sf.defaults)
-    be = _backend(args.backend)
-    budget = None if args.max_device_mb is None else int(args.max_device_mb * 2**20)
-    p = plan(scene, model=settings["model"], aperture=settings["aperture"], boundary=settings["boundary"],
-             samples=settings["samples"], max_device_bytes=budget, _backend_obj=be)
-    print(p)
+    scene, settings, be = _prepared(args)
+    print(plan(scene, max_device_bytes=_budget(args), _backend_obj=be, **_model_options(settings)))
     return 0
 
 

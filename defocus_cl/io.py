@@ -327,10 +327,7 @@ class StreamWriter:
             raise ImageIOError(f"{self.path}: cannot open for writing: {err}")
 
     def _encode(self, a):
-        if _format_of(self.path) == "openexr":
-            return _exr_data(a, self.path, self._half)[0]
-        bits = _DEFAULT_BITS[_format_of(self.path)] if self._bits is None else self._bits
-        return _encoded_data(a, self.path, bits)[0]
+        return _encode(self.path, a, self._half, self._bits)[0]
 
     def write_rows(self, rows):
         """Append the next ``len(rows)`` rows (linear premultiplied, ``(h, width, C)``)."""
@@ -360,11 +357,10 @@ class StreamWriter:
         self._done[y0 // T:-(-y1 // T), x0 // T:-(-x1 // T)] = True
 
     def close(self):
-        missing = (self.height - self.next_row) * self.width if self._done is None else int((~self._done).sum())
-        if missing:
+        n, what = ((self.height - self.next_row, "rows") if self._done is None
+                   else (int((~self._done).sum()), "tiles"))
+        if n:
             self.abort()
-            what = "rows" if self._done is None else "tiles"
-            n = self.height - self.next_row if self._done is None else missing
             raise ImageIOError(f"{self.path}: {n} {what} were never written")
         ok = self._out.close()
         if not ok:
@@ -560,24 +556,28 @@ def _encoded_data(a, path, bits):
     return np.ascontiguousarray(q.astype(dtype)), ("uint8" if bits == 8 else "uint16"), True
 
 
+def _encode(path, a, half, bits):
+    """``(pixels, typename, straight)``: ``a`` encoded for the file format of ``path``."""
+    fmt = _format_of(path)
+    if fmt == "openexr":
+        if bits is not None:
+            raise ValueError(f"{path}: bits= applies to PNG/TIFF; EXR takes half=False/True/'clip'")
+        return (*_exr_data(a, path, half), False)
+    if half:
+        raise ValueError(f"{path}: half= applies to EXR only")
+    bits = _DEFAULT_BITS[fmt] if bits is None else bits
+    if bits not in _VALID_BITS[fmt]:
+        raise ValueError(f"{path}: bits must be one of {list(_VALID_BITS[fmt])} for {fmt}, got {bits!r}")
+    return _encoded_data(a, path, bits)
+
+
 def _prepare(path, image, *, half, bits, attributes, name=None):
     """``(spec, pixels)`` for one image/part."""
     oiio = _oiio()
     fmt = _format_of(path)
     a = _as_output_array(image, path)
     h, w, nch = a.shape
-    if fmt == "openexr":
-        if bits is not None:
-            raise ValueError(f"{path}: bits= applies to PNG/TIFF; EXR takes half=False/True/'clip'")
-        data, typename = _exr_data(a, path, half)
-        straight = False
-    else:
-        if half:
-            raise ValueError(f"{path}: half= applies to EXR only")
-        bits = _DEFAULT_BITS[fmt] if bits is None else bits
-        if bits not in _VALID_BITS[fmt]:
-            raise ValueError(f"{path}: bits must be one of {list(_VALID_BITS[fmt])} for {fmt}, got {bits!r}")
-        data, typename, straight = _encoded_data(a, path, bits)
+    data, typename, straight = _encode(path, a, half, bits)
     spec = oiio.ImageSpec(w, h, nch, typename)
     names, alpha_ch = _channel_layout(nch)
     spec.channelnames = names

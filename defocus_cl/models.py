@@ -332,7 +332,7 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
         if band["box"] != (y0, y1):
             band["rows"] = np.zeros((y1 - y0, W, 4), pixels.dtype)  # the backend's precision
             band["box"] = (y0, y1)
-            band["left"] = sum(1 for q in p.passes if q.region[:2] == (y0, y1))
+            band["left"] = -(-W // (x1 - x0))  # passes across the band (its first starts at x = 0)
         band["rows"][:, x0:x1] = pixels
         band["left"] -= 1
         if band["left"] == 0:
@@ -342,11 +342,6 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
         execute(p, sc, be, sink=sink)
     return writer.path
-
-
-def _crop(box):
-    y0, y1, x0, x1 = box
-    return slice(y0, y1), slice(x0, x1)
 
 
 def _run_pass(be, sc, ap, plan, p):

@@ -80,7 +80,7 @@ inline float16 fetch4(__global const float4 *img, const int H, const int W, cons
                      fetch(img, H, W, x + 2, y), fetch(img, H, W, x + 3, y));
 }
 
-/* alpha of 4 consecutive pixels (x .. x+3, y) of an alpha-only plane, zero outside */
+/* one pixel of an alpha-only plane, zero outside (or its nearest edge pixel) */
 inline float fetch_a(__global const float *a, const int H, const int W, const int x, const int y)
 {
 #if CLAMP_EDGES
@@ -90,6 +90,7 @@ inline float fetch_a(__global const float *a, const int H, const int W, const in
 #endif
 }
 
+/* alpha of 4 consecutive pixels (x .. x+3, y) of an alpha-only plane */
 inline float4 fetch_a4(__global const float *a, const int H, const int W, const int x, const int y)
 {
     if (y >= 0 && y < H && x >= 0 && x + 3 < W)
