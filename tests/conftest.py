@@ -70,6 +70,15 @@ def pytest_report_header(config):
     return [f"defocus_cl OpenCL device: NONE ({reason})" + ("  -- CI=true: OpenCL tests will FAIL" if IN_CI else "")]
 
 
+def require_module(name):
+    """``import name``; skip without it, except under CI=true, where a missing dependency
+    the project's own files install is a failure, not a skip."""
+    if IN_CI:
+        import importlib
+        return importlib.import_module(name)
+    return pytest.importorskip(name)
+
+
 def require_opencl():
     desc, reason = _opencl_status()
     if desc is None:

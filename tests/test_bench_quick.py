@@ -11,9 +11,11 @@ import sys
 
 import pytest
 
-pytest.importorskip("skimage")
-pytest.importorskip("cv2")
-pytest.importorskip("matplotlib")
+from conftest import require_module  # noqa: E402
+
+require_module("skimage")
+require_module("cv2")
+require_module("matplotlib")
 
 from defocus_cl import bench  # noqa: E402
 

@@ -14,7 +14,9 @@ from defocus_cl import cli
 from defocus_cl import io as dio
 from defocus_cl.scenefile import SceneFileError
 
-pytest.importorskip("OpenImageIO")
+from conftest import require_module  # noqa: E402
+
+require_module("OpenImageIO")
 
 NP = ["--backend", "numpy"]
 
@@ -314,7 +316,7 @@ def test_progress_redraws_in_place_on_a_terminal():
 def test_compare_sheet(scene_dir, capsys, monkeypatch, mode):
     args = ["compare", scene_dir / "scene.toml", "-o", scene_dir / "sheet.png", "--samples", "8", "--row", "3", *NP]
     if mode == "matplotlib":
-        pytest.importorskip("matplotlib")
+        require_module("matplotlib")
     elif mode == "numpy-flag":
         args.append("--no-matplotlib")
     else:

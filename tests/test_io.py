@@ -10,7 +10,9 @@ import pytest
 
 from defocus_cl import io as dio
 
-oiio = pytest.importorskip("OpenImageIO")
+from conftest import require_module  # noqa: E402
+
+oiio = require_module("OpenImageIO")
 
 
 def _raw_write(path, data, fmt, *, straight=True, nch=None):

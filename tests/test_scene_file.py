@@ -10,7 +10,9 @@ import defocus_cl as dc
 from defocus_cl import io as dio
 from defocus_cl.scenefile import SceneFileError, load_scene, save_layered_exr
 
-pytest.importorskip("OpenImageIO")
+from conftest import require_module  # noqa: E402
+
+require_module("OpenImageIO")
 
 CAMERA = """
 [camera]
@@ -93,8 +95,7 @@ colorspace = "linear"
 
 def test_example_scene_in_the_repository_loads():
     here = os.path.join(os.path.dirname(__file__), os.pardir, "examples", "scene", "scene.toml")
-    if not os.path.exists(here):
-        pytest.skip("examples/scene not present")
+    assert os.path.exists(here), here  # shipped with the repository
     sf = load_scene(here)
     assert len(sf.scene) == 3 and sf.camera is not None and sf.defaults["model"] == "coombs"
 

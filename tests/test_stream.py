@@ -12,9 +12,9 @@ import defocus_cl as dc
 from defocus_cl import cli
 from defocus_cl import io as dio
 
-from conftest import rel_l2
+from conftest import rel_l2, require_module
 
-pytest.importorskip("OpenImageIO")
+require_module("OpenImageIO")
 
 
 def _planes(h, w, n, seed=3):
