@@ -38,7 +38,7 @@ import defocus_cl as dc
 
 
 def _machine():
-    from defocus_cl.bench import cpu_name
+    from defocus_cl.bench.report import cpu_name
     cpu = cpu_name()
     be = dc.get_backend("opencl")
     import pyopencl

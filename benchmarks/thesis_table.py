@@ -131,7 +131,7 @@ def main(argv=None):
                 row["drift"] = max(row["drift"], abs(p2 - p1))
         if "default" not in notes:
             notes.append("default")
-        row["rpb_default_samples"] = dc.models.default_samples(sc.cocs, dc.get_aperture("disk"))
+        row["rpb_default_samples"] = default_samples(sc.cocs, dc.get_aperture("disk"))
         rows.append(row)
         print(f"{label:34s} c_f={c_f:+6.2f} c_b={c_b:+6.2f}  " +
               "  ".join(f"{k}={v:6.1f}" for k, v in row["scores"].items()) +
@@ -172,7 +172,7 @@ def versions():
     return ", ".join(out)
 
 
-from defocus_cl.bench import cpu_name  # noqa: E402  (one definition, shared by the benchmarks)
+from defocus_cl.bench.report import cpu_name  # noqa: E402  (one definition, shared by the benchmarks)
 
 
 def write_markdown(path: Path, rows, checks, *, n, N, N2, cam, t_all):

@@ -11,16 +11,19 @@ pyopencl nor OpenImageIO.
 >>> round(cam.coc(4.0), 2)
 32.05
 """
+from ._version import __version__
 from .aperture import Aperture, Disk, Gaussian, Polygon, get_aperture
+from .backends.registry import available_backends, get_backend, register_backend, unregister_backend
 from .camera import ThinLens
 from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
-from .models import BOUNDARIES, MODELS, available_backends, blur, execute, get_backend, render, render_to_file
-from .plan import Plan, plan
+from .options import BOUNDARIES, MODELS
+from .planner import Plan, plan
+from .renderer import blur, execute, render
 from .scene import FileLayer, Layer, Scene
+from .stream import render_to_file
 
-__version__ = "0.1.0"
-
-__all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute", "available_backends", "get_backend",
+__all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
+           "available_backends", "get_backend", "register_backend", "unregister_backend",
            "Aperture", "Disk", "Gaussian", "Polygon", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]
@@ -29,11 +32,15 @@ __all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file"
 # `import defocus_cl` imports neither OpenImageIO nor pyopencl.
 _LAZY = {"read_image": "io", "write_image": "io", "ImageIOError": "io",
          "load_scene": "scenefile"}
+#: submodules reached as attributes (``dc.io.read_image``) without importing them up front
+_LAZY_MODULES = ("io", "scenefile")
 
 
 def __getattr__(name):
+    import importlib
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f".{name}", __name__)
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'defocus_cl' has no attribute {name!r}")
-    import importlib
     return getattr(importlib.import_module(f".{mod}", __name__), name)

@@ -31,3 +31,10 @@ def choice(name: str, value, valid) -> str:
     if value not in valid:
         raise ValueError(f"{name} must be one of {sorted(valid)}, got {value!r}")
     return value
+
+
+def positive_int(name: str, value) -> int:
+    """Return ``value`` as an int >= 1, or raise ``ValueError`` naming it."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)

@@ -1,11 +1,11 @@
-"""Aperture functions and their two discretisations (DESIGN §2).
+"""Aperture functions and their two discretisations (docs/design.md §2).
 
 One aperture function ``a(s)`` on the normalised lens disk serves every model:
 
 * :meth:`Aperture.footprint` rasterises it at a signed blur radius ``c`` with
   exact per-pixel area coverage, normalised to sum 1 in float64.  The
   footprint is in *gather* form: ``out(x) = sum_d F[d] P(x + d)``, the same
-  direction as a ray ``x + c s`` (DESIGN §2, "Rays"); for a point-symmetric
+  direction as a ray ``x + c s`` (docs/design.md §2, "Rays"); for a point-symmetric
   aperture this is ordinary convolution ``h * P``, and for an asymmetric one
   the sign of ``c`` mirrors it, as the thin lens does.
 * :meth:`Aperture.samples` gives weighted points ``s`` for the ray model.
@@ -20,18 +20,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import OrderedDict
 from functools import cached_property
 
 import numpy as np
 
-from ._validate import finite_real
+from ._cache import LRU
+from ._validate import finite_real, positive_int
 
 __all__ = ["Aperture", "Disk", "Gaussian", "Polygon", "Footprint", "get_aperture", "APERTURES"]
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
-_FOOTPRINTS: "OrderedDict[tuple, Footprint]" = OrderedDict()
-_FOOTPRINT_CACHE_SIZE = 64
+_FOOTPRINTS = LRU(64)  # the most recent footprints, by aperture and radius
 
 
 def _check_radius(radius) -> float:
@@ -127,14 +126,10 @@ class Aperture:
             return self._make_footprint(c)
         key = (type(self), self.key(), c)
         fp = _FOOTPRINTS.get(key)
-        if fp is not None:
-            _FOOTPRINTS.move_to_end(key)
-            return fp
-        fp = self._make_footprint(c)
-        fp.weights.flags.writeable = False
-        _FOOTPRINTS[key] = fp
-        while len(_FOOTPRINTS) > _FOOTPRINT_CACHE_SIZE:
-            _FOOTPRINTS.popitem(last=False)
+        if fp is None:
+            fp = self._make_footprint(c)
+            fp.weights.flags.writeable = False
+            _FOOTPRINTS.put(key, fp)
         return fp
 
     def _make_footprint(self, c) -> Footprint:
@@ -176,7 +171,7 @@ class Aperture:
         """The normalised float64 kernel at radius ``|radius|`` (sums to 1)."""
         return self.footprint(radius).weights
 
-    def samples(self, n: int, coc_sign: float = 1.0):
+    def samples(self, n: int):
         """``n``-ish aperture points ``s`` (shape ``(m, 2)``, x then y) and weights summing to 1."""
         raise NotImplementedError
 
@@ -192,12 +187,6 @@ def _vogel(n: int, radius: float = 1.0, rotation: float = 0.0):
     rho = radius * np.sqrt((i + 0.5) / n)
     th = i * GOLDEN_ANGLE + rotation
     return np.stack([rho * np.cos(th), rho * np.sin(th)], axis=1)
-
-
-def _check_samples(n) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"samples must be a positive integer, got {n!r}")
-    return int(n)
 
 
 # --- disk --------------------------------------------------------------------
@@ -315,8 +304,8 @@ class Disk(Aperture):
         w = cov / cov.sum()
         return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
 
-    def samples(self, n, coc_sign=1.0):
-        n = _check_samples(n)
+    def samples(self, n):
+        n = positive_int("samples", n)
         return _vogel(n, rotation=self.sample_rotation), np.full(n, 1.0 / n)
 
     def ray_footprint(self, coc) -> Footprint:
@@ -333,9 +322,7 @@ class Disk(Aperture):
             w = k / s
             w.flags.writeable = False
             fp = Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
-            _FOOTPRINTS[key] = fp
-            while len(_FOOTPRINTS) > _FOOTPRINT_CACHE_SIZE:
-                _FOOTPRINTS.popitem(last=False)
+            _FOOTPRINTS.put(key, fp)
         return fp
 
 
@@ -379,8 +366,8 @@ class Gaussian(Aperture):
         w = np.outer(g, g)
         return Footprint(w, "separable" if g.size > 1 else "identity", g, c, self.name)
 
-    def samples(self, n, coc_sign=1.0):
-        n = _check_samples(n)
+    def samples(self, n):
+        n = positive_int("samples", n)
         s = _vogel(n, radius=self.support, rotation=self.sample_rotation)
         w = np.exp(-np.sum(s * s, axis=1) / (2 * 0.25))
         return s, w / w.sum()
@@ -495,8 +482,8 @@ class Polygon(Aperture):
         w = area / area.sum()
         return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
 
-    def samples(self, n, coc_sign=1.0):
-        n = _check_samples(n)
+    def samples(self, n):
+        n = positive_int("samples", n)
         frac = self.blades * math.sin(2 * math.pi / self.blades) / (2 * math.pi)
         m = int(math.ceil(n / frac)) + 8
         s = _vogel(m, rotation=self.sample_rotation)

@@ -1,4 +1,4 @@
-"""Thin-lens camera: signed circle of confusion in pixels (DESIGN §2).
+"""Thin-lens camera: signed circle of confusion in pixels (docs/design.md §2).
 
 For focal length ``f``, f-number ``N``, focus distance ``d_o`` and pixel
 pitch ``p`` (all SI, metres)::

@@ -27,11 +27,13 @@ import re
 import sys
 import time
 
-from . import __version__
+from ._version import __version__
+from .options import BACKENDS, BOUNDARIES, MODELS, RAY_MODELS, RENDER_DEFAULTS, RENDER_KEYS
 
 PROG = "defocus-cl"
-DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "zero", "samples": None}
-DEMO_DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "epc", "samples": None}
+DEFAULTS = dict(RENDER_DEFAULTS)
+#: the demo shows the border correction: its scene continues past the frame
+DEMO_DEFAULTS = dict(RENDER_DEFAULTS, boundary="epc")
 
 
 class CLIError(Exception):
@@ -43,11 +45,11 @@ class CLIError(Exception):
 # ---------------------------------------------------------------------------
 def _render_options(p, *, focus=True):
     g = p.add_argument_group("render options (override the scene file's [defaults])")
-    g.add_argument("--model", choices=["convolve", "mcb", "coombs", "rpb", "auto"],
+    g.add_argument("--model", choices=MODELS,
                    help="defocus model (default: the scene's, else coombs)")
     g.add_argument("--aperture", metavar="A", help="disk | gaussian | polygon | polygon:N (default disk)")
-    g.add_argument("--boundary", choices=["zero", "epc"], help="frame boundary (default zero)")
-    g.add_argument("--backend", default="auto", choices=["auto", "opencl", "numpy"],
+    g.add_argument("--boundary", choices=BOUNDARIES, help="frame boundary (default zero)")
+    g.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="compute backend (default auto: OpenCL if a device exists)")
     g.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb/auto")
     if focus:
@@ -81,7 +83,7 @@ def _settings(args, file_defaults, base=DEFAULTS):
     """model/aperture/boundary/samples: command line, else scene file, else ``base``."""
     out = dict(base)
     out.update({k: v for k, v in (file_defaults or {}).items() if v is not None})
-    for k in ("model", "aperture", "boundary", "samples"):
+    for k in RENDER_KEYS:
         v = getattr(args, k, None)
         if v is not None:
             out[k] = v
@@ -114,13 +116,13 @@ def _camera_for(scene, args, source, *, focus=None):
 
 
 def _backend(name):
-    from .models import get_backend
+    from .backends.registry import get_backend
     return get_backend(name)
 
 
 def _model_options(settings) -> dict:
     """The render options a command's settings give (model, aperture, boundary, samples)."""
-    return {k: settings[k] for k in ("model", "aperture", "boundary", "samples")}
+    return {k: settings[k] for k in RENDER_KEYS}
 
 
 def _budget_option(p):
@@ -140,7 +142,7 @@ def _prepared(args, *, stream=False):
 
 
 def _render(scene, settings, backend, max_device_bytes=None):
-    from .models import render
+    from .renderer import render
     t0 = time.perf_counter()
     out = render(scene, backend=backend, max_device_bytes=max_device_bytes, **_model_options(settings))
     return out, time.perf_counter() - t0
@@ -152,7 +154,7 @@ def _attributes(scene, settings, backend, source):
     attrs = {P + "version": __version__, P + "model": settings["model"], P + "aperture": str(settings["aperture"]),
              P + "boundary": settings["boundary"], P + "backend": f"{backend.name}: {backend.describe()}",
              P + "cocs": ",".join(f"{c:.6g}" for c in scene.cocs)}
-    if settings["samples"] is not None and settings["model"] in ("rpb", "auto"):
+    if settings["samples"] is not None and settings["model"] in RAY_MODELS:
         attrs[P + "samples"] = int(settings["samples"])
     if source:
         attrs[P + "scene"] = os.path.basename(source)
@@ -178,7 +180,7 @@ def _write(path, image, attrs, args):
 def _summary(settings, backend, scene, seconds, out):
     cocs = ", ".join(f"{c:.3g}" for c in scene.cocs)
     lines = [("model", f"{settings['model']} (aperture {settings['aperture']}, boundary {settings['boundary']}"
-                       + (f", {settings['samples']} samples" if settings["samples"] and settings["model"] in ("rpb", "auto")
+                       + (f", {settings['samples']} samples" if settings["samples"] and settings["model"] in RAY_MODELS
                           else "") + ")"),
              ("backend", backend.name),
              ("device", backend.describe()),
@@ -258,7 +260,7 @@ def cmd_render(args):
     scene, settings, be = _prepared(args, stream=args.stream)
     attrs = _attributes(scene, settings, be, args.scene)
     if args.stream:
-        from .models import render_to_file
+        from .stream import render_to_file
         _check_output_flags(args.output, args)
         t0 = time.perf_counter()
         render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
@@ -419,7 +421,7 @@ def _add_compare(sub):
     _output_option(p, help="sheet image (.png, .tif or .exr)")
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
     p.add_argument("--aperture", metavar="A", help="aperture (default: the scene's, else disk)")
-    p.add_argument("--backend", default="auto", choices=["auto", "opencl", "numpy"])
+    p.add_argument("--backend", default="auto", choices=BACKENDS)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
@@ -497,9 +499,9 @@ def _add_plan(sub):
 
 
 def cmd_plan(args):
-    from .plan import plan
+    from .planner import plan
     scene, settings, be = _prepared(args)
-    print(plan(scene, max_device_bytes=_budget(args), _backend_obj=be, **_model_options(settings)))
+    print(plan(scene, max_device_bytes=_budget(args), backend=be, **_model_options(settings)))
     return 0
 
 
@@ -559,7 +561,7 @@ def cmd_info(args):
                 print(f"      [{j}] {d.name.strip()}  [{kind}] {d.max_compute_units} compute units, "
                       f"{d.global_mem_size / 2**30:.1f} GiB, max alloc {d.max_mem_alloc_size / 2**30:.1f} GiB, "
                       f"max work-group {d.max_work_group_size}, {d.version.strip()}")
-    from .models import available_backends, get_backend
+    from .backends.registry import available_backends, get_backend
     print(f"backends available: {', '.join(available_backends())}")
     try:
         be = get_backend("auto", quiet=True)

@@ -150,10 +150,15 @@ def _open_input(path):
         inp.close()
 
 
-def _read_pixels(inp, path, subimage):
-    oiio = _oiio()
+def _seek(inp, path, subimage):
+    """Move ``inp`` to ``subimage`` (an EXR part), or raise naming the file."""
     if subimage and not inp.seek_subimage(subimage, 0):
         raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+
+
+def _read_pixels(inp, path, subimage):
+    oiio = _oiio()
+    _seek(inp, path, subimage)
     spec = inp.spec()
     data = inp.read_image(format="float")
     err = _message(inp.geterror) if inp.has_error else ""
@@ -248,8 +253,7 @@ def read_spec(path, *, subimage=0):
     (tile width 0: a scanline file)."""
     path = _check_readable(path)
     with _open_input(path) as inp:
-        if subimage and not inp.seek_subimage(subimage, 0):
-            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        _seek(inp, path, subimage)
         spec = inp.spec()
         return spec.height, spec.width, [str(n) for n in spec.channelnames], int(spec.tile_width)
 
@@ -261,8 +265,7 @@ def read_rows(path, y0, y1, x0=0, x1=None, *, alpha="auto", colorspace="auto", s
     overlaps; a scanline file by whole rows, the columns cut out after."""
     path = _check_readable(path)
     with _open_input(path) as inp:
-        if subimage and not inp.seek_subimage(subimage, 0):
-            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        _seek(inp, path, subimage)
         spec = inp.spec()
         x1 = spec.width if x1 is None else x1
         if not (0 <= y0 < y1 <= spec.height and 0 <= x0 < x1 <= spec.width):
@@ -423,8 +426,7 @@ def read_header(path, *, subimage=0) -> dict:
     """The ``defocus_cl:*`` attributes of a file's header (floats as their shortest decimal)."""
     path = _check_readable(path)
     with _open_input(path) as inp:
-        if subimage and not inp.seek_subimage(subimage, 0):
-            raise ImageIOError(f"{path}: has no subimage/part {subimage}")
+        _seek(inp, path, subimage)
         return _our_attributes(inp.spec())
 
 

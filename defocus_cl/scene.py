@@ -1,4 +1,4 @@
-"""Layers and scenes (DESIGN §2): premultiplied linear RGBA planes at known depths.
+"""Layers and scenes (docs/design.md §2): premultiplied linear RGBA planes at known depths.
 
 A :class:`Layer` is the in-focus image of one flat plane, ``(H, W, 4)``
 premultiplied linear RGBA, placed by a ``depth`` in metres (needs the
@@ -28,17 +28,18 @@ import warnings
 
 import numpy as np
 
+from ._arrays import is_device_array
 from .camera import ThinLens
 from ._validate import choice, finite_real
 
-__all__ = ["Layer", "FileLayer", "Scene", "ALPHA_TOLERANCE"]
+__all__ = ["Layer", "FileLayer", "Scene", "ALPHA_TOLERANCE", "as_scene"]
 
 ALPHA_TOLERANCE = 1e-3
 _FLOAT_KINDS = (np.float16, np.float32, np.float64)
 
 
 def _as_float_image(name: str, arr, what: str) -> np.ndarray:
-    if hasattr(arr, "get") and not isinstance(arr, np.ndarray):  # pyopencl.array.Array
+    if is_device_array(arr):
         arr = arr.get()
     a = np.asarray(arr)
     if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer):
@@ -156,7 +157,7 @@ class Layer:
         choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
         self.depth, self._coc = _placement(label, depth, coc)
 
-        device = rgba if (type(rgba).__module__.startswith("pyopencl") and alpha is None
+        device = rgba if (is_device_array(rgba) and alpha is None
                           and alpha_mode == "premultiplied" and getattr(rgba, "dtype", None) == np.float32
                           and getattr(rgba, "ndim", 0) == 3 and rgba.shape[2] == 4) else None
         a = _as_float_image(label, rgba, "rgba")
@@ -449,8 +450,51 @@ class Scene:
             out = _over(lay.rgba, out)
         return out
 
+    def flattened(self) -> "Scene":
+        """The all-in-focus image as one plane at the coc of the layer that covers most of the
+        visible image (the ``convolve`` model's input).  Made once per scene (its layers do not
+        change); file layers are composed a region at a time."""
+        flat = getattr(self, "_flat", None)
+        if flat is None:
+            coc = self.dominant_coc()
+            if any(isinstance(l, _LazyLayer) for l in self.layers):
+                flat = Scene([_OverLayer(self.layers, "flattened", None, coc)])
+            else:
+                flat = Scene([Layer(self.composite(), coc=coc, name="flattened")])
+            self._flat = flat
+        return flat
+
+    def dominant_coc(self, band: int = 256) -> float:
+        """The coc of the layer with the largest visible (in-focus) coverage; read in bands of
+        rows, so file layers stream through.  Ties go to the front-most layer."""
+        H, W = self.shape
+        cov = np.zeros(len(self.layers))
+        for y in range(0, H, band):
+            box = (y, min(y + band, H), 0, W)
+            T = np.ones((box[1] - y, W))
+            for k, lay in enumerate(self.layers):
+                a = lay.region(box)[..., 3]
+                cov[k] += float((T * a).sum())
+                T = T * (1.0 - a)
+        best, best_cov = self.cocs[-1], -1.0
+        for c, v in zip(self.cocs, cov.tolist()):
+            if v > best_cov:
+                best, best_cov = c, v
+        return best
+
     def __len__(self):
         return len(self.layers)
 
     def __repr__(self):
         return f"Scene({len(self.layers)} layers, {self.height}x{self.width}, cocs={[round(c, 3) for c in self.cocs]})"
+
+
+def as_scene(scene) -> Scene:
+    """``scene`` as a :class:`Scene`: a Scene, one :class:`Layer`, or a list of layers."""
+    if isinstance(scene, Scene):
+        return scene
+    if isinstance(scene, Layer):
+        return Scene([scene])
+    if isinstance(scene, (list, tuple)) and scene and all(isinstance(l, Layer) for l in scene):
+        return Scene(list(scene))
+    raise TypeError(f"scene must be a defocus_cl.Scene (or a list of Layer), got {type(scene).__name__}")

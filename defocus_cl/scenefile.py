@@ -42,6 +42,7 @@ from . import io as dio
 from .aperture import get_aperture
 from .camera import ThinLens
 from .errors import DefocusError
+from .options import BOUNDARIES, MODELS, RENDER_KEYS
 from .scene import FileLayer, Layer, Scene
 
 try:  # Python >= 3.11
@@ -52,12 +53,10 @@ except ImportError:  # pragma: no cover - Python 3.10
 __all__ = ["SceneFile", "SceneFileError", "load_scene", "save_layered_exr", "camera_attributes",
            "DEFAULT_KEYS"]
 
-_MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")  # models.MODELS, without importing the models
-_BOUNDARIES = ("zero", "epc")
 TOP_KEYS = ("camera", "defaults", "layers")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage")
-DEFAULT_KEYS = ("model", "aperture", "boundary", "samples")
+DEFAULT_KEYS = RENDER_KEYS
 _CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 
 
@@ -110,9 +109,9 @@ def _check_defaults(path, where, raw: dict) -> dict:
     out = {}
     for key, value in raw.items():
         if key == "model":
-            out[key] = _string(path, where, key, value, _MODELS)
+            out[key] = _string(path, where, key, value, MODELS)
         elif key == "boundary":
-            out[key] = _string(path, where, key, value, _BOUNDARIES)
+            out[key] = _string(path, where, key, value, BOUNDARIES)
         elif key == "aperture":
             _string(path, where, key, value)
             try:

@@ -52,7 +52,7 @@ __kernel void convolve_layout(__global const float4 *src, __global float16 *lay,
     /* want_prefix: lay, hi, lo of element j interleaved (stride 3) */
     int st = want_prefix ? 3 : 1;
     __global float16 *pd = lay + (size_t)yp * pitch * st;
-    /* hi and lo of element j interleaved: hl[2j] = hi, hl[2j + 1] = lo */
+    /* with want_prefix, hi and lo of element j follow its L: pd[3j + 1], pd[3j + 2] */
     __global float16 *ph = pd + 1;
     __global float16 *pl = pd + 2;
     if (y < 0 || y >= H) {

@@ -6,7 +6,8 @@
  *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h,
  * DC_TRIPLE 1 (the spans path): L, hi and lo interleaved in one buffer,
  * lay = hl, element e of L at [3e], of hi at [3e + 1], of lo at [3e + 2];
- * DC_TRIPLE 0 (taps only): lay is L alone, hl is not read.
+ * DC_TRIPLE 0 (taps only): lay is L alone, hl is not read and there are no
+ * spans (the span loop is compiled out).
  * All spans share one weight (the full-coverage weight of an area-coverage
  * kernel: the host demotes other spans to taps).  With nspans = 0 this is
  * the direct convolution (small or arbitrary kernels, and each 1-D pass of
@@ -83,16 +84,14 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
 #ifndef DC_TRIPLE
 #define DC_TRIPLE 0
 #endif
+/* element stride of L in lay: 3 when hi and lo sit between (the spans path), else 1 */
 #if DC_TRIPLE
 #define DC_LS 3
-#define DC_HS 3
-#define DC_HOFF 1
 #else
 #define DC_LS 1
-#define DC_HS 2
-#define DC_HOFF 0
 #endif
-#define DC_SPAN(g) ((hb[DC_HS * (g)] - ha[DC_HS * (g)]) + (hb[DC_HS * (g) + 1] - ha[DC_HS * (g) + 1]))
+/* a span from the hi/lo pair after element g (stride 3: L, hi, lo) */
+#define DC_SPAN(g) ((hb[3 * (g)] - ha[3 * (g)]) + (hb[3 * (g) + 1] - ha[3 * (g) + 1]))
 
 #ifndef DC_TILE_JB
 #define DC_TILE_JB 1
@@ -156,21 +155,23 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
 #undef DC_IROW
         }
 #endif
+#if DC_TRIPLE  /* spans exist only on the spans path (the taps-only paths pass none) */
         for (int i = s0; i < s1; ++i) {
             int4 t = spans[i];
             ptrdiff_t r0 = base + (ptrdiff_t)t.x * pitch;
-            __global const float16 *hb = hl + DC_HS * (r0 + t.z + 1) + DC_HOFF;
-            __global const float16 *ha = hl + DC_HS * (r0 + t.y) + DC_HOFF;
+            __global const float16 *hb = hl + 3 * (r0 + t.z + 1) + 1;
+            __global const float16 *ha = hl + 3 * (r0 + t.y) + 1;
 #define DC_SROW(A0, A1, A2, A3) \
             A0 += wspan * DC_SPAN(0); A1 += wspan * DC_SPAN(1); \
             A2 += wspan * DC_SPAN(2); A3 += wspan * DC_SPAN(3); \
-            hb += DC_HS * pitch; ha += DC_HS * pitch
+            hb += 3 * pitch; ha += 3 * pitch
             DC_SROW(a00, a01, a02, a03);
             DC_SROW(a10, a11, a12, a13);
             DC_SROW(a20, a21, a22, a23);
             DC_SROW(a30, a31, a32, a33);
 #undef DC_SROW
         }
+#endif
         for (int i = t0; i < t1; ++i) {
             int2 t = taps[i];
             float w = tapw[i];

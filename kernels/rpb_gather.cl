@@ -1,4 +1,4 @@
-/* rpb_gather.cl -- reversed projection blur by ray gather (DESIGN §3, "rpb").
+/* rpb_gather.cl -- reversed projection blur by ray gather (docs/design.md §3, "rpb").
  *
  * Math, per output pixel x (front layer k = 0 first):
  *     I(x) = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s)  /  sum_s w_s

@@ -51,11 +51,10 @@ def assert_close(actual, expected, backend: str, *, factor: float = 1.0, what: s
 
 
 def _opencl_status():
-    from defocus_cl.backends import base
-    reason = base.unavailable_reason("opencl")
+    from defocus_cl.backends.registry import get_backend, unavailable_reason
+    reason = unavailable_reason("opencl")
     if reason is not None:
         return None, reason
-    from defocus_cl.models import get_backend
     try:
         be = get_backend("opencl")
         return be.describe(), None
@@ -98,3 +97,16 @@ def backend(request):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20070101)
+
+
+@pytest.fixture
+def no_opencl_platform():
+    """The OpenCL backend as on a machine without a platform, through the public registry
+    (the built-in comes back afterwards)."""
+    import defocus_cl as dc
+
+    def factory(**kw):
+        raise AssertionError("the OpenCL factory must not run without a platform")
+    dc.register_backend("opencl", factory, lambda: "no OpenCL platform found")
+    yield
+    dc.unregister_backend("opencl")

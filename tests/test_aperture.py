@@ -1,5 +1,5 @@
 """Apertures: exact-area kernels, their fast-path structure, and ray samples
-(DESIGN §2 "Aperture"; HARD_CASES "Convolution")."""
+(docs/design.md §2 "Aperture"; HARD_CASES "Convolution")."""
 from __future__ import annotations
 
 import math

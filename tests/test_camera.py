@@ -1,4 +1,4 @@
-"""Thin-lens camera: the signed circle of confusion of DESIGN §2.
+"""Thin-lens camera: the signed circle of confusion of docs/design.md §2.
 
 ``c(z) = K (1/d_o - 1/z)`` with ``K = R_A d_i / p``, ``R_A = f / 2N``,
 ``d_i = f d_o / (d_o - f)``.  For f = 50 mm, N = 2, d_o = 2 m, p = 5 um:

@@ -205,7 +205,7 @@ def test_failed_or_interrupted_render_leaves_the_old_output(scene_dir, capsys, m
     rc, _, _ = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
     assert rc == 0
     before = out.read_bytes()
-    import defocus_cl.models as models
+    from defocus_cl import renderer as models
 
     def boom(*a, **k):
         raise RuntimeError("device lost\nsecond line of detail")

@@ -342,7 +342,7 @@ def test_epc_support_all_ones_is_plain_convolution_inside_renormalised_at_border
     np.testing.assert_allclose(epc[inner], zero[inner], rtol=0, atol=tol)
     beta = brute_convolve(np.ones((30, 37, 1)), fp)
     assert_close(epc, brute_convolve(img, fp) / beta, backend, what="epc = (h*P)/beta")
-    assert beta.min() >= 0.24                          # DESIGN: beta >= ~1/4 inside the image
+    assert beta.min() >= 0.24                          # docs/design.md §3: beta >= ~1/4 inside the image
 
 
 # ===========================================================================
@@ -545,9 +545,22 @@ def test_arrays_dtypes_documented_conversion_or_type_error(backend, rng, dtype, 
 
 
 def _budget_view(name, global_mem, max_alloc):
-    """Plan-time stand-in for a device with the given limits (plan reads ``rt.device``)."""
-    dev = types.SimpleNamespace(global_mem_size=global_mem, max_mem_alloc_size=max_alloc)
-    return types.SimpleNamespace(name=name, rt=types.SimpleNamespace(device=dev))
+    """Plan-time stand-in for a device with the given limits (the planner asks the backend's
+    ``device_limits``; pixel and scratch sizes are the real backend's)."""
+    from defocus_cl.backends.base import Backend
+    real = dc.get_backend(name)
+
+    class BudgetView(Backend):
+        dtype = real.dtype
+
+        def device_limits(self):
+            return global_mem, max_alloc
+
+        def scratch_estimate(self, shape, footprint):
+            return real.scratch_estimate(shape, footprint)
+    view = BudgetView()
+    view.name = name
+    return view
 
 
 @pytest.mark.parametrize("model,boundary", [("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("auto", "zero")])
@@ -567,7 +580,7 @@ def test_arrays_image_larger_than_max_allocation_is_tiled_with_halos(backend, rn
     assert len(whole.passes) == 1
     by_budget = dc.plan(sc, backend=backend, max_device_bytes=whole.peak_device_bytes // 3, **kw)
     layer_bytes = h * w * (16 if backend == "opencl" else 32)
-    by_alloc = dc.plan(sc, _backend_obj=_budget_view(backend, 2 ** 40, layer_bytes // 2), **kw)
+    by_alloc = dc.plan(sc, backend=_budget_view(backend, 2 ** 40, layer_bytes // 2), **kw)
     for p in (by_budget, by_alloc):
         assert len(p.passes) > 1
         tiled = dc.execute(p, sc, be)
@@ -648,14 +661,10 @@ def test_arrays_kernel_build_failure_is_our_error_with_log_and_device(monkeypatc
     assert e.__cause__ is not None
 
 
-def test_arrays_no_opencl_platform(monkeypatch, capsys):
+def test_arrays_no_opencl_platform(no_opencl_platform, capsys):
     """Row 'no OpenCL platform': ``backend="opencl"`` raises
     BackendUnavailableError; ``"auto"`` says it fell back to NumPy.
     Thorough: test_opencl_backend::test_auto_falls_back_to_numpy_with_a_notice."""
-    from defocus_cl.backends import base
-    base._ensure_registered()
-    monkeypatch.setitem(base._FACTORIES, "opencl", (base._FACTORIES["opencl"][0], lambda: "no OpenCL platform found"))
-    monkeypatch.setattr(dc.models, "_fallback_noted", False)
     sc = dc.Scene([dc.Layer(np.ones((4, 4, 4)), coc=1.0)])
     with pytest.raises(dc.BackendUnavailableError, match="backend 'opencl' is not available: no OpenCL platform found"):
         dc.render(sc, backend="opencl")

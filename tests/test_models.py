@@ -21,7 +21,7 @@ from defocus_cl.aperture import Aperture, Disk, Footprint
 
 dc.available_backends()   # fill the backend registry first: see test_backend_registry_is_import_order_independent
 from defocus_cl.backends.numpy_backend import convolve as np_convolve  # noqa: E402
-from defocus_cl.models import coombs_literal
+from literal_epc import coombs_literal
 
 from conftest import REL_L2, assert_close, rel_l2
 
@@ -579,9 +579,9 @@ def test_backend_registry_is_import_order_independent():
     import subprocess
     code = ("import defocus_cl.backends.numpy_backend\n"
             "import defocus_cl as dc\n"
-            "from defocus_cl.backends import base\n"
-            "base.unavailable_reason('opencl')\n"
-            "print(sorted(base.backend_names()))\n")
+            "from defocus_cl.backends import registry\n"
+            "registry.unavailable_reason('opencl')\n"
+            "print(sorted(registry.backend_names()))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "['numpy', 'opencl']", r.stdout

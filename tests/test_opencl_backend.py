@@ -82,10 +82,7 @@ def test_import_touches_neither_pyopencl_nor_oiio():
     assert out.split() == ["False", "False"]
 
 
-def test_auto_falls_back_to_numpy_with_a_notice(monkeypatch, capsys):
-    from defocus_cl.backends import base
-    monkeypatch.setitem(base._FACTORIES, "opencl", (base._FACTORIES["opencl"][0], lambda: "no OpenCL platform found"))
-    monkeypatch.setattr(dc.models, "_fallback_noted", False)
+def test_auto_falls_back_to_numpy_with_a_notice(no_opencl_platform, capsys):
     be = dc.get_backend("auto")
     assert be.name == "numpy"
     err = capsys.readouterr().err

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from defocus_cl.plan import AUTO_TILE, classify_tiles
+from defocus_cl.planner import AUTO_TILE, classify_tiles
 
 from conftest import REL_L2, rel_l2
 
@@ -30,6 +30,8 @@ class CountingBackend:
 
     def __getattr__(self, item):
         fn = getattr(self.inner, item)
+        if not callable(fn):  # properties (pixel_bytes, scratch_bytes, ...) pass through
+            return fn
 
         def wrapped(*a, **k):
             self.calls.append((item, a, k))
@@ -195,7 +197,7 @@ def test_budget_too_small_names_the_bytes(rng):
 
 def test_disk_reach_holds_every_tap_and_matches_brute_force(rng):
     from defocus_cl.aperture import Disk, Gaussian, Polygon
-    from defocus_cl.plan import _bool_reach_disk, _disk_rows
+    from defocus_cl.planner.classify import bool_reach_disk as _bool_reach_disk, disk_rows as _disk_rows
     for radius in (0.3, 1.0, 2.5, 6.0, 9.0, 13.7, 40.0):  # 40: far past the shapes below
         rows = dict(_disk_rows(radius))
         # every bilinear tap of every aperture point within the radius is in the reach

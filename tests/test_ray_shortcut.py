@@ -8,7 +8,7 @@ import pytest
 
 import defocus_cl as dc
 from defocus_cl.aperture import Disk
-from defocus_cl.models import _estimators
+from defocus_cl.renderer import _estimators
 
 from conftest import REL_L2, rel_l2
 

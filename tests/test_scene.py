@@ -1,5 +1,5 @@
 """Layer / Scene validation and compositing (HARD_CASES: "Layers and compositing",
-the scene-layer rows of "Arrays and devices"; DESIGN §2 "Layers", "Order")."""
+the scene-layer rows of "Arrays and devices"; docs/design.md §2 "Layers", "Order")."""
 from __future__ import annotations
 
 import warnings

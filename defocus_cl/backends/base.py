@@ -1,11 +1,14 @@
 """The backend protocol: the few primitives every model is written against.
 
 An *image* is a backend-owned handle to an ``(H, W, 4)`` premultiplied RGBA
-array (NumPy float64 array, or an OpenCL float4 buffer).  Models in
-:mod:`defocus_cl.models` use only these methods, so each model exists once.
+array (NumPy float64 array, or an OpenCL float4 buffer).  The renderer
+(:mod:`defocus_cl.renderer`) and the planner use only the methods declared here, so each
+model exists once and nothing asks a backend what it is.  Methods with a body are
+defaults that a backend without asynchronous transfers, device memory or scratch
+buffers (the NumPy reference) simply inherits; a backend subclasses :class:`Backend`
+to get them.
 
-Registry: :func:`get_backend` builds a backend by name; availability is
-checked lazily (importing this module imports neither pyopencl nor OIIO).
+The registry of backends by name is :mod:`defocus_cl.backends.registry`.
 """
 from __future__ import annotations
 
@@ -14,6 +17,10 @@ from typing import Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from ..aperture import Footprint
+
+#: ``rpb(front=...)``: below this convolved front coverage its colour is taken as it is,
+#: not rescaled (both backends, and the ``rpb_gather`` kernel's ``-DMIN_RATIO_COVERAGE``)
+MIN_RATIO_COVERAGE = 1e-3
 
 
 @runtime_checkable
@@ -58,7 +65,7 @@ class Backend(Protocol):
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
             *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0), mask=None, edges="zero",
             front=None, back=None):
-        """Ray gather (DESIGN §3) over ``layers`` front to back for aperture points ``samples``
+        """Ray gather (docs/design.md, "rpb") over ``layers`` front to back for aperture points ``samples``
         (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the layers.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
         those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
@@ -83,6 +90,54 @@ class Backend(Protocol):
     def describe(self) -> str:
         """One line naming the backend and its device."""
 
+    # -- with defaults: what a host-memory, synchronous backend does --------------------
+    #: images can stay on a device and be handed out as device arrays (``device_output``)
+    device_resident: bool = False
+
+    @property
+    def pixel_bytes(self) -> int:
+        """Bytes of one RGBA pixel of an image on this backend (the planner's memory unit)."""
+        return 4 * np.dtype(self.dtype).itemsize
+
+    def device_limits(self):
+        """``(global memory bytes, largest single buffer bytes)`` of the device, or None when
+        images live in host memory (no device budget applies)."""
+        return None
+
+    def scratch_estimate(self, shape, footprint: Footprint) -> dict:
+        """Upper bound of the scratch a convolution of a ``shape = (h, w)`` image with
+        ``footprint`` keeps cached, by part (``{"part": bytes}``; one buffer set per part is
+        reused for every size, so the planner takes the largest per part)."""
+        return {}
+
+    @property
+    def scratch_bytes(self) -> int:
+        """Bytes of scratch cached now."""
+        return 0
+
+    def release_scratch(self):
+        """Free cached scratch and buffers held for reuse."""
+
+    def hold_within(self, limit):
+        """Keep buffers held for reuse only while the total stays within ``limit`` bytes."""
+
+    def from_device(self, array):
+        """An image copied on the device from ``array`` (a device array a layer came from), or
+        None when ``array`` is not this backend's (it is then uploaded from the host)."""
+        return None
+
+    def download_async(self, img):
+        """Start copying ``img`` to the host; returns ``wait()`` giving the host array."""
+        out = self.download(img)
+        return lambda: out
+
+    def finish(self):
+        """Wait until every enqueued operation has run."""
+
+    def count_nonfinite(self, img) -> int:
+        """Pixels of ``img`` with any NaN/Inf channel."""
+        return int(np.count_nonzero(~np.isfinite(self.download(img)).all(axis=2)))
+
 
 def check_front(front, back, layers, cocs, edges, mask):
     """Validate ``rpb(front=..., back=...)`` (see :meth:`Backend.rpb`)."""
@@ -106,32 +161,3 @@ def check_front(front, back, layers, cocs, edges, mask):
     if tuple(front.shape[:2]) != tuple(layers[0].shape[:2]):
         raise ValueError(f"rpb front shape {tuple(front.shape[:2])} differs from the layers' "
                          f"{tuple(layers[0].shape[:2])}")
-
-
-_FACTORIES = {}
-
-
-def register(name: str, factory, probe):
-    """``factory(**options)`` builds the backend; ``probe()`` returns None if usable, else the reason."""
-    _FACTORIES[name] = (factory, probe)
-
-
-def _ensure_registered():
-    if "numpy" not in _FACTORIES or "opencl" not in _FACTORIES:
-        from . import numpy_backend, opencl_backend  # noqa: F401  (they register themselves)
-
-
-def unavailable_reason(name: str):
-    _ensure_registered()
-    return _FACTORIES[name][1]()
-
-
-def available_backends() -> list[str]:
-    """Names of the backends that work here, e.g. ``['numpy', 'opencl']``."""
-    _ensure_registered()
-    return [n for n, (_, probe) in _FACTORIES.items() if probe() is None]
-
-
-def backend_names() -> list[str]:
-    _ensure_registered()
-    return list(_FACTORIES)

@@ -10,8 +10,8 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
 * ``identity`` - a buffer copy, bit for bit.
 * ``separable`` - two 1-D passes (Gaussian), through one scratch image.
 * ``spans`` - O(r): every kernel row is a run of the common full-coverage
-  weight (a row span, read from compensated double-single row prefix sums,
-  ``kernels/convolve_prefix.cl``) plus a few fractional taps
+  weight (a row span, read from compensated double-single row prefix sums
+  that ``kernels/convolve_layout.cl`` writes) plus a few fractional taps
   (``kernels/convolve_spans.cl``).  Span sums of non-negative data keep
   float32 relative accuracy next to HDR highlights, and are exactly 0 where
   the support is 0.
@@ -33,11 +33,11 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._cache import LRU
 from .cl_runtime import round_up
 
 __all__ = ["ConvolutionEngine", "ConvolutionPlan"]
@@ -126,24 +126,19 @@ class ConvolutionEngine:
     ----------
     runtime : CLRuntime
         Supplies the context, queue and the kernel cache.
-    rows_per_item : int, optional
-        Output rows per work-item of the spans kernel (a tuning knob; the
-        strip is 16 pixels wide).
     costs : dict, optional
         Cost model used to pick ``spans`` or ``direct`` (see ``DEFAULT_COSTS``).
     """
 
-    def __init__(self, runtime, *, rows_per_item: int | None = None, costs: dict | None = None,
+    def __init__(self, runtime, *, costs: dict | None = None,
                  max_plans: int = 64, tiling: tuple | None = None):
         self.runtime = runtime
-        self._plans: OrderedDict = OrderedDict()
-        self._max_plans = int(max_plans)
+        self._plans = LRU(max_plans)
         self._scratch: dict = {}
         #: called with the bytes a scratch buffer is about to grow by, before it grows (the
         #: backend frees buffers it holds for reuse so that its device total stays bounded)
         self.before_grow = None
         self.costs = dict(DEFAULT_COSTS if costs is None else costs)
-        self._rows_per_item = rows_per_item
         self._tiling_arg = tiling
         self.last_path = None
 
@@ -165,12 +160,6 @@ class ConvolutionEngine:
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
-
-    @property
-    def rows_per_item(self) -> int:
-        if self._rows_per_item is None:
-            self._rows_per_item = 4
-        return self._rows_per_item
 
     def _buffer(self, name, nbytes):
         """Scratch buffer of at least ``nbytes`` (grown, never shrunk)."""
@@ -207,13 +196,9 @@ class ConvolutionEngine:
         """The (cached) plan for ``footprint``: path, table sizes, estimated cost."""
         key = _footprint_key(footprint)
         p = self._plans.get(key)
-        if p is not None:
-            self._plans.move_to_end(key)
-            return p
-        p = self._make_plan(footprint)
-        self._plans[key] = p
-        while len(self._plans) > self._max_plans:
-            self._plans.popitem(last=False)
+        if p is None:
+            p = self._make_plan(footprint)
+            self._plans.put(key, p)
         return p
 
     def _make_plan(self, fp) -> ConvolutionPlan:
@@ -336,19 +321,38 @@ class ConvolutionEngine:
                  spans, np.float32(wspan), taps[0], taps[1], chunks[0], i32(chunks[1]),
                  wait_for=wait_for)
 
-    def _layout(self, src, H, W, h, want_prefix, wait_for, tag=""):
-        """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
-        k = self._k(LAYOUT_FILE, "convolve_layout")
+    @staticmethod
+    def _layout_geometry(H, W, h):
+        """``(Q, rows, pitch, bytes)`` of the padded layout of an ``H x W`` image for half-width
+        ``h``: ``Q`` float16 columns (4 pixels each), ``rows`` x ``pitch`` of them."""
         Q = -(-W // 4)
         rows = round_up(H, 4) + 2 * h
         pitch = round_up(Q, 4) + 2 * h + 1
-        nbytes = rows * pitch * 64
+        return Q, rows, pitch, rows * pitch * 64
+
+    @classmethod
+    def scratch_estimate(cls, shape, footprint) -> dict:
+        """Upper bound of the scratch :meth:`convolve` caches for an image of ``shape`` and this
+        footprint, by buffer: the spans path's layout with its prefix pair, the tap paths'
+        layout, the separable path's intermediate image (whichever path the plan picks)."""
+        if footprint.kind == "identity":
+            return {}
+        H, W = (int(v) for v in shape)
+        nbytes = cls._layout_geometry(H, W, footprint.half)[3]
+        if footprint.kind == "separable":
+            return {"layout": nbytes, "separable_tmp": H * W * 16}
+        return {"layout": nbytes, "layout_prefix": 3 * nbytes}
+
+    def _layout(self, src, H, W, h, want_prefix, wait_for):
+        """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
+        k = self._k(LAYOUT_FILE, "convolve_layout")
+        Q, rows, pitch, nbytes = self._layout_geometry(H, W, h)
         if want_prefix:
             # lay, hi, lo interleaved (stride 3): a span end and the taps
             # beside it share pages and neighbouring lines
             lay = hl = self._buffer("layout_prefix", 3 * nbytes)
         else:
-            lay = hl = self._buffer("layout" + tag, nbytes)
+            lay = hl = self._buffer("layout", nbytes)
         ls = self.runtime.local_size_1d(k, preferred=4 if self._is_cpu() else 64)
         i32 = np.int32
         ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, lay,

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from ..aperture import Footprint
-from .base import check_front, register
+from .base import MIN_RATIO_COVERAGE, Backend, check_front
 
 
 def _pad(img, h):
@@ -87,10 +87,6 @@ def _bilinear_shift(pad, p, H, W, dx, dy):
     return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
 
 
-#: below this convolved front coverage its colour is taken as it is, not rescaled
-MIN_RATIO_COVERAGE = 1e-3
-
-
 def _coverage_ratio(sampled, exact):
     """The factor on the front's convolved colour: its coverage as these rays see it over its
     exact coverage (a ratio estimator: the front's colour then errs with the same coverage
@@ -101,7 +97,7 @@ def _coverage_ratio(sampled, exact):
 
 
 def ray_gather(layers, cocs, samples, weights, edges="zero", front=None, back=None, modes=None):
-    """Reference ray gather (DESIGN §3), float64.
+    """Reference ray gather (docs/design.md §3), float64.
 
     ``out = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s) / sum_s w_s`` with
     ``T_k = prod_{j<k} (1 - A_j(x + c_j s))``.  Layers with ``c_k = 0`` are
@@ -155,7 +151,7 @@ def ray_gather(layers, cocs, samples, weights, edges="zero", front=None, back=No
     return out
 
 
-class NumpyBackend:
+class NumpyBackend(Backend):
     """Float64 reference backend (images are ``(H, W, 4)`` NumPy arrays)."""
 
     name = "numpy"
@@ -261,6 +257,3 @@ class NumpyBackend:
 
     def describe(self):
         return "NumPy float64 reference (host CPU)"
-
-
-register("numpy", lambda **kw: NumpyBackend(), lambda: None)

@@ -18,14 +18,13 @@ import numpy as np
 
 import weakref
 
-from .base import check_front, register
+from .base import MIN_RATIO_COVERAGE, Backend, check_front
 from .cl_runtime import CLRuntime, round_up
-from .numpy_backend import MIN_RATIO_COVERAGE
 
 _probe_cache: dict = {}
 
 
-def _probe():
+def probe():
     """None when an OpenCL device is usable, else the reason (cached per process)."""
     if "reason" not in _probe_cache:
         try:
@@ -41,11 +40,12 @@ def _probe():
     return _probe_cache["reason"]
 
 
-class OpenCLBackend:
+class OpenCLBackend(Backend):
     """Float32 OpenCL backend implementing :class:`~defocus_cl.backends.base.Backend`."""
 
     name = "opencl"
     dtype = np.dtype(np.float32)
+    device_resident = True
 
     def __init__(self, context=None, queue=None, async_transfers=True):
         self.rt = CLRuntime(context=context, queue=queue)
@@ -84,6 +84,20 @@ class OpenCLBackend:
 
     def describe(self):
         return self.rt.describe()
+
+    def device_limits(self):
+        dev = self.rt.device
+        return int(dev.global_mem_size), int(dev.max_mem_alloc_size)
+
+    def scratch_estimate(self, shape, footprint):
+        from .cl_convolve import ConvolutionEngine
+        return ConvolutionEngine.scratch_estimate(shape, footprint)
+
+    def from_device(self, array):
+        """A device copy of ``array`` when it lives on this backend's context."""
+        if array.context.int_ptr != self.rt.context.int_ptr:
+            return None
+        return self.upload(array)
 
     def _array(self):
         import pyopencl.array as cla
@@ -352,6 +366,3 @@ class OpenCLBackend:
     def finish(self):
         self.queue.finish()
         self._pending.clear()
-
-
-register("opencl", lambda **kw: OpenCLBackend(**kw), _probe)

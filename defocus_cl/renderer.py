@@ -1,4 +1,5 @@
-"""The defocus models of DESIGN §3, written once against the backend protocol.
+"""The renderer: the defocus models of docs/design.md §3, written once against the backend
+protocol (:class:`~defocus_cl.backends.base.Backend`).
 
 ``P_k`` premultiplied colour (+ alpha in channel 3), ``h_k`` the footprint of
 radius ``|c_k|``, layers front (0) to back (n-1):
@@ -15,136 +16,26 @@ radius ``|c_k|``, layers front (0) to back (n-1):
 * ``auto``      tile by tile: ``coombs`` (which is the plain convolution where
   one opaque plane covers the footprint) wherever it equals the ray model,
   ``rpb`` only in tiles where two defocused layers interact
-  (:func:`defocus_cl.plan.classify_tiles`).
+  (:func:`defocus_cl.planner.classify.classify_pixels`).
 
-:func:`render` plans (:mod:`defocus_cl.plan`) and runs :func:`execute`:
-there is no other code path.
+:func:`render` plans (:mod:`defocus_cl.planner`) and runs :func:`execute`:
+there is no other code path.  :mod:`defocus_cl.stream` runs the same
+:func:`execute` into a file.
 """
 from __future__ import annotations
 
-import math
-import os
-from collections import OrderedDict
-
 import numpy as np
 
-from .aperture import Aperture, get_aperture
-from .backends import base
-from .errors import BackendUnavailableError
-from .scene import Layer, Scene, _LazyLayer, _OverLayer
+from ._arrays import is_device_array
+from .aperture import get_aperture
+from .backends.registry import get_backend
+from .options import BOUNDARIES, RAY_MODELS
+from .planner import plan as make_plan
+from .planner.classify import AUTO_TILE, footprint_for
+from .scene import as_scene
 from ._validate import choice, finite_real
 
-__all__ = ["render", "blur", "available_backends", "get_backend", "MODELS", "BOUNDARIES",
-           "DEFAULT_SAMPLES", "default_samples", "coombs_literal", "execute"]
-
-MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
-BOUNDARIES = ("zero", "epc")
-BACKENDS = ("numpy", "opencl", "auto")
-#: aperture samples of ``rpb`` when ``samples=None``: at least this many ...
-DEFAULT_SAMPLES = 256
-
-available_backends = base.available_backends
-
-_default_instances: dict = {}
-_fallback_noted = False
-#: backends for injected queues/contexts: the few most recent, so programs are built once
-#: per queue without keeping every context a program ever passed alive
-_instances_by_queue: "OrderedDict[int, tuple]" = OrderedDict()
-_QUEUE_CACHE_SIZE = 4
-
-
-def get_backend(backend="numpy", *, context=None, queue=None, quiet=False):
-    """Resolve ``backend`` (a name or an instance) to a backend instance.
-
-    ``"auto"`` is OpenCL when a device exists, else NumPy with a one-line
-    notice on stderr.  OpenCL instances are reused per context/queue, so
-    programs are built once.
-    """
-    if not isinstance(backend, str):
-        if isinstance(backend, base.Backend):
-            return backend
-        raise TypeError(f"backend must be one of {list(BACKENDS)} or a backend instance, got {backend!r}")
-    choice("backend", backend, set(BACKENDS))
-    base._ensure_registered()
-    if backend == "auto":
-        reason = base.unavailable_reason("opencl")
-        if reason is None:
-            backend = "opencl"
-        else:
-            if not quiet and not _fallback_noted:  # one line per process, not one per render
-                import sys
-                globals()["_fallback_noted"] = True
-                print(f"defocus_cl: no OpenCL device ({reason}); backend='auto' fell back to NumPy",
-                      file=sys.stderr)
-            backend = "numpy"
-    if backend == "numpy":
-        return _default_instances.setdefault("numpy", base._FACTORIES["numpy"][0]())
-    reason = base.unavailable_reason("opencl")
-    if reason is not None and context is None and queue is None:
-        raise BackendUnavailableError(f"backend 'opencl' is not available: {reason}")
-    factory = base._FACTORIES["opencl"][0]
-    key = queue if queue is not None else context
-    if key is None:
-        inst = _default_instances.get("opencl")
-        if inst is None:
-            inst = _default_instances["opencl"] = factory()
-        return inst
-    hit = _instances_by_queue.get(id(key))
-    if hit is not None and hit[0] is key:
-        _instances_by_queue.move_to_end(id(key))
-        return hit[1]
-    inst = factory(context=context, queue=queue)
-    _instances_by_queue[id(key)] = (key, inst)
-    while len(_instances_by_queue) > _QUEUE_CACHE_SIZE:
-        _instances_by_queue.popitem(last=False)
-    return inst
-
-
-def default_samples(cocs, aperture: Aperture) -> int:
-    """Aperture samples used by ``rpb`` when ``samples=None``.
-
-    ``max(DEFAULT_SAMPLES, 4 * pi * r)`` for the largest radius ``r``: the
-    sample spacing on the blur disk stays below about half a pixel.
-    """
-    r = max((abs(c) for c in cocs), default=0.0) * aperture.support
-    return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
-
-
-def _dominant_coc(scene: Scene, band: int = 256) -> float:
-    """The coc of the layer with the largest visible coverage (in focus); bands of rows at a
-    time, so file layers stream through."""
-    H, W = scene.shape
-    cov = np.zeros(len(scene.layers))
-    for y in range(0, H, band):
-        box = (y, min(y + band, H), 0, W)
-        T = np.ones((box[1] - y, W))
-        for k, lay in enumerate(scene.layers):
-            a = lay.region(box)[..., 3]
-            cov[k] += float((T * a).sum())
-            T = T * (1.0 - a)
-    best, best_cov = scene.cocs[-1], -1.0
-    for c, v in zip(scene.cocs, cov.tolist()):
-        if v > best_cov:
-            best, best_cov = c, v
-    return best
-
-
-def _as_scene(scene) -> Scene:
-    if isinstance(scene, Scene):
-        return scene
-    if isinstance(scene, Layer):
-        return Scene([scene])
-    if isinstance(scene, (list, tuple)) and scene and all(isinstance(l, Layer) for l in scene):
-        return Scene(list(scene))
-    raise TypeError(f"scene must be a defocus_cl.Scene (or a list of Layer), got {type(scene).__name__}")
-
-
-def _check_samples(samples):
-    if samples is None:
-        return None
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise ValueError(f"samples must be a positive integer or None, got {samples!r}")
-    return int(samples)
+__all__ = ["render", "execute", "blur"]
 
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
@@ -189,35 +80,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     >>> bool(np.array_equal(out[:, :4], fg[:, :4]))   # the in-focus occluder is exact
     True
     """
-    from .plan import plan as make_plan
     be = get_backend(backend, context=context, queue=queue)
     p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
-                  max_device_bytes=max_device_bytes, _backend_obj=be)
+                  max_device_bytes=max_device_bytes, backend=be)
     return execute(p, scene, be, device_output=device_output)
-
-
-def _validated(scene, model, aperture, boundary, backend, samples, context, queue, backend_obj=None):
-    """Validate render options once, at the boundary."""
-    sc = _as_scene(scene)
-    choice("model", model, set(MODELS))
-    choice("boundary", boundary, set(BOUNDARIES))
-    ap = get_aperture(aperture)
-    samples = _check_samples(samples)
-    be = backend_obj if backend_obj is not None else get_backend(backend, context=context, queue=queue)
-    return sc, ap, samples, be
-
-
-def _flattened(sc: Scene) -> Scene:
-    """The all-in-focus image as one plane at the dominant layer's coc (``convolve``), made
-    once per scene (plan and execute both need it; a scene's layers do not change)."""
-    flat = getattr(sc, "_flattened_scene", None)
-    if flat is None:
-        if any(isinstance(l, _LazyLayer) for l in sc.layers):  # composed a region at a time
-            flat = Scene([_OverLayer(sc.layers, "flattened", None, _dominant_coc(sc))])
-        else:
-            flat = Scene([Layer(sc.composite(), coc=_dominant_coc(sc), name="flattened")])
-        sc._flattened_scene = flat
-    return flat
 
 
 def _ray_samples(cocs, ap, n):
@@ -235,21 +101,20 @@ def execute(plan, scene, backend=None, *, device_output=False, sink=None):
     assembled image (``execute`` then returns None): the frame is never held whole
     (:func:`render_to_file` streams it to a file)."""
     be = get_backend(plan.backend if backend is None else backend)
-    if device_output and (be.name != "opencl" or sink is not None):
-        raise ValueError(f"device_output=True needs the OpenCL backend and no sink, got backend {be.name!r}"
+    if device_output and (not be.device_resident or sink is not None):
+        raise ValueError(f"device_output=True needs a device backend (OpenCL) and no sink, got backend {be.name!r}"
                          + (" and a sink" if sink is not None else ""))
-    sc = _as_scene(scene)
+    sc = as_scene(scene)
     if plan.model == "convolve":
-        sc = _flattened(sc)
+        sc = sc.flattened()
     H, W = plan.shape
     if sc.shape != (H, W):
         raise ValueError(f"the plan is for a {W}x{H} scene, got {sc.width}x{sc.height}")
     single = len(plan.passes) == 1 and plan.passes[0].region == (0, H, 0, W) and sink is None
     out = None if (single or sink is not None) else np.zeros((H, W, 4), dtype=be.dtype)
-    if plan.budget is not None and getattr(be, "scratch_bytes", 0) > plan.budget - plan.peak_device_bytes:
+    if plan.budget is not None and be.scratch_bytes > plan.budget - plan.peak_device_bytes:
         be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
-    if hasattr(be, "hold_within"):
-        be.hold_within(plan.peak_device_bytes)  # buffers kept for reuse stay within the plan
+    be.hold_within(plan.peak_device_bytes)  # buffers kept for reuse stay within the plan
     def place(region, pixels):
         if sink is not None:
             sink(region, pixels)
@@ -267,7 +132,7 @@ def execute(plan, scene, backend=None, *, device_output=False, sink=None):
                 be.finish()  # the uploads have run: nothing host-side is still referenced
                 return res
             return be.download(res)
-        wait = be.download_async(res) if hasattr(be, "download_async") else (lambda r=be.download(res): r)
+        wait = be.download_async(res)
         del res  # before the next pass allocates
         if behind is not None:
             place(behind[0], behind[1]())
@@ -283,70 +148,8 @@ def execute(plan, scene, backend=None, *, device_output=False, sink=None):
     return out
 
 
-def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, **options):
-    """Render ``scene`` into an image file pass by pass; the frame is never held whole.
-
-    Takes :func:`render`'s options (``model``, ``aperture``, ``boundary``, ``backend``,
-    ``samples``, ``max_device_bytes``) plus ``max_pass`` (:func:`defocus_cl.plan`) and
-    :func:`defocus_cl.io.write_image`'s ``half``/``bits``/``attributes``.  EXR is written
-    tiled, each pass as it is done; other formats by bands of full rows.  With
-    :class:`~defocus_cl.FileLayer` layers the host holds, besides the plan, the passes'
-    windows -- and per scanline input file one band of ``(pass edge + 2 * reach)`` full rows
-    (tiled files are read by the tiles a pass needs), and for a non-EXR output one band of
-    full rows -- whatever the frame's height.  The file appears only when every pixel is
-    written (a failure leaves no partial file and an existing file untouched); a non-finite
-    output pixel is an error, not a written value.
-
-    Examples
-    --------
-    >>> import numpy as np, os, tempfile, defocus_cl as dc
-    >>> sc = dc.Scene([dc.Layer(np.ones((40, 30, 4)), coc=3.0)])
-    >>> path = dc.render_to_file(sc, os.path.join(tempfile.mkdtemp(), "out.exr"), max_pass=16)
-    >>> dc.io.read_image(path).shape
-    (40, 30, 4)
-    """
-    from .io import StreamWriter
-    from .plan import plan as make_plan
-    sc = _as_scene(scene)
-    be = get_backend(options.pop("backend", "numpy"), context=options.pop("context", None),
-                     queue=options.pop("queue", None))
-    p = make_plan(sc, max_pass=max_pass, _backend_obj=be, **options)
-    H, W = p.shape
-    band = {"rows": None, "box": None, "left": 0}
-    # EXR is written tiled, each pass as it comes (tiles that divide the pass edge);
-    # other formats by bands of full rows
-    size = p.passes[0].region[1] - p.passes[0].region[0] if len(p.passes) > 1 else 64
-    tile = next((t for t in (64, 32, 16, 8) if size % t == 0), None)
-    if os.path.splitext(os.fspath(path))[1].lower() != ".exr":
-        tile = None
-
-    def sink(region, pixels):
-        y0, y1, x0, x1 = region
-        if not np.all(np.isfinite(pixels)):
-            n = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
-            raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
-                                     f"columns {x0}:{x1}; nothing was written")
-        if tile:
-            writer.write_region(y0, y1, x0, x1, pixels)
-            return
-        if band["box"] != (y0, y1):
-            band["rows"] = np.zeros((y1 - y0, W, 4), pixels.dtype)  # the backend's precision
-            band["box"] = (y0, y1)
-            band["left"] = -(-W // (x1 - x0))  # passes across the band (its first starts at x = 0)
-        band["rows"][:, x0:x1] = pixels
-        band["left"] -= 1
-        if band["left"] == 0:
-            writer.write_rows(band["rows"])
-            band["rows"] = None
-
-    with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
-        execute(p, sc, be, sink=sink)
-    return writer.path
-
-
 def _run_pass(be, sc, ap, plan, p):
     """One pass of a plan: coombs / convolve / rpb / auto (mcb below)."""
-    from .plan import AUTO_TILE, _footprint_for
     ry0, ry1, rx0, rx1 = p.region
     rshape = (ry1 - ry0, rx1 - rx0)
     live = [op for op in p.ops if op.window is not None]
@@ -354,7 +157,7 @@ def _run_pass(be, sc, ap, plan, p):
         return _run_mcb(be, sc, ap, plan, p, live, rshape)
     acc = be.zeros(rshape)
     uploaded = {}
-    rays = plan.model in ("rpb", "auto") and len(p.rpb_tiles) > 0
+    rays = plan.model in RAY_MODELS and len(p.rpb_tiles) > 0
     if plan.model == "rpb" and not rays:
         return acc  # nothing reaches this pass
     # auto: the front layer's convolution (and with two layers the back's), which the rays
@@ -367,7 +170,7 @@ def _run_pass(be, sc, ap, plan, p):
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
             continue
-        fp = _footprint_for(ap, plan.model, op.coc)
+        fp = footprint_for(ap, plan.model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
         hp = img if fp.kind == "identity" else be.convolve(img, fp)
         beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
@@ -408,12 +211,12 @@ def _estimators(mask, front_alpha):
 
 def _upload_layer(be, layer, window):
     """The layer's pixels inside ``window`` on the backend: a device-to-device copy when the
-    layer came from a pyopencl array on this context and the window is the whole frame."""
-    dev = getattr(layer, "device_rgba", None)
+    layer came from a device array of this backend and the window is the whole frame."""
     H, W = layer.shape
-    if (dev is not None and be.name == "opencl" and tuple(window) == (0, H, 0, W)
-            and dev.context.int_ptr == be.rt.context.int_ptr):
-        return be.upload(dev)
+    if layer.device_rgba is not None and tuple(window) == (0, H, 0, W):
+        img = be.from_device(layer.device_rgba)
+        if img is not None:
+            return img
     return be.upload(layer.region(window))
 
 
@@ -472,7 +275,7 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     if mode == "full" and boundary == "epc":
         raise ValueError("mode='full' with boundary='epc' is undefined: the EPC normaliser is zero outside the frame")
     ap = get_aperture(aperture)
-    if _is_device_array(image):
+    if is_device_array(image):
         return _blur_device(image, ap.footprint(r), boundary, mode, backend, context, queue)
     a = np.asarray(image)
     if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
@@ -503,20 +306,16 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     return out[..., 0] if squeeze else out
 
 
-def _is_device_array(x) -> bool:
-    return type(x).__module__.startswith("pyopencl")
-
-
 def _blur_device(image, fp, boundary, mode, backend, context, queue):
     """``dc.blur`` of a ``pyopencl.array.Array``: stays on the device, returns one."""
-    if backend not in ("opencl", "auto") and not (hasattr(backend, "name") and backend.name == "opencl"):
+    be = get_backend("opencl" if backend == "auto" else backend, context=context,
+                     queue=queue if queue is not None else image.queue)
+    if not be.device_resident:
         raise ValueError(f"a pyopencl array needs backend='opencl', got backend={backend!r}")
     if mode != "same":
         raise ValueError("device arrays support mode='same' only")
     if image.ndim != 3 or image.shape[2] != 4 or image.dtype != np.float32:
         raise ValueError(f"a device image must be (H, W, 4) float32, got shape {image.shape} dtype {image.dtype}")
-    be = get_backend("opencl" if isinstance(backend, str) else backend, context=context,
-                     queue=queue if queue is not None else image.queue)
     img = be.upload(image)
     bad = be.count_nonfinite(img)  # the NaN/Inf policy holds on the device too
     if bad:
@@ -524,43 +323,3 @@ def _blur_device(image, fp, boundary, mode, backend, context, queue):
     return _normalised(be, img, fp, image.shape[:2], boundary)
 
 
-# ---------------------------------------------------------------------------
-# Test-only: the literal form of thesis eq. 3.5 (EPC division, then times alpha)
-# ---------------------------------------------------------------------------
-def coombs_literal(scene: Scene, *, aperture="disk", conv="spatial", guard=False):
-    """Thesis eq. 3.5 as written, for tests: ``EPC = (h_f * P_f) / alpha``,
-    ``C <- alpha EPC + (1 - alpha) C`` with ``alpha = h_f * A_f``, float64.
-
-    ``conv="fft"`` convolves with an FFT (its ~1e-17 noise makes tiny
-    normalisers); ``guard=False`` divides unguarded, so ``alpha = 0`` gives
-    NaN.  Returns ``(image, epc_maps)``, the EPC image of each front layer.
-    The shipped models never divide by alpha.
-    """
-    from .backends.numpy_backend import convolve as spatial
-    ap = get_aperture(aperture)
-    sc = _as_scene(scene)
-
-    def conv_fn(img, fp):
-        if conv == "spatial":
-            return spatial(img, fp)
-        h = fp.half
-        H, W, C = img.shape
-        sh = (H + 2 * h, W + 2 * h)
-        k = fp.weights[::-1, ::-1]
-        F = np.fft.rfft2(img, s=sh, axes=(0, 1)) * np.fft.rfft2(k, s=sh)[..., None]
-        full = np.fft.irfft2(F, s=sh, axes=(0, 1))
-        return full[h:h + H, h:h + W]
-
-    C = conv_fn(sc.layers[-1].rgba, ap.footprint(sc.cocs[-1]))
-    epcs = []
-    for lay, c in zip(reversed(sc.layers[:-1]), reversed(sc.cocs[:-1])):
-        hp = conv_fn(lay.rgba, ap.footprint(c))
-        alpha = hp[..., 3:4]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if guard:
-                epc = np.where(alpha > 0, hp / np.where(alpha > 0, alpha, 1.0), 0.0)
-            else:
-                epc = hp / alpha
-        epcs.append(epc)
-        C = alpha * epc + (1.0 - alpha) * C
-    return C, epcs[::-1]

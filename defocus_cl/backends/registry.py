@@ -1,0 +1,124 @@
+"""Backends by name: the registry, availability probes and :func:`get_backend`.
+
+The built-in backends (``numpy``, ``opencl``) are registered here by module and
+imported only when first asked for, so importing this module imports neither
+pyopencl nor OpenImageIO.  :func:`register_backend` adds or replaces one (a
+program's own backend, or a test's stand-in); :func:`unregister_backend` puts the
+built-in back.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+from .._cache import LRU
+from ..errors import BackendUnavailableError
+from .._validate import choice
+from .base import Backend
+
+__all__ = ["register_backend", "unregister_backend", "available_backends", "backend_names",
+           "unavailable_reason", "get_backend"]
+
+
+def _builtin(module, cls, probe=None):
+    """A factory and probe that import ``module`` (in this package) when first called."""
+    def load(name):
+        return getattr(importlib.import_module(f"{__package__}.{module}"), name)
+    return (lambda **kw: load(cls)(**kw)), ((lambda: load(probe)()) if probe else (lambda: None))
+
+
+_BUILTIN = {"numpy": _builtin("numpy_backend", "NumpyBackend"),
+            "opencl": _builtin("opencl_backend", "OpenCLBackend", "probe")}
+_FACTORIES = dict(_BUILTIN)
+
+#: the default instance per name, and for injected queues/contexts the few most recent (so
+#: programs are built once per queue without keeping every context ever passed alive)
+_default_instances: dict = {}
+_by_queue = LRU(4)
+_fallback_noted = [False]
+
+
+def register_backend(name: str, factory, probe=None):
+    """Make ``get_backend(name)`` build ``factory(**options)``; ``probe()`` returns None when the
+    backend can run here, else the reason (default: always available).  Replaces a backend of
+    that name, built-ins included, and forgets instances made before."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"backend name must be a non-empty string, got {name!r}")
+    _FACTORIES[name] = (factory, probe or (lambda: None))
+    _forget(name)
+
+
+def unregister_backend(name: str):
+    """Remove a registered backend; a built-in one goes back to its own factory."""
+    if name not in _FACTORIES:
+        raise ValueError(f"no backend {name!r} is registered (registered: {backend_names()})")
+    if name in _BUILTIN:
+        _FACTORIES[name] = _BUILTIN[name]
+    else:
+        del _FACTORIES[name]
+    _forget(name)
+
+
+def _forget(name):
+    _default_instances.pop(name, None)
+    if name == "opencl":
+        _by_queue.clear()
+    _fallback_noted[0] = False
+
+
+def unavailable_reason(name: str):
+    """None when backend ``name`` can run here, else why not."""
+    choice("backend", name, set(_FACTORIES))
+    return _FACTORIES[name][1]()
+
+
+def available_backends() -> list[str]:
+    """Names of the backends that work here, e.g. ``['numpy', 'opencl']``."""
+    return [n for n, (_, probe) in _FACTORIES.items() if probe() is None]
+
+
+def backend_names() -> list[str]:
+    """Every registered name, usable here or not."""
+    return list(_FACTORIES)
+
+
+def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Backend:
+    """Resolve ``backend`` (a name or an instance) to a backend instance.
+
+    ``"auto"`` is OpenCL when a device exists, else NumPy with a one-line
+    notice on stderr (once per process).  Instances are reused: one per name, and for
+    OpenCL one per injected context/queue, so programs are built once.
+    """
+    if not isinstance(backend, str):
+        if isinstance(backend, Backend):
+            return backend
+        raise TypeError(f"backend must be one of {['auto'] + backend_names()} or a backend instance, "
+                        f"got {backend!r}")
+    choice("backend", backend, set(_FACTORIES) | {"auto"})
+    if backend == "auto":
+        reason = unavailable_reason("opencl")
+        if reason is None:
+            backend = "opencl"
+        else:
+            if not quiet and not _fallback_noted[0]:  # one line per process, not one per render
+                _fallback_noted[0] = True
+                print(f"defocus_cl: no OpenCL device ({reason}); backend='auto' fell back to NumPy",
+                      file=sys.stderr)
+            backend = "numpy"
+    factory = _FACTORIES[backend][0]
+    # the host reference takes no device: one instance whatever context is passed
+    key = None if backend == "numpy" else (queue if queue is not None else context)
+    if key is None:
+        inst = _default_instances.get(backend)
+        if inst is None:
+            reason = unavailable_reason(backend)
+            if reason is not None:
+                raise BackendUnavailableError(f"backend {backend!r} is not available: {reason}")
+            inst = _default_instances[backend] = factory()
+        return inst
+    hit = _by_queue.get((backend, id(key)))
+    if hit is not None and hit[0] is key:
+        return hit[1]
+    inst = factory(context=context, queue=queue)
+    _by_queue.put((backend, id(key)), (key, inst))
+    return inst

@@ -1,0 +1,64 @@
+"""The render options, listed and checked in one place.
+
+The models, boundaries and backends a render accepts, the options a scene file's
+``[defaults]`` and the command line may set, and the default number of aperture samples.
+The renderer, the planner, scene files and the CLI all read these; none keeps its own list.
+
+>>> from defocus_cl import options
+>>> options.MODELS
+('convolve', 'mcb', 'coombs', 'rpb', 'auto')
+>>> options.RENDER_DEFAULTS["model"], options.RENDER_DEFAULTS["boundary"]
+('coombs', 'zero')
+"""
+from __future__ import annotations
+
+import math
+
+from .aperture import Aperture, get_aperture
+from ._validate import choice, positive_int
+
+__all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "RAY_MODELS", "DEFAULT_SAMPLES", "RENDER_KEYS",
+           "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
+
+MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
+#: models that trace rays and so take ``samples``
+RAY_MODELS = ("rpb", "auto")
+BOUNDARIES = ("zero", "epc")
+BACKENDS = ("auto", "opencl", "numpy")
+#: aperture samples of the ray models when ``samples=None``: at least this many
+DEFAULT_SAMPLES = 256
+#: the options that say *which* image a render makes (scene-file ``[defaults]``, CLI flags)
+RENDER_KEYS = ("model", "aperture", "boundary", "samples")
+#: their defaults in :func:`defocus_cl.render`
+RENDER_DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "zero", "samples": None}
+
+
+def default_samples(cocs, aperture: Aperture) -> int:
+    """Aperture samples used by the ray models when ``samples=None``.
+
+    ``max(DEFAULT_SAMPLES, 4 * pi * r)`` for the largest radius ``r``: the
+    sample spacing on the blur disk stays below about half a pixel.
+
+    >>> from defocus_cl.aperture import Disk
+    >>> default_samples([-2.0, 3.0], Disk()), default_samples([100.0], Disk())
+    (256, 1257)
+    """
+    r = max((abs(c) for c in cocs), default=0.0) * aperture.support
+    return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
+
+
+def check_samples(samples):
+    """``samples`` as an int >= 1, or None (the default)."""
+    if samples is None:
+        return None
+    try:
+        return positive_int("samples", samples)
+    except ValueError:
+        raise ValueError(f"samples must be a positive integer or None, got {samples!r}") from None
+
+
+def check_model_options(model, aperture, boundary, samples):
+    """Validate a render's model options at the boundary: returns ``(aperture, samples)``."""
+    choice("model", model, set(MODELS))
+    choice("boundary", boundary, set(BOUNDARIES))
+    return get_aperture(aperture), check_samples(samples)

@@ -1,0 +1,78 @@
+"""The planner's memory model: device bytes a pass needs, and the budget it must fit.
+
+Every size comes from the backend: its pixel size (:attr:`Backend.pixel_bytes`), its
+convolution scratch (:meth:`Backend.scratch_estimate`) and its device limits
+(:meth:`Backend.device_limits`); nothing here knows which backend it is.  The figures are
+upper bounds of what :mod:`defocus_cl.renderer` holds at once, which the tests compare with
+the OpenCL backend's measured peak.
+"""
+from __future__ import annotations
+
+__all__ = ["device_budget", "layer_step_bytes", "pass_bytes", "ray_table_bytes", "scratch_bytes"]
+
+
+def area(box) -> int:
+    return 0 if box is None else (box[1] - box[0]) * (box[3] - box[2])
+
+
+def device_budget(backend, max_device_bytes):
+    """``(budget for one pass, largest single buffer)`` in bytes (None: unlimited): the smaller
+    of ``max_device_bytes`` and half the device's global memory, and its allocation limit."""
+    limits = backend.device_limits()
+    if limits is None:
+        return max_device_bytes, None
+    g = limits[0] // 2
+    return (g if max_device_bytes is None else min(max_device_bytes, g)), limits[1]
+
+
+def layer_step_bytes(window, pixel_bytes, *, identity, epc, rays=False) -> int:
+    """Transient bytes of one layer's step over ``window``: its upload and, unless its kernel
+    is the identity, the blurred copy (plus the float32 beta plane with ``epc``); for the ray
+    model, the layer and its copy in the ray stack."""
+    px = area(window)
+    if rays:
+        return 2 * px * pixel_bytes
+    n = px * pixel_bytes * (1 if identity else 2)
+    return n + (px * 4 if epc and not identity else 0)
+
+
+def scratch_bytes(backend, convolutions) -> int:
+    """The convolution scratch a pass adds: the backend keeps one buffer per part, grown to the
+    largest request, so each part counts at its largest over ``convolutions`` (pairs of
+    ``(window, footprint)``)."""
+    parts: dict = {}
+    for window, fp in convolutions:
+        shape = (window[1] - window[0], window[3] - window[2])
+        for part, n in backend.scratch_estimate(shape, fp).items():
+            parts[part] = max(parts.get(part, 0), int(n))
+    return sum(parts.values())
+
+
+def pass_bytes(model, live, region, pass_window, pixel_bytes, *, keep=0, scratch=0) -> int:
+    """Device bytes of a pass at its peak.  ``live``: its layer operations with a window
+    (``.window``, ``.bytes``); ``keep``: convolutions its rays reuse (0, 1 or 2)."""
+    plane = lambda box: area(box) * pixel_bytes  # noqa: E731
+    if model == "rpb":
+        need = sum(o.bytes for o in live)            # every layer + the ray stack
+    elif model == "auto":
+        # every layer stays resident for the rays, plus the ray stack (not for the pair kernel,
+        # which reads the two layers themselves), plus one blurred copy
+        need = (1 if keep == 2 else 2) * sum(plane(o.window) for o in live) + max(
+            [o.bytes - plane(o.window) for o in live], default=0)
+        if keep:
+            # blurred copies the rays use stay resident, with the front's alpha plane
+            need += sum(plane(o.window) for o in live[:keep]) + plane(live[0].window) // 4
+    else:
+        # coombs / convolve / mcb: one layer step at a time
+        need = max([o.bytes for o in live], default=0)
+    need += plane(region) + scratch                   # the accumulator
+    if model == "mcb":                                # in-focus accumulation over the window
+        need += plane(pass_window)
+    return need
+
+
+def ray_table_bytes(n_samples, n_layers, region, tile) -> int:
+    """The ray gather's tables for a pass: taps per sample and layer, weights, the tile list
+    (every tile listed at most) and the pixel mask."""
+    ntiles = -(-(region[1] - region[0]) // tile) * -(-(region[3] - region[2]) // tile)
+    return n_samples * (n_layers * 16 + 4) + ntiles * 8 + area(region)
