@@ -223,3 +223,17 @@ def test_kernel_comments_and_docs_cite_the_repository():
                     if "DESIGN \u00a7" in line or "DESIGN" + ".md" in line:
                         hits.append(f"{path.relative_to(top)}:{i}")
     assert hits == []
+
+
+def test_docstring_examples_run_in_a_fresh_interpreter():
+    """The doctests run in one process where earlier tests imported ``defocus_cl.io``; a user's
+    fresh interpreter has only ``import defocus_cl as dc`` (``dc.io`` failed there)."""
+    import subprocess
+    import sys
+    code = ("import numpy as np, os, tempfile, defocus_cl as dc\n"
+            "path = os.path.join(tempfile.mkdtemp(), 'plane.exr')\n"
+            "dc.io.write_image(path, np.full((4, 6, 4), 0.5))\n"
+            "print(dc.FileLayer(path, coc=2.0).shape)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "(4, 6)"
