@@ -52,21 +52,32 @@ def assert_close(actual, expected, backend: str, *, factor: float = 1.0, what: s
 
 def _opencl_status():
     from defocus_cl.backends.registry import get_backend, unavailable_reason
+    from defocus_cl.errors import BackendUnavailableError
     reason = unavailable_reason("opencl")
     if reason is not None:
         return None, reason
     try:
         be = get_backend("opencl")
         return be.describe(), None
-    except Exception as exc:  # reported, and fails under CI
+    except BackendUnavailableError as exc:  # no usable device: a skip (a failure under CI)
         return None, f"{type(exc).__name__}: {exc}"
+    # any other exception is a bug in the backend's construction: it propagates and fails
+
+
+def _device_line():
+    desc, reason = _opencl_status()
+    if desc:
+        return f"defocus_cl OpenCL device: {desc}"
+    return f"defocus_cl OpenCL device: NONE ({reason})" + ("  -- CI=true: OpenCL tests will FAIL" if IN_CI else "")
 
 
 def pytest_report_header(config):
-    desc, reason = _opencl_status()
-    if desc:
-        return [f"defocus_cl OpenCL device: {desc}"]
-    return [f"defocus_cl OpenCL device: NONE ({reason})" + ("  -- CI=true: OpenCL tests will FAIL" if IN_CI else "")]
+    return [_device_line()]
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The device once more at the end: ``-q`` (the README's command) hides the header."""
+    terminalreporter.write_line(_device_line())
 
 
 def require_module(name):

@@ -84,6 +84,8 @@ def main(argv=None) -> int:
     be = OpenCLBackend()
     print("device:", be.describe(), "max work-group", be.rt.device.max_work_group_size,
           "local mem", be.rt.device.local_mem_size, flush=True)
+    print("code paths:", "cpu" if be.rt.is_cpu else "gpu", "constant buffer",
+          be.rt.limits.max_constant_buffer_size, flush=True)
     if args.broken:
         broken(be)
 

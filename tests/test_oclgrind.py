@@ -54,10 +54,16 @@ def oclgrind():
     return exe
 
 
-def run(tmp_path, args, script=str(DRIVER), extra=("--check-api", "--data-races")):
+#: the GPU code paths with samples forced into global memory (a 4 KiB constant buffer)
+GPU_PROFILE = "gpu,max_constant_buffer_size=4096"
+
+
+def run(tmp_path, args, script=str(DRIVER), extra=("--check-api", "--data-races"), profile=""):
     log = tmp_path / "oclgrind.log"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYOPENCL_CTX", "OCL_ICD_VENDORS")}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYOPENCL_CTX", "OCL_ICD_VENDORS", "DEFOCUS_CL_PROFILE")}
     env.update(OCLGRIND_MAX_WGSIZE="256", OCLGRIND_LOCAL_MEM_SIZE="49152", PYTHONUNBUFFERED="1")
+    if profile:
+        env["DEFOCUS_CL_PROFILE"] = profile
     cmd = [oclgrind(), *LIMITS, *extra, "--log", str(log), sys.executable, script, *args]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, env=env, cwd=str(HERE.parent))
     return r, (log.read_text() if log.exists() else "")
@@ -70,11 +76,16 @@ def reports(r, log):
     return log.strip(), api_reports
 
 
-def test_every_kernel_on_tiny_and_odd_sizes_under_gpu_limits(tmp_path):
-    r, log = run(tmp_path, [])
+@pytest.mark.parametrize("profile", ["", GPU_PROFILE], ids=["device-paths", "gpu-paths"])
+def test_every_kernel_on_tiny_and_odd_sizes_under_gpu_limits(tmp_path, profile):
+    """Oclgrind reports a CPU device, so its own profile takes the CPU code shapes; the GPU
+    profile runs the GPU shapes (work-groups, no wide vectors, samples in global memory)."""
+    r, log = run(tmp_path, [], profile=profile)
     out = r.stdout + r.stderr
     assert "platforms: ['Oclgrind']" in out, out[-3000:]
     assert "max work-group 256 local mem 49152" in out, out[-3000:]
+    want = "code paths: gpu constant buffer 4096" if profile else "code paths: cpu"
+    assert want in out, out[-3000:]
     kernel_reports, api_reports = reports(r, log)
     assert not kernel_reports, f"Oclgrind reported:\n{kernel_reports[:4000]}"
     assert not api_reports, "Oclgrind API reports:\n" + "".join(api_reports)[:4000]

@@ -148,8 +148,7 @@ class ConvolutionEngine:
         return self.runtime.cl
 
     def _is_cpu(self) -> bool:
-        cl = self.cl
-        return bool(self.runtime.device.type & cl.device_type.CPU)
+        return self.runtime.is_cpu
 
     def _options(self):
         # 512-bit vectors: CPU devices only

@@ -9,9 +9,17 @@
   the file, options, device name and build log, chained to pyopencl's error.
 * Accuracy-critical kernels are built without any fast/unsafe math flag;
   :data:`FORBIDDEN_OPTIONS` lists the flags this module refuses.
+* Every choice that depends on the device (CPU or GPU code shape, work-group
+  sizes, samples in constant or global memory, memory budgets) reads
+  :attr:`CLRuntime.limits`, a :class:`DeviceProfile`.  By default it is the
+  device's own; ``profile="gpu"`` (or the environment variable
+  ``DEFOCUS_CL_PROFILE=gpu``) takes the GPU code paths with a typical GPU's
+  limits on any device, so that PoCL and Oclgrind run them in CI.  A profile
+  only ever lowers the device's limits.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import os
 
@@ -40,14 +48,85 @@ def _import_cl():
     return cl
 
 
-class CLRuntime:
-    """Context, queue and kernel cache of one OpenCL backend."""
+@dataclasses.dataclass(frozen=True)
+class DeviceProfile:
+    """The device facts the code shapes itself by (bytes and work-item counts)."""
 
-    def __init__(self, context=None, queue=None):
+    is_cpu: bool
+    max_work_group_size: int
+    max_work_item_sizes: tuple
+    max_constant_buffer_size: int
+    local_mem_size: int
+    global_mem_size: int
+    max_mem_alloc_size: int
+
+
+#: the limits ``profile="gpu"`` imposes: a typical discrete GPU's (NVIDIA: 64 KiB of constant
+#: memory, 48 KiB of local memory per work-group, 1024 work-items per group)
+GPU_PROFILE = {"is_cpu": False, "max_work_group_size": 1024, "max_constant_buffer_size": 64 * 1024,
+               "local_mem_size": 48 * 1024}
+PROFILE_ENV = "DEFOCUS_CL_PROFILE"
+
+
+def parse_profile(text: str) -> dict:
+    """``"gpu"``, ``"device"`` or ``"gpu,max_constant_buffer_size=4096,..."`` as overrides."""
+    out = {}
+    for i, part in enumerate(p.strip() for p in text.split(",") if p.strip()):
+        if i == 0 and part in ("gpu", "device"):
+            out.update(GPU_PROFILE if part == "gpu" else {})
+            continue
+        key, sep, value = part.partition("=")
+        fields = {f.name for f in dataclasses.fields(DeviceProfile)} - {"is_cpu", "max_work_item_sizes"}
+        if not sep or key not in fields:
+            raise ValueError(f"{PROFILE_ENV}: expected 'gpu' or 'device' then KEY=BYTES with KEY in "
+                             f"{sorted(fields)}, got {part!r}")
+        try:
+            out[key] = int(value)
+        except ValueError:
+            raise ValueError(f"{PROFILE_ENV}: {key} must be an integer, got {value!r}") from None
+    return out
+
+
+class CLRuntime:
+    """Context, queue and kernel cache of one OpenCL backend.
+
+    ``profile``: ``None`` (the device's own limits, or ``$DEFOCUS_CL_PROFILE``), ``"gpu"``, or a
+    dict of :class:`DeviceProfile` fields to lower (see the module docs)."""
+
+    def __init__(self, context=None, queue=None, profile=None):
         self._context = context if context is not None else (queue.context if queue is not None else None)
         self._queue = queue
         self._programs = {}
         self._kernels = {}
+        if profile is None:
+            profile = os.environ.get(PROFILE_ENV) or {}
+        self._overrides = parse_profile(profile) if isinstance(profile, str) else dict(profile)
+        self._limits = None
+
+    @property
+    def limits(self) -> DeviceProfile:
+        """The device's limits, lowered by the profile (read once)."""
+        if self._limits is None:
+            d = self.device
+            real = DeviceProfile(
+                is_cpu=bool(d.type & self.cl.device_type.CPU), max_work_group_size=int(d.max_work_group_size),
+                max_work_item_sizes=tuple(int(v) for v in d.max_work_item_sizes),
+                max_constant_buffer_size=int(d.max_constant_buffer_size), local_mem_size=int(d.local_mem_size),
+                global_mem_size=int(d.global_mem_size), max_mem_alloc_size=int(d.max_mem_alloc_size))
+            o = self._overrides
+            lowered = {k: min(int(v), getattr(real, k)) for k, v in o.items() if k != "is_cpu"}
+            if "max_work_group_size" in lowered:
+                lowered["max_work_item_sizes"] = tuple(min(v, lowered["max_work_group_size"])
+                                                       for v in real.max_work_item_sizes)
+            if "is_cpu" in o:
+                lowered["is_cpu"] = bool(o["is_cpu"]) and real.is_cpu
+            self._limits = dataclasses.replace(real, **lowered)
+        return self._limits
+
+    @property
+    def is_cpu(self) -> bool:
+        """Take the CPU code shapes (wide vectors, one work-item per tile)."""
+        return self.limits.is_cpu
 
     # -- lazily resolved handles ------------------------------------------
     @property
@@ -81,7 +160,9 @@ class CLRuntime:
 
     def describe(self) -> str:
         d = self.device
-        return f"{d.platform.name.strip()} / {d.name.strip()} ({d.version.strip()})"
+        text = f"{d.platform.name.strip()} / {d.name.strip()} ({d.version.strip()})"
+        return text + (" [GPU code paths forced]" if self.limits.is_cpu != bool(d.type & self.cl.device_type.CPU)
+                       else "")
 
     # -- programs and kernels -----------------------------------------------
     def program(self, filename: str, options=()):
@@ -111,14 +192,13 @@ class CLRuntime:
 
     def max_work_group_size(self, kernel) -> int:
         cl = self.cl
-        dev = self.device
-        return min(dev.max_work_group_size,
-                   kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev))
+        return min(self.limits.max_work_group_size,
+                   kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, self.device))
 
     def local_size_2d(self, kernel, preferred=(16, 16)):
         """A 2-D work-group shape within the device's and the kernel's limits."""
         limit = self.max_work_group_size(kernel)
-        dims = self.device.max_work_item_sizes
+        dims = self.limits.max_work_item_sizes
         lx, ly = min(preferred[0], dims[0]), min(preferred[1], dims[1])
         while lx * ly > limit:
             if ly >= lx and ly > 1:
@@ -128,7 +208,7 @@ class CLRuntime:
         return max(lx, 1), max(ly, 1)
 
     def local_size_1d(self, kernel, preferred=64) -> int:
-        return max(1, min(preferred, self.max_work_group_size(kernel), self.device.max_work_item_sizes[0]))
+        return max(1, min(preferred, self.max_work_group_size(kernel), self.limits.max_work_item_sizes[0]))
 
 
 def _default_context(cl):

@@ -47,8 +47,8 @@ class OpenCLBackend(Backend):
     dtype = np.dtype(np.float32)
     device_resident = True
 
-    def __init__(self, context=None, queue=None, async_transfers=True):
-        self.rt = CLRuntime(context=context, queue=queue)
+    def __init__(self, context=None, queue=None, async_transfers=True, profile=None):
+        self.rt = CLRuntime(context=context, queue=queue, profile=profile)
         #: enqueue uploads without waiting for them (the host converts the next layer while the
         #: device works); the host copies stay referenced until the queue has run them
         self.async_transfers = bool(async_transfers)
@@ -86,8 +86,8 @@ class OpenCLBackend(Backend):
         return self.rt.describe()
 
     def device_limits(self):
-        dev = self.rt.device
-        return int(dev.global_mem_size), int(dev.max_mem_alloc_size)
+        lim = self.rt.limits
+        return lim.global_mem_size, lim.max_mem_alloc_size
 
     def scratch_estimate(self, shape, footprint):
         from .cl_convolve import ConvolutionEngine
@@ -325,7 +325,7 @@ class OpenCLBackend(Backend):
         w32 = weights.astype(np.float32)
         w_d = self._to_device(w32)
         wsum = np.float32(np.sum(w32, dtype=np.float64))  # the sum of the weights the kernel reads
-        in_const = taps.nbytes + w_d.nbytes <= self.rt.device.max_constant_buffer_size // 2
+        in_const = taps.nbytes + w_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DCLAMP_EDGES={int(edges == 'clamp')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
         k = self._k("rpb_gather.cl", "rpb_gather" if back is None else "rpb_gather_pair", options)
@@ -346,7 +346,7 @@ class OpenCLBackend(Backend):
         # a work-group spans (ts/4) x ts work-items of a tile and as many tiles as fit 64
         # work-items (a GPU wants whole warps; PoCL runs each group as one vector loop)
         limit = self.rt.max_work_group_size(k)
-        dims = self.rt.device.max_work_item_sizes
+        dims = self.rt.limits.max_work_item_sizes
         lx = min(ts // 4, dims[0], limit)
         ly = min(ts, dims[1], max(1, limit // lx))
         lz = max(1, min(dims[2], 64 // (lx * ly), limit // (lx * ly), len(tiles)))
