@@ -153,24 +153,50 @@ def test_auto_with_in_focus_occluder_runs_no_rays_and_equals_rpb(be):
     assert np.abs(auto - rpb)[m:-m, m:-m].max() <= 2 * sampling
 
 
-def test_auto_has_no_seams_between_tiles_of_different_models(be):
+@pytest.mark.parametrize("boundary", ["zero", "epc"])
+def test_auto_has_no_seams_between_tiles_of_different_models(be, boundary):
     # smooth textures so that the ray model converges quickly; both planes defocused
     h, w = 96, 96
     yy, xx = _grid(h, w)
     fg = _smooth(h, w, 0.0) * (xx < 48)[..., None]
     sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(_smooth(h, w, 2.0), coc=4.0)])
-    labels = classify_tiles(sc)
+    labels = classify_tiles(sc, boundary=boundary)
     assert {"rpb", "convolve"} <= set(labels.ravel().tolist())
-    auto = dc.render(sc, model="auto", samples=512, backend=be.name)
-    ref = dc.render(sc, model="rpb", samples=512, backend=be.name)
-    ref4 = dc.render(sc, model="rpb", samples=2048, backend=be.name)
-    # inside the frame (away from its zero-padded edge) auto and rpb agree everywhere within
-    # the rays' own sampling error (rpb at 512 against 2048 samples): no jump where a
-    # convolved tile meets a ray tile
-    m = 8
-    sampling = np.abs(ref - ref4)[m:-m, m:-m].max()
-    d = np.abs(auto - ref)[m:-m, m:-m]
+    auto = dc.render(sc, model="auto", boundary=boundary, samples=512, backend=be.name)
+    ref = dc.render(sc, model="rpb", boundary=boundary, samples=512, backend=be.name)
+    ref4 = dc.render(sc, model="rpb", boundary=boundary, samples=2048, backend=be.name)
+    # auto and rpb agree everywhere within the rays' own sampling error (rpb at 512 against
+    # 2048 samples): no jump where a convolved tile meets a ray tile.  With zero padding the
+    # frame edge is left out (the convolution and the rays treat it alike, but rays that leave
+    # the frame sample it coarsely); with epc the border band is where the rules could differ,
+    # so it is included
+    m = 8 if boundary == "zero" else 0
+    sl = (slice(m, h - m), slice(m, w - m))
+    sampling = np.abs(ref - ref4)[sl].max()
+    d = np.abs(auto - ref)[sl]
     assert 0 < sampling and d.max() <= 3 * sampling, (d.max(), sampling)
+
+
+def test_auto_with_epc_has_no_seam_along_the_frame(be):
+    """A front edge at x = 30 (c = -5) over a gradient (c = +6): with boundary="epc" the ray
+    pixels see past the frame (its edge pixel) and the convolution pixels beside them divided
+    by beta, so row 0 jumped from 0.0199 to 0.036 in green at x = 35..36 and the border band
+    differed from rpb by up to 0.018 (interior 2e-5).  auto must equal rpb + epc everywhere."""
+    h = w = 64
+    yy, xx = _grid(h, w)
+    a = (xx < 30).astype(float)
+    fg = np.stack([0.8 * a, 0.3 * a, 0.1 * a, a], axis=2)
+    bg = np.stack([xx / w, yy / h * 0.5 + 0.01, np.full((h, w), 0.2), np.ones((h, w))], axis=2)
+    sc = dc.Scene([dc.Layer(fg, coc=-5.0), dc.Layer(bg, coc=6.0)])
+    auto = dc.render(sc, model="auto", boundary="epc", samples=2048, backend=be.name)
+    ref = dc.render(sc, model="rpb", boundary="epc", samples=2048, backend=be.name)
+    ref2 = dc.render(sc, model="rpb", boundary="epc", samples=4096, backend=be.name)
+    sampling = np.abs(ref - ref2).max()
+    band = np.zeros((h, w), bool)
+    band[:8], band[-8:], band[:, :8], band[:, -8:] = True, True, True, True
+    d = np.abs(auto - ref).max(axis=2)
+    assert d[band].max() <= 2 * sampling, (d[band].max(), sampling)
+    assert d[~band].max() <= 2 * sampling
 
 
 def test_tiled_render_equals_untiled(be, rng):
@@ -180,7 +206,8 @@ def test_tiled_render_equals_untiled(be, rng):
               _layer(rng, ((xx > 50) & (yy > 20)).astype(float) * 0.8, 0.0),
               _layer(rng, np.ones((h, w)), 4.5)]
     sc = dc.Scene(layers)
-    for model, bd in (("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("rpb", "zero"), ("auto", "zero")):
+    for model, bd in (("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("rpb", "zero"), ("rpb", "epc"),
+                      ("auto", "zero"), ("auto", "epc")):
         untiled = dc.render(sc, model=model, boundary=bd, samples=48, backend=be.name)
         budget = dc.plan(sc, model=model, boundary=bd, samples=48, backend=be.name).peak_device_bytes // 3
         p = dc.plan(sc, model=model, boundary=bd, samples=48, backend=be.name, max_device_bytes=budget)

@@ -18,7 +18,7 @@ from ..aperture import Aperture, Footprint, get_aperture
 from ..scene import Scene
 
 __all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "reach", "classify_pixels",
-           "classify_tiles", "reached_pixels", "tile_codes", "disk_rows", "bool_reach_disk", "footprint_for"]
+           "classify_tiles", "frame_band", "reached_pixels", "tile_codes", "disk_rows", "bool_reach_disk", "footprint_for"]
 
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
 AUTO_TILE = 8
@@ -36,7 +36,7 @@ MCB = 4  # a tile label only (mcb runs everywhere)
 NAMES = np.array(["empty", "convolve", "coombs", "rpb", "mcb"])
 
 
-def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) -> np.ndarray:
+def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None, *, boundary="zero") -> np.ndarray:
     """Per pixel, what ``auto`` needs there (``EMPTY``, ``CONVOLVE``, ``COOMBS``, ``RPB``).
 
     A ray through pixel x meets layer j within ``reach_j = |c_j| * support``
@@ -53,6 +53,12 @@ def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) ->
     the frame only, from the layers' pixels inside it: its pixels farther than the largest
     reach from its edges inside the frame come out as in the whole frame (the planner
     classifies each pass over its window, so that layers are read a window at a time).
+
+    ``boundary="epc"``: the ray model sees the scene continue past the frame (a ray leaving
+    it meets the edge pixel) while a convolution divides by ``beta``; the two differ wherever
+    a kernel crosses the frame, so every reached pixel within the largest reach of the frame
+    edge needs rays (:func:`frame_band`), and the convolution pixels left are those where
+    ``beta`` is exactly 1.
     """
     ap = get_aperture(aperture)
     cocs = scene.cocs
@@ -84,8 +90,21 @@ def classify_pixels(scene: Scene, aperture="disk", window: Box | None = None) ->
         labels[opaque & first_visible] = CONVOLVE
         undecided &= ~opaque
         first_visible &= ~visible
+    if boundary == "epc":
+        labels[frame_band(scene, ap, window) & reached] = RPB
     labels[~reached] = EMPTY
     return labels
+
+
+def frame_band(scene: Scene, aperture, window: Box) -> np.ndarray:
+    """Pixels of ``window`` within the largest reach (of a ray or of ``auto``'s kernel) of a
+    defocused layer from the frame edge: where rays leave the frame or ``beta < 1``."""
+    ap = get_aperture(aperture)
+    H, W = scene.shape
+    r = max([max(reach(c, ap), footprint_for(ap, "auto", c).half) for c in scene.cocs if c != 0], default=0)
+    ys = np.arange(window[0], window[1])
+    xs = np.arange(window[2], window[3])
+    return ((ys < r) | (ys >= H - r))[:, None] | ((xs < r) | (xs >= W - r))[None, :]
 
 
 def disk_rows(radius: float) -> list:
@@ -160,10 +179,10 @@ def tile_labels(pixels: np.ndarray, tile: int) -> np.ndarray:
     return NAMES[tile_codes(pixels, tile)].astype("<U8")
 
 
-def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE) -> np.ndarray:
+def classify_tiles(scene: Scene, aperture="disk", tile: int = AUTO_TILE, *, boundary="zero") -> np.ndarray:
     """Per ``tile``-square block, what ``auto`` runs there: ``"convolve"``, ``"coombs"``,
     ``"rpb"`` or ``"empty"`` (from :func:`classify_pixels`: rays where any pixel needs them)."""
-    return tile_labels(classify_pixels(scene, aperture), tile)
+    return tile_labels(classify_pixels(scene, aperture, boundary=boundary), tile)
 
 
 

@@ -294,13 +294,13 @@ def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, back
     return ops, need_bytes, cost
 
 
-def _label_pass(p: Pass, sc, ap, model, optimise, n_samples):
+def _label_pass(p: Pass, sc, ap, model, boundary, optimise, n_samples):
     """Fill in a pass's tile labels, ray tiles and ray mask, and the rays' cost."""
     reg, win = p.region, p.window
     inner = _crop_box((reg[0] - win[0], reg[1] - win[0], reg[2] - win[2], reg[3] - win[2]))
     mask = None
     if model == "auto":
-        pixels = classify_pixels(sc, ap, win)[inner]
+        pixels = classify_pixels(sc, ap, win, boundary=boundary)[inner]
         mask = pixels == RPB  # inside the ray tiles, only these pixels need rays
     elif model == "rpb":
         pixels = np.where(reached_pixels(sc, ap, win)[inner], RPB, EMPTY).astype(np.int8)
@@ -394,6 +394,6 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
         size = max(AUTO_TILE, (size // 2 // AUTO_TILE) * AUTO_TILE or AUTO_TILE)
     # what runs where, per pass, from the layers' pixels inside its window
     for p in passes:
-        _label_pass(p, sc, ap, model, optimise, n_samples)
+        _label_pass(p, sc, ap, model, boundary, optimise, n_samples)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
                 budget, list(cocs), [l.name for l in sc.layers], *shortcut)
