@@ -105,7 +105,14 @@ def _identity() -> Footprint:
 
 
 class Aperture:
-    """Base class. Subclasses define ``coverage`` and ``support``."""
+    """Base class of the apertures.
+
+    A subclass defines ``_footprint(c)`` (the gather kernel at radius ``|c|``, a
+    :class:`Footprint`), ``samples(n)`` (aperture points ``s`` and weights for the ray model)
+    and ``support``: every kernel weight and every sample lies within ``support * |c|``
+    pixels (resp. ``|s| <= support``), which is how far the planner crops and culls around a
+    layer.  A footprint or a sample beyond it is refused with an error naming it.
+    """
 
     name = "aperture"
     #: support radius of ``a(s)`` in units of ``|c|``
@@ -157,7 +164,37 @@ class Aperture:
             w1 = fp.w1d[t:fp.w1d.size - t] if fp.w1d is not None else None
             kind = fp.kind if w.shape[0] > 1 else "identity"
             fp = Footprint(np.ascontiguousarray(w), kind, w1, fp.coc, fp.aperture)
+        limit = self.reach(c)
+        if fp.half > limit:
+            raise ValueError(
+                f"aperture {self.name!r}: kernel at radius {c!r} reaches {fp.half} px, beyond its declared "
+                f"support ({self.support!r} x |c| -> {limit} px); set support >= {fp.half / abs(c):.4g}")
         return fp
+
+    def reach(self, coc) -> int:
+        """Pixels a kernel weight or a ray tap of this aperture may lie from its centre at
+        radius ``coc``: ``ceil(support * |c|) + 1`` (0 in focus)."""
+        c = abs(float(coc))
+        return 0 if c == 0 else int(math.ceil(c * self.support)) + 1
+
+    def ray_samples(self, n: int):
+        """:meth:`samples`, checked: an ``(m, 2)`` array of finite points within ``support`` and
+        ``m`` finite non-negative weights summing to 1."""
+        s, w = self.samples(n)
+        s = np.asarray(s, dtype=np.float64)
+        w = np.asarray(w, dtype=np.float64)
+        if s.ndim != 2 or s.shape[1] != 2 or w.shape != (s.shape[0],) or s.shape[0] == 0:
+            raise ValueError(f"aperture {self.name!r}: samples({n}) must return (m, 2) points and m weights, "
+                             f"got shapes {s.shape} and {w.shape}")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(w)) and w.min() >= 0):
+            raise ValueError(f"aperture {self.name!r}: samples({n}) returned non-finite points or negative weights")
+        far = float(np.sqrt((s * s).sum(axis=1)).max())
+        if far > self.support * (1 + 1e-9):
+            raise ValueError(f"aperture {self.name!r}: a sample lies at |s| = {far:.6g}, beyond its declared "
+                             f"support {self.support!r}; set support >= {far:.6g}")
+        if abs(w.sum() - 1.0) > 1e-9:
+            raise ValueError(f"aperture {self.name!r}: samples({n}) weights sum to {w.sum()!r}, not 1")
+        return s, w
 
     def ray_footprint(self, coc) -> Footprint:
         """The kernel the ray model (bilinear taps) converges to for one plane.

@@ -89,7 +89,7 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
 def _ray_samples(cocs, ap, n):
     if all(c == 0 for c in cocs):
         return np.zeros((1, 2)), np.ones(1)
-    return ap.samples(n)
+    return ap.ray_samples(n)
 
 
 def execute(plan, scene, backend=None, *, device_output=False, sink=None):

@@ -1,5 +1,5 @@
 """OpenCL C sources of defocus_cl, one operation per ``.cl`` file.
 
 Shipped inside the wheel as the package ``defocus_cl.kernels`` and read with
-:mod:`importlib.resources` by :mod:`defocus_cl.backends.opencl_backend`.
+:mod:`importlib.resources` by :mod:`defocus_cl.backends.cl_runtime`.
 """

@@ -10,7 +10,7 @@ import pytest
 from scipy import integrate
 
 import defocus_cl as dc
-from defocus_cl.aperture import Footprint, disk_coverage
+from defocus_cl.aperture import Aperture, Disk, Footprint, disk_coverage
 
 SUBPIXEL_RADII = [1e-6, 0.0625, 0.3, 0.5, 0.999, 1.0, 1.001, math.sqrt(2) - 1e-6, math.sqrt(2), math.sqrt(2) + 1e-6]
 
@@ -375,3 +375,54 @@ def test_rays_converge_to_the_ray_footprint():
     err_ray = np.abs(rays - conv)[m:-m, m:-m].max()
     err_area = np.abs(rays - area)[m:-m, m:-m].max()
     assert err_ray < 2e-4 and err_ray < err_area / 10, (err_ray, err_area)
+
+
+class _WideDisk(Aperture):
+    """A user's aperture whose kernel is a disk of radius 2|c|: it must declare support 2."""
+    name = "wide"
+
+    def __init__(self, support=1.0):
+        self.support = support
+
+    def _footprint(self, c):
+        from defocus_cl.aperture import disk_coverage
+        w = disk_coverage(2 * abs(c))
+        return Footprint(w / w.sum(), "spans", None, c, self.name)
+
+    def samples(self, n):
+        return Disk().samples(n)[0] * 2.0, Disk().samples(n)[1]
+
+
+def _wide_scene():
+    rng = np.random.default_rng(4)
+    img = rng.random((40, 40, 4))
+    img[..., 3] = 0.0
+    img[14:26, 14:26, 3] = 1.0
+    img[..., :3] *= img[..., 3:]
+    return dc.Scene([dc.Layer(img, coc=3.0), dc.Layer(np.full((40, 40, 4), 0.25), coc=-1.0)])
+
+
+def test_a_kernel_beyond_its_declared_support_is_refused():
+    """The planner crops each layer to its content grown by its reach (``support * |c|``);
+    a kernel reaching further rendered a wrong image silently (cropping on and off differed by
+    0.029).  It is refused, naming the aperture and the support it needs."""
+    sc = _wide_scene()
+    with pytest.raises(ValueError, match=r"aperture 'wide': kernel at radius 3\.0 reaches 6 px, beyond its "
+                                         r"declared support \(1\.0 x \|c\| -> 4 px\); set support >= 2"):
+        dc.render(sc, model="coombs", aperture=_WideDisk(), backend="numpy")
+
+
+def test_a_sample_beyond_its_declared_support_is_refused():
+    sc = _wide_scene()
+    ap = _WideDisk(support=1.5)  # wide enough for the kernel at this radius? no: samples reach 2
+    with pytest.raises(ValueError, match=r"aperture 'wide': a sample lies at \|s\| = 1\.9\d*, beyond its declared support 1\.5"):
+        ap.ray_samples(64)
+
+
+def test_a_declared_support_makes_cropping_exact():
+    sc = _wide_scene()
+    ap = _WideDisk(support=2.0)
+    for model in ("coombs", "mcb", "rpb"):
+        cropped = dc.render(sc, model=model, aperture=ap, samples=64, backend="numpy")
+        whole = dc.execute(dc.plan(sc, model=model, aperture=ap, samples=64, backend="numpy", optimise=False), sc)
+        assert np.abs(cropped - whole).max() <= 1e-12, model

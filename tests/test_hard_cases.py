@@ -601,13 +601,13 @@ class _Limits:
     def size_2d(self, preferred):
         from defocus_cl.backends.cl_runtime import CLRuntime
         fake = types.SimpleNamespace(max_work_group_size=lambda k: self.max_wg,
-                                     device=types.SimpleNamespace(max_work_item_sizes=self.dims))
+                                     limits=types.SimpleNamespace(max_work_item_sizes=self.dims))
         return CLRuntime.local_size_2d(fake, None, preferred)
 
     def size_1d(self, preferred):
         from defocus_cl.backends.cl_runtime import CLRuntime
         fake = types.SimpleNamespace(max_work_group_size=lambda k: self.max_wg,
-                                     device=types.SimpleNamespace(max_work_item_sizes=self.dims))
+                                     limits=types.SimpleNamespace(max_work_item_sizes=self.dims))
         return CLRuntime.local_size_1d(fake, None, preferred)
 
 
@@ -629,21 +629,47 @@ def test_arrays_workgroup_size_chosen_within_device_limits(max_wg, dims):
         assert 1 <= ls <= min(pref, max_wg, dims[0])
 
 
-def test_arrays_kernels_use_no_local_memory_and_fit_the_device():
-    """Row 'local memory larger than the device allows': no kernel declares
-    ``__local`` memory, and every built kernel's local-memory need and
-    work-group size fit the device it runs on."""
+@pytest.mark.parametrize("profile", [None, "gpu,max_work_group_size=64"], ids=["device", "gpu-64"])
+def test_arrays_every_launch_fits_the_kernel_and_device_limits(profile, monkeypatch, rng):
+    """Row 'work-group size or local memory larger than the device allows': every kernel
+    launch a render makes (every model and boundary, each convolution path, the rays) asks
+    for a work-group the kernel and the device (as the profile lowers it) accept, a global size
+    that is a multiple of it, and no more local memory than the device has.  Launches are
+    recorded where pyopencl enqueues them, so a size the backends compute wrongly fails here
+    (PoCL itself accepts sizes a GPU refuses)."""
     require_opencl()
     import pyopencl as cl
-    from defocus_cl.backends.cl_runtime import kernel_files, kernel_source
-    be = dc.get_backend("opencl")
+    from pyopencl import _cl
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    be = OpenCLBackend(profile=profile)
+    launches = []
+    real = _cl.enqueue_nd_range_kernel
+
+    def recording(queue, kernel, global_size, local_size, *a, **k):
+        launches.append((kernel, tuple(global_size), None if local_size is None else tuple(local_size)))
+        return real(queue, kernel, global_size, local_size, *a, **k)
+    monkeypatch.setattr(_cl, "enqueue_nd_range_kernel", recording)
+    h, w = 37, 45
+    yy, xx = np.mgrid[:h, :w]
+    fg = rgba(rng, h, w, alpha=(((xx - 20) ** 2 + (yy - 18) ** 2) < 11 ** 2).astype(float))
+    sc = dc.Scene([dc.Layer(fg, coc=-3.5), dc.Layer(rgba(rng, h, w, alpha=1.0), coc=5.0)])
+    for model in dc.MODELS:
+        for boundary in dc.BOUNDARIES:
+            dc.render(sc, model=model, boundary=boundary, samples=32, backend=be)
+    for aperture, r in (("disk", 1.2), ("disk", 9.0), ("gaussian", 3.0), ("polygon:6", 6.0)):
+        dc.blur(rng.random((h, w, 4)), r, aperture=aperture, backend=be)
+    assert len({k.function_name for k, _, _ in launches}) >= 6, sorted({k.function_name for k, _, _ in launches})
+    lim = be.rt.limits
     dev = be.rt.device
-    for f in kernel_files():
-        assert "__local" not in kernel_source(f), f
-        prg = be.rt.program(f, ("-DDC_WIDE=1",) if "convolve" in f else ())
-        for k in prg.all_kernels():
-            assert k.get_work_group_info(cl.kernel_work_group_info.LOCAL_MEM_SIZE, dev) <= dev.local_mem_size
-            assert be.rt.max_work_group_size(k) <= dev.max_work_group_size
+    for kernel, gsize, lsize in launches:
+        name = kernel.function_name
+        assert lsize is not None, f"{name}: launched without a work-group size"
+        wg = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev)
+        assert int(np.prod(lsize)) <= min(wg, lim.max_work_group_size), (name, lsize, wg, lim.max_work_group_size)
+        assert all(l <= m for l, m in zip(lsize, lim.max_work_item_sizes)), (name, lsize)
+        assert all(g % l == 0 for g, l in zip(gsize, lsize)), (name, gsize, lsize)
+        local = kernel.get_work_group_info(cl.kernel_work_group_info.LOCAL_MEM_SIZE, dev)
+        assert local <= lim.local_mem_size, (name, local, lim.local_mem_size)
 
 
 def test_arrays_kernel_build_failure_is_our_error_with_log_and_device(monkeypatch):

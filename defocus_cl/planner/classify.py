@@ -27,7 +27,8 @@ Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
 
 
 def reach(c: float, ap: Aperture) -> int:
-    return 0 if c == 0 else int(math.ceil(abs(c) * ap.support)) + 1
+    """How far a layer at ``c`` acts around its content (:meth:`Aperture.reach`)."""
+    return ap.reach(c)
 
 
 #: pixel classes of :func:`classify_pixels`
