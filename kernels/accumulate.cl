@@ -15,8 +15,8 @@ __kernel void accumulate(__global float4 *a, const int a_pitch, const int a_x0, 
     const int i = get_global_id(0), j = get_global_id(1);
     if (i >= w || j >= h)
         return;
-    const int d = (a_y0 + j) * a_pitch + a_x0 + i;
-    float4 v = a[d] + b[(b_y0 + j) * b_pitch + b_x0 + i];
+    const size_t d = (size_t)(a_y0 + j) * a_pitch + a_x0 + i;
+    float4 v = a[d] + b[(size_t)(b_y0 + j) * b_pitch + b_x0 + i];
     v.w = clamp(v.w, 0.0f, 1.0f);
     a[d] = v;
 }

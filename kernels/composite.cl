@@ -21,8 +21,8 @@ __kernel void composite(__global float4 *acc, const int acc_pitch, const int acc
     const int i = get_global_id(0), j = get_global_id(1);
     if (i >= w || j >= h)
         return;
-    const int s = (src_y0 + j) * src_pitch + src_x0 + i;
-    const int d = (acc_y0 + j) * acc_pitch + acc_x0 + i;
+    const size_t s = (size_t)(src_y0 + j) * src_pitch + src_x0 + i;
+    const size_t d = (size_t)(acc_y0 + j) * acc_pitch + acc_x0 + i;
     float4 v = hp[s];
     if (has_beta) {
         const float b = beta[s];

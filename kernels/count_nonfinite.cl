@@ -8,8 +8,8 @@
  */
 __kernel void count_nonfinite(__global const float4 *img, const int n, volatile __global int *count)
 {
-    const int i = get_global_id(0);
-    if (i >= n)
+    const size_t i = get_global_id(0);
+    if (i >= (size_t)n)
         return;
     const float4 v = img[i];
     if (!(isfinite(v.x) && isfinite(v.y) && isfinite(v.z) && isfinite(v.w)))

@@ -12,8 +12,8 @@ __kernel void epc_divide(__global float4 *out,
                          __global const float *beta,
                          const int n)
 {
-    const int i = get_global_id(0);
-    if (i >= n)
+    const size_t i = get_global_id(0);
+    if (i >= (size_t)n)
         return;
     const float b = beta[i];
     float4 h = (b > 0.0f) ? hp[i] / b : (float4)(0.0f);

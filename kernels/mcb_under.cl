@@ -10,8 +10,8 @@
  */
 __kernel void mcb_under(__global float4 *acc, __global float4 *layer, const int n)
 {
-    const int i = get_global_id(0);
-    if (i >= n)
+    const size_t i = get_global_id(0);
+    if (i >= (size_t)n)
         return;
     const float4 a = acc[i];
     const float4 q = (1.0f - a.w) * layer[i];

@@ -65,9 +65,9 @@
 inline float4 fetch(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
 #if CLAMP_EDGES
-    return img[clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
+    return img[(size_t)clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
 #else
-    return (x >= 0 && x < W && y >= 0 && y < H) ? img[y * W + x] : (float4)(0.0f);
+    return (x >= 0 && x < W && y >= 0 && y < H) ? img[(size_t)y * W + x] : (float4)(0.0f);
 #endif
 }
 
@@ -75,7 +75,7 @@ inline float4 fetch(__global const float4 *img, const int H, const int W, const 
 inline float16 fetch4(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
     if (y >= 0 && y < H && x >= 0 && x + 3 < W)
-        return vload16(0, (__global const float *)(img + y * W + x));
+        return vload16(0, (__global const float *)(img + ((size_t)y * W + x)));
     return (float16)(fetch(img, H, W, x, y), fetch(img, H, W, x + 1, y),
                      fetch(img, H, W, x + 2, y), fetch(img, H, W, x + 3, y));
 }
@@ -84,9 +84,9 @@ inline float16 fetch4(__global const float4 *img, const int H, const int W, cons
 inline float fetch_a(__global const float *a, const int H, const int W, const int x, const int y)
 {
 #if CLAMP_EDGES
-    return a[clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
+    return a[(size_t)clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
 #else
-    return (x >= 0 && x < W && y >= 0 && y < H) ? a[y * W + x] : 0.0f;
+    return (x >= 0 && x < W && y >= 0 && y < H) ? a[(size_t)y * W + x] : 0.0f;
 #endif
 }
 
@@ -94,7 +94,7 @@ inline float fetch_a(__global const float *a, const int H, const int W, const in
 inline float4 fetch_a4(__global const float *a, const int H, const int W, const int x, const int y)
 {
     if (y >= 0 && y < H && x >= 0 && x + 3 < W)
-        return vload4(0, a + y * W + x);
+        return vload4(0, a + ((size_t)y * W + x));
     return (float4)(fetch_a(a, H, W, x, y), fetch_a(a, H, W, x + 1, y),
                     fetch_a(a, H, W, x + 2, y), fetch_a(a, H, W, x + 3, y));
 }
@@ -193,7 +193,7 @@ inline int wanted(__global const uchar *mask, const int has_mask, const int xo, 
 {
     int top = 0;
     for (int p = 0; p < 4; ++p) {
-        want[p] = (xo + p < out_w) ? (has_mask ? mask[yo * out_w + xo + p] : 1) : 0;
+        want[p] = (xo + p < out_w) ? (has_mask ? mask[(size_t)yo * out_w + xo + p] : 1) : 0;
         top = max(top, (int)want[p]);
     }
     return top;
@@ -208,7 +208,7 @@ inline void store4(__global float4 *out, const float16 r, const uchar want[4], c
         if (want[p] && xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
             float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
             v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
-            out[yo * out_w + xo + p] = v;
+            out[(size_t)yo * out_w + xo + p] = v;
         }
     }
 }
@@ -251,11 +251,11 @@ __kernel void rpb_gather(__global float4 *out,
     uchar want[4];
     if (!wanted(mask, has_mask, xo, yo, out_w, want))
         return;
-    const int plane = H * W;
+    const size_t plane = (size_t)H * W;
     float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
     float4 tau = (float4)(0.0f), tau_c = (float4)(0.0f), blk_tau = (float4)(0.0f);
     float4 sa = (float4)(0.0f), sa_c = (float4)(0.0f), blk_sa = (float4)(0.0f);
-    const float4 focus_alpha = focus_layer >= 0 ? alphas(fetch4(layers + focus_layer * plane, H, W, x, y))
+    const float4 focus_alpha = focus_layer >= 0 ? alphas(fetch4(layers + (size_t)focus_layer * plane, H, W, x, y))
                                                 : (float4)(0.0f);
 
     for (int s = 0; s < n_samples; ++s) {
@@ -272,7 +272,7 @@ __kernel void rpb_gather(__global float4 *out,
                 a = tap_a4(front_alpha, H, W, x0, y0, tp.z, tp.w);
                 blk_sa += w * a;
             } else {
-                const float16 v = tap4(layers + k * plane, H, W, x0, y0, tp.z, tp.w);
+                const float16 v = tap4(layers + (size_t)k * plane, H, W, x0, y0, tp.z, tp.w);
                 blk += spread(w * T) * v;
                 a = alphas(v);
             }
@@ -290,7 +290,7 @@ __kernel void rpb_gather(__global float4 *out,
     }
     float16 r = acc / wsum;
     if (focus_layer >= 0)
-        r = r + spread(tau / wsum) * fetch4(layers + focus_layer * plane, H, W, x, y);
+        r = r + spread(tau / wsum) * fetch4(layers + (size_t)focus_layer * plane, H, W, x, y);
     if (front_split)  /* the front's colour from its convolution, its coverage from these rays */
         r = r + front_share(fetch4(front, H, W, x, y), sa / wsum);
     store4(out, r, want, xo, yo, out_w, x, y, H, W);
@@ -363,7 +363,7 @@ __kernel void rpb_gather_pair(__global float4 *out,
 /* The alpha channel of a float4 plane as a float plane (for rpb_gather's front_alpha). */
 __kernel void alpha_plane(__global float *dst, __global const float4 *src, const int n)
 {
-    const int i = get_global_id(0);
-    if (i < n)
+    const size_t i = get_global_id(0);
+    if (i < (size_t)n)
         dst[i] = src[i].w;
 }

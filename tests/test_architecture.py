@@ -161,7 +161,7 @@ def _violations(root: Path, package: str, renderer=None) -> dict:
 
 
 #: modules that run the models against the backend protocol: they may not probe a backend
-RENDERER = {"defocus_cl.renderer", "defocus_cl.stream", "defocus_cl.planner", "defocus_cl.planner.plan",
+RENDERER = {"defocus_cl.renderer", "defocus_cl.stream", "defocus_cl.planner", "defocus_cl.planner.schedule",
             "defocus_cl.planner.memory", "defocus_cl.planner.classify"}
 
 
@@ -237,3 +237,24 @@ def test_docstring_examples_run_in_a_fresh_interpreter():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "(4, 6)"
+
+
+def test_no_package_name_shadows_its_submodule():
+    """``dc.plan`` was the function and hid the module ``defocus_cl.plan`` (``dc.plan.x`` failed):
+    no name a package's ``__init__`` binds may equal one of its submodules."""
+    mods = _modules(PACKAGE, "defocus_cl")
+    clashes = []
+    for pkg, (path, is_pkg) in mods.items():
+        if not is_pkg:
+            continue
+        subs = {m.rpartition(".")[2] for m in mods if m.rpartition(".")[0] == pkg}
+        tree = ast.parse(path.read_text())
+        bound = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                bound |= {a.asname or a.name for a in node.names
+                          if f"{_resolve(pkg, True, node.level, node.module)}.{a.name}" not in mods}
+            elif isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+                bound.add(node.name)
+        clashes += sorted(f"{pkg}.{n}" for n in bound & subs)
+    assert clashes == []

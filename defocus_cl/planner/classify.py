@@ -6,7 +6,7 @@ A ray through pixel x meets layer j within ``reach_j = |c_j| * support`` of x.
 model is that plane's convolution), ``COOMBS`` (Coombs' model equals the ray model
 there) or ``RPB`` (two defocused layers interact across an alpha edge: rays needed);
 :func:`tile_codes` gathers them into :data:`AUTO_TILE`-px tiles.  The planner
-(:mod:`defocus_cl.planner.plan`) classifies each pass over its own window.
+(:mod:`defocus_cl.planner.schedule`) classifies each pass over its own window.
 """
 from __future__ import annotations
 

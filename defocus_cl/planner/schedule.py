@@ -52,6 +52,9 @@ __all__ = ["Plan", "Pass", "LayerOp", "plan", "DEFAULT_MAX_PASS"]
 #: was measured faster (4096^2 auto: 8.0 s in one pass, 1.4 s in 1024^2 passes; each pass skips
 #: the layers and rays nothing in it needs, and its working set stays in cache)
 DEFAULT_MAX_PASS = 1024
+#: a pass's window holds fewer pixels than this: kernels take pixel counts as 32-bit ``int``
+#: (their buffer offsets are ``size_t``), so no buffer of one layer reaches 2^31 elements
+MAX_PASS_PIXELS = 2**31 - 1
 
 
 Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
@@ -384,7 +387,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="nu
             passes.append(Pass(reg, win, ops, None, None, None, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
-        fits = (budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)
+        fits = ((budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)
+                and max(_area(p.window) for p in passes) <= MAX_PASS_PIXELS)
         if fits:
             break
         if size <= AUTO_TILE:

@@ -1,0 +1,124 @@
+"""Static checks of the OpenCL sources (``kernels/*.cl``), read as text.
+
+Buffer indices must not be computed in 32-bit ``int``: a product such as ``y * W + x`` or
+``k * plane`` overflows past 2^31 elements, which one buffer on a big-memory GPU reaches.
+Every subscript or pointer offset of a ``__global`` buffer argument that multiplies is
+computed in ``size_t``/``ptrdiff_t`` (a cast, or a variable declared so), except in the
+small tables (samples, taps, spans, tiles, a kernel's summed-area table) whose length is a
+few thousand.  A plain ``int`` subscript (``hp[i]``, ``row[x]``) is safe because the planner
+keeps every pass below 2^31 pixels (``planner.schedule.MAX_PASS_PIXELS``: the kernels' pixel
+counts are ``int``).  The checker is run against a deliberately bad kernel too.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+KERNELS = Path(__file__).resolve().parents[1] / "kernels"
+#: buffers that are short tables, not images: indexing them in int is fine
+TABLES = {"taps", "weights", "tiles", "spans", "tapw", "chunks", "count", "shi", "slo"}
+WIDE = ("size_t", "ptrdiff_t", "long", "ulong")
+
+
+def _functions(src):
+    """``(name, params, body)`` of every function definition (kernels and helpers)."""
+    src = re.sub(r"/\*.*?\*/", "", src, flags=re.S)
+    src = re.sub(r"//[^\n]*", "", src)
+    out = []
+    for m in re.finditer(r"\b(\w+)\s*\(([^;{)]*(?:\([^)]*\)[^;{)]*)*)\)\s*\{", src):
+        name, params = m.group(1), m.group(2)
+        if name in ("if", "for", "while", "switch", "do"):
+            continue
+        depth, i = 1, m.end()
+        while depth and i < len(src):
+            depth += {"{": 1, "}": -1}.get(src[i], 0)
+            i += 1
+        out.append((name, params, src[m.end():i - 1]))
+    return out
+
+
+def _balanced(text, start, open_="[", close="]"):
+    depth, i = 1, start
+    while depth and i < len(text):
+        depth += (text[i] == open_) - (text[i] == close)
+        i += 1
+    return text[start:i - 1]
+
+
+def _offset_expr(text, start):
+    """The additive offset after ``ptr +``: up to a comma, semicolon or closing bracket at depth 0."""
+    depth, i = 0, start
+    while i < len(text):
+        c = text[i]
+        if c in "([":
+            depth += 1
+        elif c in ")]":
+            if depth == 0:
+                break
+            depth -= 1
+        elif c in ",;" and depth == 0:
+            break
+        i += 1
+    return text[start:i]
+
+
+def narrow_indices(src) -> list:
+    """``(function, buffer, index expression)`` of every buffer index not computed wide."""
+    bad = []
+    for name, params, body in _functions(src):
+        pointers = set(re.findall(r"__global[^,]*\*\s*(\w+)\s*(?=,|$)", params))
+        wide = set(re.findall(r"\b(?:%s)\s+(?:const\s+)?(\w+)" % "|".join(WIDE), body))
+        # int variables that hold a product (an index computed in int, used later)
+        products = {m.group(1) for m in re.finditer(r"\bint\s+(\w+)\s*=\s*([^;,]*)", body) if "*" in m.group(2)}
+        for buf in sorted(pointers - TABLES):
+            hits = [_balanced(body, m.end()) for m in re.finditer(r"\b%s\s*\[" % buf, body)]
+            hits += [_offset_expr(body, m.end()) for m in re.finditer(r"\b%s\s*\+(?!\+)" % buf, body)]
+            for expr in hits:
+                e = expr.strip()
+                if re.search(r"\((?:%s)\)" % "|".join(WIDE), e):
+                    continue
+                if "*" not in e and not (set(re.findall(r"[A-Za-z_]\w*", e)) & products):
+                    continue  # a plain subscript: below 2^31 (see the module docs)
+                if any(i in wide for i in re.findall(r"[A-Za-z_]\w*", e)):
+                    continue  # computed in the wide type of that variable
+                bad.append((name, buf, e))
+    return bad
+
+
+def test_no_buffer_index_is_computed_in_int():
+    found = {f.name: narrow_indices(f.read_text()) for f in sorted(KERNELS.glob("*.cl"))}
+    found = {k: v for k, v in found.items() if v}
+    assert found == {}
+
+
+def test_the_checker_finds_int_indices():
+    bad = """
+    __kernel void k(__global float4 *img, __global const float *taps, const int W, const int n)
+    {
+        const int i = get_global_id(0), j = get_global_id(1);
+        const size_t ok = (size_t)j * W + i;
+        const int d = j * W + i;
+        img[ok] = img[(size_t)j * W + i] + img[j * W + i] + taps[3 * i] + img[d];
+        float4 v = *(img + i * W);
+        img[i] = v;
+    }
+    """
+    assert narrow_indices(bad) == [("k", "img", "j * W + i"), ("k", "img", "d"), ("k", "img", "i * W")]
+
+
+def test_passes_stay_below_the_kernels_pixel_limit(monkeypatch):
+    """The other half of the rule: no pass window reaches ``MAX_PASS_PIXELS`` (lowered here so
+    a small frame shows it; the real limit is 2^31 - 1 pixels), and the split image is the same."""
+    import numpy as np
+    import defocus_cl as dc
+    from defocus_cl.planner import schedule as plan_module
+    rng = np.random.default_rng(3)
+    img = rng.random((60, 70, 4))
+    img[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(img, coc=2.5)])
+    whole = dc.render(sc, backend="numpy")
+    monkeypatch.setattr(plan_module, "MAX_PASS_PIXELS", 1500)
+    p = dc.plan(sc, backend="numpy")
+    assert len(p.passes) > 1
+    assert max((q.window[1] - q.window[0]) * (q.window[3] - q.window[2]) for q in p.passes) <= 1500
+    assert np.abs(dc.execute(p, sc) - whole).max() <= 1e-12
