@@ -30,8 +30,9 @@ APS = st.sampled_from(["disk", "gaussian", "polygon:5", "polygon:6"])
 RADII = st.one_of(st.floats(0.0, 1.5), st.sampled_from([1e-9, 1e-6, 0.0625, 0.5, 0.999, 1.0, 1.001, 2 ** 0.5]),
                   st.floats(1.5, 9.0))
 COCS = st.one_of(st.floats(-6.0, 6.0), st.sampled_from([0.0, 0.3, -0.3, 1e-6, -0.999]))
-MODELS = st.sampled_from([("convolve", "zero"), ("mcb", "zero"), ("mcb", "epc"), ("coombs", "zero"),
-                          ("coombs", "epc"), ("rpb", "zero"), ("auto", "zero")])
+MODELS = st.sampled_from([("convolve", "zero"), ("convolve", "epc"), ("mcb", "zero"), ("mcb", "epc"),
+                          ("coombs", "zero"), ("coombs", "epc"), ("rpb", "zero"), ("rpb", "epc"),
+                          ("auto", "zero"), ("auto", "epc")])
 
 
 def as64(a):
