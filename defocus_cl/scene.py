@@ -11,7 +11,8 @@ given is in front) before any blur.
 
 Input policy (documented in the README):
 
-* dtypes float64/float32/float16 are converted to float64; integer and bool
+* float64 input is kept in float64, float32 and float16 input in float32 (each exactly, in
+  one copying pass: no float64 temporary of float32 data); integer and bool
   arrays raise ``TypeError`` (their encoding is ambiguous: read files with
   :mod:`defocus_cl.io`, which linearises 8/16-bit data);
 * non-finite colour where alpha is 0 is set to 0 (it carries no light);
@@ -24,6 +25,7 @@ Input policy (documented in the README):
 from __future__ import annotations
 
 import copy
+import math
 import warnings
 
 import numpy as np
@@ -48,8 +50,12 @@ def _as_float_image(name: str, arr, what: str) -> np.ndarray:
             "8/16-bit files with defocus_cl.io.read_image, which converts sRGB to linear once")
     if not np.issubdtype(a.dtype, np.floating) or a.dtype.type not in _FLOAT_KINDS:
         raise TypeError(f"{name}: {what} has unsupported dtype {a.dtype}; use float16, float32 or float64")
-    # native byte order, C-contiguous float64 (big-endian / strided / Fortran inputs are fine)
-    return np.ascontiguousarray(a, dtype=np.float64)
+    return a  # converted once, when copied into the layer (big-endian / strided / Fortran are fine)
+
+
+def storage_dtype(*dtypes) -> np.dtype:
+    """The precision a layer keeps: float64 if any input is float64, else float32."""
+    return np.dtype(np.float64 if any(np.dtype(d).itemsize == 8 for d in dtypes) else np.float32)
 
 
 def _placement(label, depth, coc):
@@ -68,12 +74,13 @@ def _placement(label, depth, coc):
 
 
 def _validated(label, out, *, warn=True, where=""):
-    """Apply the input policy (module docs) to premultiplied float64 RGBA ``out`` in place."""
+    """Apply the input policy (module docs) to premultiplied RGBA ``out`` in place.  One
+    min and one max over alpha decide the common case (NaN and Inf show in them)."""
     alpha_v = out[..., 3]
-    if not np.all(np.isfinite(alpha_v)):
+    lo, hi = float(alpha_v.min()), float(alpha_v.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
         n = int(np.count_nonzero(~np.isfinite(alpha_v)))
         raise ValueError(f"{label}: alpha has {n} non-finite pixel(s){where}")
-    lo, hi = float(alpha_v.min()), float(alpha_v.max())
     if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
         raise ValueError(f"{label}: alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]{where}")
     if lo < 0 or hi > 1:
@@ -86,6 +93,10 @@ def _validated(label, out, *, warn=True, where=""):
 
 
 def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = float(np.sum(out))
+    if math.isfinite(total):  # every value finite (alpha is already): one reading pass
+        return out
     alpha_v = out[..., 3]
     bad = ~np.isfinite(out[..., :3])
     if bad.any():
@@ -176,14 +187,13 @@ class Layer:
                 al = al[..., 0]
             if al.shape != (h, w):
                 raise ValueError(f"{label}: alpha shape {al.shape} does not match rgba shape {a.shape}")
-        elif ch == 4:
-            al = a[..., 3]
+        dt = storage_dtype(a.dtype, *(() if alpha is None else (al.dtype,)))
+        if ch == 4:
+            out = np.array(a, dtype=dt, order="C", copy=True)  # the one conversion pass
         else:
-            al = np.ones((h, w))
-        col = a[..., :3] if ch >= 3 else np.repeat(a, 3, axis=2)
-        out = np.empty((h, w, 4))
-        out[..., :3] = col
-        out[..., 3] = al
+            out = np.empty((h, w, 4), dtype=dt)
+            out[..., :3] = a if ch == 3 else a[..., :1]
+            out[..., 3] = al if alpha is not None else 1.0
 
         _validated(label, out)
         if alpha_mode == "straight":
@@ -203,7 +213,8 @@ class Layer:
         return self.rgba.shape[:2]
 
     def region(self, box) -> np.ndarray:
-        """Premultiplied float64 RGBA of ``box = (y0, y1, x0, x1)`` (a view; do not modify)."""
+        """Premultiplied RGBA of ``box = (y0, y1, x0, x1)`` in the layer's precision (float32 or
+        float64, see the module docs; a view: do not modify)."""
         y0, y1, x0, x1 = box
         return self.rgba[y0:y1, x0:x1]
 

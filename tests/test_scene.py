@@ -100,13 +100,13 @@ def test_policy_names_are_checked():
 # ---------------------------------------------------------------------------
 # dtypes
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64])
-def test_float_dtypes_accepted_as_float64(rng, dtype):
+@pytest.mark.parametrize("dtype,kept", [(np.float16, np.float32), (np.float32, np.float32), (np.float64, np.float64)])
+def test_float_dtypes_kept_exactly_without_a_float64_copy_of_float32(rng, dtype, kept):
     x = rng.random((H, W, 4)).astype(dtype)
     x[..., :3] *= x[..., 3:]                        # premultiplied in the input precision
     lay = dc.Layer(x, coc=1.0)
-    assert lay.rgba.dtype == np.float64 and lay.rgba.flags.c_contiguous
-    assert np.array_equal(lay.rgba, x.astype(np.float64))   # widening is exact
+    assert lay.rgba.dtype == kept and lay.rgba.flags.c_contiguous
+    assert np.array_equal(lay.rgba.astype(np.float64), x.astype(np.float64))   # the conversion is exact
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int32, np.int64, np.bool_])
@@ -324,8 +324,9 @@ def test_memory_layouts_give_the_same_layer(rng):
     ref = dc.Layer(np.ascontiguousarray(x, dtype="<f4"), coc=1.0).rgba
     for name, y in _layouts(x):
         got = dc.Layer(y, coc=1.0).rgba
-        assert got.dtype == np.float64 and got.dtype.isnative and got.flags.c_contiguous, name
-        assert np.array_equal(got, ref), name
+        kept = np.float64 if y.dtype.itemsize == 8 else np.float32   # the input's precision, native order
+        assert got.dtype == kept and got.dtype.isnative and got.flags.c_contiguous, name
+        assert np.array_equal(got.astype(np.float64), ref.astype(np.float64)), name
 
 
 def test_memory_layouts_render_the_same(rng, backend):
