@@ -141,10 +141,11 @@ def _prepared(args, *, stream=False):
     return _camera_for(sf.scene, args, args.scene), _settings(args, sf.defaults), _backend(args.backend)
 
 
-def _render(scene, settings, backend, max_device_bytes=None):
+def _render(scene, settings, backend, max_device_bytes=None, progress=None):
     from .renderer import render
     t0 = time.perf_counter()
-    out = render(scene, backend=backend, max_device_bytes=max_device_bytes, **_model_options(settings))
+    out = render(scene, backend=backend, max_device_bytes=max_device_bytes, progress=progress,
+                 **_model_options(settings))
     return out, time.perf_counter() - t0
 
 
@@ -218,20 +219,25 @@ def _add_demo(sub):
     _render_options(p)
     p.add_argument("--half", action="store_true", help="write a half-float EXR")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
+    _progress_option(p)
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args):
     from .demo import DEMO_SIZE, demo_scene
     w, h = args.size or DEMO_SIZE
-    scene = _camera_for(demo_scene(w, h), args, "demo")
     settings = _settings(args, None, DEMO_DEFAULTS)
-    if args.save_scene:
-        from .scenefile import save_layered_exr
-        save_layered_exr(args.save_scene, scene, defaults=settings)
-    be = _backend(args.backend)
-    out, secs = _render(scene, settings, be)
-    _write(args.output, out, _attributes(scene, settings, be, "demo"), args)
+    with WorkBar("demo", force=_forced(args)) as bar:
+        bar.note(f"building the {w} x {h} scene")
+        scene = _camera_for(demo_scene(w, h), args, "demo")
+        if args.save_scene:
+            bar.note(f"writing {args.save_scene}")
+            from .scenefile import save_layered_exr
+            save_layered_exr(args.save_scene, scene, defaults=settings)
+        be = _backend(args.backend)
+        out, secs = _render(scene, settings, be, progress=bar)
+        bar.note(f"writing {args.output}")
+        _write(args.output, out, _attributes(scene, settings, be, "demo"), args)
     _summary(settings, be, scene, secs, args.output)
     if args.save_scene:
         print(f"{'scene':<8} {args.save_scene}")
@@ -253,22 +259,25 @@ def _add_render(sub):
                    help="read the layer images a region at a time and write OUT pass by pass: host memory "
                         "stays about a band of rows, however large the frame")
     _budget_option(p)
+    _progress_option(p)
     p.set_defaults(func=cmd_render)
 
 
 def cmd_render(args):
     scene, settings, be = _prepared(args, stream=args.stream)
     attrs = _attributes(scene, settings, be, args.scene)
-    if args.stream:
-        from .stream import render_to_file
-        _check_output_flags(args.output, args)
-        t0 = time.perf_counter()
-        render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
-                       bits=args.bits, attributes=attrs, **_model_options(settings))
-        secs = time.perf_counter() - t0
-    else:
-        out, secs = _render(scene, settings, be, max_device_bytes=_budget(args))
-        _write(args.output, out, attrs, args)
+    with WorkBar("render", force=_forced(args)) as bar:
+        if args.stream:
+            from .stream import render_to_file
+            _check_output_flags(args.output, args)
+            t0 = time.perf_counter()
+            render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
+                           bits=args.bits, attributes=attrs, progress=bar, **_model_options(settings))
+            secs = time.perf_counter() - t0
+        else:
+            out, secs = _render(scene, settings, be, max_device_bytes=_budget(args), progress=bar)
+            bar.note(f"writing {args.output}")
+            _write(args.output, out, attrs, args)
     _summary(settings, be, scene, secs, args.output)
     return 0
 
@@ -337,6 +346,116 @@ class Progress:
         if self.tty:
             self.stream.write("\n")
             self.stream.flush()
+
+
+#: ``DEFOCUS_CL_PROGRESS=1`` forces the work bar where stderr is not a terminal (one final
+#: line), ``=0`` turns it off; ``--progress`` / ``--no-progress`` say the same per command
+PROGRESS_ENV = "DEFOCUS_CL_PROGRESS"
+
+
+def _progress_option(p):
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on a terminal, for work that runs over a second; "
+                        f"{PROGRESS_ENV}=1/0 says the same)")
+
+
+def _forced(args):
+    flag = getattr(args, "progress", None)
+    if flag is not None:
+        return flag
+    env = os.environ.get(PROGRESS_ENV, "").strip().lower()
+    return {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}.get(env)
+
+
+class WorkBar:
+    """The progress of a command's renders on stderr; the bar itself is the API's
+    ``progress(done, total, what)`` callback (:func:`defocus_cl.render`).
+
+    On a terminal it appears once the work has run ``delay`` seconds (quick work prints
+    nothing), is redrawn in place, and its elapsed time is refreshed while one long step
+    runs.  Anywhere else (a log file, a pipe) it draws nothing; forced (``force=True``), it
+    writes one final line.  ``force=False`` turns it off."""
+
+    def __init__(self, label, *, stream=None, force=None, delay=1.0, width=24):
+        import threading
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.label, self.width, self.delay = label, width, delay
+        self.enabled = self.tty if force is None else bool(force)
+        self.t0 = time.perf_counter()
+        self.frac, self.count, self.what = 0.0, "", ""
+        self.shown = False
+        self._len, self._drawn = 0, 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ticker = None
+        if self.enabled and self.tty:
+            self._ticker = threading.Thread(target=self._tick, name="defocus-cl progress", daemon=True)
+            self._ticker.start()
+
+    def __call__(self, done, total, what=""):
+        self._set(done / total if total else 0.0, f"{done}/{total} steps", what)
+
+    def part(self, i, n, what):
+        """The callback for part ``i`` (from 0) of ``n`` renders (``compare``: one per model)."""
+        def progress(done, total, _what=""):
+            self._set((i + (done / total if total else 0.0)) / n, f"{i + 1}/{n} renders", what)
+        progress(0, 1)
+        return progress
+
+    def note(self, what):
+        """Say what runs now (a step that reports no progress of its own)."""
+        self._set(self.frac, self.count, what)
+
+    def _set(self, frac, count, what):
+        with self._lock:
+            self.frac, self.count, self.what = min(max(frac, 0.0), 1.0), count, what
+        self._draw()
+
+    def line(self):
+        k = int(round(self.width * self.frac))
+        parts = [f"{self.label} [{'#' * k}{'-' * (self.width - k)}]", self.count, self.what,
+                 f"{time.perf_counter() - self.t0:.1f} s"]
+        return "  ".join(p for p in parts if p)
+
+    def _draw(self, final=False):
+        if not (self.enabled and self.tty):
+            return
+        now = time.perf_counter()
+        if not final and (now - self.t0 < self.delay or now - self._drawn < 0.1):
+            return  # quick work shows nothing; a redraw at most every 0.1 s
+        with self._lock:
+            self._drawn = now
+            line = self.line()
+            self.stream.write("\r" + line.ljust(self._len))
+            self._len = len(line)
+            self.shown = True
+            self.stream.flush()
+
+    def _tick(self):
+        while not self._stop.wait(0.25):
+            self._draw()
+
+    def close(self):
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
+        if not self.enabled:
+            return
+        if self.tty:
+            if self.shown:
+                self._draw(final=True)
+                self.stream.write("\n")
+        else:
+            self.stream.write(self.line() + "\n")
+        self.stream.flush()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 def _add_sweep(sub):
@@ -408,8 +527,10 @@ def cmd_sweep(args):
 # ---------------------------------------------------------------------------
 # compare
 # ---------------------------------------------------------------------------
+#: the panels of ``compare``: (label, model, boundary); the reference, rpb, comes last
 COMPARE = (("in focus", None, None), ("convolve", "convolve", "zero"), ("mcb", "mcb", "zero"),
-           ("coombs", "coombs", "zero"), ("coombs epc", "coombs", "epc"), ("rpb", "rpb", "zero"))
+           ("coombs", "coombs", "zero"), ("coombs epc", "coombs", "epc"), ("auto", "auto", "zero"),
+           ("rpb", "rpb", "zero"))
 
 
 def _add_compare(sub):
@@ -422,10 +543,11 @@ def _add_compare(sub):
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
     p.add_argument("--aperture", metavar="A", help="aperture (default: the scene's, else disk)")
     p.add_argument("--backend", default="auto", choices=BACKENDS)
-    p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb")
+    p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
     p.add_argument("--no-matplotlib", action="store_true", help="draw with NumPy even if matplotlib is installed")
+    _progress_option(p)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
     p.set_defaults(func=cmd_compare)
 
@@ -437,25 +559,28 @@ def cmd_compare(args):
     if not 0 <= row < scene.height:
         raise CLIError(f"--row {row}: must be within 0..{scene.height - 1} for {args.scene}")
     panels, times = [], []
-    for label, model, boundary in COMPARE:
-        if model is None:
-            panels.append((label, scene.composite()))
-            continue
-        s = dict(settings, model=model, boundary=boundary)
-        out, secs = _render(scene, s, be)
-        times.append(f"{label} {secs:.2f}s")
-        if model == "rpb" and settings["samples"]:
-            label = f"rpb {settings['samples']} samples"
-        panels.append((label, out))
-    cam = scene.camera
-    title = os.path.basename(args.scene)
-    if cam is not None:
-        title += (f"  f={cam.focal_length * 1000:g}mm f/{cam.f_number:g} focus {cam.focus_distance:g}m")
-    title += f"  aperture {settings['aperture']}  backend {be.name}"
-    sheet = _sheet.draw(panels, row, title=title, reference=len(panels) - 1,
-                        use_matplotlib=False if args.no_matplotlib else None)
-    from .io import srgb_to_linear, write_image
-    write_image(args.output, srgb_to_linear(sheet), attributes={"defocus_cl:version": __version__})
+    renders = [c for c in COMPARE if c[1] is not None]
+    with WorkBar("compare", force=_forced(args)) as bar:
+        for label, model, boundary in COMPARE:
+            if model is None:
+                panels.append((label, scene.composite()))
+                continue
+            s = dict(settings, model=model, boundary=boundary)
+            out, secs = _render(scene, s, be, progress=bar.part(len(times), len(renders), label))
+            times.append(f"{label} {secs:.2f}s")
+            if model in RAY_MODELS and settings["samples"]:
+                label = f"{label} {settings['samples']} samples"
+            panels.append((label, out))
+        bar.note("drawing the sheet")
+        cam = scene.camera
+        title = os.path.basename(args.scene)
+        if cam is not None:
+            title += (f"  f={cam.focal_length * 1000:g}mm f/{cam.f_number:g} focus {cam.focus_distance:g}m")
+        title += f"  aperture {settings['aperture']}  backend {be.name}"
+        sheet = _sheet.draw(panels, row, title=title, reference=len(panels) - 1,
+                            use_matplotlib=False if args.no_matplotlib else None)
+        from .io import srgb_to_linear, write_image
+        write_image(args.output, srgb_to_linear(sheet), attributes={"defocus_cl:version": __version__})
     print(f"compare: {len(panels)} panels, profiles of row {row}, {'; '.join(times)}")
     print(f"{'wrote':<8} {args.output}")
     return 0
@@ -628,13 +753,22 @@ def main(argv=None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    import signal
+    from ._interrupt import guard
+    from .errors import Terminated
     try:
-        return int(args.func(args) or 0)
+        with guard((signal.SIGINT, signal.SIGTERM)):  # both stop the work and remove temporary files
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         if debug:
             raise
         print(f"{PROG}: interrupted (no partial output was left)", file=sys.stderr)
         return 130
+    except Terminated as exc:
+        if debug:
+            raise
+        print(f"{PROG}: terminated (no partial output was left)", file=sys.stderr)
+        return 128 + exc.signum
     except Exception as exc:
         if debug:
             raise

@@ -22,3 +22,16 @@ class KernelBuildError(DefocusError, RuntimeError):
 
 class DeviceMemoryError(DefocusError, MemoryError):
     """A buffer does not fit the device; names requested and available bytes."""
+
+
+class HostMemoryError(DefocusError, MemoryError):
+    """A frame does not fit the host's memory; names the bytes needed and available."""
+
+
+class Terminated(BaseException):
+    """SIGTERM reached the work (the command line turns it into this exception, so that
+    temporary files are removed); like ``KeyboardInterrupt``, not an ``Exception``."""
+
+    def __init__(self, signum=15):
+        self.signum = int(signum)
+        super().__init__(f"terminated by signal {self.signum}")

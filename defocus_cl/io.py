@@ -32,6 +32,7 @@ import secrets
 
 import numpy as np
 
+from ._interrupt import check
 from .errors import DefocusError
 
 __all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
@@ -494,6 +495,7 @@ def atomic_path(path):
     tmp = os.path.join(directory, f".{stem}.tmp-{os.getpid()}-{secrets.token_hex(4)}{ext}")
     try:
         yield tmp
+        check()  # an interrupt swallowed during the write must not let the file replace `path`
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -33,13 +33,15 @@ from .options import BOUNDARIES, RAY_MODELS
 from .planner import plan as make_plan
 from .planner.classify import AUTO_TILE, footprint_for
 from .scene import as_scene
+from ._interrupt import check, guard
 from ._validate import choice, finite_real
 
 __all__ = ["render", "execute", "blur"]
 
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
-           samples=None, max_device_bytes=None, device_output=False, context=None, queue=None):
+           samples=None, max_device_bytes=None, device_output=False, context=None, queue=None,
+           progress=None):
     """Render the defocused image of a layered scene.
 
     Parameters
@@ -64,6 +66,9 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
         on the host and then copied on the device, not uploaded again.
     context, queue : pyopencl objects, optional
         Run on this OpenCL context/queue.
+    progress : callable, optional
+        ``progress(done, total, what)``, called as the work advances (units: layer steps of
+        the plan's passes; see :func:`execute`).
 
     Returns
     -------
@@ -83,7 +88,7 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     be = get_backend(backend, context=context, queue=queue)
     p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
                   max_device_bytes=max_device_bytes, backend=be)
-    return execute(p, scene, be, device_output=device_output)
+    return execute(p, scene, be, device_output=device_output, progress=progress)
 
 
 def _ray_samples(cocs, ap, n):
@@ -92,14 +97,29 @@ def _ray_samples(cocs, ap, n):
     return ap.ray_samples(n)
 
 
-def execute(plan, scene, backend=None, *, device_output=False, sink=None):
+def execute(plan, scene, backend=None, *, device_output=False, sink=None, progress=None):
     """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image
     (a ``pyopencl.array.Array`` when ``device_output`` is true).
 
     ``sink``: a callable ``sink(region, pixels)`` that receives each pass's output region
     ``(y0, y1, x0, x1)`` and its host pixels in plan order (row-major) instead of one
     assembled image (``execute`` then returns None): the frame is never held whole
-    (:func:`render_to_file` streams it to a file)."""
+    (:func:`render_to_file` streams it to a file).
+
+    ``progress``: a callable ``progress(done, total, what)`` called before the first pass and
+    after each pass is collected; the units are layer steps (a pass counts its layers), so
+    ``done == total`` at the end (docs/design.md §4).  Ctrl-C stops the work between passes
+    even where Python swallowed it (in a finalizer): see :mod:`defocus_cl._interrupt`."""
+    with guard():
+        return _execute(plan, scene, backend, device_output, sink, progress)
+
+
+def _pass_steps(plan):
+    """Layer steps of each pass of ``plan`` (at least 1 each): the units of ``progress``."""
+    return [max(1, sum(op.window is not None for op in p.ops)) for p in plan.passes]
+
+
+def _execute(plan, scene, backend, device_output, sink, progress):
     be = get_backend(plan.backend if backend is None else backend)
     if device_output and (not be.device_resident or sink is not None):
         raise ValueError(f"device_output=True needs a device backend (OpenCL) and no sink, got backend {be.name!r}"
@@ -115,30 +135,48 @@ def execute(plan, scene, backend=None, *, device_output=False, sink=None):
     if plan.budget is not None and be.scratch_bytes > plan.budget - plan.peak_device_bytes:
         be.release_scratch()  # scratch cached by earlier, larger renders must not eat the budget
     be.hold_within(plan.peak_device_bytes)  # buffers kept for reuse stay within the plan
-    def place(region, pixels):
+    steps = _pass_steps(plan)
+    total, n = sum(steps), len(plan.passes)
+    done = [0, 0]  # layer steps, passes collected
+
+    def report():
+        if progress is not None:
+            progress(done[0], total, f"{done[1]}/{n} passes")
+
+    def place(region, pixels, k):
+        check()  # an interrupt a finalizer swallowed stops the work here
         if sink is not None:
             sink(region, pixels)
         else:
             y0, y1, x0, x1 = region
             out[y0:y1, x0:x1] = pixels
+        done[0] += steps[k]
+        done[1] += 1
+        report()
 
+    report()
     # one pass behind: a pass's result is collected after the next pass is enqueued, so that
     # a backend with asynchronous transfers prepares the next pass while this one finishes
     behind = None
-    for p in plan.passes:
+    for k, p in enumerate(plan.passes):
+        check()
         res = _run_pass(be, sc, plan.aperture, plan, p)
+        check()
         if single:
             if device_output:
                 be.finish()  # the uploads have run: nothing host-side is still referenced
-                return res
-            return be.download(res)
+            else:
+                res = be.download(res)
+            done[0], done[1] = total, 1
+            report()
+            return res
         wait = be.download_async(res)
         del res  # before the next pass allocates
         if behind is not None:
-            place(behind[0], behind[1]())
-        behind = (p.region, wait)
+            place(behind[0], behind[1](), behind[2])
+        behind = (p.region, wait, k)
     if behind is not None:
-        place(behind[0], behind[1]())
+        place(behind[0], behind[1](), behind[2])
     if sink is not None:
         return None
     if device_output:

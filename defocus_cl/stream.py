@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from ._interrupt import guard
 from .backends.registry import get_backend
 from .planner import plan as make_plan
 from .renderer import execute
@@ -14,7 +15,8 @@ from .scene import as_scene
 __all__ = ["render_to_file"]
 
 
-def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, **options):
+def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, progress=None,
+                   **options):
     """Render ``scene`` into an image file pass by pass; the frame is never held whole.
 
     Takes :func:`render`'s options (``model``, ``aperture``, ``boundary``, ``backend``,
@@ -26,7 +28,8 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     (tiled files are read by the tiles a pass needs), and for a non-EXR output one band of
     full rows -- whatever the frame's height.  The file appears only when every pixel is
     written (a failure leaves no partial file and an existing file untouched); a non-finite
-    output pixel is an error, not a written value.
+    output pixel is an error, not a written value.  ``progress(done, total, what)`` as for
+    :func:`defocus_cl.execute`.  Ctrl-C stops it and leaves no file (an existing one untouched).
 
     Examples
     --------
@@ -69,6 +72,6 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
             writer.write_rows(band["rows"])
             band["rows"] = None
 
-    with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
-        execute(p, sc, be, sink=sink)
+    with guard(), StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
+        execute(p, sc, be, sink=sink, progress=progress)
     return writer.path

@@ -324,8 +324,8 @@ def test_compare_sheet(scene_dir, capsys, monkeypatch, mode):
     rc, out, err = run(args, capsys)
     assert rc == 0, err
     sheet = dio.read_image(scene_dir / "sheet.png")
-    assert sheet.shape[1] > 6 * 12 and sheet.shape[0] > 10  # six panels side by side, plus profiles
-    assert "6 panels" in out and "row 3" in out
+    assert sheet.shape[1] > 7 * 12 and sheet.shape[0] > 10  # seven panels side by side, plus profiles
+    assert "7 panels" in out and "row 3" in out and "auto " in out  # auto, the recommended model, is one
 
 
 def test_compare_rejects_a_row_outside_the_image(scene_dir, capsys):
