@@ -39,7 +39,7 @@ from ._validate import choice, finite_real
 __all__ = ["render", "execute", "blur"]
 
 
-def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy",
+def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="auto",
            samples=None, max_device_bytes=None, device_output=False, context=None, queue=None,
            progress=None):
     """Render the defocused image of a layered scene.
@@ -54,7 +54,9 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
         (thesis eqs. 3.7-3.8).  For the ray model (``rpb`` and ``auto``'s ray
         tiles) ``"epc"`` means rays leaving the frame see its nearest edge
         pixel: the scene is taken to continue past the frame.
-    backend : {"numpy", "opencl", "auto"} or a backend instance
+    backend : {"auto", "numpy", "opencl"} or a backend instance
+        ``"auto"`` (the default) is OpenCL when a device exists (float32), else NumPy
+        (float64) with a one-line notice on stderr; ``"numpy"`` is the float64 reference.
     samples : int, optional
         Aperture samples of ``rpb`` and of ``auto``'s ray tiles (default :func:`default_samples`).
     max_device_bytes : int, optional
@@ -285,7 +287,7 @@ def _normalised(be, img, fp, shape, boundary):
     return h
 
 
-def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mode="same",
+def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mode="same",
          context=None, queue=None):
     """Blur one plane with the aperture's kernel at ``radius`` pixels.
 
@@ -299,7 +301,7 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="numpy", mo
     --------
     >>> import numpy as np, defocus_cl as dc
     >>> img = np.zeros((9, 9)); img[4, 4] = 1.0
-    >>> out = dc.blur(img, 2.0, mode="full")
+    >>> out = dc.blur(img, 2.0, mode="full", backend="numpy")    # float64: the sum to 1e-12
     >>> out.shape, round(float(out.sum()), 12)
     ((13, 13), 1.0)
     >>> bool(np.array_equal(dc.blur(img, 0.0), img))

@@ -41,7 +41,7 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     """
     from .io import StreamWriter  # OpenImageIO: imported when a file is written
     sc = as_scene(scene)
-    be = get_backend(options.pop("backend", "numpy"), context=options.pop("context", None),
+    be = get_backend(options.pop("backend", "auto"), context=options.pop("context", None),
                      queue=options.pop("queue", None))
     p = make_plan(sc, max_pass=max_pass, backend=be, **options)
     H, W = p.shape

@@ -120,7 +120,7 @@ def test_radius_zero_is_identity(ap):
                                         (0.3, "disk"), (0.3, "polygon:6")])   # footprint inside one pixel
 def test_blur_identity_is_bit_for_bit(rng, r, aperture):
     img = rng.random((16, 17, 3)) * 1e3
-    out = dc.blur(img, r, aperture=aperture)
+    out = dc.blur(img, r, aperture=aperture, backend="numpy")
     assert np.array_equal(out, img)
 
 
@@ -368,7 +368,7 @@ def test_rays_converge_to_the_ray_footprint():
     img = rng.random((40, 44, 4))
     img[..., 3] = 1.0
     sc = dc.Scene([dc.Layer(img, coc=4.3)])
-    rays = dc.render(sc, model="rpb", samples=8192)
+    rays = dc.render(sc, model="rpb", samples=8192, backend="numpy")
     conv = dc.get_backend("numpy").convolve(img, dc.Disk().ray_footprint(4.3))
     area = dc.get_backend("numpy").convolve(img, dc.Disk().footprint(4.3))
     m = 6

@@ -146,7 +146,7 @@ def test_literal_fft_float32_epc_threshold(measured):
 
 def test_literal_forms_agree_with_the_shipped_form_where_alpha_is_not_tiny(measured):
     """Where alpha is well above the thresholds the literal form equals the shipped one."""
-    ref = dc.render(measured["scene"], model="coombs")
+    ref = dc.render(measured["scene"], model="coombs", backend="numpy")
     h = measured["h"]
     for i, a in enumerate(ALPHAS):
         if a >= 1e-8:

@@ -460,7 +460,7 @@ def test_literal_epc_form_explodes_on_fft_noise():
     assert np.abs(epc[far]).max() > 100                 # ... so noise / noise: far outside the input range [0, 1]
     assert np.abs(epc[~far & (alpha > 1e-3)]).max() <= 1 + 1e-9
     # the division-free form is immune: alpha * EPC = h * P_f, which is just noise-sized here
-    ref = dc.render(sc, model="coombs")
+    ref = dc.render(sc, model="coombs", backend="numpy")
     np.testing.assert_allclose(lit, ref, rtol=0, atol=1e-12)
 
 

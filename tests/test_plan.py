@@ -50,7 +50,7 @@ def be(backend):
 def test_plan_prints_and_counts(rng):
     yy, xx = _grid(64, 80)
     sc = dc.Scene([_layer(rng, (xx < 40).astype(float), -3.0, "fg"), _layer(rng, np.ones((64, 80)), 4.0, "bg")])
-    p = dc.plan(sc, model="auto", samples=32)
+    p = dc.plan(sc, model="auto", samples=32, backend="numpy")
     text = str(p)
     assert "Plan: auto on 80x64" in text and "'fg'" in text and "MiB" in text
     counts = p.model_counts
@@ -66,7 +66,7 @@ def test_radius_zero_runs_no_convolution(be, rng):
     cb = CountingBackend(be)
     out = dc.render(sc, model="coombs", backend=cb)
     assert cb.count("convolve") == 1  # only the defocused background
-    p = dc.plan(sc, model="coombs")
+    p = dc.plan(sc, model="coombs", backend="numpy")
     assert [op.op for op in p.ops] == ["composite", "convolve"]
     ref = dc.render(sc, model="coombs", backend=be.name)
     assert np.array_equal(out, ref)
@@ -76,7 +76,7 @@ def test_equal_depth_layers_are_merged_before_planning(rng):
     yy, xx = _grid(32, 32)
     a = _layer(rng, (xx < 16).astype(float), 2.0)
     b = _layer(rng, (xx >= 16).astype(float), 2.0)
-    p = dc.plan(dc.Scene([a, b]), model="coombs")
+    p = dc.plan(dc.Scene([a, b]), model="coombs", backend="numpy")
     assert len(p.ops) == 1
 
 
@@ -219,7 +219,7 @@ def test_tiled_render_equals_untiled(be, rng):
 def test_budget_too_small_names_the_bytes(rng):
     sc = dc.Scene([_layer(rng, np.ones((64, 64)), 3.0)])
     with pytest.raises(dc.DeviceMemoryError, match="bytes"):
-        dc.plan(sc, model="coombs", max_device_bytes=1000)
+        dc.plan(sc, model="coombs", max_device_bytes=1000, backend="numpy")
 
 
 def test_disk_reach_holds_every_tap_and_matches_brute_force(rng):

@@ -157,8 +157,8 @@ def test_layered_exr_streams_part_by_part(tmp_path):
     assert all(isinstance(l, dc.FileLayer) for l in streamed.layers)
     assert [l.name for l in streamed.layers] == ["p0", "p1", "p2"]
     whole = load_scene(tmp_path / "layers.exr").scene
-    out = dc.render_to_file(streamed, tmp_path / "out.exr", model="auto", samples=8, max_pass=16)
-    assert rel_l2(dio.read_image(out), dc.render(whole, model="auto", samples=8)) <= 1e-6
+    out = dc.render_to_file(streamed, tmp_path / "out.exr", model="auto", samples=8, max_pass=16, backend="numpy")
+    assert rel_l2(dio.read_image(out), dc.render(whole, model="auto", samples=8, backend="numpy")) <= 1e-6
 
 
 def test_file_layer_fixes_are_reported_once_per_file(tmp_path):
@@ -186,7 +186,8 @@ def test_streamed_equals_in_memory_on_random_small_scenes(tmp_path, seed):
         planes.append(img.astype(np.float32).astype(np.float64))
     _, file_scene, mem_scene = _files(tmp_path, planes, cocs)
     model = ["coombs", "auto", "rpb", "mcb", "convolve"][seed % 5]
-    kw = dict(model=model, samples=8, boundary="epc" if seed % 2 and model != "convolve" else "zero")
+    kw = dict(model=model, samples=8, boundary="epc" if seed % 2 and model != "convolve" else "zero",
+              backend="numpy")
     out = dc.render_to_file(file_scene, tmp_path / "o.exr", max_pass=int(rng.choice([8, 16, 24])), **kw)
     ref = dc.render(mem_scene, **kw)
     assert rel_l2(dio.read_image(out), ref) <= 1e-6, (h, w, cocs, kw)
@@ -218,8 +219,9 @@ def test_streamed_files_equal_write_image_in_every_format(tmp_path, ext, kw):
     a = rng.random((37, 29, 4))
     a[..., :3] *= a[..., 3:]
     sc = dc.Scene([dc.Layer(a, coc=2.0)])
-    streamed = dc.render_to_file(sc, tmp_path / f"s.{ext}", max_pass=16, attributes={"defocus_cl:model": "x"}, **kw)
-    whole = dio.write_image(tmp_path / f"w.{ext}", dc.render(sc), **kw)
+    streamed = dc.render_to_file(sc, tmp_path / f"s.{ext}", max_pass=16, attributes={"defocus_cl:model": "x"},
+                                 backend="numpy", **kw)
+    whole = dio.write_image(tmp_path / f"w.{ext}", dc.render(sc, backend="numpy"), **kw)
     assert np.array_equal(dio.read_image(streamed), dio.read_image(whole))
 
 
@@ -254,7 +256,7 @@ def test_tiled_inputs_and_exr_output_hold_about_one_pass(tmp_path):
     inp = oiio.ImageInput.open(str(out))
     assert inp.spec().tile_width == 64
     inp.close()
-    ref = dc.render(dc.Scene([dc.Layer(p, coc=c) for p, c in zip(planes, cocs)]), model="coombs")
+    ref = dc.render(dc.Scene([dc.Layer(p, coc=c) for p, c in zip(planes, cocs)]), model="coombs", backend="numpy")
     assert rel_l2(dio.read_image(out), ref) <= 1e-6
 
 

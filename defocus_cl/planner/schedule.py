@@ -329,7 +329,7 @@ def _crop_box(box):
     return slice(box[0], box[1]), slice(box[2], box[3])
 
 
-def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="numpy", samples=None,
+def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="auto", samples=None,
          max_device_bytes=None, context=None, queue=None, optimise=True, max_pass=None) -> Plan:
     """Plan a render; takes the same options as :func:`defocus_cl.render`.
 
