@@ -1,50 +1,70 @@
-/* convolve_spans.cl -- O(r) gather convolution: row spans + fractional taps.
+/* convolve_spans.cl -- O(r) gather convolution: row spans + grouped taps.
  *
- * Math.  out[y][x] = sum_s wspan * SPAN(y + dy_s; x + a_s .. x + b_s)
+ * Math.  out[y][x] = wspan * sum_s SPAN(y + dy_s; x + a_s .. x + b_s)
  *                  + sum_t w_t * P[y + dy_t][x + dx_t]        (zero padding)
  * with SPAN read from the compensated prefix pair of convolve_layout.cl:
- *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h,
- * DC_TRIPLE 1 (the spans path): L, hi and lo interleaved in one buffer,
- * lay = hl, element e of L at [3e], of hi at [3e + 1], of lo at [3e + 2];
- * DC_TRIPLE 0 (taps only): lay is L alone, hl is not read and there are no
- * spans (the span loop is compiled out).
+ *     (hi[c1] - hi[c0]) + (lo[c1] - lo[c0]),  c1 = j+b+h+1, c0 = j+a+h.
  * All spans share one weight (the full-coverage weight of an area-coverage
- * kernel: the host demotes other spans to taps).  With nspans = 0 this is
- * the direct convolution (small or arbitrary kernels, and each 1-D pass of
- * a separable kernel); hi/lo are then not read.
+ * kernel: the host demotes other spans to taps), passed as a float32 pair
+ * wsh + wsl (wsh = float32(wspan), wsl = float32(wspan - wsh)).
+ *
+ * Grouping (docs/design.md §5, accuracy).  The kernel rows are cut into
+ * chunks (by |dy|: rows dy and -dy always share a chunk).  Within a chunk
+ *   - a span pair (int4 dy, a, b, dy2) adds SPAN(dy) + SPAN(dy2): the disk's
+ *     rows dy and -dy have the same (a, b);
+ *   - a tap group (int8: up to 4 offsets (dy, dx)) shares one weight w and
+ *     adds w * ((p0 + p1) + (p2 + p3)): the disk's four-fold symmetry,
+ *     (+-dx, +-dy) carry equal weights;
+ * the span sums S (unweighted) and the weighted taps T of a chunk are
+ * accumulated separately, from zero, and only then added to the running
+ * total:  total += (wsl * S + T) + wsh * S.
+ * A float32 sum of n terms drifts ~sqrt(n) eps; cutting one sum of
+ * (2r+1) spans + 4r taps into short per-chunk sums of like terms keeps the
+ * HDR dark pixels (1e-3 next to 1e4 highlights) within ~3e-7 relative
+ * (one running sum: 1e-6 at r=8, 1.5e-6 at r=32).
+ * With no spans (DC_TRIPLE 0) this is the direct convolution (small or
+ * arbitrary kernels, and each 1-D pass of a separable kernel).
+ *
+ * Tables.  Per chunk c, chunks[c] = int8 (sp, ss, tq, tp, ts, 0, 0, 0):
+ * span pairs [sp, ss), single spans [ss, chunks[c+1].s0), tap groups of 4
+ * [tq, tp), of 2 [tp, ts), of 1 [ts, chunks[c+1].s2); nchunks + 1 entries.
+ * spans: int4 (dy, a, b, dy2) (dy2 unused for singles); taps: int8
+ * (dy0, dx0, dy1, dx1, dy2, dx2, dy3, dx3) (unused slots 0), tapw float.
+ * |dy|, |dx| <= h.
  *
  * Buffers.  lay, hl: the quarter-interleaved padded layout of
- * convolve_layout.cl, rows*pitch elements of float16 (lane k of element (yp, jp) is
- * pixel (yp - h, k*Q + jp - h)), rows >= round_up(H, 4) + 2h, pitch >=
- * round_up(Q, 4) + 2h + 1.  dst: H*W float4, row-major (dst != src).
- * spans: int4 (dy, a, b, 0); taps: int2 (dy, dx) and float w, |dy|,|dx| <= h.
+ * convolve_layout.cl, rows*pitch elements of float16 (lane k of element
+ * (yp, jp) is pixel (yp - h, k*Q + jp - h)), rows >= round_up(H, 4) + 2h,
+ * pitch >= round_up(Q, 4) + 2h + 1.  DC_TRIPLE 1 (the spans path): L, hi
+ * and lo interleaved in one buffer, lay = hl, element e of L at [3e], of hi
+ * at [3e + 1], of lo at [3e + 2]; DC_TRIPLE 0 (taps only): lay is L alone,
+ * hl is not read.  dst: H*W float4, row-major (dst != src).
  *
- * Work.  The register block is 4 consecutive j (16 pixels, 4 per quarter)
- * x 4 rows, 16 float16 accumulators (more hide the FMA latency; fewer halve
- * the speed): explicit float16 code is what PoCL turns into full-width AVX.
- * One work-item owns a tile of 4*DC_TILE_JB j x tile_rows rows (both
- * multiples of 4) and runs the kernel rows in chunks (`chunks`: int2 (first
- * span, first tap) of each chunk, nchunks + 1 entries; spans and taps sorted
- * by dy), so the input rows live between reuses are (chunk + 3), not 2r + 4:
- *   DC_CHUNK_OUTER 0: band (4 rows) by band; within a band chunk by chunk,
- *                     sweeping the tile's j; partial sums between chunks in
- *                     private memory (DC_TILE_JB > 1) or dst (DC_TILE_JB 1);
- *   DC_CHUNK_OUTER 1: chunk by chunk, each swept over all the tile's bands
- *                     (consecutive bands share chunk - 1 input rows);
- *                     partial sums in dst.
+ * Work.  A register block is DC_BJ consecutive j (4 pixels each, one per
+ * quarter) x DC_BR rows, two float16 accumulators (S, T) per j and row (T
+ * only without spans), plus the running total in band-outer order: CPU
+ * 4 x 2 (16-24 float16 in 32 zmm registers), GPU 2 x 1 (96 floats: within
+ * an NVIDIA thread's 255 registers; neighbouring work-items read
+ * neighbouring float16, coalesced).  One work-item owns a tile of
+ * DC_TILE_J j x tile_rows rows (tile_rows a multiple of DC_BR):
+ *   DC_CHUNK_OUTER 0: block by block, all chunks per block, the total in
+ *                     registers (GPU; small CPU footprints: one chunk);
+ *   DC_CHUNK_OUTER 1: chunk by chunk, each swept over all the tile's
+ *                     blocks (consecutive bands share the chunk's input rows
+ *                     in L1/L2); the total in dst between chunks.
  * dst holds only this work-item's own partial sums (tiles do not overlap),
  * so no synchronisation is needed.  Every read is inside the padded buffers
  * (rows < round_up(H, 4) + 2h, columns < round_up(Q, 4) + 2h + 1); every
- * write is guarded.  Global size (ceil(Q / (4*DC_TILE_JB)), ceil(H /
- * tile_rows)) rounded up to the work-group.
+ * write is guarded.  Global size (ceil(Q / DC_TILE_J), ceil(H /
+ * tile_rows)) rounded up to the work-group.  Indices in ptrdiff_t.
  *
  * -D switches:
  *   DC_WIDE  1: ask clang for 512-bit vectors (min_vector_width(512));
- *            0 (default) leaves the compiler's choice (256-bit on AVX-512
- *            CPUs, which halves throughput here).
- *   DC_TILE_JB  j blocks of 4 per work-item tile (default 1: the GPU shape).
+ *            0 (default) leaves the compiler's choice.
+ *   DC_TILE_J  j per work-item tile, a multiple of DC_BJ (default DC_BJ).
  *   DC_CHUNK_OUTER  loop order, above (default 0).
- *   DC_TRIPLE  1: L/hi/lo interleaved (stride 3), above; 0 (default): L alone.
+ *   DC_TRIPLE  1: L/hi/lo interleaved (stride 3) and spans; 0 (default): L alone.
+ *   DC_BR, DC_BJ  register block rows (2 or 4) and j (1, 2 or 4; default 2 x 1).
  * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._taps.
  */
 #ifndef DC_WIDE
@@ -54,6 +74,46 @@
 #define DC_ATTR __attribute__((min_vector_width(512)))
 #else
 #define DC_ATTR
+#endif
+#ifndef DC_TRIPLE
+#define DC_TRIPLE 0
+#endif
+#ifndef DC_TILE_J
+#define DC_TILE_J DC_BJ
+#endif
+#ifndef DC_CHUNK_OUTER
+#define DC_CHUNK_OUTER 0
+#endif
+#ifndef DC_BR
+#define DC_BR 2
+#endif
+#ifndef DC_BJ
+#define DC_BJ 1
+#endif
+
+/* element stride of L in lay: 3 when hi and lo sit between (the spans path), else 1 */
+#if DC_TRIPLE
+#define DC_LS 3
+#else
+#define DC_LS 1
+#endif
+
+/* DC_EACH(M): M(R, J) for every row R < DC_BR and j J < DC_BJ of the block */
+#if DC_BJ == 1
+#define DC_ROWJ(M, R) M(R, 0)
+#elif DC_BJ == 2
+#define DC_ROWJ(M, R) M(R, 0) M(R, 1)
+#elif DC_BJ == 4
+#define DC_ROWJ(M, R) M(R, 0) M(R, 1) M(R, 2) M(R, 3)
+#else
+#error "DC_BJ must be 1, 2 or 4"
+#endif
+#if DC_BR == 2
+#define DC_EACH(M) DC_ROWJ(M, 0) DC_ROWJ(M, 1)
+#elif DC_BR == 4
+#define DC_EACH(M) DC_ROWJ(M, 0) DC_ROWJ(M, 1) DC_ROWJ(M, 2) DC_ROWJ(M, 3)
+#else
+#error "DC_BR must be 2 or 4"
 #endif
 
 inline void dc_store(__global float4 *dst, int H, int W, int Q, int y, int j, float16 v)
@@ -81,127 +141,125 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
     return v;
 }
 
-#ifndef DC_TRIPLE
-#define DC_TRIPLE 0
-#endif
-/* element stride of L in lay: 3 when hi and lo sit between (the spans path), else 1 */
-#if DC_TRIPLE
-#define DC_LS 3
-#else
-#define DC_LS 1
-#endif
-/* a span from the hi/lo pair after element g (stride 3: L, hi, lo) */
-#define DC_SPAN(g) ((hb[3 * (g)] - ha[3 * (g)]) + (hb[3 * (g) + 1] - ha[3 * (g) + 1]))
+/* offset of block element (R, J) from a row pointer: in hl (stride 3) / in lay (stride DC_LS) */
+#define DC_O3(R, J) ((R) * p3 + 3 * (J))
+#define DC_OL(R, J) ((R) * pl + DC_LS * (J))
+/* a span from the hi/lo pair at block element (R, J): b, a point at hi */
+#define DC_SPAN(b, a, R, J) ((b[DC_O3(R, J)] - a[DC_O3(R, J)]) + (b[DC_O3(R, J) + 1] - a[DC_O3(R, J) + 1]))
 
-#ifndef DC_TILE_JB
-#define DC_TILE_JB 1
+#define DC_DECL(R, J) float16 T##R##J = 0.0f; DC_DECL_S(R, J)
+#if DC_TRIPLE
+#define DC_DECL_S(R, J) float16 S##R##J = 0.0f;
+#define DC_CHUNK_SUM(R, J) ((wsl * S##R##J + T##R##J) + wsh * S##R##J)
+#else
+#define DC_DECL_S(R, J)
+#define DC_CHUNK_SUM(R, J) (T##R##J)
 #endif
-#ifndef DC_CHUNK_OUTER
-#define DC_CHUNK_OUTER 0
+
+/* one chunk's spans and taps into S, T of the block at `base` (element index of (y0 + h, j0 + h)) */
+#if DC_TRIPLE
+#define DC_CHUNK_SPANS                                                                    \
+        for (int i = s0; i < s1; ++i) {                                                   \
+            int4 t = spans[i];                                                            \
+            __global const float16 *b1 = hl + 3 * (base + (ptrdiff_t)t.x * pitch + t.z + 1) + 1; \
+            __global const float16 *a1 = hl + 3 * (base + (ptrdiff_t)t.x * pitch + t.y) + 1;     \
+            __global const float16 *b2 = hl + 3 * (base + (ptrdiff_t)t.w * pitch + t.z + 1) + 1; \
+            __global const float16 *a2 = hl + 3 * (base + (ptrdiff_t)t.w * pitch + t.y) + 1;     \
+            DC_EACH(DC_SP2)                                                               \
+        }                                                                                 \
+        for (int i = s1; i < s2; ++i) {                                                   \
+            int4 t = spans[i];                                                            \
+            __global const float16 *b1 = hl + 3 * (base + (ptrdiff_t)t.x * pitch + t.z + 1) + 1; \
+            __global const float16 *a1 = hl + 3 * (base + (ptrdiff_t)t.x * pitch + t.y) + 1;     \
+            DC_EACH(DC_SP1)                                                               \
+        }
+#define DC_SP2(R, J) S##R##J += DC_SPAN(b1, a1, R, J) + DC_SPAN(b2, a2, R, J);
+#define DC_SP1(R, J) S##R##J += DC_SPAN(b1, a1, R, J);
+#else
+#define DC_CHUNK_SPANS
 #endif
+#define DC_CHUNK_TAPS                                                                     \
+        for (int i = t0; i < t1; ++i) {                                                   \
+            int8 t = taps[i];                                                             \
+            float w = tapw[i];                                                            \
+            __global const float16 *p0 = lay + DC_LS * (base + (ptrdiff_t)t.s0 * pitch + t.s1); \
+            __global const float16 *p1 = lay + DC_LS * (base + (ptrdiff_t)t.s2 * pitch + t.s3); \
+            __global const float16 *p2 = lay + DC_LS * (base + (ptrdiff_t)t.s4 * pitch + t.s5); \
+            __global const float16 *p3_ = lay + DC_LS * (base + (ptrdiff_t)t.s6 * pitch + t.s7); \
+            DC_EACH(DC_T4)                                                                \
+        }                                                                                 \
+        for (int i = t1; i < t2; ++i) {                                                   \
+            int8 t = taps[i];                                                             \
+            float w = tapw[i];                                                            \
+            __global const float16 *p0 = lay + DC_LS * (base + (ptrdiff_t)t.s0 * pitch + t.s1); \
+            __global const float16 *p1 = lay + DC_LS * (base + (ptrdiff_t)t.s2 * pitch + t.s3); \
+            DC_EACH(DC_T2)                                                                \
+        }                                                                                 \
+        for (int i = t2; i < t3; ++i) {                                                   \
+            int8 t = taps[i];                                                             \
+            float w = tapw[i];                                                            \
+            __global const float16 *p0 = lay + DC_LS * (base + (ptrdiff_t)t.s0 * pitch + t.s1); \
+            DC_EACH(DC_T1)                                                                \
+        }
+#define DC_T4(R, J) T##R##J += w * ((p0[DC_OL(R, J)] + p1[DC_OL(R, J)]) + (p2[DC_OL(R, J)] + p3_[DC_OL(R, J)]));
+#define DC_T2(R, J) T##R##J += w * (p0[DC_OL(R, J)] + p1[DC_OL(R, J)]);
+#define DC_T1(R, J) T##R##J += w * p0[DC_OL(R, J)];
+
+#define DC_CHUNK_RANGES(c)                                                                \
+        int s0 = chunks[c].s0, s1 = chunks[c].s1, s2 = chunks[(c) + 1].s0;                \
+        int t0 = chunks[c].s2, t1 = chunks[c].s3, t2 = chunks[c].s4, t3 = chunks[(c) + 1].s2; \
+        (void)s0; (void)s1; (void)s2
 
 __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const float16 *hl,
                                      __global float4 *dst,
                                      int H, int W, int Q, int h, int pitch, int tile_rows,
-                                     __global const int4 *spans, float wspan,
-                                     __global const int2 *taps, __global const float *tapw,
-                                     __global const int2 *chunks, int nchunks)
+                                     __global const int4 *spans, float wsh, float wsl,
+                                     __global const int8 *taps, __global const float *tapw,
+                                     __global const int8 *chunks, int nchunks)
 {
-    int jt = get_global_id(0) * (4 * DC_TILE_JB);
+    int jt = get_global_id(0) * DC_TILE_J;
     int yt = get_global_id(1) * tile_rows;
     if (jt >= Q || yt >= H)
         return;
     int ye = yt + tile_rows < H ? yt + tile_rows : H;
-    int njb = (Q - jt + 3) / 4 < DC_TILE_JB ? (Q - jt + 3) / 4 : DC_TILE_JB;
-#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
-    /* partial sums of the tile's 4-row band between kernel-row chunks
-     * (private memory: L1 on CPUs) */
-    float16 acc[DC_TILE_JB * 16];
-#endif
+    int je = jt + DC_TILE_J < Q ? jt + DC_TILE_J : Q;
+    const ptrdiff_t p3 = 3 * (ptrdiff_t)pitch, pl = DC_LS * (ptrdiff_t)pitch;
+    (void)p3;
 #if DC_CHUNK_OUTER
-    for (int c = 0; c < nchunks; ++c)
-    for (int y0 = yt; y0 < ye; y0 += 4) {
-#else
-    for (int y0 = yt; y0 < ye; y0 += 4)
     for (int c = 0; c < nchunks; ++c) {
-#endif
-        int s0 = chunks[c].x, s1 = chunks[c + 1].x;
-        int t0 = chunks[c].y, t1 = chunks[c + 1].y;
-        for (int jb = 0; jb < njb; ++jb) {
-        int j0 = jt + 4 * jb;
-        ptrdiff_t base = (ptrdiff_t)(y0 + h) * pitch + (j0 + h);
-        /* 16 accumulators: 4 rows x 4 j (each j = 4 pixels, one per quarter) */
-        float16 a00 = 0.0f, a01 = 0.0f, a02 = 0.0f, a03 = 0.0f;
-        float16 a10 = 0.0f, a11 = 0.0f, a12 = 0.0f, a13 = 0.0f;
-        float16 a20 = 0.0f, a21 = 0.0f, a22 = 0.0f, a23 = 0.0f;
-        float16 a30 = 0.0f, a31 = 0.0f, a32 = 0.0f, a33 = 0.0f;
-#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
-        __private float16 *ap = acc + 16 * jb;
-        if (c > 0) {
-            a00 = ap[0]; a01 = ap[1]; a02 = ap[2]; a03 = ap[3];
-            a10 = ap[4]; a11 = ap[5]; a12 = ap[6]; a13 = ap[7];
-            a20 = ap[8]; a21 = ap[9]; a22 = ap[10]; a23 = ap[11];
-            a30 = ap[12]; a31 = ap[13]; a32 = ap[14]; a33 = ap[15];
-        }
-#else
-        if (c > 0) {
-#define DC_IROW(Y, A0, A1, A2, A3) \
-            A0 = dc_load(dst, H, W, Q, Y, j0); A1 = dc_load(dst, H, W, Q, Y, j0 + 1); \
-            A2 = dc_load(dst, H, W, Q, Y, j0 + 2); A3 = dc_load(dst, H, W, Q, Y, j0 + 3)
-            DC_IROW(y0, a00, a01, a02, a03);
-            DC_IROW(y0 + 1, a10, a11, a12, a13);
-            DC_IROW(y0 + 2, a20, a21, a22, a23);
-            DC_IROW(y0 + 3, a30, a31, a32, a33);
-#undef DC_IROW
-        }
-#endif
-#if DC_TRIPLE  /* spans exist only on the spans path (the taps-only paths pass none) */
-        for (int i = s0; i < s1; ++i) {
-            int4 t = spans[i];
-            ptrdiff_t r0 = base + (ptrdiff_t)t.x * pitch;
-            __global const float16 *hb = hl + 3 * (r0 + t.z + 1) + 1;
-            __global const float16 *ha = hl + 3 * (r0 + t.y) + 1;
-#define DC_SROW(A0, A1, A2, A3) \
-            A0 += wspan * DC_SPAN(0); A1 += wspan * DC_SPAN(1); \
-            A2 += wspan * DC_SPAN(2); A3 += wspan * DC_SPAN(3); \
-            hb += 3 * pitch; ha += 3 * pitch
-            DC_SROW(a00, a01, a02, a03);
-            DC_SROW(a10, a11, a12, a13);
-            DC_SROW(a20, a21, a22, a23);
-            DC_SROW(a30, a31, a32, a33);
-#undef DC_SROW
-        }
-#endif
-        for (int i = t0; i < t1; ++i) {
-            int2 t = taps[i];
-            float w = tapw[i];
-            __global const float16 *p = lay + DC_LS * (base + (ptrdiff_t)t.x * pitch + t.y);
-#define DC_TROW(A0, A1, A2, A3) \
-            A0 += w * p[0]; A1 += w * p[DC_LS]; A2 += w * p[2 * DC_LS]; A3 += w * p[3 * DC_LS]; \
-            p += DC_LS * pitch
-            DC_TROW(a00, a01, a02, a03);
-            DC_TROW(a10, a11, a12, a13);
-            DC_TROW(a20, a21, a22, a23);
-            DC_TROW(a30, a31, a32, a33);
-#undef DC_TROW
-        }
-#if DC_TILE_JB > 1 && !DC_CHUNK_OUTER
-        if (c + 1 < nchunks) {
-            ap[0] = a00; ap[1] = a01; ap[2] = a02; ap[3] = a03;
-            ap[4] = a10; ap[5] = a11; ap[6] = a12; ap[7] = a13;
-            ap[8] = a20; ap[9] = a21; ap[10] = a22; ap[11] = a23;
-            ap[12] = a30; ap[13] = a31; ap[14] = a32; ap[15] = a33;
-            continue;
-        }
-#endif
-#define DC_OROW(Y, A0, A1, A2, A3) \
-        dc_store(dst, H, W, Q, Y, j0, A0); dc_store(dst, H, W, Q, Y, j0 + 1, A1); \
-        dc_store(dst, H, W, Q, Y, j0 + 2, A2); dc_store(dst, H, W, Q, Y, j0 + 3, A3)
-        DC_OROW(y0, a00, a01, a02, a03);
-        DC_OROW(y0 + 1, a10, a11, a12, a13);
-        DC_OROW(y0 + 2, a20, a21, a22, a23);
-        DC_OROW(y0 + 3, a30, a31, a32, a33);
-#undef DC_OROW
+        DC_CHUNK_RANGES(c);
+        for (int y0 = yt; y0 < ye; y0 += DC_BR)
+        for (int j0 = jt; j0 < je; j0 += DC_BJ) {
+            ptrdiff_t base = (ptrdiff_t)(y0 + h) * pitch + (j0 + h);
+            DC_EACH(DC_DECL)
+            DC_CHUNK_SPANS
+            DC_CHUNK_TAPS
+#define DC_OUT(R, J) { float16 v = DC_CHUNK_SUM(R, J); \
+                if (c > 0) v = dc_load(dst, H, W, Q, y0 + R, j0 + J) + v; \
+                dc_store(dst, H, W, Q, y0 + R, j0 + J, v); }
+            DC_EACH(DC_OUT)
+#undef DC_OUT
         }
     }
+#else
+    for (int y0 = yt; y0 < ye; y0 += DC_BR)
+    for (int j0 = jt; j0 < je; j0 += DC_BJ) {
+        ptrdiff_t base = (ptrdiff_t)(y0 + h) * pitch + (j0 + h);
+#define DC_DTOT(R, J) float16 A##R##J = 0.0f;
+        DC_EACH(DC_DTOT)
+#undef DC_DTOT
+        for (int c = 0; c < nchunks; ++c) {
+            DC_CHUNK_RANGES(c);
+            DC_EACH(DC_DECL)
+            DC_CHUNK_SPANS
+            DC_CHUNK_TAPS
+#define DC_ADD(R, J) A##R##J += DC_CHUNK_SUM(R, J);
+            DC_EACH(DC_ADD)
+#undef DC_ADD
+        }
+#define DC_OUT(R, J) dc_store(dst, H, W, Q, y0 + R, j0 + J, A##R##J);
+        DC_EACH(DC_OUT)
+#undef DC_OUT
+    }
+#endif
 }

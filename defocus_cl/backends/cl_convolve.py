@@ -24,7 +24,12 @@ Both tap paths read a quarter-interleaved, zero-padded copy of the image
 On CPUs the spans kernel works on tiles of 64 j x 64 rows and runs the
 kernel rows in chunks of 16 (see ``_tiling`` and ``kernels/convolve_spans.cl``):
 loads, not arithmetic, bound it, and a chunk keeps the rows in use between
-reuses in L1/L2.
+reuses in L1/L2.  Every path sums each chunk (rows ``|dy|`` in ``ACC_CHUNK``)
+from zero, span sums and weighted taps apart, the disk's equal-weight taps
+(``(+-dx, +-dy)``) and span rows (``+-dy``) added before their one multiply:
+short float32 sums keep HDR dark pixels within ~3e-7 relative (docs/design.md
+§5).  GPUs: one 2-row x 1-j register block per work-item (96 floats of
+accumulators), neighbouring work-items on neighbouring float16.
 
 Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
 :meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
@@ -111,12 +116,75 @@ def _direct_taps(weights):
     return dy - h, dx - h, weights[dy, dx]
 
 
-def _tap_tables(dy, dx, w):
-    """int2 (dy, dx) and float32 weights, sorted by dy (the kernel runs kernel rows in chunks)."""
-    dy, dx, w = np.asarray(dy).reshape(-1), np.asarray(dx).reshape(-1), np.asarray(w, np.float64).reshape(-1)
-    o = np.argsort(dy, kind="stable")
-    t = np.stack([dy[o], dx[o]], axis=1).astype(np.int32).reshape(-1, 2)
-    return np.ascontiguousarray(t), np.ascontiguousarray(w[o].astype(np.float32))
+#: kernel rows |dy| per accumulation chunk at most (the kernel sums each chunk's spans and taps
+#: from zero before adding them to the total: shorter float32 sums, see convolve_spans.cl)
+ACC_CHUNK = 8
+
+
+def _grouped_tables(spans, dy, dx, w, chunk):
+    """Device tables of convolve_spans.cl for chunks of ``chunk`` values of ``|dy|``.
+
+    ``spans``: (n, >= 3) int (dy, a, b); taps (dy, dx, w) float64.  Spans at ``dy`` and
+    ``-dy`` with the same (a, b) become a pair; taps of one chunk with equal float32 weights
+    become groups of 4 (then 2, then 1), members ordered by (|dy|, dy, dx).  Returns
+    ``(spans int4, taps int8, tapw float32, chunks int8, nchunks)``."""
+    chunk = max(int(chunk), 1)
+    spans = np.asarray(spans, np.int64).reshape(-1, np.asarray(spans).shape[-1] if np.size(spans) else 4)[:, :3]
+    dy = np.asarray(dy, np.int64).reshape(-1)
+    dx = np.asarray(dx, np.int64).reshape(-1)
+    w32 = np.asarray(w, np.float64).reshape(-1).astype(np.float32)
+    keep = w32 != 0
+    dy, dx, w32 = dy[keep], dx[keep], w32[keep]
+    cs = np.abs(spans[:, 0]) // chunk if len(spans) else np.zeros(0, np.int64)
+    ct = np.abs(dy) // chunk
+    n_chunks = int(max([0] + list(cs + 1) + list(ct + 1)))
+    sp_rows, tap_rows, tap_w, table = [], [], [], []
+    for c in range(n_chunks):
+        entry = [0] * 8
+        # span pairs, then singles
+        mine = [tuple(int(v) for v in sp) for sp, cc in zip(spans, cs) if cc == c]
+        left = set(range(len(mine)))
+        pairs, singles = [], []
+        for i, (y, a, b) in enumerate(mine):
+            if i not in left or y <= 0:
+                continue
+            j = next((k for k in left if k != i and mine[k] == (-y, a, b)), None)
+            if j is not None:
+                pairs.append((y, a, b, -y))
+                left -= {i, j}
+        singles = [(mine[i][0], mine[i][1], mine[i][2], 0) for i in sorted(left)]
+        entry[0] = len(sp_rows)
+        sp_rows += sorted(pairs)
+        entry[1] = len(sp_rows)
+        sp_rows += sorted(singles)
+        # tap groups of equal weight
+        sel = np.nonzero(ct == c)[0]
+        groups = {}
+        for i in sorted(sel, key=lambda i: (abs(dy[i]), dy[i], dx[i])):
+            groups.setdefault(float(w32[i]), []).append((int(dy[i]), int(dx[i])))
+        by_size = {4: [], 2: [], 1: []}
+        for wt, mem in groups.items():
+            k = 0
+            for size in (4, 2, 1):
+                while len(mem) - k >= size:
+                    by_size[size].append((wt, mem[k:k + size]))
+                    k += size
+        for slot, size in zip((2, 3, 4), (4, 2, 1)):
+            entry[slot] = len(tap_rows)
+            for wt, mem in sorted(by_size[size], key=lambda g: (abs(g[1][0][0]), g[1][0])):
+                row = [0] * 8
+                for m, (y, x) in enumerate(mem):
+                    row[2 * m], row[2 * m + 1] = y, x
+                tap_rows.append(row)
+                tap_w.append(wt)
+        if entry[0] == len(sp_rows) and entry[2] == len(tap_rows):
+            continue  # an empty chunk
+        table.append(entry)
+    table.append([len(sp_rows), 0, len(tap_rows), 0, 0, 0, 0, 0])
+    sp = np.asarray(sp_rows, np.int32).reshape(-1, 4)
+    tp = np.asarray(tap_rows, np.int32).reshape(-1, 8)
+    return (np.ascontiguousarray(sp), np.ascontiguousarray(tp), np.asarray(tap_w, np.float32),
+            np.ascontiguousarray(np.asarray(table, np.int32)), len(table) - 1)
 
 
 class ConvolutionEngine:
@@ -153,9 +221,6 @@ class ConvolutionEngine:
     def _options(self):
         # 512-bit vectors: CPU devices only
         return ("-DDC_WIDE=1",) if self._is_cpu() else ()
-
-    def _span_options(self, tj, outer=0, triple=0):
-        return self._options() + (f"-DDC_TILE_JB={tj // 4}", f"-DDC_CHUNK_OUTER={outer}", f"-DDC_TRIPLE={triple}")
 
     def _k(self, filename, name, options=()):
         return self.runtime.kernel(filename, name, options)
@@ -215,20 +280,21 @@ class ConvolutionEngine:
             gh = g.size // 2
             k = np.arange(-gh, gh + 1)
             nz = g != 0
-            rows = _tap_tables(np.zeros(nz.sum(), np.int64), k[nz], g[nz])
-            cols = _tap_tables(k[nz], np.zeros(nz.sum(), np.int64), g[nz])
+            rows = (np.zeros(nz.sum(), np.int64), k[nz], g[nz])
+            cols = (k[nz], np.zeros(nz.sum(), np.int64), g[nz])
             return ConvolutionPlan("separable", gh, n_taps=2 * int(nz.sum()),
                                    cost={"separable": 2 * c["tap"] * nz.sum()},
                                    host={"rows": rows, "cols": cols})
         ddy, ddx, dw = _direct_taps(w)
         cost = {"direct": c["tap"] * ddy.size}
         dec = _span_decomposition(fp)
-        host = {"direct": _tap_tables(ddy, ddx, dw)}
+        host = {"direct": (ddy, ddx, dw)}
         if dec is not None:
             wspan, spans, tdy, tdx, tw = dec
             cost["spans"] = c["prefix"] + c["span"] * len(spans) + c["tap"] * tdy.size
             host["spans"] = spans
-            host["taps"] = _tap_tables(tdy, tdx, tw)
+            host["taps"] = (tdy, tdx, tw)
+            host["wspan"] = wspan
         else:
             wspan, spans = 0.0, np.zeros((0, 4), np.int32)
         # a float32 sum of more than MAX_DIRECT taps drifts past 1e-6 relative
@@ -236,12 +302,15 @@ class ConvolutionEngine:
             return ConvolutionPlan("spans", h, len(spans), int(tdy.size), float(np.float32(wspan)), cost, host=host)
         return ConvolutionPlan("direct", h, 0, int(ddy.size), float(np.float32(wspan)), cost, host=host)
 
-    def _tables(self, p: ConvolutionPlan, name):
-        b = p.buffers.get(name)
+    def _grouped(self, p: ConvolutionPlan, name, chunk):
+        """Device tables (spans, taps, tapw, chunks, nchunks) of table ``name`` for ``chunk``
+        values of |dy| per accumulation chunk (cached on the plan)."""
+        key = ("grouped", name, chunk)
+        b = p.buffers.get(key)
         if b is None:
-            arr = p.host[name]
-            b = tuple(self._upload(a) for a in arr) if isinstance(arr, tuple) else self._upload(arr)
-            p.buffers[name] = b
+            spans = p.host["spans"] if name == "taps" else np.zeros((0, 4), np.int32)
+            sp, tp, tw, ch, n = _grouped_tables(spans, *p.host[name], chunk)
+            b = p.buffers[key] = (self._upload(sp), self._upload(tp), self._upload(tw), self._upload(ch), n)
         return b
 
     # ------------------------------------------------------------------ launch
@@ -269,7 +338,7 @@ class ConvolutionEngine:
     #: 4 / 8 / 32 rows 1.1-1.7x slower; tiles 16 or 32 wide a few % slower.
     SMALL_HALF = 3
     CPU_TILING = ((4, 4, 1 << 30, 0), (64, 64, 16, 1))
-    GPU_TILING = (4, 4, 1 << 30, 0)
+    GPU_TILING = (1, 2, 2 * ACC_CHUNK, 0)
 
     def _tiling(self, half=0):
         """(tile_j, tile_rows, chunk_rows, chunk_outer) of the spans kernel."""
@@ -284,40 +353,30 @@ class ConvolutionEngine:
             t = self.GPU_TILING
         tj, tr, ck = t[:3]
         outer = int(t[3]) if len(t) > 3 else 0
-        return (round_up(max(int(tj), 4), 4), round_up(max(int(tr), 4), 4), max(int(ck), 1), 1 if outer else 0)
+        br, bj = self._block()
+        return (round_up(max(int(tj), bj), bj), round_up(max(int(tr), br), br), max(int(ck), 1), 1 if outer else 0)
 
-    def _chunk_table(self, p, name, span_dy, tap_dy, chunk_rows):
-        """int2 (first span, first tap) of each kernel-row chunk, plus the end."""
-        key = ("chunks", name, chunk_rows)
-        b = p.buffers.get(key)
-        if b is None:
-            span_dy = np.asarray(span_dy, np.int64)
-            tap_dy = np.asarray(tap_dy, np.int64)
-            lo_dy = min([p.half * -1] + [int(v) for v in span_dy[:1]] + [int(v) for v in tap_dy[:1]])
-            edges = np.arange(lo_dy, p.half + chunk_rows + 1, chunk_rows)
-            cs = np.searchsorted(span_dy, edges, side="left")
-            ct = np.searchsorted(tap_dy, edges, side="left")
-            tab = np.stack([cs, ct], axis=1)
-            # drop empty chunks (keep the first row and the end)
-            keep = [0] + [i for i in range(1, len(tab)) if (tab[i] != tab[i - 1]).any()]
-            tab = tab[keep]
-            if len(tab) < 2:
-                tab = np.array([[0, 0], [0, 0]])
-            tab[-1] = (span_dy.size, tap_dy.size)
-            arr = np.ascontiguousarray(tab, dtype=np.int32)
-            b = p.buffers[key] = (self._upload(arr), len(arr) - 1)
-        return b
+    def _block(self):
+        """(rows, j) of the spans kernel's register block: CPU 4 x 2 (2-3 float16 accumulators
+        each, in 32 zmm registers), GPU 2 x 1 (96 floats per work-item, coalesced j)."""
+        return (4, 2) if self._is_cpu() else (2, 1)
 
-    def _taps(self, lay, hl, dst, H, W, Q, h, pitch, spans, wspan, taps, chunks, wait_for, triple=0):
+    def _taps(self, lay, hl, dst, H, W, Q, h, pitch, tables, wspan, wait_for, triple=0):
         tj, tr, _, outer = self._tiling(h)
-        k = self._k(SPANS_FILE, "convolve_spans", self._span_options(tj, outer, triple))
-        lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (16, 4))
+        br, bj = self._block()
+        opts = self._options() + (f"-DDC_TILE_J={tj}", f"-DDC_CHUNK_OUTER={outer}", f"-DDC_TRIPLE={triple}",
+                                  f"-DDC_BR={br}", f"-DDC_BJ={bj}")
+        k = self._k(SPANS_FILE, "convolve_spans", opts)
+        lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (32, 4))
         gx = round_up(-(-Q // tj), lx)
         gy = round_up(-(-H // tr), ly)
         i32 = np.int32
+        wsh = np.float32(wspan)
+        wsl = np.float32(float(wspan) - float(wsh))
+        spans, taps, tapw, chunks, nchunks = tables
         return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hl, dst,
                  i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(tr),
-                 spans, np.float32(wspan), taps[0], taps[1], chunks[0], i32(chunks[1]),
+                 spans, wsh, wsl, taps, tapw, chunks, i32(nchunks),
                  wait_for=wait_for)
 
     @staticmethod
@@ -377,28 +436,20 @@ class ConvolutionEngine:
         q = self.runtime.queue
         if kind == "identity":
             return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
-        ck = self._tiling(p.half)[2]
+        ck = min(max(self._tiling(p.half)[2] // 2, 1), ACC_CHUNK)
         if kind == "separable":
             tmp = self._buffer("separable_tmp", H * W * 16)
-            rows, cols = self._tables(p, "rows"), self._tables(p, "cols")
             h = p.half
-            nt = len(p.host["rows"][1])
-            crow = self._chunk_table(p, "rows", [], np.zeros(nt), ck)
-            ccol = self._chunk_table(p, "cols", [], p.host["cols"][0][:, 0], ck)
             lay, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
-            ev = self._taps(lay, lay, tmp, H, W, Q, h, pitch, rows[0], 0.0, rows, crow, [ev])
+            ev = self._taps(lay, lay, tmp, H, W, Q, h, pitch, self._grouped(p, "rows", ck), 0.0, [ev])
             lay, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
-            return self._taps(lay, lay, dst, H, W, Q, h, pitch, cols[0], 0.0, cols, ccol, [ev])
+            return self._taps(lay, lay, dst, H, W, Q, h, pitch, self._grouped(p, "cols", ck), 0.0, [ev])
         if kind == "direct":
-            taps = self._tables(p, "direct")
-            ch = self._chunk_table(p, "direct", [], p.host["direct"][0][:, 0], ck)
             lay, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
-            return self._taps(lay, lay, dst, H, W, Q, p.half, pitch, taps[0], 0.0, taps, ch, [ev])
+            return self._taps(lay, lay, dst, H, W, Q, p.half, pitch, self._grouped(p, "direct", ck), 0.0, [ev])
         lay, hl, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
-        spans = self._tables(p, "spans")
-        taps = self._tables(p, "taps")
-        ch = self._chunk_table(p, "spans", p.host["spans"][:, 0], p.host["taps"][0][:, 0], ck)
-        return self._taps(lay, hl, dst, H, W, Q, p.half, pitch, spans, p.span_weight, taps, ch, [ev], triple=1)
+        return self._taps(lay, hl, dst, H, W, Q, p.half, pitch, self._grouped(p, "taps", ck), p.host["wspan"],
+                          [ev], triple=1)
 
     def beta(self, dst, height, width, footprint, wait_for=None):
         """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.
