@@ -253,3 +253,62 @@ def test_tilings(engine, tiling, r, path):
     assert rel_l2(out, brute_convolve(img, fp)) <= REL
     g = Gaussian().footprint(2.0)
     assert rel_l2(run(eng, img, g), brute_convolve(img, g)) <= REL
+
+
+# ------------------------------------------------------------- accumulation
+def _hdr_points(n, seed=0):
+    """The benchmark's HDR case: 1e-3 (+ up to 1e-4 noise), 1e4 points every 64 px, four channels alike."""
+    rng = np.random.default_rng(seed)
+    x = np.repeat(1e-3 + 1e-4 * rng.random((n, n, 1)), 4, axis=2)
+    x[32::64, 32::64, :] = 1e4
+    return x.astype(np.float32).astype(np.float64)
+
+
+@pytest.mark.parametrize("r", [2.0, 8.0] if TINY else [2.0, 8.0, 32.0])
+def test_hdr_points_dark_pixels_within_3e7(engine, r):
+    """benchmarks/bench_blur.py's HDR case: short per-chunk sums keep the dark pixels (float64
+    result < 1e-2) within 3e-7 relative (one running float32 sum gave 9.8e-7 at r=8 and
+    1.4e-6 at r=32, cv2.filter2D 3.4e-7 / 9.5e-8 / 9.6e-8 at r=2 / 8 / 32)."""
+    n = 128 if TINY else 256
+    img = _hdr_points(n)
+    fp = Disk().footprint(r)
+    ref = brute_convolve(img, fp)
+    dark = ref < 1e-2
+    assert dark.sum() > 1000
+    out = run(engine, img, fp).astype(np.float64)
+    rel = np.abs(out - ref)[dark] / ref[dark]
+    assert rel.max() <= 3e-7, rel.max()
+
+
+@pytest.mark.parametrize("fp_factory", [lambda: Disk().footprint(8.0), lambda: Disk().footprint(32.5),
+                                        lambda: Polygon(5, 0.3).footprint(9.0), lambda: Gaussian().footprint(3.0)])
+@pytest.mark.parametrize("chunk", [1, 3, 8])
+def test_grouped_tables_rebuild_the_kernel(engine, fp_factory, chunk):
+    """The grouped tables (span pairs, equal-weight tap groups, chunks by |dy|) hold every
+    kernel weight once, in float32; the disk's taps come in groups of four."""
+    from defocus_cl.backends.cl_convolve import _grouped_tables
+    fp = fp_factory()
+    p = engine.plan(fp)
+    h = fp.half
+    for name in [n for n in ("taps", "direct") if n in p.host]:
+        spans = p.host["spans"] if name == "taps" else np.zeros((0, 4), np.int32)
+        sp, tp, tw, ch, n = _grouped_tables(spans, *p.host[name], chunk)
+        k = np.zeros((2 * h + 1, 2 * h + 1))
+        assert n == len(ch) - 1 and ch[-1][0] == len(sp) and ch[-1][2] == len(tp)
+        for c in range(n):
+            e, f = ch[c], ch[c + 1]
+            for i in range(e[0], f[0]):
+                rows = (sp[i][0], sp[i][3]) if i < e[1] else (sp[i][0],)
+                assert i >= e[1] or sp[i][3] == -sp[i][0] != 0
+                for y in rows:
+                    assert abs(y) // chunk == abs(sp[e[0]][0]) // chunk if e[1] > e[0] else True
+                    k[y + h, sp[i][1] + h:sp[i][2] + h + 1] += np.float32(p.host["wspan"])
+            for size, (a, b) in zip((4, 2, 1), ((e[2], e[3]), (e[3], e[4]), (e[4], f[2]))):
+                for i in range(a, b):
+                    for m in range(size):
+                        y, x = tp[i][2 * m], tp[i][2 * m + 1]
+                        k[y + h, x + h] += tw[i]
+        assert np.array_equal(k, fp.weights.astype(np.float32).astype(np.float64))
+        if fp.aperture == "disk" and name == "taps":
+            assert (ch[:-1, 3] - ch[:-1, 2]).sum() * 4 >= 0.9 * p.n_taps   # most taps in quads
+            assert (ch[:-1, 1] - ch[:-1, 0]).sum() * 2 + 1 == p.n_spans    # every row but dy=0 paired
