@@ -43,15 +43,23 @@ class CLIError(Exception):
 # ---------------------------------------------------------------------------
 # shared helpers
 # ---------------------------------------------------------------------------
-def _render_options(p, *, focus=True):
-    g = p.add_argument_group("render options (override the scene file's [defaults])")
-    g.add_argument("--model", choices=MODELS,
-                   help="defocus model (default: the scene's, else coombs)")
-    g.add_argument("--aperture", metavar="A", help="disk | gaussian | polygon | polygon:N (default disk)")
-    g.add_argument("--boundary", choices=BOUNDARIES, help="frame boundary (default zero)")
+def _render_options(p, *, focus=True, base=None):
+    """``base``: the built-in defaults of a command without a scene file (the demo's)."""
+    if base is None:
+        g = p.add_argument_group("render options (each default: the scene file's [defaults], else the built-in)")
+        where = "the scene file's [defaults], else "
+        base = DEFAULTS
+    else:
+        g = p.add_argument_group("render options")
+        where = ""
+    g.add_argument("--model", choices=MODELS, help=f"defocus model (default: {where}{base['model']})")
+    g.add_argument("--aperture", metavar="A",
+                   help=f"disk | gaussian | polygon | polygon:N (default: {where}{base['aperture']})")
+    g.add_argument("--boundary", choices=BOUNDARIES, help=f"frame boundary (default: {where}{base['boundary']})")
     g.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="compute backend (default auto: OpenCL if a device exists)")
-    g.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb/auto")
+    g.add_argument("--samples", type=_positive_int, metavar="S",
+                   help=f"aperture samples of rpb/auto (default: {where}the model's own)")
     if focus:
         g.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     g.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
@@ -90,9 +98,15 @@ def _settings(args, file_defaults, base=DEFAULTS):
     return out
 
 
-def _load(path, stream=False):
+def _nonfinite_option(p):
+    p.add_argument("--nonfinite", choices=("raise", "zero"),
+                   help="NaN/Inf colour where alpha > 0 in a layer: raise an error, or replace it with 0 "
+                        "(default: the scene file's nonfinite keys, else raise)")
+
+
+def _load(path, stream=False, args=None):
     from .scenefile import load_scene
-    return load_scene(path, stream=stream)
+    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None))
 
 
 def _camera_for(scene, args, source, *, focus=None):
@@ -137,7 +151,7 @@ def _budget(args):
 
 def _prepared(args, *, stream=False):
     """``(scene, settings, backend)`` of a command on one SCENE file."""
-    sf = _load(args.scene, stream=stream)
+    sf = _load(args.scene, stream=stream, args=args)
     return _camera_for(sf.scene, args, args.scene), _settings(args, sf.defaults), _backend(args.backend)
 
 
@@ -216,7 +230,7 @@ def _add_demo(sub):
     _output_option(p, "defocus_demo.png", "output image (default defocus_demo.png)")
     p.add_argument("--size", type=_parse_size, default=None, metavar="WxH", help="image size (default 384x256)")
     p.add_argument("--save-scene", metavar="EXR", help="also write the demo's layers as a layered EXR")
-    _render_options(p)
+    _render_options(p, base=DEMO_DEFAULTS)
     p.add_argument("--half", action="store_true", help="write a half-float EXR")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
     _progress_option(p)
@@ -259,6 +273,7 @@ def _add_render(sub):
                    help="read the layer images a region at a time and write OUT pass by pass: host memory "
                         "stays about a band of rows, however large the frame")
     _budget_option(p)
+    _nonfinite_option(p)
     _progress_option(p)
     p.set_defaults(func=cmd_render)
 
@@ -470,6 +485,7 @@ def _add_sweep(sub):
     _render_options(p, focus=False)
     p.add_argument("--half", action="store_true", help="write half-float EXR frames")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
+    _nonfinite_option(p)
     p.set_defaults(func=cmd_sweep)
 
 
@@ -494,7 +510,7 @@ def _check_existing(path, focus):
 def cmd_sweep(args):
     focuses = parse_range(args.focus)
     paths = [frame_path(args.output, args.start + i) for i in range(len(focuses))]
-    sf = _load(args.scene)
+    sf = _load(args.scene, args=args)
     if sf.scene.camera is None:
         raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")
     settings = _settings(args, sf.defaults)
@@ -541,12 +557,13 @@ def _add_compare(sub):
     p.add_argument("scene", metavar="SCENE")
     _output_option(p, help="sheet image (.png, .tif or .exr)")
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
-    p.add_argument("--aperture", metavar="A", help="aperture (default: the scene's, else disk)")
+    p.add_argument("--aperture", metavar="A", help="aperture (default: the scene file's [defaults], else disk)")
     p.add_argument("--backend", default="auto", choices=BACKENDS)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
     p.add_argument("--no-matplotlib", action="store_true", help="draw with NumPy even if matplotlib is installed")
+    _nonfinite_option(p)
     _progress_option(p)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
     p.set_defaults(func=cmd_compare)
@@ -620,6 +637,7 @@ def _add_plan(sub):
     p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
     _render_options(p)
     _budget_option(p)
+    _nonfinite_option(p)
     p.set_defaults(func=cmd_plan)
 
 

@@ -13,6 +13,7 @@ TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
     aperture = "disk"             # disk | gaussian | polygon | polygon:N
     boundary = "epc"              # zero | epc
     samples = 128                 # rpb aperture samples
+    nonfinite = "raise"           # raise | zero: NaN/Inf colour where alpha > 0 (a layer may say too)
 
     [[layers]]                    # any order; sorted by depth
     name = "foreground"           # optional (default: the image's stem)
@@ -55,8 +56,10 @@ __all__ = ["SceneFile", "SceneFileError", "load_scene", "save_layered_exr", "cam
 
 TOP_KEYS = ("camera", "defaults", "layers")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
-LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage")
-DEFAULT_KEYS = RENDER_KEYS
+LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
+#: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
+DEFAULT_KEYS = RENDER_KEYS + ("nonfinite",)
+NONFINITE = ("raise", "zero")
 _CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 
 
@@ -119,6 +122,8 @@ def _check_defaults(path, where, raw: dict) -> dict:
             except ValueError as exc:
                 raise SceneFileError(f"{path}: {where} aperture: {exc}") from None
             out[key] = value
+        elif key == "nonfinite":
+            out[key] = _string(path, where, key, value, NONFINITE)
         elif key == "samples":
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise SceneFileError(f"{path}: {where} samples must be a positive integer, got {value!r}")
@@ -155,7 +160,7 @@ def _camera(path, raw, image_width):
 # ---------------------------------------------------------------------------
 # TOML
 # ---------------------------------------------------------------------------
-def _load_toml(path, stream=False):
+def _load_toml(path, stream=False, nonfinite=None):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -197,7 +202,8 @@ def _load_toml(path, stream=False):
         name = t.get("name")
         if name is not None:
             name = _string(path, where, "name", name)
-        specs.append((where, img, name, depth, coc, alpha, cs, sub))
+        nf = None if "nonfinite" not in t else _string(path, where, "nonfinite", t["nonfinite"], NONFINITE)
+        specs.append((where, img, name, depth, coc, alpha, cs, sub, nf))
 
     defaults = doc.get("defaults", {})
     if not isinstance(defaults, dict):
@@ -213,39 +219,74 @@ def _load_toml(path, stream=False):
     if raw_cam is not None:
         _camera(path, raw_cam, None)  # keys and values; sensor_width needs the image width below
 
-    # 2. the images
-    layers_in = []
-    for where, img, name, depth, coc, alpha, cs, sub in specs:
+    # 2. names, then every image's header (size), then the camera with the real width: all of
+    #    it before any pixel is read (a 24000^2 layer takes minutes to scan)
+    # the NaN/Inf policy: the caller's (--nonfinite), else the layer's, else [defaults]
+    specs = [(where, img, name or os.path.splitext(os.path.basename(img))[0], depth, coc, alpha, cs, sub,
+              nonfinite or nf or defaults.get("nonfinite", "raise"))
+             for where, img, name, depth, coc, alpha, cs, sub, nf in specs]
+    _unique_names(path, [s[2] for s in specs])
+    sizes = []
+    for where, img, name, depth, coc, alpha, cs, sub, nf in specs:
         full = img if os.path.isabs(img) else os.path.join(base, img)
-        name = name or os.path.splitext(os.path.basename(img))[0]
+        try:
+            h, w, _, _ = dio.read_spec(full, subimage=sub)
+        except dio.ImageIOError as exc:
+            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
+        sizes.append((where, name, h, w))
+    _same_size(path, sizes)
+    camera = None if raw_cam is None else _camera(path, raw_cam, sizes[0][3])
+
+    # 3. the pixels
+    layers_in = []
+    for where, img, name, depth, coc, alpha, cs, sub, nf in specs:
+        full = img if os.path.isabs(img) else os.path.join(base, img)
         try:
             if stream:  # read region by region at render time (validated here, in bands)
-                rgba = FileLayer(full, depth=depth, coc=coc, name=name, alpha=alpha, colorspace=cs, subimage=sub)
+                rgba = FileLayer(full, depth=depth, coc=coc, name=name, alpha=alpha, colorspace=cs, subimage=sub,
+                                 nonfinite=nf)
             else:
                 rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
         except dio.ImageIOError as exc:
             raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
         except (ValueError, TypeError) as exc:
             raise SceneFileError(f"{path}: {where}: {exc}") from None
-        layers_in.append((where, name, rgba, depth, coc))
-    camera = None if raw_cam is None else _camera(path, raw_cam, layers_in[0][2].shape[1])
+        layers_in.append((where, name, rgba, depth, coc, nf))
     return _build(path, layers_in, camera, defaults)
+
+
+def _nonfinite(path, value):
+    if value is not None and value not in NONFINITE:
+        raise ValueError(f"{path}: nonfinite must be one of {list(NONFINITE)}, got {value!r}")
+    return value
+
+
+def _unique_names(path, names):
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup is not None:
+        raise SceneFileError(f"{path}: layer name {dup!r} is used twice; give each layer its own name")
+
+
+def _same_size(path, sizes):
+    """``sizes``: ``(where, name, height, width)`` per layer, from the headers."""
+    where0, name0, h0, w0 = sizes[0]
+    for where, name, h, w in sizes[1:]:
+        if (h, w) != (h0, w0):
+            raise SceneFileError(f"{path}: {where}: layer {name!r} of {w} x {h} px differs from layer {name0!r} "
+                                 f"({where0}) of {w0} x {h0} px; every layer must have the same size")
 
 
 def _build(path, layers_in, camera, defaults):
     layers = []
-    for where, name, rgba, depth, coc in layers_in:
+    for where, name, rgba, depth, coc, nonfinite in layers_in:
         if isinstance(rgba, Layer):  # a FileLayer, built and validated already
             layers.append(rgba)
             continue
         try:
-            layers.append(Layer(rgba, depth=depth, coc=coc, name=name))
+            layers.append(Layer(rgba, depth=depth, coc=coc, name=name, nonfinite=nonfinite))
         except (ValueError, TypeError) as exc:
             raise SceneFileError(f"{path}: {where}: {exc}") from None
-    names = [lay.name for lay in layers]
-    dup = next((n for n in names if names.count(n) > 1), None)
-    if dup is not None:
-        raise SceneFileError(f"{path}: layer name {dup!r} is used twice; give each layer its own name")
+    _unique_names(path, [lay.name for lay in layers])
     try:
         scene = Scene(layers, camera=camera)
     except (ValueError, TypeError) as exc:
@@ -263,15 +304,19 @@ def camera_attributes(camera) -> dict:
     return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
 
 
-def _load_exr(path, stream=False):
-    try:
-        # streaming: the headers now, each part's pixels region by region at render time
-        parts = ([(n, a, None) for n, a in dio.read_part_headers(path)] if stream else dio.read_parts(path))
+def _load_exr(path, stream=False, nonfinite=None):
+    try:  # every header first: the pixels are read only once every check passed
+        parts = dio.read_part_headers(path)
+        sizes = [dio.read_spec(path, subimage=k)[:2] for k in range(len(parts))]
     except dio.ImageIOError as exc:
         raise SceneFileError(str(exc)) from None
     P = dio.ATTR_PREFIX
+    first = parts[0][1]
+    raw = {key: first[P + "default_" + key] for key in DEFAULT_KEYS if P + "default_" + key in first}
+    defaults = _check_defaults(path, "part 0", raw)
+    policy = nonfinite or defaults.get("nonfinite", "raise")
     layers_in = []
-    for k, (name, attrs, rgba) in enumerate(parts):
+    for k, (name, attrs) in enumerate(parts):
         where = f"part {k}" + (f" ({name!r})" if name else "")
         depth, coc = attrs.get(P + "depth"), attrs.get(P + "coc")
         if (depth is None) == (coc is None):
@@ -281,13 +326,9 @@ def _load_exr(path, stream=False):
         key = P + ("depth" if depth is not None else "coc")
         val = _number(path, where, key, depth if depth is not None else coc, positive=depth is not None)
         d, c = (val if depth is not None else None), (val if coc is not None else None)
-        if stream:
-            try:
-                rgba = FileLayer(path, depth=d, coc=c, name=name or f"part{k}", subimage=k)
-            except (ValueError, TypeError, dio.ImageIOError) as exc:
-                raise SceneFileError(f"{path}: {where}: {exc}") from None
-        layers_in.append((where, name or f"part{k}", rgba, d, c))
-    first = parts[0][1]
+        layers_in.append((where, name or f"part{k}", None, d, c))
+    _unique_names(path, [lay[1] for lay in layers_in])
+    _same_size(path, [(where, name, h, w) for (where, name, *_), (h, w) in zip(layers_in, sizes)])
     present = [a for a in _CAM_ATTRS if P + a in first]
     camera = None
     if present:
@@ -302,8 +343,18 @@ def _load_exr(path, stream=False):
     elif any(d is not None for _, _, _, d, _ in layers_in):
         raise SceneFileError(f"{path}: parts give {P}depth but part 0 has no camera attributes "
                              f"({', '.join(P + a for a in _CAM_ATTRS)})")
-    raw = {key: first[P + "default_" + key] for key in DEFAULT_KEYS if P + "default_" + key in first}
-    defaults = _check_defaults(path, "part 0", raw)
+    # the pixels: streaming reads each part region by region at render time (scanned here)
+    try:
+        pixels = [None] * len(parts) if stream else [rgba for _, _, rgba in dio.read_parts(path)]
+    except dio.ImageIOError as exc:
+        raise SceneFileError(str(exc)) from None
+    for k, ((where, name, _, d, c), rgba) in enumerate(zip(layers_in, pixels)):
+        if stream:
+            try:
+                rgba = FileLayer(path, depth=d, coc=c, name=name, subimage=k, nonfinite=policy)
+            except (ValueError, TypeError, dio.ImageIOError) as exc:
+                raise SceneFileError(f"{path}: {where}: {exc}") from None
+        layers_in[k] = (where, name, rgba, d, c, policy)
     return _build(path, layers_in, camera, defaults)
 
 
@@ -325,13 +376,17 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
     return dio.write_parts(path, parts, half=half, attributes=common)
 
 
-def load_scene(path, *, stream=False) -> SceneFile:
+def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
     ``stream=True``: the layers are :class:`~defocus_cl.FileLayer` objects (one per image
     file, or per part of a layered EXR), read region by region when rendered (with
     :func:`defocus_cl.render_to_file` the frame streams through; each layer is scanned once
-    here)."""
+    here).  ``nonfinite`` ("raise" or "zero"), when given, is every layer's NaN/Inf policy
+    (:class:`~defocus_cl.Layer`), over the file's ``nonfinite`` keys.
+
+    Every check that needs no pixels -- keys and values, layer names, the images' sizes (from
+    their headers), the camera -- runs for every layer before any pixel is read."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise SceneFileError(f"{path}: no such scene file")
@@ -339,8 +394,8 @@ def load_scene(path, *, stream=False) -> SceneFile:
         raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
-        return _load_toml(path, stream)
+        return _load_toml(path, stream, _nonfinite(path, nonfinite))
     if ext == ".exr":
-        return _load_exr(path, stream)
+        return _load_exr(path, stream, _nonfinite(path, nonfinite))
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
                          "or a layered .exr")

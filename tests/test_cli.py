@@ -380,3 +380,35 @@ def test_plan_prints_what_would_run_and_renders_nothing(scene_dir, capsys):
     rc, out, err = run(["plan", scene_dir / "coc.toml", "--max-device-mb", "0.01", *NP], capsys)
     assert rc == 0, err
     assert int(out.split("passes ")[1].split(",")[0]) > 1
+
+
+def test_nonfinite_from_the_command_line(tmp_path, capsys):
+    bad = np.full((6, 8, 4), 0.5, np.float32)
+    bad[..., 3] = 1.0
+    bad[2, 3, 0] = np.nan
+    dio.write_image(tmp_path / "nan.exr", bad)
+    (tmp_path / "s.toml").write_text('[[layers]]\nimage = "nan.exr"\ncoc = 1.0\n')
+    args = ["render", tmp_path / "s.toml", "-o", tmp_path / "o.exr", *NP]
+    rc, _, err = run(args, capsys)
+    _one_line_error(rc, err, "nonfinite='zero'")
+    with pytest.warns(RuntimeWarning, match="set to 0"):
+        rc, out, err = run([*args, "--nonfinite", "zero"], capsys)
+    assert rc == 0, err
+    assert np.all(np.isfinite(dio.read_image(tmp_path / "o.exr")))
+    (tmp_path / "s.toml").write_text('[defaults]\nnonfinite = "zero"\n[[layers]]\nimage = "nan.exr"\ncoc = 1.0\n')
+    with pytest.warns(RuntimeWarning, match="set to 0"):
+        rc, _, err = run(args, capsys)
+    assert rc == 0, err
+    rc, _, err = run([*args, "--nonfinite", "raise"], capsys)  # the command line overrides the file
+    _one_line_error(rc, err, "NaN/Inf")
+
+
+def test_render_help_says_where_each_default_comes_from(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["render", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "frame boundary (default: the scene file's [defaults], else zero)" in text
+    assert "--nonfinite {raise,zero}" in text
+    with pytest.raises(SystemExit):
+        cli.main(["demo", "--help"])
+    assert "frame boundary (default: epc)" in " ".join(capsys.readouterr().out.split())

@@ -230,3 +230,96 @@ def test_layered_exr_rejections(tmp_path):
         load_scene(tmp_path / "trunc.exr")
     with pytest.raises(ValueError, match="unknown default"):
         save_layered_exr(tmp_path / "x.exr", dc.Scene([dc.Layer(img, coc=0.0)]), defaults={"speed": 1})
+
+
+# ---------------------------------------------------------------------------
+# cheap checks first: nothing that needs no pixels waits for the pixels
+# ---------------------------------------------------------------------------
+@pytest.fixture
+def no_pixels(monkeypatch):
+    """``no_pixels()``: from then on reading any pixel fails the test; headers may be read."""
+    def refuse(*a, **k):
+        raise AssertionError("pixels were read before the header-only checks")
+
+    def start():
+        for name in ("read_image", "read_rows", "read_parts"):
+            monkeypatch.setattr(dio, name, refuse)
+    return start
+
+
+SECOND_FG = '[[layers]]\nname = "fg"\nimage = "bg.exr"\ncoc = 2.0\n'
+
+
+@pytest.mark.parametrize("stream", [False, True])
+@pytest.mark.parametrize("text,match", [
+    # the same name twice (the duplicate is the last layer: every image before it is real)
+    ('[[layers]]\nname = "fg"\nimage = "fg.png"\ncoc = 1.0\n' + SECOND_FG, "layer name 'fg' is used twice"),
+    # a camera the lens refuses, with sensor_width (needs the image width, from the header)
+    ('[camera]\nfocal_length = 0.05\nf_number = 2.0\nfocus_distance = 0.04\nsensor_width = 0.036\n'
+     '[[layers]]\nimage = "fg.png"\ndepth = 1.0\n', r"\[camera\]"),
+    # sizes that differ
+    ('[[layers]]\nimage = "fg.png"\ncoc = 1.0\n[[layers]]\nimage = "small.exr"\ncoc = 2.0\n',
+     "layer 'small' of 3 x 3 px differs from layer 'fg'"),
+])
+def test_header_only_checks_run_before_any_pixel_is_read(tmp_path, no_pixels, stream, text, match):
+    _layers(tmp_path)
+    dio.write_image(tmp_path / "small.exr", np.ones((3, 3, 4), np.float32))
+    no_pixels()
+    with pytest.raises(SceneFileError, match=match):
+        load_scene(_write(tmp_path, text), stream=stream)
+
+
+def test_layered_exr_headers_are_checked_before_its_pixels(tmp_path, no_pixels):
+    sc = dc.Scene([dc.Layer(np.ones((4, 5, 4)), coc=1.0, name="a"), dc.Layer(np.ones((4, 5, 4)), coc=2.0, name="b")])
+    save_layered_exr(tmp_path / "l.exr", sc)
+    dio.write_parts(tmp_path / "nodepth.exr", [("a", np.ones((4, 5, 4)), {"defocus_cl:coc": 1.0}),
+                                           ("b", np.ones((4, 5, 4)), {"defocus_cl:coc": 2.0}),
+                                           ("c", np.ones((4, 5, 4)), {})])  # no depth/coc
+    no_pixels()
+    with pytest.raises(SceneFileError, match="part 2 .*needs exactly one"):
+        load_scene(tmp_path / "nodepth.exr")
+    with pytest.raises(AssertionError, match="pixels were read"):  # a good file gets to its pixels
+        load_scene(tmp_path / "l.exr")
+
+
+# ---------------------------------------------------------------------------
+# nonfinite: the NaN policy the error message advises, from the file and the command line
+# ---------------------------------------------------------------------------
+def _nan_layers(d):
+    bad = np.full((6, 8, 4), 0.5, np.float32)
+    bad[..., 3] = 1.0
+    bad[2, 3, 0] = np.nan
+    dio.write_image(d / "nan.exr", bad)
+    dio.write_image(d / "ok.exr", np.ones((6, 8, 4), np.float32))
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_nonfinite_from_the_layer_or_the_defaults(tmp_path, stream):
+    _nan_layers(tmp_path)
+    layers = '[[layers]]\nimage = "nan.exr"\ncoc = 1.0\n{key}[[layers]]\nimage = "ok.exr"\ncoc = 3.0\n'
+    with pytest.raises(SceneFileError, match="nonfinite='zero'"):
+        load_scene(_write(tmp_path, layers.format(key="")), stream=stream)
+    for text in (layers.format(key='nonfinite = "zero"\n'),
+                 '[defaults]\nnonfinite = "zero"\n' + layers.format(key="")):
+        with pytest.warns(RuntimeWarning, match="set to 0"):
+            sf = load_scene(_write(tmp_path, text), stream=stream)
+        nan_layer = next(lay for lay in sf.scene.input_layers if lay.name == "nan")
+        assert np.all(np.isfinite(nan_layer.region((0, 6, 0, 8))))
+    # the caller's choice wins over the file's
+    with pytest.raises(SceneFileError, match="NaN/Inf"):
+        load_scene(_write(tmp_path, layers.format(key='nonfinite = "zero"\n')), stream=stream, nonfinite="raise")
+    with pytest.raises(SceneFileError, match=r"nonfinite must be one of \['raise', 'zero'\]"):
+        load_scene(_write(tmp_path, layers.format(key='nonfinite = "ignore"\n')))
+
+
+def test_nonfinite_in_a_layered_exr_default(tmp_path):
+    _nan_layers(tmp_path)
+    bad = dio.read_image(tmp_path / "nan.exr")
+    dio.write_parts(tmp_path / "l.exr", [("nan", bad, {"defocus_cl:coc": 1.0}),
+                                         ("ok", np.ones((6, 8, 4)), {"defocus_cl:coc": 3.0})],
+                    attributes={"defocus_cl:default_nonfinite": "zero"})
+    with pytest.warns(RuntimeWarning):
+        sf = load_scene(tmp_path / "l.exr")
+    assert sf.defaults["nonfinite"] == "zero"
+    with pytest.raises(SceneFileError, match="NaN/Inf"):
+        load_scene(tmp_path / "l.exr", nonfinite="raise")
