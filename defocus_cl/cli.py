@@ -149,6 +149,39 @@ def _budget(args):
     return None if mb is None else int(mb * 2**20)
 
 
+def _gib(n):
+    return f"{n / 2**30:.1f} GiB"
+
+
+def _host_need(h, w, n, be, frames=1):
+    """``(bytes an in-memory render needs, bytes available or None)``."""
+    from .planner import memory
+    return memory.host_frame_bytes(h, w, n, be.dtype.itemsize, frames=frames), memory.available_host_bytes()
+
+
+def _require_host_memory(what, h, w, n, be, frames=1):
+    """Refuse, before allocating, a render that cannot fit the host's memory."""
+    need, avail = _host_need(h, w, n, be, frames)
+    if avail is not None and need > avail:
+        from .errors import HostMemoryError
+        raise HostMemoryError(f"{what}: {w} x {h} px with {n} layer(s) needs about {_gib(need)} ({need} bytes) of "
+                              f"host memory, {_gib(avail)} ({avail} bytes) is available; `render --stream` "
+                              "renders a scene file of any size in about a band of rows")
+
+
+def _fits_in_memory(args):
+    """False (with a note) when ``render``'s frame would not fit the host's memory at once."""
+    from .scenefile import frame_size
+    h, w, n = frame_size(args.scene)
+    need, avail = _host_need(h, w, n, _backend(args.backend))
+    if avail is None or need <= avail:
+        return True
+    print(f"{PROG}: note: {args.scene}: {w} x {h} px with {n} layer(s) needs about {_gib(need)} of host memory "
+          f"at once, {_gib(avail)} is available: rendering with --stream (a band of rows at a time)",
+          file=sys.stderr)
+    return False
+
+
 def _prepared(args, *, stream=False):
     """``(scene, settings, backend)`` of a command on one SCENE file."""
     sf = _load(args.scene, stream=stream, args=args)
@@ -241,6 +274,7 @@ def cmd_demo(args):
     from .demo import DEMO_SIZE, demo_scene
     w, h = args.size or DEMO_SIZE
     settings = _settings(args, None, DEMO_DEFAULTS)
+    _require_host_memory(f"demo --size {w}x{h}", h, w, 3, _backend(args.backend))
     with WorkBar("demo", force=_forced(args)) as bar:
         bar.note(f"building the {w} x {h} scene")
         scene = _camera_for(demo_scene(w, h), args, "demo")
@@ -279,10 +313,11 @@ def _add_render(sub):
 
 
 def cmd_render(args):
-    scene, settings, be = _prepared(args, stream=args.stream)
+    stream = args.stream or not _fits_in_memory(args)  # checked from the headers, before any pixel
+    scene, settings, be = _prepared(args, stream=stream)
     attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:
-        if args.stream:
+        if stream:
             from .stream import render_to_file
             _check_output_flags(args.output, args)
             t0 = time.perf_counter()
@@ -510,6 +545,9 @@ def _check_existing(path, focus):
 def cmd_sweep(args):
     focuses = parse_range(args.focus)
     paths = [frame_path(args.output, args.start + i) for i in range(len(focuses))]
+    from .scenefile import frame_size
+    h, w, n = frame_size(args.scene)
+    _require_host_memory(f"sweep {args.scene}", h, w, n, _backend(args.backend))
     sf = _load(args.scene, args=args)
     if sf.scene.camera is None:
         raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")
@@ -571,6 +609,9 @@ def _add_compare(sub):
 
 def cmd_compare(args):
     from . import _sheet
+    from .scenefile import frame_size
+    h, w, n = frame_size(args.scene)
+    _require_host_memory(f"compare {args.scene}", h, w, n, _backend(args.backend), frames=len(COMPARE))
     scene, settings, be = _prepared(args)
     row = scene.height // 2 if args.row is None else args.row
     if not 0 <= row < scene.height:

@@ -51,7 +51,7 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
-__all__ = ["SceneFile", "SceneFileError", "load_scene", "save_layered_exr", "camera_attributes",
+__all__ = ["SceneFile", "SceneFileError", "load_scene", "frame_size", "save_layered_exr", "camera_attributes",
            "DEFAULT_KEYS"]
 
 TOP_KEYS = ("camera", "defaults", "layers")
@@ -160,7 +160,7 @@ def _camera(path, raw, image_width):
 # ---------------------------------------------------------------------------
 # TOML
 # ---------------------------------------------------------------------------
-def _load_toml(path, stream=False, nonfinite=None):
+def _load_toml(path, stream=False, nonfinite=None, headers=False):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -236,6 +236,8 @@ def _load_toml(path, stream=False, nonfinite=None):
         sizes.append((where, name, h, w))
     _same_size(path, sizes)
     camera = None if raw_cam is None else _camera(path, raw_cam, sizes[0][3])
+    if headers:
+        return sizes[0][2], sizes[0][3], len(specs)
 
     # 3. the pixels
     layers_in = []
@@ -304,7 +306,7 @@ def camera_attributes(camera) -> dict:
     return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
 
 
-def _load_exr(path, stream=False, nonfinite=None):
+def _load_exr(path, stream=False, nonfinite=None, headers=False):
     try:  # every header first: the pixels are read only once every check passed
         parts = dio.read_part_headers(path)
         sizes = [dio.read_spec(path, subimage=k)[:2] for k in range(len(parts))]
@@ -343,6 +345,8 @@ def _load_exr(path, stream=False, nonfinite=None):
     elif any(d is not None for _, _, _, d, _ in layers_in):
         raise SceneFileError(f"{path}: parts give {P}depth but part 0 has no camera attributes "
                              f"({', '.join(P + a for a in _CAM_ATTRS)})")
+    if headers:
+        return sizes[0][0], sizes[0][1], len(parts)
     # the pixels: streaming reads each part region by region at render time (scanned here)
     try:
         pixels = [None] * len(parts) if stream else [rgba for _, _, rgba in dio.read_parts(path)]
@@ -376,6 +380,12 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
     return dio.write_parts(path, parts, half=half, attributes=common)
 
 
+def frame_size(path):
+    """``(height, width, number of layers)`` of a scene file, from its text and the images'
+    headers: every check :func:`load_scene` makes without pixels, and no pixel read."""
+    return _dispatch(path, headers=True)
+
+
 def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
@@ -387,6 +397,10 @@ def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
 
     Every check that needs no pixels -- keys and values, layer names, the images' sizes (from
     their headers), the camera -- runs for every layer before any pixel is read."""
+    return _dispatch(path, stream=stream, nonfinite=nonfinite)
+
+
+def _dispatch(path, **kw):
     path = os.fspath(path)
     if not os.path.exists(path):
         raise SceneFileError(f"{path}: no such scene file")
@@ -394,8 +408,8 @@ def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
         raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
-        return _load_toml(path, stream, _nonfinite(path, nonfinite))
+        return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
     if ext == ".exr":
-        return _load_exr(path, stream, _nonfinite(path, nonfinite))
+        return _load_exr(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
                          "or a layered .exr")

@@ -8,7 +8,8 @@ the OpenCL backend's measured peak.
 """
 from __future__ import annotations
 
-__all__ = ["device_budget", "layer_step_bytes", "pass_bytes", "ray_table_bytes", "scratch_bytes"]
+__all__ = ["device_budget", "layer_step_bytes", "pass_bytes", "ray_table_bytes", "scratch_bytes",
+           "available_host_bytes", "host_frame_bytes"]
 
 
 def area(box) -> int:
@@ -76,3 +77,29 @@ def ray_table_bytes(n_samples, n_layers, region, tile) -> int:
     (every tile listed at most) and the pixel mask."""
     ntiles = -(-(region[1] - region[0]) // tile) * -(-(region[3] - region[2]) // tile)
     return n_samples * (n_layers * 16 + 4) + ntiles * 8 + area(region)
+
+
+def available_host_bytes():
+    """Host memory a new allocation can take now, in bytes: ``MemAvailable`` of
+    ``/proc/meminfo`` (Linux), else free pages (``os.sysconf``); None where neither is known."""
+    import os
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def host_frame_bytes(height, width, n_layers, itemsize, *, layer_itemsize=4, frames=1) -> int:
+    """Host bytes an in-memory render of an ``height x width`` frame of ``n_layers`` layers
+    holds at its peak: every layer's RGBA (``layer_itemsize`` bytes a channel: float32 as
+    :func:`defocus_cl.io.read_image` returns them) plus ``frames`` output frames held at once
+    and the copy a file encoder makes (``itemsize``: the backend's, :attr:`Backend.dtype`)."""
+    px = int(height) * int(width)
+    return px * 4 * (int(n_layers) * int(layer_itemsize) + (int(frames) + 1) * int(itemsize))
