@@ -132,6 +132,33 @@ def _message(getter) -> str:
 
 
 @contextlib.contextmanager
+def _quiet_native_stderr():
+    """Hold back what native code (libpng: "libpng error: ...") writes to file descriptor 2
+    while OIIO reads: yields a list that the caller sets to ``[True]`` when the read failed,
+    whose message the raised ImageIOError carries; otherwise the text is written out after."""
+    import sys
+    import tempfile
+    failed = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable descriptor 2: nothing to hold back
+        yield failed
+        return
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield failed
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            held.seek(0)
+            text = held.read()
+            if text and not failed:
+                os.write(2, text)
+
+
+@contextlib.contextmanager
 def _open_input(path):
     oiio = _oiio()
     config = oiio.ImageSpec()
@@ -161,8 +188,11 @@ def _read_pixels(inp, path, subimage):
     oiio = _oiio()
     _seek(inp, path, subimage)
     spec = inp.spec()
-    data = inp.read_image(format="float")
-    err = _message(inp.geterror) if inp.has_error else ""
+    with _quiet_native_stderr() as failed:
+        data = inp.read_image(format="float")
+        err = _message(inp.geterror) if inp.has_error else ""
+        if data is None or err:
+            failed.append(True)
     if data is None or err:
         err = err or _message(oiio.geterror) or "read failed"
         raise ImageIOError(f"{path}: cannot read pixels (truncated or corrupt file?): {err}")
@@ -276,13 +306,19 @@ def read_rows(path, y0, y1, x0=0, x1=None, *, alpha="auto", colorspace="auto", s
             tw, th = spec.tile_width, max(spec.tile_height, 1)
             ty0, ty1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
             tx0, tx1 = (x0 // tw) * tw, min(-(-x1 // tw) * tw, spec.width)
-            data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
-                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
+            with _quiet_native_stderr() as failed:
+                data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
+                                      spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
+                if data is None or inp.has_error:
+                    failed.append(True)
             if data is not None:
                 data = np.asarray(data).reshape(ty1 - ty0, tx1 - tx0, spec.nchannels)
                 data = data[y0 - ty0:y1 - ty0, x0 - tx0:x1 - tx0]
         else:
-            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+            with _quiet_native_stderr() as failed:
+                data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+                if data is None or inp.has_error:
+                    failed.append(True)
             if data is not None:
                 data = np.asarray(data)
                 data = (data if data.ndim == 3 else data[..., None])[:, x0:x1]
@@ -471,8 +507,8 @@ def read_part_headers(path):
 def _format_of(path: str) -> str:
     ext = os.path.splitext(path)[1].lower()
     if ext not in OUTPUT_FORMATS:
-        raise ValueError(f"{path}: cannot write {ext or 'files without an extension'!r}; "
-                         f"use one of {sorted(OUTPUT_FORMATS)}")
+        what = f"{ext!r} files" if ext else "a file without an extension"
+        raise ValueError(f"{path}: cannot write {what}; name the output with one of {sorted(OUTPUT_FORMATS)}")
     return OUTPUT_FORMATS[ext]
 
 

@@ -14,7 +14,7 @@ from defocus_cl import cli
 from defocus_cl import io as dio
 from defocus_cl.scenefile import SceneFileError
 
-from conftest import require_module  # noqa: E402
+from conftest import IN_CI, require_module  # noqa: E402
 
 require_module("OpenImageIO")
 
@@ -172,7 +172,7 @@ def test_render_coc_scene_and_focus_needs_a_camera(scene_dir, capsys):
 
 @pytest.mark.parametrize("args,match", [
     (["render", "{d}/missing.toml", "-o", "{d}/o.exr"], "missing.toml: no such scene file"),
-    (["render", "{d}/scene.toml", "-o", "{d}/o.jpg"], "cannot write '.jpg'"),
+    (["render", "{d}/scene.toml", "-o", "{d}/o.jpg"], "cannot write '.jpg' files; name the output with one of"),
     (["render", "{d}/scene.toml", "-o", "{d}/nodir/o.exr"], "does not exist"),
     (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--focus", "0.01"], "focus_distance must exceed"),
     (["render", "{d}/scene.toml", "-o", "{d}/o.exr", "--aperture", "heart"], "aperture must be one of"),
@@ -356,6 +356,9 @@ def test_python_dash_m_and_console_script():
     assert r.returncode == 0 and "sweep" in r.stdout and "compare" in r.stdout
     exe = shutil.which("defocus-cl") or os.path.join(os.path.dirname(sys.executable), "defocus-cl")
     if not os.path.exists(exe):
+        # the project's own install makes the script: under CI=true its absence is a failure
+        if IN_CI:
+            pytest.fail(f"CI=true but the defocus-cl console script is not installed (looked for {exe})")
         pytest.skip("defocus-cl console script not installed in this environment")
     r = subprocess.run([exe, "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and "defocus-cl" in r.stdout

@@ -289,6 +289,29 @@ def test_truncated_png_is_rejected(tmp_path):
         dio.read_image(tmp_path / "t.png")
 
 
+def test_truncated_png_prints_no_native_noise(tmp_path, capfd):
+    """libpng writes "libpng error: ..." to descriptor 2 itself; the ImageIOError says it
+    already, so nothing else reaches stderr (a successful read's text is still let through)."""
+    a = np.random.default_rng(4).random((40, 40, 4)).astype(np.float32)
+    dio.write_image(tmp_path / "good.png", a)
+    data = (tmp_path / "good.png").read_bytes()
+    (tmp_path / "t.png").write_bytes(data[: len(data) // 2])
+    capfd.readouterr()
+    with pytest.raises(dio.ImageIOError, match=r"t\.png: cannot read pixels .*end of file"):
+        dio.read_image(tmp_path / "t.png")
+    with pytest.raises(dio.ImageIOError, match=r"t\.png: cannot read rows"):
+        dio.read_rows(tmp_path / "t.png", 0, 40)
+    assert capfd.readouterr().err == ""
+    assert dio.read_image(tmp_path / "good.png").shape == (40, 40, 4)
+
+
+def test_output_names_without_a_known_extension(tmp_path):
+    with pytest.raises(ValueError, match=r"cannot write a file without an extension; name the output with one of"):
+        dio.write_image(tmp_path / "out", np.zeros((2, 2, 4)))
+    with pytest.raises(ValueError, match=r"cannot write '\.jpg' files; name the output"):
+        dio.write_image(tmp_path / "out.jpg", np.zeros((2, 2, 4)))
+
+
 def test_missing_subimage(tmp_path):
     dio.write_image(tmp_path / "one.exr", np.zeros((2, 2, 4), np.float32))
     with pytest.raises(dio.ImageIOError, match=r"one\.exr: has no subimage/part 3"):
