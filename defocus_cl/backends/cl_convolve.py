@@ -361,6 +361,14 @@ class ConvolutionEngine:
         each, in 32 zmm registers), GPU 2 x 1 (96 floats per work-item, coalesced j)."""
         return (4, 2) if self._is_cpu() else (2, 1)
 
+    def _acc_chunk(self, h):
+        """|dy| values per accumulation chunk: half the tiling's chunk of kernel rows, at most
+        ACC_CHUNK, or all h + 1 when that is within 1.5 chunks (r=8: one chunk of 9, not 8 + 1:
+        a chunk-outer sweep pays a dst round trip per chunk; measured 4-10 % at r=8).  Other
+        balancings moved the HDR error (r=32 in chunks of 9: 4.3e-7 against 2.6e-7 in 8s)."""
+        c = min(max(self._tiling(h)[2] // 2, 1), ACC_CHUNK)
+        return h + 1 if 2 * (h + 1) <= 3 * c else c
+
     def _taps(self, lay, hl, dst, H, W, Q, h, pitch, tables, wspan, wait_for, triple=0):
         tj, tr, _, outer = self._tiling(h)
         br, bj = self._block()
@@ -436,7 +444,7 @@ class ConvolutionEngine:
         q = self.runtime.queue
         if kind == "identity":
             return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
-        ck = min(max(self._tiling(p.half)[2] // 2, 1), ACC_CHUNK)
+        ck = self._acc_chunk(p.half)
         if kind == "separable":
             tmp = self._buffer("separable_tmp", H * W * 16)
             h = p.half
