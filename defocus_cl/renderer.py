@@ -24,6 +24,8 @@ there is no other code path.  :mod:`defocus_cl.stream` runs the same
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._arrays import is_device_array
@@ -327,22 +329,23 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         a = a[..., None]
     if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise ValueError(f"image must have shape (H, W) or (H, W, C) with 1 <= C <= 4, got {np.shape(image)}")
-    if not np.all(np.isfinite(a)):
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = float(np.sum(a))  # one reading pass decides the common case
+    if not math.isfinite(total) and not np.all(np.isfinite(a)):
         n = int(np.count_nonzero(~np.isfinite(a).all(axis=2)))
         raise ValueError(f"image has {n} pixel(s) with non-finite (NaN/Inf) values")
     fp = ap.footprint(r)
+    be = get_backend(backend, context=context, queue=queue)
     H, W, C = a.shape
     if mode == "full":
         h = fp.half
-        full = np.zeros((H + 2 * h, W + 2 * h, C))
+        full = np.zeros((H + 2 * h, W + 2 * h, C), dtype=be.dtype)
         full[h:h + H, h:h + W] = a
         a = full
         H, W = a.shape[:2]
-    x = np.zeros((H, W, 4))
-    x[..., :C] = a
-    be = get_backend(backend, context=context, queue=queue)
-    out = be.download(_normalised(be, be.upload(x), fp, (H, W), boundary))
-    out = out[..., :C]
+    # the image goes to the backend as it is (converted at most once, its channels expanded
+    # there), and comes back with its own channels
+    out = be.download_channels(_normalised(be, be.upload_channels(a), fp, (H, W), boundary), C)
     return out[..., 0] if squeeze else out
 
 

@@ -375,6 +375,9 @@ class _OverLayer(_LazyLayer):
 
 
 def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
+    """Premultiplied *over*, in float64 whatever the layers' precision (a merge of equal-depth
+    layers, or the flattened image, is then the same for every input layout and dtype)."""
+    front = np.asarray(front, dtype=np.float64)
     return front + (1.0 - front[..., 3:4]) * back
 
 

@@ -162,6 +162,10 @@ def main(argv=None) -> int:
     if be.count_nonfinite(cla.to_device(be.queue, nan)) != 1:
         print("MISMATCH count_nonfinite", flush=True)
         bad += 1
+    # fewer than 4 channels: expanded to RGBA and packed back on the device (channels.cl)
+    for shape in ((5, 9), (5, 9, 1), (4, 7, 2), (3, 65, 3)):
+        img = rng.random(shape).astype(np.float32)
+        bad += check(f"blur {shape}", dc.blur(img, 1.6, backend=be), dc.blur(img, 1.6, backend="numpy"))
     be.finish()
     print("kernels launched:", " ".join(sorted(fetched)), flush=True)
     print(f"done: {bad} mismatch(es)", flush=True)

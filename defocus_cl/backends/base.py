@@ -134,6 +134,20 @@ class Backend(Protocol):
     def finish(self):
         """Wait until every enqueued operation has run."""
 
+    def upload_channels(self, image: np.ndarray):
+        """Host ``(H, W, C)`` float array, ``1 <= C <= 4``, as an image whose missing channels
+        are 0.  Default: padded on the host in one pass, in :attr:`dtype`."""
+        if image.shape[2] == 4:
+            return self.upload(image)
+        x = np.zeros(image.shape[:2] + (4,), dtype=self.dtype)
+        x[..., :image.shape[2]] = image
+        return self.upload(x)
+
+    def download_channels(self, img, channels: int) -> np.ndarray:
+        """The first ``channels`` channels of ``img`` as a host ``(H, W, channels)`` array."""
+        out = self.download(img)
+        return out if channels == 4 else np.ascontiguousarray(out[..., :channels])
+
     def count_nonfinite(self, img) -> int:
         """Pixels of ``img`` with any NaN/Inf channel."""
         return int(np.count_nonzero(~np.isfinite(self.download(img)).all(axis=2)))

@@ -59,12 +59,15 @@ class DeviceProfile:
     local_mem_size: int
     global_mem_size: int
     max_mem_alloc_size: int
+    #: the device works in host memory (CPUs, integrated GPUs): host arrays are wrapped, not
+    #: copied, and results are mapped, not read back
+    host_unified_memory: bool = False
 
 
 #: the limits ``profile="gpu"`` imposes: a typical discrete GPU's (NVIDIA: 64 KiB of constant
 #: memory, 48 KiB of local memory per work-group, 1024 work-items per group)
 GPU_PROFILE = {"is_cpu": False, "max_work_group_size": 1024, "max_constant_buffer_size": 64 * 1024,
-               "local_mem_size": 48 * 1024}
+               "local_mem_size": 48 * 1024, "host_unified_memory": False}
 PROFILE_ENV = "DEFOCUS_CL_PROFILE"
 
 
@@ -76,7 +79,8 @@ def parse_profile(text: str) -> dict:
             out.update(GPU_PROFILE if part == "gpu" else {})
             continue
         key, sep, value = part.partition("=")
-        fields = {f.name for f in dataclasses.fields(DeviceProfile)} - {"is_cpu", "max_work_item_sizes"}
+        fields = {f.name for f in dataclasses.fields(DeviceProfile)} - {"is_cpu", "max_work_item_sizes",
+                                                                         "host_unified_memory"}
         if not sep or key not in fields:
             raise ValueError(f"{PROFILE_ENV}: expected 'gpu' or 'device' then KEY=BYTES with KEY in "
                              f"{sorted(fields)}, got {part!r}")
@@ -112,14 +116,17 @@ class CLRuntime:
                 is_cpu=bool(d.type & self.cl.device_type.CPU), max_work_group_size=int(d.max_work_group_size),
                 max_work_item_sizes=tuple(int(v) for v in d.max_work_item_sizes),
                 max_constant_buffer_size=int(d.max_constant_buffer_size), local_mem_size=int(d.local_mem_size),
-                global_mem_size=int(d.global_mem_size), max_mem_alloc_size=int(d.max_mem_alloc_size))
+                global_mem_size=int(d.global_mem_size), max_mem_alloc_size=int(d.max_mem_alloc_size),
+                host_unified_memory=bool(d.host_unified_memory))
             o = self._overrides
-            lowered = {k: min(int(v), getattr(real, k)) for k, v in o.items() if k != "is_cpu"}
+            flags = ("is_cpu", "host_unified_memory")
+            lowered = {k: min(int(v), getattr(real, k)) for k, v in o.items() if k not in flags}
             if "max_work_group_size" in lowered:
                 lowered["max_work_item_sizes"] = tuple(min(v, lowered["max_work_group_size"])
                                                        for v in real.max_work_item_sizes)
-            if "is_cpu" in o:
-                lowered["is_cpu"] = bool(o["is_cpu"]) and real.is_cpu
+            for k in flags:  # a profile can turn a capability off, never on
+                if k in o:
+                    lowered[k] = bool(o[k]) and getattr(real, k)
             self._limits = dataclasses.replace(real, **lowered)
         return self._limits
 

@@ -60,6 +60,8 @@ class OpenCLBackend(Backend):
         #: (``peak_bytes`` counts the recycled buffers held and the engine's scratch too)
         self.live_bytes = 0
         self.peak_bytes = 0
+        #: buffers handed to the caller by a mapped download: they leave the pool for good
+        self._given = set()
         #: buffers of freed arrays, by byte size, reused for the next array of that size (a
         #: fresh buffer costs its first touch: ~1.5 ms per 4 MiB on PoCL)
         self._held = {}
@@ -135,6 +137,9 @@ class OpenCLBackend(Backend):
 
     def _recycle(self, buf, n):
         self.live_bytes -= n
+        if buf.int_ptr in self._given:  # mapped into an array the caller now owns
+            self._given.discard(buf.int_ptr)
+            return
         self._held.setdefault(n, []).append(buf)
         self.held_bytes += n
 
@@ -194,7 +199,28 @@ class OpenCLBackend(Backend):
             return self._copy(rgba)
         host = np.ascontiguousarray(rgba, dtype=np.float32)
         self.bytes_uploaded += host.nbytes  # images only: the count a render's uploads are judged by
+        if self._wrappable(host):
+            return self._wrap(host)
         return self._to_device(host)
+
+    def _wrappable(self, host) -> bool:
+        """Whether ``host`` can be used in place: a device in host memory, and memory aligned
+        for the float4 loads of every kernel (a runtime that wants more alignment for true
+        zero copy copies instead, which is still correct)."""
+        return self.rt.limits.host_unified_memory and host.ctypes.data % 16 == 0
+
+    def _wrap(self, host):
+        """An image over ``host`` itself (a device in host memory: nothing is copied).  It is
+        never pooled, and no operation writes it (:meth:`under`, the one protocol operation
+        that writes its input, copies a wrapped image first)."""
+        import pyopencl as cl
+        buf = cl.Buffer(self.rt.context, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=host)
+        arr = self._array().Array(self.queue, host.shape, host.dtype, data=buf)
+        arr.host_backed = True
+        # the memory must outlive the work enqueued on it, not just the array: kept until the
+        # queue is known to have run it (as an asynchronous upload's host copy is)
+        self._pending.append((host, buf))
+        return arr
 
     def _to_device(self, host):
         """A tracked device copy of a contiguous host array (asynchronous when enabled: the
@@ -214,7 +240,17 @@ class OpenCLBackend(Backend):
         return arr
 
     def download(self, img):
-        out = img.get(queue=self.queue)
+        """The image as a host array.  On a device in host memory the buffer is mapped, not
+        copied, and leaves the pool: the returned array owns it (a wrapped input is copied,
+        so a result never aliases the caller's array)."""
+        import pyopencl as cl
+        if self.rt.limits.host_unified_memory and not getattr(img, "host_backed", False) and img.size:
+            out, _ = cl.enqueue_map_buffer(self.queue, img.data, cl.map_flags.READ | cl.map_flags.WRITE, 0,
+                                           img.shape, img.dtype,
+                                           is_blocking=True)
+            self._given.add(img.data.int_ptr)
+        else:
+            out = img.get(queue=self.queue)
         self.bytes_downloaded += out.nbytes
         self._pending.clear()  # a blocking read: everything enqueued before it has run
         return out
@@ -280,7 +316,41 @@ class OpenCLBackend(Backend):
         self._launch1d(self._k("epc_divide.cl", "epc_divide"), n, hp.data, hp.data, beta.data, np.int32(n))
         return hp
 
+    def upload_channels(self, image):
+        """``(H, W, C)`` host data as an RGBA image, expanded on the device (``channels.cl``):
+        the host neither pads nor copies a float32 C-contiguous input on unified memory."""
+        C = image.shape[2]
+        if C == 4:
+            return self.upload(image)
+        import pyopencl as cl
+        H, W = image.shape[:2]
+        host = np.ascontiguousarray(image, dtype=np.float32)
+        self.bytes_uploaded += host.nbytes
+        if self._wrappable(host):
+            raw = cl.Buffer(self.rt.context, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=host)
+            self._pending.append((host, raw))  # until the queue has run the expansion
+        else:
+            staged = self._to_device(host.reshape(-1))  # alive until the launch is enqueued
+            raw = staged.data
+        out = self._new((H, W, 4), np.float32)
+        self._launch1d(self._k("channels.cl", "expand_channels"), H * W, out.data, raw, np.int32(H * W),
+                       np.int32(C))
+        return out
+
+    def download_channels(self, img, channels):
+        """The first ``channels`` channels, packed on the device (``channels.cl``) before they
+        come back: a ``(H, W, 1)`` result moves a quarter of the bytes."""
+        if channels == 4:
+            return self.download(img)
+        H, W = img.shape[:2]
+        packed = self._new((H, W, channels), np.float32)
+        self._launch1d(self._k("channels.cl", "pack_channels"), H * W, packed.data, img.data, np.int32(H * W),
+                       np.int32(channels))
+        return self.download(packed)
+
     def under(self, acc, layer):
+        if getattr(layer, "host_backed", False):  # writes its input: never the caller's memory
+            layer = self._copy(layer)
         n = layer.shape[0] * layer.shape[1]
         self._launch1d(self._k("mcb_under.cl", "mcb_under"), n, acc.data, layer.data, np.int32(n))
         return layer
