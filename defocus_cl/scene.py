@@ -115,8 +115,21 @@ def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
     return out
 
 
+_MAGNITUDE = {4: np.uint64(0x7FFFFFFF7FFFFFFF), 8: np.uint64(0x7FFFFFFFFFFFFFFF)}
+
+
 def _nonzero(px: np.ndarray) -> np.ndarray:
-    """Pixels of ``px`` (``(..., 4)``) with any channel non-zero (colour under alpha 0 counts)."""
+    """Pixels of ``px`` (``(..., 4)``) with any channel non-zero (colour under alpha 0 counts;
+    -0.0 is zero).  On the bits: the channels OR-ed as 64-bit words, sign bits masked off
+    (one pass where four comparisons and three ORs took 2.5x as long)."""
+    size = px.dtype.itemsize
+    if px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size and px.dtype.isnative:
+        v = px.view(np.uint64)                  # (..., 2) for float32, (..., 4) for float64
+        o = v[..., 0] | v[..., 1]
+        for k in range(2, v.shape[-1]):
+            o |= v[..., k]
+        o &= _MAGNITUDE[size]
+        return o != 0
     return (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
 
 

@@ -185,7 +185,12 @@ def test_freed_buffers_are_reused_without_changing_any_image():
     assert held > 0                                   # freed buffers are kept for the next render
     again = dc.render(a, model="auto", samples=16, backend=be)
     gc.collect()
-    assert be.held_bytes == held                      # ... and reused: nothing new was allocated
+    if be.rt.limits.host_unified_memory:
+        # ... and reused; the result is mapped to the caller, so its buffer (maybe a held one of
+        # the same size) leaves the pool for good: at most that one buffer less
+        assert held - first.nbytes <= be.held_bytes <= held
+    else:
+        assert be.held_bytes == held                  # ... and reused: nothing new was allocated
     other = dc.render(b, model="auto", samples=16, backend=be)
     third = dc.render(a, model="auto", samples=16, backend=be)
     for img, ref in ((first, fresh["a"]), (again, fresh["a"]), (other, fresh["b"]), (third, fresh["a"])):

@@ -1,0 +1,191 @@
+"""A whole coombs render, host arrays in and out, against the same model written by hand.
+
+Run:  python benchmarks/bench_render.py [--size 2048] [--repeat 5] [--out benchmarks/results/bench_render.md]
+
+The scene: four layers of ``--size`` squared RGBA float32 at c = -12, 0, +8, +30 px (a
+textured disk in front, an in-focus panel, a half-transparent grid, an opaque background),
+zero boundary, the area-coverage disk.  Both sides get the same float32 arrays:
+
+* ``defocus_cl``: ``dc.render(dc.Scene([dc.Layer(...), ...]), model="coombs",
+  backend="opencl")`` -- making the scene (validation, the one conversion) and rendering,
+  timed together and apart;
+* by hand, as a user would write it with OpenCV and NumPy (the code is :func:`by_hand`):
+  per layer back to front ``B = cv2.filter2D(P, -1, k, borderType=BORDER_CONSTANT)``,
+  ``C = B + (1 - B[..., 3:4]) * C`` (a radius-0 layer is used as it is), with OpenCV's
+  default thread count.
+
+Every timed call gets fresh copies of the layers (made outside the timing), so nothing
+comes from a cache; medians of ``--repeat`` after one warm-up.  The render's time inside
+kernels is measured from OpenCL profiling events (a profiling queue), and the rest --
+validation, conversion, planning, transfers, the Python between kernels -- reported as
+the time outside kernels, with the plan's own time apart.  Errors are relative L2 against
+a float64 NumPy render of the same scene.  Writes a markdown table with the machine.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = pathlib.Path(__file__).resolve().parent
+COCS = (-12.0, 0.0, 8.0, 30.0)
+
+
+def scene_arrays(n, seed=0):
+    """The four premultiplied float32 layers, front to back."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:n, :n].astype(np.float32) / n
+
+    def texture():
+        t = rng.random((n // 8 + 1, n // 8 + 1, 3)).astype(np.float32)
+        return np.repeat(np.repeat(t, 8, axis=0), 8, axis=1)[:n, :n]
+
+    def layer(alpha):
+        out = np.empty((n, n, 4), np.float32)
+        out[..., :3] = texture() * alpha[..., None]
+        out[..., 3] = alpha
+        return out
+
+    disk = (((xx - 0.35) ** 2 + (yy - 0.4) ** 2) < 0.2 ** 2).astype(np.float32)
+    panel = ((xx > 0.55) & (xx < 0.9) & (yy > 0.1) & (yy < 0.6)).astype(np.float32)
+    grid = np.where((np.floor(xx * 16) + np.floor(yy * 16)) % 2 == 0, 0.6, 0.0).astype(np.float32)
+    return [layer(disk), layer(panel), layer(grid), layer(np.ones((n, n), np.float32))]
+
+
+def kernel32(r):
+    """The area-coverage disk of radius ``r``, normalised in float64, rounded once."""
+    import defocus_cl as dc
+    return np.asarray(dc.Disk().footprint(r).weights, np.float32)
+
+
+def by_hand(layers, cocs, kernels):
+    """Coombs' model back to front with cv2.filter2D and NumPy (the peer)."""
+    import cv2
+    C = None
+    for P, c in zip(reversed(layers), reversed(cocs)):
+        B = P if c == 0 else cv2.filter2D(P, -1, kernels[c], borderType=cv2.BORDER_CONSTANT)
+        C = B.copy() if C is None else B + (1.0 - B[..., 3:4]) * C
+    return C
+
+
+class KernelClock:
+    """Sums the device time of every kernel a render enqueues (a profiling queue)."""
+
+    def __init__(self):
+        from pyopencl import _cl
+        self._cl, self.events, self._real = _cl, [], _cl.enqueue_nd_range_kernel
+
+    def __enter__(self):
+        def recording(*a, **k):
+            ev = self._real(*a, **k)
+            self.events.append(ev)
+            return ev
+        self._cl.enqueue_nd_range_kernel = recording
+        return self
+
+    def __exit__(self, *exc):
+        self._cl.enqueue_nd_range_kernel = self._real
+
+    def seconds(self):
+        return sum((e.profile.end - e.profile.start) for e in self.events) * 1e-9
+
+
+def median(xs):
+    return float(np.median(xs))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--size", type=int, default=2048)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--out", type=pathlib.Path, default=HERE / "results" / "bench_render.md")
+    args = ap.parse_args(argv)
+    import cv2
+    import pyopencl as cl
+    import defocus_cl as dc
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+
+    n = args.size
+    base = scene_arrays(n)
+    kernels = {c: kernel32(abs(c)) for c in COCS if c != 0}
+    ctx = dc.get_backend("opencl").rt.context
+    queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    be = OpenCLBackend(context=ctx, queue=queue)
+    make = lambda arrs: dc.Scene([dc.Layer(a, coc=c) for a, c in zip(arrs, COCS)])  # noqa: E731
+
+    ref = dc.render(make(base), model="coombs", backend="numpy")
+    out = dc.render(make(base), model="coombs", backend=be)           # warm-up: kernels built
+    hand = by_hand(base, COCS, kernels)
+    err_dc = float(np.linalg.norm(out - ref) / np.linalg.norm(ref))
+    err_hand = float(np.linalg.norm(hand - ref) / np.linalg.norm(ref))
+
+    t_hand, t_scene, t_render, t_kernels, t_plan = [], [], [], [], []
+    load0 = os.getloadavg()
+    for _ in range(args.repeat):       # interleaved, fresh arrays each call
+        arrs = [a.copy() for a in base]
+        t0 = time.perf_counter()
+        by_hand(arrs, COCS, kernels)
+        t_hand.append(time.perf_counter() - t0)
+
+        arrs = [a.copy() for a in base]
+        t0 = time.perf_counter()
+        sc = make(arrs)
+        t1 = time.perf_counter()
+        with KernelClock() as clock:
+            dc.render(sc, model="coombs", backend=be)
+        t2 = time.perf_counter()
+        t_scene.append(t1 - t0)
+        t_render.append(t2 - t1)
+        t_kernels.append(clock.seconds())
+        sc2 = make(arrs)
+        t0 = time.perf_counter()
+        dc.plan(sc2, model="coombs", backend=be)
+        t_plan.append(time.perf_counter() - t0)
+    load1 = os.getloadavg()
+
+    hand_ms, scene_ms, render_ms = median(t_hand) * 1e3, median(t_scene) * 1e3, median(t_render) * 1e3
+    kern_ms, plan_ms = median(t_kernels) * 1e3, median(t_plan) * 1e3
+    total_ms = scene_ms + render_ms
+    outside = total_ms - kern_ms
+    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    lines = [
+        f"# Whole coombs render, {n}x{n}, 4 RGBA float32 layers (c = {', '.join(f'{c:+g}' for c in COCS)} px), "
+        "host arrays in and out",
+        "",
+        f"- **CPU**: {cpu}, {os.cpu_count()} logical cores",
+        f"- **OpenCL**: {be.describe()}",
+        f"- **versions**: pyopencl {cl.VERSION_TEXT}, cv2 {cv2.__version__} ({cv2.getNumThreads()} threads), "
+        f"numpy {np.__version__}, Python {platform.python_version()}",
+        f"- **load average** before {' '.join(f'{x:.2f}' for x in load0)}, after {' '.join(f'{x:.2f}' for x in load1)}",
+        f"- medians of {args.repeat} interleaved runs after a warm-up, fresh layer arrays per call; "
+        "`python benchmarks/bench_render.py" + (f" --size {n}" if n != 2048 else "") + "`",
+        "",
+        "| what | ms | rel L2 vs float64 |",
+        "|---|---|---|",
+        f"| by hand: cv2.filter2D per layer + NumPy composite | {hand_ms:.1f} | {err_hand:.2e} |",
+        f"| defocus_cl: make the scene (4 x dc.Layer: copy, validation) | {scene_ms:.1f} | |",
+        f"| defocus_cl: dc.render(model='coombs', backend='opencl') | {render_ms:.1f} | {err_dc:.2e} |",
+        f"| defocus_cl: scene + render (what a user waits for) | {total_ms:.1f} | |",
+        f"| of which inside OpenCL kernels (profiling events) | {kern_ms:.1f} | |",
+        f"| of which outside kernels (validation, conversion, planning, transfers, Python) | {outside:.1f} "
+        f"({100 * outside / total_ms:.0f} %) | |",
+        f"| of which planning alone (dc.plan) | {plan_ms:.1f} | |",
+        "",
+        f"Speed-up over the hand-written pipeline: **{hand_ms / total_ms:.2f}x** with the scene made "
+        f"in the timing, {hand_ms / render_ms:.2f}x for the render alone (target: 2x); time outside "
+        f"kernels {100 * outside / total_ms:.0f} % of scene + render (target: <= 10 %).",
+    ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
