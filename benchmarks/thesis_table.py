@@ -118,12 +118,12 @@ def main(argv=None):
         sc = dc.Scene(layers, camera=cam0.with_focus(d_o))
         c_f, c_b = sc.cocs
         border = int(math.ceil(max(abs(c_f), abs(c_b)))) + 1
-        ref, t_ref = timed(lambda: dc.render(sc, model="rpb", samples=N))
-        ref2, t_ref2 = timed(lambda: dc.render(sc, model="rpb", samples=N2))
+        ref, t_ref = timed(lambda: dc.render(sc, model="rpb", samples=N, backend="numpy"))
+        ref2, t_ref2 = timed(lambda: dc.render(sc, model="rpb", samples=N2, backend="numpy"))
         row = dict(case=label, d_o=d_o, c_f=c_f, c_b=c_b, border=border, t_ref=t_ref, t_ref2=t_ref2,
                    self=psnr(ref, ref2, border), scores={}, times={}, drift=0.0)
         for name, kw in MODELS:
-            out, t = timed(lambda: dc.render(sc, **kw))
+            out, t = timed(lambda: dc.render(sc, backend="numpy", **kw))  # the float64 reference, as committed
             p1, p2 = psnr(out, ref, border), psnr(out, ref2, border)
             row["scores"][name] = p2
             row["times"][name] = t
