@@ -7,12 +7,13 @@ Commands::
     defocus-cl sweep   SCENE --focus A:B:N -o frames/out.%04d.exr [--start 1] [--force] [render options]
     defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
     defocus-cl pack    SCENE -o layers.exr [--half]
+    defocus-cl plan    SCENE [--max-device-mb MB] [render options]   (prints the plan, renders nothing)
     defocus-cl info
     defocus-cl bench   [--quick] [-o DIR] [--doc FILE]   (needs pip install 'defocus_cl[bench]')
 
-Render options: ``--model --aperture --boundary --backend --samples``.
+Render options: ``--model --aperture --boundary --backend --samples --nonfinite``.
 ``SCENE`` is a ``.toml`` scene file or a layered ``.exr``.  Errors print one
-line (``--debug`` shows the traceback) and exit 1; Ctrl-C exits 130.
+line (``--debug`` shows the traceback) and exit 1; Ctrl-C exits 130, SIGTERM 143.
 Every output is written to a temporary name and renamed into place.
 
 To add a command, write ``_add_<name>(sub)`` registering a subparser with
