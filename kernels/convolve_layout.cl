@@ -27,12 +27,24 @@
  * and the fractional taps beside it share pages and neighbouring lines:
  * ~20 % faster at r >= 32 than three separate images).  Launch: 1-D, one work-item per padded row,
  * global size >= rows (guarded).
- * -D switches: none.
+ * -D switches:
+ *   DC_NT  1: non-temporal stores (__builtin_nontemporal_store: the layout is
+ *          written once and exceeds the caches; skips the read-for-ownership
+ *          of every line written); 0 (default): plain stores (GPUs).
  * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._layout.
  */
 
 #define DC_TWO_SUM(a, b, s, e) do { s = (a) + (b); float16 bb_ = s - (a); \
     e = ((a) - (s - bb_)) + ((b) - bb_); } while (0)
+
+#ifndef DC_NT
+#define DC_NT 0
+#endif
+#if DC_NT
+#define DC_ST(p, v) __builtin_nontemporal_store((v), (p))
+#else
+#define DC_ST(p, v) (*(p) = (v))
+#endif
 
 inline float4 dc_pix(__global const float4 *row, int W, int x)
 {
@@ -57,10 +69,10 @@ __kernel void convolve_layout(__global const float4 *src, __global float16 *lay,
     __global float16 *pl = pd + 2;
     if (y < 0 || y >= H) {
         for (int j = 0; j < pitch; ++j) {
-            pd[st * j] = (float16)(0.0f);
+            DC_ST(pd + st * j, (float16)(0.0f));
             if (want_prefix) {
-                ph[3 * j] = (float16)(0.0f);
-                pl[3 * j] = (float16)(0.0f);
+                DC_ST(ph + 3 * j, (float16)(0.0f));
+                DC_ST(pl + 3 * j, (float16)(0.0f));
             }
         }
         return;
@@ -77,14 +89,14 @@ __kernel void convolve_layout(__global const float4 *src, __global float16 *lay,
             if (want_prefix) {
                 float16 sh, sl;
                 DC_TWO_SUM(s, c, sh, sl);
-                ph[3 * j] = sh;
-                pl[3 * j] = sl;
+                DC_ST(ph + 3 * j, sh);
+                DC_ST(pl + 3 * j, sl);
                 float16 u, e;
                 DC_TWO_SUM(s, v, u, e);
                 s = u;
                 c += e;
             }
-            pd[st * j] = v;
+            DC_ST(pd + st * j, v);
         }
         if (want_prefix) {
             float16 nh, nl;

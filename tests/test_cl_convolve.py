@@ -237,7 +237,8 @@ def test_kernels_build_alone(engine):
 
 
 @pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4),
-                                    (4, 8, 2, 1), (12, 8, 3, 1), (32, 64, 8, 1), (64, 64, 16, 1)])
+                                    (4, 8, 2, 1), (12, 8, 3, 1), (32, 64, 8, 1), (64, 64, 16, 1),
+                                    (64, 32, 16, 1), (64, 16, 16, 1)])
 @pytest.mark.parametrize("r,path", [(2.0, "direct"), (5.0, "spans"), (8.0, None)])
 def test_tilings(engine, tiling, r, path):
     """Every work-item tile / kernel-row chunk shape gives the same answer: the
@@ -253,6 +254,20 @@ def test_tilings(engine, tiling, r, path):
     assert rel_l2(out, brute_convolve(img, fp)) <= REL
     g = Gaussian().footprint(2.0)
     assert rel_l2(run(eng, img, g), brute_convolve(img, g)) <= REL
+
+
+@pytest.mark.parametrize("r", [8.0] if TINY else [8.0, 32.0])
+def test_cpu_tile_rows_change_only_the_work_order(engine, r):
+    """The CPU tilings (tiles 64 j x 32 / 16 rows) sum every pixel in the same order as
+    64 j x 64 rows: bit for bit the same result, ragged tiles included."""
+    from defocus_cl.backends.cl_convolve import ConvolutionEngine
+    H, W = (21, 37) if TINY else (83, 1025)
+    img = rng_img(H, W, 11)
+    fp = Disk().footprint(r)
+    ref = run(ConvolutionEngine(engine.runtime, tiling=(64, 64, 16, 1)), img, fp, "spans")
+    for t in ((64, 32, 16, 1), (64, 16, 16, 1)):
+        out = run(ConvolutionEngine(engine.runtime, tiling=t), img, fp, "spans")
+        assert out.tobytes() == ref.tobytes(), t
 
 
 # ------------------------------------------------------------- accumulation

@@ -21,7 +21,7 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
 
 Both tap paths read a quarter-interleaved, zero-padded copy of the image
 (``kernels/convolve_layout.cl``): aligned float16 loads, no border guards.
-On CPUs the spans kernel works on tiles of 64 j x 64 rows and runs the
+On CPUs the spans kernel works on tiles of 64 j x 32 rows (16 for large footprints) and runs the
 kernel rows in chunks of 16 (see ``_tiling`` and ``kernels/convolve_spans.cl``):
 loads, not arithmetic, bound it, and a chunk keeps the rows in use between
 reuses in L1/L2.  Every path sums each chunk (rows ``|dy|`` in ``ACC_CHUNK``)
@@ -327,17 +327,22 @@ class ConvolutionEngine:
         return H, W
 
     #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up
-    #: to ``SMALL_HALF`` rows from the centre and beyond; measured on PoCL /
+    #: to ``SMALL_HALF`` rows from the centre, up to ``LARGE_HALF`` and beyond; measured on PoCL /
     #: 2-core Xeon at 2048^2 (CPU time, engines side by side in one process).
     #: A small footprint's 4x4 item fits L1 as is.  A larger one runs its
     #: kernel rows in chunks of 16, each chunk swept over all the bands of a
-    #: 64-wide, 64-tall tile (``chunk_outer``: consecutive bands share 15 of
+    #: 64-wide tile (``chunk_outer``: consecutive bands share 15 of
     #: their 19 input rows in L1/L2; partial sums go back to dst between
     #: chunks).  Finishing one band at a time instead (2r+4 rows x 6 windows
     #: per band: 2.7 MB at r=96, out of L2) was 1.5x slower at r=96; chunks of
     #: 4 / 8 / 32 rows 1.1-1.7x slower; tiles 16 or 32 wide a few % slower.
+    #: Tiles 32 rows tall (16 from LARGE_HALF on) rather than 64: 5-8 % faster at
+    #: r=8..32, 11-19 % at r=48..96 (interleaved A/B on the shared machine, after
+    #: the layout's streaming stores): the partial sums of a shorter tile stay in
+    #: L2 between chunks.
     SMALL_HALF = 3
-    CPU_TILING = ((4, 4, 1 << 30, 0), (64, 64, 16, 1))
+    LARGE_HALF = 32
+    CPU_TILING = ((4, 4, 1 << 30, 0), (64, 32, 16, 1), (64, 16, 16, 1))
     GPU_TILING = (1, 2, 2 * ACC_CHUNK, 0)
 
     def _tiling(self, half=0):
@@ -345,7 +350,7 @@ class ConvolutionEngine:
         if self._tiling_arg is not None:
             t = tuple(self._tiling_arg)
         elif self._is_cpu():
-            t = self.CPU_TILING[0 if half <= self.SMALL_HALF else 1]
+            t = self.CPU_TILING[0 if half <= self.SMALL_HALF else (1 if half < self.LARGE_HALF else 2)]
             env = os.environ.get("DEFOCUS_CL_CONV_TILE")  # tuning only
             if env:
                 t = tuple(int(v) for v in env.split(","))
@@ -411,7 +416,8 @@ class ConvolutionEngine:
 
     def _layout(self, src, H, W, h, want_prefix, wait_for):
         """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
-        k = self._k(LAYOUT_FILE, "convolve_layout")
+        # CPUs: streaming stores (the layout is written once, read by the next kernel)
+        k = self._k(LAYOUT_FILE, "convolve_layout", ("-DDC_NT=1",) if self._is_cpu() else ())
         Q, rows, pitch, nbytes = self._layout_geometry(H, W, h)
         if want_prefix:
             # lay, hi, lo interleaved (stride 3): a span end and the taps
