@@ -30,6 +30,7 @@ import warnings
 
 import numpy as np
 
+from . import _threads
 from ._arrays import is_device_array
 from .camera import ThinLens
 from ._validate import choice, finite_real
@@ -77,7 +78,9 @@ def _validated(label, out, *, warn=True, where=""):
     """Apply the input policy (module docs) to premultiplied RGBA ``out`` in place.  One
     min and one max over alpha decide the common case (NaN and Inf show in them)."""
     alpha_v = out[..., 3]
-    lo, hi = float(alpha_v.min()), float(alpha_v.max())
+    ranges = _threads.map_bands(lambda a, b: (float(alpha_v[a:b].min()), float(alpha_v[a:b].max())),
+                                alpha_v.shape[0], alpha_v.size)
+    lo, hi = min(r[0] for r in ranges), max(r[1] for r in ranges)
     if not (math.isfinite(lo) and math.isfinite(hi)):
         n = int(np.count_nonzero(~np.isfinite(alpha_v)))
         raise ValueError(f"{label}: alpha has {n} non-finite pixel(s){where}")
@@ -93,8 +96,10 @@ def _validated(label, out, *, warn=True, where=""):
 
 
 def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
-    with np.errstate(invalid="ignore", over="ignore"):
-        total = float(np.sum(out))
+    def band_sum(a, b):
+        with np.errstate(invalid="ignore", over="ignore"):
+            return float(np.sum(out[a:b]))
+    total = sum(_threads.map_bands(band_sum, out.shape[0], out.size))
     if math.isfinite(total):  # every value finite (alpha is already): one reading pass
         return out
     alpha_v = out[..., 3]
@@ -123,13 +128,19 @@ def _nonzero(px: np.ndarray) -> np.ndarray:
     -0.0 is zero).  On the bits: the channels OR-ed as 64-bit words, sign bits masked off
     (one pass where four comparisons and three ORs took 2.5x as long)."""
     size = px.dtype.itemsize
-    if px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size and px.dtype.isnative:
+    if (px.ndim >= 2 and px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size
+            and px.dtype.isnative):
         v = px.view(np.uint64)                  # (..., 2) for float32, (..., 4) for float64
-        o = v[..., 0] | v[..., 1]
-        for k in range(2, v.shape[-1]):
-            o |= v[..., k]
-        o &= _MAGNITUDE[size]
-        return o != 0
+        mask = np.empty(px.shape[:-1], dtype=bool)
+
+        def band(a, b):
+            o = v[a:b, ..., 0] | v[a:b, ..., 1]
+            for k in range(2, v.shape[-1]):
+                o |= v[a:b, ..., k]
+            o &= _MAGNITUDE[size]
+            np.not_equal(o, 0, out=mask[a:b])
+        _threads.map_bands(band, px.shape[0], px.size)
+        return mask
     return (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
 
 
@@ -201,8 +212,9 @@ class Layer:
             if al.shape != (h, w):
                 raise ValueError(f"{label}: alpha shape {al.shape} does not match rgba shape {a.shape}")
         dt = storage_dtype(a.dtype, *(() if alpha is None else (al.dtype,)))
-        if ch == 4:
-            out = np.array(a, dtype=dt, order="C", copy=True)  # the one conversion pass
+        if ch == 4:  # the one conversion pass, a band of rows per core
+            out = np.empty((h, w, 4), dtype=dt)
+            _threads.map_bands(lambda r0, r1: np.copyto(out[r0:r1], a[r0:r1], casting="unsafe"), h, out.size)
         else:
             out = np.empty((h, w, 4), dtype=dt)
             out[..., :3] = a if ch == 3 else a[..., :1]

@@ -8,7 +8,7 @@ import numpy as np
 
 from ._interrupt import guard
 from .backends.registry import get_backend
-from .planner import plan as make_plan
+from .planner import DEFAULT_MAX_PASS, plan as make_plan
 from .renderer import execute
 from .scene import as_scene
 
@@ -43,7 +43,8 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     sc = as_scene(scene)
     be = get_backend(options.pop("backend", "auto"), context=options.pop("context", None),
                      queue=options.pop("queue", None))
-    p = make_plan(sc, max_pass=max_pass, backend=be, **options)
+    # passes bound the host memory of a stream: every model keeps the ray models' pass cap
+    p = make_plan(sc, max_pass=DEFAULT_MAX_PASS if max_pass is None else max_pass, backend=be, **options)
     H, W = p.shape
     band = {"rows": None, "box": None, "left": 0}
     # EXR is written tiled, each pass as it comes (tiles that divide the pass edge);

@@ -28,9 +28,11 @@ the same expectation with less sampling error and fewer taps
 A render whose buffers exceed the device budget -- the smaller of
 ``max_device_bytes``, half the device's global memory, and (per buffer) its
 ``max_mem_alloc_size`` -- is split into passes over square regions with a
-halo of the largest reach; the result equals the untiled render.  Frames
-larger than :data:`DEFAULT_MAX_PASS` are split the same way even when they
-fit (``plan(max_pass=...)`` overrides), which measured faster.
+halo of the largest reach; the result equals the untiled render.  With the
+ray models, frames larger than :data:`DEFAULT_MAX_PASS` are split the same way
+even when they fit (``plan(max_pass=...)`` overrides), which measured faster;
+the convolution models run a frame that fits in one pass (also measured
+faster: no window copies, and the result is returned without one).
 """
 from __future__ import annotations
 
@@ -48,9 +50,13 @@ from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, clas
                        reach, reached_pixels, tile_codes)
 
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "DEFAULT_MAX_PASS"]
-#: largest pass edge (pixels) by default: bigger frames run in passes even when they fit, which
-#: was measured faster (4096^2 auto: 8.0 s in one pass, 1.4 s in 1024^2 passes; each pass skips
-#: the layers and rays nothing in it needs, and its working set stays in cache)
+#: largest pass edge (pixels) of the ray models by default: bigger frames run in passes even when
+#: they fit, which was measured faster (4096^2 auto: 8.0 s in one pass, 1.4 s in 1024^2 passes;
+#: each pass skips the layers and rays nothing in it needs, and its working set stays in cache).
+#: The convolution models are not capped: a four-layer coombs render measured 370 -> 318 ms at
+#: 2048^2 and 2038 -> 1497 ms at 4096^2 in one pass against 1024^2 passes (PoCL, 2 cores), as
+#: each pass copied its layers' windows and its result into the frame.  Streaming to a file
+#: (:func:`defocus_cl.render_to_file`) keeps this cap for every model: it bounds host memory.
 DEFAULT_MAX_PASS = 1024
 #: a pass's window holds fewer pixels than this: kernels take pixel counts as 32-bit ``int``
 #: (their buffer offsets are ``size_t``), so no buffer of one layer reaches 2^31 elements
@@ -335,7 +341,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
 
     ``max_device_bytes`` caps the device memory one pass may use; bigger
     renders are split into passes; ``max_pass`` caps a pass's edge (default
-    :data:`DEFAULT_MAX_PASS`).  ``optimise=False`` turns off culling,
+    :data:`DEFAULT_MAX_PASS` for ``rpb`` and ``auto``, none for the convolution models).  ``optimise=False`` turns off culling,
     cropping and empty-tile skipping (every layer over the whole frame): the
     image is the same, which the tests check.  It also turns off ``auto``'s ray
     shortcut (:attr:`Plan.ray_front`), so there its ray pixels differ by the
@@ -373,7 +379,10 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     shortcut = _ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise else (-1, False)
     budget, per_buffer = memory.device_budget(be, max_device_bytes)
     halo = max([reach(c, ap) for c in cocs])
-    max_pass = DEFAULT_MAX_PASS if max_pass is None else max(AUTO_TILE, (int(max_pass) // AUTO_TILE) * AUTO_TILE)
+    if max_pass is None:
+        max_pass = DEFAULT_MAX_PASS if model in RAY_MODELS else max(H, W)
+    else:
+        max_pass = max(AUTO_TILE, (int(max_pass) // AUTO_TILE) * AUTO_TILE)
     # choose the largest square pass that fits (the whole frame when it does)
     size = min(max(H, W), max_pass)
     while True:
