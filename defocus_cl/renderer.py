@@ -102,7 +102,7 @@ def _ray_samples(cocs, ap, n):
 
 
 def execute(plan, scene, backend=None, *, device_output=False, sink=None, progress=None):
-    """Run a :class:`~defocus_cl.plan.Plan` (from :func:`defocus_cl.plan`) and return the image
+    """Run a :class:`~defocus_cl.planner.Plan` (from :func:`defocus_cl.plan`) and return the image
     (a ``pyopencl.array.Array`` when ``device_output`` is true).
 
     ``sink``: a callable ``sink(region, pixels)`` that receives each pass's output region
