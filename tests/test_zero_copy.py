@@ -67,3 +67,14 @@ def test_layers_are_never_written_and_kept_results_are_never_reused(cl_backend, 
         dc.blur(fg, 3.0, backend=cl_backend)
     for m in results:
         assert np.array_equal(results[m], snapshot[m]), m
+
+
+def test_read_only_inputs_are_copied_not_wrapped(cl_backend, rng):
+    x = rng.random((20, 30, 4)).astype(np.float32)
+    x.flags.writeable = False               # pyopencl cannot wrap read-only memory
+    for arr in (x, np.ascontiguousarray(x[..., :3])):
+        arr.flags.writeable = False
+        out = dc.blur(arr, 2.0, backend=cl_backend)
+        assert rel_l2(out, dc.blur(arr, 2.0, backend="numpy")) <= REL_L2["opencl"]
+    sc = dc.Scene([dc.Layer(x, coc=2.0)])
+    assert rel_l2(dc.render(sc, backend=cl_backend), dc.render(sc, backend="numpy")) <= REL_L2["opencl"]

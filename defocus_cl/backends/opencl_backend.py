@@ -207,7 +207,8 @@ class OpenCLBackend(Backend):
         """Whether ``host`` can be used in place: a device in host memory, and memory aligned
         for the float4 loads of every kernel (a runtime that wants more alignment for true
         zero copy copies instead, which is still correct)."""
-        return self.rt.limits.host_unified_memory and host.ctypes.data % 16 == 0
+        return (self.rt.limits.host_unified_memory and host.ctypes.data % 16 == 0
+                and host.flags.writeable)  # pyopencl wraps only writable memory
 
     def _wrap(self, host):
         """An image over ``host`` itself (a device in host memory: nothing is copied).  It is
