@@ -1,5 +1,5 @@
 """Apertures: exact-area kernels, their fast-path structure, and ray samples
-(docs/design.md §2 "Aperture"; HARD_CASES "Convolution")."""
+(docs/design.md §2 "Aperture"; docs/guarantees.md, hard cases "Convolution")."""
 from __future__ import annotations
 
 import math

@@ -220,7 +220,8 @@ def test_kernel_comments_and_docs_cite_the_repository():
         for path in (top / folder).rglob("*"):
             if path.suffix in (".py", ".cl", ".md") and path.is_file():
                 for i, line in enumerate(path.read_text().splitlines(), 1):
-                    if "DESIGN \u00a7" in line or "DESIGN" + ".md" in line:
+                    if "DESIGN \u00a7" in line or "DESIGN" + ".md" in line or "HARD" + "_CASES" in line \
+                            or "/work/" + "shared" in line:
                         hits.append(f"{path.relative_to(top)}:{i}")
     assert hits == []
 
@@ -258,3 +259,15 @@ def test_no_package_name_shadows_its_submodule():
                 bound.add(node.name)
         clashes += sorted(f"{pkg}.{n}" for n in bound & subs)
     assert clashes == []
+
+
+def test_every_hard_case_test_is_in_the_guarantees_table():
+    """docs/guarantees.md lists the hard cases; every test of tests/test_hard_cases.py that
+    holds one (its docstring names its "Row") is in that table, and the table names no other."""
+    import re
+    top = PACKAGE.parent
+    tree = ast.parse((top / "tests" / "test_hard_cases.py").read_text())
+    rows = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)
+            and re.search(r"Row '", ast.get_docstring(n) or "")}
+    table = set(re.findall(r"\| `(test_\w+)` \|", (top / "docs" / "guarantees.md").read_text()))
+    assert len(rows) >= 30 and table == rows, (sorted(rows - table), sorted(table - rows))

@@ -1,4 +1,4 @@
-"""Every row of /work/shared/HARD_CASES.md as a test, named by its row.
+"""Every hard case of docs/guarantees.md ("Hard cases") as a test, named by its row.
 
 Test ids read ``<section>-<row>``: ``conv-`` (Convolution), ``epc-``
 (Energy-preserving convolution), ``layers-`` (Layers and compositing),

@@ -1,4 +1,4 @@
-"""defocus_cl.io: OpenImageIO reading and writing (HARD_CASES, *Files*)."""
+"""defocus_cl.io: OpenImageIO reading and writing (docs/guarantees.md, hard cases: *Files*)."""
 from __future__ import annotations
 
 import os

@@ -1,5 +1,5 @@
 """The models against the thesis' own claims (Coombs 2007, ch. 2-3, App. A) and
-the model rows of HARD_CASES, on every backend.
+the model rows of the hard cases in docs/guarantees.md, on every backend.
 
 NumPy float64 is exact where the math is exact; OpenCL (float32) is held to
 the tolerance table of conftest.  Scenes are 24-112 px so the file runs in
@@ -340,7 +340,7 @@ def test_ray_models_with_epc_see_the_scene_continue_past_the_frame(backend, mode
 
 
 # ---------------------------------------------------------------------------
-# HARD_CASES: layers and compositing
+# hard cases (docs/guarantees.md): layers and compositing
 # ---------------------------------------------------------------------------
 ALL = [("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("mcb", "epc"), ("rpb", "zero"),
        ("convolve", "zero"), ("convolve", "epc")]
@@ -409,7 +409,7 @@ def test_pinhole_ray_model_is_the_in_focus_composite_at_any_coc(backend, rng):
 
 
 # ---------------------------------------------------------------------------
-# HARD_CASES: radius 0, the literal EPC form, names
+# hard cases (docs/guarantees.md): radius 0, the literal EPC form, names
 # ---------------------------------------------------------------------------
 @pytest.mark.parametrize("shape", [(17, 23), (17, 23, 1), (17, 23, 3), (17, 23, 4), (1, 1, 4), (1, 9)])
 @pytest.mark.parametrize("aperture", ["disk", "gaussian", "polygon:5"])
@@ -556,7 +556,7 @@ def test_rendered_alpha_stays_in_unit_interval(backend, seed, c, model, boundary
 @pytest.mark.parametrize("c_f,c_b", [(0.0, 1.0), (0.0, 3.0), (-2.0, 3.0)])
 def test_rpb_alpha_never_exceeds_one(backend, c_f, c_b):
     """Over an opaque back plane the ray model's alpha is exactly 1 in the
-    math; rounding must not push it above 1 (HARD_CASES: 'alpha must not
+    math; rounding must not push it above 1 (hard cases, docs/guarantees.md: 'alpha must not
     exceed 1').  The reference ray gather returned 1 + 9e-16 here when the
     front layer is in focus (its c = 0 layers are factored out of the sample
     sum and added back, unclamped)."""

@@ -1,4 +1,4 @@
-"""Layer / Scene validation and compositing (HARD_CASES: "Layers and compositing",
+"""Layer / Scene validation and compositing (docs/guarantees.md, hard cases: "Layers and compositing",
 the scene-layer rows of "Arrays and devices"; docs/design.md §2 "Layers", "Order")."""
 from __future__ import annotations
 
