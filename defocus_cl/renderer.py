@@ -24,11 +24,9 @@ there is no other code path.  :mod:`defocus_cl.stream` runs the same
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from ._arrays import is_device_array
+from ._arrays import all_finite, is_device_array
 from .aperture import get_aperture
 from .backends.registry import get_backend
 from .options import BOUNDARIES, RAY_MODELS
@@ -329,9 +327,7 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         a = a[..., None]
     if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise ValueError(f"image must have shape (H, W) or (H, W, C) with 1 <= C <= 4, got {np.shape(image)}")
-    with np.errstate(invalid="ignore", over="ignore"):
-        total = float(np.sum(a))  # one reading pass decides the common case
-    if not math.isfinite(total) and not np.all(np.isfinite(a)):
+    if not all_finite(a):
         n = int(np.count_nonzero(~np.isfinite(a).all(axis=2)))
         raise ValueError(f"image has {n} pixel(s) with non-finite (NaN/Inf) values")
     fp = ap.footprint(r)

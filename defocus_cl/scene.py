@@ -31,7 +31,7 @@ import warnings
 import numpy as np
 
 from . import _threads
-from ._arrays import is_device_array
+from ._arrays import all_finite, is_device_array
 from .camera import ThinLens
 from ._validate import choice, finite_real
 
@@ -96,11 +96,7 @@ def _validated(label, out, *, warn=True, where=""):
 
 
 def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
-    def band_sum(a, b):
-        with np.errstate(invalid="ignore", over="ignore"):
-            return float(np.sum(out[a:b]))
-    total = sum(_threads.map_bands(band_sum, out.shape[0], out.size))
-    if math.isfinite(total):  # every value finite (alpha is already): one reading pass
+    if all_finite(out):  # the common case, in one reading pass (alpha is finite already)
         return out
     alpha_v = out[..., 3]
     bad = ~np.isfinite(out[..., :3])

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from ._arrays import all_finite
 from ._interrupt import guard
 from .backends.registry import get_backend
 from .planner import DEFAULT_MAX_PASS, plan as make_plan
@@ -56,7 +57,7 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
 
     def sink(region, pixels):
         y0, y1, x0, x1 = region
-        if not np.all(np.isfinite(pixels)):
+        if not all_finite(pixels):
             n = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
             raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
                                      f"columns {x0}:{x1}; nothing was written")
