@@ -197,11 +197,13 @@ class OpenCLBackend(Backend):
                 raise TypeError(f"device image must be a C-contiguous (H, W, 4) float32 pyopencl array, "
                                 f"got shape {rgba.shape} dtype {rgba.dtype}")
             return self._copy(rgba)
-        host = np.ascontiguousarray(rgba, dtype=np.float32)
+        return self._resident(np.ascontiguousarray(rgba, dtype=np.float32))
+
+    def _resident(self, host):
+        """``host`` (contiguous float32) on the device: wrapped in place where that is possible,
+        else copied there (asynchronously when enabled)."""
         self.bytes_uploaded += host.nbytes  # images only: the count a render's uploads are judged by
-        if self._wrappable(host):
-            return self._wrap(host)
-        return self._to_device(host)
+        return self._wrap(host) if self._wrappable(host) else self._to_device(host)
 
     def _wrappable(self, host) -> bool:
         """Whether ``host`` can be used in place: a device in host memory, and memory aligned
@@ -323,18 +325,10 @@ class OpenCLBackend(Backend):
         C = image.shape[2]
         if C == 4:
             return self.upload(image)
-        import pyopencl as cl
         H, W = image.shape[:2]
-        host = np.ascontiguousarray(image, dtype=np.float32)
-        self.bytes_uploaded += host.nbytes
-        if self._wrappable(host):
-            raw = cl.Buffer(self.rt.context, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=host)
-            self._pending.append((host, raw))  # until the queue has run the expansion
-        else:
-            staged = self._to_device(host.reshape(-1))  # alive until the launch is enqueued
-            raw = staged.data
+        raw = self._resident(np.ascontiguousarray(image, dtype=np.float32))  # alive until enqueued
         out = self._new((H, W, 4), np.float32)
-        self._launch1d(self._k("channels.cl", "expand_channels"), H * W, out.data, raw, np.int32(H * W),
+        self._launch1d(self._k("channels.cl", "expand_channels"), H * W, out.data, raw.data, np.int32(H * W),
                        np.int32(C))
         return out
 
