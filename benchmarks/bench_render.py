@@ -124,7 +124,7 @@ def main(argv=None):
     err_dc = float(np.linalg.norm(out - ref) / np.linalg.norm(ref))
     err_hand = float(np.linalg.norm(hand - ref) / np.linalg.norm(ref))
 
-    t_hand, t_scene, t_render, t_kernels, t_plan = [], [], [], [], []
+    t_hand, t_scene, t_render, t_kernels, t_plan, t_passes = [], [], [], [], [], []
     load0 = os.getloadavg()
     for _ in range(args.repeat):       # interleaved, fresh arrays each call
         arrs = [a.copy() for a in base]
@@ -146,10 +146,16 @@ def main(argv=None):
         t0 = time.perf_counter()
         dc.plan(sc2, model="coombs", backend=be)
         t_plan.append(time.perf_counter() - t0)
+        # the same render in 1024 px passes (the convolution models' cap before one pass)
+        sc3 = make(arrs)
+        t0 = time.perf_counter()
+        dc.execute(dc.plan(sc3, model="coombs", backend=be, max_pass=1024), sc3, be)
+        t_passes.append(time.perf_counter() - t0)
     load1 = os.getloadavg()
 
     hand_ms, scene_ms, render_ms = median(t_hand) * 1e3, median(t_scene) * 1e3, median(t_render) * 1e3
     kern_ms, plan_ms = median(t_kernels) * 1e3, median(t_plan) * 1e3
+    passes_ms = median(t_passes) * 1e3
     total_ms = scene_ms + render_ms
     outside = total_ms - kern_ms
     cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
@@ -175,6 +181,7 @@ def main(argv=None):
         f"| of which outside kernels (validation, conversion, planning, transfers, Python) | {outside:.1f} "
         f"({100 * outside / total_ms:.0f} %) | |",
         f"| of which planning alone (dc.plan) | {plan_ms:.1f} | |",
+        f"| the render in 1024 px passes (`max_pass=1024`, the earlier default) | {passes_ms:.1f} | |",
         "",
         f"Speed-up over the hand-written pipeline: **{hand_ms / total_ms:.2f}x** with the scene made "
         f"in the timing, {hand_ms / render_ms:.2f}x for the render alone (target: 2x); time outside "
