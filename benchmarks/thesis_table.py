@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 import defocus_cl as dc
+from defocus_cl.options import default_samples
 
 HERE = Path(__file__).resolve().parent
 FG_DEPTH, BG_DEPTH = 1.5, 4.0
