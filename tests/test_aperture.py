@@ -413,8 +413,7 @@ def test_a_kernel_beyond_its_declared_support_is_refused():
 
 
 def test_a_sample_beyond_its_declared_support_is_refused():
-    sc = _wide_scene()
-    ap = _WideDisk(support=1.5)  # wide enough for the kernel at this radius? no: samples reach 2
+    ap = _WideDisk(support=1.5)  # its samples reach |s| = 2
     with pytest.raises(ValueError, match=r"aperture 'wide': a sample lies at \|s\| = 1\.9\d*, beyond its declared support 1\.5"):
         ap.ray_samples(64)
 

@@ -11,11 +11,8 @@ Each rule is also run against a small made-up package that breaks it, so the che
 from __future__ import annotations
 
 import ast
-import os
 import textwrap
 from pathlib import Path
-
-import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "defocus_cl"
 
