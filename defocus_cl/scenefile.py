@@ -288,8 +288,7 @@ def _build(path, layers_in, camera, defaults):
             layers.append(Layer(rgba, depth=depth, coc=coc, name=name, nonfinite=nonfinite))
         except (ValueError, TypeError) as exc:
             raise SceneFileError(f"{path}: {where}: {exc}") from None
-    _unique_names(path, [lay.name for lay in layers])
-    try:
+    try:  # names were checked from the file, before any pixel was read
         scene = Scene(layers, camera=camera)
     except (ValueError, TypeError) as exc:
         raise SceneFileError(f"{path}: {exc}") from None
