@@ -17,7 +17,7 @@ import numpy as np
 from ..aperture import Aperture, Footprint, get_aperture
 from ..scene import Scene
 
-__all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "reach", "classify_pixels",
+__all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "classify_pixels",
            "classify_tiles", "frame_band", "reached_pixels", "tile_codes", "disk_rows", "bool_reach_disk", "footprint_for"]
 
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
@@ -26,9 +26,6 @@ AUTO_TILE = 8
 Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
 
 
-def reach(c: float, ap: Aperture) -> int:
-    """How far a layer at ``c`` acts around its content (:meth:`Aperture.reach`)."""
-    return ap.reach(c)
 
 
 #: pixel classes of :func:`classify_pixels`
@@ -102,7 +99,7 @@ def frame_band(scene: Scene, aperture, window: Box) -> np.ndarray:
     defocused layer from the frame edge: where rays leave the frame or ``beta < 1``."""
     ap = get_aperture(aperture)
     H, W = scene.shape
-    r = max([max(reach(c, ap), footprint_for(ap, "auto", c).half) for c in scene.cocs if c != 0], default=0)
+    r = max([max(ap.reach(c), footprint_for(ap, "auto", c).half) for c in scene.cocs if c != 0], default=0)
     ys = np.arange(window[0], window[1])
     xs = np.arange(window[2], window[3])
     return ((ys < r) | (ys >= H - r))[:, None] | ((xs < r) | (xs >= W - r))[None, :]

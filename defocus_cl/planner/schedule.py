@@ -47,7 +47,7 @@ from ..options import RAY_MODELS, check_model_options, default_samples
 from ..scene import Scene, as_scene
 from . import memory
 from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, classify_pixels, footprint_for,
-                       reach, reached_pixels, tile_codes)
+                       reached_pixels, tile_codes)
 
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "DEFAULT_MAX_PASS"]
 #: largest pass edge (pixels) of the ray models by default: bigger frames run in passes even when
@@ -219,7 +219,7 @@ def _culled(k: int, bboxes, cocs, scene: Scene, ap: Aperture) -> bool:
         return True
     H, W = scene.shape
     for j in range(k):
-        need = _dilate(box, reach(cocs[k], ap) + reach(cocs[j], ap), (-10**9, 10**9, -10**9, 10**9))
+        need = _dilate(box, ap.reach(cocs[k]) + ap.reach(cocs[j]), (-10**9, 10**9, -10**9, 10**9))
         if need[0] < 0 or need[2] < 0 or need[1] > H or need[3] > W:
             continue  # rays leave the frame there: nothing in front covers them
         if _opaque(scene.layers[j], need):
@@ -268,7 +268,7 @@ def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, back
     pixel_bytes = backend.pixel_bytes
     for k, (lay, c) in enumerate(zip(scene.layers, cocs)):
         fp = footprint_for(ap, model, c)
-        r = reach(c, ap)
+        r = ap.reach(c)
         name = lay.name or str(k)
         if culled[k]:
             ops.append(LayerOp(k, name, c, "cull", "-", abs(c), r, None, None, 0, 0.0))
@@ -378,7 +378,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
         n_samples = 0
     shortcut = _ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise else (-1, False)
     budget, per_buffer = memory.device_budget(be, max_device_bytes)
-    halo = max([reach(c, ap) for c in cocs])
+    halo = max([ap.reach(c) for c in cocs])
     if max_pass is None:
         max_pass = DEFAULT_MAX_PASS if model in RAY_MODELS else max(H, W)
     else:
