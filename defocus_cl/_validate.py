@@ -33,8 +33,9 @@ def choice(name: str, value, valid) -> str:
     return value
 
 
-def positive_int(name: str, value) -> int:
-    """Return ``value`` as an int >= 1, or raise ``ValueError`` naming it."""
+def positive_int(name: str, value, *, what="a positive integer") -> int:
+    """Return ``value`` as an int >= 1, or raise ``ValueError`` naming it (``what``: how the
+    message describes the accepted values)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        raise ValueError(f"{name} must be {what}, got {value!r}")
     return int(value)

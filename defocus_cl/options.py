@@ -49,12 +49,7 @@ def default_samples(cocs, aperture: Aperture) -> int:
 
 def check_samples(samples):
     """``samples`` as an int >= 1, or None (the default)."""
-    if samples is None:
-        return None
-    try:
-        return positive_int("samples", samples)
-    except ValueError:
-        raise ValueError(f"samples must be a positive integer or None, got {samples!r}") from None
+    return None if samples is None else positive_int("samples", samples, what="a positive integer or None")
 
 
 def check_model_options(model, aperture, boundary, samples):
