@@ -31,9 +31,9 @@ __all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file"
 # Files and scene files load OpenImageIO; they are reached lazily so that
 # `import defocus_cl` imports neither OpenImageIO nor pyopencl.
 _LAZY = {"read_image": "io", "write_image": "io", "ImageIOError": "io",
-         "load_scene": "scenefile"}
+         "load_scene": "scenefile", "load_deep": "deep"}
 #: submodules reached as attributes (``dc.io.read_image``) without importing them up front
-_LAZY_MODULES = ("io", "scenefile")
+_LAZY_MODULES = ("io", "scenefile", "deep")
 
 
 def __getattr__(name):

@@ -38,7 +38,7 @@ from .errors import DefocusError
 __all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
            "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
-           "ATTR_PREFIX"]
+           "ATTR_PREFIX", "is_deep", "read_deep", "write_deep"]
 
 #: largest finite float16
 HALF_MAX = 65504.0
@@ -706,4 +706,117 @@ def write_parts(path, parts, *, half=False, attributes=None):
         items.append(_prepare(path, image, half=half, bits=None, attributes=merged, name=name))
     with atomic_path(path) as tmp:
         _write_oiio(path, tmp, items)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# deep images (OpenEXR deep scanline/tiled files): samples, not pixels
+# ---------------------------------------------------------------------------
+def is_deep(path, *, subimage=0) -> bool:
+    """Whether ``path``'s image (``subimage``) holds deep samples, from its header alone."""
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        _seek(inp, path, subimage)
+        return bool(inp.spec().deep)
+
+
+def read_deep(path, channels, *, subimage=0):
+    """The samples of a deep image: ``(height, width, names, attributes, counts, values)``.
+
+    ``names`` are the file's channel names, ``attributes`` its ``defocus_cl:*`` header
+    attributes, ``counts`` the samples of each pixel (``(H * W,)`` int64, row-major) and
+    ``values`` a dict from each name in ``channels`` that the file has to a float32 array
+    of every sample of that channel, pixel by pixel (a pixel's samples in the file's order).
+    Raises :class:`ImageIOError` when the file is not deep or cannot be read.
+    """
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        _seek(inp, path, subimage)
+        spec = inp.spec()
+        if not spec.deep:
+            raise ImageIOError(f"{path}: is not a deep image (its header has no deep samples)")
+        names = [str(n) for n in spec.channelnames]
+        attrs = _our_attributes(spec)
+        with _quiet_native_stderr() as failed:
+            dd = inp.read_native_deep_image(subimage, 0)
+            err = _message(inp.geterror) if inp.has_error else ""
+            if dd is None or err:
+                failed.append(True)
+        if dd is None or err:
+            raise ImageIOError(f"{path}: cannot read deep samples (truncated or corrupt file?): "
+                               f"{err or _message(_oiio().geterror) or 'read failed'}")
+    h, w = spec.height, spec.width
+    npix = dd.pixels
+    if npix != h * w:
+        raise ImageIOError(f"{path}: read {npix} deep pixels, header says {w} x {h}")
+    samples = dd.samples
+    counts = np.fromiter((samples(p) for p in range(npix)), dtype=np.int64, count=npix)
+    total = int(counts.sum())
+    filled = np.nonzero(counts)[0].tolist()
+    per = counts[filled].tolist()
+    value = dd.deep_value
+    values = {}
+    for name in channels:
+        if name not in names:
+            continue
+        c = names.index(name)
+        values[name] = np.fromiter((value(p, c, s) for p, n in zip(filled, per) for s in range(n)),
+                                   dtype=np.float32, count=total)
+        check()
+    return h, w, names, attrs, counts, values
+
+
+def write_deep(path, height, width, counts, values, *, attributes=None):
+    """Write a deep OpenEXR file atomically (float channels).
+
+    ``counts``: samples per pixel, ``(height * width,)`` row-major; ``values``: a dict from
+    channel name (``R``, ``G``, ``B``, ``A``, ``Z``, ``ZBack``, ...) to the samples of that
+    channel, pixel by pixel, ``(counts.sum(),)``.  ``attributes`` go into the header.
+    """
+    path = os.fspath(path)
+    if _format_of(path) != "openexr":
+        raise ValueError(f"{path}: a deep image must be written to an .exr file")
+    oiio = _oiio()
+    counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+    if counts.size != height * width or (counts < 0).any():
+        raise ValueError(f"{path}: counts must hold {height * width} non-negative sample counts, "
+                         f"got shape {counts.shape}")
+    total = int(counts.sum())
+    names = list(values)
+    cols = []
+    for name in names:
+        v = np.asarray(values[name], dtype=np.float32).reshape(-1)
+        if v.size != total:
+            raise ValueError(f"{path}: channel {name!r} has {v.size} samples, counts say {total}")
+        cols.append(v.tolist())
+    spec = oiio.ImageSpec(int(width), int(height), len(names), "float")
+    spec.channelnames = tuple(names)
+    spec.alpha_channel = names.index("A") if "A" in names else -1
+    spec.z_channel = names.index("Z") if "Z" in names else -1
+    spec.deep = True
+    _set_attributes(spec, attributes)
+    dd = oiio.DeepData()
+    dd.init(spec)
+    set_samples, set_value = dd.set_samples, dd.set_deep_value
+    i = 0
+    for p, n in enumerate(counts.tolist()):
+        if n:
+            set_samples(p, n)
+            for c, col in enumerate(cols):
+                for s in range(n):
+                    set_value(p, c, s, col[i + s])
+            i += n
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ImageIOError(f"{path}: no writer for this format: {oiio.geterror()}")
+        try:
+            if not out.open(tmp, spec):
+                raise ImageIOError(f"{path}: cannot open for writing: {out.geterror() or oiio.geterror()}")
+            if not out.write_deep_image(dd):
+                raise ImageIOError(f"{path}: deep write failed: {out.geterror() or oiio.geterror()}")
+        finally:
+            closed = out.close()
+        if not closed:
+            raise ImageIOError(f"{path}: write failed on close: {out.geterror() or oiio.geterror()}")
     return path

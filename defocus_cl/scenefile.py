@@ -30,6 +30,11 @@ name; the camera is ``defocus_cl:focal_length``, ``defocus_cl:f_number``,
 none) and the defaults ``defocus_cl:default_model`` etc., read from the
 first part.  :func:`save_layered_exr` writes one.
 
+Deep EXR (OpenEXR deep samples, docs/deep.md): sliced into layers by circle of confusion
+with :func:`defocus_cl.deep.load_deep`, through the camera in its ``defocus_cl:*`` header, or
+from TOML as ``[deep] image = "shot.exr"`` (optional ``coc_tolerance``, ``invalid_z``) beside
+a ``[camera]`` (and ``[defaults]``) instead of ``[[layers]]``.
+
 Every error is a :class:`SceneFileError` naming the file and the key.
 """
 from __future__ import annotations
@@ -54,7 +59,8 @@ except ImportError:  # pragma: no cover - Python 3.10
 __all__ = ["SceneFile", "SceneFileError", "load_scene", "frame_size", "save_layered_exr", "camera_attributes",
            "DEFAULT_KEYS"]
 
-TOP_KEYS = ("camera", "defaults", "layers")
+TOP_KEYS = ("camera", "defaults", "layers", "deep")
+DEEP_KEYS = ("image", "coc_tolerance", "invalid_z")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
@@ -169,6 +175,8 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
     except UnicodeDecodeError as exc:
         raise SceneFileError(f"{path}: not a text file: {exc}") from None
     _unknown(path, "the top level", doc, TOP_KEYS)
+    if "deep" in doc:
+        return _load_deep_toml(path, doc, headers)
     base = os.path.dirname(os.path.abspath(path))
 
     raw_layers = doc.get("layers")
@@ -399,6 +407,60 @@ def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
     return _dispatch(path, stream=stream, nonfinite=nonfinite)
 
 
+def _is_deep(path):
+    try:
+        return dio.is_deep(path)
+    except dio.ImageIOError:
+        return False  # the layered EXR loader reports the file's problem
+
+
+def _load_deep(path, camera, options, headers=False, where=None):
+    """A deep EXR (docs/deep.md) sliced into layers; ``camera`` None: the file's own."""
+    from .deep import load_deep
+    try:
+        scene = load_deep(path, camera=camera, **options)
+    except (DefocusError, ValueError, TypeError) as exc:
+        raise SceneFileError(f"{where}: {exc}" if where else str(exc)) from None
+    if headers:
+        return scene.height, scene.width, len(scene)
+    return SceneFile(scene=scene, defaults={}, path=path)
+
+
+def _load_deep_toml(path, doc, headers):
+    """``[deep] image = ...`` (with ``coc_tolerance``, ``invalid_z``) beside a ``[camera]``."""
+    raw = doc["deep"]
+    if not isinstance(raw, dict):
+        raise SceneFileError(f"{path}: deep must be a table ([deep]), got {raw!r}")
+    if "layers" in doc:
+        raise SceneFileError(f"{path}: give either [deep] or [[layers]], not both")
+    _unknown(path, "[deep]", raw, DEEP_KEYS)
+    if "image" not in raw:
+        raise SceneFileError(f"{path}: [deep] is missing image (a deep EXR, relative to the scene file)")
+    img = _string(path, "[deep]", "image", raw["image"])
+    options = {}
+    if "coc_tolerance" in raw:
+        options["coc_tolerance"] = _number(path, "[deep]", "coc_tolerance", raw["coc_tolerance"], positive=True)
+    if "invalid_z" in raw:
+        options["invalid_z"] = _string(path, "[deep]", "invalid_z", raw["invalid_z"], ("drop", "raise"))
+    defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise SceneFileError(f"{path}: defaults must be a table ([defaults]), got {defaults!r}")
+    _unknown(path, "[defaults]", defaults, RENDER_KEYS)
+    defaults = _check_defaults(path, "[defaults]", defaults)
+    full = img if os.path.isabs(img) else os.path.join(os.path.dirname(os.path.abspath(path)), img)
+    camera = None
+    if "camera" in doc:
+        try:
+            width = dio.read_spec(full)[1]
+        except dio.ImageIOError as exc:
+            raise SceneFileError(f"{path}: [deep] image {img!r}: {exc}") from None
+        camera = _camera(path, doc["camera"], width)
+    out = _load_deep(full, camera, options, headers, where=f"{path}: [deep] image {img!r}")
+    if not headers:
+        out = SceneFile(scene=out.scene, defaults=defaults, path=path)
+    return out
+
+
 def _dispatch(path, **kw):
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -409,6 +471,8 @@ def _dispatch(path, **kw):
     if ext == ".toml":
         return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
     if ext == ".exr":
+        if _is_deep(path):
+            return _load_deep(path, None, {}, kw.get("headers"))
         return _load_exr(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
                          "or a layered .exr")

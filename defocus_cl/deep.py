@@ -1,0 +1,426 @@
+"""Deep OpenEXR input: a renderer's deep samples binned by circle of confusion into layers.
+
+A deep pixel holds any number of samples, each with premultiplied colour and alpha at a
+depth ``Z`` (a *point* sample), or spread evenly over ``Z .. ZBack`` (a *volume* sample,
+``ZBack > Z``).  :func:`load_deep` turns them into a layered :class:`~defocus_cl.Scene`
+for a given camera (docs/deep.md):
+
+1. every sample gets its signed radius ``c(z) = K (1/d_o - 1/z)`` (``z = inf`` is valid:
+   ``c = K / d_o``); a volume sample covers ``c(Z) .. c(ZBack)``;
+2. the range of ``c`` is cut into the fewest equal slices no wider than
+   ``2 * coc_tolerance`` (:func:`_coc_slices`), so no sample's blur radius moves by more
+   than ``coc_tolerance`` px;
+3. a volume sample is split across the slices it spans, Beer-Lambert style: the piece
+   covering a fraction ``f`` of its depth extent gets alpha ``1 - (1 - a)^f`` and its colour
+   scaled by the same ratio as its alpha (by ``f`` where ``a = 0``), so that the pieces
+   composited with *over* give back the sample exactly;
+4. within a slice each pixel's pieces are composited front to back (premultiplied *over*,
+   ordered by their front depth), and the slice becomes one :class:`~defocus_cl.Layer` at its
+   representative radius: the middle of the radii its pieces cover (exact for a slice whose
+   samples share one depth, as a layered scene written as deep samples has).
+
+Samples whose ``Z`` is NaN, zero or negative have no place in the scene: by default they are
+dropped with one warning giving their count (``invalid_z="raise"`` refuses the file).  A
+``ZBack`` that is NaN, before ``Z``, or infinite behind a finite ``Z`` makes the sample a point
+sample at ``Z`` (counted in a warning too).
+
+Overlapping volume samples of one pixel are composited in the order of their front depth
+within a slice; the exact treatment interleaves them (splitting each at the other's
+boundaries), which differs from this only where two volumes of one pixel overlap in depth.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import warnings
+
+import numpy as np
+
+from . import io as dio
+from .camera import ThinLens
+from .errors import DefocusError
+from .scene import ALPHA_TOLERANCE, Layer, Scene
+from ._validate import choice, finite_positive
+
+__all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr",
+           "DEFAULT_COC_TOLERANCE", "INVALID_Z"]
+
+#: the largest change of a sample's blur radius the slicing allows, pixels
+DEFAULT_COC_TOLERANCE = 0.5
+#: policies for samples whose Z is NaN, zero or negative
+INVALID_Z = ("drop", "raise")
+_CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
+_COLOUR = ("R", "G", "B")
+
+
+class DeepFileError(DefocusError, ValueError):
+    """A deep image cannot make a scene (not deep, a channel missing, bad samples); the message
+    names the file and the value."""
+
+
+@dataclasses.dataclass
+class DeepImage:
+    """The samples of a deep image, pixel by pixel (row-major) and front to back as given.
+
+    Attributes
+    ----------
+    height, width : int
+    counts : ndarray, shape (height * width,), int64
+        Samples of each pixel.
+    rgba : ndarray, shape (S, 4), float32 or float64
+        Premultiplied linear colour and alpha of the ``S = counts.sum()`` samples.
+    z : ndarray, shape (S,)
+        Front depth of each sample, metres (``inf``: at infinity).
+    zback : ndarray, shape (S,)
+        Back depth; equal to ``z`` for a point sample.
+    attributes : dict
+        The file's ``defocus_cl:*`` header attributes (the camera, when written by
+        :func:`write_deep_exr`).
+    source : str
+        The file (or ``"deep image"``), named in messages.
+    """
+
+    height: int
+    width: int
+    counts: np.ndarray
+    rgba: np.ndarray
+    z: np.ndarray
+    zback: np.ndarray
+    attributes: dict = dataclasses.field(default_factory=dict)
+    source: str = "deep image"
+
+    def __post_init__(self):
+        self.counts = np.asarray(self.counts, dtype=np.int64).reshape(-1)
+        self.rgba = np.asarray(self.rgba)
+        if self.rgba.dtype not in (np.float32, np.float64):
+            self.rgba = self.rgba.astype(np.float64)
+        self.z = np.asarray(self.z, dtype=np.float64).reshape(-1)
+        self.zback = np.asarray(self.zback, dtype=np.float64).reshape(-1)
+        n = int(self.counts.sum())
+        if self.counts.size != self.height * self.width or (self.counts < 0).any():
+            raise ValueError(f"{self.source}: counts must hold {self.height * self.width} non-negative sample "
+                             f"counts ({self.width} x {self.height} px), got {self.counts.size}")
+        if self.rgba.shape != (n, 4) or self.z.shape != (n,) or self.zback.shape != (n,):
+            raise ValueError(f"{self.source}: {n} samples need rgba of shape ({n}, 4) and z, zback of shape "
+                             f"({n},), got {self.rgba.shape}, {self.z.shape}, {self.zback.shape}")
+
+    @property
+    def pixel(self) -> np.ndarray:
+        """The pixel (row-major index) of each sample."""
+        return np.repeat(np.arange(self.counts.size), self.counts)
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> "DeepImage":
+        """One point sample per layer and pixel where the layer holds anything, at the layer's
+        depth (a layer placed by ``coc`` is put at the camera's depth for it)."""
+        if not isinstance(scene, Scene):
+            raise TypeError(f"scene must be a defocus_cl.Scene, got {type(scene).__name__}")
+        H, W = scene.shape
+        depths = []
+        for lay, c in zip(scene.layers, scene.cocs):
+            if lay.depth is not None:
+                depths.append(float(lay.depth))
+            elif scene.camera is None:
+                raise ValueError(f"{lay.label}: is placed by coc={c!r} px and the scene has no camera to turn "
+                                 "it into a depth; give the scene a camera (or the layer a depth)")
+            else:
+                depths.append(_depth_at(scene.camera, np.float64(c)).item())
+        masks = [lay.content().reshape(-1) for lay in scene.layers]
+        counts = np.sum(masks, axis=0).astype(np.int64)
+        # pixel-major order, layers front to back within a pixel
+        layer_of = np.concatenate([np.full(int(m.sum()), k) for k, m in enumerate(masks)])
+        pix_of = np.concatenate([np.nonzero(m)[0] for m in masks])
+        order = np.lexsort((layer_of, pix_of))
+        layer_of, pix_of = layer_of[order], pix_of[order]
+        rgba = np.empty((pix_of.size, 4), dtype=np.float64)
+        for k, lay in enumerate(scene.layers):
+            sel = layer_of == k
+            rgba[sel] = lay.rgba.reshape(-1, 4)[pix_of[sel]]
+        z = np.asarray(depths, dtype=np.float64)[layer_of]
+        attrs = {}
+        if scene.camera is not None:
+            attrs = {f"{dio.ATTR_PREFIX}{a}": float(getattr(scene.camera, a)) for a in _CAM_ATTRS}
+        return cls(H, W, counts, rgba, z, z.copy(), attrs, "scene")
+
+    def camera(self):
+        """The camera of the ``defocus_cl:*`` header attributes, or None when there are none."""
+        P = dio.ATTR_PREFIX
+        present = [a for a in _CAM_ATTRS if P + a in self.attributes]
+        if not present:
+            return None
+        missing = [P + a for a in _CAM_ATTRS if a not in present]
+        if missing:
+            raise DeepFileError(f"{self.source}: has a partial camera: missing {', '.join(missing)}")
+        try:
+            return ThinLens(**{a: self.attributes[P + a] for a in _CAM_ATTRS})
+        except (TypeError, ValueError) as exc:
+            raise DeepFileError(f"{self.source}: camera attributes: {exc}") from None
+
+
+def read_deep_exr(path) -> DeepImage:
+    """Read a deep OpenEXR file's samples (channels ``R, G, B, A, Z``, optional ``ZBack``).
+
+    Raises :class:`DeepFileError` naming the file for a flat image and for missing or
+    mismatched channels; :class:`~defocus_cl.io.ImageIOError` when it cannot be read."""
+    path = os.fspath(path)
+    if not dio.is_deep(path):
+        raise DeepFileError(f"{path}: is not a deep image (no deep samples in its header); a flat EXR is "
+                            "read with load_scene (layered EXR) or read_image")
+    names = [str(n) for n in dio.read_spec(path)[2]]
+    if "Z" not in names:
+        raise DeepFileError(f"{path}: has no Z channel (channels: {', '.join(names)}); a deep image for "
+                            "defocus needs each sample's depth in Z")
+    if "A" not in names:
+        per = [n for n in ("AR", "AG", "AB") if n in names]
+        what = (f"per-channel alpha {', '.join(per)} is not supported" if per else "it has no alpha channel A")
+        raise DeepFileError(f"{path}: {what} (channels: {', '.join(names)}); samples need one alpha A")
+    have = [c for c in _COLOUR if c in names]
+    if have and len(have) < 3:
+        missing = [c for c in _COLOUR if c not in names]
+        raise DeepFileError(f"{path}: mismatched colour channels: has {', '.join(have)} but not "
+                            f"{', '.join(missing)} (channels: {', '.join(names)})")
+    grey = not have
+    if grey and "Y" not in names:
+        raise DeepFileError(f"{path}: has no colour channels R, G, B (or Y) (channels: {', '.join(names)})")
+    wanted = (("Y",) if grey else _COLOUR) + ("A", "Z", "ZBack")
+    h, w, _, attrs, counts, values = dio.read_deep(path, wanted)
+    n = int(counts.sum())
+    rgba = np.empty((n, 4), dtype=np.float32)
+    for k, c in enumerate(_COLOUR):
+        rgba[:, k] = values["Y" if grey else c]
+    rgba[:, 3] = values["A"]
+    z = values["Z"].astype(np.float64)
+    zback = values["ZBack"].astype(np.float64) if "ZBack" in values else z.copy()
+    return DeepImage(h, w, counts, rgba, z, zback, attrs, path)
+
+
+def write_deep_exr(path, source):
+    """Write a deep OpenEXR file atomically: ``source`` a :class:`~defocus_cl.Scene` (each
+    layer's pixels with anything in them become point samples at the layer's depth, with the
+    camera in the header) or a :class:`DeepImage`.  Channels ``R, G, B, A, Z`` (float), and
+    ``ZBack`` when any sample is a volume.  Returns ``path``.
+
+    Examples
+    --------
+    >>> import numpy as np, os, tempfile, defocus_cl as dc
+    >>> from defocus_cl import deep
+    >>> cam = dc.ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0, pixel_pitch=1e-4)
+    >>> scene = dc.Scene([dc.Layer(np.full((4, 5, 4), 0.5), depth=1.5),
+    ...                   dc.Layer(np.ones((4, 5, 4)), depth=4.0)], camera=cam)
+    >>> path = deep.write_deep_exr(os.path.join(tempfile.mkdtemp(), "shot.exr"), scene)
+    >>> back = deep.load_deep(path)      # the camera comes from the file's header
+    >>> len(back), [round(c, 6) for c in back.cocs] == [round(c, 6) for c in scene.cocs]
+    (2, True)
+    """
+    if isinstance(source, Scene):
+        source = DeepImage.from_scene(source)
+    if not isinstance(source, DeepImage):
+        raise TypeError(f"source must be a defocus_cl.Scene or a DeepImage, got {type(source).__name__}")
+    values = {c: source.rgba[:, k] for k, c in enumerate(_COLOUR + ("A",))}
+    values["Z"] = source.z
+    if np.any(source.zback != source.z):
+        values["ZBack"] = source.zback
+    return dio.write_deep(path, source.height, source.width, source.counts, values,
+                          attributes=source.attributes)
+
+
+# ---------------------------------------------------------------------------
+# slicing
+# ---------------------------------------------------------------------------
+def _coc_slices(c_min, c_max, tolerance):
+    """Slice edges and centres in circle-of-confusion space.
+
+    Contract: ``c_min <= c_max`` (signed radii in px, finite) and ``tolerance > 0`` (px) give
+    ``(edges, centres)``, float64 arrays of ``n + 1`` and ``n`` values with
+    ``n = max(1, ceil((c_max - c_min) / (2 * tolerance)))``: ``edges`` increase from
+    ``edges[0] == c_min`` to ``edges[-1] == c_max`` in equal steps of at most
+    ``2 * tolerance``, and ``centres[k]`` is the middle of ``edges[k] .. edges[k + 1]``, so
+    every ``c`` in that slice lies within ``tolerance`` of it.  ``n`` is the fewest equal
+    slices that cover the range so.  ``c_min == c_max`` gives one slice of width 0.
+    """
+    span = float(c_max) - float(c_min)
+    n = max(1, int(math.ceil(span / (2.0 * float(tolerance)))))
+    edges = np.linspace(float(c_min), float(c_max), n + 1)
+    return edges, 0.5 * (edges[:-1] + edges[1:])
+
+
+def _coc_of(camera, z):
+    """Signed radius of depths ``z`` (``inf`` gives ``K / d_o``)."""
+    return camera.coc_scale * (1.0 / camera.focus_distance - 1.0 / z)
+
+
+def _depth_at(camera, c):
+    """Depths of radii ``c`` (at or beyond ``K / d_o``: ``inf``)."""
+    inv = np.maximum(1.0 / camera.focus_distance - c / camera.coc_scale, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
+
+
+def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
+    """``deep`` with the input policy (module docs) applied: bad colour or alpha raises,
+    invalid Z is dropped (with a warning) or raises, bad ZBack becomes a point sample."""
+    src = deep.source
+    rgba = deep.rgba
+    bad_a = ~np.isfinite(rgba[:, 3])
+    if bad_a.any():
+        raise DeepFileError(f"{src}: {int(bad_a.sum())} sample(s) have NaN/Inf alpha")
+    lo, hi = (float(rgba[:, 3].min()), float(rgba[:, 3].max())) if rgba.size else (0.0, 0.0)
+    if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
+        raise DeepFileError(f"{src}: sample alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]")
+    bad_c = ~np.isfinite(rgba[:, :3]).all(axis=1)
+    if bad_c.any():
+        raise DeepFileError(f"{src}: {int(bad_c.sum())} sample(s) have NaN/Inf colour")
+    z, zb = deep.z, deep.zback
+    bad_z = ~(z > 0)                      # NaN, zero, negative (and -inf); +inf is a valid depth
+    keep = ~bad_z
+    if bad_z.any():
+        i = int(np.nonzero(bad_z)[0][0])
+        p = int(deep.pixel[i])
+        first = f"first at pixel (x={p % deep.width}, y={p // deep.width}): Z = {float(z[i])!r}"
+        if invalid_z == "raise":
+            raise DeepFileError(f"{src}: {int(bad_z.sum())} sample(s) have an invalid Z (NaN, zero or negative; "
+                                f"{first}); pass invalid_z='drop' to leave them out")
+        warnings.warn(f"{src}: {int(bad_z.sum())} sample(s) with an invalid Z (NaN, zero or negative; {first}) "
+                      "dropped", RuntimeWarning, stacklevel=3)
+    with np.errstate(invalid="ignore"):
+        bad_zb = keep & ~((zb >= z) & ~(np.isinf(zb) & np.isfinite(z)))
+    zb = np.where(bad_zb, z, zb)
+    if bad_zb.any():
+        warnings.warn(f"{src}: {int(bad_zb.sum())} sample(s) with a ZBack that is NaN, before Z or infinite "
+                      "taken as point samples at Z", RuntimeWarning, stacklevel=3)
+    if keep.all() and not bad_zb.any():
+        return deep
+    pix = deep.pixel[keep]
+    counts = np.bincount(pix, minlength=deep.counts.size).astype(np.int64)
+    return DeepImage(deep.height, deep.width, counts, rgba[keep], z[keep], zb[keep], deep.attributes, src)
+
+
+def _slice(deep: DeepImage, camera: ThinLens, tolerance: float):
+    """``(layers, edges, error)``: one layer per non-empty slice, front to back, the slice
+    edges in px, and the largest distance in px of any piece's radius from its slice's."""
+    if deep.z.size == 0:
+        raise DeepFileError(f"{deep.source}: has no valid samples: nothing to make a scene of")
+    z, zb = deep.z, deep.zback
+    cf, cb = _coc_of(camera, z), _coc_of(camera, zb)
+    edges, _ = _coc_slices(float(cf.min()), float(cb.max()), tolerance)
+    n = edges.size - 1
+    k0 = np.clip(np.searchsorted(edges, cf, side="right") - 1, 0, n - 1)
+    k1 = np.clip(np.searchsorted(edges, cb, side="right") - 1, 0, n - 1)
+    span = k1 - k0 + 1
+    src = np.repeat(np.arange(z.size), span)                    # the sample each piece comes from
+    first = np.repeat(np.cumsum(span) - span, span)
+    kk = k0[src] + (np.arange(src.size) - first)                # the slice of each piece
+    point = (zb == z)[src]
+    zedge = _depth_at(camera, edges)
+    zlo = np.where(point, z[src], np.maximum(z[src], zedge[kk]))
+    zhi = np.where(point, z[src], np.minimum(zb[src], zedge[kk + 1]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(point, 1.0, (zhi - zlo) / (zb[src] - z[src]))
+    use = point | (f > 0)
+    src, kk, f, zlo, point = src[use], kk[use], f[use], zlo[use], point[use]
+    clo = np.maximum(cf[src], edges[kk])
+    chi = np.minimum(cb[src], edges[kk + 1])
+
+    rgba = deep.rgba[src].astype(np.float64)
+    vol = ~point
+    if vol.any():
+        a = rgba[vol, 3]
+        fv = f[vol]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ap = -np.expm1(fv * np.log1p(-a))                  # 1 - (1 - a)^f, accurate for small a
+            ap = np.where(a >= 1.0, 1.0, ap)
+            scale = np.where(a > 0, ap / np.where(a > 0, a, 1.0), fv)
+        rgba[vol, :3] *= scale[:, None]
+        rgba[vol, 3] = ap
+
+    pix = deep.pixel[src]
+    order = np.lexsort((src, zlo, pix, kk))                    # slice, pixel, front depth, file order
+    kk, pix, rgba, clo, chi = kk[order], pix[order], rgba[order], clo[order], chi[order]
+    new = np.ones(kk.size, dtype=bool)
+    new[1:] = (kk[1:] != kk[:-1]) | (pix[1:] != pix[:-1])
+    idx = np.arange(kk.size)
+    rank = idx - np.maximum.accumulate(np.where(new, idx, 0))
+
+    H, W = deep.height, deep.width
+    layers, error = [], 0.0
+    for k in np.unique(kk).tolist():
+        sel = np.nonzero(kk == k)[0]
+        lo, hi = float(clo[sel].min()), float(chi[sel].max())
+        rep = 0.5 * (lo + hi)
+        error = max(error, rep - lo, hi - rep)
+        out = np.zeros((H * W, 4))
+        T = np.ones(H * W)
+        r_sel = rank[sel]
+        for r in range(int(r_sel.max()) + 1):
+            s = sel[r_sel == r]
+            p = pix[s]
+            out[p] += T[p, None] * rgba[s]
+            T[p] *= 1.0 - rgba[s, 3]
+        img = out.reshape(H, W, 4).astype(np.float32)
+        depth = float(_depth_at(camera, np.float64(rep)))
+        name = f"slice{len(layers)}"
+        layers.append(Layer(img, depth=depth, name=name) if math.isfinite(depth) else
+                      Layer(img, coc=rep, name=name))
+    return layers, edges, error
+
+
+class DeepScene(Scene):
+    """A :class:`~defocus_cl.Scene` sliced from deep samples (see :func:`load_deep`).
+
+    Besides the scene's own attributes: ``deep`` (the checked samples), ``coc_tolerance``,
+    ``coc_edges`` (the slice edges in px; empty slices make no layer) and ``coc_error`` (the
+    largest distance in px of a sample's radius from its layer's, at most ``coc_tolerance``).
+    :meth:`with_camera` slices the samples again for the new camera, so the tolerance holds
+    after a refocus or a new f-number too.
+    """
+
+    def __init__(self, deep: DeepImage, *, camera: ThinLens, coc_tolerance=DEFAULT_COC_TOLERANCE):
+        if not isinstance(deep, DeepImage):
+            raise TypeError(f"deep must be a DeepImage, got {type(deep).__name__}")
+        if not isinstance(camera, ThinLens):
+            raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
+        self.coc_tolerance = finite_positive("coc_tolerance", coc_tolerance)
+        self.deep = deep
+        layers, self.coc_edges, self.coc_error = _slice(deep, camera, self.coc_tolerance)
+        super().__init__(layers, camera=camera)
+
+    def with_camera(self, camera: ThinLens) -> "DeepScene":
+        """The same samples sliced for ``camera``."""
+        return DeepScene(self.deep, camera=camera, coc_tolerance=self.coc_tolerance)
+
+
+def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop") -> DeepScene:
+    """A layered scene from a deep OpenEXR file (or a :class:`DeepImage`).
+
+    Parameters
+    ----------
+    source : str, os.PathLike or DeepImage
+        A deep EXR with channels ``R, G, B`` (or ``Y``), ``A``, ``Z`` and optionally
+        ``ZBack``; premultiplied linear colour, as OpenEXR defines.
+    camera : ThinLens, optional
+        The camera the scene is seen through; default the ``defocus_cl:*`` camera in the
+        file's header (as :func:`write_deep_exr` writes it).  One of the two is needed.
+    coc_tolerance : float
+        The most, in pixels, that any sample's blur radius may move to its layer's (> 0);
+        the fewest slices that keep it are made (module docs).
+    invalid_z : {"drop", "raise"}
+        Samples whose ``Z`` is NaN, zero or negative: leave them out with a warning that
+        counts them, or raise :class:`DeepFileError`.
+
+    Returns
+    -------
+    DeepScene
+        A :class:`~defocus_cl.Scene` (one layer per non-empty slice) that every model renders.
+    """
+    choice("invalid_z", invalid_z, set(INVALID_Z))
+    tol = finite_positive("coc_tolerance", coc_tolerance)
+    deep = source if isinstance(source, DeepImage) else read_deep_exr(source)
+    if camera is None:
+        camera = deep.camera()
+        if camera is None:
+            raise DeepFileError(f"{deep.source}: needs a camera to place its samples: pass camera=ThinLens(...) "
+                                "(or, in a scene file, a [camera] table beside [deep])")
+    elif not isinstance(camera, ThinLens):
+        raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
+    return DeepScene(_checked(deep, invalid_z), camera=camera, coc_tolerance=tol)
