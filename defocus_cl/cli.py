@@ -299,7 +299,7 @@ def cmd_demo(args):
 def _add_render(sub):
     p = sub.add_parser("render", help="render a scene file to an image",
                        description="Render SCENE (.toml or layered .exr) to OUT (.exr float, .png/.tif sRGB).")
-    p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
+    p.add_argument("scene", metavar="SCENE", help="scene file (.toml, layered .exr or deep .exr)")
     _output_option(p)
     _render_options(p)
     p.add_argument("--half", action="store_true", help="write a half-float EXR (fails if a value exceeds 65504)")
@@ -676,7 +676,7 @@ def _add_plan(sub):
                        description="Print the plan of rendering SCENE (dc.plan): per pass, per layer, "
                                    "the operation, its region, kernel path and bytes; auto's tiles per "
                                    "model; the peak device memory. Renders nothing.")
-    p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr)")
+    p.add_argument("scene", metavar="SCENE", help="scene file (.toml, layered .exr or deep .exr)")
     _render_options(p)
     _budget_option(p)
     _nonfinite_option(p)

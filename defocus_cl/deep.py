@@ -257,6 +257,13 @@ def _depth_at(camera, c):
         return np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
 
 
+def _ranges(starts, lengths):
+    """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])``, vectorised."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return np.repeat(np.asarray(starts, dtype=np.int64), lengths) + (np.arange(int(lengths.sum())) - first)
+
+
 def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     """``deep`` with the input policy (module docs) applied: bad colour or alpha raises,
     invalid Z is dropped (with a warning) or raises, bad ZBack becomes a point sample."""
@@ -301,68 +308,102 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float):
     edges in px, and the largest distance in px of any piece's radius from its slice's."""
     if deep.z.size == 0:
         raise DeepFileError(f"{deep.source}: has no valid samples: nothing to make a scene of")
-    z, zb = deep.z, deep.zback
+    # each pixel's samples by depth (front, then back, then file order)
+    first = np.lexsort((deep.zback, deep.z, deep.pixel))
+    z, zb, sample_pix = deep.z[first], deep.zback[first], deep.pixel[first]
     cf, cb = _coc_of(camera, z), _coc_of(camera, zb)
     edges, _ = _coc_slices(float(cf.min()), float(cb.max()), tolerance)
     n = edges.size - 1
-    k0 = np.clip(np.searchsorted(edges, cf, side="right") - 1, 0, n - 1)
-    k1 = np.clip(np.searchsorted(edges, cb, side="right") - 1, 0, n - 1)
-    span = k1 - k0 + 1
-    src = np.repeat(np.arange(z.size), span)                    # the sample each piece comes from
-    first = np.repeat(np.cumsum(span) - span, span)
-    kk = k0[src] + (np.arange(src.size) - first)                # the slice of each piece
-    point = (zb == z)[src]
     zedge = _depth_at(camera, edges)
-    zlo = np.where(point, z[src], np.maximum(z[src], zedge[kk]))
-    zhi = np.where(point, z[src], np.minimum(zb[src], zedge[kk + 1]))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.where(point, 1.0, (zhi - zlo) / (zb[src] - z[src]))
-    use = point | (f > 0)
-    src, kk, f, zlo, point = src[use], kk[use], f[use], zlo[use], point[use]
-    clo = np.maximum(cf[src], edges[kk])
-    chi = np.minimum(cb[src], edges[kk + 1])
 
-    rgba = deep.rgba[src].astype(np.float64)
-    vol = ~point
-    if vol.any():
-        a = rgba[vol, 3]
-        fv = f[vol]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ap = -np.expm1(fv * np.log1p(-a))                  # 1 - (1 - a)^f, accurate for small a
-            ap = np.where(a >= 1.0, 1.0, ap)
-            scale = np.where(a > 0, ap / np.where(a > 0, a, 1.0), fv)
-        rgba[vol, :3] *= scale[:, None]
-        rgba[vol, 3] = ap
+    def slice_of(c):
+        return np.clip(np.searchsorted(edges, c, side="right") - 1, 0, n - 1)
 
-    pix = deep.pixel[src]
-    order = np.lexsort((src, zlo, pix, kk))                    # slice, pixel, front depth, file order
-    kk, pix, rgba, clo, chi = kk[order], pix[order], rgba[order], clo[order], chi[order]
-    new = np.ones(kk.size, dtype=bool)
-    new[1:] = (kk[1:] != kk[:-1]) | (pix[1:] != pix[:-1])
-    idx = np.arange(kk.size)
-    rank = idx - np.maximum.accumulate(np.where(new, idx, 0))
+    k0, k1 = slice_of(cf), slice_of(cb)
+    point = zb == z
+    k1 = np.where(point, k0, k1)
+
+    # a volume with another sample of its pixel inside it is cut at that sample's depths too
+    # (and at the slice edges), so that every piece of a pixel and slice lies in front of or
+    # behind every other: over in depth order is then their composite
+    vol = np.flatnonzero(~point)
+    counts = deep.counts
+    start = (np.cumsum(counts) - counts)[sample_pix[vol]]
+    o_own = np.repeat(vol, counts[sample_pix[vol]])
+    j = _ranges(start, counts[sample_pix[vol]])
+    c_own, c_val = np.concatenate([o_own, o_own]), np.concatenate([z[j], zb[j]])
+    inner = (c_val > z[c_own]) & (c_val < zb[c_own])
+    c_own, c_val = c_own[inner], c_val[inner]
+    tangled = np.zeros(z.size, dtype=bool)
+    if c_own.size:
+        tv = np.unique(c_own)
+        tangled[tv] = True
+        own = np.concatenate([tv, tv, np.repeat(tv, k1[tv] - k0[tv]), c_own])
+        val = np.concatenate([z[tv], zb[tv], zedge[_ranges(k0[tv] + 1, k1[tv] - k0[tv])], c_val])
+        order = np.lexsort((val, own))
+        own, val = own[order], val[order]
+        same = (own[1:] == own[:-1]) & (val[1:] > val[:-1])
+        t_lo, t_hi, t_src = val[:-1][same], val[1:][same], own[:-1][same]
+        t_k = slice_of(_coc_of(camera, 0.5 * (t_lo + t_hi)))
 
     H, W = deep.height, deep.width
     layers, error = [], 0.0
-    for k in np.unique(kk).tolist():
-        sel = np.nonzero(kk == k)[0]
-        lo, hi = float(clo[sel].min()), float(chi[sel].max())
-        rep = 0.5 * (lo + hi)
-        error = max(error, rep - lo, hi - rep)
-        out = np.zeros((H * W, 4))
-        T = np.ones(H * W)
-        r_sel = rank[sel]
-        for r in range(int(r_sel.max()) + 1):
-            s = sel[r_sel == r]
-            p = pix[s]
-            out[p] += T[p, None] * rgba[s]
-            T[p] *= 1.0 - rgba[s, 3]
-        img = out.reshape(H, W, 4).astype(np.float32)
-        depth = float(_depth_at(camera, np.float64(rep)))
-        name = f"slice{len(layers)}"
-        layers.append(Layer(img, depth=depth, name=name) if math.isfinite(depth) else
-                      Layer(img, coc=rep, name=name))
-    return layers, edges, error
+    for k in range(n):
+        # the other samples' pieces in slice k, already by pixel and depth
+        src = np.flatnonzero((k0 <= k) & (k1 >= k) & ~tangled)
+        pt = point[src]
+        zlo = np.where(pt, z[src], np.maximum(z[src], zedge[k]))
+        zhi = np.where(pt, z[src], np.minimum(zb[src], zedge[k + 1]))
+        keep = pt | (zhi > zlo)
+        src, zlo, zhi = src[keep], zlo[keep], zhi[keep]
+        if c_own.size:
+            t = t_k == k
+            if t.any():
+                src = np.concatenate([src, t_src[t]])
+                zlo, zhi = np.concatenate([zlo, t_lo[t]]), np.concatenate([zhi, t_hi[t]])
+                order = np.lexsort((src, zhi, zlo, sample_pix[src]))
+                src, zlo, zhi = src[order], zlo[order], zhi[order]
+        if src.size == 0:
+            continue
+        pt = point[src]
+        with np.errstate(invalid="ignore"):   # inf - inf of points at infinity, unused
+            f = np.where(pt, 1.0, (zhi - zlo) / np.where(pt, 1.0, zb[src] - z[src]))
+        layers.append(_slice_layer(deep, camera, first[src], sample_pix[src], pt, f,
+                                   _coc_of(camera, zlo), _coc_of(camera, zhi), len(layers)))
+        error = max(error, layers[-1][1])
+    return [lay for lay, _ in layers], edges, error
+
+
+def _slice_layer(deep, camera, sample, pix, point, f, clo, chi, index):
+    """``(layer, error)`` of one slice from its pieces, ordered by pixel and depth: ``sample``
+    the index of each piece's sample in ``deep``, ``f`` its fraction of the sample's extent,
+    ``clo .. chi`` the radii it covers."""
+    rgba = deep.rgba[sample].astype(np.float64)
+    a = rgba[:, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ap = np.where(point | (a >= 1.0), a, -np.expm1(f * np.log1p(-a)))   # 1 - (1 - a)^f
+        scale = np.where(point, 1.0, np.where(a > 0, ap / np.where(a > 0, a, 1.0), f))
+    rgba[:, :3] *= scale[:, None]
+    rgba[:, 3] = ap
+    new = np.ones(pix.size, dtype=bool)
+    new[1:] = pix[1:] != pix[:-1]
+    idx = np.arange(pix.size)
+    rank = idx - np.maximum.accumulate(np.where(new, idx, 0))
+    H, W = deep.height, deep.width
+    out = np.zeros((H * W, 4))
+    T = np.ones(H * W)
+    for r in range(int(rank.max()) + 1):       # front to back: premultiplied over
+        s = np.flatnonzero(rank == r)
+        p = pix[s]
+        out[p] += T[p, None] * rgba[s]
+        T[p] *= 1.0 - rgba[s, 3]
+    lo, hi = float(clo.min()), float(chi.max())
+    rep = 0.5 * (lo + hi)
+    img = out.reshape(H, W, 4).astype(np.float32)
+    depth = float(_depth_at(camera, np.float64(rep)))
+    name = f"slice{index}"
+    layer = Layer(img, depth=depth, name=name) if math.isfinite(depth) else Layer(img, coc=rep, name=name)
+    return layer, max(rep - lo, hi - rep)
 
 
 class DeepScene(Scene):
@@ -419,8 +460,10 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     if camera is None:
         camera = deep.camera()
         if camera is None:
-            raise DeepFileError(f"{deep.source}: needs a camera to place its samples: pass camera=ThinLens(...) "
-                                "(or, in a scene file, a [camera] table beside [deep])")
+            raise DeepFileError(f"{deep.source}: needs a camera to place its samples and its header has none "
+                                f"({', '.join(dio.ATTR_PREFIX + a for a in _CAM_ATTRS)}): pass "
+                                "camera=ThinLens(...), or use a TOML scene file with [camera] and "
+                                "[deep] image = ...")
     elif not isinstance(camera, ThinLens):
         raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
     return DeepScene(_checked(deep, invalid_z), camera=camera, coc_tolerance=tol)

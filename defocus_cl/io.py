@@ -798,14 +798,17 @@ def write_deep(path, height, width, counts, values, *, attributes=None):
     dd = oiio.DeepData()
     dd.init(spec)
     set_samples, set_value = dd.set_samples, dd.set_deep_value
-    i = 0
-    for p, n in enumerate(counts.tolist()):
-        if n:
-            set_samples(p, n)
-            for c, col in enumerate(cols):
-                for s in range(n):
-                    set_value(p, c, s, col[i + s])
+    filled = np.nonzero(counts)[0].tolist()
+    per = counts[filled].tolist()
+    for p, n in zip(filled, per):  # every count before any value: the storage is laid out once
+        set_samples(p, n)
+    for c, col in enumerate(cols):
+        i = 0
+        for p, n in zip(filled, per):
+            for s in range(n):
+                set_value(p, c, s, col[i + s])
             i += n
+        check()
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:

@@ -106,6 +106,18 @@ def test_volume_pieces_composite_back_to_the_sample_exactly():
     assert len(deep.load_deep(d, camera=CAM, coc_tolerance=100.0)) == 1
 
 
+def test_a_point_inside_a_volume_sees_only_the_volume_in_front_of_it():
+    """Fog over 2.5..4 m and an opaque point at 3 m in one pixel: the point is behind a third
+    of the fog, whatever the slicing (the volume is cut at the point's depth)."""
+    a, col, pt = 0.6, np.array([0.3, 0.2, 0.1]), np.array([0.1, 0.5, 0.9, 1.0])
+    d = deep.DeepImage(1, 1, [2], [[*col, a], pt], [Z0, 3.0], [Z1, 3.0])
+    front = _piece(np.array(a), col, Z0, 3.0)
+    want = front + (1 - front[3]) * pt
+    for tol in (0.05, 0.5, 100.0):
+        s = deep.load_deep(d, camera=CAM, coc_tolerance=tol)
+        np.testing.assert_allclose(s.composite()[0, 0], want, rtol=0, atol=1e-7)
+
+
 @pytest.mark.parametrize("model", dc.MODELS)
 def test_volume_renders_as_thin_layers_cut_at_the_slices(backend, model):
     """The fog given as 48 thin layers, cut also at the slice edges and each placed at its
@@ -302,6 +314,16 @@ def test_bad_samples_raise_naming_the_source(change, match):
         warnings.simplefilter("ignore")
         deep.load_deep(d, camera=CAM)
     assert "shot.exr" in str(info.value)
+
+
+def test_truncated_deep_file_names_the_file(tmp_path):
+    d, *_ = _fog(8, 8)
+    data = open(deep.write_deep_exr(tmp_path / "fog.exr", d), "rb").read()
+    (tmp_path / "cut.exr").write_bytes(data[: len(data) // 2])
+    with pytest.raises(dio.ImageIOError, match=r"cut.exr: cannot read deep samples"):
+        deep.load_deep(tmp_path / "cut.exr", camera=CAM)
+    with pytest.raises(SceneFileError, match=r"cut.exr: cannot read deep samples"):
+        load_scene(tmp_path / "cut.exr")
 
 
 def test_bad_arguments(tmp_path):
