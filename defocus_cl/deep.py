@@ -14,8 +14,10 @@ for a given camera (docs/deep.md):
    covering a fraction ``f`` of its depth extent gets alpha ``1 - (1 - a)^f`` and its colour
    scaled by the same ratio as its alpha (by ``f`` where ``a = 0``), so that the pieces
    composited with *over* give back the sample exactly;
-4. within a slice each pixel's pieces are composited front to back (premultiplied *over*,
-   ordered by their front depth), and the slice becomes one :class:`~defocus_cl.Layer` at its
+4. a volume is also cut at the depths (``Z``, ``ZBack``) of the other samples of its pixel
+   that fall inside it, so that a point inside fog sees only the fog in front of it;
+5. within a slice each pixel's pieces are composited front to back (premultiplied *over*,
+   ordered by depth), and the slice becomes one :class:`~defocus_cl.Layer` at its
    representative radius: the middle of the radii its pieces cover (exact for a slice whose
    samples share one depth, as a layered scene written as deep samples has).
 
@@ -24,9 +26,10 @@ dropped with one warning giving their count (``invalid_z="raise"`` refuses the f
 ``ZBack`` that is NaN, before ``Z``, or infinite behind a finite ``Z`` makes the sample a point
 sample at ``Z`` (counted in a warning too).
 
-Overlapping volume samples of one pixel are composited in the order of their front depth
-within a slice; the exact treatment interleaves them (splitting each at the other's
-boundaries), which differs from this only where two volumes of one pixel overlap in depth.
+Two overlapping volume samples of one pixel are cut at each other's ends; their coincident
+pieces are composited with *over* (in the order of the samples' front depths) rather than
+merged as one medium, which changes the colour there by a term of the order of the product
+of the two pieces' alphas (the alpha is the same either way).
 """
 from __future__ import annotations
 

@@ -244,6 +244,7 @@ def test_toml_deep_table_takes_the_camera_and_tolerance(tmp_path):
     sf = load_scene(tmp_path / "s.toml")
     assert sf.defaults == {"model": "rpb"} and sf.scene.coc_tolerance == 0.25 and sf.camera == CAM
     assert len(sf.scene) == len(deep.load_deep(d, camera=CAM, coc_tolerance=0.25))
+    assert dc.scenefile.frame_size(tmp_path / "s.toml") == (H, W, len(sf.scene))
     (tmp_path / "bad.toml").write_text("[deep]\nimage = \"fog.exr\"\nfocus = 3\n")
     with pytest.raises(SceneFileError, match=r"bad.toml: unknown key 'focus' in \[deep\]"):
         load_scene(tmp_path / "bad.toml")
