@@ -161,11 +161,12 @@ class DeepImage:
             raise DeepFileError(f"{self.source}: camera attributes: {exc}") from None
 
 
-def read_deep_exr(path) -> DeepImage:
+def read_deep_exr(path, *, progress=None) -> DeepImage:
     """Read a deep OpenEXR file's samples (channels ``R, G, B, A, Z``, optional ``ZBack``).
 
     Raises :class:`DeepFileError` naming the file for a flat image and for missing or
-    mismatched channels; :class:`~defocus_cl.io.ImageIOError` when it cannot be read."""
+    mismatched channels; :class:`~defocus_cl.io.ImageIOError` when it cannot be read.
+    ``progress(done, total, what)`` is called after each channel read."""
     path = os.fspath(path)
     if not dio.is_deep(path):
         raise DeepFileError(f"{path}: is not a deep image (no deep samples in its header); a flat EXR is "
@@ -187,7 +188,7 @@ def read_deep_exr(path) -> DeepImage:
     if grey and "Y" not in names:
         raise DeepFileError(f"{path}: has no colour channels R, G, B (or Y) (channels: {', '.join(names)})")
     wanted = (("Y",) if grey else _COLOUR) + ("A", "Z", "ZBack")
-    h, w, _, attrs, counts, values = dio.read_deep(path, wanted)
+    h, w, _, attrs, counts, values = dio.read_deep(path, wanted, progress=progress)
     n = int(counts.sum())
     rgba = np.empty((n, 4), dtype=np.float32)
     for k, c in enumerate(_COLOUR):
@@ -306,7 +307,7 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     return DeepImage(deep.height, deep.width, counts, rgba[keep], z[keep], zb[keep], deep.attributes, src)
 
 
-def _slice(deep: DeepImage, camera: ThinLens, tolerance: float):
+def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
     """``(layers, edges, error)``: one layer per non-empty slice, front to back, the slice
     edges in px, and the largest distance in px of any piece's radius from its slice's."""
     if deep.z.size == 0:
@@ -366,6 +367,8 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float):
                 zlo, zhi = np.concatenate([zlo, t_lo[t]]), np.concatenate([zhi, t_hi[t]])
                 order = np.lexsort((src, zhi, zlo, sample_pix[src]))
                 src, zlo, zhi = src[order], zlo[order], zhi[order]
+        if progress is not None:
+            progress(k, n, f"slice {k + 1}/{n}")
         if src.size == 0:
             continue
         pt = point[src]
@@ -374,6 +377,8 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float):
         layers.append(_slice_layer(deep, camera, first[src], sample_pix[src], pt, f,
                                    _coc_of(camera, zlo), _coc_of(camera, zhi), len(layers)))
         error = max(error, layers[-1][1])
+    if progress is not None:
+        progress(n, n, f"{len(layers)} layers")
     return [lay for lay, _ in layers], edges, error
 
 
@@ -419,14 +424,14 @@ class DeepScene(Scene):
     after a refocus or a new f-number too.
     """
 
-    def __init__(self, deep: DeepImage, *, camera: ThinLens, coc_tolerance=DEFAULT_COC_TOLERANCE):
+    def __init__(self, deep: DeepImage, *, camera: ThinLens, coc_tolerance=DEFAULT_COC_TOLERANCE, progress=None):
         if not isinstance(deep, DeepImage):
             raise TypeError(f"deep must be a DeepImage, got {type(deep).__name__}")
         if not isinstance(camera, ThinLens):
             raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
         self.coc_tolerance = finite_positive("coc_tolerance", coc_tolerance)
         self.deep = deep
-        layers, self.coc_edges, self.coc_error = _slice(deep, camera, self.coc_tolerance)
+        layers, self.coc_edges, self.coc_error = _slice(deep, camera, self.coc_tolerance, progress)
         super().__init__(layers, camera=camera)
 
     def with_camera(self, camera: ThinLens) -> "DeepScene":
@@ -434,7 +439,8 @@ class DeepScene(Scene):
         return DeepScene(self.deep, camera=camera, coc_tolerance=self.coc_tolerance)
 
 
-def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop") -> DeepScene:
+def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop",
+              progress=None) -> DeepScene:
     """A layered scene from a deep OpenEXR file (or a :class:`DeepImage`).
 
     Parameters
@@ -451,6 +457,9 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     invalid_z : {"drop", "raise"}
         Samples whose ``Z`` is NaN, zero or negative: leave them out with a warning that
         counts them, or raise :class:`DeepFileError`.
+    progress : callable, optional
+        ``progress(done, total, what)`` (as :func:`defocus_cl.render` calls it): after each
+        channel read, then after each slice.
 
     Returns
     -------
@@ -459,7 +468,7 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     """
     choice("invalid_z", invalid_z, set(INVALID_Z))
     tol = finite_positive("coc_tolerance", coc_tolerance)
-    deep = source if isinstance(source, DeepImage) else read_deep_exr(source)
+    deep = source if isinstance(source, DeepImage) else read_deep_exr(source, progress=progress)
     if camera is None:
         camera = deep.camera()
         if camera is None:
@@ -469,4 +478,4 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
                                 "[deep] image = ...")
     elif not isinstance(camera, ThinLens):
         raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
-    return DeepScene(_checked(deep, invalid_z), camera=camera, coc_tolerance=tol)
+    return DeepScene(_checked(deep, invalid_z), camera=camera, coc_tolerance=tol, progress=progress)

@@ -720,14 +720,15 @@ def is_deep(path, *, subimage=0) -> bool:
         return bool(inp.spec().deep)
 
 
-def read_deep(path, channels, *, subimage=0):
+def read_deep(path, channels, *, subimage=0, progress=None):
     """The samples of a deep image: ``(height, width, names, attributes, counts, values)``.
 
     ``names`` are the file's channel names, ``attributes`` its ``defocus_cl:*`` header
     attributes, ``counts`` the samples of each pixel (``(H * W,)`` int64, row-major) and
     ``values`` a dict from each name in ``channels`` that the file has to a float32 array
     of every sample of that channel, pixel by pixel (a pixel's samples in the file's order).
-    Raises :class:`ImageIOError` when the file is not deep or cannot be read.
+    ``progress(done, total, what)`` is called after each channel.  Raises
+    :class:`ImageIOError` when the file is not deep or cannot be read.
     """
     path = _check_readable(path)
     with _open_input(path) as inp:
@@ -756,13 +757,14 @@ def read_deep(path, channels, *, subimage=0):
     per = counts[filled].tolist()
     value = dd.deep_value
     values = {}
-    for name in channels:
-        if name not in names:
-            continue
+    wanted = [name for name in channels if name in names]
+    for k, name in enumerate(wanted):
         c = names.index(name)
         values[name] = np.fromiter((value(p, c, s) for p, n in zip(filled, per) for s in range(n)),
                                    dtype=np.float32, count=total)
         check()
+        if progress is not None:
+            progress(k + 1, len(wanted), f"read {name} of {path}")
     return h, w, names, attrs, counts, values
 
 

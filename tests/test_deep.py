@@ -57,6 +57,16 @@ def test_deep_exr_of_a_layered_scene_renders_as_the_layers(tmp_path, backend, mo
     assert rel_l2(got, want) <= REL_L2[backend]
 
 
+def test_loading_reports_progress(tmp_path):
+    path = deep.write_deep_exr(tmp_path / "shot.exr", _layered(np.random.default_rng(5)))
+    calls = []
+    scene = deep.load_deep(path, progress=lambda done, total, what: calls.append((done, total, what)))
+    reads = [c for c in calls if c[2].startswith("read ")]
+    assert [c[0] for c in reads] == [1, 2, 3, 4, 5] and reads[0][1] == 5   # R, G, B, A, Z
+    assert calls[-1][0] == calls[-1][1] and calls[-1][2] == f"{len(scene)} layers"
+    assert all(0 <= d <= t for d, t, _ in calls)
+
+
 def test_infinite_depth_is_the_limit_radius_and_the_file_keeps_it(tmp_path):
     scene = _layered(np.random.default_rng(2))
     path = deep.write_deep_exr(tmp_path / "shot.exr", scene)
