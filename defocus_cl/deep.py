@@ -279,6 +279,13 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     lo, hi = (float(rgba[:, 3].min()), float(rgba[:, 3].max())) if rgba.size else (0.0, 0.0)
     if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
         raise DeepFileError(f"{src}: sample alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]")
+    clamp = lo < 0 or hi > 1
+    if clamp:
+        n = int(np.count_nonzero((rgba[:, 3] < 0) | (rgba[:, 3] > 1)))
+        warnings.warn(f"{src}: {n} sample alpha value(s) within {ALPHA_TOLERANCE} outside [0, 1] clamped",
+                      RuntimeWarning, stacklevel=3)
+        rgba = rgba.copy()
+        np.clip(rgba[:, 3], 0.0, 1.0, out=rgba[:, 3])
     bad_c = ~np.isfinite(rgba[:, :3]).all(axis=1)
     if bad_c.any():
         raise DeepFileError(f"{src}: {int(bad_c.sum())} sample(s) have NaN/Inf colour")
@@ -300,7 +307,7 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     if bad_zb.any():
         warnings.warn(f"{src}: {int(bad_zb.sum())} sample(s) with a ZBack that is NaN, before Z or infinite "
                       "taken as point samples at Z", RuntimeWarning, stacklevel=3)
-    if keep.all() and not bad_zb.any():
+    if keep.all() and not bad_zb.any() and not clamp:
         return deep
     pix = deep.pixel[keep]
     counts = np.bincount(pix, minlength=deep.counts.size).astype(np.int64)

@@ -304,6 +304,17 @@ def test_invalid_z_is_dropped_with_a_count_or_refused(tmp_path):
         deep.load_deep(path, camera=CAM, invalid_z="raise")
 
 
+def test_alpha_just_outside_the_unit_range_is_clamped_with_a_count():
+    d, *_ = _fog()
+    d.rgba[[1, 3], 3] = 1.0005                         # two opaque plane samples
+    d.rgba[0, 3] = -1e-4                               # and a fog sample
+    with pytest.warns(RuntimeWarning, match=r"3 sample alpha value\(s\) within 0.001 outside \[0, 1\] clamped"):
+        s = deep.load_deep(d, camera=CAM)
+    assert d.rgba[1, 3] == 1.0005                     # the caller's samples are left as they were
+    a = s.composite()[..., 3]
+    assert np.isfinite(s.composite()).all() and a.min() >= 0 and a.max() <= 1
+
+
 def test_bad_zback_becomes_a_point_sample_with_a_warning():
     d, *_ = _fog()
     d.zback[0] = 1.0                                   # before Z
