@@ -46,7 +46,7 @@ from .errors import DefocusError
 from .scene import ALPHA_TOLERANCE, Layer, Scene
 from ._validate import choice, finite_positive
 
-__all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr",
+__all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr", "frame_size",
            "DEFAULT_COC_TOLERANCE", "INVALID_Z"]
 
 #: the largest change of a sample's blur radius the slicing allows, pixels
@@ -283,7 +283,7 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     if clamp:
         n = int(np.count_nonzero((rgba[:, 3] < 0) | (rgba[:, 3] > 1)))
         warnings.warn(f"{src}: {n} sample alpha value(s) within {ALPHA_TOLERANCE} outside [0, 1] clamped",
-                      RuntimeWarning, stacklevel=3)
+                      RuntimeWarning, stacklevel=4)
         rgba = rgba.copy()
         np.clip(rgba[:, 3], 0.0, 1.0, out=rgba[:, 3])
     bad_c = ~np.isfinite(rgba[:, :3]).all(axis=1)
@@ -300,18 +300,34 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
             raise DeepFileError(f"{src}: {int(bad_z.sum())} sample(s) have an invalid Z (NaN, zero or negative; "
                                 f"{first}); pass invalid_z='drop' to leave them out")
         warnings.warn(f"{src}: {int(bad_z.sum())} sample(s) with an invalid Z (NaN, zero or negative; {first}) "
-                      "dropped", RuntimeWarning, stacklevel=3)
+                      "dropped", RuntimeWarning, stacklevel=4)
     with np.errstate(invalid="ignore"):
         bad_zb = keep & ~((zb >= z) & ~(np.isinf(zb) & np.isfinite(z)))
     zb = np.where(bad_zb, z, zb)
     if bad_zb.any():
         warnings.warn(f"{src}: {int(bad_zb.sum())} sample(s) with a ZBack that is NaN, before Z or infinite "
-                      "taken as point samples at Z", RuntimeWarning, stacklevel=3)
+                      "taken as point samples at Z", RuntimeWarning, stacklevel=4)
     if keep.all() and not bad_zb.any() and not clamp:
         return deep
     pix = deep.pixel[keep]
     counts = np.bincount(pix, minlength=deep.counts.size).astype(np.int64)
     return DeepImage(deep.height, deep.width, counts, rgba[keep], z[keep], zb[keep], deep.attributes, src)
+
+
+def _slice_count(deep: DeepImage, camera: ThinLens, tolerance: float) -> int:
+    """The layers :func:`_slice` makes, at most (a volume ending on a slice edge may leave
+    that slice empty), from the samples' radii alone: no pixel is composited."""
+    if deep.z.size == 0:
+        raise DeepFileError(f"{deep.source}: has no valid samples: nothing to make a scene of")
+    cf, cb = _coc_of(camera, deep.z), _coc_of(camera, deep.zback)
+    edges, _ = _coc_slices(float(cf.min()), float(cb.max()), tolerance)
+    n = edges.size - 1
+    k0 = np.clip(np.searchsorted(edges, cf, side="right") - 1, 0, n - 1)
+    k1 = np.clip(np.searchsorted(edges, cb, side="right") - 1, 0, n - 1)
+    spans = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(spans, k0, 1)
+    np.add.at(spans, k1 + 1, -1)
+    return int(np.count_nonzero(np.cumsum(spans)[:n]))
 
 
 def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
@@ -446,6 +462,35 @@ class DeepScene(Scene):
         return DeepScene(self.deep, camera=camera, coc_tolerance=self.coc_tolerance)
 
 
+def _prepared(source, camera, coc_tolerance, invalid_z, progress=None, quiet=False):
+    """``(checked samples, camera, tolerance)`` of :func:`load_deep`'s arguments."""
+    choice("invalid_z", invalid_z, set(INVALID_Z))
+    tol = finite_positive("coc_tolerance", coc_tolerance)
+    deep = source if isinstance(source, DeepImage) else read_deep_exr(source, progress=progress)
+    if camera is None:
+        camera = deep.camera()
+        if camera is None:
+            raise DeepFileError(f"{deep.source}: needs a camera to place its samples and its header has none "
+                                f"({', '.join(dio.ATTR_PREFIX + a for a in _CAM_ATTRS)}): pass "
+                                "camera=ThinLens(...), or use a TOML scene file with [camera] and "
+                                "[deep] image = ...")
+    elif not isinstance(camera, ThinLens):
+        raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
+    if not quiet:
+        return _checked(deep, invalid_z), camera, tol
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return _checked(deep, invalid_z), camera, tol
+
+
+def frame_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop"):
+    """``(height, width, layers)`` that :func:`load_deep` makes of ``source``, from its samples'
+    depths without compositing any pixel (the layer count is an upper bound: a volume that
+    ends on a slice edge may leave a slice empty).  The samples are read and checked."""
+    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, quiet=True)
+    return deep.height, deep.width, _slice_count(deep, camera, tol)
+
+
 def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop",
               progress=None) -> DeepScene:
     """A layered scene from a deep OpenEXR file (or a :class:`DeepImage`).
@@ -473,16 +518,5 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     DeepScene
         A :class:`~defocus_cl.Scene` (one layer per non-empty slice) that every model renders.
     """
-    choice("invalid_z", invalid_z, set(INVALID_Z))
-    tol = finite_positive("coc_tolerance", coc_tolerance)
-    deep = source if isinstance(source, DeepImage) else read_deep_exr(source, progress=progress)
-    if camera is None:
-        camera = deep.camera()
-        if camera is None:
-            raise DeepFileError(f"{deep.source}: needs a camera to place its samples and its header has none "
-                                f"({', '.join(dio.ATTR_PREFIX + a for a in _CAM_ATTRS)}): pass "
-                                "camera=ThinLens(...), or use a TOML scene file with [camera] and "
-                                "[deep] image = ...")
-    elif not isinstance(camera, ThinLens):
-        raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
-    return DeepScene(_checked(deep, invalid_z), camera=camera, coc_tolerance=tol, progress=progress)
+    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, progress)
+    return DeepScene(deep, camera=camera, coc_tolerance=tol, progress=progress)

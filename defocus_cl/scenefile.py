@@ -416,13 +416,13 @@ def _is_deep(path):
 
 def _load_deep(path, camera, options, headers=False, where=None):
     """A deep EXR (docs/deep.md) sliced into layers; ``camera`` None: the file's own."""
-    from .deep import load_deep
+    from .deep import frame_size, load_deep
     try:
+        if headers:  # the samples' depths, no pixel composited (a deep file has no cheaper header)
+            return frame_size(path, camera=camera, **options)
         scene = load_deep(path, camera=camera, **options)
     except (DefocusError, ValueError, TypeError) as exc:
         raise SceneFileError(f"{where}: {exc}" if where else str(exc)) from None
-    if headers:
-        return scene.height, scene.width, len(scene)
     return SceneFile(scene=scene, defaults={}, path=path)
 
 

@@ -216,6 +216,7 @@ def test_binning_keeps_every_sample_within_the_tolerance(tol):
     assert np.all(held[:, points].sum(axis=0) == 1)                      # a point sample: one layer
     assert len(s) <= max(1, math.ceil((cb.max() - cf.min()) / (2 * tol)))
     assert s.coc_error <= tol
+    assert deep.frame_size(d, camera=CAM, coc_tolerance=tol) == (1, n, len(s))   # counted, not built
     np.testing.assert_allclose(s.composite()[0], rgba.astype(np.float32), rtol=0, atol=1e-6)
 
 
@@ -237,7 +238,7 @@ def test_load_scene_and_cli_read_a_deep_exr(tmp_path, capsys):
     path = deep.write_deep_exr(tmp_path / "shot.exr", scene)
     sf = load_scene(path)
     assert isinstance(sf.scene, deep.DeepScene) and len(sf.scene) == 3
-    assert dc.scenefile.frame_size(path) == (H, W, 3)
+    assert dc.scenefile.frame_size(path) == (H, W, 3) == deep.frame_size(path)
     out = tmp_path / "out.exr"
     assert cli.main(["render", str(path), "-o", str(out), "--backend", "numpy", "--model", "mcb"]) == 0
     want = dc.render(scene, model="mcb", backend="numpy")
@@ -297,8 +298,9 @@ def test_invalid_z_is_dropped_with_a_count_or_refused(tmp_path):
     d, *_ = _fog()
     d.z[[0, 2]] = [np.nan, -1.0]                      # pixel 0's and pixel 1's fog sample
     path = deep.write_deep_exr(tmp_path / "nan.exr", d)
-    with pytest.warns(RuntimeWarning, match=r"nan.exr: 2 sample\(s\) with an invalid Z .*Z = nan"):
+    with pytest.warns(RuntimeWarning, match=r"nan.exr: 2 sample\(s\) with an invalid Z .*Z = nan") as got:
         s = deep.load_deep(path, camera=CAM)
+    assert len(got) == 1 and got[0].filename == __file__   # one warning, pointing at the caller
     assert s.composite()[0, 0, 3] == pytest.approx(1.0)  # the plane behind is still there
     with pytest.raises(deep.DeepFileError, match=r"nan.exr: 2 sample\(s\) have an invalid Z .*x=0, y=0"):
         deep.load_deep(path, camera=CAM, invalid_z="raise")
