@@ -127,6 +127,10 @@ class DeepImage:
             elif scene.camera is None:
                 raise ValueError(f"{lay.label}: is placed by coc={c!r} px and the scene has no camera to turn "
                                  "it into a depth; give the scene a camera (or the layer a depth)")
+            elif c > scene.camera.coc_scale / scene.camera.focus_distance:
+                raise ValueError(f"{lay.label}: coc={c!r} px lies beyond the radius of a plane at infinity "
+                                 f"({scene.camera.coc_scale / scene.camera.focus_distance:.6g} px) for the "
+                                 "scene's camera: no depth gives it")
             else:
                 depths.append(_depth_at(scene.camera, np.float64(c)).item())
         masks = [lay.content().reshape(-1) for lay in scene.layers]

@@ -67,6 +67,32 @@ def test_loading_reports_progress(tmp_path):
     assert all(0 <= d <= t for d, t, _ in calls)
 
 
+def test_a_tiled_half_deep_file_with_other_channels_reads(tmp_path):
+    """What renderers write: tiled, half colour, float Z/ZBack, an extra uint channel (ignored)."""
+    oiio = require_module("OpenImageIO")
+    w, h = 20, 12
+    spec = oiio.ImageSpec(w, h, 7, "half")
+    spec.channelnames = ("R", "G", "B", "A", "Z", "ZBack", "id")
+    spec.channelformats = (oiio.TypeDesc("half"),) * 4 + (oiio.TypeDesc("float"),) * 2 + (oiio.TypeDesc("uint"),)
+    spec.alpha_channel, spec.z_channel, spec.deep = 3, 4, True
+    spec.tile_width = spec.tile_height = 8
+    dd = oiio.DeepData()
+    dd.init(spec)
+    for p in range(w * h):
+        dd.set_samples(p, 1)
+    for p in range(w * h):
+        for c, v in enumerate((0.25, 0.5, 0.125, 0.5, 3.0 + (p % 2), 3.0 + (p % 2))):
+            dd.set_deep_value(p, c, 0, v)
+        dd.set_deep_value_uint(p, 6, 0, p)
+    path = str(tmp_path / "tiled.exr")
+    out = oiio.ImageOutput.create(path)
+    assert out.open(path, spec) and out.write_deep_image(dd) and out.close()
+    s = deep.load_deep(path, camera=CAM)
+    assert s.shape == (h, w) and len(s) == 2
+    np.testing.assert_array_equal(s.composite()[0, :2], [[0.25, 0.5, 0.125, 0.5]] * 2)
+    np.testing.assert_allclose(s.cocs, [CAM.coc(3.0), CAM.coc(4.0)], rtol=0, atol=1e-12)
+
+
 def test_infinite_depth_is_the_limit_radius_and_the_file_keeps_it(tmp_path):
     scene = _layered(np.random.default_rng(2))
     path = deep.write_deep_exr(tmp_path / "shot.exr", scene)
@@ -361,6 +387,9 @@ def test_bad_arguments(tmp_path):
         deep.load_deep(d)
     with pytest.raises(SceneFileError, match="needs a camera"):
         load_scene(deep.write_deep_exr(tmp_path / "nocam.exr", d))
+    beyond = dc.Scene([dc.Layer(np.ones((2, 2, 4)), coc=CAM.coc_scale / CAM.focus_distance + 1)], camera=CAM)
+    with pytest.raises(ValueError, match="beyond the radius of a plane at infinity"):
+        deep.write_deep_exr(tmp_path / "x.exr", beyond)
     with pytest.raises(ValueError, match="needs a camera|no camera"):
         deep.write_deep_exr(tmp_path / "x.exr", dc.Scene([dc.Layer(np.ones((2, 2, 4)), coc=1.0)]))
     with pytest.raises(dio.ImageIOError, match="does not exist"):
