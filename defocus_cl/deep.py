@@ -181,7 +181,7 @@ def read_deep_exr(path, *, progress=None) -> DeepImage:
                             "defocus needs each sample's depth in Z")
     if "A" not in names:
         per = [n for n in ("AR", "AG", "AB") if n in names]
-        what = (f"per-channel alpha {', '.join(per)} is not supported" if per else "it has no alpha channel A")
+        what = (f"per-channel alpha {', '.join(per)} is not supported" if per else "has no alpha channel A")
         raise DeepFileError(f"{path}: {what} (channels: {', '.join(names)}); samples need one alpha A")
     have = [c for c in _COLOUR if c in names]
     if have and len(have) < 3:
