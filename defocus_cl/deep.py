@@ -466,11 +466,14 @@ class DeepScene(Scene):
         return DeepScene(self.deep, camera=camera, coc_tolerance=self.coc_tolerance)
 
 
-def _prepared(source, camera, coc_tolerance, invalid_z, progress=None, quiet=False):
+def _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress=None, quiet=False):
     """``(checked samples, camera, tolerance)`` of :func:`load_deep`'s arguments."""
     choice("invalid_z", invalid_z, set(INVALID_Z))
     tol = finite_positive("coc_tolerance", coc_tolerance)
+    scale = finite_positive("z_scale", z_scale)
     deep = source if isinstance(source, DeepImage) else read_deep_exr(source, progress=progress)
+    if scale != 1.0:
+        deep = dataclasses.replace(deep, z=deep.z * scale, zback=deep.zback * scale)
     if camera is None:
         camera = deep.camera()
         if camera is None:
@@ -487,15 +490,15 @@ def _prepared(source, camera, coc_tolerance, invalid_z, progress=None, quiet=Fal
         return _checked(deep, invalid_z), camera, tol
 
 
-def frame_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop"):
+def frame_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop", z_scale=1.0):
     """``(height, width, layers)`` that :func:`load_deep` makes of ``source``, from its samples'
     depths without compositing any pixel (the layer count is an upper bound: a volume that
     ends on a slice edge may leave a slice empty).  The samples are read and checked."""
-    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, quiet=True)
+    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, z_scale, quiet=True)
     return deep.height, deep.width, _slice_count(deep, camera, tol)
 
 
-def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop",
+def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop", z_scale=1.0,
               progress=None) -> DeepScene:
     """A layered scene from a deep OpenEXR file (or a :class:`DeepImage`).
 
@@ -513,6 +516,9 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     invalid_z : {"drop", "raise"}
         Samples whose ``Z`` is NaN, zero or negative: leave them out with a warning that
         counts them, or raise :class:`DeepFileError`.
+    z_scale : float
+        Metres per unit of the file's ``Z`` and ``ZBack`` (> 0): ``0.01`` for a renderer
+        that writes centimetres.  ``Z`` is the planar depth in front of the lens.
     progress : callable, optional
         ``progress(done, total, what)`` (as :func:`defocus_cl.render` calls it): after each
         channel read, then after each slice.
@@ -522,5 +528,5 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
     DeepScene
         A :class:`~defocus_cl.Scene` (one layer per non-empty slice) that every model renders.
     """
-    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, progress)
+    deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress)
     return DeepScene(deep, camera=camera, coc_tolerance=tol, progress=progress)

@@ -32,7 +32,7 @@ first part.  :func:`save_layered_exr` writes one.
 
 Deep EXR (OpenEXR deep samples, docs/deep.md): sliced into layers by circle of confusion
 with :func:`defocus_cl.deep.load_deep`, through the camera in its ``defocus_cl:*`` header, or
-from TOML as ``[deep] image = "shot.exr"`` (optional ``coc_tolerance``, ``invalid_z``) beside
+from TOML as ``[deep] image = "shot.exr"`` (optional ``coc_tolerance``, ``invalid_z``, ``z_scale``) beside
 a ``[camera]`` (and ``[defaults]``) instead of ``[[layers]]``.
 
 Every error is a :class:`SceneFileError` naming the file and the key.
@@ -60,7 +60,7 @@ __all__ = ["SceneFile", "SceneFileError", "load_scene", "frame_size", "save_laye
            "DEFAULT_KEYS"]
 
 TOP_KEYS = ("camera", "defaults", "layers", "deep")
-DEEP_KEYS = ("image", "coc_tolerance", "invalid_z")
+DEEP_KEYS = ("image", "coc_tolerance", "invalid_z", "z_scale")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
@@ -427,7 +427,7 @@ def _load_deep(path, camera, options, headers=False, where=None):
 
 
 def _load_deep_toml(path, doc, headers):
-    """``[deep] image = ...`` (with ``coc_tolerance``, ``invalid_z``) beside a ``[camera]``."""
+    """``[deep] image = ...`` (with ``coc_tolerance``, ``invalid_z``, ``z_scale``) beside a ``[camera]``."""
     raw = doc["deep"]
     if not isinstance(raw, dict):
         raise SceneFileError(f"{path}: deep must be a table ([deep]), got {raw!r}")
@@ -440,6 +440,8 @@ def _load_deep_toml(path, doc, headers):
     options = {}
     if "coc_tolerance" in raw:
         options["coc_tolerance"] = _number(path, "[deep]", "coc_tolerance", raw["coc_tolerance"], positive=True)
+    if "z_scale" in raw:
+        options["z_scale"] = _number(path, "[deep]", "z_scale", raw["z_scale"], positive=True)
     if "invalid_z" in raw:
         options["invalid_z"] = _string(path, "[deep]", "invalid_z", raw["invalid_z"], ("drop", "raise"))
     defaults = doc.get("defaults", {})

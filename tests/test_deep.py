@@ -1,6 +1,7 @@
 """Deep OpenEXR input (defocus_cl.deep): samples binned by circle of confusion into layers."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -244,6 +245,16 @@ def test_binning_keeps_every_sample_within_the_tolerance(tol):
     assert s.coc_error <= tol
     assert deep.frame_size(d, camera=CAM, coc_tolerance=tol) == (1, n, len(s))   # counted, not built
     np.testing.assert_allclose(s.composite()[0], rgba.astype(np.float32), rtol=0, atol=1e-6)
+
+
+def test_z_scale_reads_other_units():
+    d, *_ = _fog()
+    cm = dataclasses.replace(d, z=d.z * 100, zback=d.zback * 100)
+    a, b = deep.load_deep(d, camera=CAM), deep.load_deep(cm, camera=CAM, z_scale=0.01)
+    np.testing.assert_allclose(b.cocs, a.cocs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.composite(), a.composite(), rtol=0, atol=1e-7)
+    with pytest.raises(ValueError, match="z_scale"):
+        deep.load_deep(d, camera=CAM, z_scale=0)
 
 
 def test_refocus_slices_again_for_the_new_camera():
