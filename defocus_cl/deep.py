@@ -21,7 +21,8 @@ for a given camera (docs/deep.md):
    representative radius: the middle of the radii its pieces cover (exact for a slice whose
    samples share one depth, as a layered scene written as deep samples has).
 
-Samples whose ``Z`` is NaN, zero or negative have no place in the scene: by default they are
+Samples whose ``Z`` is NaN or not beyond the lens' focal length (zero, negative, or so near
+that no real image forms) have no place in the scene: by default they are
 dropped with one warning giving their count (``invalid_z="raise"`` refuses the file).  A
 ``ZBack`` that is NaN, before ``Z``, or infinite behind a finite ``Z`` makes the sample a point
 sample at ``Z`` (counted in a warning too).
@@ -49,9 +50,11 @@ from ._validate import choice, finite_positive
 __all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr", "frame_size",
            "DEFAULT_COC_TOLERANCE", "INVALID_Z"]
 
+#: the most slices one scene may need (beyond it the radii or the Z units are wrong)
+MAX_SLICES = 10000
 #: the largest change of a sample's blur radius the slicing allows, pixels
 DEFAULT_COC_TOLERANCE = 0.5
-#: policies for samples whose Z is NaN, zero or negative
+#: policies for samples whose Z is NaN or not beyond the focal length (zero, negative, too near)
 INVALID_Z = ("drop", "raise")
 _CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 _COLOUR = ("R", "G", "B")
@@ -272,7 +275,7 @@ def _ranges(starts, lengths):
     return np.repeat(np.asarray(starts, dtype=np.int64), lengths) + (np.arange(int(lengths.sum())) - first)
 
 
-def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
+def _checked(deep: DeepImage, invalid_z: str, camera: ThinLens) -> DeepImage:
     """``deep`` with the input policy (module docs) applied: bad colour or alpha raises,
     invalid Z is dropped (with a warning) or raises, bad ZBack becomes a point sample."""
     src = deep.source
@@ -294,16 +297,18 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     if bad_c.any():
         raise DeepFileError(f"{src}: {int(bad_c.sum())} sample(s) have NaN/Inf colour")
     z, zb = deep.z, deep.zback
-    bad_z = ~(z > 0)                      # NaN, zero, negative (and -inf); +inf is a valid depth
+    bad_z = ~(z > camera.focal_length)    # NaN, zero, negative, too near (and -inf); +inf is valid
     keep = ~bad_z
     if bad_z.any():
         i = int(np.nonzero(bad_z)[0][0])
         p = int(deep.pixel[i])
         first = f"first at pixel (x={p % deep.width}, y={p // deep.width}): Z = {float(z[i])!r}"
         if invalid_z == "raise":
-            raise DeepFileError(f"{src}: {int(bad_z.sum())} sample(s) have an invalid Z (NaN, zero or negative; "
+            raise DeepFileError(f"{src}: {int(bad_z.sum())} sample(s) have an invalid Z (NaN, or not beyond the "
+                                f"focal length {camera.focal_length:g} m; "
                                 f"{first}); pass invalid_z='drop' to leave them out")
-        warnings.warn(f"{src}: {int(bad_z.sum())} sample(s) with an invalid Z (NaN, zero or negative; {first}) "
+        warnings.warn(f"{src}: {int(bad_z.sum())} sample(s) with an invalid Z (NaN, or not beyond the focal "
+                      f"length {camera.focal_length:g} m; {first}) "
                       "dropped", RuntimeWarning, stacklevel=4)
     with np.errstate(invalid="ignore"):
         bad_zb = keep & ~((zb >= z) & ~(np.isinf(zb) & np.isfinite(z)))
@@ -318,13 +323,23 @@ def _checked(deep: DeepImage, invalid_z: str) -> DeepImage:
     return DeepImage(deep.height, deep.width, counts, rgba[keep], z[keep], zb[keep], deep.attributes, src)
 
 
+def _coc_range(deep, cf, cb, tolerance):
+    """``(c_min, c_max)`` of the samples, refused when it needs more than MAX_SLICES slices."""
+    lo, hi = float(cf.min()), float(cb.max())
+    if (hi - lo) / (2.0 * tolerance) > MAX_SLICES:
+        raise DeepFileError(f"{deep.source}: the samples' blur radii span {lo:.6g} .. {hi:.6g} px, more than "
+                            f"{MAX_SLICES} slices of {2 * tolerance:g} px; check the camera and the units of Z "
+                            "(z_scale), or raise coc_tolerance")
+    return lo, hi
+
+
 def _slice_count(deep: DeepImage, camera: ThinLens, tolerance: float) -> int:
     """The layers :func:`_slice` makes, at most (a volume ending on a slice edge may leave
     that slice empty), from the samples' radii alone: no pixel is composited."""
     if deep.z.size == 0:
         raise DeepFileError(f"{deep.source}: has no valid samples: nothing to make a scene of")
     cf, cb = _coc_of(camera, deep.z), _coc_of(camera, deep.zback)
-    edges, _ = _coc_slices(float(cf.min()), float(cb.max()), tolerance)
+    edges, _ = _coc_slices(*_coc_range(deep, cf, cb, tolerance), tolerance)
     n = edges.size - 1
     k0 = np.clip(np.searchsorted(edges, cf, side="right") - 1, 0, n - 1)
     k1 = np.clip(np.searchsorted(edges, cb, side="right") - 1, 0, n - 1)
@@ -343,7 +358,7 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
     first = np.lexsort((deep.zback, deep.z, deep.pixel))
     z, zb, sample_pix = deep.z[first], deep.zback[first], deep.pixel[first]
     cf, cb = _coc_of(camera, z), _coc_of(camera, zb)
-    edges, _ = _coc_slices(float(cf.min()), float(cb.max()), tolerance)
+    edges, _ = _coc_slices(*_coc_range(deep, cf, cb, tolerance), tolerance)
     n = edges.size - 1
     zedge = _depth_at(camera, edges)
 
@@ -484,10 +499,10 @@ def _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress=None, 
     elif not isinstance(camera, ThinLens):
         raise TypeError(f"camera must be a ThinLens, got {type(camera).__name__}")
     if not quiet:
-        return _checked(deep, invalid_z), camera, tol
+        return _checked(deep, invalid_z, camera), camera, tol
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return _checked(deep, invalid_z), camera, tol
+        return _checked(deep, invalid_z, camera), camera, tol
 
 
 def frame_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop", z_scale=1.0):
@@ -514,7 +529,8 @@ def load_deep(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, inval
         The most, in pixels, that any sample's blur radius may move to its layer's (> 0);
         the fewest slices that keep it are made (module docs).
     invalid_z : {"drop", "raise"}
-        Samples whose ``Z`` is NaN, zero or negative: leave them out with a warning that
+        Samples whose ``Z`` is NaN or not beyond the focal length (zero, negative, nearer than
+        any real image forms): leave them out with a warning that
         counts them, or raise :class:`DeepFileError`.
     z_scale : float
         Metres per unit of the file's ``Z`` and ``ZBack`` (> 0): ``0.01`` for a renderer

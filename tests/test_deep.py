@@ -354,6 +354,19 @@ def test_alpha_just_outside_the_unit_range_is_clamped_with_a_count():
     assert np.isfinite(s.composite()).all() and a.min() >= 0 and a.max() <= 1
 
 
+def test_a_depth_near_the_lens_is_invalid_and_a_huge_radius_range_is_refused():
+    d, *_ = _fog()
+    d.z[0] = 1e-30                                     # a denormal-ish Z: c of about -1e32 px
+    with pytest.warns(RuntimeWarning, match=r"1 sample\(s\) with an invalid Z .*focal length 0.05 m"):
+        deep.load_deep(d, camera=CAM)
+    # beyond f every |c| stays below the aperture radius in pixels, R_A / p (here 25 000 px)
+    macro = dc.ThinLens(focal_length=0.05, f_number=1.0, focus_distance=2.0, pixel_pitch=1e-6)
+    d, *_ = _fog()
+    d.z[0] = 0.0501                                    # just beyond f: c of about -24 900 px
+    with pytest.raises(deep.DeepFileError, match=r"blur radii span -249\d\d.* more than 10000 slices"):
+        deep.load_deep(d, camera=macro)
+
+
 def test_bad_zback_becomes_a_point_sample_with_a_warning():
     d, *_ = _fog()
     d.zback[0] = 1.0                                   # before Z
