@@ -359,7 +359,7 @@ def test_a_depth_near_the_lens_is_invalid_and_a_huge_radius_range_is_refused():
     d.z[0] = 1e-30                                     # a denormal-ish Z: c of about -1e32 px
     with pytest.warns(RuntimeWarning, match=r"1 sample\(s\) with an invalid Z .*focal length 0.05 m"):
         deep.load_deep(d, camera=CAM)
-    # beyond f every |c| stays below the aperture radius in pixels, R_A / p (here 25 000 px)
+    # beyond f the radii lie in -R_A / p .. K / d_o (R_A / p, the aperture radius in px: 25 000 here)
     macro = dc.ThinLens(focal_length=0.05, f_number=1.0, focus_distance=2.0, pixel_pitch=1e-6)
     d, *_ = _fog()
     d.z[0] = 0.0501                                    # just beyond f: c of about -24 900 px
