@@ -45,6 +45,7 @@ from . import io as dio
 from .camera import ThinLens
 from .errors import DefocusError
 from .scene import ALPHA_TOLERANCE, Layer, Scene
+from ._cache import LRU
 from ._validate import choice, finite_positive
 
 __all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr", "frame_size",
@@ -58,6 +59,9 @@ DEFAULT_COC_TOLERANCE = 0.5
 INVALID_Z = ("drop", "raise")
 _CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 _COLOUR = ("R", "G", "B")
+#: the samples :func:`frame_size` read, kept for the :func:`load_deep` of the same file that
+#: follows it (the command line asks for both): taken out by that load, so held only between
+_READ = LRU(1)
 
 
 class DeepFileError(DefocusError, ValueError):
@@ -481,12 +485,30 @@ class DeepScene(Scene):
         return DeepScene(self.deep, camera=camera, coc_tolerance=self.coc_tolerance)
 
 
+def _file_key(path):
+    """``(path, modification time, size)`` of a file, or None when it cannot be looked at."""
+    try:
+        st = os.stat(path)
+        return os.path.abspath(os.fspath(path)), st.st_mtime_ns, st.st_size
+    except (OSError, TypeError, ValueError):
+        return None
+
+
 def _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress=None, quiet=False):
     """``(checked samples, camera, tolerance)`` of :func:`load_deep`'s arguments."""
     choice("invalid_z", invalid_z, set(INVALID_Z))
     tol = finite_positive("coc_tolerance", coc_tolerance)
     scale = finite_positive("z_scale", z_scale)
-    deep = source if isinstance(source, DeepImage) else read_deep_exr(source, progress=progress)
+    if isinstance(source, DeepImage):
+        deep = source
+    else:
+        key = _file_key(source)
+        deep = _READ.get(key) if key is not None else None
+        _READ.clear()
+        if deep is None:
+            deep = read_deep_exr(source, progress=progress)
+        if quiet and key is not None:
+            _READ.put(key, deep)
     if scale != 1.0:
         deep = dataclasses.replace(deep, z=deep.z * scale, zback=deep.zback * scale)
     if camera is None:

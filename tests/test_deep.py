@@ -283,6 +283,21 @@ def test_load_scene_and_cli_read_a_deep_exr(tmp_path, capsys):
     capsys.readouterr()
 
 
+def test_frame_size_then_load_reads_the_file_once_and_a_changed_file_again(tmp_path, monkeypatch):
+    path = deep.write_deep_exr(tmp_path / "shot.exr", _layered(np.random.default_rng(6)))
+    reads = []
+    real = deep.read_deep_exr
+    monkeypatch.setattr(deep, "read_deep_exr", lambda p, **kw: reads.append(p) or real(p, **kw))
+    assert deep.frame_size(path)[2] == len(deep.load_deep(path)) == 3
+    assert len(reads) == 1 and len(deep._READ) == 0     # the load took the samples: nothing held
+    deep.frame_size(path)
+    d, *_ = _fog()
+    deep.write_deep_exr(path, dataclasses.replace(d, attributes={
+        f"defocus_cl:{a}": float(getattr(CAM, a)) for a in ("focal_length", "f_number", "focus_distance",
+                                                            "pixel_pitch")}))
+    assert len(deep.load_deep(path)) == len(deep.load_deep(d, camera=CAM)) and len(reads) == 3
+
+
 def test_toml_deep_table_takes_the_camera_and_tolerance(tmp_path):
     d, *_ = _fog()
     deep.write_deep_exr(tmp_path / "fog.exr", d)      # no camera in this file
