@@ -27,10 +27,9 @@ dropped with one warning giving their count (``invalid_z="raise"`` refuses the f
 ``ZBack`` that is NaN, before ``Z``, or infinite behind a finite ``Z`` makes the sample a point
 sample at ``Z`` (counted in a warning too).
 
-Two overlapping volume samples of one pixel are cut at each other's ends; their coincident
-pieces are composited with *over* (in the order of the samples' front depths) rather than
-merged as one medium, which changes the colour there by a term of the order of the product
-of the two pieces' alphas (the alpha is the same either way).
+Two overlapping volume samples of one pixel are cut at each other's ends and their coincident
+pieces merged into one medium (:func:`_merge_coincident`): the limit of the two interleaved
+in ever thinner layers, which *over* in either order is not.
 """
 from __future__ import annotations
 
@@ -428,6 +427,37 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
     return [lay for lay, _ in layers], edges, error
 
 
+def _merge_coincident(pix, point, clo, chi, rgba):
+    """Volume pieces of one pixel over the same depths (next to each other in the order given)
+    merged into one medium: alpha ``1 - prod(1 - a_i)``; colour
+    ``(sum of u_i c_i / a_i) * alpha / U`` with ``u_i = -log(1 - a_i)``, ``U = sum u_i`` (a piece
+    of alpha 0 adds its colour ``c_i`` to the sum; ``U = 0`` gives the sum itself), and where a
+    piece is opaque, the mean colour of the opaque pieces.  This is the limit of the two media
+    interleaved in ever thinner layers; *over* in either order is not."""
+    vol = ~point
+    same = np.zeros(pix.size, dtype=bool)
+    same[1:] = vol[1:] & vol[:-1] & (pix[1:] == pix[:-1]) & (clo[1:] == clo[:-1]) & (chi[1:] == chi[:-1])
+    if not same.any():
+        return pix, rgba
+    starts = np.flatnonzero(~same)
+    a = rgba[:, 3]
+    opaque = a >= 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(opaque, 0.0, -np.log1p(-np.minimum(a, 1.0)))
+        w = np.where((a > 0)[:, None], rgba[:, :3] * (u / np.where(a > 0, a, 1.0))[:, None], rgba[:, :3])
+    U = np.add.reduceat(u, starts)
+    n_opaque = np.add.reduceat(opaque.astype(np.int64), starts)
+    alpha = np.where(n_opaque > 0, 1.0, -np.expm1(-U))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        colour = np.add.reduceat(w, starts) * np.where(U > 0, alpha / np.where(U > 0, U, 1.0), 1.0)[:, None]
+        opaque_colour = (np.add.reduceat(np.where(opaque[:, None], rgba[:, :3], 0.0), starts)
+                         / np.maximum(n_opaque, 1)[:, None])
+    out = np.empty((starts.size, 4))
+    out[:, :3] = np.where((n_opaque > 0)[:, None], opaque_colour, colour)
+    out[:, 3] = alpha
+    return pix[starts], out
+
+
 def _slice_layer(deep, camera, sample, pix, point, f, clo, chi, index):
     """``(layer, error)`` of one slice from its pieces, ordered by pixel and depth: ``sample``
     the index of each piece's sample in ``deep``, ``f`` its fraction of the sample's extent,
@@ -439,6 +469,7 @@ def _slice_layer(deep, camera, sample, pix, point, f, clo, chi, index):
         scale = np.where(point, 1.0, np.where(a > 0, ap / np.where(a > 0, a, 1.0), f))
     rgba[:, :3] *= scale[:, None]
     rgba[:, 3] = ap
+    pix, rgba = _merge_coincident(pix, point, clo, chi, rgba)
     new = np.ones(pix.size, dtype=bool)
     new[1:] = pix[1:] != pix[:-1]
     idx = np.arange(pix.size)

@@ -155,6 +155,67 @@ def test_a_point_inside_a_volume_sees_only_the_volume_in_front_of_it():
         np.testing.assert_allclose(s.composite()[0, 0], want, rtol=0, atol=1e-7)
 
 
+def _piece_of(col, a, z0, z1, lo, hi):
+    ap = 1 - (1 - a) ** ((hi - lo) / (z1 - z0))
+    return np.r_[col * ap, ap]
+
+
+def test_overlapping_volumes_are_one_medium_where_they_overlap():
+    """Fog A over 2..4 m and fog B over 3..5 m in one pixel.  The truth: both cut into 400 thin
+    layers each, interleaved in depth (A then B within each step); the deep scene must match
+    it (the mean of both orders, whose first-order errors cancel), where over of the pieces
+    that overlap would miss by more than 1e-2."""
+    ca, cb = np.array([0.6, 0.1, 0.1]), np.array([0.1, 0.1, 0.7])
+    aa, ab = 0.7, 0.5
+    d = deep.DeepImage(1, 1, [2], [[*ca * aa, aa], [*cb * ab, ab]], [2.0, 3.0], [4.0, 5.0])
+
+    def thin(first_b):
+        m = 400
+        out, T = np.zeros(4), 1.0
+        for i in range(3 * m):                   # steps of (5 - 2) / (3 m) m from 2 m to 5 m
+            z = 2.0 + (i + 0.5) / m
+            pieces = []
+            for col, a, z0, z1 in ((ca, aa, 2.0, 4.0), (cb, ab, 3.0, 5.0)):
+                if z0 < z < z1:
+                    ap = 1 - (1 - a) ** (1.0 / m / (z1 - z0))
+                    pieces.append(np.r_[col * ap, ap])
+            for p in (pieces[::-1] if first_b else pieces):
+                out, T = out + T * p, T * (1 - p[3])
+        return out
+
+    truth = 0.5 * (thin(False) + thin(True))       # the two orders' first-order errors cancel
+    # what over of the coincident pieces (A's over B's, 3..4 m) would give instead
+    pa = _piece_of(ca, aa, 2.0, 4.0, 3.0, 4.0)
+    pb = _piece_of(cb, ab, 3.0, 5.0, 3.0, 4.0)
+    front, back = _piece_of(ca, aa, 2.0, 4.0, 2.0, 3.0), _piece_of(cb, ab, 3.0, 5.0, 4.0, 5.0)
+    over = front
+    for p in (pa, pb, back):
+        over = over + (1 - over[3]) * p
+    assert np.abs(over - truth).max() > 1e-2
+    for tol in (0.05, 0.5, 100.0):
+        got = deep.load_deep(d, camera=CAM, coc_tolerance=tol).composite()[0, 0]
+        np.testing.assert_allclose(got, truth, rtol=0, atol=2e-6)
+
+
+@pytest.mark.parametrize("a1, a2", [(0.0, 0.0), (0.0, 0.5), (1.0, 0.5), (1.0, 1.0), (1e-12, 0.3)])
+def test_coincident_volumes_merge_without_nan_at_the_extremes(a1, a2):
+    """Two volumes over the same depths: emission only (alpha 0) adds, an opaque one wins (the
+    mean of the opaque ones), a tiny alpha is continuous with alpha 0."""
+    c1, c2 = np.array([0.2, 0.3, 0.4]), np.array([0.5, 0.1, 0.0])       # premultiplied colours
+    d = deep.DeepImage(1, 1, [2], [[*c1, a1], [*c2, a2]], [2.0, 2.0], [3.0, 3.0])
+    got = deep.load_deep(d, camera=CAM, coc_tolerance=100.0).composite()[0, 0].astype(np.float64)
+    A = 1 - (1 - a1) * (1 - a2)
+    if a1 == 1.0 or a2 == 1.0:
+        op = [c for c, a in ((c1, a1), (c2, a2)) if a == 1.0]
+        want = np.r_[np.mean(op, axis=0), 1.0]
+    else:
+        u = [-np.log1p(-a) for a in (a1, a2)]
+        w = sum(c * (ui / a if a > 0 else 1.0) for c, a, ui in ((c1, a1, u[0]), (c2, a2, u[1])))
+        want = np.r_[w * (A / sum(u) if sum(u) > 0 else 1.0), A]
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize("model", dc.MODELS)
 def test_volume_renders_as_thin_layers_cut_at_the_slices(backend, model):
     """The fog given as 48 thin layers, cut also at the slice edges and each placed at its
