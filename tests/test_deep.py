@@ -372,6 +372,12 @@ def test_toml_deep_table_takes_the_camera_and_tolerance(tmp_path):
     (tmp_path / "bad.toml").write_text("[deep]\nimage = \"fog.exr\"\nfocus = 3\n")
     with pytest.raises(SceneFileError, match=r"bad.toml: unknown key 'focus' in \[deep\]"):
         load_scene(tmp_path / "bad.toml")
+    (tmp_path / "both.toml").write_text("[deep]\nimage = \"fog.exr\"\n[[layers]]\nimage = \"fog.exr\"\ncoc = 1\n")
+    with pytest.raises(SceneFileError, match=r"both.toml: give either \[deep\] or \[\[layers\]\], not both"):
+        load_scene(tmp_path / "both.toml")
+    (tmp_path / "gone.toml").write_text("[deep]\nimage = \"gone.exr\"\n")
+    with pytest.raises(SceneFileError, match=r"gone.toml: \[deep\] image 'gone.exr': .*gone.exr: no such file"):
+        load_scene(tmp_path / "gone.toml")
     (tmp_path / "nocam.toml").write_text("[deep]\nimage = \"fog.exr\"\n")
     with pytest.raises(SceneFileError, match=r"fog.exr: needs a camera"):
         load_scene(tmp_path / "nocam.toml")
