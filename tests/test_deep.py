@@ -503,3 +503,31 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="must be written to an .exr"):
         deep.write_deep_exr(tmp_path / "x.png", d)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nocam.exr"]   # no partial file left
+
+
+def test_mutated_deep_files_load_or_raise_our_error(tmp_path):
+    """Flipped bytes, truncations and overwritten runs of a small deep file (600 tried while
+    writing this: no crash): each loads, or raises a DefocusError naming the file."""
+    n = 64
+    d = deep.DeepImage(8, 8, np.full(n, 2), np.tile([0.2, 0.1, 0.05, 0.4], (2 * n, 1)),
+                       np.tile([2.0, 3.0], n), np.tile([2.5, 3.0], n))
+    data = open(deep.write_deep_exr(tmp_path / "vol.exr", d), "rb").read()
+    rng = np.random.default_rng(7)
+    bad = tmp_path / "mutated.exr"
+    for i in range(60):
+        b = bytearray(data)
+        if i % 3 == 0:
+            for j in rng.integers(0, len(b), int(rng.integers(1, 8))):
+                b[j] = int(rng.integers(0, 256))
+        elif i % 3 == 1:
+            b = b[:int(rng.integers(1, len(b)))]
+        else:
+            j = int(rng.integers(300, len(b)))
+            b[j:j + 8] = rng.integers(0, 256, 8).astype(np.uint8).tobytes()
+        bad.write_bytes(bytes(b))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                load_scene(bad) if i % 2 else deep.load_deep(bad, camera=CAM)
+            except dc.DefocusError as exc:
+                assert "mutated.exr" in str(exc)
