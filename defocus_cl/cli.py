@@ -4,7 +4,9 @@ Commands::
 
     defocus-cl demo    [-o defocus_demo.png] [--size 384x256] [--save-scene layers.exr] [render options]
     defocus-cl render  SCENE -o OUT [--focus D] [--f-number N] [render options] [--half] [--bits B]
+                       [--stream [--workers N | --scheduler tcp://HOST:PORT]]
     defocus-cl sweep   SCENE --focus A:B:N -o frames/out.%04d.exr [--start 1] [--force] [render options]
+    defocus-cl sweep   SCENE --frames 1001-1100 -o frames/out.%04d.exr [--workers N | --scheduler ADDR]
     defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
     defocus-cl pack    SCENE -o layers.exr [--half]
     defocus-cl plan    SCENE [--max-device-mb MB] [render options]   (prints the plan, renders nothing)
@@ -105,9 +107,9 @@ def _nonfinite_option(p):
                         "(default: the scene file's nonfinite keys, else raise)")
 
 
-def _load(path, stream=False, args=None):
+def _load(path, stream=False, args=None, frame=None):
     from .scenefile import load_scene
-    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None))
+    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), frame=frame)
 
 
 def _camera_for(scene, args, source, *, focus=None):
@@ -244,6 +246,39 @@ def _output_option(p, default=None, help="output file (.exr, .png, .tif)"):
     p.add_argument("-o", "--output", required=default is None, default=default, metavar="OUT", help=help)
 
 
+def _cluster_options(p, what):
+    g = p.add_argument_group("Dask cluster (pip install 'defocus_cl[distributed]'; docs/distributed.md)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--workers", type=_positive_int, metavar="N",
+                   help=f"render {what} on N local worker processes (an embedded Dask LocalCluster)")
+    x.add_argument("--scheduler", metavar="ADDR",
+                   help=f"render {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
+                        "(inputs and outputs on storage every worker sees)")
+
+
+def _on_cluster(args):
+    return getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None
+
+
+class _Cluster:
+    """``with _Cluster(args) as client``: the command's Dask client; its dashboard on stderr."""
+
+    def __init__(self, args):
+        self.args, self.ctx = args, None
+
+    def __enter__(self):
+        from . import distributed
+        self.ctx = distributed.cluster(self.args.workers, self.args.scheduler)
+        client = self.ctx.__enter__()
+        link = distributed.dashboard(client)
+        where = (f"{self.args.workers} local worker(s)" if self.args.workers else self.args.scheduler)
+        print(f"{PROG}: dask cluster: {where}" + (f", dashboard {link}" if link else ""), file=sys.stderr)
+        return client
+
+    def __exit__(self, *exc):
+        return self.ctx.__exit__(*exc)
+
+
 # ---------------------------------------------------------------------------
 # demo
 # ---------------------------------------------------------------------------
@@ -310,15 +345,25 @@ def _add_render(sub):
     _budget_option(p)
     _nonfinite_option(p)
     _progress_option(p)
+    _cluster_options(p, "the passes of a --stream render (implies --stream)")
     p.set_defaults(func=cmd_render)
 
 
 def cmd_render(args):
-    stream = args.stream or not _fits_in_memory(args)  # checked from the headers, before any pixel
+    stream = _on_cluster(args) or args.stream or not _fits_in_memory(args)  # from the headers, before any pixel
     scene, settings, be = _prepared(args, stream=stream)
     attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:
-        if stream:
+        if _on_cluster(args):
+            from .distributed import render_to_file
+            _check_output_flags(args.output, args)
+            with _Cluster(args) as client:
+                t0 = time.perf_counter()
+                render_to_file(scene, args.output, client=client, backend=args.backend,
+                               max_device_bytes=_budget(args), half=args.half, bits=args.bits, attributes=attrs,
+                               progress=bar, **_model_options(settings))
+                secs = time.perf_counter() - t0
+        elif stream:
             from .stream import render_to_file
             _check_output_flags(args.output, args)
             t0 = time.perf_counter()
@@ -364,6 +409,18 @@ def frame_path(pattern, number):
     if len(_FRAME_FIELD.findall(rest)) != 1 or rest.count("%") != 1:
         raise CLIError(f"-o {pattern!r}: needs one frame-number field such as %04d (e.g. frames/out.%04d.exr)")
     return pattern % number
+
+
+def parse_frames(s):
+    """``"A-B"`` (or ``"A"``) -> the frame numbers A to B (inclusive)."""
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", s)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected frames A-B such as 1001-1100, got {s!r}")
+    a = int(m.group(1))
+    b = a if m.group(2) is None else int(m.group(2))
+    if b < a:
+        raise argparse.ArgumentTypeError(f"frames {s!r}: the last frame {b} is before the first {a}")
+    return list(range(a, b + 1))
 
 
 class Progress:
@@ -514,14 +571,18 @@ def _add_sweep(sub):
                        description="Render SCENE refocused from A to B metres in N frames. Frames that already "
                                    "exist are skipped, so an interrupted sweep resumes where it stopped.")
     p.add_argument("scene", metavar="SCENE")
-    p.add_argument("--focus", required=True, metavar="A:B:N", help="focus from A to B metres in N frames")
+    p.add_argument("--focus", metavar="A:B:N", help="focus from A to B metres in N frames")
+    p.add_argument("--frames", metavar="A-B", type=parse_frames,
+                   help="frames A to B of a sequence (the scene file's %%04d images and [[camera.keys]]); "
+                        "the outputs are numbered by frame; with --focus, N must be the number of frames")
     _output_option(p, help="frame pattern with a number field, e.g. frames/out.%%04d.exr")
-    p.add_argument("--start", type=int, default=1, help="number of the first frame (default 1)")
+    p.add_argument("--start", type=int, default=1, help="number of the first frame without --frames (default 1)")
     p.add_argument("--force", action="store_true", help="re-render frames that already exist")
     _render_options(p, focus=False)
     p.add_argument("--half", action="store_true", help="write half-float EXR frames")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="PNG/TIFF bit depth")
     _nonfinite_option(p)
+    _cluster_options(p, "the frames")
     p.set_defaults(func=cmd_sweep)
 
 
@@ -537,46 +598,94 @@ def _check_existing(path, focus):
         except Exception as exc:
             raise CLIError(f"{path}: exists but cannot be read ({exc}); remove it or pass --force") from None
         got = hdr.get("defocus_cl:focus_distance")
-        if got is not None and float(np.float32(got)) != float(np.float32(focus)):
+        if got is not None and focus is not None and float(np.float32(got)) != float(np.float32(focus)):
             raise CLIError(f"{path}: exists but was rendered at focus {got:g} m, not {focus:g} m; "
                            "remove it or pass --force")
     return True
 
 
 def cmd_sweep(args):
-    focuses = parse_range(args.focus)
-    paths = [frame_path(args.output, args.start + i) for i in range(len(focuses))]
-    from .scenefile import frame_size
-    h, w, n = frame_size(args.scene)
-    _require_host_memory(f"sweep {args.scene}", h, w, n, _backend(args.backend))
-    sf = _load(args.scene, args=args)
-    if sf.scene.camera is None:
+    numbers = args.frames
+    if args.focus is None and numbers is None:
+        raise CLIError("sweep needs --focus A:B:N (a focus pull) and/or --frames A-B (a sequence)")
+    focuses = parse_range(args.focus) if args.focus is not None else [None] * len(numbers)
+    if numbers is not None and len(focuses) != len(numbers):
+        raise CLIError(f"--focus {args.focus} gives {len(focuses)} frame(s) but --frames gives {len(numbers)}")
+    numbers = numbers or [args.start + i for i in range(len(focuses))]
+    frames = args.frames or [None] * len(numbers)
+    paths = [frame_path(args.output, k) for k in numbers]
+    from .scenefile import check_frames, frame_camera
+    # every frame's images and sizes from their headers: a missing frame fails before any render
+    h, w, n = check_frames(args.scene, args.frames or [None])
+    cluster = _on_cluster(args)
+    if not cluster:
+        _require_host_memory(f"sweep {args.scene}", h, w, n, _backend(args.backend))
+    cameras = [frame_camera(args.scene, f) for f in (args.frames or [None])]
+    if args.focus is not None and cameras[0] is None:
         raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")
-    settings = _settings(args, sf.defaults)
+    # the focus each frame is rendered at (None: no camera), what an existing frame must match
+    wanted = [fo if fo is not None else (None if cam is None else cam.focus_distance)
+              for fo, cam in zip(focuses, cameras * (len(focuses) if len(cameras) == 1 else 1))]
     directory = os.path.dirname(os.path.abspath(paths[0]))
     os.makedirs(directory, exist_ok=True)
     # check every existing frame first: a mismatch fails before anything is rendered
-    exists = [False if args.force else _check_existing(p, f) for p, f in zip(paths, focuses)]
-    be = None
+    exists = [False if args.force else _check_existing(p, f) for p, f in zip(paths, wanted)]
     prog = Progress(len(paths))
-    skipped = 0
+    skipped = sum(exists)
     try:
-        for i, (focus, path) in enumerate(zip(focuses, paths)):
-            if exists[i] and os.path.exists(path):
-                skipped += 1
-                prog.update(i + 1, f"focus {focus:.4g} m (exists, skipped)")
-                continue
-            scene = _camera_for(sf.scene, args, args.scene, focus=focus)
-            if be is None:
-                be = _backend(args.backend)
-            out, _ = _render(scene, settings, be)
-            _write(path, out, _attributes(scene, settings, be, args.scene), args)
-            prog.update(i + 1, f"focus {focus:.4g} m", rendered=True)
+        if cluster:
+            _sweep_on_cluster(args, paths, frames, focuses, exists, prog)
+        else:
+            _sweep_here(args, paths, frames, focuses, exists, prog)
     finally:
         prog.close()
     done = len(paths) - skipped
     print(f"sweep: {done} frame(s) rendered, {skipped} existing skipped: {paths[0]} .. {paths[-1]}")
     return 0
+
+
+def _sweep_here(args, paths, frames, focuses, exists, prog):
+    be, sf = None, None
+    for i, (frame, focus, path) in enumerate(zip(frames, focuses, paths)):
+        what = f"focus {focus:.4g} m" if focus is not None else f"frame {frame}"
+        if exists[i] and os.path.exists(path):
+            prog.update(i + 1, f"{what} (exists, skipped)")
+            continue
+        if sf is None or frame is not None:
+            sf = _load(args.scene, args=args, frame=frame)
+            settings = _settings(args, sf.defaults)
+        scene = _camera_for(sf.scene, args, args.scene, focus=focus)
+        if be is None:
+            be = _backend(args.backend)
+        out, _ = _render(scene, settings, be)
+        _write(path, out, _attributes(scene, settings, be, args.scene), args)
+        prog.update(i + 1, what, rendered=True)
+
+
+def _frame_attributes(settings, source, scene, backend):
+    """A sweep frame's header, made on the worker that rendered it."""
+    return _attributes(scene, settings, backend, source)
+
+
+def _sweep_on_cluster(args, paths, frames, focuses, exists, prog):
+    import functools
+    from . import distributed
+    from .scenefile import file_defaults
+    settings = _settings(args, file_defaults(args.scene, frames[0]))
+    todo = [i for i in range(len(paths)) if not (exists[i] and os.path.exists(paths[i]))]
+    base = 0
+    for i in range(len(paths)):
+        if i not in todo:
+            base += 1
+            prog.update(base, f"{paths[i]} (exists, skipped)")
+    _check_output_flags(paths[0], args)
+    with _Cluster(args) as client:
+        distributed.sweep(args.scene, [paths[i] for i in todo], frames=[frames[i] for i in todo],
+                          focus=[focuses[i] for i in todo], f_number=[args.f_number] * len(todo), client=client,
+                          backend=args.backend, nonfinite=args.nonfinite, half=args.half, bits=args.bits,
+                          attributes=functools.partial(_frame_attributes, settings, args.scene),
+                          progress=lambda done, total, what: done and prog.update(base + done, what, rendered=True),
+                          **_model_options(settings))
 
 
 # ---------------------------------------------------------------------------

@@ -23,6 +23,16 @@ TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
     colorspace = "auto"           # auto | srgb | linear
     subimage = 0                  # optional: part of a multi-part file
 
+A sequence (``defocus-cl sweep --frames 1001-1100``, ``load_scene(path, frame=1001)``):
+an image may carry one printf frame field (``image = "fg.%04d.exr"``), and the camera
+may be keyed per frame -- ``focus_distance`` and ``f_number``, interpolated linearly in
+their inverse (the blur radius is linear in ``1/focus_distance`` and in ``1/f_number``)
+between keys and held before the first and after the last::
+
+    [[camera.keys]]
+    frame = 1001
+    focus_distance = 2.0
+
 Layered EXR: one part per layer, each with a float attribute
 ``defocus_cl:depth`` (metres) or ``defocus_cl:coc`` (pixels) and a part
 name; the camera is ``defocus_cl:focal_length``, ``defocus_cl:f_number``,
@@ -38,6 +48,7 @@ import dataclasses
 import math
 import numbers
 import os
+import re
 
 from . import io as dio
 from .aperture import get_aperture
@@ -52,10 +63,12 @@ except ImportError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
 __all__ = ["SceneFile", "SceneFileError", "load_scene", "frame_size", "save_layered_exr", "camera_attributes",
-           "DEFAULT_KEYS"]
+           "DEFAULT_KEYS", "check_frames", "frame_camera", "file_defaults"]
 
 TOP_KEYS = ("camera", "defaults", "layers")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
+#: ``[[camera.keys]]``: the frame and the values keyed per frame (interpolated in their inverse)
+CAMERA_KEY_KEYS = ("frame", "focus_distance", "f_number")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
 DEFAULT_KEYS = RENDER_KEYS + ("nonfinite",)
@@ -160,7 +173,7 @@ def _camera(path, raw, image_width):
 # ---------------------------------------------------------------------------
 # TOML
 # ---------------------------------------------------------------------------
-def _load_toml(path, stream=False, nonfinite=None, headers=False):
+def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -186,7 +199,7 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
         _unknown(path, where, t, LAYER_KEYS)
         if "image" not in t:
             raise SceneFileError(f"{path}: {where} is missing image (a path relative to the scene file)")
-        img = _string(path, where, "image", t["image"])
+        img = _frame_image(path, where, _string(path, where, "image", t["image"]), frame)
         if ("depth" in t) == ("coc" in t):
             raise SceneFileError(f"{path}: {where} needs exactly one of depth (metres) or coc (signed pixels)")
         depth = coc = None
@@ -211,7 +224,7 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
     _unknown(path, "[defaults]", defaults, DEFAULT_KEYS)
     defaults = _check_defaults(path, "[defaults]", defaults)
 
-    raw_cam = doc.get("camera")
+    raw_cam, keys = _split_camera_keys(path, doc.get("camera"))
     if raw_cam is None and any(d is not None for _, _, _, d, *_ in specs):
         first = next(w for w, _, _, d, *_ in specs if d is not None)
         raise SceneFileError(f"{path}: {first} gives a depth but the file has no [camera] "
@@ -232,10 +245,13 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
         try:
             h, w, _, _ = dio.read_spec(full, subimage=sub)
         except dio.ImageIOError as exc:
-            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
+            at = "" if frame is None else f"frame {frame}: "
+            raise SceneFileError(f"{path}: {at}{where} image {img!r}: {exc}") from None
         sizes.append((where, name, h, w))
     _same_size(path, sizes)
-    camera = None if raw_cam is None else _camera(path, raw_cam, sizes[0][3])
+    camera = None if raw_cam is None else _keyed_camera(_camera(path, raw_cam, sizes[0][3]), keys, frame)
+    if headers == "meta":
+        return camera, defaults
     if headers:
         return sizes[0][2], sizes[0][3], len(specs)
 
@@ -296,6 +312,95 @@ def _build(path, layers_in, camera, defaults):
 
 
 # ---------------------------------------------------------------------------
+# sequences: per-frame images and camera keys
+# ---------------------------------------------------------------------------
+_FRAME_FIELD = re.compile(r"%[-+ #0]*\d*[diu]")
+
+
+def _frame_image(path, where, img, frame):
+    """``img`` with its printf frame field (if any) filled with ``frame``."""
+    rest = img.replace("%%", "")
+    fields = _FRAME_FIELD.findall(rest)
+    if not fields:
+        return img
+    if len(fields) != 1 or rest.count("%") != 1:
+        raise SceneFileError(f"{path}: {where} image {img!r}: a sequence needs one frame-number field "
+                             "such as %04d")
+    if frame is None:
+        raise SceneFileError(f"{path}: {where} image {img!r} names a frame sequence: give a frame "
+                             "(sweep --frames A-B, or load_scene(..., frame=N))")
+    return img % int(frame)
+
+
+def _split_camera_keys(path, raw_cam):
+    """``([camera] without its keys, [(frame, {key: value}), ...] sorted by frame)``."""
+    if not isinstance(raw_cam, dict) or "keys" not in raw_cam:
+        return raw_cam, []
+    raw_cam = dict(raw_cam)
+    raw = raw_cam.pop("keys")
+    if not isinstance(raw, list) or not all(isinstance(t, dict) for t in raw) or not raw:
+        raise SceneFileError(f"{path}: camera.keys must be a non-empty array of tables ([[camera.keys]]), "
+                             f"got {raw!r}")
+    keys = []
+    for i, t in enumerate(raw):
+        where = f"camera.keys[{i}]"
+        _unknown(path, where, t, CAMERA_KEY_KEYS)
+        f = t.get("frame")
+        if isinstance(f, bool) or not isinstance(f, int):
+            raise SceneFileError(f"{path}: {where} needs frame = an integer frame number, got {f!r}")
+        vals = {k: _number(path, where, k, t[k], positive=True) for k in CAMERA_KEY_KEYS[1:] if k in t}
+        if not vals:
+            raise SceneFileError(f"{path}: {where} keys nothing: give focus_distance and/or f_number")
+        keys.append((f, vals))
+    frames = [f for f, _ in keys]
+    dup = next((f for f in frames if frames.count(f) > 1), None)
+    if dup is not None:
+        raise SceneFileError(f"{path}: camera.keys: frame {dup} is keyed twice")
+    return raw_cam, sorted(keys, key=lambda k: k[0])
+
+
+def _keyed(keys, name, frame):
+    """The keyed value of ``name`` at ``frame`` (None: not keyed): linear in ``1/value`` between
+    the two keys around it, held outside them."""
+    pts = [(f, v[name]) for f, v in keys if name in v]
+    if not pts:
+        return None
+    if frame <= pts[0][0]:
+        return pts[0][1]
+    for (f0, v0), (f1, v1) in zip(pts, pts[1:]):
+        if frame <= f1:
+            t = (frame - f0) / (f1 - f0)
+            return 1.0 / ((1 - t) / v0 + t / v1)
+    return pts[-1][1]
+
+
+def _keyed_camera(camera, keys, frame):
+    """``camera`` with its keyed values at ``frame`` (unchanged without keys or a frame)."""
+    if not keys or frame is None:
+        return camera
+    focus, fnum = _keyed(keys, "focus_distance", frame), _keyed(keys, "f_number", frame)
+    if focus is not None:
+        camera = camera.with_focus(focus)
+    if fnum is not None:
+        camera = camera.with_f_number(fnum)
+    return camera
+
+
+def check_frames(path, frames):
+    """Check every frame of a sequence from the scene file's text and the images' headers (no
+    pixel read): a missing or mismatched image is a :class:`SceneFileError` naming the frame.
+    Returns ``(height, width, number of layers)``, the same for every frame."""
+    size = None
+    for f in frames:
+        got = _dispatch(path, headers=True, frame=f)
+        if size is not None and got != size:
+            raise SceneFileError(f"{path}: frame {f}: {got[1]} x {got[0]} px with {got[2]} layer(s) differs from "
+                                 f"frame {frames[0]} ({size[1]} x {size[0]} px, {size[2]} layer(s))")
+        size = got
+    return size
+
+
+# ---------------------------------------------------------------------------
 # layered EXR
 # ---------------------------------------------------------------------------
 def camera_attributes(camera) -> dict:
@@ -344,6 +449,8 @@ def _load_exr(path, stream=False, nonfinite=None, headers=False):
     elif any(d is not None for _, _, _, d, _ in layers_in):
         raise SceneFileError(f"{path}: parts give {P}depth but part 0 has no camera attributes "
                              f"({', '.join(P + a for a in _CAM_ATTRS)})")
+    if headers == "meta":
+        return camera, defaults
     if headers:
         return sizes[0][0], sizes[0][1], len(parts)
     # the pixels: streaming reads each part region by region at render time (scanned here)
@@ -379,13 +486,25 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
     return dio.write_parts(path, parts, half=half, attributes=common)
 
 
-def frame_size(path):
+def frame_size(path, frame=None):
     """``(height, width, number of layers)`` of a scene file, from its text and the images'
     headers: every check :func:`load_scene` makes without pixels, and no pixel read."""
-    return _dispatch(path, headers=True)
+    return _dispatch(path, headers=True, frame=frame)
 
 
-def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
+def frame_camera(path, frame=None):
+    """The camera of a scene file at ``frame`` (None: the layers give coc), from its text and the
+    images' headers: no pixel read."""
+    return _dispatch(path, headers="meta", frame=frame)[0]
+
+
+def file_defaults(path, frame=None) -> dict:
+    """The render defaults of a scene file (``[defaults]``, or a layered EXR's), checked; no
+    pixel read (``frame``: a frame of a sequence, whose images' headers are read)."""
+    return _dispatch(path, headers="meta", frame=frame)[1]
+
+
+def load_scene(path, *, stream=False, nonfinite=None, frame=None) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
     ``stream=True``: the layers are :class:`~defocus_cl.FileLayer` objects (one per image
@@ -395,8 +514,11 @@ def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
     (:class:`~defocus_cl.Layer`), over the file's ``nonfinite`` keys.
 
     Every check that needs no pixels -- keys and values, layer names, the images' sizes (from
-    their headers), the camera -- runs for every layer before any pixel is read."""
-    return _dispatch(path, stream=stream, nonfinite=nonfinite)
+    their headers), the camera -- runs for every layer before any pixel is read.
+
+    ``frame``: the frame of a sequence (a TOML file's ``%04d`` images and
+    ``[[camera.keys]]``; see the module docs); a layered EXR is the same at every frame."""
+    return _dispatch(path, stream=stream, nonfinite=nonfinite, frame=frame)
 
 
 def _dispatch(path, **kw):
@@ -407,7 +529,8 @@ def _dispatch(path, **kw):
         raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
-        return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
+        return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"),
+                          kw.get("frame"))
     if ext == ".exr":
         return _load_exr(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "

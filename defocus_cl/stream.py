@@ -17,7 +17,7 @@ __all__ = ["render_to_file"]
 
 
 def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_pass=None, progress=None,
-                   **options):
+                   client=None, **options):
     """Render ``scene`` into an image file pass by pass; the frame is never held whole.
 
     Takes :func:`render`'s options (``model``, ``aperture``, ``boundary``, ``backend``,
@@ -31,6 +31,8 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     written (a failure leaves no partial file and an existing file untouched); a non-finite
     output pixel is an error, not a written value.  ``progress(done, total, what)`` as for
     :func:`defocus_cl.execute`.  Ctrl-C stops it and leaves no file (an existing one untouched).
+    ``client``: a ``distributed.Client``; each pass then runs on one of its workers
+    (:func:`defocus_cl.distributed.render_to_file`, the same image).
 
     Examples
     --------
@@ -40,6 +42,10 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     >>> dc.io.read_image(path).shape
     (40, 30, 4)
     """
+    if client is not None:
+        from .distributed import render_to_file as on_cluster
+        return on_cluster(scene, path, client=client, half=half, bits=bits, attributes=attributes,
+                          max_pass=max_pass, progress=progress, **options)
     from .io import StreamWriter  # OpenImageIO: imported when a file is written
     sc = as_scene(scene)
     be = get_backend(options.pop("backend", "auto"), context=options.pop("context", None),

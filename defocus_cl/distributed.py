@@ -1,0 +1,472 @@
+"""Frames and passes on a Dask cluster (docs/distributed.md).
+
+:func:`sweep` renders numbered frames on the workers of a ``distributed.Client`` (a focus
+pull, or a sequence of per-frame images and camera keys, :mod:`defocus_cl.scenefile`);
+:func:`render_to_file` renders one frame too large for one machine pass by pass, each pass of
+the plan on a worker, and writes the tiles into the output file as they come back.
+:func:`cluster` gives a client: an embedded ``distributed.LocalCluster`` of N worker
+processes, or an existing scheduler's address.
+
+What travels to a worker is plain data -- a scene file's path and a frame number, or a
+:class:`~defocus_cl.Scene` (its :class:`~defocus_cl.FileLayer` layers are paths, not
+pixels), a plan's pass, option names -- never a pyopencl object: each worker process builds
+its backend once and keeps it, with the programs it has built.  A task that fails on its
+input returns the error as a value, so the run fails once with the serial run's message (a
+task is rerun only when its worker died).  Importing ``defocus_cl`` does not import Dask;
+this module needs the extra: ``pip install 'defocus_cl[distributed]'``.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import glob
+import importlib.util
+import os
+import re
+import sys
+import time
+import uuid
+
+import numpy as np
+
+from ._arrays import all_finite
+from ._version import __version__
+from .backends.registry import get_backend
+from .errors import DefocusError
+from .planner import DEFAULT_MAX_PASS, plan as make_plan
+from .renderer import execute, render
+from .scene import Scene, as_scene
+
+__all__ = ["sweep", "render_to_file", "cluster", "dashboard", "ClusterError", "INSTALL_HINT", "WORKER_ERRORS"]
+
+INSTALL_HINT = "pip install 'defocus_cl[distributed]'"
+
+#: errors a task returns as a value (bad input: the same on every worker, so never retried)
+WORKER_ERRORS = (DefocusError, ValueError, TypeError, OSError, ArithmeticError)
+
+
+class ClusterError(DefocusError, RuntimeError):
+    """Dask is missing, the cluster cannot be reached, or its workers run other versions."""
+
+
+def _dask():
+    try:
+        import distributed
+    except ImportError:
+        raise ClusterError(f"--workers/--scheduler need Dask distributed: {INSTALL_HINT}") from None
+    return distributed
+
+
+# ---------------------------------------------------------------------------
+# the cluster
+# ---------------------------------------------------------------------------
+def worker_env(workers, cores=None) -> dict:
+    """The environment of each of ``workers`` local worker processes: PoCL's threads limited to
+    the worker's share of the cores, so N workers do not oversubscribe one machine."""
+    cores = cores or os.cpu_count() or 1
+    share = str(max(1, cores // max(1, int(workers))))
+    return {"POCL_MAX_PTHREAD_COUNT": share, "OMP_NUM_THREADS": share}
+
+
+@contextlib.contextmanager
+def cluster(workers=None, scheduler=None, *, dashboard_address=None):
+    """Yield a ``distributed.Client``: of an embedded ``LocalCluster`` of ``workers`` worker
+    processes (one thread each, :func:`worker_env`), or of the running scheduler at
+    ``scheduler`` (``tcp://HOST:PORT``).  The client's and workers' versions of Dask, NumPy and
+    defocus_cl are checked before any work is sent (a mismatch is a :class:`ClusterError`).
+    The embedded cluster's dashboard listens on ``dashboard_address`` (default: any free
+    port; :func:`dashboard` gives its link)."""
+    if (workers is None) == (scheduler is None):
+        raise ValueError("give exactly one of workers (a number of local worker processes) or scheduler "
+                         "(tcp://HOST:PORT)")
+    distributed = _dask()
+    import logging
+    if scheduler is not None:
+        try:
+            client = distributed.Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(f"--scheduler {scheduler}: cannot connect ({exc}); start one with "
+                               "`dask scheduler` and workers with `dask worker ADDRESS`") from None
+        owned = None
+    else:
+        n = int(workers)
+        if n < 1:
+            raise ValueError(f"workers must be >= 1, got {workers!r}")
+        owned = distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, env=worker_env(n),
+            dashboard_address=dashboard_address or ":0", silence_logs=logging.ERROR)
+        client = distributed.Client(owned)
+    try:
+        check_versions(client)
+        yield client
+    finally:
+        client.close()
+        if owned is not None:
+            owned.close()
+
+
+def dashboard(client):
+    """The dashboard's address of ``client``'s scheduler (with a note where bokeh, which
+    draws its pages, is missing here), or None where none runs."""
+    try:
+        services = client.scheduler_info().get("services", {})
+    except Exception:  # noqa: BLE001 - a scheduler that cannot say has no dashboard to show
+        return None
+    if "dashboard" not in services:
+        return None
+    note = "" if importlib.util.find_spec("bokeh") is not None else " (its pages need bokeh: pip install bokeh)"
+    return client.dashboard_link + note
+
+
+def _versions():
+    import numpy
+    return {"defocus_cl": __version__, "numpy": numpy.__version__}
+
+
+def check_versions(client):
+    """Dask's own check between client, scheduler and workers (``get_versions(check=True)``),
+    and defocus_cl's and NumPy's versions equal on every worker."""
+    try:
+        client.get_versions(check=True)
+    except ValueError as exc:
+        raise ClusterError(f"the cluster's Dask versions differ from the client's: {exc}") from None
+    mine = _versions()
+    for addr, theirs in client.run(_versions).items():
+        if theirs != mine:
+            raise ClusterError(f"worker {addr} runs {theirs}, the client {mine}: install the same versions")
+
+
+def _workers(client) -> int:
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+# ---------------------------------------------------------------------------
+# worker side: one backend and a few scenes per worker process, kept
+# ---------------------------------------------------------------------------
+_backends: dict = {}
+_scenes: dict = {}
+_SCENES_KEPT = 2
+
+
+def _worker_index() -> int:
+    """The worker's number: LocalCluster names them 0..N-1; ``dask worker --nworkers`` ends
+    each name with ``-i``."""
+    try:
+        from distributed import get_worker
+        name = get_worker().name
+    except (ImportError, ValueError):
+        return 0
+    if isinstance(name, int):
+        return name
+    m = re.search(r"(\d+)$", str(name))
+    return int(m.group(1)) if m else 0
+
+
+def _device_context():
+    """A context on the worker's own GPU where the node has several (worker index modulo their
+    number) and ``PYOPENCL_CTX`` does not choose; None otherwise (the backend's default)."""
+    if os.environ.get("PYOPENCL_CTX") is not None:
+        return None
+    try:
+        import pyopencl as cl
+        gpus = [d for p in cl.get_platforms() for d in p.get_devices(device_type=cl.device_type.GPU)]
+    except Exception:  # noqa: BLE001 - no platform, no GPU: the backend's own choice and message
+        return None
+    if len(gpus) < 2:
+        return None
+    return cl.Context([gpus[_worker_index() % len(gpus)]])
+
+
+def worker_backend(name):
+    """This process's backend for ``name``, built once (its OpenCL context and programs stay)."""
+    be = _backends.get(name)
+    if be is None:
+        ctx = _device_context() if name in ("opencl", "auto") else None
+        be = get_backend("opencl", context=ctx) if ctx is not None else get_backend(name, quiet=True)
+        _backends[name] = be
+    return be
+
+
+def _worker_scene(source, frame, nonfinite):
+    """The scene of a task: ``source`` a Scene (scattered), or a scene file's path loaded at
+    ``frame`` (kept for the next task of the same frame: a focus pull loads it once)."""
+    if isinstance(source, Scene):
+        return source
+    key = (source, frame, nonfinite, os.path.getmtime(source))
+    sc = _scenes.get(key)
+    if sc is None:
+        from .scenefile import load_scene
+        sc = load_scene(source, frame=frame, nonfinite=nonfinite).scene
+        while len(_scenes) >= _SCENES_KEPT:
+            _scenes.pop(next(iter(_scenes)))
+        _scenes[key] = sc
+    return sc
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameJob:
+    """One frame of a sweep: its output, its sequence frame, its camera changes."""
+
+    index: int
+    output: str
+    frame: int | None = None
+    focus: float | None = None
+    f_number: float | None = None
+
+
+def _frame_task(source, job, backend, nonfinite, options, write, attributes):
+    """Render and write one frame on a worker; ``("ok", index, seconds)`` or ``("error", index, exc)``."""
+    t0 = time.perf_counter()
+    try:
+        from .io import write_image
+        sc = _worker_scene(source, job.frame, nonfinite)
+        if job.focus is not None or job.f_number is not None:
+            if sc.camera is None:
+                raise ValueError(f"frame {job.output}: a focus or f-number change needs a camera, but the scene "
+                                 "has none")
+            cam = sc.camera
+            cam = cam if job.focus is None else cam.with_focus(job.focus)
+            cam = cam if job.f_number is None else cam.with_f_number(job.f_number)
+            sc = sc.with_camera(cam)
+        be = worker_backend(backend)
+        out = render(sc, backend=be, **options)
+        attrs = attributes(sc, be) if callable(attributes) else attributes
+        write_image(job.output, out, attributes=attrs, **write)
+    except WORKER_ERRORS as exc:
+        return ("error", job.index, _portable(exc))
+    return ("ok", job.index, time.perf_counter() - t0)
+
+
+def _pass_task(scene, plan, p, k, backend):
+    """Run pass ``p`` of ``plan`` on a worker: ``("ok", k, (region, pixels))`` or ``("error", k, exc)``."""
+    try:
+        be = worker_backend(backend)
+        got = []
+        execute(dataclasses.replace(plan, passes=[p]), scene, be, sink=lambda region, px: got.append((region, px)))
+    except WORKER_ERRORS as exc:
+        return ("error", k, _portable(exc))
+    return ("ok", k, got[0])
+
+
+def _portable(exc):
+    """``exc`` if it survives pickling (it goes back to the client), else a ClusterError with its text."""
+    import pickle
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001 - any exception whose constructor does not round-trip
+        return ClusterError(f"{type(exc).__name__}: {exc}")
+
+
+# ---------------------------------------------------------------------------
+# client side
+# ---------------------------------------------------------------------------
+@contextlib.contextmanager
+def _client_for(client, workers, scheduler):
+    if client is not None:
+        if workers is not None or scheduler is not None:
+            raise ValueError("give client, or workers/scheduler, not both")
+        yield client
+        return
+    if workers is None and scheduler is None:
+        raise ValueError("give client (a distributed.Client), workers (local worker processes) or scheduler")
+    with cluster(workers, scheduler) as c:
+        yield c
+
+
+def _run(client, submit, n, progress, what, on_result, window=None):
+    """Submit task ``i`` (``submit(i)`` gives its future) for ``i`` in ``range(n)``, at most
+    ``window`` at once, and hand each result to ``on_result`` as it arrives.  A task's error
+    cancels every other task and is raised once; so is Ctrl-C (and any other exception)."""
+    from distributed import as_completed
+    window = n if window is None else max(1, window)
+    futures, nxt, done = {}, 0, 0
+    pending = as_completed()
+    try:
+        while nxt < min(n, window):
+            f = submit(nxt)
+            futures[f.key] = f
+            pending.add(f)
+            nxt += 1
+        if progress is not None:
+            progress(0, n, f"0/{n} {what}")
+        for f in pending:
+            status, i, value = f.result()
+            futures.pop(f.key, None)
+            if status == "error":
+                raise value
+            on_result(i, value)
+            done += 1
+            if progress is not None:
+                progress(done, n, f"{done}/{n} {what}")
+            if nxt < n:
+                g = submit(nxt)
+                futures[g.key] = g
+                pending.add(g)
+                nxt += 1
+    except BaseException:
+        client.cancel(list(futures.values()), force=True)
+        raise
+
+
+def _per_frame(values, n, name):
+    if values is None:
+        return [None] * n
+    values = list(values)
+    if len(values) != n:
+        raise ValueError(f"{name}: {len(values)} value(s) for {n} output(s)")
+    return values
+
+
+def _remove_debris(outputs):
+    """Temporary files a killed worker left beside the outputs (``io.atomic_path``'s
+    ``.STEM.tmp-*``): every task of the run has finished, so none is being written."""
+    for out in outputs:
+        stem, ext = os.path.splitext(os.path.basename(out))
+        for tmp in glob.glob(os.path.join(glob.escape(os.path.dirname(os.path.abspath(out))),
+                                          f".{glob.escape(stem)}.tmp-*{glob.escape(ext)}")):
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
+
+
+def _backend_name(backend):
+    return backend if isinstance(backend, str) else backend.name
+
+
+def sweep(scene, outputs, *, frames=None, focus=None, f_number=None, client=None, workers=None, scheduler=None,
+          backend="auto", nonfinite=None, half=False, bits=None, attributes=None, skip_existing=False,
+          progress=None, **options):
+    """Render frames on a Dask cluster: frame ``i`` to ``outputs[i]``.
+
+    ``scene``: a scene file's path (each worker loads it, at ``frames[i]`` for a sequence:
+    :func:`defocus_cl.scenefile.load_scene`'s ``frame``) or a :class:`~defocus_cl.Scene`
+    (sent to every worker once).  ``focus`` / ``f_number``: per-frame camera changes (None:
+    the scene's camera, keyed per frame in a sequence).  ``client``: a ``distributed.Client``
+    of the caller's, else ``workers`` (an embedded local cluster) or ``scheduler`` (an
+    address).  ``options``: :func:`defocus_cl.render`'s (``model``, ``aperture``, ...);
+    ``backend`` a name (each worker builds its own).  ``half``/``bits``/``attributes`` as for
+    :func:`defocus_cl.io.write_image` (``attributes`` may be ``f(scene, backend) -> dict``,
+    called on the worker).  Each frame is written by its worker atomically;
+    ``skip_existing`` leaves frames whose file exists.  Every sequence frame's images are
+    checked from their headers before any task starts.  ``progress(done, total, what)`` over
+    frames.  Returns the outputs."""
+    outputs = [os.fspath(o) for o in outputs]
+    n = len(outputs)
+    frames, focus, f_number = (_per_frame(v, n, k) for v, k in ((frames, "frames"), (focus, "focus"),
+                                                                 (f_number, "f_number")))
+    if isinstance(scene, (str, os.PathLike)):
+        from .scenefile import check_frames
+        source = os.path.abspath(os.fspath(scene))
+        check_frames(source, sorted({f for f in frames if f is not None}) or [None])
+    elif isinstance(scene, Scene):
+        source = scene
+    else:
+        raise TypeError(f"scene must be a scene file's path or a defocus_cl.Scene, got {type(scene).__name__}")
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outputs}):
+        os.makedirs(d, exist_ok=True)
+    jobs = [FrameJob(i, os.path.abspath(o), frames[i], focus[i], f_number[i]) for i, o in enumerate(outputs)
+            if not (skip_existing and os.path.exists(o))]
+    write = {"half": half, "bits": bits}
+    name = _backend_name(backend)
+    tag = uuid.uuid4().hex[:8]
+    try:
+        with _client_for(client, workers, scheduler) as cl:
+            src = source if isinstance(source, str) else cl.scatter(source, broadcast=True, hash=False)
+
+            def submit(i):
+                job = jobs[i]
+                return cl.submit(_frame_task, src, job, name, nonfinite, options, write, attributes,
+                                 key=f"defocus-frame-{job.index}-{tag}", pure=False, retries=0)
+
+            _run(cl, submit, len(jobs), progress, "frames", lambda i, secs: None)
+    finally:
+        _remove_debris([j.output for j in jobs])
+    return outputs
+
+
+def _tile_for(plan, path):
+    """The EXR tile edge of a streamed output (one that divides the pass edge), None for
+    other formats (written in bands of full rows)."""
+    if os.path.splitext(os.fspath(path))[1].lower() != ".exr":
+        return None
+    size = plan.passes[0].region[1] - plan.passes[0].region[0] if len(plan.passes) > 1 else 64
+    return next((t for t in (64, 32, 16, 8) if size % t == 0), None)
+
+
+def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, half=False, bits=None,
+                   attributes=None, max_pass=None, progress=None, window=None, **options):
+    """:func:`defocus_cl.render_to_file` with each pass of the plan run on a Dask worker.
+
+    The client plans (as the serial stream does, same passes), sends the scene once (its
+    :class:`~defocus_cl.FileLayer` layers are paths: a worker reads only its pass's window)
+    and each pass to a worker, and writes every returned tile into the output (tiled EXR;
+    other formats in bands of full rows, in order) -- at most ``window`` passes in flight
+    (default two per worker), so neither the workers nor the client hold more.  The image is
+    the serial render's, bit for bit on the same backend.  The file appears only when every
+    pixel is written; an error, a task's bad input or Ctrl-C cancels the cluster's tasks and
+    leaves no file.  ``client`` / ``workers`` / ``scheduler`` as for :func:`sweep`;
+    ``progress(done, total, what)`` over passes."""
+    from .io import StreamWriter
+    if options.get("context") is not None or options.get("queue") is not None:
+        raise ValueError("context/queue are this process's OpenCL objects and cannot travel to workers; "
+                         "pass backend='opencl' (each worker builds its own)")
+    options.pop("context", None)
+    options.pop("queue", None)
+    sc = as_scene(scene)
+    backend = options.pop("backend", "auto")
+    name = _backend_name(backend)
+    be = get_backend(backend)  # the client's: the plan's device limits and budget
+    tag = uuid.uuid4().hex[:8]
+    with _client_for(client, workers, scheduler) as cl:
+        # sent before the plan reads any pixel: a layer's cached rows stay here
+        scene_f = cl.scatter(sc, broadcast=True, hash=False)
+        p = make_plan(sc, max_pass=DEFAULT_MAX_PASS if max_pass is None else max_pass, backend=be, **options)
+        H, W = p.shape
+        plan_f = cl.scatter(dataclasses.replace(p, passes=[]), broadcast=True, hash=False)
+        tile = _tile_for(p, path)
+        sink = _Sink(path, W, tile, len(p.passes))
+        with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
+            sink.writer = writer
+
+            def submit(k):
+                return cl.submit(_pass_task, scene_f, plan_f, p.passes[k], k, name,
+                                 key=f"defocus-pass-{k}-{tag}", pure=False, retries=0)
+
+            _run(cl, submit, len(p.passes), progress, "passes", sink,
+                 window=2 * _workers(cl) + 1 if window is None else window)
+    return writer.path
+
+
+class _Sink:
+    """Writes the passes' tiles as they arrive: tiled EXR at once; other formats in bands of
+    full rows, in plan order (passes that come early wait for their band)."""
+
+    def __init__(self, path, width, tile, n):
+        self.path, self.W, self.tile, self.writer = os.fspath(path), width, tile, None
+        self.early, self.next = {}, 0
+        self.band = None
+
+    def __call__(self, k, value):
+        region, pixels = value
+        y0, y1, x0, x1 = region
+        if not all_finite(pixels):
+            bad = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
+            raise FloatingPointError(f"{self.path}: {bad} non-finite output pixel(s) in rows {y0}:{y1}, "
+                                     f"columns {x0}:{x1}; nothing was written")
+        if self.tile:
+            self.writer.write_region(y0, y1, x0, x1, pixels)
+            return
+        self.early[k] = value
+        while self.next in self.early:
+            self._rows(*self.early.pop(self.next))
+            self.next += 1
+
+    def _rows(self, region, pixels):
+        y0, y1, x0, x1 = region
+        if self.band is None or self.band[0] != (y0, y1):
+            self.band = [(y0, y1), np.zeros((y1 - y0, self.W, 4), pixels.dtype), -(-self.W // (x1 - x0))]
+        self.band[1][:, x0:x1] = pixels
+        self.band[2] -= 1
+        if self.band[2] == 0:
+            self.writer.write_rows(self.band[1])
+            self.band = None
