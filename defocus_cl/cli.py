@@ -684,7 +684,8 @@ def _sweep_on_cluster(args, paths, frames, focuses, exists, prog):
                           focus=[focuses[i] for i in todo], f_number=[args.f_number] * len(todo), client=client,
                           backend=args.backend, nonfinite=args.nonfinite, half=args.half, bits=args.bits,
                           attributes=functools.partial(_frame_attributes, settings, args.scene),
-                          progress=lambda done, total, what: done and prog.update(base + done, what, rendered=True),
+                          progress=lambda done, total, what: done and prog.update(base + done, "on the cluster",
+                                                                                 rendered=True),
                           **_model_options(settings))
 
 

@@ -240,12 +240,12 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None):
              for where, img, name, depth, coc, alpha, cs, sub, nf in specs]
     _unique_names(path, [s[2] for s in specs])
     sizes = []
+    at = "" if frame is None else f"frame {frame}: "  # a sequence's errors name the frame
     for where, img, name, depth, coc, alpha, cs, sub, nf in specs:
         full = img if os.path.isabs(img) else os.path.join(base, img)
         try:
             h, w, _, _ = dio.read_spec(full, subimage=sub)
         except dio.ImageIOError as exc:
-            at = "" if frame is None else f"frame {frame}: "
             raise SceneFileError(f"{path}: {at}{where} image {img!r}: {exc}") from None
         sizes.append((where, name, h, w))
     _same_size(path, sizes)
@@ -266,11 +266,11 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None):
             else:
                 rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
         except dio.ImageIOError as exc:
-            raise SceneFileError(f"{path}: {where} image {img!r}: {exc}") from None
+            raise SceneFileError(f"{path}: {at}{where} image {img!r}: {exc}") from None
         except (ValueError, TypeError) as exc:
-            raise SceneFileError(f"{path}: {where}: {exc}") from None
+            raise SceneFileError(f"{path}: {at}{where}: {exc}") from None
         layers_in.append((where, name, rgba, depth, coc, nf))
-    return _build(path, layers_in, camera, defaults)
+    return _build(path, layers_in, camera, defaults, at)
 
 
 def _nonfinite(path, value):
@@ -294,7 +294,7 @@ def _same_size(path, sizes):
                                  f"({where0}) of {w0} x {h0} px; every layer must have the same size")
 
 
-def _build(path, layers_in, camera, defaults):
+def _build(path, layers_in, camera, defaults, at=""):
     layers = []
     for where, name, rgba, depth, coc, nonfinite in layers_in:
         if isinstance(rgba, Layer):  # a FileLayer, built and validated already
@@ -303,7 +303,7 @@ def _build(path, layers_in, camera, defaults):
         try:
             layers.append(Layer(rgba, depth=depth, coc=coc, name=name, nonfinite=nonfinite))
         except (ValueError, TypeError) as exc:
-            raise SceneFileError(f"{path}: {where}: {exc}") from None
+            raise SceneFileError(f"{path}: {at}{where}: {exc}") from None
     try:  # names were checked from the file, before any pixel was read
         scene = Scene(layers, camera=camera)
     except (ValueError, TypeError) as exc:
