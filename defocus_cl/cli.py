@@ -680,6 +680,7 @@ def _sweep_on_cluster(args, paths, frames, focuses, exists, prog):
             prog.update(base, f"{paths[i]} (exists, skipped)")
     _check_output_flags(paths[0], args)
     with _Cluster(args) as client:
+        prog.t0 = time.perf_counter()  # the rate is the frames', not the cluster's start-up
         distributed.sweep(args.scene, [paths[i] for i in todo], frames=[frames[i] for i in todo],
                           focus=[focuses[i] for i in todo], f_number=[args.f_number] * len(todo), client=client,
                           backend=args.backend, nonfinite=args.nonfinite, half=args.half, bits=args.bits,

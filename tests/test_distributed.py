@@ -271,3 +271,44 @@ def test_ctrl_c_on_the_client_cancels_the_tasks_and_leaves_no_file(tmp_path, cli
     while any(str(k).startswith("defocus-pass") for ks in client.processing().values() for k in ks):
         assert time.time() < deadline, "the cluster still runs the interrupted render's tasks"
         time.sleep(0.05)
+
+
+def test_a_worker_with_another_version_is_refused_before_any_work(client, monkeypatch):
+    dd.check_versions(client)  # the same install everywhere: passes
+    monkeypatch.setattr(dd, "__version__", "0.0.0-other")  # the client's only: workers keep their own
+    with pytest.raises(dd.ClusterError, match=r"worker tcp://.* runs .*the client .*0\.0\.0-other"):
+        dd.check_versions(client)
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--frames", "5-3"], "last frame 3 is before the first 5"),
+    (["--frames", "x"], "expected frames A-B"),
+    (["--frames", "1-3", "--focus", "1:2:2"], "gives 2 frame"),
+    ([], "needs --focus A:B:N"),
+    (["--focus", "1:2:2", "--workers", "2", "--scheduler", "tcp://h:1"], "not allowed with argument"),
+])
+def test_sweep_frames_arguments_are_checked(scene_dir, capsys, args, match):
+    try:
+        rc = cli.main(["sweep", str(scene_dir / "scene.toml"), "-o", str(scene_dir / "o.%d.exr"), *OCL, *args])
+    except SystemExit as exc:  # argparse's own usage errors
+        rc = exc.code
+    assert rc in (1, 2) and match in capsys.readouterr().err
+    assert not list(scene_dir.glob("o.*"))
+
+
+def test_a_worker_takes_the_gpu_of_its_index_unless_pyopencl_ctx_chooses(monkeypatch):
+    import types
+    gpus = [f"gpu{i}" for i in range(3)]
+    fake = types.SimpleNamespace(
+        device_type=types.SimpleNamespace(GPU=4),
+        get_platforms=lambda: [types.SimpleNamespace(get_devices=lambda device_type: list(gpus))],
+        Context=lambda devices: ("context", tuple(devices)))
+    monkeypatch.setitem(sys.modules, "pyopencl", fake)
+    monkeypatch.delenv("PYOPENCL_CTX", raising=False)
+    monkeypatch.setattr(dd, "_worker_index", lambda: 4)
+    assert dd._device_context() == ("context", ("gpu1",))  # worker 4 of a 3-GPU node: GPU 4 mod 3
+    monkeypatch.setenv("PYOPENCL_CTX", "0:2")
+    assert dd._device_context() is None  # PYOPENCL_CTX chooses: the backend's own context
+    monkeypatch.delenv("PYOPENCL_CTX")
+    del gpus[1:]
+    assert dd._device_context() is None  # one GPU: nothing to choose
