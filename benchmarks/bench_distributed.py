@@ -74,6 +74,18 @@ def warm(toml, focus, big_scene, max_pass, d, kw):
     serial_stream(big_scene, os.path.join(d, f"warm{os.getpid()}.exr"), max_pass=max_pass, **opts)
 
 
+def cpu_seconds():
+    """User + system CPU seconds of this process (its PoCL threads included)."""
+    t = os.times()
+    return t.user + t.system
+
+
+def cluster_cpu(client):
+    """CPU seconds of the client process (the LocalCluster's scheduler runs in it) and of every
+    worker process (the nannies, which only watch, are left out)."""
+    return cpu_seconds() + sum(client.run(cpu_seconds).values())
+
+
 def same(a, b):
     return all(np.array_equal(dc.io.read_image(x), dc.io.read_image(y)) for x, y in zip(a, b))
 
@@ -135,32 +147,37 @@ def main(argv=None):
         t_up = time.perf_counter() - t0
         t0 = time.perf_counter()
         clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{n}"), kw)
-        rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[])
+        rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[])
 
     # --- interleaved rounds (the machine is shared): serial, 1 worker, 2 workers; best of each ---
-    t_serial_frames, t_serial_big = [], []
+    t_serial_frames, t_serial_big, c_serial_frames, c_serial_big = [], [], [], []
     with stack:
         for r in range(a.rounds):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_seconds()
             ref_frames = serial_frames(os.path.join(tmp, "serial"))
             t_serial_frames.append((time.perf_counter() - t0) / a.frames)
+            c_serial_frames.append((cpu_seconds() - c0) / a.frames)
             for n, client in clients.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cluster_cpu(client)
                 outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr") for i in range(a.frames)],
                                 client=client, focus=focus, **kw)
                 rows[n]["frame"].append((time.perf_counter() - t0) / a.frames)
+                rows[n]["cframe"].append((cluster_cpu(client) - c0) / a.frames)
                 rows[n]["same_frames"] = same(ref_frames, outs)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_seconds()
             ref_big = serial_stream(bsc, os.path.join(tmp, "serial.exr"), max_pass=a.max_pass, **kw)
             t_serial_big.append((time.perf_counter() - t0) / n_tiles)
+            c_serial_big.append((cpu_seconds() - c0) / n_tiles)
             for n, client in clients.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cluster_cpu(client)
                 out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
                                             max_pass=a.max_pass, **kw)
                 rows[n]["tile"].append((time.perf_counter() - t0) / n_tiles)
+                rows[n]["ctile"].append((cluster_cpu(client) - c0) / n_tiles)
                 rows[n]["same_big"] = same([ref_big], [out_big])
     for r in rows.values():
         r["frame"], r["tile"] = min(r["frame"]), min(r["tile"])
+        r["cframe"], r["ctile"] = statistics.median(r["cframe"]), statistics.median(r["ctile"])
 
     # --- the client's own cost per tile: write the serial result's tiles again ---
     img = dc.io.read_image(ref_big).astype(np.float32)
@@ -194,6 +211,7 @@ def main(argv=None):
     except OSError:
         pass
     sf_, st_ = min(t_serial_frames), min(t_serial_big)
+    csf, cst = statistics.median(c_serial_frames), statistics.median(c_serial_big)
     L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "
@@ -219,19 +237,24 @@ def main(argv=None):
           f"Best of {a.rounds} interleaved rounds (serial, 1 worker, 2 workers in turn, so the other users' "
           "load falls on each alike).",
           "",
-          "| run | per frame | vs serial | per tile | vs serial |",
-          "|---|---|---|---|---|",
-          f"| serial (one process, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {st_ * 1e3:.1f} ms | 1.00 |"]
+          "| run | per frame (wall) | vs serial | CPU s per frame | per tile (wall) | vs serial | CPU s per tile |",
+          "|---|---|---|---|---|---|---|",
+          f"| serial (one process, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {csf * 1e3:.1f} ms | {st_ * 1e3:.1f} ms | "
+          f"1.00 | {cst * 1e3:.1f} ms |"]
     for n, r in rows.items():
         L.append(f"| {n} local worker(s) | {r['frame'] * 1e3:.1f} ms | {r['frame'] / sf_:.2f} | "
-                 f"{r['tile'] * 1e3:.1f} ms | {r['tile'] / st_:.2f} |")
+                 f"{r['cframe'] * 1e3:.1f} ms | {r['tile'] * 1e3:.1f} ms | {r['tile'] / st_:.2f} | "
+                 f"{r['ctile'] * 1e3:.1f} ms |")
     L += ["",
+          "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the client "
+          "process (which runs the LocalCluster's scheduler) and every worker process -- work done, which "
+          "the other users' load does not inflate as it does the wall time.",
+          "",
           f"Overhead of 1 worker against the serial loop: {100 * (rows[1]['frame'] / sf_ - 1):+.1f} % per frame, "
-          f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile (target: <= 10 % on {a.size} px frames). "
-          f"1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
-          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine "
-          "(the serial run's PoCL already uses every core, so 2 workers of half the cores each can win only "
-          "what one process leaves idle: the host-side reads, writes and the Python between kernels).",
+          f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile in wall time (target: <= 10 % on {a.size} px "
+          f"frames); {100 * (rows[1]['cframe'] / csf - 1):+.1f} % and {100 * (rows[1]['ctile'] / cst - 1):+.1f} % "
+          f"in CPU time. 1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
+          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine.",
           "",
           "Start-up, not in the figures above:",
           "",

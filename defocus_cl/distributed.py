@@ -92,9 +92,14 @@ def cluster(workers=None, scheduler=None, *, dashboard_address=None):
         n = int(workers)
         if n < 1:
             raise ValueError(f"workers must be >= 1, got {workers!r}")
-        owned = distributed.LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, env=worker_env(n),
-            dashboard_address=dashboard_address or ":0", silence_logs=logging.ERROR)
+        import dask
+        # the nanny's MALLOC_TRIM_THRESHOLD_ (glibc returns freed memory at once) makes each
+        # frame's large arrays fault their pages in again: the workers keep glibc's default,
+        # as the serial process does
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            owned = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, env=worker_env(n),
+                dashboard_address=dashboard_address or ":0", silence_logs=logging.ERROR)
         client = distributed.Client(owned)
     try:
         check_versions(client)
