@@ -148,6 +148,11 @@ def main(argv=None):
         t0 = time.perf_counter()
         clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{n}"), kw)
         rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[])
+        # Dask's own background (heartbeats, monitors, event loops) with nothing to run
+        time.sleep(0.5)
+        c0, t0 = cluster_cpu(clients[n]), time.perf_counter()
+        time.sleep(2.0)
+        rows[n]["idle"] = (cluster_cpu(clients[n]) - c0) / (time.perf_counter() - t0)
 
     # --- interleaved rounds (the machine is shared): serial, 1 worker, 2 workers; best of each ---
     t_serial_frames, t_serial_big, c_serial_frames, c_serial_big = [], [], [], []
@@ -254,7 +259,12 @@ def main(argv=None):
           f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile in wall time (target: <= 10 % on {a.size} px "
           f"frames); {100 * (rows[1]['cframe'] / csf - 1):+.1f} % and {100 * (rows[1]['ctile'] / cst - 1):+.1f} % "
           f"in CPU time. 1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
-          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine.",
+          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine. "
+          f"With nothing to run, the cluster's processes use {rows[1]['idle'] * 1e3:.0f} ms (1 worker) and "
+          f"{rows[2]['idle'] * 1e3:.0f} ms (2 workers) of CPU per second (heartbeats, monitors, event loops); "
+          "the rest of the CPU difference is the per-task cost (submission, scheduling, the worker's task "
+          "machinery, the result's return), a fixed amount per frame or tile, so its share falls as the "
+          "frames grow.",
           "",
           "Start-up, not in the figures above:",
           "",
