@@ -620,6 +620,9 @@ def cmd_sweep(args):
     cluster = _on_cluster(args)
     if not cluster:
         _require_host_memory(f"sweep {args.scene}", h, w, n, _backend(args.backend))
+    elif args.workers:  # N local workers hold a frame each (a --scheduler's workers are elsewhere)
+        _require_host_memory(f"sweep {args.scene} --workers {args.workers}", h, w, n, _backend(args.backend),
+                             frames=args.workers)
     cameras = [frame_camera(args.scene, f) for f in (args.frames or [None])]
     if args.focus is not None and cameras[0] is None:
         raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")

@@ -118,6 +118,8 @@ def test_sweep_on_the_cluster_equals_the_serial_sweep_and_resumes(scene_dir, cli
     capsys.readouterr()
     args = ["sweep", str(scene_dir / "scene.toml"), "--focus", "1.5:4:4", "-o", str(b), *OCL,
             "--scheduler", client.scheduler.address]
+    (scene_dir / "dask").mkdir()
+    (scene_dir / "dask" / ".f.0002.tmp-999-abcd.exr").write_bytes(b"half")  # what a killed writer leaves
     assert cli.main(args) == 0
     err = capsys.readouterr().err
     assert "dask cluster: tcp://" in err and err.count("sweep [") == 4 and "4/4" in err
