@@ -187,14 +187,17 @@ def main(argv=None):
     # --- the client's own cost per tile: write the serial result's tiles again ---
     img = dc.io.read_image(ref_big).astype(np.float32)
     tile = next(t for t in (64, 32, 16, 8) if a.max_pass % t == 0)
-    t0 = time.perf_counter()
-    with dc.io.StreamWriter(os.path.join(tmp, "client.exr"), a.big, a.big, 4, tile=tile) as w:
-        for q in p.passes:
-            y0, y1, x0, x1 = q.region
-            px = img[y0:y1, x0:x1]
-            dc._arrays.all_finite(px)
-            w.write_region(y0, y1, x0, x1, px)
-    t_client_tile = (time.perf_counter() - t0) / n_tiles
+    t_client = []
+    for r in range(a.rounds):  # best of the rounds, as above
+        t0 = time.perf_counter()
+        with dc.io.StreamWriter(os.path.join(tmp, "client.exr"), a.big, a.big, 4, tile=tile) as w:
+            for q in p.passes:
+                y0, y1, x0, x1 = q.region
+                px = img[y0:y1, x0:x1]
+                dc._arrays.all_finite(px)
+                w.write_region(y0, y1, x0, x1, px)
+        t_client.append((time.perf_counter() - t0) / n_tiles)
+    t_client_tile = min(t_client)
     del img
 
     # --- bytes per pass, from the plan ---
@@ -277,7 +280,7 @@ def main(argv=None):
           "## The client's share, and bytes per tile (from the plan)",
           "",
           f"The client's own work per {a.max_pass} px tile (finite check + tiled EXR write, measured here by "
-          f"writing the serial result's tiles again): {t_client_tile * 1e3:.1f} ms, i.e. at most "
+          f"writing the serial result's tiles again, best of {a.rounds}): {t_client_tile * 1e3:.1f} ms, i.e. at most "
           f"{1 / t_client_tile:.0f} tiles/s ({a.max_pass ** 2 / t_client_tile / 1e6:.0f} Mpx/s) whatever the "
           "number of workers: the one writer is where scaling stops once the workers are fast.",
           "",

@@ -626,6 +626,9 @@ def cmd_sweep(args):
     cameras = [frame_camera(args.scene, f) for f in (args.frames or [None])]
     if args.focus is not None and cameras[0] is None:
         raise CLIError(f"{args.scene}: a focus sweep needs a camera, but the scene has none")
+    if args.f_number is not None and cameras[0] is None:
+        raise CLIError(f"{args.scene}: --f-number needs a camera, but the scene has none (its layers give coc "
+                       "in pixels)")
     # the focus each frame is rendered at (None: no camera), what an existing frame must match
     wanted = [fo if fo is not None else (None if cam is None else cam.focus_distance)
               for fo, cam in zip(focuses, cameras * (len(focuses) if len(cameras) == 1 else 1))]
