@@ -193,7 +193,7 @@ def worker_backend(name):
 
 
 def _worker_scene(source, frame, nonfinite):
-    """The scene of a task: ``source`` a Scene (scattered), or a scene file's path loaded at
+    """The scene of a task: ``source`` a Scene (:func:`_shared`), or a scene file's path loaded at
     ``frame`` (kept for the next task of the same frame: a focus pull loads it once)."""
     if isinstance(source, Scene):
         return source
@@ -314,6 +314,17 @@ def _run(client, submit, n, progress, what, on_result, window=None):
         raise
 
 
+def _identity(value):
+    return value
+
+
+def _shared(client, value, key):
+    """``value`` on the cluster for every task of a run, as a task's result rather than scattered
+    data: if every worker holding it dies, the scheduler computes it again from the task (a
+    scattered value would be lost, and every task needing it cancelled)."""
+    return client.submit(_identity, value, key=key, pure=False)
+
+
 def _per_frame(values, n, name):
     if values is None:
         return [None] * n
@@ -376,7 +387,7 @@ def sweep(scene, outputs, *, frames=None, focus=None, f_number=None, client=None
     tag = uuid.uuid4().hex[:8]
     try:
         with _client_for(client, workers, scheduler) as cl:
-            src = source if isinstance(source, str) else cl.scatter(source, broadcast=True, hash=False)
+            src = source if isinstance(source, str) else _shared(cl, source, f"defocus-scene-{tag}")
 
             def submit(i):
                 job = jobs[i]
@@ -424,10 +435,10 @@ def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, ha
     tag = uuid.uuid4().hex[:8]
     with _client_for(client, workers, scheduler) as cl:
         # sent before the plan reads any pixel: a layer's cached rows stay here
-        scene_f = cl.scatter(sc, broadcast=True, hash=False)
+        scene_f = _shared(cl, sc, f"defocus-scene-{tag}")
         p = make_plan(sc, max_pass=DEFAULT_MAX_PASS if max_pass is None else max_pass, backend=be, **options)
         H, W = p.shape
-        plan_f = cl.scatter(dataclasses.replace(p, passes=[]), broadcast=True, hash=False)
+        plan_f = _shared(cl, dataclasses.replace(p, passes=[]), f"defocus-plan-{tag}")
         tile = _tile_for(p, path)
         sink = _Sink(path, W, tile, len(p.passes))
         with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
