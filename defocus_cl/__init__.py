@@ -33,7 +33,7 @@ __all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file"
 _LAZY = {"read_image": "io", "write_image": "io", "ImageIOError": "io",
          "load_scene": "scenefile"}
 #: submodules reached as attributes (``dc.io.read_image``) without importing them up front
-_LAZY_MODULES = ("io", "scenefile")
+_LAZY_MODULES = ("io", "scenefile", "rgbd")
 
 
 def __getattr__(name):

@@ -35,7 +35,7 @@ import numpy as np
 from ._interrupt import check
 from .errors import DefocusError
 
-__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
+__all__ = ["ImageIOError", "read_image", "read_depth", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
            "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX"]
@@ -66,7 +66,15 @@ def _oiio():
 # sRGB transfer functions (IEC 61966-2-1), float64
 # ---------------------------------------------------------------------------
 def srgb_to_linear(v):
-    """sRGB-encoded values in ``[0, 1]`` to linear light."""
+    """sRGB-encoded values in ``[0, 1]`` to linear light (IEC 61966-2-1), float64.
+
+    The decoding every 8/16-bit file gets on reading; for an integer array in memory,
+    ``srgb_to_linear(arr / 255)`` (or ``/ 65535``) gives what ``Layer`` and
+    ``Scene.from_depth`` take.
+
+    >>> srgb_to_linear([0.0, 0.5, 1.0]).round(4).tolist()
+    [0.0, 0.214, 1.0]
+    """
     v = np.asarray(v, dtype=np.float64)
     return np.where(v <= 0.04045, v / 12.92, ((np.maximum(v, 0.04045) + 0.055) / 1.055) ** 2.4)
 
@@ -277,6 +285,58 @@ def read_image(path, *, alpha="auto", colorspace="auto", subimage=0):
     with _open_input(path) as inp:
         spec, data = _read_pixels(inp, path, subimage)
     return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+
+
+#: channel names a depth map may use, in the order they are looked for
+DEPTH_CHANNELS = ("Z", "depth", "Depth", "DEPTH", "disparity", "Y", "R")
+
+
+def read_depth(path, *, channel=None, subimage=0):
+    """A depth (or disparity) map file as ``(H, W)`` float64 of the values it stores.
+
+    Float files (EXR, float TIFF) are read as they are; integer files (8/16-bit PNG or
+    TIFF) as their integers (a 16-bit PNG of millimetres reads 0..65535), never sRGB-decoded
+    or scaled to [0, 1].  The channel is ``channel`` if given, else the first of
+    :data:`DEPTH_CHANNELS` the file has, else its only channel; a file whose R, G and B
+    differ is a colour image, not a depth map, and is refused.
+
+    Raises
+    ------
+    ImageIOError
+        Missing, unreadable or corrupt file, no such channel, or a colour image.
+    """
+    path = _check_readable(path)
+    with _open_input(path) as inp:
+        _seek(inp, path, subimage)
+        spec = inp.spec()
+        with _quiet_native_stderr() as failed:
+            data = inp.read_image(spec.format)   # the file's own type: integers stay integers
+            err = _message(inp.geterror) if inp.has_error else ""
+            if data is None or err:
+                failed.append(True)
+        if data is None or err:
+            raise ImageIOError(f"{path}: cannot read the depth map (truncated or corrupt file?): "
+                               f"{err or _message(_oiio().geterror) or 'read failed'}")
+        data = np.asarray(data)
+        if data.ndim == 2:
+            data = data[..., None]
+        names = [str(n) for n in spec.channelnames]
+    if channel is not None:
+        if channel not in names:
+            raise ImageIOError(f"{path}: has no channel {channel!r} (channels: {', '.join(names)})")
+        k = names.index(channel)
+    else:
+        k = next((names.index(n) for n in DEPTH_CHANNELS if n in names), None)
+        if k is None:
+            if len(names) != 1:
+                raise ImageIOError(f"{path}: cannot tell the depth channel among {names}; name it (channel=)")
+            k = 0
+        if names[k] == "R" and all(n in names for n in "GB"):
+            r, g, b = (data[..., names.index(n)] for n in "RGB")
+            if not (np.array_equal(r, g) and np.array_equal(r, b)):
+                raise ImageIOError(f"{path}: R, G and B differ: a colour image, not a depth map (a depth map has "
+                                   "one channel, Z, or equal grey channels)")
+    return data[..., k].astype(np.float64)
 
 
 def read_spec(path, *, subimage=0):

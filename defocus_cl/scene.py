@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import warnings
 
 import numpy as np
@@ -47,8 +48,9 @@ def _as_float_image(name: str, arr, what: str) -> np.ndarray:
     a = np.asarray(arr)
     if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer):
         raise TypeError(
-            f"{name}: {what} has dtype {a.dtype}; pass linear float data (float16/32/64) or read "
-            "8/16-bit files with defocus_cl.io.read_image, which converts sRGB to linear once")
+            f"{name}: {what} has dtype {a.dtype}; pass linear float data (float16/32/64): decode sRGB "
+            "integers with defocus_cl.io.srgb_to_linear(arr / 255) (or / 65535), or read 8/16-bit files "
+            "with defocus_cl.io.read_image, which converts sRGB to linear once")
     if not np.issubdtype(a.dtype, np.floating) or a.dtype.type not in _FLOAT_KINDS:
         raise TypeError(f"{name}: {what} has unsupported dtype {a.dtype}; use float16, float32 or float64")
     return a  # converted once, when copied into the layer (big-endian / strided / Fortran are fine)
@@ -474,9 +476,180 @@ class Scene:
     def width(self):
         return self.shape[1]
 
+    #: the photograph and depth a scene was sliced from (:meth:`from_depth`), else None
+    rgbd = None
+
     def with_camera(self, camera: ThinLens) -> "Scene":
-        """The same layers seen through another camera (e.g. refocused)."""
+        """The same layers seen through another camera (e.g. refocused).  A scene made by
+        :meth:`from_depth` is sliced again for the new camera, so the focus plane is a slice
+        (``c = 0`` exactly) and the fill reaches as far as the new blur."""
+        if self.rgbd is not None:
+            return _sliced(self.rgbd, camera)
         return Scene(self.input_layers, camera=camera)
+
+    @classmethod
+    def from_depth(cls, image, depth, *, camera: ThinLens, kind="metric", scale=None, baseline=None,
+                   focal_px=None, disparity_offset=0.0, near=None, far=None, references=None,
+                   coc_tolerance=0.5, fill=True, encoding=None, alpha_mode="premultiplied",
+                   highlights=False, nonfinite="raise", name="rgbd", focus_at=None, progress=None) -> "Scene":
+        """A layered scene from a photograph and its per-pixel depth (docs/rgbd.md).
+
+        Parameters
+        ----------
+        image : array_like (H, W, 3|4) or path
+            Linear colour (premultiplied if it has alpha, unless ``alpha_mode="straight"``),
+            or integer sRGB with ``encoding="srgb"`` (uint8 / uint16, decoded with
+            :func:`defocus_cl.io.srgb_to_linear`), or an image file (read with
+            :func:`defocus_cl.io.read_image`).
+        depth : array_like (H, W) or path
+            The depth map in the encoding ``kind`` names (a file is read with
+            :func:`defocus_cl.io.read_depth`: integer files as their integers, never
+            sRGB-decoded).  See :func:`defocus_cl.rgbd.inverse_depth` for ``kind``,
+            ``scale``, ``baseline``, ``focal_px``, ``disparity_offset``, ``near``, ``far`` and
+            ``references``.  Unknown depth takes the farthest known depth around it, with a
+            ``RuntimeWarning`` naming the count; ``inf`` is valid (infinitely far).
+        camera : ThinLens
+            The camera that renders it (its focus and pixel pitch place the slices).
+        coc_tolerance : float
+            The largest error, in pixels of blur radius, slicing may add to any pixel
+            (default 0.5): the slices are the fewest that keep it
+            (:func:`defocus_cl.rgbd.coc_slices`).
+        fill : bool
+            Extend each slice under nearer ones across depth edges with its own colour
+            (push-pull), as far as their blur can reveal.  ``False`` leaves it empty there.
+        highlights : bool or dict
+            Opt-in highlight recovery for 8-bit photographs
+            (:func:`defocus_cl.rgbd.recover_highlights`; a dict gives ``threshold``/``gain``).
+        focus_at : (x, y), optional
+            Focus the camera on the surface seen at that pixel (its depth replaces the
+            camera's focus distance) before slicing, so that surface is at ``c = 0`` exactly.
+            ``scene.with_camera(cam.with_focus(scene.depth_at(x, y)))`` does the same later.
+
+        Examples
+        --------
+        >>> import numpy as np, defocus_cl as dc
+        >>> cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5)
+        >>> z = np.where(np.arange(8)[None, :] < 4, 1.0, 4.0) * np.ones((6, 1))
+        >>> s = dc.Scene.from_depth(np.full((6, 8, 3), 0.5), z, camera=cam)
+        >>> [round(c, 3) for c in s.cocs], s.depth_at(6, 2)
+        ([-16.026, 8.013], 4.0)
+        """
+        from . import rgbd
+        from ._validate import choice as _choice
+        _choice("from_depth: encoding", encoding, {None, "linear", "srgb"})
+        if not isinstance(camera, ThinLens):
+            raise TypeError(f"from_depth: camera must be a ThinLens, got {type(camera).__name__}")
+        src_name = name
+        encoded_max = None
+        if isinstance(image, (str, os.PathLike)):
+            from . import io
+            img = io.read_image(image)
+            src_name = name if name != "rgbd" else str(image)
+            if highlights:
+                straight = np.where(img[..., 3:4] > 0, img[..., :3] / np.maximum(img[..., 3:4], 1e-30), 0.0)
+                encoded_max = io.linear_to_srgb(np.clip(straight, 0, 1)).max(axis=2)
+            alpha_mode = "premultiplied"
+        else:
+            img = np.asarray(image.get() if is_device_array(image) else image)
+            if img.dtype == np.bool_ or np.issubdtype(img.dtype, np.integer):
+                if encoding != "srgb":
+                    raise TypeError(
+                        f"from_depth: image has dtype {img.dtype}; pass encoding='srgb' to decode sRGB integers "
+                        "(defocus_cl.io.srgb_to_linear does it: srgb_to_linear(arr / 255)), or linear floats")
+                from . import io
+                top = float(np.iinfo(img.dtype).max) if img.dtype != np.bool_ else 1.0
+                enc = img.astype(np.float64) / top
+                if enc.ndim == 3 and enc.shape[2] in (3, 4):
+                    col = io.srgb_to_linear(enc[..., :3])
+                    encoded_max = enc[..., :3].max(axis=2)
+                    img = np.concatenate([col, enc[..., 3:]], axis=2) if enc.shape[2] == 4 else col
+                    if enc.shape[2] == 4:
+                        alpha_mode = "straight"
+                else:
+                    img = enc
+            elif encoding == "srgb":
+                from . import io
+                encoded_max = np.asarray(img, np.float64)[..., :3].max(axis=2)
+                col = io.srgb_to_linear(np.asarray(img, np.float64)[..., :3])
+                img = np.concatenate([col, np.asarray(img, np.float64)[..., 3:]], axis=2)
+                if img.shape[2] == 4:
+                    alpha_mode = "straight"
+        if highlights:
+            opts = dict(highlights) if isinstance(highlights, dict) else {}
+            if encoded_max is None:
+                from . import io
+                a = np.asarray(img, np.float64)
+                encoded_max = io.linear_to_srgb(np.clip(a[..., :3], 0, 1)).max(axis=2)
+            img = np.asarray(img, np.float64).copy()
+            img[..., :3] = rgbd.recover_highlights(img[..., :3], encoded_max, **opts)
+        base = Layer(img, coc=0.0, alpha_mode=alpha_mode, nonfinite=nonfinite, name=src_name)
+        if isinstance(depth, (str, os.PathLike)):
+            from . import io
+            dname = str(depth)
+            depth = io.read_depth(depth)
+        else:
+            dname = "depth"
+            depth = depth.get() if is_device_array(depth) else depth
+        d = np.asarray(depth)
+        if d.ndim == 3 and d.shape[2] == 1:
+            d = d[..., 0]
+        if d.shape[:2] != tuple(base.shape) or d.ndim != 2:
+            raise ValueError(f"from_depth: depth {dname!r} of shape {d.shape} does not match the image "
+                             f"{src_name!r} of {base.shape[1]} x {base.shape[0]} px (need shape {tuple(base.shape)})")
+        w = rgbd.inverse_depth(d, kind=kind, scale=scale, baseline=baseline, focal_px=focal_px,
+                               disparity_offset=disparity_offset, near=near, far=far, references=references,
+                               name=dname)
+        w = rgbd.fill_unknown(w, name=dname)
+        from ._validate import finite_positive
+        if focus_at is not None:
+            try:
+                fx, fy = focus_at
+            except (TypeError, ValueError):
+                raise ValueError(f"from_depth: focus_at must be a pixel (x, y), got {focus_at!r}") from None
+            H, W = base.shape
+            for v, n, lim in ((fx, "x", W), (fy, "y", H)):
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < lim:
+                    raise ValueError(f"from_depth: focus_at {n} must be an integer pixel in 0..{lim - 1}, got {v!r}")
+            wf = float(w[fy, fx])
+            if wf == 0:
+                raise ValueError(f"from_depth: focus_at ({fx}, {fy}) is infinitely far; give the camera a finite "
+                                 "focus distance instead")
+            camera = camera.with_focus(1.0 / wf)
+        source = rgbd.RGBDSource(rgba=base.rgba, inverse_depth=w, name=str(name),
+                                 coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill),
+                                 progress=progress)
+        return _sliced(source, camera)
+
+    def depth_at(self, x, y) -> float:
+        """The depth in metres of the visible surface at pixel ``(x, y)``: the depth map's value
+        for a scene made by :meth:`from_depth` (``inf`` for infinitely far), else the depth of
+        the front-most layer with alpha > 0 there (a ``coc`` layer's through the camera)."""
+        H, W = self.shape
+        for v, n, lim in ((x, "x", W), (y, "y", H)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < lim:
+                raise ValueError(f"depth_at: {n} must be an integer pixel in 0..{lim - 1}, got {v!r}")
+        if self.rgbd is not None:
+            w = float(self.rgbd.inverse_depth[y, x])
+            return math.inf if w == 0 else 1.0 / w
+        for lay, c in zip(self.layers, self.cocs):
+            if lay.region((y, y + 1, x, x + 1))[0, 0, 3] > 0:
+                return self._depth_of(lay, c)
+        raise ValueError(f"depth_at: no layer covers pixel ({x}, {y}) (alpha 0 in every layer)")
+
+    def _depth_of(self, lay, c):
+        if lay.depth is not None:
+            return float(lay.depth)
+        if self.camera is None:
+            raise ValueError(f"{lay.label} gives a coc ({c:g} px) and the scene has no camera, so it has no depth")
+        return float(self.camera.depth_at_coc(c))
+
+    def layer_depth(self, name) -> float:
+        """The depth in metres of the layer called ``name`` (``--focus-layer``)."""
+        for lay, c in zip(self.layers, self.cocs):
+            if lay.name == name or name in str(lay.name).split("+"):
+                return self._depth_of(lay, c)
+        names = [l.name for l in self.input_layers]
+        raise ValueError(f"no layer named {name!r} (layers: {', '.join(map(str, names))})")
 
     def composite(self) -> np.ndarray:
         """The all-in-focus image: the layers composited front over back."""
@@ -521,7 +694,28 @@ class Scene:
         return len(self.layers)
 
     def __repr__(self):
-        return f"Scene({len(self.layers)} layers, {self.height}x{self.width}, cocs={[round(c, 3) for c in self.cocs]})"
+        how = "" if self.rgbd is None else (f", sliced from depth with coc_tolerance "
+                                            f"{self.rgbd.coc_tolerance:g} px")
+        return (f"Scene({len(self.layers)} layers, {self.height}x{self.width}, "
+                f"cocs={[round(c, 3) for c in self.cocs]}{how})")
+
+
+def _sliced(source, camera) -> Scene:
+    """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
+    from . import rgbd
+    c = camera.coc_scale * (1.0 / camera.focus_distance - source.inverse_depth)
+    c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
+    slicing = rgbd.coc_slices(c, source.coc_tolerance)
+    layers = []
+    for level, px in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=source.progress):
+        lay = Layer.__new__(Layer)   # built here from validated pixels: no second validation pass
+        lay.name, lay.depth, lay._coc, lay.device_rgba = f"{source.name}@{level:+.4g}px", None, float(level), None
+        lay.rgba = px
+        layers.append(lay)
+    scene = Scene(layers, camera=camera)
+    scene.rgbd = source
+    scene.slicing = slicing
+    return scene
 
 
 def as_scene(scene) -> Scene:

@@ -1,0 +1,538 @@
+"""Photographs with depth maps: an RGB(A) image and a per-pixel depth become layered slices.
+
+How it works, and where it fails, is in docs/rgbd.md.  In short:
+
+1. **Depth to inverse depth** (:func:`inverse_depth`): metric depth (metres, times
+   ``scale``), disparity (``z = baseline * focal_px / (d + disparity_offset)``) or relative
+   inverse depth as monocular estimators give it (mapped affinely in ``1/z`` onto ``near``
+   and ``far``, or through two reference pixels of known depth).  Unknown depth (NaN,
+   ``<= 0``, no disparity) is filled by one policy (:func:`fill_unknown`: the farthest
+   known depth around the hole) with a warning naming the pixel count; infinite depth is
+   valid (``c = K / d_o``).
+2. **Slices in circle-of-confusion space** (:func:`coc_slices`): ``c = K (1/d_o - 1/z)``
+   is linear in ``1/z``; the fewest levels such that every pixel's blur radius is within
+   ``coc_tolerance`` px of a level, and a pixel between two levels is shared between
+   exactly those two (at most ``2 coc_tolerance`` apart), its light split linearly in
+   ``c``.  A level sits at ``c = 0`` whenever the focus plane is inside the data, so a
+   refocused surface is sharp exactly.
+3. **No seams, and plausible hidden content** (:func:`slice_layers`): the two shares of a
+   pixel are made so that *over* gives the pixel back exactly; a farther slice continues
+   under the nearer ones with their own colour where the surface is continuous, and with
+   a push-pull fill of its own colour across a depth edge, as far as the nearer slices'
+   blur can reveal it.
+
+This module imports only NumPy and the package's lowest floors; ``Scene.from_depth`` builds
+the :class:`~defocus_cl.Layer` objects from what it returns.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import numpy as np
+
+from ._validate import finite_positive
+
+__all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "inverse_depth", "fill_unknown",
+           "slice_layers", "recover_highlights", "HIGHLIGHT_THRESHOLD", "HIGHLIGHT_GAIN", "EDGE_WINDOW",
+           "REACH_SUPPORT"]
+
+#: the depth encodings :func:`inverse_depth` understands
+DEPTH_KINDS = ("metric", "disparity", "inverse")
+#: the largest error, in pixels of blur radius, that slicing may add to any pixel
+DEFAULT_COC_TOLERANCE = 0.5
+#: a depth edge: ``c`` rises by more than ``2 coc_tolerance`` within this many pixels
+EDGE_WINDOW = 2
+#: reach of the fill in units of the blur radii (1.5: the Gaussian aperture's support)
+REACH_SUPPORT = 1.5
+#: highlight recovery: sRGB-encoded level above which a pixel counts as near clipping
+HIGHLIGHT_THRESHOLD = 0.9
+#: highlight recovery: the factor a fully clipped (encoded 1.0) pixel is scaled by
+HIGHLIGHT_GAIN = 8.0
+
+
+# ---------------------------------------------------------------------------
+# slicing in circle-of-confusion space
+# ---------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Slicing:
+    """Slice levels in signed circle of confusion (pixels) and how values map onto them.
+
+    ``levels`` is sorted (front first).  ``snapped[i]`` is True for a level that stands for a
+    cluster of values no wider than ``2 tolerance``, all of which go to it whole;
+    ``cluster[i]`` numbers the cluster (a run of values without a gap wider than
+    ``2 tolerance``) the level belongs to.
+    """
+
+    levels: np.ndarray
+    snapped: np.ndarray
+    cluster: np.ndarray
+    lower: np.ndarray  #: smallest value of each level's cluster
+    upper: np.ndarray  #: largest value of each level's cluster
+    tolerance: float
+
+    def __len__(self):
+        return int(self.levels.size)
+
+    def assign(self, coc):
+        """``(front, back, t)`` per value: the two levels sharing it and the back's share.
+
+        ``front == back`` (and ``t == 0``) where a value goes whole to one level: a snapped
+        cluster, or a value equal to a level.  Otherwise ``levels[front] < coc <
+        levels[back]`` are neighbours of one cluster and ``t = (coc - levels[front]) /
+        (levels[back] - levels[front])``: the front level carries ``1 - t`` of the value's
+        light and the back ``t``, so the light-weighted mean radius is ``coc`` exactly.
+        Values outside every cluster (not given to :func:`coc_slices`) go to the nearest
+        level."""
+        c = np.asarray(coc, dtype=np.float64)
+        L = self.levels
+        first = np.nonzero(np.r_[True, self.cluster[1:] != self.cluster[:-1]])[0]
+        lastl = np.r_[first[1:] - 1, L.size - 1]
+        clo = self.lower[first]
+        k = np.clip(np.searchsorted(clo, c, side="right") - 1, 0, first.size - 1)
+        f, l = first[k], lastl[k]
+        i = np.clip(np.searchsorted(L, c, side="right") - 1, f, np.maximum(l - 1, f))
+        j = np.minimum(i + 1, l)
+        run = (j > i) & ~self.snapped[i]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(run, (c - L[i]) / np.where(run, L[j] - L[i], 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        front = np.where(run & (t >= 1.0), j, i)
+        back = np.where(run & (t > 0.0) & (t < 1.0), j, front)
+        t = np.where(back != front, t, 0.0)
+        # a value in a gap between clusters (not given to coc_slices): the nearest level, whole
+        gap = (c > self.upper[f]) & (k + 1 < first.size)
+        if np.any(gap):
+            nxt = first[np.minimum(k + 1, first.size - 1)]
+            near_next = np.abs(L[nxt] - c) < np.abs(c - L[l])
+            g = np.where(near_next, nxt, l)
+            front = np.where(gap, g, front)
+            back = np.where(gap, g, back)
+            t = np.where(gap, 0.0, t)
+        return front, back, t
+
+
+def _even(a, b, step):
+    """Levels from ``a`` to ``b`` (both included), evenly spaced no wider than ``step``."""
+    if b <= a:
+        return [float(a)]
+    n = int(math.ceil((b - a) / step - 1e-12)) + 1
+    return [float(v) for v in np.linspace(a, b, max(n, 2))]
+
+
+def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slicing:
+    """The fewest slice levels (signed circle of confusion, px) for the values ``coc``.
+
+    Contract, for every finite value ``v`` of ``coc`` (NaN/Inf are ignored):
+
+    * ``v`` lies within ``coc_tolerance`` of a level;
+    * if ``v`` is not on a level it is shared (:meth:`Slicing.assign`) between the two
+      levels around it, which are at most ``2 coc_tolerance`` apart, its light split
+      linearly in ``c`` (so the light-weighted mean radius is exactly ``v``), or it belongs
+      to a *snapped* cluster: a run of values no wider than ``2 coc_tolerance`` that goes
+      whole to the one level at its middle;
+    * values are grouped into clusters where sorted neighbours are no more than
+      ``2 coc_tolerance`` apart; every cluster's smallest and largest values are levels
+      (unless snapped), so a scene of a few exact depths gets exactly those levels;
+    * when ``anchor`` (default 0, the focus plane) lies inside a cluster, it is a level, so a
+      surface in focus is sharp exactly.
+
+    The count is at most ``ceil(width / (2 coc_tolerance)) + 2`` per cluster.  Deep-image
+    samples, and any other source of per-sample ``c``, are binned with the same call.
+
+    Examples
+    --------
+    >>> s = coc_slices([-3.0, -3.0, 0.0, 5.0])
+    >>> s.levels.tolist()
+    [-3.0, 0.0, 5.0]
+    >>> coc_slices(np.linspace(-1.0, 2.0, 7)).levels.tolist()
+    [-1.0, 0.0, 1.0, 2.0]
+    """
+    tol = finite_positive("coc_tolerance", coc_tolerance)
+    v = np.asarray(coc, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        raise ValueError("coc_slices: no finite circle-of-confusion values to slice")
+    u = np.unique(v)
+    breaks = np.nonzero(np.diff(u) > 2 * tol)[0]
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [u.size - 1]])
+    levels, snapped, cluster, lower, upper = [], [], [], [], []
+    for k, (s, e) in enumerate(zip(starts, ends)):
+        a, b = float(u[s]), float(u[e])
+        if a <= anchor <= b:
+            if max(anchor - a, b - anchor) <= tol:
+                lv, snap = [float(anchor)], a < b
+            else:
+                # a side within tol of the anchor needs no level of its own: it snaps to the anchor
+                lv = (_even(a, anchor, 2 * tol)[:-1] if anchor - a > tol else []) + \
+                     (_even(anchor, b, 2 * tol) if b - anchor > tol else [float(anchor)])
+                snap = False
+        elif b - a <= 2 * tol:
+            lv, snap = [0.5 * (a + b)], a < b
+        else:
+            lv, snap = _even(a, b, 2 * tol), False
+        levels += lv
+        snapped += [snap] * len(lv)
+        cluster += [k] * len(lv)
+        lower += [a] * len(lv)
+        upper += [b] * len(lv)
+    return Slicing(levels=np.array(levels), snapped=np.array(snapped, bool), cluster=np.array(cluster),
+                   lower=np.array(lower), upper=np.array(upper), tolerance=tol)
+
+
+@dataclasses.dataclass
+class RGBDSource:
+    """What a scene made by ``Scene.from_depth`` was sliced from, kept so that a new camera
+    (``Scene.with_camera``) slices it again: premultiplied ``rgba`` (H, W, 4), inverse depth
+    (1/m, 0 at infinity, unknowns filled) and the slicing options."""
+
+    rgba: np.ndarray
+    inverse_depth: np.ndarray
+    name: str = "rgbd"
+    coc_tolerance: float = DEFAULT_COC_TOLERANCE
+    fill: bool = True
+    progress: object = None
+
+
+# ---------------------------------------------------------------------------
+# depth maps
+# ---------------------------------------------------------------------------
+def _real(name, value):
+    return finite_positive(name, value)
+
+
+def inverse_depth(depth, *, kind="metric", scale=None, baseline=None, focal_px=None, disparity_offset=0.0,
+                  near=None, far=None, references=None, name="depth"):
+    """Inverse depth ``1/z`` (1/m; 0 at infinity) of a depth map, NaN where unknown.
+
+    ``kind``:
+
+    * ``"metric"``: ``z = depth * scale`` metres (``scale`` default 1; a 16-bit PNG in
+      millimetres has ``scale=0.001``).  ``+inf`` is infinitely far (valid); NaN, ``<= 0``
+      and ``-inf`` are unknown.
+    * ``"disparity"``: pixels; ``z = baseline * focal_px / (depth + disparity_offset)``
+      with ``baseline`` in metres and ``focal_px`` the focal length in pixels of the
+      disparity map.  A disparity (plus offset) ``<= 0``, NaN or inf is unknown.
+    * ``"inverse"``: relative inverse depth (larger is nearer, any affine scale), as
+      monocular estimators give it.  Either ``near`` and ``far`` (metres; ``far`` may be
+      ``inf``): the largest value maps to ``near``, the smallest to ``far``, affinely in
+      ``1/z``; or ``references=((x0, y0, z0), (x1, y1, z1))``: two pixels of known depth.
+      Values that map beyond infinity are unknown.
+    """
+    if kind not in DEPTH_KINDS:
+        raise ValueError(f"{name}: depth kind must be one of {list(DEPTH_KINDS)}, got {kind!r}")
+    d = np.asarray(depth)
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError(f"{name}: a depth map must be (H, W) or (H, W, 1), got shape {d.shape}")
+    if not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)) or d.dtype == np.bool_:
+        raise TypeError(f"{name}: depth has dtype {d.dtype}; pass numbers (float, or integer units)")
+    d = d.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if kind == "metric":
+            if baseline is not None or focal_px is not None or near is not None or far is not None \
+                    or references is not None:
+                raise ValueError(f"{name}: kind='metric' takes scale= only (baseline, focal_px, near, far and "
+                                 "references are for the disparity and inverse kinds)")
+            s = 1.0 if scale is None else _real(f"{name}: scale", scale)
+            z = d * s
+            w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), np.nan)
+            w[np.isposinf(z)] = 0.0
+        elif kind == "disparity":
+            if baseline is None or focal_px is None:
+                raise ValueError(f"{name}: kind='disparity' needs baseline= (metres) and focal_px= (the focal "
+                                 f"length in pixels), got baseline={baseline!r}, focal_px={focal_px!r}")
+            bf = _real(f"{name}: baseline", baseline) * _real(f"{name}: focal_px", focal_px)
+            off = float(disparity_offset)
+            if not math.isfinite(off):
+                raise ValueError(f"{name}: disparity_offset must be finite, got {disparity_offset!r}")
+            dd = (d if scale is None else d * _real(f"{name}: scale", scale)) + off
+            w = np.where(np.isfinite(dd) & (dd > 0), dd / bf, np.nan)
+        else:
+            v = d if scale is None else d * _real(f"{name}: scale", scale)
+            ok = np.isfinite(v)
+            if not ok.any():
+                raise ValueError(f"{name}: no finite value in the relative inverse depth")
+            if references is not None:
+                if near is not None or far is not None:
+                    raise ValueError(f"{name}: give near/far or references, not both")
+                try:
+                    (x0, y0, z0), (x1, y1, z1) = references
+                except (TypeError, ValueError):
+                    raise ValueError(f"{name}: references must be ((x0, y0, z0), (x1, y1, z1)): two pixels and "
+                                     f"their depths in metres, got {references!r}") from None
+                pts = []
+                for x, y, z in ((x0, y0, z0), (x1, y1, z1)):
+                    if not (isinstance(x, (int, np.integer)) and isinstance(y, (int, np.integer))
+                            and 0 <= x < v.shape[1] and 0 <= y < v.shape[0]):
+                        raise ValueError(f"{name}: reference pixel ({x!r}, {y!r}) is outside the "
+                                         f"{v.shape[1]} x {v.shape[0]} depth map")
+                    zz = _real(f"{name}: reference depth", z)
+                    pts.append((float(v[y, x]), 1.0 / zz))
+                (v0, w0), (v1, w1) = pts
+                if not (math.isfinite(v0) and math.isfinite(v1)) or v0 == v1:
+                    raise ValueError(f"{name}: the two reference pixels must hold different finite values, got "
+                                     f"{v0!r} and {v1!r}")
+                a = (w1 - w0) / (v1 - v0)
+                w = w0 + a * (v - v0)
+            else:
+                if near is None or far is None:
+                    raise ValueError(f"{name}: kind='inverse' needs near= and far= (metres) or references=, got "
+                                     f"near={near!r}, far={far!r}")
+                n = _real(f"{name}: near", near)
+                if isinstance(far, bool) or not isinstance(far, (int, float, np.floating, np.integer)) \
+                        or not far > 0:
+                    raise ValueError(f"{name}: far must be > 0 metres (or inf), got {far!r}")
+                if not float(far) > n:
+                    raise ValueError(f"{name}: far ({far!r}) must exceed near ({near!r})")
+                lo, hi = float(v[ok].min()), float(v[ok].max())
+                wf, wn = (0.0 if math.isinf(far) else 1.0 / float(far)), 1.0 / n
+                if hi == lo:
+                    w = np.where(ok, wn, np.nan)
+                else:
+                    w = wf + (v - lo) / (hi - lo) * (wn - wf)
+            w = np.where(ok & (w >= 0), w, np.nan)
+    return w
+
+
+def fill_unknown(w, *, name="depth"):
+    """Fill NaN inverse depth with the farthest (smallest ``1/z``) known value around each hole.
+
+    Unknown pixels are usually background seen by one camera only (stereo), so a hole takes
+    the farthest depth found at its own scale: a pyramid of 2x2 minima of the known values,
+    read back from the finest level that knows the pixel.  Warns with the pixel count."""
+    bad = np.isnan(w)
+    n = int(np.count_nonzero(bad))
+    if n == 0:
+        return w
+    if n == w.size:
+        raise ValueError(f"{name}: every pixel's depth is unknown (NaN, <= 0 or no disparity)")
+    warnings.warn(f"{name}: {n} pixel(s) of unknown depth (NaN, <= 0 or no disparity) set to the farthest "
+                  "known depth around them", RuntimeWarning, stacklevel=3)
+    pyr = [np.where(bad, np.inf, w)]
+    while np.isinf(pyr[-1]).any() and min(pyr[-1].shape) > 1:
+        a = pyr[-1]
+        h, wd = a.shape
+        a = np.pad(a, ((0, h % 2), (0, wd % 2)), constant_values=np.inf)
+        pyr.append(np.minimum(np.minimum(a[0::2, 0::2], a[1::2, 0::2]), np.minimum(a[0::2, 1::2], a[1::2, 1::2])))
+    top = pyr[-1]
+    if np.isinf(top).any():
+        top = np.where(np.isinf(top), np.min(top[np.isfinite(top)]), top)
+    for lvl in reversed(pyr[:-1]):
+        up = np.repeat(np.repeat(top, 2, axis=0), 2, axis=1)[:lvl.shape[0], :lvl.shape[1]]
+        top = np.where(np.isinf(lvl), up, lvl)
+    return top
+
+
+# ---------------------------------------------------------------------------
+# masks, box filters and the push-pull fill
+# ---------------------------------------------------------------------------
+def _dilate(mask, r):
+    """Boolean dilation by a square of half-width ``r`` (box sums of cumulative counts)."""
+    r = int(r)
+    if r <= 0 or not mask.any():
+        return mask.copy()
+    out = mask
+    for axis in (0, 1):
+        n = out.shape[axis]
+        cs = np.cumsum(out, axis=axis, dtype=np.int32)
+        cs = np.concatenate([np.zeros_like(np.take(cs, [0], axis=axis)), cs], axis=axis)
+        hi = np.clip(np.arange(n) + r + 1, 0, n)
+        lo = np.clip(np.arange(n) - r, 0, n)
+        out = (np.take(cs, hi, axis=axis) - np.take(cs, lo, axis=axis)) > 0
+    return out
+
+
+def _max_near(c, r):
+    """Largest value within a square of half-width ``r`` (edges replicate)."""
+    out = c.copy()
+    for axis in (0, 1):
+        src = out.copy()
+        n = src.shape[axis]
+        for k in range(1, r + 1):
+            idx_p = np.clip(np.arange(n) + k, 0, n - 1)
+            idx_m = np.clip(np.arange(n) - k, 0, n - 1)
+            np.maximum(out, np.take(src, idx_p, axis=axis), out=out)
+            np.maximum(out, np.take(src, idx_m, axis=axis), out=out)
+    return out
+
+
+def _max_box(x, r):
+    """Largest value within a square of half-width ``r`` (outside the array: -inf), in
+    O(log r) passes per axis (maxima over windows of 2^k, two of which cover any window)."""
+    r = int(r)
+    if r <= 0:
+        return x.copy()
+    out = x
+    for axis in (0, 1):
+        n = out.shape[axis]
+        width = 2 * r + 1
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        t = np.pad(out, pad, constant_values=-np.inf)     # length n + 2r along axis
+        span = 1
+        while 2 * span <= width:
+            m = t.shape[axis]
+            a = np.take(t, np.arange(m), axis=axis)
+            b = np.take(t, np.minimum(np.arange(m) + span, m - 1), axis=axis)
+            t = np.maximum(a, b)                           # t[i] = max of [i, i + 2 span)
+            span *= 2
+        i = np.arange(n)
+        out = np.maximum(np.take(t, i, axis=axis), np.take(t, i + width - span, axis=axis))
+    return out
+
+
+def _smooth_up(x, shape):
+    """2x upsampling (repeat, then a [1 2 1]/4 pass per axis) cut to ``shape``."""
+    y = np.repeat(np.repeat(x, 2, axis=0), 2, axis=1)[:shape[0], :shape[1]]
+    for axis in (0, 1):
+        if y.shape[axis] < 3:
+            continue
+        n = y.shape[axis]
+        a = np.take(y, np.clip(np.arange(n) - 1, 0, n - 1), axis=axis)
+        b = np.take(y, np.clip(np.arange(n) + 1, 0, n - 1), axis=axis)
+        y = 0.25 * a + 0.5 * y + 0.25 * b
+    return y
+
+
+def _push_pull(colour, weight):
+    """Fill where ``weight`` is 0 from the weighted colours around (a push-pull pyramid):
+    each level averages 2x2 blocks of weight and weighted colour; going back up, a pixel
+    keeps its own average in proportion to its weight and takes the coarser level's,
+    upsampled, for the rest.  Pixels of weight 1 keep their colour exactly."""
+    S = [colour * weight[..., None]]
+    W = [weight.astype(colour.dtype)]
+    while min(W[-1].shape) > 1 and (W[-1] <= 0).any():
+        s, w = S[-1], W[-1]
+        h, wd = w.shape
+        s = np.pad(s, ((0, h % 2), (0, wd % 2), (0, 0)))
+        w = np.pad(w, ((0, h % 2), (0, wd % 2)))
+        S.append(0.25 * (s[0::2, 0::2] + s[1::2, 0::2] + s[0::2, 1::2] + s[1::2, 1::2]))
+        W.append(0.25 * (w[0::2, 0::2] + w[1::2, 0::2] + w[0::2, 1::2] + w[1::2, 1::2]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        val = np.where(W[-1][..., None] > 0, S[-1] / W[-1][..., None], 0.0)
+        if (W[-1] <= 0).any() and (W[-1] > 0).any():  # a coarsest level with holes: its mean
+            val[W[-1] <= 0] = (S[-1].sum(axis=(0, 1)) / W[-1].sum())
+        for s, w in zip(reversed(S[:-1]), reversed(W[:-1])):
+            up = _smooth_up(val, w.shape)
+            a = np.clip(w, 0.0, 1.0)[..., None]
+            own = np.where(w[..., None] > 0, s / np.where(w > 0, w, 1.0)[..., None], 0.0)
+            val = a * own + (1.0 - a) * up
+    return val
+
+
+def _box_of(mask, grow, shape):
+    rows = np.nonzero(mask.any(axis=1))[0]
+    if rows.size == 0:
+        return None
+    cols = np.nonzero(mask.any(axis=0))[0]
+    H, W = shape
+    return (max(0, int(rows[0]) - grow), min(H, int(rows[-1]) + 1 + grow),
+            max(0, int(cols[0]) - grow), min(W, int(cols[-1]) + 1 + grow))
+
+
+# ---------------------------------------------------------------------------
+# the slices
+# ---------------------------------------------------------------------------
+def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
+    """The slices of premultiplied ``rgba`` (H, W, 4) whose pixels have signed radii ``coc``.
+
+    Returns ``[(level, slice_rgba), ...]`` front to back (float32, premultiplied), one per
+    level that holds a pixel.  Per pixel of alpha ``a`` and colour ``P`` shared between a
+    front level (``1 - t``) and a back one (``t``): the front slice holds ``(1 - t) P``, the
+    back ``P t / (1 - a (1 - t))`` with alpha ``a t / (1 - a (1 - t))``, so that *over*
+    composites them to ``P`` exactly (for an opaque pixel the back holds it whole).  Behind
+    an opaque pixel every farther slice within reach holds something at alpha 1: the pixel
+    itself where the surface is continuous, or (``fill=True``) a push-pull fill of the
+    slice's own colours across a depth edge (``c`` rising by more than
+    ``2 tolerance`` within :data:`EDGE_WINDOW` px).  The reach of slice ``m`` is
+    ``REACH_SUPPORT (|c_m| + max |c_j|, j nearer) + 2`` px: how far the nearer slices'
+    blur and its own can reveal."""
+    rgba = np.asarray(rgba)
+    H, W = coc.shape
+    front, back, t = slicing.assign(coc)
+    alpha = rgba[..., 3].astype(np.float64)
+    opaque = alpha >= 1.0
+    tol = slicing.tolerance
+    edge = (_max_near(coc, EDGE_WINDOW) - coc) > 2 * tol
+    edge_c = np.where(edge, coc, -np.inf)     # the near side of each depth edge, with its radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = 1.0 - alpha * (1.0 - t)
+        back_alpha = np.where(denom > 0, alpha * t / np.where(denom > 0, denom, 1.0), 1.0)
+        back_gain = np.where(alpha > 0, back_alpha / np.where(alpha > 0, alpha, 1.0), 0.0)
+    levels = slicing.levels
+    last = np.maximum(front, back)   # the farthest slice a pixel is in
+    out = []
+    n = len(levels)
+    for m in range(n):
+        if progress is not None:
+            progress(m, n, f"slice {m + 1}/{n}")
+        is_front, is_back = front == m, (back == m) & (front != m)
+        own = is_front | is_back
+        if not own.any():
+            continue
+        L = float(levels[m])
+        nearer_max = float(np.max(np.abs(levels[:m]))) if m else 0.0
+        reach = int(math.ceil(REACH_SUPPORT * (abs(L) + nearer_max))) + 2 if m else 0
+        box = _box_of(own, reach, (H, W))
+        y0, y1, x0, x1 = box
+        sl = (slice(y0, y1), slice(x0, x1))
+        px = rgba[sl].astype(np.float32)
+        o_f, o_b = is_front[sl], is_back[sl]
+        res = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+        res[o_f] = px[o_f] * (1.0 - t[sl][o_f])[:, None]
+        res[o_b] = px[o_b] * back_gain[sl][o_b][:, None]
+        if m and reach:
+            nearer = (last[sl] < m) & opaque[sl]
+            own_c = o_f | o_b
+            if nearer.any():
+                near_own = _dilate(own_c, EDGE_WINDOW)
+                seeds = edge[sl] & nearer & near_own
+                behind = _dilate(seeds, reach) & nearer
+                hidden = behind if fill else np.zeros_like(nearer)
+                # an occluder: a nearer pixel within reach of a depth edge at most 2 tol behind it
+                # is not this surface continued, even where no edge parts it from this slice
+                occluder = _max_box(edge_c[sl], reach) >= coc[sl] - 2 * tol
+                cont = _dilate(own_c, reach) & nearer & ~behind & ~occluder
+                res[cont] = px[cont]
+                if hidden.any():
+                    src = (own_c & ~_dilate(seeds, 1)) | cont
+                    if not src.any():
+                        src = own_c | cont
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        a = res[..., 3:4].astype(np.float64)
+                        straight = np.where(a > 0, res[..., :3] / np.where(a > 0, a, 1.0), 0.0)
+                    filled = _push_pull(straight, src.astype(np.float64))
+                    res[hidden, :3] = filled[hidden]
+                    res[hidden, 3] = 1.0
+        full = np.zeros((H, W, 4), np.float32)
+        full[sl] = res
+        out.append((L, full))
+    if progress is not None:
+        progress(n, n, "sliced")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# highlights of 8-bit photographs
+# ---------------------------------------------------------------------------
+def recover_highlights(linear_rgb, encoded_max, *, threshold=HIGHLIGHT_THRESHOLD, gain=HIGHLIGHT_GAIN):
+    """Scale up pixels near clipping (opt-in, for 8-bit photographs).
+
+    ``encoded_max`` is each pixel's largest sRGB-encoded channel in ``[0, 1]``.  A pixel with
+    ``m = encoded_max > threshold`` is multiplied by ``1 + (gain - 1) s**2`` with
+    ``s = (m - threshold) / (1 - threshold)``: 1 at the threshold (continuous, no step),
+    ``gain`` at a clipped 255.  A blurred clipped highlight then spreads as a bright disk
+    rather than a grey one.  The curve is a guess at the light clipping removed; no photo
+    keeps it."""
+    thr = float(threshold)
+    if not 0.0 < thr < 1.0:
+        raise ValueError(f"highlight threshold must lie in (0, 1) (an sRGB-encoded level), got {threshold!r}")
+    g = finite_positive("highlight gain", gain)
+    if g < 1:
+        raise ValueError(f"highlight gain must be >= 1, got {gain!r}")
+    s = np.clip((np.asarray(encoded_max, np.float64) - thr) / (1.0 - thr), 0.0, 1.0)
+    return linear_rgb * (1.0 + (g - 1.0) * s * s)[..., None]
