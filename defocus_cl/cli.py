@@ -3,7 +3,10 @@
 Commands::
 
     defocus-cl demo    [-o defocus_demo.png] [--size 384x256] [--save-scene layers.exr] [render options]
-    defocus-cl render  SCENE -o OUT [--focus D] [--f-number N] [render options] [--half] [--bits B]
+    defocus-cl render  SCENE -o OUT [--focus D | --focus-at X,Y | --focus-layer NAME] [--f-number N] [render options]
+                       [--half] [--bits B]
+    defocus-cl render  photo.jpg --depth depth.exr [--depth-kind K] --focal-length M --f-number N
+                       (--sensor-width M | --pixel-pitch M) [--focus-at X,Y] -o OUT
     defocus-cl sweep   SCENE --focus A:B:N -o frames/out.%04d.exr [--start 1] [--force] [render options]
     defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
     defocus-cl pack    SCENE -o layers.exr [--half]
@@ -119,7 +122,7 @@ def _camera_for(scene, args, source, *, focus=None):
     if scene.camera is None:
         raise CLIError(f"{source}: --focus/--f-number need a camera, but the scene has none "
                        "(its layers give coc in pixels)")
-    if all(lay.depth is None for lay in scene.input_layers):
+    if scene.rgbd is None and all(lay.depth is None for lay in scene.input_layers):
         print(f"{PROG}: warning: {source}: every layer gives a coc, so --focus/--f-number change nothing",
               file=sys.stderr)
     cam = scene.camera
@@ -186,7 +189,140 @@ def _fits_in_memory(args):
 def _prepared(args, *, stream=False):
     """``(scene, settings, backend)`` of a command on one SCENE file."""
     sf = _load(args.scene, stream=stream, args=args)
-    return _camera_for(sf.scene, args, args.scene), _settings(args, sf.defaults), _backend(args.backend)
+    return (_camera_for(sf.scene, args, args.scene, focus=_pointed_focus(sf.scene, args)),
+            _settings(args, sf.defaults), _backend(args.backend))
+
+
+# ---------------------------------------------------------------------------
+# focus where you point; photographs with depth maps
+# ---------------------------------------------------------------------------
+def _parse_xy(s):
+    try:
+        x, y = (int(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a pixel X,Y such as 120,80, got {s!r}") from None
+    return x, y
+
+
+def _focus_at_options(p):
+    g = p.add_argument_group("focus where you point")
+    g.add_argument("--focus-at", type=_parse_xy, metavar="X,Y",
+                   help="focus on the surface seen at pixel X,Y (the depth map's value, or the front-most layer "
+                        "covering it)")
+    g.add_argument("--focus-layer", metavar="NAME", help="focus on the layer called NAME")
+
+
+def _pointed_focus(scene, args):
+    """The focus distance ``--focus-at`` / ``--focus-layer`` point at (None: neither given)."""
+    at, layer = getattr(args, "focus_at", None), getattr(args, "focus_layer", None)
+    given = [n for n, v in (("--focus", getattr(args, "focus", None)), ("--focus-at", at),
+                            ("--focus-layer", layer)) if v is not None]
+    if len(given) > 1:
+        raise CLIError(f"give one of {', '.join(given)}, not several")
+    if at is None and layer is None:
+        return None
+    if scene.camera is None:
+        raise CLIError(f"{' '.join(given)} needs a camera, but the scene has none (its layers give coc in pixels)")
+    if at is not None:
+        d = scene.depth_at(*at)
+        if not math.isfinite(d):
+            raise CLIError(f"--focus-at {at[0]},{at[1]}: the surface there is infinitely far; a thin lens cannot "
+                           "focus at infinity here (give --focus D)")
+        return d
+    return scene.layer_depth(layer)
+
+
+#: ``render --depth``'s options and the ``Scene.from_depth`` keywords they give
+_RGBD_FLAGS = (("depth_kind", "kind"), ("depth_scale", "scale"), ("baseline", "baseline"),
+               ("focal_px", "focal_px"), ("disparity_offset", "disparity_offset"), ("near", "near"),
+               ("far", "far"), ("coc_tolerance", "coc_tolerance"))
+_CAMERA_FLAGS = ("focal_length", "sensor_width", "pixel_pitch")
+
+
+def _rgbd_options(p):
+    g = p.add_argument_group("a photograph with a depth map (SCENE is then the photo: render photo.jpg --depth d.exr)")
+    g.add_argument("--depth", metavar="FILE", help="the depth map of the photo SCENE (EXR Z, 16-bit PNG, ...)")
+    g.add_argument("--depth-kind", choices=("metric", "disparity", "inverse"),
+                   help="metric (metres x --depth-scale; default), disparity (pixels; needs --baseline and "
+                        "--focal-px), inverse (relative inverse depth; needs --near and --far)")
+    g.add_argument("--depth-scale", type=_positive_float, metavar="S", help="metres per stored unit (16-bit PNG "
+                                                                           "in mm: 0.001)")
+    g.add_argument("--baseline", type=_positive_float, metavar="M", help="stereo baseline, metres (disparity)")
+    g.add_argument("--focal-px", type=_positive_float, metavar="PX", help="focal length in pixels (disparity)")
+    g.add_argument("--disparity-offset", type=float, default=None, metavar="PX", help="added to every disparity")
+    g.add_argument("--near", type=_positive_float, metavar="M", help="nearest depth, metres (inverse)")
+    g.add_argument("--far", type=float, metavar="M", help="farthest depth, metres, or inf (inverse)")
+    g.add_argument("--coc-tolerance", type=_positive_float, metavar="PX",
+                   help="largest blur-radius error slicing may add, pixels (default 0.5)")
+    g.add_argument("--no-fill", action="store_true", help="leave hidden background empty instead of filling it")
+    g.add_argument("--highlights", action="store_true",
+                   help="recover clipped highlights of an 8-bit photo before blurring (docs/rgbd.md)")
+    g.add_argument("--focal-length", type=_positive_float, metavar="M", help="focal length, metres (0.05 is 50 mm)")
+    g.add_argument("--sensor-width", type=_positive_float, metavar="M", help="sensor width, metres")
+    g.add_argument("--pixel-pitch", type=_positive_float, metavar="M", help="pixel pitch, metres")
+
+
+def _check_no_rgbd_flags(args):
+    used = [f"--{a.replace('_', '-')}" for a, _ in _RGBD_FLAGS + tuple((c, c) for c in _CAMERA_FLAGS)
+            if getattr(args, a, None) is not None]
+    used += ["--no-fill"] if getattr(args, "no_fill", False) else []
+    used += ["--highlights"] if getattr(args, "highlights", False) else []
+    if used:
+        raise CLIError(f"{', '.join(used)} apply to a photo with --depth FILE (or a scene file's [rgbd] table)")
+
+
+def _is_rgbd_file(path):
+    from .scenefile import is_rgbd
+    return is_rgbd(path)
+
+
+def _render_rgbd(args):
+    from .camera import ThinLens
+    from .scene import Scene
+    if args.stream:
+        raise CLIError("--stream reads layer files region by region; a photo with --depth is sliced in memory")
+    if args.focus_layer is not None:
+        raise CLIError("--focus-layer names a layer of a scene file; a photo with --depth has none (use --focus-at)")
+    if args.focal_length is None or args.f_number is None:
+        raise CLIError(f"{args.scene}: a photo with --depth needs the camera: --focal-length M and --f-number N "
+                       "(and --sensor-width M or --pixel-pitch M)")
+    if args.focal_length >= 1.0:
+        raise CLIError(f"--focal-length is in metres (50 mm is 0.05), got {args.focal_length:g}")
+    if (args.sensor_width is None) == (args.pixel_pitch is None):
+        raise CLIError("give exactly one of --sensor-width M or --pixel-pitch M")
+    if args.focus is not None and args.focus_at is not None:
+        raise CLIError("give one of --focus and --focus-at, not both")
+    from .io import read_spec
+    h, w, _, _ = read_spec(args.scene)
+    pitch = args.pixel_pitch if args.pixel_pitch is not None else args.sensor_width / w
+    focus_at = args.focus_at
+    if args.focus is None and focus_at is None:
+        focus_at = (w // 2, h // 2)
+        print(f"{PROG}: note: no --focus or --focus-at: focusing on the centre pixel {focus_at[0]},{focus_at[1]}",
+              file=sys.stderr)
+    try:
+        cam = ThinLens(focal_length=args.focal_length, f_number=args.f_number,
+                       focus_distance=args.focus if args.focus is not None else max(1.0, 2 * args.focal_length),
+                       pixel_pitch=pitch)
+    except ValueError as exc:
+        raise CLIError(f"camera: {exc}") from None
+    kw = {k: getattr(args, a) for a, k in _RGBD_FLAGS if getattr(args, a) is not None}
+    settings = _settings(args, None)
+    be = _backend(args.backend)
+    with WorkBar("render", force=_forced(args)) as bar:
+        bar.note("slicing the depth map")
+        scene = Scene.from_depth(args.scene, args.depth, camera=cam, focus_at=focus_at, fill=not args.no_fill,
+                                 highlights=args.highlights, nonfinite=args.nonfinite or "raise", **kw)
+        attrs = _attributes(scene, settings, be, args.scene)
+        attrs["defocus_cl:depth"] = os.path.basename(args.depth)
+        attrs["defocus_cl:slices"] = len(scene)
+        out, secs = _render(scene, settings, be, max_device_bytes=_budget(args), progress=bar)
+        bar.note(f"writing {args.output}")
+        _write(args.output, out, attrs, args)
+    _summary(settings, be, scene, secs, args.output)
+    print(f"{'slices':<8} {len(scene)} (coc_tolerance {scene.rgbd.coc_tolerance:g} px, focus "
+          f"{scene.camera.focus_distance:.4g} m)")
+    return 0
 
 
 def _render(scene, settings, backend, max_device_bytes=None, progress=None):
@@ -310,11 +446,16 @@ def _add_render(sub):
     _budget_option(p)
     _nonfinite_option(p)
     _progress_option(p)
+    _focus_at_options(p)
+    _rgbd_options(p)
     p.set_defaults(func=cmd_render)
 
 
 def cmd_render(args):
-    stream = args.stream or not _fits_in_memory(args)  # checked from the headers, before any pixel
+    if getattr(args, "depth", None) is not None:
+        return _render_rgbd(args)
+    _check_no_rgbd_flags(args)
+    stream = False if _is_rgbd_file(args.scene) else (args.stream or not _fits_in_memory(args))
     scene, settings, be = _prepared(args, stream=stream)
     attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:
@@ -680,6 +821,7 @@ def _add_plan(sub):
     _render_options(p)
     _budget_option(p)
     _nonfinite_option(p)
+    _focus_at_options(p)
     p.set_defaults(func=cmd_plan)
 
 
@@ -687,6 +829,8 @@ def cmd_plan(args):
     from .planner import plan
     scene, settings, be = _prepared(args)
     print(plan(scene, max_device_bytes=_budget(args), backend=be, **_model_options(settings)))
+    if scene.rgbd is not None:
+        print(f"rgbd: {len(scene)} slices from the depth map (coc_tolerance {scene.rgbd.coc_tolerance:g} px)")
     return 0
 
 

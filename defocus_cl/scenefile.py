@@ -51,12 +51,17 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
-__all__ = ["SceneFile", "SceneFileError", "load_scene", "frame_size", "save_layered_exr", "camera_attributes",
+__all__ = ["SceneFile", "SceneFileError", "load_scene", "is_rgbd", "frame_size", "save_layered_exr", "camera_attributes",
            "DEFAULT_KEYS"]
 
-TOP_KEYS = ("camera", "defaults", "layers")
+TOP_KEYS = ("camera", "defaults", "layers", "rgbd")
 CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
+#: keys of an ``[rgbd]`` table: a photograph and its depth map (``Scene.from_depth``)
+RGBD_KEYS = ("image", "depth", "kind", "scale", "baseline", "focal_px", "disparity_offset", "near", "far",
+             "coc_tolerance", "fill", "highlights", "focus_at", "name", "nonfinite")
+#: the slice count is known only once the depth is read: the host-memory checks assume this many
+RGBD_LAYER_ESTIMATE = 32
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
 DEFAULT_KEYS = RENDER_KEYS + ("nonfinite",)
 NONFINITE = ("raise", "zero")
@@ -170,6 +175,8 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
         raise SceneFileError(f"{path}: not a text file: {exc}") from None
     _unknown(path, "the top level", doc, TOP_KEYS)
     base = os.path.dirname(os.path.abspath(path))
+    if "rgbd" in doc:
+        return _load_rgbd(path, doc, base, nonfinite, headers)
 
     raw_layers = doc.get("layers")
     if raw_layers is None:
@@ -255,6 +262,102 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
             raise SceneFileError(f"{path}: {where}: {exc}") from None
         layers_in.append((where, name, rgba, depth, coc, nf))
     return _build(path, layers_in, camera, defaults)
+
+
+def _load_rgbd(path, doc, base, nonfinite=None, headers=False):
+    """A TOML ``[rgbd]`` table (a photo and its depth map) beside ``[camera]``: every key and
+    both files' headers are checked before a pixel is read."""
+    from .rgbd import DEPTH_KINDS
+    raw = doc["rgbd"]
+    where = "[rgbd]"
+    if not isinstance(raw, dict):
+        raise SceneFileError(f"{path}: rgbd must be a table ([rgbd]), got {raw!r}")
+    if "layers" in doc:
+        raise SceneFileError(f"{path}: give [rgbd] (a photo and its depth map) or [[layers]], not both")
+    _unknown(path, where, raw, RGBD_KEYS)
+    for key in ("image", "depth"):
+        if key not in raw:
+            raise SceneFileError(f"{path}: {where} is missing {key} (a path relative to the scene file)")
+    files = {k: _string(path, where, k, raw[k]) for k in ("image", "depth")}
+    kw = {"kind": _string(path, where, "kind", raw.get("kind", "metric"), DEPTH_KINDS)}
+    for key in ("scale", "baseline", "focal_px", "near", "coc_tolerance"):
+        if key in raw:
+            kw[key] = _number(path, where, key, raw[key], positive=True)
+    if "far" in raw:
+        far = raw["far"]
+        if isinstance(far, bool) or not isinstance(far, numbers.Real) or not far > 0:
+            raise SceneFileError(f"{path}: {where} far must be a number > 0 (metres) or inf, got {far!r}")
+        kw["far"] = float(far)
+    if "disparity_offset" in raw:
+        kw["disparity_offset"] = _number(path, where, "disparity_offset", raw["disparity_offset"])
+    for key in ("fill", "highlights"):
+        if key in raw:
+            if not isinstance(raw[key], bool):
+                raise SceneFileError(f"{path}: {where} {key} must be true or false, got {raw[key]!r}")
+            kw[key] = raw[key]
+    if "focus_at" in raw:
+        fa = raw["focus_at"]
+        if not (isinstance(fa, list) and len(fa) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                              for v in fa)):
+            raise SceneFileError(f"{path}: {where} focus_at must be a pixel [x, y] of two integers, got {fa!r}")
+        kw["focus_at"] = tuple(fa)
+    kw["name"] = _string(path, where, "name", raw.get("name", os.path.splitext(os.path.basename(files["image"]))[0]))
+    nf = nonfinite or (None if "nonfinite" not in raw else _string(path, where, "nonfinite", raw["nonfinite"],
+                                                                   NONFINITE))
+    defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise SceneFileError(f"{path}: defaults must be a table ([defaults]), got {defaults!r}")
+    _unknown(path, "[defaults]", defaults, DEFAULT_KEYS)
+    defaults = _check_defaults(path, "[defaults]", defaults)
+    kw["nonfinite"] = nf or defaults.get("nonfinite", "raise")
+    raw_cam = doc.get("camera")
+    if raw_cam is None:
+        raise SceneFileError(f"{path}: [rgbd] needs a [camera] (focal_length, f_number, sensor_width or "
+                             "pixel_pitch, and focus_distance unless [rgbd] gives focus_at)")
+    if isinstance(raw_cam, dict) and "focus_at" in kw:
+        if "focus_distance" in raw_cam:
+            raise SceneFileError(f"{path}: give [camera] focus_distance or [rgbd] focus_at, not both")
+        raw_cam = dict(raw_cam, focus_distance=1e6)   # a placeholder: focus_at replaces it
+    _camera(path, raw_cam, None)
+    full = {k: (v if os.path.isabs(v) else os.path.join(base, v)) for k, v in files.items()}
+    sizes = {}
+    for key in ("image", "depth"):
+        try:
+            h, w, _, _ = dio.read_spec(full[key])
+        except dio.ImageIOError as exc:
+            raise SceneFileError(f"{path}: {where} {key} {files[key]!r}: {exc}") from None
+        sizes[key] = (h, w)
+    if sizes["image"] != sizes["depth"]:
+        (hi, wi), (hd, wd) = sizes["image"], sizes["depth"]
+        raise SceneFileError(f"{path}: {where} depth {files['depth']!r} of {wd} x {hd} px differs from image "
+                             f"{files['image']!r} of {wi} x {hi} px; they must have the same size")
+    camera = _camera(path, raw_cam, sizes["image"][1])
+    if headers:
+        return sizes["image"][0], sizes["image"][1], RGBD_LAYER_ESTIMATE
+    try:
+        depth = dio.read_depth(full["depth"])
+    except dio.ImageIOError as exc:
+        raise SceneFileError(f"{path}: {where} depth {files['depth']!r}: {exc}") from None
+    try:
+        scene = Scene.from_depth(full["image"], depth, camera=camera, **kw)
+    except dio.ImageIOError as exc:
+        raise SceneFileError(f"{path}: {where} image {files['image']!r}: {exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise SceneFileError(f"{path}: {where} depth {files['depth']!r}: {exc}") from None
+    return SceneFile(scene=scene, defaults=defaults, path=path)
+
+
+def is_rgbd(path) -> bool:
+    """Whether ``path`` is a TOML scene file with an ``[rgbd]`` table (False for anything else,
+    unreadable files included: :func:`load_scene` reports those)."""
+    path = os.fspath(path)
+    if os.path.splitext(path)[1].lower() != ".toml":
+        return False
+    try:
+        with open(path, "rb") as fh:
+            return "rgbd" in _toml.load(fh)
+    except (OSError, ValueError):
+        return False
 
 
 def _nonfinite(path, value):
