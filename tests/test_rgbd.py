@@ -292,3 +292,96 @@ def test_highlight_recovery_is_opt_in_and_follows_its_curve():
     s = (230 / 255 - rgbd.HIGHLIGHT_THRESHOLD) / (1 - rgbd.HIGHLIGHT_THRESHOLD)
     assert hi[1] == pytest.approx(plain[1] * (1 + (rgbd.HIGHLIGHT_GAIN - 1) * s * s), rel=1e-6)
     assert hi[2] == plain[2]
+
+
+# ---------------------------------------------------------------------------
+# the command line and scene files
+# ---------------------------------------------------------------------------
+@pytest.fixture()
+def photo(tmp_path):
+    """A 24 x 16 photo (8-bit PNG) with a metric depth EXR: a near box over a far wall."""
+    rng = np.random.default_rng(5)
+    img = rng.random((16, 24, 3))
+    z = np.full((16, 24), 4.0, np.float32)
+    z[4:12, 6:14] = 1.5
+    dc.io.write_image(tmp_path / "photo.png", img, bits=8)
+    dc.io.write_image(tmp_path / "depth.exr", z[..., None])
+    return tmp_path
+
+
+CAMFLAGS = ["--focal-length", "0.05", "--f-number", "2", "--pixel-pitch", "1e-5", "--backend", "numpy"]
+
+
+def test_cli_renders_a_photo_with_its_depth_focused_where_pointed(photo, capsys):
+    from defocus_cl import cli
+    out = photo / "out.exr"
+    assert cli.main(["render", str(photo / "photo.png"), "--depth", str(photo / "depth.exr"), "--focus-at", "8,6",
+                     "-o", str(out), *CAMFLAGS]) == 0
+    text = capsys.readouterr().out
+    assert "slices   2" in text and "focus 1.5 m" in text
+    hdr = dc.io.read_header(out)
+    assert hdr["defocus_cl:focus_distance"] == pytest.approx(1.5) and hdr["defocus_cl:slices"] == 2
+    src = dc.io.read_image(photo / "photo.png")
+    assert np.abs(dc.io.read_image(out)[8, 10] - src[8, 10]).max() < 1e-5    # the box is in focus
+
+
+def test_toml_rgbd_table_renders_like_the_command_line(photo, capsys):
+    from defocus_cl import cli
+    (photo / "scene.toml").write_text(
+        '[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\n\n'
+        '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nfocus_at = [8, 6]\n')
+    a, b = photo / "a.exr", photo / "b.exr"
+    assert cli.main(["render", str(photo / "scene.toml"), "-o", str(a), "--backend", "numpy"]) == 0
+    assert cli.main(["render", str(photo / "photo.png"), "--depth", str(photo / "depth.exr"), "--focus-at", "8,6",
+                     "-o", str(b), *CAMFLAGS]) == 0
+    assert np.array_equal(dc.io.read_image(a), dc.io.read_image(b))
+    assert cli.main(["plan", str(photo / "scene.toml"), "--backend", "numpy"]) == 0
+    assert "rgbd: 2 slices" in capsys.readouterr().out
+
+
+def test_focus_at_and_focus_layer_on_a_layered_scene_file(capsys):
+    from defocus_cl import cli
+    import pathlib
+    scene = str(pathlib.Path(__file__).resolve().parents[1] / "examples" / "scene" / "scene.toml")
+    sf = dc.load_scene(scene)
+    assert cli.main(["plan", scene, "--focus-layer", "background", "--backend", "numpy"]) == 0
+    assert cli.main(["plan", scene, "--focus-at", "5,5", "--backend", "numpy"]) == 0
+    assert sf.scene.depth_at(5, 5) in (1.2, 2.0, 10.0)
+    assert cli.main(["plan", scene, "--focus-layer", "sky", "--backend", "numpy"]) == 1
+    assert "no layer named 'sky'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("toml,message", [
+    ('[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nfocus_at = [8, 6]\n', "needs a [camera]"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "small.exr"\n', "small.exr' of 5 x 4 px differs"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "garbage.exr"\n', "depth 'garbage.exr'"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nkind = "metres"\n', "kind must be one of"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nkind = "disparity"\n', "needs baseline"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "photo.png"\n', "colour image, not a depth map"),
+    ('[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n'
+     '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nblur = 3\n', "unknown key 'blur' in [rgbd]"),
+])
+def test_bad_rgbd_scene_files_name_the_file_and_value(photo, toml, message):
+    from defocus_cl.scenefile import SceneFileError
+    dc.io.write_image(photo / "small.exr", np.ones((4, 5, 1), np.float32))
+    (photo / "garbage.exr").write_bytes(b"not an exr at all" * 10)
+    (photo / "scene.toml").write_text(toml)
+    with pytest.raises(SceneFileError, match="scene.toml") as err:
+        dc.load_scene(photo / "scene.toml")
+    assert message in str(err.value)
+
+
+def test_cli_photo_needs_its_camera(photo, capsys):
+    from defocus_cl import cli
+    args = ["render", str(photo / "photo.png"), "--depth", str(photo / "depth.exr"), "-o", str(photo / "o.exr")]
+    assert cli.main(args + ["--backend", "numpy"]) == 1
+    assert "--focal-length" in capsys.readouterr().err
+    assert cli.main(args + ["--focal-length", "50", "--f-number", "2", "--pixel-pitch", "1e-5"]) == 1
+    assert "metres" in capsys.readouterr().err
+    assert cli.main(["render", str(photo / "scene_missing.toml"), "--depth-kind", "metric", "-o", "x.exr"]) == 1
+    assert "apply to a photo with --depth" in capsys.readouterr().err
