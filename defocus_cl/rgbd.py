@@ -330,8 +330,13 @@ def fill_unknown(w, *, name="depth"):
 # ---------------------------------------------------------------------------
 # masks, box filters and the push-pull fill
 # ---------------------------------------------------------------------------
+def _ax(arr, axis, start, stop):
+    """``arr[start:stop]`` along ``axis`` (0 or 1), a view."""
+    return arr[start:stop] if axis == 0 else arr[:, start:stop]
+
+
 def _dilate(mask, r):
-    """Boolean dilation by a square of half-width ``r`` (box sums of cumulative counts)."""
+    """Boolean dilation by a square of half-width ``r`` (differences of cumulative counts)."""
     r = int(r)
     if r <= 0 or not mask.any():
         return mask.copy()
@@ -339,24 +344,12 @@ def _dilate(mask, r):
     for axis in (0, 1):
         n = out.shape[axis]
         cs = np.cumsum(out, axis=axis, dtype=np.int32)
-        cs = np.concatenate([np.zeros_like(np.take(cs, [0], axis=axis)), cs], axis=axis)
-        hi = np.clip(np.arange(n) + r + 1, 0, n)
-        lo = np.clip(np.arange(n) - r, 0, n)
-        out = (np.take(cs, hi, axis=axis) - np.take(cs, lo, axis=axis)) > 0
-    return out
-
-
-def _max_near(c, r):
-    """Largest value within a square of half-width ``r`` (edges replicate)."""
-    out = c.copy()
-    for axis in (0, 1):
-        src = out.copy()
-        n = src.shape[axis]
-        for k in range(1, r + 1):
-            idx_p = np.clip(np.arange(n) + k, 0, n - 1)
-            idx_m = np.clip(np.arange(n) - k, 0, n - 1)
-            np.maximum(out, np.take(src, idx_p, axis=axis), out=out)
-            np.maximum(out, np.take(src, idx_m, axis=axis), out=out)
+        shape = list(cs.shape)
+        shape[axis] = r + 1
+        head = np.zeros(shape, np.int32)
+        tail = np.repeat(_ax(cs, axis, n - 1, n), r, axis=axis)
+        cs = np.concatenate([head, cs, tail], axis=axis)      # C(k) for k = -r-1 .. n-1+r
+        out = (_ax(cs, axis, 2 * r + 1, 2 * r + 1 + n) - _ax(cs, axis, 0, n)) > 0
     return out
 
 
@@ -376,25 +369,27 @@ def _max_box(x, r):
         span = 1
         while 2 * span <= width:
             m = t.shape[axis]
-            a = np.take(t, np.arange(m), axis=axis)
-            b = np.take(t, np.minimum(np.arange(m) + span, m - 1), axis=axis)
-            t = np.maximum(a, b)                           # t[i] = max of [i, i + 2 span)
+            t = np.maximum(_ax(t, axis, 0, m - span), _ax(t, axis, span, m))   # max of [i, i + 2 span)
             span *= 2
-        i = np.arange(n)
-        out = np.maximum(np.take(t, i, axis=axis), np.take(t, i + width - span, axis=axis))
+        out = np.maximum(_ax(t, axis, 0, n), _ax(t, axis, width - span, width - span + n))
     return out
 
 
+def _max_near(c, r):
+    """Largest value within a square of half-width ``r`` (edges replicate)."""
+    pad = np.pad(c, r, mode="edge")
+    return _max_box(pad, r)[r:-r, r:-r]
+
+
 def _smooth_up(x, shape):
-    """2x upsampling (repeat, then a [1 2 1]/4 pass per axis) cut to ``shape``."""
+    """2x upsampling (repeat, then a [1 2 1]/4 pass per axis, edges replicated) cut to ``shape``."""
     y = np.repeat(np.repeat(x, 2, axis=0), 2, axis=1)[:shape[0], :shape[1]]
     for axis in (0, 1):
-        if y.shape[axis] < 3:
-            continue
         n = y.shape[axis]
-        a = np.take(y, np.clip(np.arange(n) - 1, 0, n - 1), axis=axis)
-        b = np.take(y, np.clip(np.arange(n) + 1, 0, n - 1), axis=axis)
-        y = 0.25 * a + 0.5 * y + 0.25 * b
+        if n < 3:
+            continue
+        p = np.concatenate([_ax(y, axis, 0, 1), y, _ax(y, axis, n - 1, n)], axis=axis)
+        y = 0.25 * (_ax(p, axis, 0, n) + _ax(p, axis, 2, n + 2)) + 0.5 * y
     return y
 
 
@@ -403,8 +398,9 @@ def _push_pull(colour, weight):
     each level averages 2x2 blocks of weight and weighted colour; going back up, a pixel
     keeps its own average in proportion to its weight and takes the coarser level's,
     upsampled, for the rest.  Pixels of weight 1 keep their colour exactly."""
+    colour = colour.astype(np.float32)
     S = [colour * weight[..., None]]
-    W = [weight.astype(colour.dtype)]
+    W = [weight.astype(np.float32)]
     while min(W[-1].shape) > 1 and (W[-1] <= 0).any():
         s, w = S[-1], W[-1]
         h, wd = w.shape
@@ -422,6 +418,25 @@ def _push_pull(colour, weight):
             own = np.where(w[..., None] > 0, s / np.where(w > 0, w, 1.0)[..., None], 0.0)
             val = a * own + (1.0 - a) * up
     return val
+
+
+def _fill(res, hidden, src, fallback, reach):
+    """Push-pull fill of ``res`` (premultiplied RGBA, opaque sources) at ``hidden``, from the
+    straight colours at ``src`` (``fallback`` if it is empty) within ``reach`` of the holes."""
+    if not src.any():
+        src = fallback
+    box = _box_of(hidden, reach, hidden.shape)
+    y0, y1, x0, x1 = box
+    sl = (slice(y0, y1), slice(x0, x1))
+    r, h, s = res[sl], hidden[sl], src[sl]
+    if not s.any():
+        s = src[sl] | fallback[sl]
+    a = r[..., 3:4]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        straight = np.where(a > 0, r[..., :3] / np.where(a > 0, a, 1.0), 0.0)
+    filled = _push_pull(straight, s.astype(np.float32))
+    np.copyto(r[..., :3], filled, where=h[..., None])
+    r[..., 3][h] = 1.0
 
 
 def _box_of(mask, grow, shape):
@@ -458,58 +473,62 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     opaque = alpha >= 1.0
     tol = slicing.tolerance
     edge = (_max_near(coc, EDGE_WINDOW) - coc) > 2 * tol
-    edge_c = np.where(edge, coc, -np.inf)     # the near side of each depth edge, with its radius
+    coc32 = coc.astype(np.float32)
+    edge_c = np.where(edge, coc32, np.float32(-np.inf))   # the near side of each depth edge, with its radius
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = 1.0 - alpha * (1.0 - t)
         back_alpha = np.where(denom > 0, alpha * t / np.where(denom > 0, denom, 1.0), 1.0)
         back_gain = np.where(alpha > 0, back_alpha / np.where(alpha > 0, alpha, 1.0), 0.0)
     levels = slicing.levels
     last = np.maximum(front, back)   # the farthest slice a pixel is in
+    # rows and columns a slice can own: between the smallest front and largest back level there
+    row_lo, row_hi = front.min(axis=1), last.max(axis=1)
+    col_lo, col_hi = front.min(axis=0), last.max(axis=0)
+    t32 = t.astype(np.float32)
+    gain32 = back_gain.astype(np.float32)
     out = []
     n = len(levels)
     for m in range(n):
         if progress is not None:
             progress(m, n, f"slice {m + 1}/{n}")
-        is_front, is_back = front == m, (back == m) & (front != m)
-        own = is_front | is_back
-        if not own.any():
+        rows = np.nonzero((row_lo <= m) & (row_hi >= m))[0]
+        cols = np.nonzero((col_lo <= m) & (col_hi >= m))[0]
+        if rows.size == 0 or cols.size == 0:
             continue
         L = float(levels[m])
         nearer_max = float(np.max(np.abs(levels[:m]))) if m else 0.0
         reach = int(math.ceil(REACH_SUPPORT * (abs(L) + nearer_max))) + 2 if m else 0
-        box = _box_of(own, reach, (H, W))
-        y0, y1, x0, x1 = box
+        y0, y1 = max(0, int(rows[0]) - reach), min(H, int(rows[-1]) + 1 + reach)
+        x0, x1 = max(0, int(cols[0]) - reach), min(W, int(cols[-1]) + 1 + reach)
         sl = (slice(y0, y1), slice(x0, x1))
-        px = rgba[sl].astype(np.float32)
-        o_f, o_b = is_front[sl], is_back[sl]
-        res = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
-        res[o_f] = px[o_f] * (1.0 - t[sl][o_f])[:, None]
-        res[o_b] = px[o_b] * back_gain[sl][o_b][:, None]
+        fr, bk = front[sl], back[sl]
+        o_f = fr == m
+        o_b = (bk == m) & ~o_f
+        own_c = o_f | o_b
+        if not own_c.any():
+            continue
+        weight = np.where(o_f, 1.0 - t32[sl], np.where(o_b, gain32[sl], np.float32(0.0)))
+        px = rgba[sl].astype(np.float32, copy=False)
+        full = np.zeros((H, W, 4), np.float32)
+        res = full[sl]
+        np.multiply(px, weight[..., None], out=res)
         if m and reach:
             nearer = (last[sl] < m) & opaque[sl]
-            own_c = o_f | o_b
             if nearer.any():
-                near_own = _dilate(own_c, EDGE_WINDOW)
-                seeds = edge[sl] & nearer & near_own
+                ec = edge[sl]
+                seeds = ec & nearer & _dilate(own_c, EDGE_WINDOW)
                 behind = _dilate(seeds, reach) & nearer
                 hidden = behind if fill else np.zeros_like(nearer)
                 # an occluder: a nearer pixel within reach of a depth edge at most 2 tol behind it
                 # is not this surface continued, even where no edge parts it from this slice
-                occluder = _max_box(edge_c[sl], reach) >= coc[sl] - 2 * tol
-                cont = _dilate(own_c, reach) & nearer & ~behind & ~occluder
-                res[cont] = px[cont]
+                if ec.any():
+                    occluder = _max_box(edge_c[sl], reach) >= coc32[sl] - np.float32(2 * tol)
+                    cont = _dilate(own_c, reach) & nearer & ~behind & ~occluder
+                else:
+                    cont = _dilate(own_c, reach) & nearer & ~behind
+                np.copyto(res, px, where=cont[..., None])
                 if hidden.any():
-                    src = (own_c & ~_dilate(seeds, 1)) | cont
-                    if not src.any():
-                        src = own_c | cont
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        a = res[..., 3:4].astype(np.float64)
-                        straight = np.where(a > 0, res[..., :3] / np.where(a > 0, a, 1.0), 0.0)
-                    filled = _push_pull(straight, src.astype(np.float64))
-                    res[hidden, :3] = filled[hidden]
-                    res[hidden, 3] = 1.0
-        full = np.zeros((H, W, 4), np.float32)
-        full[sl] = res
+                    _fill(res, hidden, (own_c & ~_dilate(seeds, 1)) | cont, own_c | cont, reach)
         out.append((L, full))
     if progress is not None:
         progress(n, n, "sliced")
