@@ -12,7 +12,10 @@ calibration, from the function's documentation: focal length 994.978 px, baselin
   of focal length) beside ``[rgbd]`` (the two files, the kind and its calibration, and the
   pixel to focus on).
 
-Run:  python examples/make_rgbd_example.py   (then see README.md, "Photographs with depth")
+``--render`` also renders ``sheet.png`` for the README (half size): the photo; focused on the
+motorcycle; focused on the shelves at 5 m; the same with highlight recovery.
+
+Run:  python examples/make_rgbd_example.py [--render]   (then see README.md, "Photographs with depth")
 """
 from __future__ import annotations
 
@@ -54,5 +57,30 @@ def main():
     print(f"wrote {HERE}/photo.png, disparity.exr, scene.toml ({left.shape[1]} x {left.shape[0]} px)")
 
 
+def render_sheet(backend="auto", model="auto"):
+    """The README's sheet: photo | focus on the motorcycle / focus at 5 m | the same, highlights."""
+    sf = dc.load_scene(HERE / "scene.toml")
+    near = dc.render(sf.scene, model=model, backend=backend)
+    far_scene = sf.scene.with_camera(sf.scene.camera.with_focus(5.0))
+    far = dc.render(far_scene, model=model, backend=backend)
+    bright = dc.Scene.from_depth(HERE / "photo.png", dc.io.read_depth(HERE / "disparity.exr"),
+                                 camera=far_scene.camera, kind="disparity", baseline=BASELINE, focal_px=FOCAL_PX,
+                                 disparity_offset=DOFFS, highlights=True)
+    hi = dc.render(bright, model=model, backend=backend)
+    photo = dc.io.read_image(HERE / "photo.png")
+    half = [np.asarray(a, np.float64)[:500 // 2 * 2, :740].reshape(250, 2, 370, 2, 4).mean(axis=(1, 3))
+            for a in (photo, near, far, hi)]
+    gap = np.ones((250, 4, 4))
+    sheet = np.concatenate([np.concatenate([half[0], gap, half[1]], axis=1),
+                            np.ones((4, 744, 4)),
+                            np.concatenate([half[2], gap, half[3]], axis=1)], axis=0)
+    dc.io.write_image(HERE / "sheet.png", sheet)
+    print(f"wrote {HERE}/sheet.png ({len(sf.scene)} slices focused on the motorcycle at "
+          f"{sf.scene.camera.focus_distance:.3f} m, {len(far_scene)} at 5 m)")
+
+
 if __name__ == "__main__":
+    import sys
     main()
+    if "--render" in sys.argv[1:]:
+        render_sheet()

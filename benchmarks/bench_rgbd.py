@@ -1,0 +1,220 @@
+"""Photographs with depth maps (``Scene.from_depth``): truth, seams and cost, measured.
+
+Run:  python benchmarks/bench_rgbd.py [--size 256] [--samples 2048] [--cost-size 4000x3000]
+
+1. **Truth where it exists.**  A three-layer scene (a textured wall at coc +5 px, an orange
+   card at 0, a blue card at -4, opaque, hard edges) is flattened to RGB + depth, sliced
+   back and rendered with the same model as the layers.  Outside the bands where hidden
+   content shows (within ``|c_front| + |c_back| + 2`` px of a depth edge) the two must agree
+   to the float tolerance; inside them, PSNR with the fill and without it.
+2. **Seams.**  A textured plane tilted through depth (coc from -10 px at the left edge to
+   +20.75 px at the right) from its RGB-D image, against its exact thin-lens image
+   (tests/rgbd_truth.py: every aperture ray solved against the plane; sunflower disk
+   samples with R2 sensor offsets).  PSNR over the pixels whose rays all meet the plane
+   inside the frame (elsewhere the truth needs texture the image does not hold), and over
+   the whole frame; with the default tolerance (0.5 px) and against naive binary slicing
+   (each pixel whole in its nearest level, no sharing, no continuation, no fill).
+3. **Cost.**  Slicing a 12-megapixel RGB-D image (a floor through depth with two
+   occluders) against a ``coombs`` render of the slices on the OpenCL backend, one after
+   the other in this run.
+
+Writes the report to ``benchmarks/results/bench_rgbd.md`` (``--out``).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import os
+import pathlib
+import platform
+import sys
+import time
+
+import numpy as np
+
+TOP = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(TOP / "tests"))
+
+import defocus_cl as dc  # noqa: E402
+import rgbd_truth as rt  # noqa: E402
+
+CAM = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=1e-5)
+
+
+def depth_of(c, cam=CAM):
+    return 1.0 / (1.0 / cam.focus_distance - np.asarray(c, float) / cam.coc_scale)
+
+
+def naive_scene(img, c, slicing, camera):
+    idx = np.abs(c[..., None] - slicing.levels).argmin(axis=2)
+    rgba = np.concatenate([img, np.ones(img.shape[:2] + (1,))], axis=2)
+    return dc.Scene([dc.Layer(rgba * (idx == k)[..., None], coc=float(L)) for k, L in enumerate(slicing.levels)
+                     if (idx == k).any()], camera=camera)
+
+
+def dilate(mask, r):
+    out = mask.copy()
+    for _ in range(r):
+        m = out.copy()
+        m[1:] |= out[:-1]
+        m[:-1] |= out[1:]
+        m[:, 1:] |= out[:, :-1]
+        m[:, :-1] |= out[:, 1:]
+        out = m
+    return out
+
+
+def truth_section(size, samples):
+    W = size
+    H = size * 3 // 4
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    bg = np.concatenate([rt.texture(xx, yy, box=True), np.ones((H, W, 1))], axis=2)
+    mid = np.zeros((H, W, 4))
+    mid[H // 6:H * 5 // 6, W // 2:W * 7 // 8] = (0.9, 0.3, 0.1, 1.0)
+    fg = np.zeros((H, W, 4))
+    fg[H // 4:H * 3 // 4, W // 6:W * 2 // 5] = (0.1, 0.2, 0.9, 1.0)
+    fg[H // 3:H // 2, W * 2 // 5:W * 3 // 5] = (0.1, 0.2, 0.9, 1.0)   # overlaps the orange card
+    cocs = (-4.0, 0.0, 5.0)
+    scene = dc.Scene([dc.Layer(fg, coc=cocs[0]), dc.Layer(mid, coc=cocs[1]), dc.Layer(bg, coc=cocs[2])], camera=CAM)
+    flat = scene.composite()
+    c = np.where(fg[..., 3] > 0, cocs[0], np.where(mid[..., 3] > 0, cocs[1], cocs[2]))
+    jump = np.zeros_like(c, bool)
+    jump[:, 1:] |= c[:, 1:] != c[:, :-1]
+    jump[:, :-1] |= c[:, 1:] != c[:, :-1]
+    jump[1:] |= c[1:] != c[:-1]
+    jump[:-1] |= c[1:] != c[:-1]
+    band = dilate(jump, 4 + 5 + 2)
+    rows = []
+    for model in ("coombs", "rpb"):
+        opts = {"samples": samples} if model == "rpb" else {}
+        ref = dc.render(scene, model=model, **opts)
+        filled = dc.render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM), model=model, **opts)
+        empty = dc.render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM, fill=False), model=model,
+                          **opts)
+        differs = band & (np.abs(filled - ref).max(axis=2) > 1e-9)
+        rows.append((model, float(np.abs(filled - ref)[~band].max()), int(differs.sum()),
+                     rt.psnr(filled[differs], ref[differs]), rt.psnr(empty[differs], ref[differs])))
+    return (W, H), rows
+
+
+def seam_section(size, samples):
+    W = size
+    H = size * 3 // 4
+    a, b = rt.plane(H, W)
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    c = rt.coc_map(H, W, a, b)
+    z = depth_of(c)
+    rows = []
+    t0 = time.perf_counter()
+    truth = {k: rt.truth(H, W, a, b, samples=samples, kind=k) for k in ("smooth", "fine")}
+    t_truth = time.perf_counter() - t0
+    for kind in ("smooth", "fine"):
+        img = rt.texture(xx, yy, kind, box=True)
+        tr = truth[kind]
+        seen = tr[..., 3] == 1.0
+        ours = dc.Scene.from_depth(img, z, camera=CAM)
+        naive = naive_scene(img, c, ours.slicing, CAM)
+        for model in ("rpb", "auto", "coombs", "mcb"):
+            opts = {"samples": samples} if model in ("rpb", "auto") else {}
+            for label, scene in (("from_depth", ours), ("naive binary", naive)):
+                out = dc.render(scene, model=model, **opts)
+                rows.append((kind, model, label, len(scene), rt.psnr(out[seen], tr[seen]), rt.psnr(out, tr),
+                             float(out[seen][:, 3].min())))
+    fine = []
+    img = rt.texture(xx, yy, "smooth", box=True)
+    seen = truth["smooth"][..., 3] == 1.0
+    for tol in (1.0, 0.5, 0.25):
+        s = dc.Scene.from_depth(img, z, camera=CAM, coc_tolerance=tol)
+        for model in ("rpb", "coombs"):
+            opts = {"samples": samples} if model == "rpb" else {}
+            out = dc.render(s, model=model, **opts)
+            fine.append((tol, len(s), model, rt.psnr(out[seen], truth["smooth"][seen])))
+    return (W, H, float(c.min()), float(c.max()), float(seen.mean()), t_truth), rows, fine
+
+
+def cost_section(w, h, repeat):
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=1e-5 * 4000 / w)
+    yy = np.arange(h, dtype=np.float64)[:, None] * np.ones((1, w))
+    c = -6.0 + 14.0 * yy / (h - 1)                     # a floor from -6 px (top) to +8 px (bottom)
+    c[int(h * .3):int(h * .6), int(w * .2):int(w * .45)] = -8.0
+    c[int(h * .5):int(h * .8), int(w * .6):int(w * .8)] = 1.5
+    z = depth_of(c, cam)
+    del c, yy
+    img = np.random.default_rng(0).random((h, w, 3), dtype=np.float32)
+    be = dc.get_backend("opencl")
+    slice_t, render_t = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        s = dc.Scene.from_depth(img, z, camera=cam)
+        slice_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        out = dc.render(s, model="coombs", backend=be)
+        render_t.append(time.perf_counter() - t0)
+        n = len(s)
+        del s, out
+    return n, min(slice_t), min(render_t), be.describe()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=256, help="width of the truth and seam scenes (height 3/4)")
+    ap.add_argument("--samples", type=int, default=2048, help="aperture samples of the truth and of rpb/auto")
+    ap.add_argument("--cost-size", default="4000x3000", help="WxH of the cost image (12 MP)")
+    ap.add_argument("--repeat", type=int, default=2, help="cost runs (the fastest is reported)")
+    ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_rgbd.md"))
+    args = ap.parse_args(argv)
+    load = os.getloadavg()
+    started = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    (tw, th), truth_rows = truth_section(args.size, args.samples)
+    (sw, sh, cmin, cmax, seen_frac, t_truth), seam_rows, fine_rows = seam_section(args.size, args.samples)
+    cw, ch = (int(v) for v in args.cost_size.split("x"))
+    n, t_slice, t_render, device = cost_section(cw, ch, args.repeat)
+    load_after = os.getloadavg()
+    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    L = [f"# RGB-D input: truth, seams and cost (`benchmarks/bench_rgbd.py`)", "",
+         f"Run {started} on {cpu} ({os.cpu_count()} logical cores, shared), Python {platform.python_version()}, "
+         f"numpy {np.__version__}; load average {load[0]:.2f} before, {load_after[0]:.2f} after "
+         f"(`python benchmarks/bench_rgbd.py --size {args.size} --samples {args.samples} "
+         f"--cost-size {args.cost_size}`). Figures from one run; the NumPy float64 backend unless named.", "",
+         "## 1. A flattened layered scene sliced back", "",
+         f"{tw} x {th} px; blue card at coc -4 px over an orange card at 0 and a textured wall at +5 (hard edges); "
+         "flattened to RGB + depth, sliced with the defaults, rendered with the model the layers are rendered with. "
+         "The band: within |c_front| + |c_back| + 2 = 11 px of a depth edge, where content hidden in the photo "
+         "shows through the blur.", "",
+         "| model | largest difference outside the band | band pixels that differ | PSNR there, with fill | "
+         "without fill |", "|---|---|---|---|---|"]
+    for model, out_diff, nband, p_fill, p_empty in truth_rows:
+        L.append(f"| {model} | {out_diff:.2e} | {nband} | {p_fill:.1f} dB | {p_empty:.1f} dB |")
+    L += ["", "Outside the band the sliced scene renders as its layers to float32 rounding (the slices are "
+          "float32); inside it, what the photo never showed is guessed by the fill.", "",
+          "## 2. A tilted textured plane against its exact thin-lens image", "",
+          f"{sw} x {sh} px, coc {cmin:.2f} px (left) to {cmax:.2f} px (right), a disk aperture; truth with "
+          f"{args.samples} aperture rays per pixel ({t_truth:.0f} s for both textures); rpb and auto with "
+          f"{args.samples} samples. *seen*: the {100 * seen_frac:.0f} % of pixels whose rays all meet the plane "
+          "inside the frame; *frame*: every pixel (near the frame's edge the truth depends on where the plane "
+          "ends, which the RGB-D image cannot tell). Texture *smooth*: sinusoids of 9 to 37 px; *fine*: plus 5 "
+          "and 6.5 px.", "",
+          "| texture | model | slicing | slices | PSNR seen | PSNR frame | lowest alpha (seen) |",
+          "|---|---|---|---|---|---|---|"]
+    for kind, model, label, ns, p_seen, p_frame, amin in seam_rows:
+        L.append(f"| {kind} | {model} | {label} | {ns} | {p_seen:.1f} dB | {p_frame:.1f} dB | {amin:.3f} |")
+    L += ["", "The tolerance, texture *smooth*, PSNR seen:", "", "| coc_tolerance | slices | model | PSNR |",
+          "|---|---|---|---|"]
+    for tol, ns, model, p in fine_rows:
+        L.append(f"| {tol:g} | {ns} | {model} | {p:.1f} dB |")
+    L += ["", "## 3. Cost at 12 megapixels", "",
+          f"{cw} x {ch} px ({cw * ch / 1e6:.1f} MP), a floor from coc -6 to +8 px with occluders at -8 and +1.5 "
+          f"px: {n} slices. Fastest of {args.repeat} runs, one after the other. Render: `dc.render(model='coombs', "
+          f"backend='opencl')` on {device}.", "",
+          "| slicing (`Scene.from_depth`) | coombs render | slicing / render |", "|---|---|---|",
+          f"| {t_slice:.2f} s | {t_render:.2f} s | {100 * t_slice / t_render:.0f} % |", ""]
+    text = "\n".join(L)
+    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    pathlib.Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
