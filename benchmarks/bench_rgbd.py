@@ -65,6 +65,13 @@ def dilate(mask, r):
     return out
 
 
+BACKEND = "numpy"
+
+
+def render(scene, **opts):
+    return dc.render(scene, backend=BACKEND, **opts)
+
+
 def truth_section(size, samples):
     W = size
     H = size * 3 // 4
@@ -88,10 +95,10 @@ def truth_section(size, samples):
     rows = []
     for model in ("coombs", "rpb"):
         opts = {"samples": samples} if model == "rpb" else {}
-        ref = dc.render(scene, model=model, **opts)
-        filled = dc.render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM), model=model, **opts)
-        empty = dc.render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM, fill=False), model=model,
-                          **opts)
+        ref = render(scene, model=model, **opts)
+        filled = render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM), model=model, **opts)
+        empty = render(dc.Scene.from_depth(flat[..., :3], depth_of(c), camera=CAM, fill=False), model=model,
+                       **opts)
         differs = band & (np.abs(filled - ref).max(axis=2) > 1e-9)
         rows.append((model, float(np.abs(filled - ref)[~band].max()), int(differs.sum()),
                      rt.psnr(filled[differs], ref[differs]), rt.psnr(empty[differs], ref[differs])))
@@ -118,7 +125,7 @@ def seam_section(size, samples):
         for model in ("rpb", "auto", "coombs", "mcb"):
             opts = {"samples": samples} if model in ("rpb", "auto") else {}
             for label, scene in (("from_depth", ours), ("naive binary", naive)):
-                out = dc.render(scene, model=model, **opts)
+                out = render(scene, model=model, **opts)
                 rows.append((kind, model, label, len(scene), rt.psnr(out[seen], tr[seen]), rt.psnr(out, tr),
                              float(out[seen][:, 3].min())))
     fine = []
@@ -128,7 +135,7 @@ def seam_section(size, samples):
         s = dc.Scene.from_depth(img, z, camera=CAM, coc_tolerance=tol)
         for model in ("rpb", "coombs"):
             opts = {"samples": samples} if model == "rpb" else {}
-            out = dc.render(s, model=model, **opts)
+            out = render(s, model=model, **opts)
             fine.append((tol, len(s), model, rt.psnr(out[seen], truth["smooth"][seen])))
     return (W, H, float(c.min()), float(c.max()), float(seen.mean()), t_truth), rows, fine
 
@@ -162,8 +169,11 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=2048, help="aperture samples of the truth and of rpb/auto")
     ap.add_argument("--cost-size", default="4000x3000", help="WxH of the cost image (12 MP)")
     ap.add_argument("--repeat", type=int, default=2, help="cost runs (the fastest is reported)")
+    ap.add_argument("--backend", default="numpy", help="backend of sections 1 and 2 (3 is always opencl)")
     ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_rgbd.md"))
     args = ap.parse_args(argv)
+    global BACKEND
+    BACKEND = args.backend
     load = os.getloadavg()
     started = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     (tw, th), truth_rows = truth_section(args.size, args.samples)
@@ -176,7 +186,8 @@ def main(argv=None):
          f"Run {started} on {cpu} ({os.cpu_count()} logical cores, shared), Python {platform.python_version()}, "
          f"numpy {np.__version__}; load average {load[0]:.2f} before, {load_after[0]:.2f} after "
          f"(`python benchmarks/bench_rgbd.py --size {args.size} --samples {args.samples} "
-         f"--cost-size {args.cost_size}`). Figures from one run; the NumPy float64 backend unless named.", "",
+         f"--cost-size {args.cost_size} --backend {args.backend}`). Figures from one run; sections 1 and 2 on the "
+         f"{args.backend} backend.", "",
          "## 1. A flattened layered scene sliced back", "",
          f"{tw} x {th} px; blue card at coc -4 px over an orange card at 0 and a textured wall at +5 (hard edges); "
          "flattened to RGB + depth, sliced with the defaults, rendered with the model the layers are rendered with. "

@@ -312,7 +312,7 @@ def _render_rgbd(args):
     with WorkBar("render", force=_forced(args)) as bar:
         bar.note("slicing the depth map")
         scene = Scene.from_depth(args.scene, args.depth, camera=cam, focus_at=focus_at, fill=not args.no_fill,
-                                 highlights=args.highlights, nonfinite=args.nonfinite or "raise", **kw)
+                                 highlights=args.highlights, nonfinite=args.nonfinite or "raise", progress=bar, **kw)
         attrs = _attributes(scene, settings, be, args.scene)
         attrs["defocus_cl:depth"] = os.path.basename(args.depth)
         attrs["defocus_cl:slices"] = len(scene)
@@ -455,7 +455,13 @@ def cmd_render(args):
     if getattr(args, "depth", None) is not None:
         return _render_rgbd(args)
     _check_no_rgbd_flags(args)
-    stream = False if _is_rgbd_file(args.scene) else (args.stream or not _fits_in_memory(args))
+    if _is_rgbd_file(args.scene):
+        if args.stream:
+            raise CLIError(f"{args.scene}: --stream reads layer files region by region; an [rgbd] photo is sliced "
+                           "in memory")
+        stream = False
+    else:
+        stream = args.stream or not _fits_in_memory(args)  # checked from the headers, before any pixel
     scene, settings, be = _prepared(args, stream=stream)
     attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:

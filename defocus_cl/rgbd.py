@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import warnings
 
 import numpy as np
 
+from . import _threads
 from ._validate import finite_positive
 
 __all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "inverse_depth", "fill_unknown",
@@ -193,7 +195,6 @@ class RGBDSource:
     name: str = "rgbd"
     coc_tolerance: float = DEFAULT_COC_TOLERANCE
     fill: bool = True
-    progress: object = None
 
 
 # ---------------------------------------------------------------------------
@@ -486,15 +487,13 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     col_lo, col_hi = front.min(axis=0), last.max(axis=0)
     t32 = t.astype(np.float32)
     gain32 = back_gain.astype(np.float32)
-    out = []
     n = len(levels)
-    for m in range(n):
-        if progress is not None:
-            progress(m, n, f"slice {m + 1}/{n}")
+
+    def one(m):
         rows = np.nonzero((row_lo <= m) & (row_hi >= m))[0]
         cols = np.nonzero((col_lo <= m) & (col_hi >= m))[0]
         if rows.size == 0 or cols.size == 0:
-            continue
+            return None
         L = float(levels[m])
         nearer_max = float(np.max(np.abs(levels[:m]))) if m else 0.0
         reach = int(math.ceil(REACH_SUPPORT * (abs(L) + nearer_max))) + 2 if m else 0
@@ -506,7 +505,7 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         o_b = (bk == m) & ~o_f
         own_c = o_f | o_b
         if not own_c.any():
-            continue
+            return None
         weight = np.where(o_f, 1.0 - t32[sl], np.where(o_b, gain32[sl], np.float32(0.0)))
         px = rgba[sl].astype(np.float32, copy=False)
         full = np.zeros((H, W, 4), np.float32)
@@ -529,7 +528,25 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
                 np.copyto(res, px, where=cont[..., None])
                 if hidden.any():
                     _fill(res, hidden, (own_c & ~_dilate(seeds, 1)) | cont, own_c | cont, reach)
-        out.append((L, full))
+        return L, full
+
+    # slices are independent: NumPy releases the GIL, so they run on up to 4 threads
+    done = [0]
+    lock = threading.Lock()
+
+    def counted(m):
+        r = one(m)
+        if progress is not None:
+            with lock:
+                done[0] += 1
+                progress(done[0], n, f"slice {done[0]}/{n}")
+        return r
+
+    if n > 1 and H * W >= _threads.MIN_ELEMENTS // 4:
+        results = list(_threads._executor().map(counted, range(n)))
+    else:
+        results = [counted(m) for m in range(n)]
+    out = [r for r in results if r is not None]
     if progress is not None:
         progress(n, n, "sliced")
     return out

@@ -524,6 +524,8 @@ class Scene:
             Focus the camera on the surface seen at that pixel (its depth replaces the
             camera's focus distance) before slicing, so that surface is at ``c = 0`` exactly.
             ``scene.with_camera(cam.with_focus(scene.depth_at(x, y)))`` does the same later.
+        progress : callable, optional
+            ``progress(done, total, what)`` after each slice (as :func:`defocus_cl.render`'s).
 
         Examples
         --------
@@ -616,9 +618,8 @@ class Scene:
                                  "focus distance instead")
             camera = camera.with_focus(1.0 / wf)
         source = rgbd.RGBDSource(rgba=base.rgba, inverse_depth=w, name=str(name),
-                                 coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill),
-                                 progress=progress)
-        return _sliced(source, camera)
+                                 coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill))
+        return _sliced(source, camera, progress)
 
     def depth_at(self, x, y) -> float:
         """The depth in metres of the visible surface at pixel ``(x, y)``: the depth map's value
@@ -700,14 +701,14 @@ class Scene:
                 f"cocs={[round(c, 3) for c in self.cocs]}{how})")
 
 
-def _sliced(source, camera) -> Scene:
+def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
     from . import rgbd
     c = camera.coc_scale * (1.0 / camera.focus_distance - source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd.coc_slices(c, source.coc_tolerance)
     layers = []
-    for level, px in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=source.progress):
+    for level, px in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress):
         lay = Layer.__new__(Layer)   # built here from validated pixels: no second validation pass
         lay.name, lay.depth, lay._coc, lay.device_rgba = f"{source.name}@{level:+.4g}px", None, float(level), None
         lay.rgba = px
