@@ -478,6 +478,8 @@ class Scene:
 
     #: the photograph and depth a scene was sliced from (:meth:`from_depth`), else None
     rgbd = None
+    #: the slice levels of a scene made by :meth:`from_depth` (:class:`defocus_cl.rgbd.Slicing`), else None
+    slicing = None
 
     def with_camera(self, camera: ThinLens) -> "Scene":
         """The same layers seen through another camera (e.g. refocused).  A scene made by
