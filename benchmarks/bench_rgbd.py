@@ -141,7 +141,7 @@ def seam_section(size, samples):
 
 
 def cost_section(w, h, repeat):
-    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=1e-5 * 4000 / w)
+    cam = CAM   # K = 64 px m: the floor's +8 px stays nearer than infinity (K / d_o = 32 px) at any size
     yy = np.arange(h, dtype=np.float64)[:, None] * np.ones((1, w))
     c = -6.0 + 14.0 * yy / (h - 1)                     # a floor from -6 px (top) to +8 px (bottom)
     c[int(h * .3):int(h * .6), int(w * .2):int(w * .45)] = -8.0

@@ -520,11 +520,15 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
                 hidden = behind if fill else np.zeros_like(nearer)
                 # an occluder: a nearer pixel within reach of a depth edge at most 2 tol behind it
                 # is not this surface continued, even where no edge parts it from this slice
-                if ec.any():
-                    occluder = _max_box(edge_c[sl], reach) >= coc32[sl] - np.float32(2 * tol)
-                    cont = _dilate(own_c, reach) & nearer & ~behind & ~occluder
-                else:
-                    cont = _dilate(own_c, reach) & nearer & ~behind
+                cont = _dilate(own_c, reach) & nearer & ~behind
+                if ec.any() and cont.any():   # the occluder test, on the candidates' box only
+                    h, w = cont.shape
+                    by0, by1, bx0, bx1 = _box_of(cont, 0, (h, w))
+                    gy0, gy1, gx0, gx1 = max(0, by0 - reach), min(h, by1 + reach), max(0, bx0 - reach), \
+                        min(w, bx1 + reach)
+                    near_edge = _max_box(edge_c[sl][gy0:gy1, gx0:gx1], reach)[by0 - gy0:by1 - gy0,
+                                                                               bx0 - gx0:bx1 - gx0]
+                    cont[by0:by1, bx0:bx1] &= near_edge < coc32[sl][by0:by1, bx0:bx1] - np.float32(2 * tol)
                 np.copyto(res, px, where=cont[..., None])
                 if hidden.any():
                     _fill(res, hidden, (own_c & ~_dilate(seeds, 1)) | cont, own_c | cont, reach)
