@@ -514,24 +514,29 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         if m and reach:
             nearer = (last[sl] < m) & opaque[sl]
             if nearer.any():
-                ec = edge[sl]
-                seeds = ec & nearer & _dilate(own_c, EDGE_WINDOW)
-                behind = _dilate(seeds, reach) & nearer
-                hidden = behind if fill else np.zeros_like(nearer)
-                # an occluder: a nearer pixel within reach of a depth edge at most 2 tol behind it
-                # is not this surface continued, even where no edge parts it from this slice
-                cont = _dilate(own_c, reach) & nearer & ~behind
+                # everything below happens within reach of a nearer pixel: on that box only
+                h, w = nearer.shape
+                ny0, ny1, nx0, nx1 = _box_of(nearer, reach, (h, w))
+                g = (slice(ny0, ny1), slice(nx0, nx1))
+                gsl = (slice(y0 + ny0, y0 + ny1), slice(x0 + nx0, x0 + nx1))
+                own_g, near_g, ec = own_c[g], nearer[g], edge[gsl]
+                seeds = ec & near_g & _dilate(own_g, EDGE_WINDOW)
+                behind = _dilate(seeds, reach) & near_g
+                cont = _dilate(own_g, reach) & near_g & ~behind
                 if ec.any() and cont.any():   # the occluder test, on the candidates' box only
-                    h, w = cont.shape
-                    by0, by1, bx0, bx1 = _box_of(cont, 0, (h, w))
-                    gy0, gy1, gx0, gx1 = max(0, by0 - reach), min(h, by1 + reach), max(0, bx0 - reach), \
-                        min(w, bx1 + reach)
-                    near_edge = _max_box(edge_c[sl][gy0:gy1, gx0:gx1], reach)[by0 - gy0:by1 - gy0,
-                                                                               bx0 - gx0:bx1 - gx0]
-                    cont[by0:by1, bx0:bx1] &= near_edge < coc32[sl][by0:by1, bx0:bx1] - np.float32(2 * tol)
-                np.copyto(res, px, where=cont[..., None])
-                if hidden.any():
-                    _fill(res, hidden, (own_c & ~_dilate(seeds, 1)) | cont, own_c | cont, reach)
+                    # an occluder: a nearer pixel within reach of a depth edge at most 2 tol behind it
+                    # is not this surface continued, even where no edge parts it from this slice
+                    hh, ww = cont.shape
+                    by0, by1, bx0, bx1 = _box_of(cont, 0, (hh, ww))
+                    gy0, gy1, gx0, gx1 = max(0, by0 - reach), min(hh, by1 + reach), max(0, bx0 - reach), \
+                        min(ww, bx1 + reach)
+                    near_edge = _max_box(edge_c[gsl][gy0:gy1, gx0:gx1], reach)[by0 - gy0:by1 - gy0,
+                                                                                bx0 - gx0:bx1 - gx0]
+                    cont[by0:by1, bx0:bx1] &= near_edge < coc32[gsl][by0:by1, bx0:bx1] - np.float32(2 * tol)
+                res_g = res[g]
+                np.copyto(res_g, px[g], where=cont[..., None])
+                if fill and behind.any():
+                    _fill(res_g, behind, (own_g & ~_dilate(seeds, 1)) | cont, own_g | cont, reach)
         return L, full
 
     # slices are independent: NumPy releases the GIL, so they run on up to 4 threads
