@@ -337,20 +337,24 @@ def _ax(arr, axis, start, stop):
 
 
 def _dilate(mask, r):
-    """Boolean dilation by a square of half-width ``r`` (differences of cumulative counts)."""
+    """Boolean dilation by a square of half-width ``r``: ORs over windows of 2^k, two of which
+    cover any window (O(log r) passes per axis over one byte per pixel)."""
     r = int(r)
     if r <= 0 or not mask.any():
         return mask.copy()
     out = mask
     for axis in (0, 1):
         n = out.shape[axis]
-        cs = np.cumsum(out, axis=axis, dtype=np.int32)
-        shape = list(cs.shape)
-        shape[axis] = r + 1
-        head = np.zeros(shape, np.int32)
-        tail = np.repeat(_ax(cs, axis, n - 1, n), r, axis=axis)
-        cs = np.concatenate([head, cs, tail], axis=axis)      # C(k) for k = -r-1 .. n-1+r
-        out = (_ax(cs, axis, 2 * r + 1, 2 * r + 1 + n) - _ax(cs, axis, 0, n)) > 0
+        width = 2 * r + 1
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        t = np.pad(out, pad)
+        span = 1
+        while 2 * span <= width:
+            m = t.shape[axis]
+            t = _ax(t, axis, 0, m - span) | _ax(t, axis, span, m)
+            span *= 2
+        out = _ax(t, axis, 0, n) | _ax(t, axis, width - span, width - span + n)
     return out
 
 
@@ -481,6 +485,8 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         back_alpha = np.where(denom > 0, alpha * t / np.where(denom > 0, denom, 1.0), 1.0)
         back_gain = np.where(alpha > 0, back_alpha / np.where(alpha > 0, alpha, 1.0), 0.0)
     levels = slicing.levels
+    if len(levels) < 2 ** 15:   # labels in two bytes: the per-slice comparisons read less
+        front, back = front.astype(np.int16), back.astype(np.int16)
     last = np.maximum(front, back)   # the farthest slice a pixel is in
     # rows and columns a slice can own: between the smallest front and largest back level there
     row_lo, row_hi = front.min(axis=1), last.max(axis=1)
