@@ -444,6 +444,21 @@ def _fill(res, hidden, src, fallback, reach):
     r[..., 3][h] = 1.0
 
 
+#: tile size of the map of which levels are present where (slice_layers)
+TILE = 32
+
+
+def _tile_levels(front, back, n):
+    """``(ceil(H / TILE), ceil(W / TILE))`` uint64: bit ``m`` set where a pixel of the tile
+    has ``front`` or ``back`` equal to ``m`` (``n <= 64``)."""
+    H, W = front.shape
+    one = np.uint64(1)
+    bits = (one << front.astype(np.uint64)) | (one << back.astype(np.uint64))
+    th, tw = -(-H // TILE), -(-W // TILE)
+    bits = np.pad(bits, ((0, th * TILE - H), (0, tw * TILE - W)))
+    return np.bitwise_or.reduce(np.bitwise_or.reduce(bits.reshape(th, TILE, tw, TILE), axis=3), axis=1)
+
+
 def _box_of(mask, grow, shape):
     rows = np.nonzero(mask.any(axis=1))[0]
     if rows.size == 0:
@@ -489,6 +504,9 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         front, back = front.astype(np.int16), back.astype(np.int16)
     last = np.maximum(front, back)   # the farthest slice a pixel is in
     # rows and columns a slice can own: between the smallest front and largest back level there
+    # where each slice has pixels: per tile of TILE x TILE px, a bit per level present (up to
+    # 64 levels; more fall back to the rows and columns whose level range holds it)
+    tile_bits = _tile_levels(front, back, len(levels)) if len(levels) <= 64 else None
     row_lo, row_hi = front.min(axis=1), last.max(axis=1)
     col_lo, col_hi = front.min(axis=0), last.max(axis=0)
     t32 = t.astype(np.float32)
@@ -496,15 +514,27 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     n = len(levels)
 
     def one(m):
-        rows = np.nonzero((row_lo <= m) & (row_hi >= m))[0]
-        cols = np.nonzero((col_lo <= m) & (col_hi >= m))[0]
-        if rows.size == 0 or cols.size == 0:
-            return None
+        if tile_bits is not None:
+            here = (tile_bits >> np.uint64(m)) & np.uint64(1) == 1
+            rows = np.nonzero(here.any(axis=1))[0]
+            cols = np.nonzero(here.any(axis=0))[0]
+            if rows.size == 0:
+                return None
+            rows = np.array([rows[0] * TILE, min(H, (rows[-1] + 1) * TILE) - 1])
+            cols = np.array([cols[0] * TILE, min(W, (cols[-1] + 1) * TILE) - 1])
+        else:
+            rows = np.nonzero((row_lo <= m) & (row_hi >= m))[0]
+            cols = np.nonzero((col_lo <= m) & (col_hi >= m))[0]
+            if rows.size == 0 or cols.size == 0:
+                return None
         L = float(levels[m])
         nearer_max = float(np.max(np.abs(levels[:m]))) if m else 0.0
         reach = int(math.ceil(REACH_SUPPORT * (abs(L) + nearer_max))) + 2 if m else 0
-        y0, y1 = max(0, int(rows[0]) - reach), min(H, int(rows[-1]) + 1 + reach)
-        x0, x1 = max(0, int(cols[0]) - reach), min(W, int(cols[-1]) + 1 + reach)
+        # the box everything below reads: continuation and fill within reach of the slice's
+        # pixels, and the depth edges within reach of those
+        grow = 2 * reach + EDGE_WINDOW + 1 if reach else 0
+        y0, y1 = max(0, int(rows[0]) - grow), min(H, int(rows[-1]) + 1 + grow)
+        x0, x1 = max(0, int(cols[0]) - grow), min(W, int(cols[-1]) + 1 + grow)
         sl = (slice(y0, y1), slice(x0, x1))
         fr, bk = front[sl], back[sl]
         o_f = fr == m
