@@ -22,6 +22,7 @@ TOP = Path(__file__).resolve().parents[1]
     ("bench_deep.py", ["--size", "32", "--repeat", "1", "--tolerances", "0.5"], (0,)),
     ("bench_distributed.py", ["--size", "64", "--frames", "2", "--big", "128", "--pass", "64", "--rounds", "1"],
      (0,)),
+    ("bench_rgbd.py", ["--size", "48", "--samples", "64", "--cost-size", "120x90", "--repeat", "1"], (0,)),
 ])
 def test_benchmark_script_runs_to_its_report(tmp_path, script, args, ok):
     require_opencl()
