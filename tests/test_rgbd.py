@@ -385,3 +385,31 @@ def test_cli_photo_needs_its_camera(photo, capsys):
     assert "metres" in capsys.readouterr().err
     assert cli.main(["render", str(photo / "scene_missing.toml"), "--depth-kind", "metric", "-o", "x.exr"]) == 1
     assert "apply to a photo with --depth" in capsys.readouterr().err
+
+
+def test_rgbd_sequence_sweeps_with_keyed_focus_and_names_a_missing_frame(photo, capsys):
+    """An [rgbd] table names per-frame images like layers do, and [[camera.keys]] focus each
+    frame: every swept frame equals the single render of that frame's photo at that focus."""
+    from defocus_cl import cli
+    import shutil
+    for f in (1, 2):
+        shutil.copy(photo / "photo.png", photo / f"photo.{f:04d}.png")
+        shutil.copy(photo / "depth.exr", photo / f"depth.{f:04d}.exr")
+    (photo / "seq.toml").write_text(
+        '[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 1.5\n'
+        '[[camera.keys]]\nframe = 1\nfocus_distance = 1.5\n[[camera.keys]]\nframe = 2\nfocus_distance = 4.0\n\n'
+        '[rgbd]\nimage = "photo.%04d.png"\ndepth = "depth.%04d.exr"\n')
+    assert cli.main(["sweep", str(photo / "seq.toml"), "--frames", "1-2", "-o", str(photo / "out.%04d.exr"),
+                     "--backend", "numpy"]) == 0
+    for f, focus in ((1, 1.5), (2, 4.0)):
+        one = photo / f"one.{f}.exr"
+        assert cli.main(["render", str(photo / "photo.png"), "--depth", str(photo / "depth.exr"), "--focus",
+                         str(focus), "-o", str(one), *CAMFLAGS]) == 0
+        assert dc.io.read_header(photo / f"out.{f:04d}.exr")["defocus_cl:focus_distance"] == pytest.approx(focus)
+        assert np.array_equal(dc.io.read_image(photo / f"out.{f:04d}.exr"), dc.io.read_image(one))
+    capsys.readouterr()
+    assert cli.main(["sweep", str(photo / "seq.toml"), "--frames", "1-3", "-o", str(photo / "more.%04d.exr"),
+                     "--backend", "numpy"]) != 0
+    err = capsys.readouterr().err
+    assert "frame 3" in err and "photo.0003.png" in err
+    assert not list(photo.glob("more.*"))
