@@ -35,7 +35,7 @@ import numpy as np
 from ._interrupt import check
 from .errors import DefocusError
 
-__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
+__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "ImageRegions", "scan_image", "cache_dir", "read_header", "read_parts", "write_image",
            "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX"]
@@ -335,6 +335,252 @@ def read_rows(path, y0, y1, x0=0, x1=None, *, alpha="auto", colorspace="auto", s
         return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
 
 
+# ---------------------------------------------------------------------------
+# reading one image region by region, or once from the top
+# ---------------------------------------------------------------------------
+#: tile edge of the tiled cache a scanline image is copied to (see :class:`ImageRegions`)
+CACHE_TILE = 64
+#: folder of the tiled caches when none is given: ``$DEFOCUS_CL_CACHE_DIR``, else the system's
+#: temporary folder (``$TMPDIR``, else ``/tmp``)
+CACHE_ENV = "DEFOCUS_CL_CACHE_DIR"
+_CACHE_PREFIX = "defocus_cl-cache-"
+
+
+def cache_dir(directory=None) -> str:
+    """The folder a tiled cache goes to: ``directory``, ``$DEFOCUS_CL_CACHE_DIR``, else
+    :func:`tempfile.gettempdir` (``$TMPDIR``, else ``/tmp``)."""
+    import tempfile
+    return os.fspath(directory or os.environ.get(CACHE_ENV) or tempfile.gettempdir())
+
+
+def _raw_region(inp, spec, subimage, path, y0, y1, x0, x1):
+    """Raw float pixels ``(y1-y0, x1-x0, nchannels)`` of an open input: the tiles the region
+    overlaps (a tiled image) or its whole rows (a scanline image), cut after."""
+    if spec.tile_width > 0:
+        tw, th = spec.tile_width, max(spec.tile_height, 1)
+        ty0, ty1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
+        tx0, tx1 = (x0 // tw) * tw, min(-(-x1 // tw) * tw, spec.width)
+        with _quiet_native_stderr() as failed:
+            data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
+                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
+            if data is None or inp.has_error:
+                failed.append(True)
+        if data is not None:
+            data = np.asarray(data).reshape(ty1 - ty0, tx1 - tx0, spec.nchannels)[y0 - ty0:y1 - ty0,
+                                                                                   x0 - tx0:x1 - tx0]
+    else:
+        with _quiet_native_stderr() as failed:
+            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+            if data is None or inp.has_error:
+                failed.append(True)
+        if data is not None:
+            data = np.asarray(data)
+            data = (data if data.ndim == 3 else data[..., None])
+            if x0 != 0 or x1 != spec.width:
+                data = data[:, x0:x1]
+    err = _message(inp.geterror) if inp.has_error else ""
+    if data is None or err:
+        err = err or _message(_oiio().geterror) or "read failed"
+        raise ImageIOError(f"{path}: cannot read rows {y0}:{y1} (truncated or corrupt file?): {err}")
+    data = np.asarray(data, dtype=np.float32)
+    if data.ndim == 2:
+        data = data[..., None]
+    if data.shape != (y1 - y0, x1 - x0, spec.nchannels):
+        raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, columns {x0}:{x1}, "
+                           f"header says {(y1 - y0, x1 - x0, spec.nchannels)}")
+    return data
+
+
+def _remove_quietly(path):
+    with contextlib.suppress(OSError):
+        os.remove(path)
+
+
+class ImageRegions:
+    """One image of a file (a subimage) kept open and read region by region as linear
+    premultiplied RGBA float32 (the conversion of :func:`read_image`).
+
+    A tiled file is read by the tiles a region overlaps.  A scanline file cannot be read by
+    columns, and a sequential format (PNG, JPEG) not even by rows without decoding from its
+    top: :meth:`scan` decodes it once, top to bottom, and (with ``cache=True``) copies its
+    pixels, exactly as stored (the file's own pixel type), into a tiled file in
+    :func:`cache_dir` (``defocus_cl-cache-*.tif`` or ``.exr``), which later regions read by
+    tiles.  The cache is removed by :meth:`close`, when the object is collected, or at the
+    latest when the interpreter exits (Ctrl-C and errors included); a failed or interrupted
+    scan removes it at once.  A pickled copy (a worker's) reads the same cache and never
+    removes it.
+
+    ``largest_read``: the most pixels one read decoded (a region's tiles, or whole rows).
+    """
+
+    def __init__(self, path, *, alpha="auto", colorspace="auto", subimage=0):
+        if alpha not in ("auto", "straight", "premultiplied"):
+            raise ValueError(f"alpha must be one of ['auto', 'premultiplied', 'straight'], got {alpha!r}")
+        if colorspace not in ("auto", "srgb", "linear"):
+            raise ValueError(f"colorspace must be one of ['auto', 'linear', 'srgb'], got {colorspace!r}")
+        self.path = _check_readable(path)
+        self.alpha, self.colorspace, self.subimage = alpha, colorspace, int(subimage)
+        self.cache_path = None
+        self.largest_read = 0
+        self._inp = self._spec = self._cache = self._cache_spec = None
+        self._finalizer = None
+        spec = self._source()[1]
+        self.shape = (int(spec.height), int(spec.width))
+        self.tiled = spec.tile_width > 0
+
+    # -- open inputs (dropped on pickling, reopened on use) ------------------------------
+    def _source(self):
+        if self._inp is None:
+            ctx = _open_input(self.path)
+            inp = ctx.__enter__()
+            try:
+                _seek(inp, self.path, self.subimage)
+            except BaseException:
+                ctx.__exit__(None, None, None)
+                raise
+            self._inp, self._inp_ctx, self._spec = inp, ctx, inp.spec()
+        return self._inp, self._spec
+
+    def _cached(self):
+        if self._cache is None:
+            ctx = _open_input(self.cache_path)
+            self._cache = ctx.__enter__()
+            self._cache_ctx, self._cache_spec = ctx, self._cache.spec()
+        return self._cache, self._cache_spec
+
+    def _close_inputs(self):
+        for name in ("_inp", "_cache"):
+            if getattr(self, name) is not None:
+                getattr(self, name + "_ctx").__exit__(None, None, None)
+                setattr(self, name, None)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        for key in ("_inp", "_inp_ctx", "_spec", "_cache", "_cache_ctx", "_cache_spec"):
+            state.pop(key, None)
+        state["_finalizer"] = None  # the copy never removes the cache
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._inp = self._spec = self._cache = self._cache_spec = None
+
+    # -- reading ----------------------------------------------------------------------
+    def region(self, y0, y1, x0, x1) -> np.ndarray:
+        """Rows ``y0:y1``, columns ``x0:x1`` as linear premultiplied RGBA float32."""
+        H, W = self.shape
+        if not (0 <= y0 < y1 <= H and 0 <= x0 < x1 <= W):
+            raise ValueError(f"{self.path}: region rows {y0}:{y1}, columns {x0}:{x1} outside the image's "
+                             f"{H} x {W}")
+        _, spec = self._source()
+        if self.cache_path is not None:
+            inp, cspec = self._cached()
+            data = _raw_region(inp, cspec, 0, self.path, y0, y1, x0, x1)
+            decoded = self._decoded(cspec, y0, y1, x0, x1)
+        else:
+            inp = self._inp
+            data = _raw_region(inp, spec, self.subimage, self.path, y0, y1, x0, x1)
+            decoded = self._decoded(spec, y0, y1, x0, x1)
+        self.largest_read = max(self.largest_read, decoded)
+        return _to_linear_premultiplied(spec, data, self.path, self.alpha, self.colorspace)
+
+    @staticmethod
+    def _decoded(spec, y0, y1, x0, x1):
+        if spec.tile_width > 0:
+            tw, th = spec.tile_width, max(spec.tile_height, 1)
+            return ((-(-y1 // th) - y0 // th) * th) * ((-(-x1 // tw) - x0 // tw) * tw)
+        return (y1 - y0) * spec.width
+
+    def scan(self, rows, *, cache=False, directory=None, progress=None):
+        """Yield ``(y0, rgba)`` bands of ``rows`` rows, top to bottom, the file decoded once
+        through one open input; ``cache=True`` (a scanline image) also writes the tiled cache
+        that later :meth:`region` calls read.  ``progress(done_rows, height, what)`` after
+        each band."""
+        H, W = self.shape
+        inp, spec = self._source()
+        rows = max(CACHE_TILE, (int(rows) // CACHE_TILE) * CACHE_TILE)
+        out = None
+        if cache and not self.tiled:
+            out, tmp = self._open_cache(spec, directory)
+        try:
+            for y0 in range(0, H, rows):
+                y1 = min(y0 + rows, H)
+                check()
+                data = _raw_region(inp, spec, self.subimage, self.path, y0, y1, 0, W)
+                self.largest_read = max(self.largest_read, (y1 - y0) * W)
+                if out is not None and not out.write_tiles(0, W, y0, y1, 0, 1, data):
+                    raise ImageIOError(f"{self.path}: cannot write its tiled cache {tmp}: "
+                                       f"{out.geterror() or _oiio().geterror()}")
+                yield y0, _to_linear_premultiplied(spec, data, self.path, self.alpha, self.colorspace)
+                if progress is not None:
+                    progress(y1, H, f"reading {os.path.basename(self.path)}")
+            if out is not None:
+                closed, out = out.close(), None
+                if not closed:
+                    raise ImageIOError(f"{self.path}: cannot write its tiled cache {tmp}: {_oiio().geterror()}")
+                self.cache_path = tmp
+        except BaseException:  # an error, Ctrl-C, or the generator left before its end
+            if out is not None:
+                out.close()
+            self._drop_cache()  # no half-written cache stays behind
+            raise
+
+    def _open_cache(self, spec, directory):
+        """An ImageOutput writing the tiled cache, and its path (removed by :meth:`close`)."""
+        import tempfile
+        import weakref
+        oiio = _oiio()
+        fmts = {spec.format.basetype} | {f.basetype for f in spec.channelformats}
+        basetype = spec.format.basetype if len(fmts) == 1 else oiio.BASETYPE.FLOAT
+        half = basetype == oiio.BASETYPE.HALF
+        fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".exr" if half else ".tif",
+                                   dir=cache_dir(directory))
+        os.close(fd)
+        self._drop_cache()
+        self._finalizer = weakref.finalize(self, _remove_quietly, tmp)
+        cspec = oiio.ImageSpec(spec.width, spec.height, spec.nchannels, oiio.TypeDesc(basetype))
+        cspec.channelnames = tuple(f"c{k}" for k in range(spec.nchannels))
+        cspec.alpha_channel = -1  # plain numbers: no writer or reader may touch alpha
+        cspec.tile_width = cspec.tile_height = CACHE_TILE
+        cspec.attribute("compression", "zip")
+        cspec.attribute("oiio:UnassociatedAlpha", 1)
+        out = oiio.ImageOutput.create(tmp)
+        if out is None or not out.open(tmp, cspec):
+            err = (out.geterror() if out is not None else "") or oiio.geterror()
+            self._drop_cache()
+            raise ImageIOError(f"{self.path}: cannot create its tiled cache {tmp}: {err}")
+        return out, tmp
+
+    def _drop_cache(self):
+        if self._cache is not None:
+            self._cache_ctx.__exit__(None, None, None)
+            self._cache = None
+        if self._finalizer is not None:
+            self._finalizer()  # removes the file (once)
+            self._finalizer = None
+        self.cache_path = None
+
+    def close(self):
+        """Close the file and remove the tiled cache (a pickled copy leaves it in place)."""
+        self._close_inputs()
+        self._drop_cache()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def scan_image(path, rows=256, *, alpha="auto", colorspace="auto", subimage=0, progress=None):
+    """Yield ``(y0, rgba)``: the image in bands of ``rows`` rows (a multiple of 64), top to
+    bottom, decoded once (one open input; a PNG is not decoded again per band), as linear
+    premultiplied RGBA float32 -- the conversion of :func:`read_image`."""
+    with ImageRegions(path, alpha=alpha, colorspace=colorspace, subimage=subimage) as src:
+        yield from src.scan(rows, progress=progress)
+
+
 class StreamWriter:
     """Writes an image band by band (rows in order, :meth:`write_rows`) or, with ``tile=T``
     (EXR), region by region (:meth:`write_region`, regions aligned to ``T``) to a temporary
@@ -440,6 +686,11 @@ def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
         srgb = integer and not _is_linear_name(spec.get_string_attribute("oiio:ColorSpace", ""))
     else:
         srgb = colorspace == "srgb"
+    if not srgb and (a is None or not straight):  # linear and premultiplied already: copied as it is
+        out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
+        out[..., :3] = col
+        out[..., 3] = 1.0 if a is None else a
+        return out
     col = col.astype(np.float64)
     a64 = None if a is None else a.astype(np.float64)
     if srgb:

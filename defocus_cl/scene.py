@@ -316,9 +316,17 @@ class FileLayer(_LazyLayer):
     """A layer read from an image file region by region (OpenImageIO), never whole.
 
     Same placement (``depth``/``coc``) and input policy as :class:`Layer`; the file is
-    read with :func:`defocus_cl.io.read_rows` (``alpha``, ``colorspace``, ``subimage`` as
-    for :func:`~defocus_cl.io.read_image`).  Construction scans the file once in bands:
-    a bad pixel raises there, naming the file and the rows, before any render starts.
+    read through :class:`defocus_cl.io.ImageRegions` (``alpha``, ``colorspace``, ``subimage``
+    as for :func:`~defocus_cl.io.read_image`).  Construction decodes the file once, top to
+    bottom, in bands of at most :attr:`SCAN_ROWS` rows: a bad pixel raises there, naming the
+    file and the rows, before any render starts, and the content's bounding box is kept
+    (regions outside it are zero without a read).  A tiled file is then read by the tiles a
+    region overlaps; a scanline or sequential one (PNG, JPEG, scanline EXR/TIFF) is copied
+    during that scan, exactly, into a tiled cache file in ``cache_dir`` (default
+    :func:`defocus_cl.io.cache_dir`: ``$DEFOCUS_CL_CACHE_DIR``, else ``$TMPDIR``, else
+    ``/tmp``), which regions read by tiles; :meth:`close` removes it (so does garbage
+    collection, and the interpreter's exit, Ctrl-C included).  ``progress(done, total,
+    what)``: called as the scan advances (rows).
 
     Examples
     --------
@@ -328,10 +336,16 @@ class FileLayer(_LazyLayer):
     >>> lay = dc.FileLayer(path, coc=2.0)
     >>> lay.shape, lay.region((1, 2, 0, 3)).shape
     ((4, 6), (1, 3, 4))
+    >>> lay.close()
     """
 
+    #: rows decoded at a time by the construction's scan (fewer for wide files: about
+    #: :attr:`SCAN_PIXELS` pixels a band, at least 64 rows)
+    SCAN_ROWS = 256
+    SCAN_PIXELS = 1 << 22
+
     def __init__(self, path, *, depth=None, coc=None, name=None, alpha="auto", colorspace="auto",
-                 subimage=0, nonfinite="raise"):
+                 subimage=0, nonfinite="raise", progress=None, cache_dir=None):
         import os
         from . import io
         self.path = os.fspath(path)
@@ -340,37 +354,68 @@ class FileLayer(_LazyLayer):
         choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
         self.depth, self._coc = _placement(label, depth, coc)
         self.device_rgba = None
-        self._read = dict(alpha=alpha, colorspace=colorspace, subimage=subimage)
         self._nonfinite = nonfinite
-        h, w, _, self._tiled = io.read_spec(self.path, subimage=subimage)
-        self._shape = (h, w)
-        self._rows = None
         self._checked = False
-        with warnings.catch_warnings(record=True) as fixed:
-            warnings.simplefilter("always")
-            self.content_bbox()   # one pass over the file: validates every pixel, finds the content
+        self._src = io.ImageRegions(self.path, alpha=alpha, colorspace=colorspace, subimage=subimage)
+        self._shape = self._src.shape
+        self._tiled = self._src.tiled
+        try:
+            with warnings.catch_warnings(record=True) as fixed:
+                warnings.simplefilter("always")
+                self._scan(progress, cache_dir)  # one pass over the file: validates, finds the content
+        except BaseException:
+            self._src.close()
+            raise
         self._checked = True
         if fixed:  # one warning for the file, not one per band
             more = f" (and {len(fixed) - 1} more band(s))" if len(fixed) > 1 else ""
             warnings.warn(f"{fixed[0].message}{more}", RuntimeWarning, stacklevel=2)
-        self._rows = None
+
+    def _scan(self, progress, cache_dir):
+        H, W = self._shape
+        rows = max(64, min(self.SCAN_ROWS, self.SCAN_PIXELS // max(W, 1)))
+        rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
+        for y0, px in self._src.scan(rows, cache=not self._tiled, directory=cache_dir, progress=progress):
+            y1 = y0 + px.shape[0]
+            where = f" in rows {y0}:{y1} of {self.path}"
+            _validated(self.label, px, where=where)
+            _colour_policy(self.label, px, self._nonfinite, where=where)
+            nz = _nonzero(px)
+            rows_any[y0:y1] = nz.any(axis=1)
+            cols_any |= nz.any(axis=0)
+        self._bbox = _content_bbox(rows_any, cols_any)
+
+    @property
+    def cache_path(self):
+        """The tiled cache this layer reads (None: the file itself is read)."""
+        return self._src.cache_path
+
+    @property
+    def largest_read(self) -> int:
+        """The most pixels one read of the file (or its cache) decoded so far."""
+        return self._src.largest_read
 
     def region(self, box) -> np.ndarray:
-        from . import io
+        """Premultiplied RGBA float32 of ``box`` (the input policy applied); zero outside the
+        content's bounding box, which is not read."""
         y0, y1, x0, x1 = (int(v) for v in box)
-        if self._tiled:  # only the tiles the region overlaps
-            out = np.array(io.read_rows(self.path, y0, y1, x0, x1, **self._read), dtype=np.float64)
-        else:
-            # a scanline file is read by whole rows, and the passes of one band share them:
-            # keep the last rows read (float32)
-            if self._rows is None or self._rows[0] != (y0, y1):
-                self._rows = None  # before reading the next band
-                self._rows = ((y0, y1), io.read_rows(self.path, y0, y1, **self._read))
-            out = np.array(self._rows[1][:, x0:x1], dtype=np.float64)
-        where = f" in rows {y0}:{y1} of {self.path}"
-        _validated(self.label, out, warn=not self._checked, where=where)
-        _colour_policy(self.label, out, self._nonfinite, warn=not self._checked, where=where)
+        b = self._bbox if self._checked else (y0, y1, x0, x1)
+        r0, r1, c0, c1 = (y0, y1, x0, x1) if b is None else (max(y0, b[0]), min(y1, b[1]), max(x0, b[2]), min(x1, b[3]))
+        if b is None or r0 >= r1 or c0 >= c1:
+            return np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+        px = self._src.region(r0, r1, c0, c1)
+        where = f" in rows {r0}:{r1} of {self.path}"
+        _validated(self.label, px, warn=not self._checked, where=where)
+        _colour_policy(self.label, px, self._nonfinite, warn=not self._checked, where=where)
+        if (r0, r1, c0, c1) == (y0, y1, x0, x1):
+            return px
+        out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+        out[r0 - y0:r1 - y0, c0 - x0:c1 - x0] = px
         return out
+
+    def close(self):
+        """Close the file and remove its tiled cache (the layer cannot be read after)."""
+        self._src.close()
 
 
 class _OverLayer(_LazyLayer):

@@ -162,13 +162,13 @@ def test_layered_exr_streams_part_by_part(tmp_path):
 
 
 def test_file_layer_fixes_are_reported_once_per_file(tmp_path):
-    img = np.full((200, 6, 4), 0.5, np.float32)
+    img = np.full((600, 6, 4), 0.5, np.float32)    # three bands of the scan
     img[::10, 0, 3] = 1.0005                       # within the tolerance: clamped, with a warning
     dio.write_image(tmp_path / "a.exr", img)
     with pytest.warns(RuntimeWarning) as rec:
         lay = dc.FileLayer(tmp_path / "a.exr", coc=1.0)
-    assert len(rec) == 1 and "clamped" in str(rec[0].message) and "more band" in str(rec[0].message)
-    assert lay.region((0, 200, 0, 6))[..., 3].max() == 1.0
+    assert len(rec) == 1 and "clamped" in str(rec[0].message) and "2 more band" in str(rec[0].message)
+    assert lay.region((0, 600, 0, 6))[..., 3].max() == 1.0
 
 
 @pytest.mark.parametrize("seed", range(6))
