@@ -32,6 +32,7 @@ import secrets
 
 import numpy as np
 
+from . import _threads
 from ._interrupt import check
 from .errors import DefocusError
 
@@ -189,14 +190,15 @@ def _read_pixels(inp, path, subimage):
     _seek(inp, path, subimage)
     spec = inp.spec()
     with _quiet_native_stderr() as failed:
-        data = inp.read_image(format="float")
+        kind = _pixel_format(spec)
+        data = inp.read_image(format=kind)
         err = _message(inp.geterror) if inp.has_error else ""
         if data is None or err:
             failed.append(True)
     if data is None or err:
         err = err or _message(oiio.geterror) or "read failed"
         raise ImageIOError(f"{path}: cannot read pixels (truncated or corrupt file?): {err}")
-    data = np.asarray(data, dtype=np.float32)
+    data = np.asarray(data, dtype=np.float32 if kind == "float" else kind)
     if data.ndim == 2:
         data = data[..., None]
     if data.shape != (spec.height, spec.width, spec.nchannels):
@@ -354,15 +356,17 @@ def cache_dir(directory=None) -> str:
 
 
 def _raw_region(inp, spec, subimage, path, y0, y1, x0, x1):
-    """Raw float pixels ``(y1-y0, x1-x0, nchannels)`` of an open input: the tiles the region
-    overlaps (a tiled image) or its whole rows (a scanline image), cut after."""
+    """Raw pixels ``(y1-y0, x1-x0, nchannels)`` of an open input (8/16-bit codes as they are,
+    else float32): the tiles the region overlaps (a tiled image) or its whole rows (a
+    scanline image), cut after."""
+    kind = _pixel_format(spec)
     if spec.tile_width > 0:
         tw, th = spec.tile_width, max(spec.tile_height, 1)
         ty0, ty1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
         tx0, tx1 = (x0 // tw) * tw, min(-(-x1 // tw) * tw, spec.width)
         with _quiet_native_stderr() as failed:
             data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
-                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, "float")
+                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, kind)
             if data is None or inp.has_error:
                 failed.append(True)
         if data is not None:
@@ -370,7 +374,7 @@ def _raw_region(inp, spec, subimage, path, y0, y1, x0, x1):
                                                                                    x0 - tx0:x1 - tx0]
     else:
         with _quiet_native_stderr() as failed:
-            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, "float")
+            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, kind)
             if data is None or inp.has_error:
                 failed.append(True)
         if data is not None:
@@ -382,13 +386,30 @@ def _raw_region(inp, spec, subimage, path, y0, y1, x0, x1):
     if data is None or err:
         err = err or _message(_oiio().geterror) or "read failed"
         raise ImageIOError(f"{path}: cannot read rows {y0}:{y1} (truncated or corrupt file?): {err}")
-    data = np.asarray(data, dtype=np.float32)
+    data = np.asarray(data, dtype=np.float32 if kind == "float" else kind)
     if data.ndim == 2:
         data = data[..., None]
     if data.shape != (y1 - y0, x1 - x0, spec.nchannels):
         raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, columns {x0}:{x1}, "
                            f"header says {(y1 - y0, x1 - x0, spec.nchannels)}")
     return data
+
+
+def _converted(spec, data, path, alpha, colorspace):
+    """:func:`_to_linear_premultiplied` of a large region in bands of rows, on a few threads
+    (smaller temporaries; NumPy releases the GIL)."""
+    h = data.shape[0]
+    if data.size < (1 << 20) or h < 2:
+        return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+    out = np.empty(data.shape[:2] + (4,), np.float32)
+    step = max(1, (1 << 18) // max(data.shape[1], 1))
+
+    def band(a, b):
+        for y in range(a, b, step):
+            out[y:min(y + step, b)] = _to_linear_premultiplied(spec, data[y:min(y + step, b)], path, alpha,
+                                                               colorspace)
+    _threads.map_bands(band, h, data.size)
+    return out
 
 
 def _remove_quietly(path):
@@ -404,7 +425,7 @@ class ImageRegions:
     columns, and a sequential format (PNG, JPEG) not even by rows without decoding from its
     top: :meth:`scan` decodes it once, top to bottom, and (with ``cache=True``) copies its
     pixels, exactly as stored (the file's own pixel type), into a tiled file in
-    :func:`cache_dir` (``defocus_cl-cache-*.tif`` or ``.exr``), which later regions read by
+    :func:`cache_dir` (a tiled TIFF, ``defocus_cl-cache-*.tif``), which later regions read by
     tiles.  The cache is removed by :meth:`close`, when the object is collected, or at the
     latest when the interpreter exits (Ctrl-C and errors included); a failed or interrupted
     scan removes it at once.  A pickled copy (a worker's) reads the same cache and never
@@ -482,7 +503,7 @@ class ImageRegions:
             data = _raw_region(inp, spec, self.subimage, self.path, y0, y1, x0, x1)
             decoded = self._decoded(spec, y0, y1, x0, x1)
         self.largest_read = max(self.largest_read, decoded)
-        return _to_linear_premultiplied(spec, data, self.path, self.alpha, self.colorspace)
+        return _converted(spec, data, self.path, self.alpha, self.colorspace)
 
     @staticmethod
     def _decoded(spec, y0, y1, x0, x1):
@@ -511,7 +532,7 @@ class ImageRegions:
                 if out is not None and not out.write_tiles(0, W, y0, y1, 0, 1, data):
                     raise ImageIOError(f"{self.path}: cannot write its tiled cache {tmp}: "
                                        f"{out.geterror() or _oiio().geterror()}")
-                yield y0, _to_linear_premultiplied(spec, data, self.path, self.alpha, self.colorspace)
+                yield y0, _converted(spec, data, self.path, self.alpha, self.colorspace)
                 if progress is not None:
                     progress(y1, H, f"reading {os.path.basename(self.path)}")
             if out is not None:
@@ -530,19 +551,18 @@ class ImageRegions:
         import tempfile
         import weakref
         oiio = _oiio()
-        fmts = {spec.format.basetype} | {f.basetype for f in spec.channelformats}
-        basetype = spec.format.basetype if len(fmts) == 1 else oiio.BASETYPE.FLOAT
-        half = basetype == oiio.BASETYPE.HALF
-        fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".exr" if half else ".tif",
-                                   dir=cache_dir(directory))
+        # 8/16-bit integers as they are (float to them and back is exact), anything else as the
+        # float32 it was read as; PackBits: fast, and empty rows cost nearly nothing
+        basetype = _pixel_format(spec)
+        fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".tif", dir=cache_dir(directory))
         os.close(fd)
         self._drop_cache()
         self._finalizer = weakref.finalize(self, _remove_quietly, tmp)
-        cspec = oiio.ImageSpec(spec.width, spec.height, spec.nchannels, oiio.TypeDesc(basetype))
+        cspec = oiio.ImageSpec(spec.width, spec.height, spec.nchannels, basetype)
         cspec.channelnames = tuple(f"c{k}" for k in range(spec.nchannels))
         cspec.alpha_channel = -1  # plain numbers: no writer or reader may touch alpha
         cspec.tile_width = cspec.tile_height = CACHE_TILE
-        cspec.attribute("compression", "zip")
+        cspec.attribute("compression", "packbits")
         cspec.attribute("oiio:UnassociatedAlpha", 1)
         out = oiio.ImageOutput.create(tmp)
         if out is None or not out.open(tmp, cspec):
@@ -686,20 +706,33 @@ def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
         srgb = integer and not _is_linear_name(spec.get_string_attribute("oiio:ColorSpace", ""))
     else:
         srgb = colorspace == "srgb"
-    if not srgb and (a is None or not straight):  # linear and premultiplied already: copied as it is
+    lin = None
+    if data.dtype.kind == "u":  # 8/16-bit codes as read: their floats and sRGB decodes from tables
+        values, decoded = _code_tables(np.iinfo(data.dtype).max)
+        if srgb and (a is None or straight):
+            lin = decoded[col]
+        col = None if lin is not None else values[col]
+        a = None if a is None else values[a]
+    if lin is not None:
+        a64 = None if a is None else a.astype(np.float64)
+        col = lin
+    elif not srgb and (a is None or not straight):  # linear and premultiplied already
+        if spec.nchannels == 4 and spec.alpha_channel == 3 and data.ndim == 3 and data.dtype == np.float32:
+            return np.ascontiguousarray(data)  # RGBA in order: the pixels as read
         out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
         out[..., :3] = col
         out[..., 3] = 1.0 if a is None else a
         return out
-    col = col.astype(np.float64)
-    a64 = None if a is None else a.astype(np.float64)
-    if srgb:
+    else:
+        col = col.astype(np.float64)
+        a64 = None if a is None else a.astype(np.float64)
+    if srgb and lin is None:
         if a64 is not None and not straight:
             # premultiplied in the encoded space: undo it before decoding
             with np.errstate(divide="ignore", invalid="ignore"):
                 col = np.where(a64[..., None] > 0, col / np.where(a64 > 0, a64, 1.0)[..., None], 0.0)
             straight = True
-        col = srgb_to_linear(col)
+        col = _srgb_decoded(spec, col)
     out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
     if a64 is None:
         out[..., :3] = col
@@ -708,6 +741,47 @@ def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
         out[..., :3] = col * a64[..., None] if straight else col
         out[..., 3] = a64
     return out
+
+
+_CODE_TABLES = {}
+
+
+def _code_tables(top):
+    """``(float32 value of each 8/16-bit code, as OIIO converts it; its sRGB decode, float64)``:
+    OIIO's own conversion of every code, so a file read as codes gives the floats it gives
+    read as float, and the decode is :func:`srgb_to_linear` of exactly those."""
+    tables = _CODE_TABLES.get(top)
+    if tables is None:
+        oiio = _oiio()
+        kind = "uint8" if top == 255 else "uint16"
+        buf = oiio.ImageBuf(oiio.ImageSpec(top + 1, 1, 1, kind))
+        buf.set_pixels(oiio.ROI(0, top + 1, 0, 1), np.arange(top + 1, dtype=kind).reshape(1, top + 1, 1))
+        values = np.asarray(buf.get_pixels("float"), dtype=np.float32).reshape(-1)
+        tables = _CODE_TABLES[top] = (values, srgb_to_linear(values.astype(np.float64)))
+    return tables
+
+
+def _pixel_format(spec) -> str:
+    """The type pixels are read as: 8/16-bit codes as they are (one type for every channel),
+    anything else as float32."""
+    kinds = {str(spec.format)} | {str(f) for f in spec.channelformats}
+    kind = kinds.pop() if len(kinds) == 1 else "float"
+    return kind if kind in ("uint8", "uint16") else "float"
+
+
+def _srgb_decoded(spec, col):
+    """``srgb_to_linear(col)`` (float64); for floats of 8/16-bit codes through the table of
+    their decodes where every float is its code's (so the same bit for bit), else computed."""
+    top = {"uint8": 255, "uint16": 65535}.get(_pixel_format(spec))
+    if top is None or col.size < 4096:
+        return srgb_to_linear(col)
+    values, decoded = _code_tables(top)
+    with np.errstate(invalid="ignore"):  # a NaN gets some code, and fails the check below
+        code = np.rint(np.asarray(col, np.float32) * np.float32(top)).astype(np.int32)
+    np.clip(code, 0, top, out=code)
+    if not np.array_equal(values[code], col):
+        return srgb_to_linear(col)
+    return decoded[code]
 
 
 def read_header(path, *, subimage=0) -> dict:
