@@ -105,9 +105,9 @@ def _nonfinite_option(p):
                         "(default: the scene file's nonfinite keys, else raise)")
 
 
-def _load(path, stream=False, args=None):
+def _load(path, stream=False, args=None, progress=None):
     from .scenefile import load_scene
-    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None))
+    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), progress=progress)
 
 
 def _camera_for(scene, args, source, *, focus=None):
@@ -183,9 +183,10 @@ def _fits_in_memory(args):
     return False
 
 
-def _prepared(args, *, stream=False):
-    """``(scene, settings, backend)`` of a command on one SCENE file."""
-    sf = _load(args.scene, stream=stream, args=args)
+def _prepared(args, *, stream=False, progress=None):
+    """``(scene, settings, backend)`` of a command on one SCENE file (``progress``: the scan
+    of streamed layers)."""
+    sf = _load(args.scene, stream=stream, args=args, progress=progress)
     return _camera_for(sf.scene, args, args.scene), _settings(args, sf.defaults), _backend(args.backend)
 
 
@@ -315,15 +316,22 @@ def _add_render(sub):
 
 def cmd_render(args):
     stream = args.stream or not _fits_in_memory(args)  # checked from the headers, before any pixel
-    scene, settings, be = _prepared(args, stream=stream)
-    attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:
+        # streamed layers are scanned (validated, cached) as they load: the bar shows it
+        scene, settings, be = _prepared(args, stream=stream, progress=bar if stream else None)
+        attrs = _attributes(scene, settings, be, args.scene)
         if stream:
+            from .scene import FileLayer
             from .stream import render_to_file
             _check_output_flags(args.output, args)
             t0 = time.perf_counter()
-            render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
-                           bits=args.bits, attributes=attrs, progress=bar, **_model_options(settings))
+            try:
+                render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
+                               bits=args.bits, attributes=attrs, progress=bar, **_model_options(settings))
+            finally:
+                for lay in scene.input_layers:  # their tiled caches go now, not at exit
+                    if isinstance(lay, FileLayer):
+                        lay.close()
             secs = time.perf_counter() - t0
         else:
             out, secs = _render(scene, settings, be, max_device_bytes=_budget(args), progress=bar)

@@ -367,6 +367,7 @@ class FileLayer(_LazyLayer):
             self._src.close()
             raise
         self._checked = True
+        self._src.largest_read = 0  # from here on: the reads of regions
         if fixed:  # one warning for the file, not one per band
             more = f" (and {len(fixed) - 1} more band(s))" if len(fixed) > 1 else ""
             warnings.warn(f"{fixed[0].message}{more}", RuntimeWarning, stacklevel=2)
@@ -392,7 +393,8 @@ class FileLayer(_LazyLayer):
 
     @property
     def largest_read(self) -> int:
-        """The most pixels one read of the file (or its cache) decoded so far."""
+        """The most pixels one read of a region (from the file or its cache) decoded since the
+        construction's scan (a tiled read decodes whole tiles)."""
         return self._src.largest_read
 
     def region(self, box) -> np.ndarray:

@@ -160,7 +160,15 @@ def _camera(path, raw, image_width):
 # ---------------------------------------------------------------------------
 # TOML
 # ---------------------------------------------------------------------------
-def _load_toml(path, stream=False, nonfinite=None, headers=False):
+def _layer_progress(progress, k, n, name):
+    """``progress`` for the scan of layer ``k`` of ``n``: the layers' rows in one count."""
+    if progress is None:
+        return None
+    return lambda done, total, _what="": progress(k * total + done, n * total,
+                                                  f"scanning layer {k + 1}/{n} {name!r}")
+
+
+def _load_toml(path, stream=False, nonfinite=None, headers=False, progress=None):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -241,12 +249,12 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False):
 
     # 3. the pixels
     layers_in = []
-    for where, img, name, depth, coc, alpha, cs, sub, nf in specs:
+    for k, (where, img, name, depth, coc, alpha, cs, sub, nf) in enumerate(specs):
         full = img if os.path.isabs(img) else os.path.join(base, img)
         try:
             if stream:  # read region by region at render time (validated here, in bands)
                 rgba = FileLayer(full, depth=depth, coc=coc, name=name, alpha=alpha, colorspace=cs, subimage=sub,
-                                 nonfinite=nf)
+                                 nonfinite=nf, progress=_layer_progress(progress, k, len(specs), name))
             else:
                 rgba = dio.read_image(full, alpha=alpha, colorspace=cs, subimage=sub)
         except dio.ImageIOError as exc:
@@ -305,7 +313,7 @@ def camera_attributes(camera) -> dict:
     return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
 
 
-def _load_exr(path, stream=False, nonfinite=None, headers=False):
+def _load_exr(path, stream=False, nonfinite=None, headers=False, progress=None):
     try:  # every header first: the pixels are read only once every check passed
         parts = dio.read_part_headers(path)
         sizes = [dio.read_spec(path, subimage=k)[:2] for k in range(len(parts))]
@@ -354,7 +362,8 @@ def _load_exr(path, stream=False, nonfinite=None, headers=False):
     for k, ((where, name, _, d, c), rgba) in enumerate(zip(layers_in, pixels)):
         if stream:
             try:
-                rgba = FileLayer(path, depth=d, coc=c, name=name, subimage=k, nonfinite=policy)
+                rgba = FileLayer(path, depth=d, coc=c, name=name, subimage=k, nonfinite=policy,
+                                 progress=_layer_progress(progress, k, len(parts), name))
             except (ValueError, TypeError, dio.ImageIOError) as exc:
                 raise SceneFileError(f"{path}: {where}: {exc}") from None
         layers_in[k] = (where, name, rgba, d, c, policy)
@@ -385,18 +394,19 @@ def frame_size(path):
     return _dispatch(path, headers=True)
 
 
-def load_scene(path, *, stream=False, nonfinite=None) -> SceneFile:
+def load_scene(path, *, stream=False, nonfinite=None, progress=None) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
     ``stream=True``: the layers are :class:`~defocus_cl.FileLayer` objects (one per image
     file, or per part of a layered EXR), read region by region when rendered (with
     :func:`defocus_cl.render_to_file` the frame streams through; each layer is scanned once
     here).  ``nonfinite`` ("raise" or "zero"), when given, is every layer's NaN/Inf policy
-    (:class:`~defocus_cl.Layer`), over the file's ``nonfinite`` keys.
+    (:class:`~defocus_cl.Layer`), over the file's ``nonfinite`` keys.  ``progress(done,
+    total, what)``: called as the streamed layers are scanned (rows of every layer).
 
     Every check that needs no pixels -- keys and values, layer names, the images' sizes (from
     their headers), the camera -- runs for every layer before any pixel is read."""
-    return _dispatch(path, stream=stream, nonfinite=nonfinite)
+    return _dispatch(path, stream=stream, nonfinite=nonfinite, progress=progress)
 
 
 def _dispatch(path, **kw):
@@ -407,8 +417,10 @@ def _dispatch(path, **kw):
         raise SceneFileError(f"{path}: is a directory, not a scene file (.toml or layered .exr)")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
-        return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
+        return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"),
+                          kw.get("progress"))
     if ext == ".exr":
-        return _load_exr(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"))
+        return _load_exr(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"),
+                         kw.get("progress"))
     raise SceneFileError(f"{path}: unknown scene file type {ext or '(none)'!r}; use a .toml scene file "
                          "or a layered .exr")
