@@ -32,6 +32,7 @@ import os
 import pathlib
 import platform
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -195,6 +196,14 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="markdown report (default: printed only)")
     args = ap.parse_args(argv)
     work = pathlib.Path(args.work or tempfile.mkdtemp(prefix="bench_stream-"))
+    try:
+        return _run(args, work)
+    finally:
+        if not args.work:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _run(args, work):
     lines = [f"# Streaming a {args.size}x{args.size} two-layer scene: `render --stream` against the direct cost",
              "", f"Machine: {machine()}.", f"Date: {datetime.date.today().isoformat()}.",
              f"Before the run: `{uptime()}`.", "",
@@ -204,6 +213,7 @@ def main(argv=None):
              "vs direct | output vs direct (max abs outside / rel L2 inside) |",
              "|---|---|---:|---|---:|---:|---|"]
     failed = False
+    verdicts = []
     for fmt in args.formats.split(","):
         folder = work / f"{fmt}_{args.size}"
         t = time.perf_counter()
@@ -233,8 +243,12 @@ def main(argv=None):
             time_txt = f"{wall:.1f}" if ok else f"> {wall:.0f}"
             lines.append(f"| {fmt} | {label} | {time_txt} | | {rss_txt} | {wall / d:.2f} | {cmp_txt} |")
             print(lines[-1], flush=True)
+            if env_path is None:
+                verdicts.append(f"- {fmt}: streamed time {wall:.1f} s = {wall / d:.2f}x the direct {d:.1f} s: "
+                                f"target <= 1.5x {'met' if ok and wall <= 1.5 * d else 'NOT met'}; host peak "
+                                f"{rss_txt} (a full float32 frame is {args.size ** 2 * 16 / 2**30:.1f} GiB)")
         del res
-    lines += ["", f"After the run: `{uptime()}`.", ""]
+    lines += ["", "Targets (this branch):", *verdicts, "", f"After the run: `{uptime()}`.", ""]
     text = "\n".join(lines)
     print(text)
     if args.out:

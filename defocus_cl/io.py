@@ -36,8 +36,8 @@ from . import _threads
 from ._interrupt import check
 from .errors import DefocusError
 
-__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "ImageRegions", "scan_image", "cache_dir", "read_header", "read_parts", "write_image",
-           "write_parts", "read_part_headers", "StreamWriter",
+__all__ = ["ImageIOError", "read_image", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
+           "ImageRegions", "scan_image", "cache_dir", "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX"]
 

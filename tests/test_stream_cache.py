@@ -198,3 +198,16 @@ def test_ctrl_c_leaves_no_output_and_no_cache(tmp_path, when):
     assert proc.returncode == 130, err[-2000:]
     assert _cache_files(cache) == []
     assert sorted(os.listdir(tmp_path)) == ["cache", "l0.png", "l1.png", "s.toml"]
+
+
+def test_the_stream_benchmark_runs_to_its_report(tmp_path):
+    """benchmarks/bench_stream.py at a tiny size (its figures mean nothing there): it runs, the
+    streamed outputs equal the direct render (else it exits 1), and it writes its report."""
+    from conftest import require_opencl
+    require_opencl()
+    out = tmp_path / "bench_stream.md"
+    r = subprocess.run([sys.executable, str(TOP / "benchmarks" / "bench_stream.py"), "--size", "384",
+                        "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, (r.stdout + r.stderr)[-3000:]
+    text = out.read_text()
+    assert "| exr | stream (this branch) |" in text and "| png | stream (this branch) |" in text
