@@ -554,7 +554,12 @@ class ImageRegions:
         # 8/16-bit integers as they are (float to them and back is exact), anything else as the
         # float32 it was read as; PackBits: fast, and empty rows cost nearly nothing
         basetype = _pixel_format(spec)
-        fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".tif", dir=cache_dir(directory))
+        folder = cache_dir(directory)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".tif", dir=folder)
+        except OSError as exc:
+            raise ImageIOError(f"{self.path}: cannot create its tiled cache in {folder} (set {CACHE_ENV} to "
+                               f"another folder): {exc}") from None
         os.close(fd)
         self._drop_cache()
         self._finalizer = weakref.finalize(self, _remove_quietly, tmp)

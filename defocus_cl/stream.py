@@ -25,9 +25,9 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
     :func:`defocus_cl.io.write_image`'s ``half``/``bits``/``attributes``.  EXR is written
     tiled, each pass as it is done; other formats by bands of full rows.  With
     :class:`~defocus_cl.FileLayer` layers the host holds, besides the plan, the passes'
-    windows -- and per scanline input file one band of ``(pass edge + 2 * reach)`` full rows
-    (tiled files are read by the tiles a pass needs), and for a non-EXR output one band of
-    full rows -- whatever the frame's height.  The file appears only when every pixel is
+    windows (each layer read by the tiles a pass needs: from the file when it is tiled, else
+    from the tiled cache its scan made), and for a non-EXR output one band of full rows --
+    whatever the frame's size.  The file appears only when every pixel is
     written (a failure leaves no partial file and an existing file untouched); a non-finite
     output pixel is an error, not a written value.  ``progress(done, total, what)`` as for
     :func:`defocus_cl.execute`.  Ctrl-C stops it and leaves no file (an existing one untouched).
