@@ -168,7 +168,8 @@ def test_the_cache_is_removed_on_close_collection_and_failed_scans(tmp_path):
 def test_an_unusable_cache_folder_is_a_clear_error(tmp_path, monkeypatch):
     dio.write_image(tmp_path / "a.png", _plane(70, 40, 0))
     monkeypatch.setenv(dio.CACHE_ENV, str(tmp_path / "missing"))
-    with pytest.raises(dio.ImageIOError, match=r"a\.png: cannot create its tiled cache in .*missing.*DEFOCUS_CL_CACHE_DIR"):
+    with pytest.raises(dio.ImageIOError,
+                       match=r"a\.png: cannot create its tiled cache in .*missing.*DEFOCUS_CL_CACHE_DIR"):
         dc.FileLayer(tmp_path / "a.png", coc=1.0)
 
 
