@@ -109,9 +109,9 @@ def _nonfinite_option(p):
                         "(default: the scene file's nonfinite keys, else raise)")
 
 
-def _load(path, stream=False, args=None, frame=None):
+def _load(path, stream=False, args=None, frame=None, progress=None):
     from .scenefile import load_scene
-    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), frame=frame)
+    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), frame=frame, progress=progress)
 
 
 def _camera_for(scene, args, source, *, focus=None):
@@ -187,9 +187,10 @@ def _fits_in_memory(args):
     return False
 
 
-def _prepared(args, *, stream=False):
-    """``(scene, settings, backend)`` of a command on one SCENE file."""
-    sf = _load(args.scene, stream=stream, args=args)
+def _prepared(args, *, stream=False, progress=None):
+    """``(scene, settings, backend)`` of a command on one SCENE file (``progress``: the scan
+    of streamed layers)."""
+    sf = _load(args.scene, stream=stream, args=args, progress=progress)
     return (_camera_for(sf.scene, args, args.scene, focus=_pointed_focus(sf.scene, args)),
             _settings(args, sf.defaults), _backend(args.backend))
 
@@ -487,6 +488,14 @@ def _add_render(sub):
     p.set_defaults(func=cmd_render)
 
 
+def _close_file_layers(scene):
+    """Close a streamed scene's file layers: their tiled caches go now, not at exit."""
+    from .scene import FileLayer
+    for lay in scene.input_layers:
+        if isinstance(lay, FileLayer):
+            lay.close()
+
+
 def cmd_render(args):
     if getattr(args, "depth", None) is not None:
         return _render_rgbd(args)
@@ -498,24 +507,31 @@ def cmd_render(args):
         stream = False
     else:
         stream = _on_cluster(args) or args.stream or not _fits_in_memory(args)  # from the headers, before any pixel
-    scene, settings, be = _prepared(args, stream=stream)
-    attrs = _attributes(scene, settings, be, args.scene)
     with WorkBar("render", force=_forced(args)) as bar:
+        # streamed layers are scanned (validated, cached) as they load: the bar shows it
+        scene, settings, be = _prepared(args, stream=stream, progress=bar if stream else None)
+        attrs = _attributes(scene, settings, be, args.scene)
         if _on_cluster(args):
             from .distributed import render_to_file
             _check_output_flags(args.output, args)
-            with _Cluster(args) as client:
-                t0 = time.perf_counter()
-                render_to_file(scene, args.output, client=client, backend=args.backend,
-                               max_device_bytes=_budget(args), half=args.half, bits=args.bits, attributes=attrs,
-                               progress=bar, **_model_options(settings))
-                secs = time.perf_counter() - t0
+            try:
+                with _Cluster(args) as client:
+                    t0 = time.perf_counter()
+                    render_to_file(scene, args.output, client=client, backend=args.backend,
+                                   max_device_bytes=_budget(args), half=args.half, bits=args.bits, attributes=attrs,
+                                   progress=bar, **_model_options(settings))
+                    secs = time.perf_counter() - t0
+            finally:
+                _close_file_layers(scene)
         elif stream:
             from .stream import render_to_file
             _check_output_flags(args.output, args)
             t0 = time.perf_counter()
-            render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
-                           bits=args.bits, attributes=attrs, progress=bar, **_model_options(settings))
+            try:
+                render_to_file(scene, args.output, backend=be, max_device_bytes=_budget(args), half=args.half,
+                               bits=args.bits, attributes=attrs, progress=bar, **_model_options(settings))
+            finally:
+                _close_file_layers(scene)
             secs = time.perf_counter() - t0
         else:
             out, secs = _render(scene, settings, be, max_device_bytes=_budget(args), progress=bar)

@@ -32,11 +32,12 @@ import secrets
 
 import numpy as np
 
+from . import _threads
 from ._interrupt import check
 from .errors import DefocusError
 
-__all__ = ["ImageIOError", "read_image", "read_depth", "read_rows", "read_spec", "read_header", "read_parts", "write_image",
-           "write_parts", "read_part_headers", "StreamWriter",
+__all__ = ["ImageIOError", "read_image", "read_depth", "read_rows", "read_spec", "read_header", "read_parts",
+           "write_image", "ImageRegions", "scan_image", "cache_dir", "write_parts", "read_part_headers", "StreamWriter",
            "atomic_path", "srgb_to_linear", "linear_to_srgb", "HALF_MAX", "OUTPUT_FORMATS",
            "ATTR_PREFIX", "is_deep", "read_deep", "write_deep"]
 
@@ -197,14 +198,15 @@ def _read_pixels(inp, path, subimage):
     _seek(inp, path, subimage)
     spec = inp.spec()
     with _quiet_native_stderr() as failed:
-        data = inp.read_image(format="float")
+        kind = _pixel_format(spec)
+        data = inp.read_image(format=kind)
         err = _message(inp.geterror) if inp.has_error else ""
         if data is None or err:
             failed.append(True)
     if data is None or err:
         err = err or _message(oiio.geterror) or "read failed"
         raise ImageIOError(f"{path}: cannot read pixels (truncated or corrupt file?): {err}")
-    data = np.asarray(data, dtype=np.float32)
+    data = np.asarray(data, dtype=np.float32 if kind == "float" else kind)
     if data.ndim == 2:
         data = data[..., None]
     if data.shape != (spec.height, spec.width, spec.nchannels):
@@ -395,6 +397,280 @@ def read_rows(path, y0, y1, x0=0, x1=None, *, alpha="auto", colorspace="auto", s
         return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
 
 
+# ---------------------------------------------------------------------------
+# reading one image region by region, or once from the top
+# ---------------------------------------------------------------------------
+#: tile edge of the tiled cache a scanline image is copied to (see :class:`ImageRegions`)
+CACHE_TILE = 64
+#: folder of the tiled caches when none is given: ``$DEFOCUS_CL_CACHE_DIR``, else the system's
+#: temporary folder (``$TMPDIR``, else ``/tmp``)
+CACHE_ENV = "DEFOCUS_CL_CACHE_DIR"
+_CACHE_PREFIX = "defocus_cl-cache-"
+
+
+def cache_dir(directory=None) -> str:
+    """The folder a tiled cache goes to: ``directory``, ``$DEFOCUS_CL_CACHE_DIR``, else
+    :func:`tempfile.gettempdir` (``$TMPDIR``, else ``/tmp``)."""
+    import tempfile
+    return os.fspath(directory or os.environ.get(CACHE_ENV) or tempfile.gettempdir())
+
+
+def _raw_region(inp, spec, subimage, path, y0, y1, x0, x1):
+    """Raw pixels ``(y1-y0, x1-x0, nchannels)`` of an open input (8/16-bit codes as they are,
+    else float32): the tiles the region overlaps (a tiled image) or its whole rows (a
+    scanline image), cut after."""
+    kind = _pixel_format(spec)
+    if spec.tile_width > 0:
+        tw, th = spec.tile_width, max(spec.tile_height, 1)
+        ty0, ty1 = (y0 // th) * th, min(-(-y1 // th) * th, spec.height)
+        tx0, tx1 = (x0 // tw) * tw, min(-(-x1 // tw) * tw, spec.width)
+        with _quiet_native_stderr() as failed:
+            data = inp.read_tiles(subimage, 0, spec.x + tx0, spec.x + tx1, spec.y + ty0, spec.y + ty1,
+                                  spec.z, spec.z + max(spec.depth, 1), 0, spec.nchannels, kind)
+            if data is None or inp.has_error:
+                failed.append(True)
+        if data is not None:
+            data = np.asarray(data).reshape(ty1 - ty0, tx1 - tx0, spec.nchannels)[y0 - ty0:y1 - ty0,
+                                                                                   x0 - tx0:x1 - tx0]
+    else:
+        with _quiet_native_stderr() as failed:
+            data = inp.read_scanlines(subimage, 0, spec.y + y0, spec.y + y1, spec.z, 0, spec.nchannels, kind)
+            if data is None or inp.has_error:
+                failed.append(True)
+        if data is not None:
+            data = np.asarray(data)
+            data = (data if data.ndim == 3 else data[..., None])
+            if x0 != 0 or x1 != spec.width:
+                data = data[:, x0:x1]
+    err = _message(inp.geterror) if inp.has_error else ""
+    if data is None or err:
+        err = err or _message(_oiio().geterror) or "read failed"
+        raise ImageIOError(f"{path}: cannot read rows {y0}:{y1} (truncated or corrupt file?): {err}")
+    data = np.asarray(data, dtype=np.float32 if kind == "float" else kind)
+    if data.ndim == 2:
+        data = data[..., None]
+    if data.shape != (y1 - y0, x1 - x0, spec.nchannels):
+        raise ImageIOError(f"{path}: read {data.shape} pixels for rows {y0}:{y1}, columns {x0}:{x1}, "
+                           f"header says {(y1 - y0, x1 - x0, spec.nchannels)}")
+    return data
+
+
+def _converted(spec, data, path, alpha, colorspace):
+    """:func:`_to_linear_premultiplied` of a large region in bands of rows, on a few threads
+    (smaller temporaries; NumPy releases the GIL)."""
+    h = data.shape[0]
+    if data.size < (1 << 20) or h < 2:
+        return _to_linear_premultiplied(spec, data, path, alpha, colorspace)
+    out = np.empty(data.shape[:2] + (4,), np.float32)
+    step = max(1, (1 << 18) // max(data.shape[1], 1))
+
+    def band(a, b):
+        for y in range(a, b, step):
+            out[y:min(y + step, b)] = _to_linear_premultiplied(spec, data[y:min(y + step, b)], path, alpha,
+                                                               colorspace)
+    _threads.map_bands(band, h, data.size)
+    return out
+
+
+def _remove_quietly(path):
+    with contextlib.suppress(OSError):
+        os.remove(path)
+
+
+class ImageRegions:
+    """One image of a file (a subimage) kept open and read region by region as linear
+    premultiplied RGBA float32 (the conversion of :func:`read_image`).
+
+    A tiled file is read by the tiles a region overlaps.  A scanline file cannot be read by
+    columns, and a sequential format (PNG, JPEG) not even by rows without decoding from its
+    top: :meth:`scan` decodes it once, top to bottom, and (with ``cache=True``) copies its
+    pixels, exactly as stored (the file's own pixel type), into a tiled file in
+    :func:`cache_dir` (a tiled TIFF, ``defocus_cl-cache-*.tif``), which later regions read by
+    tiles.  The cache is removed by :meth:`close`, when the object is collected, or at the
+    latest when the interpreter exits (Ctrl-C and errors included); a failed or interrupted
+    scan removes it at once.  A pickled copy (a worker's) reads the same cache and never
+    removes it; where that cache cannot be seen (a worker on another machine: point
+    ``$DEFOCUS_CL_CACHE_DIR`` at storage every worker sees), the copy reads the file itself.
+
+    ``largest_read``: the most pixels one read decoded (a region's tiles, or whole rows).
+    """
+
+    def __init__(self, path, *, alpha="auto", colorspace="auto", subimage=0):
+        if alpha not in ("auto", "straight", "premultiplied"):
+            raise ValueError(f"alpha must be one of ['auto', 'premultiplied', 'straight'], got {alpha!r}")
+        if colorspace not in ("auto", "srgb", "linear"):
+            raise ValueError(f"colorspace must be one of ['auto', 'linear', 'srgb'], got {colorspace!r}")
+        self.path = _check_readable(path)
+        self.alpha, self.colorspace, self.subimage = alpha, colorspace, int(subimage)
+        self.cache_path = None
+        self.largest_read = 0
+        self._inp = self._spec = self._cache = self._cache_spec = None
+        self._finalizer = None
+        spec = self._source()[1]
+        self.shape = (int(spec.height), int(spec.width))
+        self.tiled = spec.tile_width > 0
+
+    # -- open inputs (dropped on pickling, reopened on use) ------------------------------
+    def _source(self):
+        if self._inp is None:
+            ctx = _open_input(self.path)
+            inp = ctx.__enter__()
+            try:
+                _seek(inp, self.path, self.subimage)
+            except BaseException:
+                ctx.__exit__(None, None, None)
+                raise
+            self._inp, self._inp_ctx, self._spec = inp, ctx, inp.spec()
+        return self._inp, self._spec
+
+    def _cached(self):
+        if self._cache is None:
+            ctx = _open_input(self.cache_path)
+            self._cache = ctx.__enter__()
+            self._cache_ctx, self._cache_spec = ctx, self._cache.spec()
+        return self._cache, self._cache_spec
+
+    def _close_inputs(self):
+        for name in ("_inp", "_cache"):
+            if getattr(self, name) is not None:
+                getattr(self, name + "_ctx").__exit__(None, None, None)
+                setattr(self, name, None)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        for key in ("_inp", "_inp_ctx", "_spec", "_cache", "_cache_ctx", "_cache_spec"):
+            state.pop(key, None)
+        state["_finalizer"] = None  # the copy never removes the cache
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._inp = self._spec = self._cache = self._cache_spec = None
+
+    # -- reading ----------------------------------------------------------------------
+    def region(self, y0, y1, x0, x1) -> np.ndarray:
+        """Rows ``y0:y1``, columns ``x0:x1`` as linear premultiplied RGBA float32."""
+        H, W = self.shape
+        if not (0 <= y0 < y1 <= H and 0 <= x0 < x1 <= W):
+            raise ValueError(f"{self.path}: region rows {y0}:{y1}, columns {x0}:{x1} outside the image's "
+                             f"{H} x {W}")
+        _, spec = self._source()
+        if self.cache_path is not None and self._finalizer is None and not os.path.exists(self.cache_path):
+            # a pickled copy on a machine that cannot see the cache (a worker on another node,
+            # or the owner closed it): the file itself is read, by rows
+            self.cache_path = None
+        if self.cache_path is not None:
+            inp, cspec = self._cached()
+            data = _raw_region(inp, cspec, 0, self.path, y0, y1, x0, x1)
+            decoded = self._decoded(cspec, y0, y1, x0, x1)
+        else:
+            inp = self._inp
+            data = _raw_region(inp, spec, self.subimage, self.path, y0, y1, x0, x1)
+            decoded = self._decoded(spec, y0, y1, x0, x1)
+        self.largest_read = max(self.largest_read, decoded)
+        return _converted(spec, data, self.path, self.alpha, self.colorspace)
+
+    @staticmethod
+    def _decoded(spec, y0, y1, x0, x1):
+        if spec.tile_width > 0:
+            tw, th = spec.tile_width, max(spec.tile_height, 1)
+            return ((-(-y1 // th) - y0 // th) * th) * ((-(-x1 // tw) - x0 // tw) * tw)
+        return (y1 - y0) * spec.width
+
+    def scan(self, rows, *, cache=False, directory=None, progress=None):
+        """Yield ``(y0, rgba)`` bands of ``rows`` rows, top to bottom, the file decoded once
+        through one open input; ``cache=True`` (a scanline image) also writes the tiled cache
+        that later :meth:`region` calls read.  ``progress(done_rows, height, what)`` after
+        each band."""
+        H, W = self.shape
+        inp, spec = self._source()
+        rows = max(CACHE_TILE, (int(rows) // CACHE_TILE) * CACHE_TILE)
+        out = None
+        if cache and not self.tiled:
+            out, tmp = self._open_cache(spec, directory)
+        try:
+            for y0 in range(0, H, rows):
+                y1 = min(y0 + rows, H)
+                check()
+                data = _raw_region(inp, spec, self.subimage, self.path, y0, y1, 0, W)
+                self.largest_read = max(self.largest_read, (y1 - y0) * W)
+                if out is not None and not out.write_tiles(0, W, y0, y1, 0, 1, data):
+                    raise ImageIOError(f"{self.path}: cannot write its tiled cache {tmp}: "
+                                       f"{out.geterror() or _oiio().geterror()}")
+                yield y0, _converted(spec, data, self.path, self.alpha, self.colorspace)
+                if progress is not None:
+                    progress(y1, H, f"reading {os.path.basename(self.path)}")
+            if out is not None:
+                closed, out = out.close(), None
+                if not closed:
+                    raise ImageIOError(f"{self.path}: cannot write its tiled cache {tmp}: {_oiio().geterror()}")
+                self.cache_path = tmp
+        except BaseException:  # an error, Ctrl-C, or the generator left before its end
+            if out is not None:
+                out.close()
+            self._drop_cache()  # no half-written cache stays behind
+            raise
+
+    def _open_cache(self, spec, directory):
+        """An ImageOutput writing the tiled cache, and its path (removed by :meth:`close`)."""
+        import tempfile
+        import weakref
+        oiio = _oiio()
+        # 8/16-bit integers as they are (float to them and back is exact), anything else as the
+        # float32 it was read as; PackBits: fast, and empty rows cost nearly nothing
+        basetype = _pixel_format(spec)
+        folder = cache_dir(directory)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=_CACHE_PREFIX, suffix=".tif", dir=folder)
+        except OSError as exc:
+            raise ImageIOError(f"{self.path}: cannot create its tiled cache in {folder} (set {CACHE_ENV} to "
+                               f"another folder): {exc}") from None
+        os.close(fd)
+        self._drop_cache()
+        self._finalizer = weakref.finalize(self, _remove_quietly, tmp)
+        cspec = oiio.ImageSpec(spec.width, spec.height, spec.nchannels, basetype)
+        cspec.channelnames = tuple(f"c{k}" for k in range(spec.nchannels))
+        cspec.alpha_channel = -1  # plain numbers: no writer or reader may touch alpha
+        cspec.tile_width = cspec.tile_height = CACHE_TILE
+        cspec.attribute("compression", "packbits")
+        cspec.attribute("oiio:UnassociatedAlpha", 1)
+        out = oiio.ImageOutput.create(tmp)
+        if out is None or not out.open(tmp, cspec):
+            err = (out.geterror() if out is not None else "") or oiio.geterror()
+            self._drop_cache()
+            raise ImageIOError(f"{self.path}: cannot create its tiled cache {tmp}: {err}")
+        return out, tmp
+
+    def _drop_cache(self):
+        if self._cache is not None:
+            self._cache_ctx.__exit__(None, None, None)
+            self._cache = None
+        if self._finalizer is not None:
+            self._finalizer()  # removes the file (once)
+            self._finalizer = None
+        self.cache_path = None
+
+    def close(self):
+        """Close the file and remove the tiled cache (a pickled copy leaves it in place)."""
+        self._close_inputs()
+        self._drop_cache()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def scan_image(path, rows=256, *, alpha="auto", colorspace="auto", subimage=0, progress=None):
+    """Yield ``(y0, rgba)``: the image in bands of ``rows`` rows (a multiple of 64), top to
+    bottom, decoded once (one open input; a PNG is not decoded again per band), as linear
+    premultiplied RGBA float32 -- the conversion of :func:`read_image`."""
+    with ImageRegions(path, alpha=alpha, colorspace=colorspace, subimage=subimage) as src:
+        yield from src.scan(rows, progress=progress)
+
+
 class StreamWriter:
     """Writes an image band by band (rows in order, :meth:`write_rows`) or, with ``tile=T``
     (EXR), region by region (:meth:`write_region`, regions aligned to ``T``) to a temporary
@@ -500,15 +776,33 @@ def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
         srgb = integer and not _is_linear_name(spec.get_string_attribute("oiio:ColorSpace", ""))
     else:
         srgb = colorspace == "srgb"
-    col = col.astype(np.float64)
-    a64 = None if a is None else a.astype(np.float64)
-    if srgb:
+    lin = None
+    if data.dtype.kind == "u":  # 8/16-bit codes as read: their floats and sRGB decodes from tables
+        values, decoded = _code_tables(np.iinfo(data.dtype).max)
+        if srgb and (a is None or straight):
+            lin = decoded[col]
+        col = None if lin is not None else values[col]
+        a = None if a is None else values[a]
+    if lin is not None:
+        a64 = None if a is None else a.astype(np.float64)
+        col = lin
+    elif not srgb and (a is None or not straight):  # linear and premultiplied already
+        if spec.nchannels == 4 and spec.alpha_channel == 3 and data.ndim == 3 and data.dtype == np.float32:
+            return np.ascontiguousarray(data)  # RGBA in order: the pixels as read
+        out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
+        out[..., :3] = col
+        out[..., 3] = 1.0 if a is None else a
+        return out
+    else:
+        col = col.astype(np.float64)
+        a64 = None if a is None else a.astype(np.float64)
+    if srgb and lin is None:
         if a64 is not None and not straight:
             # premultiplied in the encoded space: undo it before decoding
             with np.errstate(divide="ignore", invalid="ignore"):
                 col = np.where(a64[..., None] > 0, col / np.where(a64 > 0, a64, 1.0)[..., None], 0.0)
             straight = True
-        col = srgb_to_linear(col)
+        col = _srgb_decoded(spec, col)
     out = np.empty(col.shape[:2] + (4,), dtype=np.float32)
     if a64 is None:
         out[..., :3] = col
@@ -517,6 +811,47 @@ def _to_linear_premultiplied(spec, data, path, alpha, colorspace):
         out[..., :3] = col * a64[..., None] if straight else col
         out[..., 3] = a64
     return out
+
+
+_CODE_TABLES = {}
+
+
+def _code_tables(top):
+    """``(float32 value of each 8/16-bit code, as OIIO converts it; its sRGB decode, float64)``:
+    OIIO's own conversion of every code, so a file read as codes gives the floats it gives
+    read as float, and the decode is :func:`srgb_to_linear` of exactly those."""
+    tables = _CODE_TABLES.get(top)
+    if tables is None:
+        oiio = _oiio()
+        kind = "uint8" if top == 255 else "uint16"
+        buf = oiio.ImageBuf(oiio.ImageSpec(top + 1, 1, 1, kind))
+        buf.set_pixels(oiio.ROI(0, top + 1, 0, 1), np.arange(top + 1, dtype=kind).reshape(1, top + 1, 1))
+        values = np.asarray(buf.get_pixels("float"), dtype=np.float32).reshape(-1)
+        tables = _CODE_TABLES[top] = (values, srgb_to_linear(values.astype(np.float64)))
+    return tables
+
+
+def _pixel_format(spec) -> str:
+    """The type pixels are read as: 8/16-bit codes as they are (one type for every channel),
+    anything else as float32."""
+    kinds = {str(spec.format)} | {str(f) for f in spec.channelformats}
+    kind = kinds.pop() if len(kinds) == 1 else "float"
+    return kind if kind in ("uint8", "uint16") else "float"
+
+
+def _srgb_decoded(spec, col):
+    """``srgb_to_linear(col)`` (float64); for floats of 8/16-bit codes through the table of
+    their decodes where every float is its code's (so the same bit for bit), else computed."""
+    top = {"uint8": 255, "uint16": 65535}.get(_pixel_format(spec))
+    if top is None or col.size < 4096:
+        return srgb_to_linear(col)
+    values, decoded = _code_tables(top)
+    with np.errstate(invalid="ignore"):  # a NaN gets some code, and fails the check below
+        code = np.rint(np.asarray(col, np.float32) * np.float32(top)).astype(np.int32)
+    np.clip(code, 0, top, out=code)
+    if not np.array_equal(values[code], col):
+        return srgb_to_linear(col)
+    return decoded[code]
 
 
 def read_header(path, *, subimage=0) -> dict:
