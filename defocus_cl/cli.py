@@ -1097,8 +1097,13 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     import signal
+    import warnings
     from ._interrupt import guard
     from .errors import Terminated
+    formatwarning = warnings.formatwarning
+    # a warning is one line a user can read ("defocus-cl: warning: ..."), not Python's file:line
+    # form; recorded warnings (the API's callers, tests) are untouched
+    warnings.formatwarning = lambda message, category, *_a, **_k: f"{PROG}: warning: {message}\n"
     try:
         with guard((signal.SIGINT, signal.SIGTERM)):  # both stop the work and remove temporary files
             return int(args.func(args) or 0)
@@ -1122,6 +1127,8 @@ def main(argv=None) -> int:
             print(f"{PROG}: internal error: {type(exc).__name__}: {_one_line(exc)} "
                   "(rerun with --debug for the traceback)", file=sys.stderr)
         return 1
+    finally:
+        warnings.formatwarning = formatwarning
 
 
 if __name__ == "__main__":  # pragma: no cover
