@@ -12,9 +12,10 @@ pyopencl nor OpenImageIO.
 32.05
 """
 from ._version import __version__
-from .aperture import Aperture, Disk, Gaussian, Polygon, get_aperture
+from .aperture import Aperture, Disk, Gaussian, ImageAperture, Polygon, get_aperture
 from .backends.registry import available_backends, get_backend, register_backend, unregister_backend
 from .camera import ThinLens
+from .fitting import FitResult, fit
 from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
 from .options import BOUNDARIES, MODELS
 from .planner import Plan, plan
@@ -24,7 +25,7 @@ from .stream import render_to_file
 
 __all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
            "available_backends", "get_backend", "register_backend", "unregister_backend",
-           "Aperture", "Disk", "Gaussian", "Polygon", "get_aperture", "MODELS", "BOUNDARIES",
+           "fit", "FitResult", "Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]
 

@@ -6,6 +6,7 @@ Commands::
     defocus-cl render  SCENE -o OUT [--focus D] [--f-number N] [render options] [--half] [--bits B]
     defocus-cl sweep   SCENE --focus A:B:N -o frames/out.%04d.exr [--start 1] [--force] [render options]
     defocus-cl compare SCENE -o sheet.png [--row Y] [--focus D] [--f-number N] [render options]
+    defocus-cl fit     SCENE PHOTO [--region X0,Y0,X1,Y1] [--camera] [-o fitted.toml] [--residual R.exr]
     defocus-cl pack    SCENE -o layers.exr [--half]
     defocus-cl plan    SCENE [--max-device-mb MB] [render options]   (prints the plan, renders nothing)
     defocus-cl info
@@ -785,7 +786,88 @@ def cmd_bench(args):
 # main
 # ---------------------------------------------------------------------------
 #: subcommand registrars, in --help order
-COMMANDS = [_add_demo, _add_render, _add_plan, _add_sweep, _add_compare, _add_pack, _add_info, _add_bench]
+
+
+# ---------------------------------------------------------------------------
+# fit
+# ---------------------------------------------------------------------------
+def _parse_region(s):
+    try:
+        x0, y0, x1, y1 = (int(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X0,Y0,X1,Y1 pixels such as 0,0,256,128, got {s!r}") from None
+    return x0, y0, x1, y1
+
+
+def _add_fit(sub):
+    p = sub.add_parser("fit", help="fit the layers' blur radii (or the camera) to a photograph",
+                       description="Fit each layer's blur radius (or, with --camera, the focus distance) so that "
+                                   "a render of SCENE matches PHOTO (linear light, the scene's size; an exposure "
+                                   "gain and offset are fitted alongside); print the fit and write the fitted "
+                                   "scene file.")
+    p.add_argument("scene", metavar="SCENE", help="scene file (.toml or layered .exr): the layers and the start")
+    p.add_argument("photo", metavar="PHOTO", help="the photograph (.exr, .png, .tif, ...)")
+    p.add_argument("--region", type=_parse_region, metavar="X0,Y0,X1,Y1",
+                   help="compare these pixels only (half-open; default the frame)")
+    p.add_argument("--camera", action="store_true",
+                   help="fit the camera's focus distance (layers with depths) instead of each radius")
+    p.add_argument("--fit-f-number", action="store_true", help="with --camera: fit the f-number too")
+    p.add_argument("--model", choices=MODELS, default="auto",
+                   help="model of the fit (default auto, whose kernel is the ray model's: photographs follow it)")
+    p.add_argument("--aperture", metavar="A[,B]",
+                   help="aperture, or several to compare, e.g. disk,gaussian (default: the scene file's "
+                        "[defaults], else disk)")
+    p.add_argument("--backend", default="auto", choices=BACKENDS)
+    p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
+    p.add_argument("--max-radius", type=_positive_float, metavar="PX", help="largest radius searched")
+    _output_option(p, "", "fitted scene file (.toml, or .exr; default SCENE's name + _fit, here)")
+    p.add_argument("--residual", metavar="FILE", help="also write the residual photo - fit over the region (.exr)")
+    _nonfinite_option(p)
+    _progress_option(p)
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_fit)
+
+
+def cmd_fit(args):
+    import numpy as np
+    from .fitting import fit, write_fitted_scene
+    from .io import read_image, write_image
+    sf = _load(args.scene, args=args)
+    scene = sf.scene
+    ext = os.path.splitext(args.scene)[1].lower()
+    out = args.output or os.path.splitext(os.path.basename(args.scene))[0] + "_fit" + (".toml" if ext == ".toml"
+                                                                                      else ".exr")
+    if os.path.splitext(out)[1].lower() not in (".toml", ".exr"):
+        raise CLIError(f"{out}: the fitted scene is written as .toml or .exr")
+    if os.path.splitext(out)[1].lower() == ".toml" and ext != ".toml":
+        raise CLIError(f"{out}: a .toml fitted scene needs a .toml SCENE; write .exr for {args.scene}")
+    if args.residual and os.path.splitext(args.residual)[1].lower() not in (".exr", ".tif", ".tiff"):
+        raise CLIError(f"{args.residual}: the residual is signed: write .exr (or float .tif)")
+    if args.fit_f_number and not args.camera:
+        raise CLIError("--fit-f-number needs --camera")
+    aperture = args.aperture or sf.defaults.get("aperture") or "disk"
+    names = [a.strip() for a in aperture.split(",")] if isinstance(aperture, str) and "," in aperture else aperture
+    photo = read_image(args.photo)
+    be = _backend(args.backend)
+    with WorkBar("fit", force=_forced(args)) as bar:
+        res = fit(scene, photo, model=args.model, aperture=names, region=args.region,
+                  fit="camera" if args.camera else "radii", f_number=args.fit_f_number, backend=be,
+                  samples=args.samples if args.samples is not None else sf.defaults.get("samples"),
+                  boundary=sf.defaults.get("boundary", "zero"), max_radius=args.max_radius, progress=bar)
+        bar.note(f"writing {out}")
+        write_fitted_scene(res, args.scene, out)
+        if args.residual:
+            r = res.residual if res.residual.ndim == 3 else res.residual[..., None].repeat(3, axis=2)
+            img = np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=2).astype(np.float32)
+            write_image(args.residual, img, bits=32 if not args.residual.lower().endswith(".exr") else None,
+                        attributes={"defocus_cl:residual": "photo - (gain * render + offset)"})
+    print(res.summary())
+    print(f"{'backend':<8} {be.name}")
+    print(f"{'wrote':<8} {out}" + (f", {args.residual}" if args.residual else ""))
+    return 0
+
+
+COMMANDS = [_add_demo, _add_render, _add_plan, _add_sweep, _add_compare, _add_fit, _add_pack, _add_info, _add_bench]
 
 
 def build_parser():

@@ -10,7 +10,7 @@ TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
 
     [defaults]                    # optional; the command line overrides them
     model = "coombs"              # convolve | mcb | coombs | rpb | auto
-    aperture = "disk"             # disk | gaussian | polygon | polygon:N
+    aperture = "disk"             # disk | gaussian | polygon | polygon:N | an image ("bokeh.png")
     boundary = "epc"              # zero | epc
     samples = 128                 # rpb aperture samples
     nonfinite = "raise"           # raise | zero: NaN/Inf colour where alpha > 0 (a layer may say too)
@@ -40,7 +40,7 @@ import numbers
 import os
 
 from . import io as dio
-from .aperture import get_aperture
+from .aperture import get_aperture, is_image_path
 from .camera import ThinLens
 from .errors import DefocusError
 from .options import BOUNDARIES, MODELS, RENDER_KEYS
@@ -117,9 +117,13 @@ def _check_defaults(path, where, raw: dict) -> dict:
             out[key] = _string(path, where, key, value, BOUNDARIES)
         elif key == "aperture":
             _string(path, where, key, value)
+            if is_image_path(value) and value.partition(":")[0] not in ("polygon",):
+                # an image file (an ImageAperture), relative to the scene file
+                img = value[len("image:"):] if value.startswith("image:") else value
+                value = img if os.path.isabs(img) else os.path.join(os.path.dirname(os.path.abspath(path)), img)
             try:
                 get_aperture(value)
-            except ValueError as exc:
+            except (ValueError, TypeError, dio.ImageIOError) as exc:
                 raise SceneFileError(f"{path}: {where} aperture: {exc}") from None
             out[key] = value
         elif key == "nonfinite":
