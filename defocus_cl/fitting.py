@@ -6,7 +6,7 @@ render with the photograph over a region, with an exposure gain and offset fitte
 in closed form (photographs and layers rarely share exposure):
 
 * ``fit="radii"``: each layer's signed blur radius, by coordinate descent -- per layer a
-  coarse scan of its interval, then a golden-section search in the best bracket, repeated
+  coarse scan of its interval, then Brent's search in the best bracket, repeated
   until no radius moves by more than ``tol``.  Every layer keeps its side of the focus plane
   and the front-to-back order (a layer's interval ends at its neighbours' radii).
 * ``fit="camera"``: the one thin-lens focus distance (and, with ``f_number=True``, the
@@ -18,9 +18,10 @@ in closed form (photographs and layers rarely share exposure):
 The default model is ``auto``, whose kernel is the one the ray-traced thin lens converges to
 (the aperture smoothed by the bilinear tent of the ray taps): the kernel a photograph's
 pixels integrate.  The area-coverage kernel of ``coombs`` (and ``mcb``, ``convolve``) is a
-sharper pixel average; fitted to a photograph its disk radius comes out about
-``sqrt(r**2 + 1/3)`` for a true radius ``r`` (equal second moments: ``r**2/4 + 1/12`` against
-``r**2/4 + 1/6`` per axis), which the result reports.
+sharper pixel average; fitted to a photograph its disk radius comes out larger, towards
+``sqrt(r**2 + 1/3)`` for a true radius ``r`` on smooth content (equal second moments:
+``r**2/4 + 1/12`` against ``r**2/4 + 1/6`` per axis) and less on fine texture
+(benchmarks/results/bench_fit.md), which the result reports.
 
 Several apertures (``aperture=("disk", "gaussian")``) are each fitted; the result is the
 best, with every candidate in ``result.candidates`` (the thesis' §4.1 comparison).
@@ -74,7 +75,8 @@ class FitResult:
     ``scene`` the fitted scene; ``at_bound`` the parameters that sit at a bound of their search;
     ``alternatives`` other focus distances that fit as well; ``notes`` what the caller should
     know (bounds, ambiguity, the area-coverage bias); ``ray_radii`` the area-coverage bias
-    removed (``sqrt(r**2 - 1/3)``, only for a disk fitted with an area-coverage model)."""
+    removed by its smooth-content rule (``sqrt(r**2 - 1/3)``, only for a disk fitted with an
+    area-coverage model: an upper estimate of the correction on textured content)."""
 
     aperture: str
     model: str
@@ -238,28 +240,60 @@ class _Objective:
 # 1-D search
 # ---------------------------------------------------------------------------
 def _golden(f, a, b, tol):
-    """Minimise ``f`` on ``[a, b]`` by golden-section search to an interval of ``tol``."""
+    """Minimise ``f`` on ``[a, b]`` to about ``tol``: Brent's method (parabolic steps through
+    the three best points, a golden-section step whenever a parabola is not trusted)."""
     if b - a <= tol:
         x = 0.5 * (a + b)
         return x, f(x)
-    c = b - _GOLDEN * (b - a)
-    d = a + _GOLDEN * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > tol:
-        if fc <= fd:
-            b, d, fd = d, c, fc
-            c = b - _GOLDEN * (b - a)
-            fc = f(c)
+    g = 1.0 - _GOLDEN
+    x = w = v = a + g * (b - a)
+    fx = fw = fv = f(x)
+    d = e = 0.0
+    for _ in range(100):
+        m = 0.5 * (a + b)
+        t1 = 0.25 * tol + 1e-12 * abs(x)
+        if abs(x - m) <= 2 * t1 - 0.5 * (b - a):
+            break
+        golden = True
+        if abs(e) > t1:  # try a parabola through x, w, v
+            r = (x - w) * (fx - fv)
+            q = (x - v) * (fx - fw)
+            pp = (x - v) * q - (x - w) * r
+            q = 2.0 * (q - r)
+            if q > 0:
+                pp = -pp
+            q = abs(q)
+            if abs(pp) < abs(0.5 * q * e) and q * (a - x) < pp < q * (b - x):
+                e, d = d, pp / q
+                u = x + d
+                if u - a < 2 * t1 or b - u < 2 * t1:
+                    d = t1 if x < m else -t1
+                golden = False
+        if golden:
+            e = (b - x) if x < m else (a - x)
+            d = g * e
+        u = x + (d if abs(d) >= t1 else (t1 if d > 0 else -t1))
+        fu = f(u)
+        if fu <= fx:
+            if u < x:
+                b = x
+            else:
+                a = x
+            v, fv, w, fw, x, fx = w, fw, x, fx, u, fu
         else:
-            a, c, fc = c, d, fd
-            d = a + _GOLDEN * (b - a)
-            fd = f(d)
-    best = min(((fa, xa) for xa, fa in ((a, f(a)), (b, f(b)), (c, fc), (d, fd))))
-    return best[1], best[0]
+            if u < x:
+                a = u
+            else:
+                b = u
+            if fu <= fw or w == x:
+                v, fv, w, fw = w, fw, u, fu
+            elif fu <= fv or v == x or v == w:
+                v, fv = u, fu
+    return x, fx
 
 
 def _scan_then_golden(f, lo, hi, tol, n=SCAN):
-    """The best of ``n`` points on ``[lo, hi]``, refined by golden section between its
+    """The best of ``n`` points on ``[lo, hi]``, refined by :func:`_golden` between its
     neighbours; ``(x, f(x))``."""
     if hi - lo <= tol:
         x = 0.5 * (lo + hi)
@@ -312,7 +346,7 @@ def _fit_radii(obj, start, max_radius, tol, sweeps):
             else:
                 hi = min(hi, 0.0)
             if sweep > 0:  # later sweeps search near the current value
-                span = max(0.5, 4 * tol)
+                span = max(0.25, 4 * tol)
                 lo, hi = max(lo, c[k] - span), min(hi, c[k] + span)
 
             def f(v, k=k):
@@ -320,7 +354,7 @@ def _fit_radii(obj, start, max_radius, tol, sweeps):
                 trial[k] = v
                 return obj(trial)
 
-            v, _ = _scan_then_golden(f, lo, hi, tol, SCAN if sweep == 0 else 5)
+            v, _ = _scan_then_golden(f, lo, hi, tol, SCAN if sweep == 0 else 3)
             moved = max(moved, abs(v - c[k]))
             c[k] = v
             glo = c[k - 1] if k > 0 else -max_radius
@@ -423,8 +457,8 @@ def _one(scene, photo_a, region, model, ap_name, ap, mode, boundary, be, samples
     if model not in RAY_KERNEL_MODELS and isinstance(ap, Disk):
         ray_radii = [math.sqrt(max(c * c - 1.0 / 3.0, 0.0)) for c in cocs]
         notes.append(f"model {model!r} blurs with the area-coverage disk, sharper than a photograph's (ray) kernel: "
-                     "a true radius r fits as about sqrt(r^2 + 1/3) (ray radii: "
-                     + ", ".join(f"{v:.4g}" for v in ray_radii) + " px); model 'auto' fits r itself")
+                     "a true radius r fits larger, towards sqrt(r^2 + 1/3) on smooth content (ray radii by that "
+                     "rule: " + ", ".join(f"{v:.4g}" for v in ray_radii) + " px); model 'auto' fits r itself")
     if any(0 < abs(c) < 0.5 for c in cocs):
         notes.append("a radius below 0.5 px: an area-coverage disk under half a pixel is the identity, so no "
                      "photograph tells such radii apart (the layer is in focus)")
