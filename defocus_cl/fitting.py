@@ -1,4 +1,4 @@
-"""Fit the blur to a photograph (docs/design.md §8): which radii, or which camera, make a
+"""Fit the blur to a photograph (docs/design.md §7): which radii, or which camera, make a
 render of the layers match a photograph of the same scene.
 
 :func:`fit` renders the scene once per evaluation on the chosen backend and compares the

@@ -452,6 +452,8 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     for line in conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
         A(line)
     A("")
+    for line in fit_section(rel):
+        A(line)
     A("## Files")
     A("")
     A(f"- Every measurement: [`{rel(out_dir / 'speed_vs_error.csv')}`]({rel(out_dir / 'speed_vs_error.csv')}), "
@@ -462,6 +464,33 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     A("")
     doc.write_text("\n".join(L))
     return headline
+
+
+#: the committed output of benchmarks/bench_fit.py (a run of its own: fits take minutes)
+FIT_RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "bench_fit.md"
+
+
+def fit_section(rel, path=None):
+    """BENCHMARKS.md's section on fitting the blur to a photograph (the thesis' §4.1): the
+    §4.1 table of ``benchmarks/results/bench_fit.md``, copied, with its date and a link."""
+    path = FIT_RESULTS if path is None else Path(path)
+    L = ["## Fitting the blur to a photograph (thesis §4.1)", ""]
+    if not path.exists():
+        return L + ["`benchmarks/results/bench_fit.md` is missing: run `python benchmarks/bench_fit.py`.", ""]
+    lines = path.read_text().splitlines()
+    date = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("- **date**")), "unknown")
+    start = next((i for i, ln in enumerate(lines) if ln.startswith("## 1.")), None)
+    if start is None:
+        return L + [f"[`{rel(path)}`]({rel(path)}) has no §4.1 section: rerun `python benchmarks/bench_fit.py`.", ""]
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    L.append(f"From [`{rel(path)}`]({rel(path)}) (`python benchmarks/bench_fit.py`, run {date}; copied here "
+             "when this file is generated), which also has the area-coverage bias, image apertures against the "
+             "built-in ones, their convolution cost and the time to fit two radii on each backend. "
+             + lines[start][3:].strip() + ":")
+    L += lines[start + 1:end]
+    if L[-1].strip():
+        L.append("")
+    return L
 
 
 def conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
