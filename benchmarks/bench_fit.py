@@ -1,6 +1,7 @@
 """Fitting the blur to photographs (dc.fit) and image apertures (dc.ImageAperture).
 
 Run:  python benchmarks/bench_fit.py [--size 1024] [--thesis 480x320] [--samples 2048] [--repeat 3]
+      (``--quick``: tiny inputs, a check that the script runs; its numbers mean nothing)
 
 Sections, all in one run on the same machine:
 
@@ -90,9 +91,8 @@ def thesis(W, H, samples, rng):
     return rows, t_ref, region
 
 
-def bias(rng, samples):
+def bias(rng, samples, radii=(1.0, 2.0, 4.0, 8.0), N=96):
     """Section 2."""
-    N = 96
     noise = np.ones((N, N, 4))
     noise[..., :3] = rng.random((N, N, 3))
     yy, xx = np.mgrid[:N, :N]
@@ -101,7 +101,7 @@ def bias(rng, samples):
     steps = dc.render(dc.Scene([dc.Layer(steps, coc=3.0)]), model="coombs", backend="numpy")  # smooth edges
     rows = []
     for label, plane in (("white noise", noise), ("smooth steps", steps)):
-        for r in (1.0, 2.0, 4.0, 8.0):
+        for r in radii:
             ref = dc.render(dc.Scene([dc.Layer(plane, coc=r)]), model="rpb", samples=samples, backend="opencl")
             s = dc.Scene([dc.Layer(plane, coc=0.5)])
             reg = (12, 12, N - 12, N - 12)
@@ -186,19 +186,23 @@ def main(argv=None):
     p.add_argument("--thesis", default="480x320")
     p.add_argument("--samples", type=int, default=2048)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="tiny inputs (a test that the script runs)")
     p.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "bench_fit.md"))
     a = p.parse_args(argv)
+    if a.quick:
+        a.size, a.thesis, a.samples, a.repeat = 48, "96x64", 128, 1
     W, H = (int(v) for v in a.thesis.lower().split("x"))
     rng = np.random.default_rng(2007)
     be = dc.get_backend("opencl")
     load0 = _load()
     t_all = time.perf_counter()
     th, t_ref, region = thesis(W, H, a.samples, rng)
-    bi = bias(rng, a.samples)
+    bi = bias(rng, a.samples, (2.0,), 48) if a.quick else bias(rng, a.samples)
     acc, A, P = accuracy()
     co = cost(a.size, a.repeat, A, P)
     ft = fit_time(a.size, rng)
-    L = [f"# Fitting the blur to photographs; image apertures",
+    L = ["# Fitting the blur to photographs; image apertures" + (" (QUICK: tiny inputs, not benchmarks)"
+                                                                 if a.quick else ""),
          "",
          f"- **date**: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
          f"- **CPU**: {_cpu()}, {os.cpu_count()} logical cores",

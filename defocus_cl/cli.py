@@ -849,7 +849,9 @@ def cmd_fit(args):
     names = [a.strip() for a in aperture.split(",")] if isinstance(aperture, str) and "," in aperture else aperture
     photo = read_image(args.photo)
     be = _backend(args.backend)
-    with WorkBar("fit", force=_forced(args)) as bar:
+    import warnings
+    with WorkBar("fit", force=_forced(args)) as bar, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         res = fit(scene, photo, model=args.model, aperture=names, region=args.region,
                   fit="camera" if args.camera else "radii", f_number=args.fit_f_number, backend=be,
                   samples=args.samples if args.samples is not None else sf.defaults.get("samples"),
@@ -861,6 +863,8 @@ def cmd_fit(args):
             img = np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=2).astype(np.float32)
             write_image(args.residual, img, bits=32 if not args.residual.lower().endswith(".exr") else None,
                         attributes={"defocus_cl:residual": "photo - (gain * render + offset)"})
+    for w in caught:  # one line each (the summary's notes say the bounds again)
+        print(f"{PROG}: warning: {w.message}", file=sys.stderr)
     print(res.summary())
     print(f"{'backend':<8} {be.name}")
     print(f"{'wrote':<8} {out}" + (f", {args.residual}" if args.residual else ""))

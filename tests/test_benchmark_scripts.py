@@ -19,6 +19,7 @@ TOP = Path(__file__).resolve().parents[1]
     ("bench_blur.py", ["--size", "64", "--repeat", "1", "--radii", "2,8", "--no-fft", "--hdr-size", "64"], (0,)),
     # exits 1 when its own convergence targets are missed, as they are at 32 px and 64 samples
     ("thesis_table.py", ["--size", "32", "--samples", "64"], (0, 1)),
+    ("bench_fit.py", ["--quick"], (0,)),
 ])
 def test_benchmark_script_runs_to_its_report(tmp_path, script, args, ok):
     require_opencl()

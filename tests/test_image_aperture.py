@@ -176,3 +176,25 @@ def test_file_scene_file_and_cli(tmp_path, disk_image, capsys):
                                        'coc = 3.0\n')
     with pytest.raises(dc.scenefile.SceneFileError, match="missing.png"):
         dc.load_scene(tmp_path / "bad.toml")
+
+
+def test_auto_meets_the_ray_traced_reference_with_an_asymmetric_image():
+    """``auto`` convolves with the image's exact ray kernel outside its ray tiles: with an
+    asymmetric (half-dimmed) oval it converges to ``rpb`` as the disk does, and ``coombs``'
+    area-coverage kernel stays measurably apart."""
+    img = np.zeros((41, 41))
+    yy, xx = np.mgrid[:41, :41]
+    img[((xx - 20) / 20.5) ** 2 + ((yy - 20) / 12.0) ** 2 < 1] = 1.0
+    img[20:] *= 0.6
+    ap = ImageAperture(img)
+    rng = np.random.default_rng(2)
+    fg = np.zeros((48, 56, 4))
+    fg[8:30, 6:30] = [0.7, 0.5, 0.2, 1.0]
+    bg = np.ones((48, 56, 4))
+    bg[..., :3] = rng.random((48, 56, 3))
+    for cf, cb in ((-5.5, 4.0), (-5.0, 0.0)):
+        sc = dc.Scene([dc.Layer(fg, coc=cf), dc.Layer(bg, coc=cb)])
+        ref = dc.render(sc, model="rpb", aperture=ap, backend="opencl", samples=8192)
+        auto = dc.render(sc, model="auto", aperture=ap, backend="opencl", samples=512)
+        coombs = dc.render(sc, model="coombs", aperture=ap, backend="opencl")
+        assert rel_l2(auto, ref) < 2e-3 and rel_l2(coombs, ref) > 3 * rel_l2(auto, ref)
