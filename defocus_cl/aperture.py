@@ -633,6 +633,64 @@ def _as_grey(image, label):
     return a
 
 
+def _rim_polygons(w):
+    """For a two-level image (a uniform shape whose rim pixels are area-antialiased: at least as
+    many pixels at the top value as in between), each rim pixel's covered part: the pixel square
+    cut by a straight edge across the local gradient, placed so that the part's area is the
+    pixel's value over the top value.  Returns ``(iy, ix, px, py, cnt)`` (polygons in the pixel
+    units of ``w``, pixel ``(i, j)`` spanning ``[j, j + 1] x [i, i + 1]``), or None."""
+    top = w.max()
+    part = (w > 0) & (w < top)
+    if not part.any() or np.count_nonzero(w == top) < np.count_nonzero(part):
+        return None
+    gy, gx = np.gradient(np.pad(w, 1))
+    gy, gx = gy[1:-1, 1:-1], gx[1:-1, 1:-1]
+    norm = np.hypot(gx, gy)
+    iy, ix = np.nonzero(part & (norm > 0))
+    if iy.size == 0:
+        return None
+    nx, ny = -gx[iy, ix] / norm[iy, ix], -gy[iy, ix] / norm[iy, ix]   # outward: towards lower values
+    frac = w[iy, ix] / top
+    cx, cy = ix + 0.5, iy + 0.5
+    sq_x = np.stack([ix, ix + 1.0, ix + 1.0, ix], axis=1).astype(np.float64)
+    sq_y = np.stack([iy, iy, iy + 1.0, iy + 1.0], axis=1).astype(np.float64)
+    four = np.full(iy.size, 4, dtype=np.int64)
+    lo = -0.5 * (np.abs(nx) + np.abs(ny))
+    hi = -lo
+    for _ in range(48):  # bisection on the edge's offset: the cut part's area is monotone in it
+        t = 0.5 * (lo + hi)
+        px, py, cnt = _clip_halfplane(sq_x, sq_y, four, nx, ny, nx * cx + ny * cy + t)
+        small = _shoelace(px, py, cnt) < frac
+        lo, hi = np.where(small, t, lo), np.where(small, hi, t)
+    t = 0.5 * (lo + hi)
+    px, py, cnt = _clip_halfplane(sq_x, sq_y, four, nx, ny, nx * cx + ny * cy + t)
+    return iy, ix, px, py, cnt
+
+
+def _scatter_rim(k, h, rim, mass, to_x, to_y):
+    """Add each rim polygon's ``mass`` to the kernel pixels ``[d - 1/2, d + 1/2]^2`` it covers,
+    in proportion to the covered areas (polygons mapped to kernel pixels by ``to_x``/``to_y``)."""
+    iy, ix, px, py, cnt = rim
+    X, Y = to_x(px), to_y(py)
+    valid = np.arange(px.shape[1])[None, :] < cnt[:, None]
+    big = np.where(valid, X, -np.inf).max(axis=1), np.where(valid, Y, -np.inf).max(axis=1)
+    small = np.where(valid, X, np.inf).min(axis=1), np.where(valid, Y, np.inf).min(axis=1)
+    dx0, dy0 = np.floor(small[0] + 0.5).astype(np.int64), np.floor(small[1] + 0.5).astype(np.int64)
+    mx = int((np.floor(big[0] + 0.5).astype(np.int64) - dx0).max()) + 1
+    my = int((np.floor(big[1] + 0.5).astype(np.int64) - dy0).max()) + 1
+    total = _shoelace(X, Y, cnt)
+    for a in range(my):
+        for b in range(mx):
+            dx, dy = dx0 + b, dy0 + a
+            qx, qy, qc = X, Y, cnt
+            for (u, v, c) in ((1.0, 0.0, dx + 0.5), (-1.0, 0.0, -(dx - 0.5)),
+                              (0.0, 1.0, dy + 0.5), (0.0, -1.0, -(dy - 0.5))):
+                qx, qy, qc = _clip_halfplane(qx, qy, qc, u, v, c)
+            area = _shoelace(qx, qy, qc)
+            hit = (area > 0) & (total > 0)
+            np.add.at(k, (dy[hit] + h, dx[hit] + h), mass[hit] * area[hit] / total[hit])
+
+
 class ImageAperture(Aperture):
     """An aperture from an image: a photographed out-of-focus point light, an oval, any shape.
 
@@ -699,6 +757,13 @@ class ImageAperture(Aperture):
         w = np.ascontiguousarray(w)
         w.flags.writeable = False
         self._w = w
+        #: rim pixels of a two-level shape, each cut by its straight edge (area coverage only)
+        self._rim = _rim_polygons(w)
+        if self._rim is not None:
+            inner = w.copy()
+            inner[self._rim[0], self._rim[1]] = 0.0
+            self._rim_mass = w[self._rim[0], self._rim[1]]
+            self._w_inner = inner
         ny, nx = np.nonzero(w)
         fx = np.maximum(np.abs(self._ex[nx]), np.abs(self._ex[nx + 1]))
         fy = np.maximum(np.abs(self._ey[ny]), np.abs(self._ey[ny + 1]))
@@ -721,14 +786,21 @@ class ImageAperture(Aperture):
     def _kernel(self, c, ray):
         sgn = 1.0 if c > 0 else -1.0
         s = abs(c)
+        rim = self._rim if not ray else None
         w, ex, ey = self._w, self._ex * s, self._ey * s
+        spread = w if rim is None else self._w_inner
         if sgn < 0:  # point reflection: the image rotated by 180 degrees
-            w, ex, ey = w[::-1, ::-1], -ex[::-1], -ey[::-1]
+            w, ex, ey, spread = w[::-1, ::-1], -ex[::-1], -ey[::-1], spread[::-1, ::-1]
         ax, hx, lox, hix, fullx = _axis_weights(ex, ray)
         ay, hy, loy, hiy, fully = _axis_weights(ey, ray)
         h = max(hx, hy)
         k = np.zeros((2 * h + 1, 2 * h + 1))
-        k[h - hy:h + hy + 1, h - hx:h + hx + 1] = ay @ w @ ax.T
+        k[h - hy:h + hy + 1, h - hx:h + hx + 1] = ay @ spread @ ax.T
+        if rim is not None:  # rim pixels: their covered part, not their whole square
+            R = self.radius
+            x0, y0 = self._ex[0], self._ey[0]
+            _scatter_rim(k, h, rim, self._rim_mass, lambda u: sgn * s * (x0 + u / R),
+                         lambda v: sgn * s * (y0 + v / R))
         # a kernel pixel that sees one image value v gets exactly v / (pixel area), so that
         # equal weights stay equal (the span structure of a uniform shape is exact)
         kmin, kmax = _range_extrema(w, lox, hix, loy, hiy)
@@ -736,6 +808,9 @@ class ImageAperture(Aperture):
         uniform = (kmin == kmax) & fully[:, None] & fullx[None, :]
         sub = k[h - hy:h + hy + 1, h - hx:h + hx + 1]
         sub[uniform] = kmax[uniform] / area
+        # a pixel covered to rounding (the sum of its parts) is full: it joins its row's span
+        full = self._w.max() / area
+        k[k >= full * (1.0 - 1e-9)] = full
         k[k < 1e-300] = 0.0
         return k
 

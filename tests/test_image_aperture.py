@@ -35,15 +35,17 @@ def _same(k, ref):
     return rel_l2(_padded(k, n), _padded(ref, n))
 
 
-@pytest.mark.parametrize("r", [8.0, 8.3, 13.7, 32.0, -8.0, -20.5])
+@pytest.mark.parametrize("r", [8.0, 8.3, 13.7, 32.0, 96.0, -8.0, -20.5])
 def test_a_rasterised_disk_is_the_disk(disk_image, r):
     ap = ImageAperture(disk_image)
     assert ap.radius == 256.5
     assert _same(ap.footprint(r).weights, Disk().footprint(r).weights) < 1e-3
-    assert _same(ap.ray_footprint(r).weights, Disk().ray_footprint(r).weights) < 1e-3
+    # the ray kernel takes every image pixel as a uniform square (no rim edges): 2.2e-3 at r = 96
+    tol = 1e-3 if abs(r) <= 32 else 3e-3
+    assert _same(ap.ray_footprint(r).weights, Disk().ray_footprint(r).weights) < tol
 
 
-@pytest.mark.parametrize("r", [8.0, 21.3, 32.0, -11.0])
+@pytest.mark.parametrize("r", [8.0, 21.3, 96.0, -11.0])
 def test_a_rasterised_polygon_is_the_polygon_and_reflects_in_front(hexagon_image, r):
     ap = ImageAperture(hexagon_image)
     assert _same(ap.footprint(r).weights, Polygon(6).footprint(r).weights) < 1e-3
