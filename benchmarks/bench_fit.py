@@ -247,9 +247,9 @@ def main(argv=None):
     for r, d, dr, h in acc:
         L.append(f"| {r:g} | {d:.2e} | {dr:.2e} | {h:.2e} |")
     L += ["",
-          "Each image pixel is taken as a uniform square; where a kernel pixel cuts a rim pixel of the image the "
-          "split is approximate, so the error grows as the kernel approaches the image's own resolution "
-          "(513 px across a kernel of 2r + 1).",
+          "The area-coverage footprint cuts each rim pixel of a two-level image (a uniform, antialiased shape) by "
+          "a straight edge across the local gradient; the ray kernel takes every image pixel as a uniform square, "
+          "so its error grows as the kernel approaches the image's resolution (513 px across 2r + 1).",
           "",
           f"## 4. Convolution cost, OpenCL, {a.size}^2 RGBA float32, device to device (median of {a.repeat})",
           "",

@@ -699,12 +699,14 @@ class ImageAperture(Aperture):
     shape is centred on its centroid and normalised; ``radius`` image pixels map to the layer's
     blur radius ``|c|`` (default: half the image's larger side, so a shape drawn to touch the
     frame has radius ``|c|``; ``"moment"``: the radius of the disk with the same second moment).
-    The kernel at ``c`` is the exact area coverage of the scaled image (each image pixel a
-    uniform square), point-reflected (rotated 180 degrees) for ``c < 0`` as the thin lens does;
+    The kernel at ``c`` is the area coverage of the scaled image (each image pixel a uniform
+    square; in a two-level image -- a uniform, antialiased shape -- each rim pixel the part of its
+    square behind a straight edge across the local gradient, which covers the pixel's value),
+    point-reflected (rotated 180 degrees) for ``c < 0`` as the thin lens does;
     pixels that see only one image value get exactly that weight, so a shape whose kernel rows
     are single spans convolves in O(r) per pixel.  The ray model draws its samples from the
     image (low-discrepancy points weighted by the image), and :meth:`ray_footprint` is exactly
-    what they converge to.
+    what they converge to (the image's uniform squares against the bilinear tent).
 
     Examples
     --------
