@@ -219,3 +219,33 @@ depth = 4.0
     assert cli.main(["fit", str(tmp_path / "scene.toml"), str(tmp_path / "photo.exr"), "-o",
                      str(out / "x.png")]) == 1
     assert ".toml or .exr" in capsys.readouterr().err
+
+
+def test_fitted_scene_as_layered_exr(tmp_path):
+    require_module("OpenImageIO")
+    require_opencl()
+    from defocus_cl import io as dio
+    from defocus_cl.fitting import write_fitted_scene
+    rng = np.random.default_rng(6)
+    plane = _texture(rng).astype(np.float32)
+    dio.write_image(tmp_path / "p.exr", plane)
+    (tmp_path / "s.toml").write_text('[[layers]]\nname = "p"\nimage = "p.exr"\ncoc = 1.0\n')
+    photo = dc.render(dc.Scene([dc.Layer(plane, coc=2.5)]), model="auto", backend="opencl")
+    r = dc.fit(dc.load_scene(tmp_path / "s.toml").scene, photo, backend="opencl", tol=0.05)
+    write_fitted_scene(r, tmp_path / "s.toml", tmp_path / "fit.exr")
+    sf = dc.load_scene(tmp_path / "fit.exr")
+    assert sf.scene.cocs == pytest.approx([2.5], abs=0.05) and sf.defaults["model"] == "auto"
+    with pytest.raises(ValueError, match=".toml or .exr"):
+        write_fitted_scene(r, tmp_path / "s.toml", tmp_path / "fit.png")
+
+
+def test_benchmarks_md_copies_the_thesis_fit_table(tmp_path):
+    from defocus_cl.bench.report import fit_section
+    md = tmp_path / "bench_fit.md"
+    md.write_text("# x\n\n- **date**: 2026-12-16 10:00 UTC\n\n## 1. The thesis' situation (8x8)\n\nintro\n\n"
+                  "| a | b |\n|---|---|\n| 1 | 2 |\n\n## 2. next\n\nother\n")
+    lines = fit_section(lambda p: "benchmarks/results/bench_fit.md", md)
+    text = "\n".join(lines)
+    assert lines[0].startswith("## Fitting the blur") and "| 1 | 2 |" in text and "other" not in text
+    assert "2026-12-16 10:00 UTC" in text and "The thesis' situation (8x8):" in text
+    assert "python benchmarks/bench_fit.py" in "\n".join(fit_section(str, tmp_path / "missing.md"))
