@@ -19,7 +19,7 @@ Sections, all in one run on the same machine:
    / ``polygon:6`` (relative L2 of the kernels).
 4. **ImageAperture cost**: OpenCL convolution of a ``--size``^2 RGBA image (device to device,
    median of ``--repeat``) with ``disk``, the disk image, the hexagon image and a soft image (a
-   Gaussian blob: no equal-weight runs, the direct path), at r = 8, 32, 96.
+   Gaussian blob: no equal-weight runs, the direct path), at r = 8, 32, 96, timed round robin.
 5. **Time to fit two radii** on a ``--size``^2 two-layer scene (a textured disk in front at
    c = -5, a textured background at c = +3, start -2 / +1), on each backend: what a user waits
    for, renders, radii.
@@ -139,21 +139,23 @@ def cost(size, repeat, A, P):
     yy, xx = np.mgrid[:65, :65]
     soft = ImageAperture(np.exp(-((xx - 32.0) ** 2 + (yy - 32.0) ** 2) / (2 * 12.0 ** 2)), radius=32.0)
     rows = []
+    apertures = (("disk", Disk()), ("disk image", A), ("hexagon image", P), ("soft image", soft))
     for r in (8.0, 32.0, 96.0):
-        base = None
-        for label, ap in (("disk", Disk()), ("disk image", A), ("hexagon image", P), ("soft image", soft)):
-            fp = ap.footprint(r)
-            plan = be.conv.plan(fp)
+        fps = [ap.footprint(r) for _, ap in apertures]
+        for fp in fps:
             be.download(be.convolve(img, fp))  # warm-up: tables, kernels
-            ts = []
-            for _ in range(repeat):
+        ts = [[] for _ in fps]
+        for _ in range(repeat):  # round robin: a load change on the shared machine hits every aperture
+            for i, fp in enumerate(fps):
                 t0 = time.perf_counter()
                 out = be.convolve(img, fp)
                 be.rt.queue.finish()
-                ts.append(time.perf_counter() - t0)
+                ts[i].append(time.perf_counter() - t0)
                 del out
-            t = float(np.median(ts))
-            base = t if base is None else base
+        base = float(np.median(ts[0]))
+        for (label, _), fp, t in zip(apertures, fps, ts):
+            plan = be.conv.plan(fp)
+            t = float(np.median(t))
             rows.append((r, label, plan.path, plan.n_spans, plan.n_taps, t * 1e3, t / base))
     return rows
 
@@ -185,7 +187,7 @@ def main(argv=None):
     p.add_argument("--size", type=int, default=1024)
     p.add_argument("--thesis", default="480x320")
     p.add_argument("--samples", type=int, default=2048)
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="tiny inputs (a test that the script runs)")
     p.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "bench_fit.md"))
     a = p.parse_args(argv)
@@ -251,7 +253,8 @@ def main(argv=None):
           "a straight edge across the local gradient; the ray kernel takes every image pixel as a uniform square, "
           "so its error grows as the kernel approaches the image's resolution (513 px across 2r + 1).",
           "",
-          f"## 4. Convolution cost, OpenCL, {a.size}^2 RGBA float32, device to device (median of {a.repeat})",
+          f"## 4. Convolution cost, OpenCL, {a.size}^2 RGBA float32, device to device (median of {a.repeat}, "
+          "the apertures timed round robin)",
           "",
           "| r | aperture | path | spans | taps | ms | vs disk |",
           "|---|---|---|---|---|---|---|"]
