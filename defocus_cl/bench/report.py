@@ -486,7 +486,7 @@ def fit_section(rel, path=None):
     L.append(f"From [`{rel(path)}`]({rel(path)}) (`python benchmarks/bench_fit.py`, run {date}; copied here "
              "when this file is generated), which also has the area-coverage bias, image apertures against the "
              "built-in ones, their convolution cost and the time to fit two radii on each backend. "
-             + lines[start][3:].strip() + ":")
+             + lines[start][3:].strip().partition(". ")[2] + ":")
     L += lines[start + 1:end]
     if L[-1].strip():
         L.append("")
