@@ -638,7 +638,8 @@ def _rim_polygons(w):
     many pixels at the top value as in between), each rim pixel's covered part: the pixel square
     cut by a straight edge across the local gradient, placed so that the part's area is the
     pixel's value over the top value.  Returns ``(iy, ix, px, py, cnt)`` (polygons in the pixel
-    units of ``w``, pixel ``(i, j)`` spanning ``[j, j + 1] x [i, i + 1]``), or None."""
+    units of ``w``, pixel ``(i, j)`` spanning ``[j, j + 1] x [i, i + 1]``) and each cut's half-plane
+    ``(nx, ny, off)`` (the covered part is ``nx x + ny y <= off``), or None."""
     top = w.max()
     part = (w > 0) & (w < top)
     if not part.any() or np.count_nonzero(w == top) < np.count_nonzero(part):
@@ -662,15 +663,15 @@ def _rim_polygons(w):
         px, py, cnt = _clip_halfplane(sq_x, sq_y, four, nx, ny, nx * cx + ny * cy + t)
         small = _shoelace(px, py, cnt) < frac
         lo, hi = np.where(small, t, lo), np.where(small, hi, t)
-    t = 0.5 * (lo + hi)
-    px, py, cnt = _clip_halfplane(sq_x, sq_y, four, nx, ny, nx * cx + ny * cy + t)
-    return iy, ix, px, py, cnt
+    off = nx * cx + ny * cy + 0.5 * (lo + hi)
+    px, py, cnt = _clip_halfplane(sq_x, sq_y, four, nx, ny, off)
+    return iy, ix, px, py, cnt, (nx, ny, off)
 
 
 def _scatter_rim(k, h, rim, mass, to_x, to_y):
     """Add each rim polygon's ``mass`` to the kernel pixels ``[d - 1/2, d + 1/2]^2`` it covers,
     in proportion to the covered areas (polygons mapped to kernel pixels by ``to_x``/``to_y``)."""
-    iy, ix, px, py, cnt = rim
+    iy, ix, px, py, cnt, _ = rim
     X, Y = to_x(px), to_y(py)
     valid = np.arange(px.shape[1])[None, :] < cnt[:, None]
     big = np.where(valid, X, -np.inf).max(axis=1), np.where(valid, Y, -np.inf).max(axis=1)
@@ -689,6 +690,74 @@ def _scatter_rim(k, h, rim, mass, to_x, to_y):
             area = _shoelace(qx, qy, qc)
             hit = (area > 0) & (total > 0)
             np.add.at(k, (dy[hit] + h, dx[hit] + h), mass[hit] * area[hit] / total[hit])
+
+
+def _moments(px, py, cnt):
+    """Signed integrals of ``1, x, y, x y`` over many polygons (padded vertex arrays; the sign
+    is the vertex order's, as the shoelace formula's)."""
+    P, V = px.shape
+    idx = np.arange(V)
+    nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
+    rows = np.arange(P)[:, None]
+    x1, y1 = px[rows, nxt], py[rows, nxt]
+    cr = np.where(idx[None, :] < cnt[:, None], px * y1 - x1 * py, 0.0)
+    m0 = cr.sum(axis=1) / 2.0
+    mx = ((px + x1) * cr).sum(axis=1) / 6.0
+    my = ((py + y1) * cr).sum(axis=1) / 6.0
+    mxy = ((px * y1 + 2.0 * px * py + 2.0 * x1 * y1 + x1 * py) * cr).sum(axis=1) / 24.0
+    return m0, mx, my, mxy
+
+
+def _splat_cells(k, h, px, py, cnt, i, j, density):
+    """Add polygon ``p`` (density ``density[p]``), clipped to the unit cell ``[i, i + 1] x
+    [j, j + 1]``, to the four lattice points of that cell with bilinear weights:
+    ``k[d] += int density tent(u - d) du``, exactly (the tent is bilinear in the cell)."""
+    for (u, v, c) in ((1.0, 0.0, i + 1.0), (-1.0, 0.0, -i), (0.0, 1.0, j + 1.0), (0.0, -1.0, -j)):
+        px, py, cnt = _clip_halfplane(px, py, cnt, u, v, c)
+    # (a cell beyond the kernel's 2 h + 1 lattice points holds only a rounding sliver)
+    hit = (cnt >= 3) & (i >= -h) & (i < h) & (j >= -h) & (j < h)
+    if not hit.any():
+        return
+    px, py, cnt, i, j, density = px[hit], py[hit], cnt[hit], i[hit], j[hit], density[hit]
+    m0, mx, my, mxy = _moments(px - i[:, None], py - j[:, None], cnt)   # in the cell's own frame
+    for (ox, oy, m) in ((0, 0, m0 - mx - my + mxy), (1, 0, mx - mxy), (0, 1, my - mxy), (1, 1, mxy)):
+        np.add.at(k, (j + oy + h, i + ox + h), density * m)
+
+
+def _splat_rim(k, h, rim, mass, to_x, to_y):
+    """Add each rim polygon's ``mass``, spread uniformly over it, to the kernel ``k`` against the
+    bilinear tent around each kernel pixel (polygons mapped to kernel pixels by ``to_x``/``to_y``)."""
+    iy, ix, px, py, cnt, _ = rim
+    X, Y = to_x(px), to_y(py)
+    valid = np.arange(px.shape[1])[None, :] < cnt[:, None]
+    x0 = np.floor(np.where(valid, X, np.inf).min(axis=1)).astype(np.int64)
+    y0 = np.floor(np.where(valid, Y, np.inf).min(axis=1)).astype(np.int64)
+    # cells [i, i + 1] with floor(min) <= i < max: a polygon ending on a lattice line stops there
+    mx = max(int((np.ceil(np.where(valid, X, -np.inf).max(axis=1)).astype(np.int64) - x0).max()), 1)
+    my = max(int((np.ceil(np.where(valid, Y, -np.inf).max(axis=1)).astype(np.int64) - y0).max()), 1)
+    total = _moments(X, Y, cnt)[0]   # signed as the moments are: their ratio is the share
+    ok = total != 0
+    X, Y, cnt, x0, y0 = X[ok], Y[ok], cnt[ok], x0[ok], y0[ok]
+    density = mass[ok] / total[ok]
+    for a in range(my):
+        for b in range(mx):
+            _splat_cells(k, h, X, Y, cnt, x0 + b, y0 + a, density)
+
+
+def polygon_ray_coverage(vertices) -> np.ndarray:
+    """A uniform polygon (``vertices`` ``(n, 2)`` in pixels, x then y, about the centre)
+    convolved with the bilinear tent, sampled at pixel centres: what rays with bilinear taps
+    converge to, exactly (the polygon's :func:`disk_ray_coverage`).  Returns ``(2 h + 1)^2``
+    weights, ``h = floor(max |v| + 1)``, summing to the polygon's area."""
+    v = np.asarray(vertices, dtype=np.float64)
+    h = int(math.floor(float(np.abs(v).max()) + 1.0))
+    cells = np.arange(-h, h, dtype=np.int64)
+    I, J = (a.ravel() for a in np.meshgrid(cells, cells))
+    k = np.zeros((2 * h + 1, 2 * h + 1))
+    _splat_cells(k, h, np.tile(v[:, 0], (I.size, 1)), np.tile(v[:, 1], (I.size, 1)),
+                 np.full(I.size, len(v), dtype=np.int64), I, J, np.ones(I.size))
+    # the shoelace sign follows the vertex order: a clockwise polygon integrates negative
+    return np.maximum(k if k.sum() >= 0 else -k, 0.0)
 
 
 class ImageAperture(Aperture):
@@ -788,7 +857,7 @@ class ImageAperture(Aperture):
     def _kernel(self, c, ray):
         sgn = 1.0 if c > 0 else -1.0
         s = abs(c)
-        rim = self._rim if not ray else None
+        rim = self._rim
         w, ex, ey = self._w, self._ex * s, self._ey * s
         spread = w if rim is None else self._w_inner
         if sgn < 0:  # point reflection: the image rotated by 180 degrees
@@ -801,13 +870,20 @@ class ImageAperture(Aperture):
         if rim is not None:  # rim pixels: their covered part, not their whole square
             R = self.radius
             x0, y0 = self._ex[0], self._ey[0]
-            _scatter_rim(k, h, rim, self._rim_mass, lambda u: sgn * s * (x0 + u / R),
-                         lambda v: sgn * s * (y0 + v / R))
-        # a kernel pixel that sees one image value v gets exactly v / (pixel area), so that
-        # equal weights stay equal (the span structure of a uniform shape is exact)
+            (_splat_rim if ray else _scatter_rim)(k, h, rim, self._rim_mass, lambda u: sgn * s * (x0 + u / R),
+                                                  lambda v: sgn * s * (y0 + v / R))
+        # a kernel pixel that sees one image value v (and no rim pixel's edge) gets exactly
+        # v / (pixel area), so that equal weights stay equal (the span structure of a uniform
+        # shape is exact)
         kmin, kmax = _range_extrema(w, lox, hix, loy, hiy)
         area = (ex[1] - ex[0]) * (ey[1] - ey[0])
         uniform = (kmin == kmax) & fully[:, None] & fullx[None, :]
+        if rim is not None:
+            edge = np.zeros(w.shape)
+            edge[rim[0], rim[1]] = 1.0
+            if sgn < 0:
+                edge = edge[::-1, ::-1]
+            uniform &= _range_extrema(edge, lox, hix, loy, hiy)[1] == 0
         sub = k[h - hy:h + hy + 1, h - hx:h + hx + 1]
         sub[uniform] = kmax[uniform] / area
         # a pixel covered to rounding (the sum of its parts) is full: it joins its row's span
@@ -841,7 +917,8 @@ class ImageAperture(Aperture):
 
     def samples(self, n):
         """Points of a low-discrepancy (R2) sequence over the shape's bounding box, each
-        weighted by the image value under it; points on zero pixels are dropped."""
+        weighted by the image value under it (in a two-level image, a rim pixel's covered part
+        weighs the top value and the rest 0, as in the kernels); points of weight 0 are dropped."""
         n = positive_int("samples", n)
         w = self._w
         fill = np.count_nonzero(w) / w.size
@@ -857,6 +934,15 @@ class ImageAperture(Aperture):
         x = self._ex[0] + u * (self._ex[-1] - self._ex[0])
         y = self._ey[0] + v * (self._ey[-1] - self._ey[0])
         wt = w[py, px]
+        if self._rim is not None:  # a rim pixel of a two-level shape: its covered part, at the top value
+            iy, ix, _, _, _, (nx, ny, off) = self._rim
+            at = np.full(w.shape, -1, dtype=np.int64)
+            at[iy, ix] = np.arange(iy.size)
+            q = at[py, px]
+            on = q >= 0
+            qq = q[on]
+            inside = nx[qq] * (u[on] * W) + ny[qq] * (v[on] * H) <= off[qq]
+            wt[on] = np.where(inside, w.max(), 0.0)
         keep = wt > 0
         s = np.stack([x[keep], y[keep]], axis=1)
         wt = wt[keep]

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from defocus_cl.aperture import Disk, ImageAperture, Polygon, get_aperture
+from defocus_cl.aperture import Disk, ImageAperture, Polygon, disk_ray_coverage, get_aperture, polygon_ray_coverage
 
 from conftest import assert_close, brute_convolve, rel_l2, require_module
 
@@ -35,20 +35,37 @@ def _same(k, ref):
     return rel_l2(_padded(k, n), _padded(ref, n))
 
 
-@pytest.mark.parametrize("r", [8.0, 8.3, 13.7, 32.0, 96.0, -8.0, -20.5])
+@pytest.mark.parametrize("r", [8.0, 8.3, 13.7, 16.0, 32.0, 64.0, 96.0, -8.0, -20.5])
 def test_a_rasterised_disk_is_the_disk(disk_image, r):
     ap = ImageAperture(disk_image)
     assert ap.radius == 256.5
     assert _same(ap.footprint(r).weights, Disk().footprint(r).weights) < 1e-3
-    # the ray kernel takes every image pixel as a uniform square (no rim edges): 2.2e-3 at r = 96
-    tol = 1e-3 if abs(r) <= 32 else 3e-3
-    assert _same(ap.ray_footprint(r).weights, Disk().ray_footprint(r).weights) < tol
+    # the ray kernel: the same rim edges, against the bilinear tent (6.8e-5 at r = 96)
+    assert _same(ap.ray_footprint(r).weights, Disk().ray_footprint(r).weights) < 1e-3
 
 
-@pytest.mark.parametrize("r", [8.0, 21.3, 96.0, -11.0])
+def test_polygon_ray_coverage_is_the_polygon_against_the_tent():
+    """The exact ray kernel of a polygon: a rectangle's is the product of two 1-D tent integrals,
+    and a many-sided polygon's is the disk's (up to the area the polygon misses)."""
+    def tent_cdf(t):
+        t = np.clip(t, -1.0, 1.0)
+        return np.where(t < 0, 0.5 * (t + 1.0) ** 2, 1.0 - 0.5 * (1.0 - t) ** 2)
+    a, b = 3.3, 1.7
+    k = polygon_ray_coverage([(-a, -b), (a, -b), (a, b), (-a, b)])
+    d = np.arange(k.shape[0]) - k.shape[0] // 2
+    want = np.outer(tent_cdf(b - d) - tent_cdf(-b - d), tent_cdf(a - d) - tent_cdf(-a - d))
+    assert np.abs(k - want).max() < 1e-12 and abs(k.sum() - 4 * a * b) < 1e-12
+    assert np.abs(polygon_ray_coverage([(-a, -b), (-a, b), (a, b), (a, -b)]) - k).max() < 1e-12   # either order
+    for r in (5.3, 20.0):
+        assert _same(polygon_ray_coverage(Polygon(256).vertices(r)), disk_ray_coverage(r)) < 5e-4
+
+
+@pytest.mark.parametrize("r", [8.0, 16.0, 21.3, 32.0, 64.0, 96.0, -11.0])
 def test_a_rasterised_polygon_is_the_polygon_and_reflects_in_front(hexagon_image, r):
     ap = ImageAperture(hexagon_image)
     assert _same(ap.footprint(r).weights, Polygon(6).footprint(r).weights) < 1e-3
+    ray = polygon_ray_coverage(Polygon(6).vertices(r))
+    assert _same(ap.ray_footprint(r).weights, ray / ray.sum()) < 1e-3
     # in front of the focus plane the kernel is the image rotated by 180 degrees
     assert rel_l2(ap.footprint(-abs(r)).weights, ap.footprint(abs(r)).weights[::-1, ::-1]) < 1e-12
 
@@ -149,6 +166,29 @@ def test_ray_samples_converge_to_the_ray_footprint():
     # a point light's image is the kernel mirrored (gather form)
     psf = out[20 - h:20 + h + 1, 20 - h:20 + h + 1][::-1, ::-1]
     assert rel_l2(psf, k) < 0.03
+
+
+@pytest.mark.parametrize("c", [16.0, -16.0])
+def test_a_coarse_disk_image_magnified_keeps_its_edges_in_rays_and_kernel(c):
+    """A 17^2 antialiased disk at c = 16 (an image pixel ~2 kernel pixels): the rim edges keep
+    the ray kernel at the disk's, and the ray samples converge to that kernel (taken as uniform
+    squares, kernel and samples are 8.5e-2 off the disk)."""
+    small = Disk().footprint(8.5).weights
+    ap = ImageAperture(small / small.max())
+    k, ref = ap.ray_footprint(c).weights, Disk().ray_footprint(c).weights
+    assert _same(k, ref) < 0.02
+    # what the rays converge to: each sample's bilinear taps at c s (gather form)
+    s, w = ap.ray_samples(200000)
+    h = k.shape[0] // 2
+    p = c * s + h
+    i = np.floor(p).astype(np.int64)
+    f = p - i
+    got = np.zeros_like(k)
+    for ox in (0, 1):
+        for oy in (0, 1):
+            np.add.at(got, (i[:, 1] + oy, i[:, 0] + ox),
+                      w * (f[:, 0] if ox else 1 - f[:, 0]) * (f[:, 1] if oy else 1 - f[:, 1]))
+    assert rel_l2(got, k) < 5e-3 and _same(got, ref) < 0.02
 
 
 def test_file_scene_file_and_cli(tmp_path, disk_image, capsys):
