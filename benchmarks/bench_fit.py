@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 import defocus_cl as dc
-from defocus_cl.aperture import Disk, ImageAperture, Polygon
+from defocus_cl.aperture import Disk, ImageAperture, Polygon, polygon_ray_coverage
 
 
 def _load():
@@ -124,9 +124,11 @@ def accuracy():
     A, P = ImageAperture(disk_img / disk_img.max()), ImageAperture(hex_img / hex_img.max())
     rows = []
     for r in (2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 96.0):
+        hex_ray = polygon_ray_coverage(Polygon(6).vertices(r))
         rows.append((r, _rel(A.footprint(r).weights, Disk().footprint(r).weights),
                      _rel(A.ray_footprint(r).weights, Disk().ray_footprint(r).weights),
-                     _rel(P.footprint(r).weights, Polygon(6).footprint(r).weights)))
+                     _rel(P.footprint(r).weights, Polygon(6).footprint(r).weights),
+                     _rel(P.ray_footprint(r).weights, hex_ray / hex_ray.sum())))
     return rows, A, P
 
 
@@ -244,14 +246,18 @@ def main(argv=None):
           "",
           "## 3. ImageAperture of a rasterised shape (513^2, exact area coverage) against the built-in aperture",
           "",
-          "| r | disk image vs disk (rel L2) | ray kernel vs disk's | hexagon image vs polygon:6 |",
-          "|---|---|---|---|"]
-    for r, d, dr, h in acc:
-        L.append(f"| {r:g} | {d:.2e} | {dr:.2e} | {h:.2e} |")
+          "| r | disk image vs disk (rel L2) | ray kernel vs disk's | hexagon image vs polygon:6 "
+          "| ray kernel vs polygon:6's (exact, tent) |",
+          "|---|---|---|---|---|"]
+    for r, d, dr, h, hr in acc:
+        L.append(f"| {r:g} | {d:.2e} | {dr:.2e} | {h:.2e} | {hr:.2e} |")
     L += ["",
-          "The area-coverage footprint cuts each rim pixel of a two-level image (a uniform, antialiased shape) by "
-          "a straight edge across the local gradient; the ray kernel takes every image pixel as a uniform square, "
-          "so its error grows as the kernel approaches the image's resolution (513 px across 2r + 1).",
+          "Both kernels cut each rim pixel of a two-level image (a uniform, antialiased shape) by a straight edge "
+          "across the local gradient; the area footprint takes each kernel pixel's share of the cut parts, the ray "
+          "kernel integrates them against the bilinear tent (the ray samples weigh the same cut parts). "
+          "`polygon:6`'s own `ray_footprint` is its area coverage; the last column compares with the exact "
+          "tent-smoothed hexagon (`aperture.polygon_ray_coverage`). The error grows as the kernel approaches "
+          "the image's resolution (513 px across 2r + 1).",
           "",
           f"## 4. Convolution cost, OpenCL, {a.size}^2 RGBA float32, device to device (median of {a.repeat}, "
           "the apertures timed round robin)",

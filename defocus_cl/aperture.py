@@ -774,8 +774,9 @@ class ImageAperture(Aperture):
     point-reflected (rotated 180 degrees) for ``c < 0`` as the thin lens does;
     pixels that see only one image value get exactly that weight, so a shape whose kernel rows
     are single spans convolves in O(r) per pixel.  The ray model draws its samples from the
-    image (low-discrepancy points weighted by the image), and :meth:`ray_footprint` is exactly
-    what they converge to (the image's uniform squares against the bilinear tent).
+    image (low-discrepancy points weighted by the image; in a two-level image a rim pixel's
+    covered part at the top value), and :meth:`ray_footprint` is exactly what they converge to
+    (the same squares and cut rim pixels integrated against the bilinear tent).
 
     Examples
     --------
