@@ -68,6 +68,20 @@ def worker_env(workers, cores=None) -> dict:
     return {"POCL_MAX_PTHREAD_COUNT": share, "OMP_NUM_THREADS": share}
 
 
+#: Dask settings of the embedded cluster only (a cluster of the user's keeps its own): with
+#: nothing to run, Dask's defaults cost an idle scheduler and worker ~0.13 s of CPU per second
+#: (the worker's statistical profiler samples its threads every 10 ms, the GIL monitor every
+#: 1 ms, the memory monitors every 0.1 s), ~13 ms of each 0.1 s frame on this machine
+#: (benchmarks/results/bench_distributed.md).  The dashboard's Profile page stays empty.
+QUIET_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.tick.interval": "200ms",
+}
+
+
 @contextlib.contextmanager
 def cluster(workers=None, scheduler=None, *, dashboard_address=None):
     """Yield a ``distributed.Client``: of an embedded ``LocalCluster`` of ``workers`` worker
@@ -96,7 +110,8 @@ def cluster(workers=None, scheduler=None, *, dashboard_address=None):
         # the nanny's MALLOC_TRIM_THRESHOLD_ (glibc returns freed memory at once) makes each
         # frame's large arrays fault their pages in again: the workers keep glibc's default,
         # as the serial process does
-        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                              **QUIET_CONFIG}):
             owned = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, env=worker_env(n),
                 dashboard_address=dashboard_address or ":0", silence_logs=logging.ERROR)
@@ -242,15 +257,86 @@ def _frame_task(source, job, backend, nonfinite, options, write, attributes):
     return ("ok", job.index, time.perf_counter() - t0)
 
 
-def _pass_task(scene, plan, p, k, backend):
-    """Run pass ``p`` of ``plan`` on a worker: ``("ok", k, (region, pixels))`` or ``("error", k, exc)``."""
+def _frames_task(source, jobs, backend, nonfinite, options, write, attributes):
+    """Frames ``jobs`` (a few consecutive ones, :func:`_batch`) one after another on a worker:
+    ``("ok", index of the first, number of frames)`` or the first failing frame's ``("error", index, exc)``."""
+    for job in jobs:
+        status, i, value = _frame_task(source, job, backend, nonfinite, options, write, attributes)
+        if status == "error":
+            return status, i, value
+    return ("ok", jobs[0].index, len(jobs))
+
+
+def _batch(n, workers) -> int:
+    """Frames per task: each task costs the cluster a fixed few ms of CPU (scheduling, the
+    worker's task machinery, the result's return; ~5 ms on this project's 2-core machine), so
+    consecutive frames share one task -- yet every worker still gets ``TASKS_PER_WORKER``
+    tasks or more (to balance the load; a killed worker's rerun is at most one task's frames)
+    and a task holds at most ``MAX_BATCH`` frames."""
+    return max(1, min(MAX_BATCH, n // (TASKS_PER_WORKER * max(1, workers))))
+
+
+TASKS_PER_WORKER = 4
+MAX_BATCH = 4
+
+
+def _pass_task(scene, plan, p, k, backend, spool=None):
+    """Run pass ``p`` of ``plan`` on a worker: ``("ok", k, (region, pixels))`` or ``("error", k, exc)``;
+    with ``spool`` (a folder the client made) the tile goes into a file there and ``pixels`` is its path."""
     try:
         be = worker_backend(backend)
         got = []
         execute(dataclasses.replace(plan, passes=[p]), scene, be, sink=lambda region, px: got.append((region, px)))
+        if spool is not None:
+            region, px = got[0]
+            return ("ok", k, (region, _spool_write(spool, k, px)))
     except WORKER_ERRORS as exc:
         return ("error", k, _portable(exc))
     return ("ok", k, got[0])
+
+
+def _spool_write(spool, k, pixels):
+    """Pass ``k``'s tile as a ``.npy`` file in ``spool``, whole or not at all (written under a
+    temporary name, then renamed); the folder is never made here: once the client has removed
+    it (a cancelled run), a late task's write fails instead of leaving a file."""
+    path = os.path.join(spool, f"pass-{k}.npy")
+    tmp = f"{path}.tmp-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    try:
+        with open(tmp, "xb") as fh:
+            np.lib.format.write_array(fh, np.ascontiguousarray(pixels), allow_pickle=False)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def _spool_read(path):
+    """A spooled tile's pixels (:func:`_spool_write`); the file is removed."""
+    with open(path, "rb") as fh:
+        px = np.lib.format.read_array(fh, allow_pickle=False)
+    os.remove(path)
+    return px
+
+
+def _local_workers(client) -> bool:
+    """Whether every worker listens on this machine's loopback (an embedded LocalCluster): they
+    then see the client's files."""
+    from urllib.parse import urlsplit
+    addrs = list(client.scheduler_info().get("workers", {}))
+    return bool(addrs) and all(urlsplit(a).hostname in ("127.0.0.1", "localhost", "::1") for a in addrs)
+
+
+def _remove_spool(spool):
+    """The tile folder of a run, emptied and removed (again, briefly, where a task of a cancelled
+    run was just writing into it)."""
+    import shutil
+    for _ in range(5):
+        shutil.rmtree(spool, ignore_errors=True)
+        if not os.path.exists(spool):
+            return
+        time.sleep(0.05)
 
 
 def _portable(exc):
@@ -279,13 +365,15 @@ def _client_for(client, workers, scheduler):
         yield c
 
 
-def _run(client, submit, n, progress, what, on_result, window=None):
+def _run(client, submit, n, progress, what, on_result, window=None, total=None, count=None):
     """Submit task ``i`` (``submit(i)`` gives its future) for ``i`` in ``range(n)``, at most
     ``window`` at once, and hand each result to ``on_result`` as it arrives.  A task's error
-    cancels every other task and is raised once; so is Ctrl-C (and any other exception)."""
+    cancels every other task and is raised once; so is Ctrl-C (and any other exception).
+    Progress counts ``count(value)`` items of ``total`` per task (default: one of ``n``)."""
     from distributed import as_completed
     window = n if window is None else max(1, window)
     futures, nxt, done = {}, 0, 0
+    total = n if total is None else total
     pending = as_completed()
     try:
         while nxt < min(n, window):
@@ -294,16 +382,16 @@ def _run(client, submit, n, progress, what, on_result, window=None):
             pending.add(f)
             nxt += 1
         if progress is not None:
-            progress(0, n, f"0/{n} {what}")
+            progress(0, total, f"0/{total} {what}")
         for f in pending:
             status, i, value = f.result()
             futures.pop(f.key, None)
             if status == "error":
                 raise value
             on_result(i, value)
-            done += 1
+            done += 1 if count is None else count(value)
             if progress is not None:
-                progress(done, n, f"{done}/{n} {what}")
+                progress(done, total, f"{done}/{total} {what}")
             if nxt < n:
                 g = submit(nxt)
                 futures[g.key] = g
@@ -389,12 +477,15 @@ def sweep(scene, outputs, *, frames=None, focus=None, f_number=None, client=None
         with _client_for(client, workers, scheduler) as cl:
             src = source if isinstance(source, str) else _shared(cl, source, f"defocus-scene-{tag}")
 
-            def submit(i):
-                job = jobs[i]
-                return cl.submit(_frame_task, src, job, name, nonfinite, options, write, attributes,
-                                 key=f"defocus-frame-{job.index}-{tag}", pure=False, retries=0)
+            b = _batch(len(jobs), _workers(cl))
+            batches = [jobs[k:k + b] for k in range(0, len(jobs), b)]
 
-            _run(cl, submit, len(jobs), progress, "frames", lambda i, secs: None)
+            def submit(i):
+                return cl.submit(_frames_task, src, batches[i], name, nonfinite, options, write, attributes,
+                                 key=f"defocus-frame-{batches[i][0].index}-{tag}", pure=False, retries=0)
+
+            _run(cl, submit, len(batches), progress, "frames", lambda i, count: None, total=len(jobs),
+                 count=lambda count: count)
     finally:
         _remove_debris([j.output for j in jobs])
     return outputs
@@ -410,7 +501,7 @@ def _tile_for(plan, path):
 
 
 def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, half=False, bits=None,
-                   attributes=None, max_pass=None, progress=None, window=None, **options):
+                   attributes=None, max_pass=None, progress=None, window=None, spool=None, **options):
     """:func:`defocus_cl.render_to_file` with each pass of the plan run on a Dask worker.
 
     The client plans (as the serial stream does, same passes), sends the scene once (its
@@ -421,7 +512,11 @@ def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, ha
     the serial render's, bit for bit on the same backend.  The file appears only when every
     pixel is written; an error, a task's bad input or Ctrl-C cancels the cluster's tasks and
     leaves no file.  ``client`` / ``workers`` / ``scheduler`` as for :func:`sweep`;
-    ``progress(done, total, what)`` over passes."""
+    ``progress(done, total, what)`` over passes.  ``spool``: tiles come back through files in a
+    temporary folder beside the output (``.NAME.tiles-*``, removed at the end) instead of
+    Dask's connections -- on this machine about half the cluster's CPU cost of a 4 MiB tile
+    (benchmarks/results/bench_distributed.md); default: where every worker is on this machine
+    (an embedded cluster), True needs storage the client and every worker see."""
     from .io import StreamWriter
     if options.get("context") is not None or options.get("queue") is not None:
         raise ValueError("context/queue are this process's OpenCL objects and cannot travel to workers; "
@@ -441,15 +536,26 @@ def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, ha
         plan_f = _shared(cl, dataclasses.replace(p, passes=[]), f"defocus-plan-{tag}")
         tile = _tile_for(p, path)
         sink = _Sink(path, W, tile, len(p.passes))
-        with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
-            sink.writer = writer
+        folder = None
+        if spool or (spool is None and _local_workers(cl)):
+            stem = os.path.basename(os.fspath(path))
+            folder = os.path.join(os.path.dirname(os.path.abspath(os.fspath(path))), f".{stem}.tiles-{tag}")
+        try:
+            if folder is not None:
+                os.makedirs(os.path.dirname(folder), exist_ok=True)
+                os.mkdir(folder)
+            with StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
+                sink.writer = writer
 
-            def submit(k):
-                return cl.submit(_pass_task, scene_f, plan_f, p.passes[k], k, name,
-                                 key=f"defocus-pass-{k}-{tag}", pure=False, retries=0)
+                def submit(k):
+                    return cl.submit(_pass_task, scene_f, plan_f, p.passes[k], k, name, folder,
+                                     key=f"defocus-pass-{k}-{tag}", pure=False, retries=0)
 
-            _run(cl, submit, len(p.passes), progress, "passes", sink,
-                 window=2 * _workers(cl) + 1 if window is None else window)
+                _run(cl, submit, len(p.passes), progress, "passes", sink,
+                     window=2 * _workers(cl) + 1 if window is None else window)
+        finally:
+            if folder is not None:
+                _remove_spool(folder)
     return writer.path
 
 
@@ -464,6 +570,9 @@ class _Sink:
 
     def __call__(self, k, value):
         region, pixels = value
+        if isinstance(pixels, str):  # spooled (render_to_file's spool)
+            pixels = _spool_read(pixels)
+            value = (region, pixels)
         y0, y1, x0, x1 = region
         if not all_finite(pixels):
             bad = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))

@@ -182,7 +182,47 @@ def test_streamed_giant_frame_on_the_cluster_equals_serial(tmp_path, client, ext
     assert np.array_equal(dio.read_image(a), dio.read_image(b))
     n = seen[-1][1]
     assert n > 4 and seen[0] == (0, n) and seen[-1] == (n, n) and len(seen) == n + 1  # one step per pass
-    assert not [f for f in _files(tmp_path) if ".tmp-" in f]
+    assert not [f for f in _files(tmp_path) if ".tmp-" in f or ".tiles-" in f]  # the spool folder is gone
+
+
+def test_tiles_through_dask_or_through_the_spool_are_the_serial_tiles(tmp_path, client):
+    sc = _giant(tmp_path)
+    kw = dict(max_pass=48, backend="opencl", model="coombs")
+    a = serial_stream(sc, tmp_path / "serial.exr", **kw)
+    assert dd._local_workers(client)  # the embedded cluster: tiles come back through files by default
+    spooled = []
+    real = dd._spool_read
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dd, "_spool_read", lambda path: spooled.append(path) or real(path))
+        b = dd.render_to_file(sc, tmp_path / "spool.exr", client=client, **kw)
+        c = dd.render_to_file(sc, tmp_path / "dask.exr", client=client, spool=False, **kw)
+    n = len(spooled)
+    assert n > 4 and all(os.path.basename(os.path.dirname(f)).startswith(".spool.exr.tiles-") for f in spooled)
+    assert np.array_equal(dio.read_image(a), dio.read_image(b))
+    assert np.array_equal(dio.read_image(a), dio.read_image(c))
+    assert not [f for f in _files(tmp_path) if ".tmp-" in f or ".tiles-" in f]
+
+
+def test_a_long_sweep_sends_a_few_frames_per_task_and_counts_frames(tmp_path, client):
+    assert [dd._batch(n, w) for n, w in ((6, 2), (16, 2), (17, 2), (8, 1), (400, 2))] == [1, 2, 2, 2, 4]
+    fg, bg = _layers(24, 24, seed=3)
+    from defocus_cl.camera import ThinLens
+    scene = Scene([Layer(fg, depth=1.0), Layer(bg, depth=6.0)],
+                  camera=ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4))
+    focus = list(np.linspace(1.5, 4.0, 17))
+    seen = []
+    outs = dd.sweep(scene, [tmp_path / "o" / f"f{i:02d}.exr" for i in range(17)], focus=focus, client=client,
+                    backend="opencl", model="coombs", progress=lambda d, t, w: seen.append((d, t)))
+    assert seen[0] == (0, 17) and seen[-1] == (17, 17) and len(seen) == 1 + 9  # 9 tasks: 8 of 2 frames, 1 of 1
+    refs = [dio.write_image(tmp_path / f"r{i:02d}.exr", render(scene.with_camera(scene.camera.with_focus(f)),
+                                                                 backend="opencl", model="coombs"))
+            for i, f in enumerate(focus)]
+    _same_frames(refs, outs)
+    # a task's frames stop at the first bad one, whose error goes back
+    jobs = [dd.FrameJob(0, str(tmp_path / "e0.exr"), focus=2.0), dd.FrameJob(1, str(tmp_path / "e1.exr"), focus=2.0)]
+    status, i, exc = dd._frames_task(Scene([Layer(fg, coc=2.0)]), jobs, "numpy", None, {}, {}, None)
+    assert (status, i) == ("error", 0) and "needs a camera" in str(exc)
+    assert not (tmp_path / "e1.exr").exists()
 
 
 def test_render_stream_workers_cli_equals_serial(scene_dir, client, capsys):
