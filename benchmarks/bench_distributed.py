@@ -17,9 +17,11 @@ Measures (one run, this machine; ratios compare figures of this run only):
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import datetime
 import os
+import multiprocessing
 import platform
 import statistics
 import subprocess
@@ -74,16 +76,60 @@ def warm(toml, focus, big_scene, max_pass, d, kw):
     serial_stream(big_scene, os.path.join(d, f"warm{os.getpid()}.exr"), max_pass=max_pass, **opts)
 
 
+#: the row of a 1-worker cluster as the module ran before its per-task savings: Dask's own
+#: idle settings, one frame per task, tiles back through Dask's connections
+DEFAULTS = "1, as before"
+
+
+@contextlib.contextmanager
+def _as_before(on):
+    """Within: the embedded cluster keeps Dask's defaults and a sweep sends one frame per task."""
+    if not on:
+        yield
+        return
+    saved = dd.QUIET_CONFIG, dd.MAX_BATCH
+    dd.QUIET_CONFIG, dd.MAX_BATCH = {}, 1
+    try:
+        yield
+    finally:
+        dd.QUIET_CONFIG, dd.MAX_BATCH = saved
+
+
+_serial_scene = {}
+
+
+def serial_job(what, toml, focus, big_scene, max_pass, d, kw):
+    """In the serial process: the focus pull's frames (``what`` = "frames") or the streamed frame
+    ("tiles") rendered and written as a serial run does; (outputs, wall s, CPU s of this process)."""
+    os.makedirs(d, exist_ok=True)
+    if toml not in _serial_scene:
+        _serial_scene[toml] = dc.scenefile.load_scene(toml).scene
+    sc0 = _serial_scene[toml]
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    if what == "frames":
+        outs = [dc.io.write_image(os.path.join(d, f"f{i:03d}.exr"),
+                                  dc.render(sc0.with_camera(sc0.camera.with_focus(f)), **kw))
+                for i, f in enumerate(focus)]
+    else:
+        outs = [serial_stream(big_scene, os.path.join(d, "big.exr"), max_pass=max_pass, **kw)]
+    return outs, time.perf_counter() - t0, cpu_seconds() - c0
+
+
 def cpu_seconds():
-    """User + system CPU seconds of this process (its PoCL threads included)."""
-    t = os.times()
-    return t.user + t.system
+    """User + system CPU seconds of this process, every thread (PoCL's included), at the clock's
+    resolution (``os.times`` counts in 10 ms ticks)."""
+    return time.process_time()
 
 
 def cluster_cpu(client):
     """CPU seconds of the client process (the LocalCluster's scheduler runs in it) and of every
     worker process (the nannies, which only watch, are left out)."""
     return cpu_seconds() + sum(client.run(cpu_seconds).values())
+
+
+def label(n):
+    return ("1 local worker, as before (Dask's defaults, 1 frame per task, tiles through Dask)" if n == DEFAULTS
+            else f"{n} local worker(s)")
 
 
 def same(a, b):
@@ -122,61 +168,61 @@ def main(argv=None):
     p = make_plan(bsc, max_pass=a.max_pass, backend=be, model=a.model)
     n_tiles = len(p.passes)
 
-    # --- serial, steady state: the backend's kernels built by a first render ---
-    sf = dc.scenefile.load_scene(toml)
-    dc.render(sf.scene, **kw)
+    # --- serial, steady state, in a process of its own (no Dask in it: the clusters' schedulers
+    # run in this one), its kernels built by a first run ---
+    serial = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
 
-    def serial_frames(d):
-        os.makedirs(d, exist_ok=True)
-        outs = []
-        for i, f in enumerate(focus):
-            sc = sf.scene.with_camera(sf.scene.camera.with_focus(f))
-            outs.append(dc.io.write_image(os.path.join(d, f"f{i:03d}.exr"), dc.render(sc, **kw)))
-        return outs
+    def run_serial(what, d):
+        return serial.submit(serial_job, what, toml, focus, bsc, a.max_pass, d, kw).result()
 
-    serial_frames(os.path.join(tmp, "warm"))
-    serial_stream(bsc, os.path.join(tmp, "warm.exr"), max_pass=a.max_pass, **kw)
+    run_serial("frames", os.path.join(tmp, "warm"))
+    run_serial("tiles", os.path.join(tmp, "warm"))
 
     # --- the clusters: start-up, then every worker builds its kernels ---
     stack = contextlib.ExitStack()
+    stack.callback(serial.shutdown)
     clients, rows = {}, {}
-    for n in (1, 2):
+    for n in (1, 2, DEFAULTS):
         t0 = time.perf_counter()
-        clients[n] = stack.enter_context(dd.cluster(workers=n))
-        clients[n].wait_for_workers(n)
+        with _as_before(n == DEFAULTS):
+            clients[n] = stack.enter_context(dd.cluster(workers=1 if n == DEFAULTS else n))
+        clients[n].wait_for_workers(1 if n == DEFAULTS else n)
         t_up = time.perf_counter() - t0
         t0 = time.perf_counter()
         clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{n}"), kw)
         rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[])
-        # Dask's own background (heartbeats, monitors, event loops) with nothing to run
-        time.sleep(0.5)
-        c0, t0 = cluster_cpu(clients[n]), time.perf_counter()
-        time.sleep(2.0)
-        rows[n]["idle"] = (cluster_cpu(clients[n]) - c0) / (time.perf_counter() - t0)
+    # Dask's own background (heartbeats, monitors, event loops) with nothing to run: this process
+    # (every cluster's scheduler) and each cluster's workers
+    time.sleep(0.5)
+    w0 = {n: sum(c.run(cpu_seconds).values()) for n, c in clients.items()}
+    c0, t0 = cpu_seconds(), time.perf_counter()
+    time.sleep(3.0)
+    idle_client = (cpu_seconds() - c0) / (time.perf_counter() - t0)
+    for n, c in clients.items():
+        rows[n]["idle"] = (sum(c.run(cpu_seconds).values()) - w0[n]) / (time.perf_counter() - t0)
 
     # --- interleaved rounds (the machine is shared): serial, 1 worker, 2 workers; best of each ---
     t_serial_frames, t_serial_big, c_serial_frames, c_serial_big = [], [], [], []
     with stack:
         for r in range(a.rounds):
-            t0, c0 = time.perf_counter(), cpu_seconds()
-            ref_frames = serial_frames(os.path.join(tmp, "serial"))
-            t_serial_frames.append((time.perf_counter() - t0) / a.frames)
-            c_serial_frames.append((cpu_seconds() - c0) / a.frames)
+            ref_frames, t, c = run_serial("frames", os.path.join(tmp, "serial"))
+            t_serial_frames.append(t / a.frames)
+            c_serial_frames.append(c / a.frames)
             for n, client in clients.items():
                 t0, c0 = time.perf_counter(), cluster_cpu(client)
-                outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr") for i in range(a.frames)],
-                                client=client, focus=focus, **kw)
+                with _as_before(n == DEFAULTS):
+                    outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr") for i in range(a.frames)],
+                                    client=client, focus=focus, **kw)
                 rows[n]["frame"].append((time.perf_counter() - t0) / a.frames)
                 rows[n]["cframe"].append((cluster_cpu(client) - c0) / a.frames)
                 rows[n]["same_frames"] = same(ref_frames, outs)
-            t0, c0 = time.perf_counter(), cpu_seconds()
-            ref_big = serial_stream(bsc, os.path.join(tmp, "serial.exr"), max_pass=a.max_pass, **kw)
-            t_serial_big.append((time.perf_counter() - t0) / n_tiles)
-            c_serial_big.append((cpu_seconds() - c0) / n_tiles)
+            (ref_big,), t, c = run_serial("tiles", os.path.join(tmp, "serial"))
+            t_serial_big.append(t / n_tiles)
+            c_serial_big.append(c / n_tiles)
             for n, client in clients.items():
                 t0, c0 = time.perf_counter(), cluster_cpu(client)
                 out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
-                                            max_pass=a.max_pass, **kw)
+                                            max_pass=a.max_pass, spool=n != DEFAULTS, **kw)
                 rows[n]["tile"].append((time.perf_counter() - t0) / n_tiles)
                 rows[n]["ctile"].append((cluster_cpu(client) - c0) / n_tiles)
                 rows[n]["same_big"] = same([ref_big], [out_big])
@@ -219,7 +265,7 @@ def main(argv=None):
     except OSError:
         pass
     sf_, st_ = min(t_serial_frames), min(t_serial_big)
-    csf, cst = statistics.median(c_serial_frames), statistics.median(c_serial_big)
+    csf, cst = (max(1e-9, statistics.median(c)) for c in (c_serial_frames, c_serial_big))
     L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "
@@ -237,7 +283,7 @@ def main(argv=None):
          "| workers | frames bit for bit | streamed frame bit for bit |",
          "|---|---|---|"]
     for n, r in rows.items():
-        L.append(f"| {n} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
+        L.append(f"| {label(n)} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
                  f"{'yes' if r['same_big'] else 'NO'} ({n_tiles} tiles) |")
     L += ["",
           "## Steady state (cluster started, kernels built on every worker)",
@@ -247,34 +293,44 @@ def main(argv=None):
           "",
           "| run | per frame (wall) | vs serial | CPU s per frame | per tile (wall) | vs serial | CPU s per tile |",
           "|---|---|---|---|---|---|---|",
-          f"| serial (one process, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {csf * 1e3:.1f} ms | {st_ * 1e3:.1f} ms | "
+          f"| serial (a process of its own, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {csf * 1e3:.1f} ms | {st_ * 1e3:.1f} ms | "
           f"1.00 | {cst * 1e3:.1f} ms |"]
     for n, r in rows.items():
-        L.append(f"| {n} local worker(s) | {r['frame'] * 1e3:.1f} ms | {r['frame'] / sf_:.2f} | "
+        L.append(f"| {label(n)} | {r['frame'] * 1e3:.1f} ms | {r['frame'] / sf_:.2f} | "
                  f"{r['cframe'] * 1e3:.1f} ms | {r['tile'] * 1e3:.1f} ms | {r['tile'] / st_:.2f} | "
                  f"{r['ctile'] * 1e3:.1f} ms |")
     L += ["",
-          "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the client "
-          "process (which runs the LocalCluster's scheduler) and every worker process -- work done, which "
-          "the other users' load does not inflate as it does the wall time.",
+          "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the serial "
+          "process, or of the client process (which runs the LocalClusters' schedulers) and every worker "
+          "process of the cluster -- work done, which the other users' load does not inflate as it does the "
+          "wall time.",
           "",
           f"Overhead of 1 worker against the serial loop: {100 * (rows[1]['frame'] / sf_ - 1):+.1f} % per frame, "
           f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile in wall time (target: <= 10 % on {a.size} px "
           f"frames); {100 * (rows[1]['cframe'] / csf - 1):+.1f} % and {100 * (rows[1]['ctile'] / cst - 1):+.1f} % "
           f"in CPU time. 1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
           f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine. "
-          f"With nothing to run, the cluster's processes use {rows[1]['idle'] * 1e3:.0f} ms (1 worker) and "
-          f"{rows[2]['idle'] * 1e3:.0f} ms (2 workers) of CPU per second (heartbeats, monitors, event loops); "
-          "the rest of the CPU difference is the per-task cost (submission, scheduling, the worker's task "
-          "machinery, the result's return), a fixed amount per frame or tile, so its share falls as the "
-          "frames grow.",
+          f"With nothing to run, the workers use {rows[1]['idle'] * 1e3:.0f} ms (1 worker) and "
+          f"{rows[2]['idle'] * 1e3:.0f} ms (2 workers) of CPU per second (heartbeats, event loops), against "
+          f"{rows[DEFAULTS]['idle'] * 1e3:.0f} ms (1 worker) with Dask's default settings (its profiler and "
+          "monitors: `defocus_cl.distributed.QUIET_CONFIG` turns them off in the embedded cluster), and this "
+          f"process, which runs the {len(clients)} clusters' schedulers (one of them with Dask's defaults), "
+          f"{idle_client * 1e3:.0f} ms -- counted in every cluster row's CPU above, so those rows carry the "
+          "other clusters' idle schedulers too (against the cluster; the serial run has a process of its own, "
+          "without Dask). The rest of the CPU "
+          "difference is the per-task cost (submission, scheduling, the worker's task machinery, the result's "
+          f"return), a fixed amount per task, shared by {dd._batch(a.frames, 1)} frames per task here "
+          "(1 worker; `distributed._batch`), so its share falls as the frames grow. "
+          f"As before (Dask's defaults, one frame per task, tiles back through Dask's connections), 1 worker "
+          f"cost {100 * (rows[DEFAULTS]['cframe'] / csf - 1):+.1f} % CPU per frame and "
+          f"{100 * (rows[DEFAULTS]['ctile'] / cst - 1):+.1f} % per tile in this run.",
           "",
           "Start-up, not in the figures above:",
           "",
           "| workers | cluster start (processes, scheduler) | first frame + first tile on every worker (kernels built) |",
           "|---|---|---|"]
     for n, r in rows.items():
-        L.append(f"| {n} | {r['up']:.2f} s | {r['warm']:.2f} s |")
+        L.append(f"| {label(n)} | {r['up']:.2f} s | {r['warm']:.2f} s |")
     out_b = 4 * itemsize * a.max_pass ** 2
     L += ["",
           "## The client's share, and bytes per tile (from the plan)",
