@@ -121,10 +121,10 @@ def cpu_seconds():
     return time.process_time()
 
 
-def cluster_cpu(client):
-    """CPU seconds of the client process (the LocalCluster's scheduler runs in it) and of every
-    worker process (the nannies, which only watch, are left out)."""
-    return cpu_seconds() + sum(client.run(cpu_seconds).values())
+def workers_cpu(client):
+    """CPU seconds of every worker process of ``client``'s cluster (the nannies, which only
+    watch, are left out; the scheduler runs in this process)."""
+    return sum(client.run(cpu_seconds).values())
 
 
 def label(n):
@@ -178,57 +178,71 @@ def main(argv=None):
     run_serial("frames", os.path.join(tmp, "warm"))
     run_serial("tiles", os.path.join(tmp, "warm"))
 
-    # --- the clusters: start-up, then every worker builds its kernels ---
-    stack = contextlib.ExitStack()
-    stack.callback(serial.shutdown)
-    clients, rows = {}, {}
-    for n in (1, 2, DEFAULTS):
-        t0 = time.perf_counter()
-        with _as_before(n == DEFAULTS):
-            clients[n] = stack.enter_context(dd.cluster(workers=1 if n == DEFAULTS else n))
-        clients[n].wait_for_workers(1 if n == DEFAULTS else n)
-        t_up = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{n}"), kw)
-        rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[])
-    # Dask's own background (heartbeats, monitors, event loops) with nothing to run: this process
-    # (every cluster's scheduler) and each cluster's workers
-    time.sleep(0.5)
-    w0 = {n: sum(c.run(cpu_seconds).values()) for n, c in clients.items()}
-    c0, t0 = cpu_seconds(), time.perf_counter()
-    time.sleep(3.0)
-    idle_client = (cpu_seconds() - c0) / (time.perf_counter() - t0)
-    for n, c in clients.items():
-        rows[n]["idle"] = (sum(c.run(cpu_seconds).values()) - w0[n]) / (time.perf_counter() - t0)
-
-    # --- interleaved rounds (the machine is shared): serial, 1 worker, 2 workers; best of each ---
-    t_serial_frames, t_serial_big, c_serial_frames, c_serial_big = [], [], [], []
-    with stack:
-        for r in range(a.rounds):
-            ref_frames, t, c = run_serial("frames", os.path.join(tmp, "serial"))
-            t_serial_frames.append(t / a.frames)
-            c_serial_frames.append(c / a.frames)
-            for n, client in clients.items():
-                t0, c0 = time.perf_counter(), cluster_cpu(client)
-                with _as_before(n == DEFAULTS):
-                    outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr") for i in range(a.frames)],
-                                    client=client, focus=focus, **kw)
-                rows[n]["frame"].append((time.perf_counter() - t0) / a.frames)
-                rows[n]["cframe"].append((cluster_cpu(client) - c0) / a.frames)
-                rows[n]["same_frames"] = same(ref_frames, outs)
-            (ref_big,), t, c = run_serial("tiles", os.path.join(tmp, "serial"))
-            t_serial_big.append(t / n_tiles)
-            c_serial_big.append(c / n_tiles)
-            for n, client in clients.items():
-                t0, c0 = time.perf_counter(), cluster_cpu(client)
-                out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
-                                            max_pass=a.max_pass, spool=n != DEFAULTS, **kw)
-                rows[n]["tile"].append((time.perf_counter() - t0) / n_tiles)
-                rows[n]["ctile"].append((cluster_cpu(client) - c0) / n_tiles)
-                rows[n]["same_big"] = same([ref_big], [out_big])
-    for r in rows.values():
+    # --- the clusters, in two phases, so that no idle scheduler of another cluster runs in this
+    # process during a measurement: 1 and 2 workers, then 1 worker as before; each phase with
+    # its own serial rounds ---
+    rows, phases = {}, {}
+    try:
+        for group in ((1, 2), (DEFAULTS,)):
+            with contextlib.ExitStack() as stack:
+                clients = {}
+                for n in group:  # start-up, then every worker builds its kernels
+                    t0 = time.perf_counter()
+                    with _as_before(n == DEFAULTS):
+                        clients[n] = stack.enter_context(dd.cluster(workers=1 if n == DEFAULTS else n))
+                    clients[n].wait_for_workers(1 if n == DEFAULTS else n)
+                    t_up = time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{len(rows)}"), kw)
+                    rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[],
+                                   wframe=[], wtile=[], phase=group)
+                # Dask's own background (heartbeats, monitors, event loops) with nothing to run: this
+                # process (the phase's schedulers) and each cluster's workers
+                time.sleep(0.5)
+                w0 = {n: workers_cpu(c) for n, c in clients.items()}
+                c0, t0 = cpu_seconds(), time.perf_counter()
+                time.sleep(3.0)
+                ph = phases[group] = dict(idle_client=(cpu_seconds() - c0) / (time.perf_counter() - t0),
+                                          frame=[], tile=[], cframe=[], ctile=[])
+                for n, c in clients.items():
+                    rows[n]["idle"] = (workers_cpu(c) - w0[n]) / (time.perf_counter() - t0)
+                # interleaved rounds (the machine is shared): serial, then each cluster; best of each
+                for r in range(a.rounds):
+                    ref_frames, t, c = run_serial("frames", os.path.join(tmp, "serial"))
+                    ph["frame"].append(t / a.frames)
+                    ph["cframe"].append(c / a.frames)
+                    for n, client in clients.items():
+                        t0, c0, w0 = time.perf_counter(), cpu_seconds(), workers_cpu(client)
+                        with _as_before(n == DEFAULTS):
+                            outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr")
+                                                   for i in range(a.frames)], client=client, focus=focus, **kw)
+                        t, c, w = time.perf_counter() - t0, cpu_seconds() - c0, workers_cpu(client) - w0
+                        rows[n]["frame"].append(t / a.frames)
+                        rows[n]["cframe"].append((c + w) / a.frames)
+                        rows[n]["wframe"].append(w / a.frames)
+                        rows[n]["same_frames"] = same(ref_frames, outs)
+                    (ref_big,), t, c = run_serial("tiles", os.path.join(tmp, "serial"))
+                    ph["tile"].append(t / n_tiles)
+                    ph["ctile"].append(c / n_tiles)
+                    for n, client in clients.items():
+                        t0, c0, w0 = time.perf_counter(), cpu_seconds(), workers_cpu(client)
+                        out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
+                                                    max_pass=a.max_pass, spool=n != DEFAULTS, **kw)
+                        t, c, w = time.perf_counter() - t0, cpu_seconds() - c0, workers_cpu(client) - w0
+                        rows[n]["tile"].append(t / n_tiles)
+                        rows[n]["ctile"].append((c + w) / n_tiles)
+                        rows[n]["wtile"].append(w / n_tiles)
+                        rows[n]["same_big"] = same([ref_big], [out_big])
+    finally:
+        serial.shutdown()
+    for r in list(rows.values()) + list(phases.values()):
         r["frame"], r["tile"] = min(r["frame"]), min(r["tile"])
-        r["cframe"], r["ctile"] = statistics.median(r["cframe"]), statistics.median(r["ctile"])
+        for k in ("cframe", "ctile", "wframe", "wtile"):
+            if k in r:
+                r[k] = max(1e-9, statistics.median(r[k]))
+    for r in rows.values():  # against the serial rounds of the same phase
+        ph = phases[r["phase"]]
+        r["vs"] = {k: r[k] / ph[k] for k in ("frame", "tile", "cframe", "ctile")}
 
     # --- the client's own cost per tile: write the serial result's tiles again ---
     img = dc.io.read_image(ref_big).astype(np.float32)
@@ -264,8 +278,6 @@ def main(argv=None):
                              capture_output=True, text=True).stdout.strip() or cpu
     except OSError:
         pass
-    sf_, st_ = min(t_serial_frames), min(t_serial_big)
-    csf, cst = (max(1e-9, statistics.median(c)) for c in (c_serial_frames, c_serial_big))
     L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "
@@ -285,45 +297,60 @@ def main(argv=None):
     for n, r in rows.items():
         L.append(f"| {label(n)} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
                  f"{'yes' if r['same_big'] else 'NO'} ({n_tiles} tiles) |")
+    A, B = phases[(1, 2)], phases[(DEFAULTS,)]
+    r1, r2, r0 = rows[1], rows[2], rows[DEFAULTS]
+
+    def pct(x):
+        return f"{100 * (x - 1):+.1f} %"
+
     L += ["",
           "## Steady state (cluster started, kernels built on every worker)",
           "",
-          f"Best of {a.rounds} interleaved rounds (serial, 1 worker, 2 workers in turn, so the other users' "
-          "load falls on each alike).",
+          f"Best of {a.rounds} interleaved rounds (serial, then each cluster in turn, so the other users' "
+          "load falls on each alike), in two phases: 1 and 2 workers, then 1 worker as before (Dask's "
+          "defaults, one frame per task, tiles back through Dask's connections); only one phase's "
+          "clusters run at a time, and each phase has its own serial rounds (the \"vs serial\" ratios are "
+          "against them).",
           "",
-          "| run | per frame (wall) | vs serial | CPU s per frame | per tile (wall) | vs serial | CPU s per tile |",
-          "|---|---|---|---|---|---|---|",
-          f"| serial (a process of its own, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {csf * 1e3:.1f} ms | {st_ * 1e3:.1f} ms | "
-          f"1.00 | {cst * 1e3:.1f} ms |"]
+          "| run | per frame (wall) | vs serial | CPU per frame (workers') | vs serial | per tile (wall) | "
+          "vs serial | CPU per tile (workers') | vs serial |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for name, ph in (("serial, phase 1 (a process of its own, no Dask)", A),
+                     ("serial, phase 2", B)):
+        L.append(f"| {name} | {ph['frame'] * 1e3:.1f} ms | 1.00 | {ph['cframe'] * 1e3:.1f} ms | 1.00 | "
+                 f"{ph['tile'] * 1e3:.1f} ms | 1.00 | {ph['ctile'] * 1e3:.1f} ms | 1.00 |")
     for n, r in rows.items():
-        L.append(f"| {label(n)} | {r['frame'] * 1e3:.1f} ms | {r['frame'] / sf_:.2f} | "
-                 f"{r['cframe'] * 1e3:.1f} ms | {r['tile'] * 1e3:.1f} ms | {r['tile'] / st_:.2f} | "
-                 f"{r['ctile'] * 1e3:.1f} ms |")
+        v = r["vs"]
+        L.append(f"| {label(n)} | {r['frame'] * 1e3:.1f} ms | {v['frame']:.2f} | {r['cframe'] * 1e3:.1f} ms "
+                 f"({r['wframe'] * 1e3:.1f}) | {v['cframe']:.2f} | {r['tile'] * 1e3:.1f} ms | {v['tile']:.2f} | "
+                 f"{r['ctile'] * 1e3:.1f} ms ({r['wtile'] * 1e3:.1f}) | {v['ctile']:.2f} |")
     L += ["",
           "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the serial "
-          "process, or of the client process (which runs the LocalClusters' schedulers) and every worker "
-          "process of the cluster -- work done, which the other users' load does not inflate as it does the "
-          "wall time.",
+          "process, or of the client process (which runs the LocalCluster's scheduler) and every worker "
+          "process of the cluster (in brackets: the workers' alone; the rest is the client process's) -- "
+          "work done, which the other users' load does not inflate as much as the wall time.",
           "",
-          f"Overhead of 1 worker against the serial loop: {100 * (rows[1]['frame'] / sf_ - 1):+.1f} % per frame, "
-          f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile in wall time (target: <= 10 % on {a.size} px "
-          f"frames); {100 * (rows[1]['cframe'] / csf - 1):+.1f} % and {100 * (rows[1]['ctile'] / cst - 1):+.1f} % "
-          f"in CPU time. 1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
-          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine. "
-          f"With nothing to run, the workers use {rows[1]['idle'] * 1e3:.0f} ms (1 worker) and "
-          f"{rows[2]['idle'] * 1e3:.0f} ms (2 workers) of CPU per second (heartbeats, event loops), against "
-          f"{rows[DEFAULTS]['idle'] * 1e3:.0f} ms (1 worker) with Dask's default settings (its profiler and "
-          "monitors: `defocus_cl.distributed.QUIET_CONFIG` turns them off in the embedded cluster), and this "
-          f"process, which runs the {len(clients)} clusters' schedulers (one of them with Dask's defaults), "
-          f"{idle_client * 1e3:.0f} ms -- counted in every cluster row's CPU above, so those rows carry the "
-          "other clusters' idle schedulers too (against the cluster; the serial run has a process of its own, "
-          "without Dask). The rest of the CPU "
-          "difference is the per-task cost (submission, scheduling, the worker's task machinery, the result's "
-          f"return), a fixed amount per task, shared by {dd._batch(a.frames, 1)} frames per task here "
-          "(1 worker; `distributed._batch`), so its share falls as the frames grow. "
-          f"As before (Dask's defaults, one frame per task, tiles back through Dask's connections), 1 worker "
-          f"cost {100 * (rows[DEFAULTS]['cframe'] / csf - 1):+.1f} % CPU per frame and "
-          f"{100 * (rows[DEFAULTS]['ctile'] / cst - 1):+.1f} % per tile in this run.",
+          f"Overhead of 1 worker against the serial loop: {pct(r1['vs']['frame'])} per frame, "
+          f"{pct(r1['vs']['tile'])} per tile in wall time (target: <= 10 % on {a.size} px frames); "
+          f"{pct(r1['vs']['cframe'])} and {pct(r1['vs']['ctile'])} in CPU time. As before: "
+          f"{pct(r0['vs']['frame'])} and {pct(r0['vs']['tile'])} wall, {pct(r0['vs']['cframe'])} and "
+          f"{pct(r0['vs']['ctile'])} CPU. 1 -> 2 workers: {r1['frame'] / r2['frame']:.2f}x frames/s, "
+          f"{r1['tile'] / r2['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine.",
+          "",
+          f"Where the CPU goes. The 1-worker cluster's own worker process spends "
+          f"{(r1['wframe'] - A['cframe']) * 1e3:+.1f} ms per frame and {(r1['wtile'] - A['ctile']) * 1e3:+.1f} ms "
+          f"per tile against the whole serial process, and the client process "
+          f"{(r1['cframe'] - r1['wframe']) * 1e3:.1f} ms per frame and {(r1['ctile'] - r1['wtile']) * 1e3:.1f} ms "
+          "per tile (the scheduler, submitting, receiving; for tiles also the EXR tile write, which the "
+          "serial process does itself). "
+          f"With nothing to run, the workers use {r1['idle'] * 1e3:.0f} ms (1 worker) and "
+          f"{r2['idle'] * 1e3:.0f} ms (2 workers) of CPU per second and the client process "
+          f"{A['idle_client'] * 1e3:.0f} ms (both clusters' schedulers), against {r0['idle'] * 1e3:.0f} ms and "
+          f"{B['idle_client'] * 1e3:.0f} ms with Dask's default settings (its statistical profiler, GIL and "
+          "memory monitors: `defocus_cl.distributed.QUIET_CONFIG` turns them off in the embedded cluster). "
+          "The rest is the per-task cost (submission, scheduling, the worker's task machinery, the "
+          f"result's return), a fixed amount per task, here shared by {dd._batch(a.frames, 1)} frames per "
+          "task (1 worker; `distributed._batch`), so its share falls as the frames grow.",
           "",
           "Start-up, not in the figures above:",
           "",
