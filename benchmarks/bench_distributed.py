@@ -178,12 +178,12 @@ def main(argv=None):
     run_serial("frames", os.path.join(tmp, "warm"))
     run_serial("tiles", os.path.join(tmp, "warm"))
 
-    # --- the clusters, in two phases, so that no idle scheduler of another cluster runs in this
-    # process during a measurement: 1 and 2 workers, then 1 worker as before; each phase with
-    # its own serial rounds ---
+    # --- the clusters, one at a time (a phase each), so that no idle scheduler of another cluster
+    # runs in this process during a measurement: 1 worker, 2 workers, 1 worker as before; each
+    # phase with its own serial rounds ---
     rows, phases = {}, {}
     try:
-        for group in ((1, 2), (DEFAULTS,)):
+        for group in ((1,), (2,), (DEFAULTS,)):
             with contextlib.ExitStack() as stack:
                 clients = {}
                 for n in group:  # start-up, then every worker builds its kernels
@@ -297,7 +297,7 @@ def main(argv=None):
     for n, r in rows.items():
         L.append(f"| {label(n)} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
                  f"{'yes' if r['same_big'] else 'NO'} ({n_tiles} tiles) |")
-    A, B = phases[(1, 2)], phases[(DEFAULTS,)]
+    A, B = phases[(1,)], phases[(DEFAULTS,)]
     r1, r2, r0 = rows[1], rows[2], rows[DEFAULTS]
 
     def pct(x):
@@ -306,17 +306,16 @@ def main(argv=None):
     L += ["",
           "## Steady state (cluster started, kernels built on every worker)",
           "",
-          f"Best of {a.rounds} interleaved rounds (serial, then each cluster in turn, so the other users' "
-          "load falls on each alike), in two phases: 1 and 2 workers, then 1 worker as before (Dask's "
-          "defaults, one frame per task, tiles back through Dask's connections); only one phase's "
-          "clusters run at a time, and each phase has its own serial rounds (the \"vs serial\" ratios are "
-          "against them).",
+          f"Best of {a.rounds} interleaved rounds (serial, then the cluster, in turn, so the other users' "
+          "load falls on each alike), in three phases, one cluster running at a time: 1 worker, 2 workers, "
+          "then 1 worker as before (Dask's defaults, one frame per task, tiles back through Dask's "
+          "connections); each phase has its own serial rounds (the \"vs serial\" ratios are against them).",
           "",
           "| run | per frame (wall) | vs serial | CPU per frame (workers') | vs serial | per tile (wall) | "
           "vs serial | CPU per tile (workers') | vs serial |",
           "|---|---|---|---|---|---|---|---|---|"]
-    for name, ph in (("serial, phase 1 (a process of its own, no Dask)", A),
-                     ("serial, phase 2", B)):
+    for name, ph in (("serial, phase 1 (a process of its own, no Dask)", A), ("serial, phase 2", phases[(2,)]),
+                     ("serial, phase 3", B)):
         L.append(f"| {name} | {ph['frame'] * 1e3:.1f} ms | 1.00 | {ph['cframe'] * 1e3:.1f} ms | 1.00 | "
                  f"{ph['tile'] * 1e3:.1f} ms | 1.00 | {ph['ctile'] * 1e3:.1f} ms | 1.00 |")
     for n, r in rows.items():
@@ -335,7 +334,9 @@ def main(argv=None):
           f"{pct(r1['vs']['cframe'])} and {pct(r1['vs']['ctile'])} in CPU time. As before: "
           f"{pct(r0['vs']['frame'])} and {pct(r0['vs']['tile'])} wall, {pct(r0['vs']['cframe'])} and "
           f"{pct(r0['vs']['ctile'])} CPU. 1 -> 2 workers: {r1['frame'] / r2['frame']:.2f}x frames/s, "
-          f"{r1['tile'] / r2['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine.",
+          f"{r1['tile'] / r2['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine (across phases; "
+          f"their serial rounds: {A['frame'] / phases[(2,)]['frame']:.2f}x and "
+          f"{A['tile'] / phases[(2,)]['tile']:.2f}x, the other users' load).",
           "",
           f"Where the CPU goes. The 1-worker cluster's own worker process spends "
           f"{(r1['wframe'] - A['cframe']) * 1e3:+.1f} ms per frame and {(r1['wtile'] - A['ctile']) * 1e3:+.1f} ms "
@@ -345,7 +346,7 @@ def main(argv=None):
           "serial process does itself). "
           f"With nothing to run, the workers use {r1['idle'] * 1e3:.0f} ms (1 worker) and "
           f"{r2['idle'] * 1e3:.0f} ms (2 workers) of CPU per second and the client process "
-          f"{A['idle_client'] * 1e3:.0f} ms (both clusters' schedulers), against {r0['idle'] * 1e3:.0f} ms and "
+          f"{A['idle_client'] * 1e3:.0f} ms (its scheduler), against {r0['idle'] * 1e3:.0f} ms and "
           f"{B['idle_client'] * 1e3:.0f} ms with Dask's default settings (its statistical profiler, GIL and "
           "memory monitors: `defocus_cl.distributed.QUIET_CONFIG` turns them off in the embedded cluster). "
           "The rest is the per-task cost (submission, scheduling, the worker's task machinery, the "

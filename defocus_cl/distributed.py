@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import glob
 import importlib.util
 import os
 import re
@@ -425,12 +424,20 @@ def _per_frame(values, n, name):
 def _remove_debris(outputs):
     """Temporary files a killed worker left beside the outputs (``io.atomic_path``'s
     ``.STEM.tmp-*``): every task of the run has finished, so none is being written."""
-    for out in outputs:
-        stem, ext = os.path.splitext(os.path.basename(out))
-        for tmp in glob.glob(os.path.join(glob.escape(os.path.dirname(os.path.abspath(out))),
-                                          f".{glob.escape(stem)}.tmp-*{glob.escape(ext)}")):
-            with contextlib.suppress(OSError):
-                os.remove(tmp)
+    folders: dict = {}
+    for out in outputs:  # one listing per folder, not one per frame (N frames: N names looked up, not N^2)
+        folders.setdefault(os.path.dirname(os.path.abspath(out)), set()).add(os.path.splitext(os.path.basename(out)))
+    tmp = re.compile(r"\.(.*)\.tmp-\d+-[0-9a-f]+(\.[^.]*|)", re.DOTALL)  # io.atomic_path's names
+    for folder, names in folders.items():
+        try:
+            entries = os.listdir(folder)
+        except OSError:
+            continue
+        for entry in entries:
+            m = tmp.fullmatch(entry)
+            if m and (m.group(1), m.group(2)) in names:
+                with contextlib.suppress(OSError):
+                    os.remove(os.path.join(folder, entry))
 
 
 def _backend_name(backend):
