@@ -17,9 +17,11 @@ Measures (one run, this machine; ratios compare figures of this run only):
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import datetime
 import os
+import multiprocessing
 import platform
 import statistics
 import subprocess
@@ -74,16 +76,60 @@ def warm(toml, focus, big_scene, max_pass, d, kw):
     serial_stream(big_scene, os.path.join(d, f"warm{os.getpid()}.exr"), max_pass=max_pass, **opts)
 
 
+#: the row of a 1-worker cluster as the module ran before its per-task savings: Dask's own
+#: idle settings, one frame per task, tiles back through Dask's connections
+DEFAULTS = "1, as before"
+
+
+@contextlib.contextmanager
+def _as_before(on):
+    """Within: the embedded cluster keeps Dask's defaults and a sweep sends one frame per task."""
+    if not on:
+        yield
+        return
+    saved = dd.QUIET_CONFIG, dd.MAX_BATCH
+    dd.QUIET_CONFIG, dd.MAX_BATCH = {}, 1
+    try:
+        yield
+    finally:
+        dd.QUIET_CONFIG, dd.MAX_BATCH = saved
+
+
+_serial_scene = {}
+
+
+def serial_job(what, toml, focus, big_scene, max_pass, d, kw):
+    """In the serial process: the focus pull's frames (``what`` = "frames") or the streamed frame
+    ("tiles") rendered and written as a serial run does; (outputs, wall s, CPU s of this process)."""
+    os.makedirs(d, exist_ok=True)
+    if toml not in _serial_scene:
+        _serial_scene[toml] = dc.scenefile.load_scene(toml).scene
+    sc0 = _serial_scene[toml]
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    if what == "frames":
+        outs = [dc.io.write_image(os.path.join(d, f"f{i:03d}.exr"),
+                                  dc.render(sc0.with_camera(sc0.camera.with_focus(f)), **kw))
+                for i, f in enumerate(focus)]
+    else:
+        outs = [serial_stream(big_scene, os.path.join(d, "big.exr"), max_pass=max_pass, **kw)]
+    return outs, time.perf_counter() - t0, cpu_seconds() - c0
+
+
 def cpu_seconds():
-    """User + system CPU seconds of this process (its PoCL threads included)."""
-    t = os.times()
-    return t.user + t.system
+    """User + system CPU seconds of this process, every thread (PoCL's included), at the clock's
+    resolution (``os.times`` counts in 10 ms ticks)."""
+    return time.process_time()
 
 
-def cluster_cpu(client):
-    """CPU seconds of the client process (the LocalCluster's scheduler runs in it) and of every
-    worker process (the nannies, which only watch, are left out)."""
-    return cpu_seconds() + sum(client.run(cpu_seconds).values())
+def workers_cpu(client):
+    """CPU seconds of every worker process of ``client``'s cluster (the nannies, which only
+    watch, are left out; the scheduler runs in this process)."""
+    return sum(client.run(cpu_seconds).values())
+
+
+def label(n):
+    return ("1 local worker, as before (Dask's defaults, 1 frame per task, tiles through Dask)" if n == DEFAULTS
+            else f"{n} local worker(s)")
 
 
 def same(a, b):
@@ -122,67 +168,81 @@ def main(argv=None):
     p = make_plan(bsc, max_pass=a.max_pass, backend=be, model=a.model)
     n_tiles = len(p.passes)
 
-    # --- serial, steady state: the backend's kernels built by a first render ---
-    sf = dc.scenefile.load_scene(toml)
-    dc.render(sf.scene, **kw)
+    # --- serial, steady state, in a process of its own (no Dask in it: the clusters' schedulers
+    # run in this one), its kernels built by a first run ---
+    serial = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
 
-    def serial_frames(d):
-        os.makedirs(d, exist_ok=True)
-        outs = []
-        for i, f in enumerate(focus):
-            sc = sf.scene.with_camera(sf.scene.camera.with_focus(f))
-            outs.append(dc.io.write_image(os.path.join(d, f"f{i:03d}.exr"), dc.render(sc, **kw)))
-        return outs
+    def run_serial(what, d):
+        return serial.submit(serial_job, what, toml, focus, bsc, a.max_pass, d, kw).result()
 
-    serial_frames(os.path.join(tmp, "warm"))
-    serial_stream(bsc, os.path.join(tmp, "warm.exr"), max_pass=a.max_pass, **kw)
+    run_serial("frames", os.path.join(tmp, "warm"))
+    run_serial("tiles", os.path.join(tmp, "warm"))
 
-    # --- the clusters: start-up, then every worker builds its kernels ---
-    stack = contextlib.ExitStack()
-    clients, rows = {}, {}
-    for n in (1, 2):
-        t0 = time.perf_counter()
-        clients[n] = stack.enter_context(dd.cluster(workers=n))
-        clients[n].wait_for_workers(n)
-        t_up = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{n}"), kw)
-        rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[])
-        # Dask's own background (heartbeats, monitors, event loops) with nothing to run
-        time.sleep(0.5)
-        c0, t0 = cluster_cpu(clients[n]), time.perf_counter()
-        time.sleep(2.0)
-        rows[n]["idle"] = (cluster_cpu(clients[n]) - c0) / (time.perf_counter() - t0)
-
-    # --- interleaved rounds (the machine is shared): serial, 1 worker, 2 workers; best of each ---
-    t_serial_frames, t_serial_big, c_serial_frames, c_serial_big = [], [], [], []
-    with stack:
-        for r in range(a.rounds):
-            t0, c0 = time.perf_counter(), cpu_seconds()
-            ref_frames = serial_frames(os.path.join(tmp, "serial"))
-            t_serial_frames.append((time.perf_counter() - t0) / a.frames)
-            c_serial_frames.append((cpu_seconds() - c0) / a.frames)
-            for n, client in clients.items():
-                t0, c0 = time.perf_counter(), cluster_cpu(client)
-                outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr") for i in range(a.frames)],
-                                client=client, focus=focus, **kw)
-                rows[n]["frame"].append((time.perf_counter() - t0) / a.frames)
-                rows[n]["cframe"].append((cluster_cpu(client) - c0) / a.frames)
-                rows[n]["same_frames"] = same(ref_frames, outs)
-            t0, c0 = time.perf_counter(), cpu_seconds()
-            ref_big = serial_stream(bsc, os.path.join(tmp, "serial.exr"), max_pass=a.max_pass, **kw)
-            t_serial_big.append((time.perf_counter() - t0) / n_tiles)
-            c_serial_big.append((cpu_seconds() - c0) / n_tiles)
-            for n, client in clients.items():
-                t0, c0 = time.perf_counter(), cluster_cpu(client)
-                out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
-                                            max_pass=a.max_pass, **kw)
-                rows[n]["tile"].append((time.perf_counter() - t0) / n_tiles)
-                rows[n]["ctile"].append((cluster_cpu(client) - c0) / n_tiles)
-                rows[n]["same_big"] = same([ref_big], [out_big])
-    for r in rows.values():
+    # --- the clusters, one at a time (a phase each), so that no idle scheduler of another cluster
+    # runs in this process during a measurement: 1 worker, 2 workers, 1 worker as before; each
+    # phase with its own serial rounds ---
+    rows, phases = {}, {}
+    try:
+        for group in ((1,), (2,), (DEFAULTS,)):
+            with contextlib.ExitStack() as stack:
+                clients = {}
+                for n in group:  # start-up, then every worker builds its kernels
+                    t0 = time.perf_counter()
+                    with _as_before(n == DEFAULTS):
+                        clients[n] = stack.enter_context(dd.cluster(workers=1 if n == DEFAULTS else n))
+                    clients[n].wait_for_workers(1 if n == DEFAULTS else n)
+                    t_up = time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    clients[n].run(warm, toml, focus, bsc, a.max_pass, os.path.join(tmp, f"w{len(rows)}"), kw)
+                    rows[n] = dict(up=t_up, warm=time.perf_counter() - t0, frame=[], tile=[], cframe=[], ctile=[],
+                                   wframe=[], wtile=[], phase=group)
+                # Dask's own background (heartbeats, monitors, event loops) with nothing to run: this
+                # process (the phase's schedulers) and each cluster's workers
+                time.sleep(0.5)
+                w0 = {n: workers_cpu(c) for n, c in clients.items()}
+                c0, t0 = cpu_seconds(), time.perf_counter()
+                time.sleep(3.0)
+                ph = phases[group] = dict(idle_client=(cpu_seconds() - c0) / (time.perf_counter() - t0),
+                                          frame=[], tile=[], cframe=[], ctile=[])
+                for n, c in clients.items():
+                    rows[n]["idle"] = (workers_cpu(c) - w0[n]) / (time.perf_counter() - t0)
+                # interleaved rounds (the machine is shared): serial, then each cluster; best of each
+                for r in range(a.rounds):
+                    ref_frames, t, c = run_serial("frames", os.path.join(tmp, "serial"))
+                    ph["frame"].append(t / a.frames)
+                    ph["cframe"].append(c / a.frames)
+                    for n, client in clients.items():
+                        t0, c0, w0 = time.perf_counter(), cpu_seconds(), workers_cpu(client)
+                        with _as_before(n == DEFAULTS):
+                            outs = dd.sweep(toml, [os.path.join(tmp, f"d{n}", f"f{i:03d}.exr")
+                                                   for i in range(a.frames)], client=client, focus=focus, **kw)
+                        t, c, w = time.perf_counter() - t0, cpu_seconds() - c0, workers_cpu(client) - w0
+                        rows[n]["frame"].append(t / a.frames)
+                        rows[n]["cframe"].append((c + w) / a.frames)
+                        rows[n]["wframe"].append(w / a.frames)
+                        rows[n]["same_frames"] = same(ref_frames, outs)
+                    (ref_big,), t, c = run_serial("tiles", os.path.join(tmp, "serial"))
+                    ph["tile"].append(t / n_tiles)
+                    ph["ctile"].append(c / n_tiles)
+                    for n, client in clients.items():
+                        t0, c0, w0 = time.perf_counter(), cpu_seconds(), workers_cpu(client)
+                        out_big = dd.render_to_file(bsc, os.path.join(tmp, f"d{n}.exr"), client=client,
+                                                    max_pass=a.max_pass, spool=n != DEFAULTS, **kw)
+                        t, c, w = time.perf_counter() - t0, cpu_seconds() - c0, workers_cpu(client) - w0
+                        rows[n]["tile"].append(t / n_tiles)
+                        rows[n]["ctile"].append((c + w) / n_tiles)
+                        rows[n]["wtile"].append(w / n_tiles)
+                        rows[n]["same_big"] = same([ref_big], [out_big])
+    finally:
+        serial.shutdown()
+    for r in list(rows.values()) + list(phases.values()):
         r["frame"], r["tile"] = min(r["frame"]), min(r["tile"])
-        r["cframe"], r["ctile"] = statistics.median(r["cframe"]), statistics.median(r["ctile"])
+        for k in ("cframe", "ctile", "wframe", "wtile"):
+            if k in r:
+                r[k] = max(1e-9, statistics.median(r[k]))
+    for r in rows.values():  # against the serial rounds of the same phase
+        ph = phases[r["phase"]]
+        r["vs"] = {k: r[k] / ph[k] for k in ("frame", "tile", "cframe", "ctile")}
 
     # --- the client's own cost per tile: write the serial result's tiles again ---
     img = dc.io.read_image(ref_big).astype(np.float32)
@@ -218,8 +278,6 @@ def main(argv=None):
                              capture_output=True, text=True).stdout.strip() or cpu
     except OSError:
         pass
-    sf_, st_ = min(t_serial_frames), min(t_serial_big)
-    csf, cst = statistics.median(c_serial_frames), statistics.median(c_serial_big)
     L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "
@@ -237,44 +295,70 @@ def main(argv=None):
          "| workers | frames bit for bit | streamed frame bit for bit |",
          "|---|---|---|"]
     for n, r in rows.items():
-        L.append(f"| {n} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
+        L.append(f"| {label(n)} | {'yes' if r['same_frames'] else 'NO'} ({a.frames} frames) | "
                  f"{'yes' if r['same_big'] else 'NO'} ({n_tiles} tiles) |")
+    A, B = phases[(1,)], phases[(DEFAULTS,)]
+    r1, r2, r0 = rows[1], rows[2], rows[DEFAULTS]
+
+    def pct(x):
+        return f"{100 * (x - 1):+.1f} %"
+
     L += ["",
           "## Steady state (cluster started, kernels built on every worker)",
           "",
-          f"Best of {a.rounds} interleaved rounds (serial, 1 worker, 2 workers in turn, so the other users' "
-          "load falls on each alike).",
+          f"Best of {a.rounds} interleaved rounds (serial, then the cluster, in turn, so the other users' "
+          "load falls on each alike), in three phases, one cluster running at a time: 1 worker, 2 workers, "
+          "then 1 worker as before (Dask's defaults, one frame per task, tiles back through Dask's "
+          "connections); each phase has its own serial rounds (the \"vs serial\" ratios are against them).",
           "",
-          "| run | per frame (wall) | vs serial | CPU s per frame | per tile (wall) | vs serial | CPU s per tile |",
-          "|---|---|---|---|---|---|---|",
-          f"| serial (one process, no Dask) | {sf_ * 1e3:.1f} ms | 1.00 | {csf * 1e3:.1f} ms | {st_ * 1e3:.1f} ms | "
-          f"1.00 | {cst * 1e3:.1f} ms |"]
+          "| run | per frame (wall) | vs serial | CPU per frame (workers') | vs serial | per tile (wall) | "
+          "vs serial | CPU per tile (workers') | vs serial |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for name, ph in (("serial, phase 1 (a process of its own, no Dask)", A), ("serial, phase 2", phases[(2,)]),
+                     ("serial, phase 3", B)):
+        L.append(f"| {name} | {ph['frame'] * 1e3:.1f} ms | 1.00 | {ph['cframe'] * 1e3:.1f} ms | 1.00 | "
+                 f"{ph['tile'] * 1e3:.1f} ms | 1.00 | {ph['ctile'] * 1e3:.1f} ms | 1.00 |")
     for n, r in rows.items():
-        L.append(f"| {n} local worker(s) | {r['frame'] * 1e3:.1f} ms | {r['frame'] / sf_:.2f} | "
-                 f"{r['cframe'] * 1e3:.1f} ms | {r['tile'] * 1e3:.1f} ms | {r['tile'] / st_:.2f} | "
-                 f"{r['ctile'] * 1e3:.1f} ms |")
+        v = r["vs"]
+        L.append(f"| {label(n)} | {r['frame'] * 1e3:.1f} ms | {v['frame']:.2f} | {r['cframe'] * 1e3:.1f} ms "
+                 f"({r['wframe'] * 1e3:.1f}) | {v['cframe']:.2f} | {r['tile'] * 1e3:.1f} ms | {v['tile']:.2f} | "
+                 f"{r['ctile'] * 1e3:.1f} ms ({r['wtile'] * 1e3:.1f}) | {v['ctile']:.2f} |")
     L += ["",
-          "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the client "
-          "process (which runs the LocalCluster's scheduler) and every worker process -- work done, which "
-          "the other users' load does not inflate as it does the wall time.",
+          "Wall: best of the rounds. CPU: the median of the rounds' user + system seconds of the serial "
+          "process, or of the client process (which runs the LocalCluster's scheduler) and every worker "
+          "process of the cluster (in brackets: the workers' alone; the rest is the client process's) -- "
+          "work done, which the other users' load does not inflate as much as the wall time.",
           "",
-          f"Overhead of 1 worker against the serial loop: {100 * (rows[1]['frame'] / sf_ - 1):+.1f} % per frame, "
-          f"{100 * (rows[1]['tile'] / st_ - 1):+.1f} % per tile in wall time (target: <= 10 % on {a.size} px "
-          f"frames); {100 * (rows[1]['cframe'] / csf - 1):+.1f} % and {100 * (rows[1]['ctile'] / cst - 1):+.1f} % "
-          f"in CPU time. 1 -> 2 workers: {rows[1]['frame'] / rows[2]['frame']:.2f}x frames/s, "
-          f"{rows[1]['tile'] / rows[2]['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine. "
-          f"With nothing to run, the cluster's processes use {rows[1]['idle'] * 1e3:.0f} ms (1 worker) and "
-          f"{rows[2]['idle'] * 1e3:.0f} ms (2 workers) of CPU per second (heartbeats, monitors, event loops); "
-          "the rest of the CPU difference is the per-task cost (submission, scheduling, the worker's task "
-          "machinery, the result's return), a fixed amount per frame or tile, so its share falls as the "
-          "frames grow.",
+          f"Overhead of 1 worker against the serial loop: {pct(r1['vs']['frame'])} per frame, "
+          f"{pct(r1['vs']['tile'])} per tile in wall time (target: <= 10 % on {a.size} px frames); "
+          f"{pct(r1['vs']['cframe'])} and {pct(r1['vs']['ctile'])} in CPU time. As before: "
+          f"{pct(r0['vs']['frame'])} and {pct(r0['vs']['tile'])} wall, {pct(r0['vs']['cframe'])} and "
+          f"{pct(r0['vs']['ctile'])} CPU. 1 -> 2 workers: {r1['frame'] / r2['frame']:.2f}x frames/s, "
+          f"{r1['tile'] / r2['tile']:.2f}x tiles/s on this {os.cpu_count()}-core machine (across phases; "
+          f"their serial rounds: {A['frame'] / phases[(2,)]['frame']:.2f}x and "
+          f"{A['tile'] / phases[(2,)]['tile']:.2f}x, the other users' load).",
+          "",
+          f"Where the CPU goes. The 1-worker cluster's own worker process spends "
+          f"{(r1['wframe'] - A['cframe']) * 1e3:+.1f} ms per frame and {(r1['wtile'] - A['ctile']) * 1e3:+.1f} ms "
+          f"per tile against the whole serial process, and the client process "
+          f"{(r1['cframe'] - r1['wframe']) * 1e3:.1f} ms per frame and {(r1['ctile'] - r1['wtile']) * 1e3:.1f} ms "
+          "per tile (the scheduler, submitting, receiving; for tiles also the EXR tile write, which the "
+          "serial process does itself). "
+          f"With nothing to run, the workers use {r1['idle'] * 1e3:.0f} ms (1 worker) and "
+          f"{r2['idle'] * 1e3:.0f} ms (2 workers) of CPU per second and the client process "
+          f"{A['idle_client'] * 1e3:.0f} ms (its scheduler), against {r0['idle'] * 1e3:.0f} ms and "
+          f"{B['idle_client'] * 1e3:.0f} ms with Dask's default settings (its statistical profiler, GIL and "
+          "memory monitors: `defocus_cl.distributed.QUIET_CONFIG` turns them off in the embedded cluster). "
+          "The rest is the per-task cost (submission, scheduling, the worker's task machinery, the "
+          f"result's return), a fixed amount per task, here shared by {dd._batch(a.frames, 1)} frames per "
+          "task (1 worker; `distributed._batch`), so its share falls as the frames grow.",
           "",
           "Start-up, not in the figures above:",
           "",
           "| workers | cluster start (processes, scheduler) | first frame + first tile on every worker (kernels built) |",
           "|---|---|---|"]
     for n, r in rows.items():
-        L.append(f"| {n} | {r['up']:.2f} s | {r['warm']:.2f} s |")
+        L.append(f"| {label(n)} | {r['up']:.2f} s | {r['warm']:.2f} s |")
     out_b = 4 * itemsize * a.max_pass ** 2
     L += ["",
           "## The client's share, and bytes per tile (from the plan)",
