@@ -37,7 +37,7 @@ from . import _threads
 from ._validate import finite_positive
 
 __all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "inverse_depth", "fill_unknown",
-           "slice_layers", "recover_highlights", "HIGHLIGHT_THRESHOLD", "HIGHLIGHT_GAIN", "EDGE_WINDOW",
+           "slice_layers", "Slice", "recover_highlights", "HIGHLIGHT_THRESHOLD", "HIGHLIGHT_GAIN", "EDGE_WINDOW",
            "REACH_SUPPORT"]
 
 #: the depth encodings :func:`inverse_depth` understands
@@ -398,30 +398,39 @@ def _smooth_up(x, shape):
     return y
 
 
+def _halve(x):
+    """Means of the 2x2 blocks of the plane ``x`` (zero-padded to even sizes)."""
+    h, w = x.shape
+    if h % 2 or w % 2:
+        x = np.pad(x, ((0, h % 2), (0, w % 2)))
+    return 0.25 * (x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2])
+
+
 def _push_pull(colour, weight):
     """Fill where ``weight`` is 0 from the weighted colours around (a push-pull pyramid):
     each level averages 2x2 blocks of weight and weighted colour; going back up, a pixel
     keeps its own average in proportion to its weight and takes the coarser level's,
-    upsampled, for the rest.  Pixels of weight 1 keep their colour exactly."""
-    colour = colour.astype(np.float32)
-    S = [colour * weight[..., None]]
+    upsampled, for the rest.  Pixels of weight 1 keep their colour exactly.
+
+    ``colour`` is channel-planar, ``(C, H, W)``, and so is the result: every step works on
+    whole planes (the same arithmetic per pixel as on interleaved channels, in long runs)."""
     W = [weight.astype(np.float32)]
+    S = [[np.asarray(c, np.float32) * W[0] for c in colour]]
     while min(W[-1].shape) > 1 and (W[-1] <= 0).any():
-        s, w = S[-1], W[-1]
-        h, wd = w.shape
-        s = np.pad(s, ((0, h % 2), (0, wd % 2), (0, 0)))
-        w = np.pad(w, ((0, h % 2), (0, wd % 2)))
-        S.append(0.25 * (s[0::2, 0::2] + s[1::2, 0::2] + s[0::2, 1::2] + s[1::2, 1::2]))
-        W.append(0.25 * (w[0::2, 0::2] + w[1::2, 0::2] + w[0::2, 1::2] + w[1::2, 1::2]))
+        S.append([_halve(c) for c in S[-1]])
+        W.append(_halve(W[-1]))
     with np.errstate(divide="ignore", invalid="ignore"):
-        val = np.where(W[-1][..., None] > 0, S[-1] / W[-1][..., None], 0.0)
-        if (W[-1] <= 0).any() and (W[-1] > 0).any():  # a coarsest level with holes: its mean
-            val[W[-1] <= 0] = (S[-1].sum(axis=(0, 1)) / W[-1].sum())
+        top = W[-1] > 0
+        val = [np.where(top, c / W[-1], 0.0) for c in S[-1]]
+        if (~top).any() and top.any():  # a coarsest level with holes: its mean
+            mean = np.stack(S[-1], axis=-1).sum(axis=(0, 1)) / W[-1].sum()
+            for v, m in zip(val, mean):
+                v[~top] = m
         for s, w in zip(reversed(S[:-1]), reversed(W[:-1])):
-            up = _smooth_up(val, w.shape)
-            a = np.clip(w, 0.0, 1.0)[..., None]
-            own = np.where(w[..., None] > 0, s / np.where(w > 0, w, 1.0)[..., None], 0.0)
-            val = a * own + (1.0 - a) * up
+            a = np.clip(w, 0.0, 1.0)
+            pos = w > 0
+            inv = np.where(pos, w, 1.0)
+            val = [a * np.where(pos, c / inv, 0.0) + (1.0 - a) * _smooth_up(v, w.shape) for c, v in zip(s, val)]
     return val
 
 
@@ -436,11 +445,14 @@ def _fill(res, hidden, src, fallback, reach):
     r, h, s = res[sl], hidden[sl], src[sl]
     if not s.any():
         s = src[sl] | fallback[sl]
-    a = r[..., 3:4]
+    a = r[..., 3]
     with np.errstate(divide="ignore", invalid="ignore"):
-        straight = np.where(a > 0, r[..., :3] / np.where(a > 0, a, 1.0), 0.0)
+        pos = a > 0
+        inv = np.where(pos, a, 1.0)
+        straight = [np.where(pos, r[..., k] / inv, 0.0) for k in range(3)]
     filled = _push_pull(straight, s.astype(np.float32))
-    np.copyto(r[..., :3], filled, where=h[..., None])
+    for k in range(3):
+        np.copyto(r[..., k], filled[k], where=h)
     r[..., 3][h] = 1.0
 
 
@@ -459,6 +471,90 @@ def _tile_levels(front, back, n):
     return np.bitwise_or.reduce(np.bitwise_or.reduce(bits.reshape(th, TILE, tw, TILE), axis=3), axis=1)
 
 
+def _runs(here, box, H, W):
+    """``[((y0, y1), (x0, x1)), ...]``: the frame rows and columns a slice's own pixels lie in,
+    inside ``box``: per run of tile rows of ``here`` (its tile map) with the same span of
+    tiles, or ``box`` itself without a tile map."""
+    if here is None:
+        y0, y1, x0, x1 = box
+        return [((y0, y1), (x0, x1))]
+    out = []
+    for ty in np.nonzero(here.any(axis=1))[0].tolist():
+        cols = np.nonzero(here[ty])[0]
+        a, b = ty * TILE, min(H, (ty + 1) * TILE)
+        c0, c1 = int(cols[0]) * TILE, min(W, (int(cols[-1]) + 1) * TILE)
+        if out and out[-1][0][1] == a and out[-1][1] == (c0, c1):
+            out[-1] = ((out[-1][0][0], b), (c0, c1))
+        else:
+            out.append(((a, b), (c0, c1)))
+    return out
+
+
+class _Maps:
+    """What every slice's own pixels are made from: the photo (premultiplied float32) and,
+    per pixel, the two levels sharing it and the weights of their shares."""
+
+    def __init__(self, rgba32, front, back, t32, gain32):
+        self.rgba32, self.front, self.back, self.t32, self.gain32 = rgba32, front, back, t32, gain32
+
+    def share(self, m, box):
+        """Level ``m``'s share of the pixels of ``box``: ``(1 - t) P`` where it is the front
+        level, ``P t / (1 - a (1 - t))`` (alpha likewise) where it is the back one, else 0."""
+        y0, y1, x0, x1 = box
+        fr, bk = self.front[y0:y1, x0:x1], self.back[y0:y1, x0:x1]
+        o_f = fr == m
+        o_b = (bk == m) & ~o_f
+        weight = np.where(o_f, 1.0 - self.t32[y0:y1, x0:x1],
+                          np.where(o_b, self.gain32[y0:y1, x0:x1], np.float32(0.0)))
+        return self.rgba32[y0:y1, x0:x1] * weight[..., None]
+
+
+def _any_channel(px):
+    """``(h, w)``: any of the four float32 channels of ``px`` non-zero (-0.0 is zero), on the
+    bits: two 64-bit words per pixel, sign bits masked off."""
+    v = px.view(np.uint64)
+    return ((v[..., 0] | v[..., 1]) & np.uint64(0x7FFFFFFF7FFFFFFF)) != 0
+
+
+def _region(maps, m, runs, patch, box):
+    """Slice ``m``'s premultiplied float32 pixels over ``box``: its own share on the ``runs``
+    that hold its pixels, then the ``patch`` of continuation and fill (None: none)."""
+    y0, y1, x0, x1 = box
+    out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+    for (a, b), (c0, c1) in runs:
+        a, b, c0, c1 = max(a, y0), min(b, y1), max(c0, x0), min(c1, x1)
+        if a < b and c0 < c1:
+            out[a - y0:b - y0, c0 - x0:c1 - x0] = maps.share(m, (a, b, c0, c1))
+    if patch is not None:
+        (py0, py1, px0, px1), pv, pm = patch
+        a, b, c0, c1 = max(py0, y0), min(py1, y1), max(px0, x0), min(px1, x1)
+        if a < b and c0 < c1:
+            np.copyto(out[a - y0:b - y0, c0 - x0:c1 - x0], pv[a - py0:b - py0, c0 - px0:c1 - px0],
+                      where=pm[a - py0:b - py0, c0 - px0:c1 - px0, None])
+    return out
+
+
+class Slice:
+    """One slice of :func:`slice_layers`, kept as what makes its pixels rather than as a
+    frame of them: the photo's share on the slice's own pixels (from the per-pixel maps all
+    slices share) and a patch of continuation and fill under nearer slices.  ``region(box)``
+    gives the premultiplied float32 pixels of a box; ``bbox`` bounds every non-zero pixel
+    (None: none); ``rgba`` makes the whole frame."""
+
+    def __init__(self, maps, m, level, runs, patch, bbox):
+        self._maps, self._m, self.level, self._runs, self._patch, self.bbox = maps, m, level, runs, patch, bbox
+        self.shape = maps.front.shape
+
+    def region(self, box) -> np.ndarray:
+        y0, y1, x0, x1 = (int(v) for v in box)
+        return _region(self._maps, self._m, self._runs, self._patch, (y0, y1, x0, x1))
+
+    @property
+    def rgba(self) -> np.ndarray:
+        H, W = self.shape
+        return self.region((0, H, 0, W))
+
+
 def _box_of(mask, grow, shape):
     rows = np.nonzero(mask.any(axis=1))[0]
     if rows.size == 0:
@@ -475,8 +571,10 @@ def _box_of(mask, grow, shape):
 def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     """The slices of premultiplied ``rgba`` (H, W, 4) whose pixels have signed radii ``coc``.
 
-    Returns ``[(level, slice_rgba), ...]`` front to back (float32, premultiplied), one per
-    level that holds a pixel.  Per pixel of alpha ``a`` and colour ``P`` shared between a
+    Returns ``[(level, slice), ...]`` front to back, one per level that holds a pixel; each
+    :class:`Slice` makes its premultiplied float32 pixels per region (``slice.region(box)``;
+    ``slice.rgba``: the frame), so a render reads only the windows it needs and no frame of
+    each slice is ever written.  Per pixel of alpha ``a`` and colour ``P`` shared between a
     front level (``1 - t``) and a back one (``t``): the front slice holds ``(1 - t) P``, the
     back ``P t / (1 - a (1 - t))`` with alpha ``a t / (1 - a (1 - t))``, so that *over*
     composites them to ``P`` exactly (for an opaque pixel the back holds it whole).  Behind
@@ -488,30 +586,55 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     blur and its own can reveal."""
     rgba = np.asarray(rgba)
     H, W = coc.shape
-    front, back, t = slicing.assign(coc)
-    alpha = rgba[..., 3].astype(np.float64)
-    opaque = alpha >= 1.0
     tol = slicing.tolerance
-    edge = (_max_near(coc, EDGE_WINDOW) - coc) > 2 * tol
-    coc32 = coc.astype(np.float32)
-    edge_c = np.where(edge, coc32, np.float32(-np.inf))   # the near side of each depth edge, with its radius
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = 1.0 - alpha * (1.0 - t)
-        back_alpha = np.where(denom > 0, alpha * t / np.where(denom > 0, denom, 1.0), 1.0)
-        back_gain = np.where(alpha > 0, back_alpha / np.where(alpha > 0, alpha, 1.0), 0.0)
     levels = slicing.levels
-    if len(levels) < 2 ** 15:   # labels in two bytes: the per-slice comparisons read less
-        front, back = front.astype(np.int16), back.astype(np.int16)
-    last = np.maximum(front, back)   # the farthest slice a pixel is in
-    # rows and columns a slice can own: between the smallest front and largest back level there
+    n = len(levels)
+    label = np.int16 if n < 2 ** 15 else np.int64   # labels in two bytes: the per-slice comparisons read less
+    front, back = np.empty((H, W), label), np.empty((H, W), label)
+    t32, gain32 = np.empty((H, W), np.float32), np.empty((H, W), np.float32)
+    opaque, edge = np.empty((H, W), bool), np.empty((H, W), bool)
     # where each slice has pixels: per tile of TILE x TILE px, a bit per level present (up to
     # 64 levels; more fall back to the rows and columns whose level range holds it)
-    tile_bits = _tile_levels(front, back, len(levels)) if len(levels) <= 64 else None
-    row_lo, row_hi = front.min(axis=1), last.max(axis=1)
-    col_lo, col_hi = front.min(axis=0), last.max(axis=0)
-    t32 = t.astype(np.float32)
-    gain32 = back_gain.astype(np.float32)
-    n = len(levels)
+    tile_bits = np.empty((-(-H // TILE), -(-W // TILE)), np.uint64) if n <= 64 else None
+    row_lo, row_hi = np.empty(H, label), np.empty(H, label)
+
+    def per_pixel(a, b):
+        """Rows ``a:b`` (a multiple of TILE from ``a``) of the per-pixel maps: every value is
+        a function of the pixel (and, for ``edge``, of its EDGE_WINDOW neighbours), so bands of
+        rows give what whole-frame passes give, with temporaries that stay in cache."""
+        c = coc[a:b]
+        f, bk, t = slicing.assign(c)
+        alpha = rgba[a:b, :, 3].astype(np.float64)
+        opaque[a:b] = alpha >= 1.0
+        r = EDGE_WINDOW   # the window's rows, edges replicated at the frame's top and bottom
+        near = coc[np.clip(np.arange(a - r, b + r), 0, H - 1)]
+        edge[a:b] = (_max_box(np.pad(near, ((0, 0), (r, r)), mode="edge"), r)[r:-r, r:-r] - c) > 2 * tol
+        with np.errstate(divide="ignore", invalid="ignore"):
+            denom = 1.0 - alpha * (1.0 - t)
+            back_alpha = np.where(denom > 0, alpha * t / np.where(denom > 0, denom, 1.0), 1.0)
+            back_gain = np.where(alpha > 0, back_alpha / np.where(alpha > 0, alpha, 1.0), 0.0)
+        np.copyto(t32[a:b], t, casting="same_kind")
+        np.copyto(gain32[a:b], back_gain, casting="same_kind")
+        front[a:b], back[a:b] = f, bk
+        last = np.maximum(front[a:b], back[a:b])   # the farthest slice a pixel is in
+        row_lo[a:b], row_hi[a:b] = front[a:b].min(axis=1), last.max(axis=1)
+        if tile_bits is not None:
+            tile_bits[a // TILE:-(-b // TILE)] = _tile_levels(front[a:b], back[a:b], n)
+        return last.max(axis=0), front[a:b].min(axis=0)
+
+    step = 4 * TILE
+    bands = [(a, min(H, a + step)) for a in range(0, H, step)]
+    if len(bands) > 1 and H * W >= _threads.MIN_ELEMENTS // 4:
+        parts = list(_threads._executor().map(lambda ab: per_pixel(*ab), bands))
+    else:
+        parts = [per_pixel(a, b) for a, b in bands]
+    col_hi = np.max([p[0] for p in parts], axis=0)
+    col_lo = np.min([p[1] for p in parts], axis=0)
+    # a source of another precision is converted once here, not once per slice below
+    rgba32 = rgba if rgba.dtype == np.float32 else np.empty(rgba.shape, np.float32)
+    if rgba32 is not rgba:
+        _threads.map_bands(lambda a, b: np.copyto(rgba32[a:b], rgba[a:b], casting="same_kind"), H, rgba.size)
+    maps = _Maps(rgba32, front, back, t32, gain32)
 
     def one(m):
         if tile_bits is not None:
@@ -542,13 +665,17 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         own_c = o_f | o_b
         if not own_c.any():
             return None
-        weight = np.where(o_f, 1.0 - t32[sl], np.where(o_b, gain32[sl], np.float32(0.0)))
-        px = rgba[sl].astype(np.float32, copy=False)
-        full = np.zeros((H, W, 4), np.float32)
-        res = full[sl]
-        np.multiply(px, weight[..., None], out=res)
+        runs = _runs(here if tile_bits is not None else None, (y0, y1, x0, x1), H, W)
+        rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
+        for (a, b), (c0, c1) in runs:   # where the slice's own share is non-zero, in cache-sized bands
+            for a2 in range(a, b, 4 * TILE):
+                b2 = min(b, a2 + 4 * TILE)
+                nz = _any_channel(maps.share(m, (a2, b2, c0, c1)))
+                rows_any[a2:b2] |= nz.any(axis=1)
+                cols_any[c0:c1] |= nz.any(axis=0)
+        patch = None
         if m and reach:
-            nearer = (last[sl] < m) & opaque[sl]
+            nearer = (fr < m) & (bk < m) & opaque[sl]   # in nearer slices only
             if nearer.any():
                 # everything below happens within reach of a nearer pixel: on that box only
                 h, w = nearer.shape
@@ -566,14 +693,34 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
                     by0, by1, bx0, bx1 = _box_of(cont, 0, (hh, ww))
                     gy0, gy1, gx0, gx1 = max(0, by0 - reach), min(hh, by1 + reach), max(0, bx0 - reach), \
                         min(ww, bx1 + reach)
-                    near_edge = _max_box(edge_c[gsl][gy0:gy1, gx0:gx1], reach)[by0 - gy0:by1 - gy0,
-                                                                                bx0 - gx0:bx1 - gx0]
-                    cont[by0:by1, bx0:bx1] &= near_edge < coc32[gsl][by0:by1, bx0:bx1] - np.float32(2 * tol)
-                res_g = res[g]
-                np.copyto(res_g, px[g], where=cont[..., None])
-                if fill and behind.any():
-                    _fill(res_g, behind, (own_g & ~_dilate(seeds, 1)) | cont, own_g | cont, reach)
-        return L, full
+                    # the near side of each depth edge, with its radius
+                    gc = coc[gsl]
+                    edge_c = np.where(edge[gsl][gy0:gy1, gx0:gx1], gc[gy0:gy1, gx0:gx1].astype(np.float32),
+                                      np.float32(-np.inf))
+                    near_edge = _max_box(edge_c, reach)[by0 - gy0:by1 - gy0, bx0 - gx0:bx1 - gx0]
+                    cont[by0:by1, bx0:bx1] &= \
+                        near_edge < gc[by0:by1, bx0:bx1].astype(np.float32) - np.float32(2 * tol)
+                filled = fill and behind.any()
+                put = (cont | behind) if filled else cont
+                if put.any():
+                    # the slice's pixels over this box (its own share, the continuation, the fill),
+                    # of which those not its own are kept
+                    gbox = (y0 + ny0, y0 + ny1, x0 + nx0, x0 + nx1)
+                    res_g = _region(maps, m, runs, None, gbox)
+                    np.copyto(res_g, rgba32[gsl], where=cont[..., None])
+                    if filled:
+                        _fill(res_g, behind, (own_g & ~_dilate(seeds, 1)) | cont, own_g | cont, reach)
+                    py0, py1, px0, px1 = _box_of(put, 0, put.shape)
+                    pbox = (gbox[0] + py0, gbox[0] + py1, gbox[2] + px0, gbox[2] + px1)
+                    pm = put[py0:py1, px0:px1]
+                    pv = np.ascontiguousarray(res_g[py0:py1, px0:px1])
+                    patch = (pbox, pv, pm)
+                    nz = pm & _any_channel(pv)
+                    rows_any[pbox[0]:pbox[1]] |= nz.any(axis=1)
+                    cols_any[pbox[2]:pbox[3]] |= nz.any(axis=0)
+        rows, cols = np.nonzero(rows_any)[0], np.nonzero(cols_any)[0]
+        bbox = None if rows.size == 0 else (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        return L, Slice(maps, m, L, runs, patch, bbox)
 
     # slices are independent: NumPy releases the GIL, so they run on up to 4 threads
     done = [0]

@@ -444,6 +444,22 @@ class _OverLayer(_LazyLayer):
                 max(b[3] for b in boxes))
 
 
+class _SliceLayer(_LazyLayer):
+    """A slice of an RGB-D photograph (:meth:`Scene.from_depth`): its pixels are made per
+    region from the photo and the slicing's per-pixel maps (:class:`defocus_cl.rgbd.Slice`),
+    so slicing writes no frame per slice; built from validated pixels (no second check)."""
+
+    def __init__(self, part, name):
+        self.part, self.name, self.depth, self._coc = part, name, None, float(part.level)
+        self.device_rgba = None
+        self._shape = tuple(part.shape)
+        self._bbox = part.bbox
+
+    def region(self, box) -> np.ndarray:
+        """Premultiplied RGBA float32 of ``box`` (a new array)."""
+        return self.part.region(box)
+
+
 def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
     """Premultiplied *over*, in float64 whatever the layers' precision (a merge of equal-depth
     layers, or the flattened image, is then the same for every input layout and dtype)."""
@@ -757,11 +773,8 @@ def _sliced(source, camera, progress=None) -> Scene:
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd.coc_slices(c, source.coc_tolerance)
     layers = []
-    for level, px in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress):
-        lay = Layer.__new__(Layer)   # built here from validated pixels: no second validation pass
-        lay.name, lay.depth, lay._coc, lay.device_rgba = f"{source.name}@{level:+.4g}px", None, float(level), None
-        lay.rgba = px
-        layers.append(lay)
+    for level, part in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress):
+        layers.append(_SliceLayer(part, f"{source.name}@{level:+.4g}px"))
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

@@ -224,6 +224,33 @@ def test_mixed_edge_pixels_keep_their_colour():
                   - mixed[0, 9, :3]).max() < 1e-6
 
 
+def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeypatch):
+    # 300 rows: the per-pixel maps are made in bands of 4 TILE = 128 rows, the own shares on
+    # runs of 32-row tiles; depth edges and a fill cross the band boundaries
+    H, W = 300, 90
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    c = -3.0 + 9.0 * yy / (H - 1)
+    c[100:200, 20:50] = -7.0                        # an occluder across rows 128 and 256 ...
+    c[250:290, 60:80] = 1.2
+    img = np.random.default_rng(3).random((H, W, 4))
+    img[..., 3] = np.where(xx > 84, 0.5, 1.0)      # ... and a half-transparent strip
+    img[..., :3] *= img[..., 3:4]
+    s = dc.Scene.from_depth(img, _depth_of(c), camera=CAM)
+    monkeypatch.setattr(rgbd, "TILE", 1024)        # one band, one tile: whole-frame passes
+    whole = dc.Scene.from_depth(img, _depth_of(c), camera=CAM)
+    assert s.cocs == whole.cocs and len(s) > 8
+    for lay, ref in zip(s.layers, whole.layers):
+        px = lay.rgba
+        assert px.dtype == np.float32 and px.shape == (H, W, 4)
+        assert np.array_equal(px, ref.rgba)
+        assert np.array_equal(lay.region((120, 260, 7, 61)), px[120:260, 7:61])
+        nz = px.any(axis=2)
+        rows, cols = np.nonzero(nz.any(axis=1))[0], np.nonzero(nz.any(axis=0))[0]
+        assert lay.content_bbox() == (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+    assert any(l.rgba[150, 35, 3] == 1.0 for l in s.layers[1:])      # filled behind the occluder
+    assert np.abs(s.composite() - img).max() < 1e-6
+
+
 # ---------------------------------------------------------------------------
 # focus where you point
 # ---------------------------------------------------------------------------
