@@ -230,7 +230,7 @@ def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeyp
     H, W = 300, 90
     yy, xx = np.mgrid[0:H, 0:W].astype(float)
     c = -3.0 + 9.0 * yy / (H - 1)
-    c[100:200, 20:50] = -7.0                        # an occluder across rows 128 and 256 ...
+    c[128:256, 20:50] = -7.0                        # an occluder whose edges are band edges ...
     c[250:290, 60:80] = 1.2
     img = np.random.default_rng(3).random((H, W, 4))
     img[..., 3] = np.where(xx > 84, 0.5, 1.0)      # ... and a half-transparent strip
