@@ -177,6 +177,26 @@ class Aperture:
                 f"support ({self.support!r} x |c| -> {limit} px); set support >= {fp.half / abs(c):.4g}")
         return fp
 
+    def _exact_ray_footprint(self, coc, kernel) -> Footprint:
+        """The cached, normalised ray kernel ``kernel(c)`` of an aperture whose ray kernel is
+        known exactly (the identity at c = 0, or where the kernel has no finite positive sum:
+        a shape far below a pixel is the tent alone, at d = 0)."""
+        c = _check_radius(coc)
+        if c == 0.0:
+            return _identity()
+        key = ("ray", type(self), self.key(), c)
+        fp = _FOOTPRINTS.get(key)
+        if fp is None:
+            k = kernel(c)
+            s = k.sum()
+            if not (s > 0 and math.isfinite(s)):
+                return _identity()
+            w = k / s
+            w.flags.writeable = False
+            fp = Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
+            _FOOTPRINTS.put(key, fp)
+        return fp
+
     def reach(self, coc) -> int:
         """Pixels a kernel weight or a ray tap of this aperture may lie from its centre at
         radius ``coc``: ``ceil(support * |c|) + 1`` (0 in focus)."""
@@ -352,21 +372,7 @@ class Disk(Aperture):
         return _vogel(n, rotation=self.sample_rotation), np.full(n, 1.0 / n)
 
     def ray_footprint(self, coc) -> Footprint:
-        c = _check_radius(coc)
-        if c == 0.0:
-            return _identity()
-        key = ("ray", type(self), self.key(), c)
-        fp = _FOOTPRINTS.get(key)
-        if fp is None:
-            k = disk_ray_coverage(c)
-            s = k.sum()
-            if not (s > 0 and math.isfinite(s)):  # a disk far below a pixel: the tent alone, at d = 0
-                return _identity()
-            w = k / s
-            w.flags.writeable = False
-            fp = Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
-            _FOOTPRINTS.put(key, fp)
-        return fp
+        return self._exact_ray_footprint(coc, disk_ray_coverage)
 
 
 # --- Gaussian ------------------------------------------------------------------
@@ -901,20 +907,7 @@ class ImageAperture(Aperture):
         return Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
 
     def ray_footprint(self, coc) -> Footprint:
-        c = _check_radius(coc)
-        if c == 0.0:
-            return _identity()
-        key = ("ray", type(self), self.key(), c)
-        fp = _FOOTPRINTS.get(key)
-        if fp is None:
-            k = self._kernel(c, ray=True)
-            if not k.sum() > 0:
-                return _identity()
-            w = k / k.sum()
-            w.flags.writeable = False
-            fp = Footprint(w, "spans" if w.shape[0] > 1 else "identity", None, c, self.name)
-            _FOOTPRINTS.put(key, fp)
-        return fp
+        return self._exact_ray_footprint(coc, lambda c: self._kernel(c, ray=True))
 
     def samples(self, n):
         """Points of a low-discrepancy (R2) sequence over the shape's bounding box, each
