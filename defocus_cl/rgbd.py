@@ -336,48 +336,40 @@ def _ax(arr, axis, start, stop):
     return arr[start:stop] if axis == 0 else arr[:, start:stop]
 
 
-def _dilate(mask, r):
-    """Boolean dilation by a square of half-width ``r``: ORs over windows of 2^k, two of which
-    cover any window (O(log r) passes per axis over one byte per pixel)."""
-    r = int(r)
-    if r <= 0 or not mask.any():
-        return mask.copy()
-    out = mask
-    for axis in (0, 1):
-        n = out.shape[axis]
-        width = 2 * r + 1
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        t = np.pad(out, pad)
-        span = 1
-        while 2 * span <= width:
-            m = t.shape[axis]
-            t = _ax(t, axis, 0, m - span) | _ax(t, axis, span, m)
-            span *= 2
-        out = _ax(t, axis, 0, n) | _ax(t, axis, width - span, width - span + n)
-    return out
-
-
-def _max_box(x, r):
-    """Largest value within a square of half-width ``r`` (outside the array: -inf), in
-    O(log r) passes per axis (maxima over windows of 2^k, two of which cover any window)."""
-    r = int(r)
-    if r <= 0:
-        return x.copy()
+def _box_reduce(x, r, op, fill):
+    """``op`` (``np.bitwise_or`` or ``np.maximum``) over a square of half-width ``r``, outside
+    the array ``fill``: the reduction over windows of 2^k, two of which cover any window
+    (O(log r) passes per axis)."""
     out = x
     for axis in (0, 1):
         n = out.shape[axis]
         width = 2 * r + 1
         pad = [(0, 0), (0, 0)]
         pad[axis] = (r, r)
-        t = np.pad(out, pad, constant_values=-np.inf)     # length n + 2r along axis
+        t = np.pad(out, pad, constant_values=fill)     # length n + 2r along axis
         span = 1
         while 2 * span <= width:
             m = t.shape[axis]
-            t = np.maximum(_ax(t, axis, 0, m - span), _ax(t, axis, span, m))   # max of [i, i + 2 span)
+            t = op(_ax(t, axis, 0, m - span), _ax(t, axis, span, m))   # over [i, i + 2 span)
             span *= 2
-        out = np.maximum(_ax(t, axis, 0, n), _ax(t, axis, width - span, width - span + n))
+        out = op(_ax(t, axis, 0, n), _ax(t, axis, width - span, width - span + n))
     return out
+
+
+def _dilate(mask, r):
+    """Boolean dilation by a square of half-width ``r`` (one byte per pixel per pass)."""
+    r = int(r)
+    if r <= 0 or not mask.any():
+        return mask.copy()
+    return _box_reduce(mask, r, np.bitwise_or, False)
+
+
+def _max_box(x, r):
+    """Largest value within a square of half-width ``r`` (outside the array: -inf)."""
+    r = int(r)
+    if r <= 0:
+        return x.copy()
+    return _box_reduce(x, r, np.maximum, -np.inf)
 
 
 def _max_near(c, r):
