@@ -1028,7 +1028,8 @@ def _prepare(path, image, *, half, bits, attributes, name=None):
 
 
 def _write_oiio(path, tmp, items):
-    """Write ``[(spec, pixels), ...]`` (one per part) to ``tmp``; errors name ``path``."""
+    """Write ``[(spec, pixels), ...]`` (one per part; a deep spec's pixels are its
+    ``DeepData``) to ``tmp``; errors name ``path``."""
     oiio = _oiio()
     out = oiio.ImageOutput.create(tmp)
     if out is None:
@@ -1044,8 +1045,9 @@ def _write_oiio(path, tmp, items):
                 ok = out.open(tmp, spec, "AppendSubimage")
             if not ok:
                 raise ImageIOError(f"{path}: cannot open for writing: {out.geterror() or oiio.geterror()}")
-            if not out.write_image(data):
-                raise ImageIOError(f"{path}: write failed: {out.geterror() or oiio.geterror()}")
+            if not (out.write_deep_image(data) if spec.deep else out.write_image(data)):
+                what = "deep write" if spec.deep else "write"
+                raise ImageIOError(f"{path}: {what} failed: {out.geterror() or oiio.geterror()}")
     finally:
         closed = out.close()
     if not closed:
@@ -1207,16 +1209,5 @@ def write_deep(path, height, width, counts, values, *, attributes=None):
             i += n
         check()
     with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise ImageIOError(f"{path}: no writer for this format: {oiio.geterror()}")
-        try:
-            if not out.open(tmp, spec):
-                raise ImageIOError(f"{path}: cannot open for writing: {out.geterror() or oiio.geterror()}")
-            if not out.write_deep_image(dd):
-                raise ImageIOError(f"{path}: deep write failed: {out.geterror() or oiio.geterror()}")
-        finally:
-            closed = out.close()
-        if not closed:
-            raise ImageIOError(f"{path}: write failed on close: {out.geterror() or oiio.geterror()}")
+        _write_oiio(path, tmp, [(spec, dd)])
     return path
