@@ -34,20 +34,14 @@ import platform
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 
 def machine_info(rt):
     import cv2
     import pyopencl as cl
     import scipy
-    cpu = "unknown"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     return {
         "CPU": f"{cpu}, {os.cpu_count()} logical cores",

@@ -22,14 +22,13 @@ import contextlib
 import datetime
 import os
 import multiprocessing
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 import defocus_cl as dc
 from defocus_cl import distributed as dd
@@ -272,12 +271,7 @@ def main(argv=None):
     itemsize = be.dtype.itemsize
 
     load = os.getloadavg()
-    cpu = platform.processor() or platform.machine()
-    try:
-        cpu = subprocess.run(["sh", "-c", "grep -m1 'model name' /proc/cpuinfo | cut -d: -f2"],
-                             capture_output=True, text=True).stdout.strip() or cpu
-    except OSError:
-        pass
+    cpu = cpu_name()
     L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "

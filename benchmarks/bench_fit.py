@@ -36,6 +36,7 @@ import platform
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 import defocus_cl as dc
 from defocus_cl.aperture import Disk, ImageAperture, Polygon, polygon_ray_coverage
@@ -43,16 +44,6 @@ from defocus_cl.aperture import Disk, ImageAperture, Polygon, polygon_ray_covera
 
 def _load():
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
-
-
-def _cpu():
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 def _photo(scene, rng, samples, **kw):
@@ -209,7 +200,7 @@ def main(argv=None):
                                                                  if a.quick else ""),
          "",
          f"- **date**: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
-         f"- **CPU**: {_cpu()}, {os.cpu_count()} logical cores",
+         f"- **CPU**: {cpu_name()}, {os.cpu_count()} logical cores",
          f"- **OpenCL**: {be.describe()}",
          f"- **versions**: defocus_cl {dc.__version__}, numpy {np.__version__}, Python {platform.python_version()}",
          f"- **load average before the run**: {load0} (a machine shared with other jobs: compare ratios)",

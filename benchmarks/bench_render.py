@@ -31,6 +31,7 @@ import sys
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 HERE = pathlib.Path(__file__).resolve().parent
 COCS = (-12.0, 0.0, 8.0, 30.0)
@@ -158,7 +159,7 @@ def main(argv=None):
     passes_ms = median(t_passes) * 1e3
     total_ms = scene_ms + render_ms
     outside = total_ms - kern_ms
-    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    cpu = cpu_name()
     lines = [
         f"# Whole coombs render, {n}x{n}, 4 RGBA float32 layers (c = {', '.join(f'{c:+g}' for c in COCS)} px), "
         "host arrays in and out",

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import math
 import os
 import pathlib
 import platform
@@ -32,6 +31,7 @@ import sys
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 TOP = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(TOP / "tests"))
@@ -181,7 +181,7 @@ def main(argv=None):
     cw, ch = (int(v) for v in args.cost_size.split("x"))
     n, t_slice, t_render, device = cost_section(cw, ch, args.repeat)
     load_after = os.getloadavg()
-    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    cpu = cpu_name()
     L = [f"# RGB-D input: truth, seams and cost (`benchmarks/bench_rgbd.py`)", "",
          f"Run {started} on {cpu} ({os.cpu_count()} logical cores, shared), Python {platform.python_version()}, "
          f"numpy {np.__version__}; load average {load[0]:.2f} before, {load_after[0]:.2f} after "

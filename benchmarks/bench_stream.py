@@ -39,6 +39,7 @@ import tempfile
 import time
 
 import numpy as np
+from defocus_cl.bench.report import cpu_name
 
 import defocus_cl as dc
 from defocus_cl import io as dio
@@ -162,14 +163,7 @@ def compare(out, res, c0, size):
 
 
 def machine():
-    cpu = "unknown"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     mem = ""
     try:
         for line in open("/proc/meminfo"):
