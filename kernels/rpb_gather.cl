@@ -71,11 +71,16 @@ inline float4 fetch(__global const float4 *img, const int H, const int W, const 
 #endif
 }
 
-/* 4 consecutive pixels (x .. x+3, y) of one layer as a float16, zero outside the frame */
+/* 4 consecutive pixels (x .. x+3, y) of one layer as a float16, zero outside the frame.
+ * Built from four float4 loads, not vload16: a 16-wide vector passed to or from a library
+ * builtin changes the calling convention where the compiler targets a core without AVX-512
+ * (PoCL 3.0 on newer AMD cores), and its upper half then comes back as garbage. */
 inline float16 fetch4(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
-    if (y >= 0 && y < H && x >= 0 && x + 3 < W)
-        return vload16(0, (__global const float *)(img + ((size_t)y * W + x)));
+    if (y >= 0 && y < H && x >= 0 && x + 3 < W) {
+        __global const float4 *p = img + ((size_t)y * W + x);
+        return (float16)(p[0], p[1], p[2], p[3]);
+    }
     return (float16)(fetch(img, H, W, x, y), fetch(img, H, W, x + 1, y),
                      fetch(img, H, W, x + 2, y), fetch(img, H, W, x + 3, y));
 }
@@ -199,18 +204,27 @@ inline int wanted(__global const uchar *mask, const int has_mask, const int xo, 
     return top;
 }
 
+/* One output pixel, if wanted and inside the output and the layer window. */
+inline void store1(__global float4 *out, float4 v, const uchar want, const int xo, const int yo,
+                   const int out_w, const int x, const int y, const int H, const int W)
+{
+    if (want && xo < out_w && x >= 0 && x < W && y >= 0 && y < H) {
+        v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
+        out[(size_t)yo * out_w + xo] = v;
+    }
+}
+
+/* The 4 pixels of a work-item, taken as swizzles.  Not through vstore16 into a private
+ * array: a 16-wide vector handed to a library builtin changes the calling convention on a
+ * core without AVX-512, and PoCL 3.0's LLVM 14 then aborts ("Do not know how to scalarize
+ * this operator's operand") or returns garbage (see fetch4). */
 inline void store4(__global float4 *out, const float16 r, const uchar want[4], const int xo, const int yo,
                    const int out_w, const int x, const int y, const int H, const int W)
 {
-    float rr[16];
-    vstore16(r, 0, rr);
-    for (int p = 0; p < 4; ++p) {
-        if (want[p] && xo + p < out_w && x + p >= 0 && x + p < W && y >= 0 && y < H) {
-            float4 v = (float4)(rr[4 * p], rr[4 * p + 1], rr[4 * p + 2], rr[4 * p + 3]);
-            v.w = clamp(v.w, 0.0f, 1.0f);  /* coverage of the ray bundle; rounding may pass 1 */
-            out[(size_t)yo * out_w + xo + p] = v;
-        }
-    }
+    store1(out, r.s0123, want[0], xo, yo, out_w, x, y, H, W);
+    store1(out, r.s4567, want[1], xo + 1, yo, out_w, x + 1, y, H, W);
+    store1(out, r.s89ab, want[2], xo + 2, yo, out_w, x + 2, y, H, W);
+    store1(out, r.scdef, want[3], xo + 3, yo, out_w, x + 3, y, H, W);
 }
 
 /* Samples are summed plainly in blocks of BLOCK and the block sums compensated (Kahan):

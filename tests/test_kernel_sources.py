@@ -122,3 +122,41 @@ def test_passes_stay_below_the_kernels_pixel_limit(monkeypatch):
     assert len(p.passes) > 1
     assert max((q.window[1] - q.window[0]) * (q.window[3] - q.window[2]) for q in p.passes) <= 1500
     assert np.abs(dc.execute(p, sc) - whole).max() <= 1e-12
+
+
+#: OpenCL builtins whose 16-wide overloads pass a 512-bit vector by value
+WIDE_BUILTINS = ("vload16", "vstore16", "vload_half16", "vstore_half16", "vloada_half16", "vstorea_half16",
+                 "shuffle", "shuffle2", "select", "clamp", "fmax", "fmin", "mad", "fma", "mix", "dot", "native_")
+SIXTEEN_WIDE = re.compile(r"\b(float|int|uint|uchar|char|short|ushort|long|ulong|double)16\b")
+
+
+def _wide_builtin_calls(src):
+    """``(line, builtin)`` of every call of a vector builtin on a 16-wide value: ``vload16`` and
+    ``vstore16`` always, the others when their line names a 16-wide type."""
+    src = re.sub(r"/\*.*?\*/", lambda m: "\n" * m.group(0).count("\n"), src, flags=re.S)
+    out = []
+    for ln, line in enumerate(src.splitlines(), 1):
+        line = re.sub(r"//.*", "", line)
+        for name in re.findall(r"\b(v(?:load|store)a?(?:_half)?16)\s*\(", line):
+            out.append((ln, name))
+        if SIXTEEN_WIDE.search(line):
+            out += [(ln, n) for n in re.findall(r"\b(" + "|".join(WIDE_BUILTINS[6:]) + r")\s*\(", line)]
+    return out
+
+
+def test_no_builtin_takes_or_returns_a_16_wide_vector():
+    """A float16 passed to or returned from a library builtin (``vload16``, ``vstore16``...)
+    changes the calling convention where the compiler targets a core without AVX-512: PyPI's
+    PoCL 3.0 (LLVM 14) on newer AMD cores then aborted the process compiling rpb_gather.cl,
+    or returned the vector's upper half as garbage.  The kernels' own inline helpers are
+    compiled with the kernel and are safe; builtins from PoCL's prebuilt library are not."""
+    bad = [f"{p.name}:{ln}: {name}" for p in sorted(KERNELS.glob("*.cl"))
+           for ln, name in _wide_builtin_calls(p.read_text())]
+    assert not bad, "16-wide vectors through builtins (load/store float4 by float4 instead):\n" + "\n".join(bad)
+
+
+def test_the_wide_builtin_check_finds_a_bad_kernel():
+    bad = ("inline float16 f(__global const float *p) { return vload16(0, p); }\n"
+           "/* vload16( in a comment is fine */\n"
+           "float16 g(float16 a, float16 b) { return fmax(a, b); }\n")
+    assert _wide_builtin_calls(bad) == [(1, "vload16"), (3, "fmax")]
