@@ -64,6 +64,7 @@ def _render_options(p, *, focus=True, base=None):
     g.add_argument("--boundary", choices=BOUNDARIES, help=f"frame boundary (default: {where}{base['boundary']})")
     g.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="compute backend (default auto: OpenCL if a device exists)")
+    _device_option(g)
     g.add_argument("--samples", type=_positive_int, metavar="S",
                    help=f"aperture samples of rpb/auto (default: {where}the model's own)")
     if focus:
@@ -133,6 +134,31 @@ def _camera_for(scene, args, source, *, focus=None):
     if fnum is not None:
         cam = cam.with_f_number(fnum)
     return scene.with_camera(cam)
+
+
+def _device_option(p):
+    p.add_argument("--device", metavar="DEV",
+                   help="OpenCL device: P:D (platform:device, as 'defocus-cl info' lists them), or words of "
+                        "its description, e.g. intel, 'pocl 3.1', nvidia (default: $DEFOCUS_CL_DEVICE, else "
+                        "auto's choice)")
+
+
+def _use_device(args):
+    """``--device``: checked against the devices there are, then in force for the whole command
+    (as ``$DEFOCUS_CL_DEVICE``, so that local Dask workers take it too)."""
+    spec = getattr(args, "device", None)
+    if spec is None:
+        return
+    from .backends import cl_devices
+    try:
+        cl_devices.select(spec)
+    except ValueError as exc:
+        raise CLIError(f"--device {spec}: {str(exc).split(': ', 1)[-1]}") from None
+    except Exception as exc:  # no OpenCL at all
+        raise CLIError(f"--device {spec}: no OpenCL platform ({exc})") from None
+    if getattr(args, "backend", "auto") == "numpy":
+        raise CLIError(f"--device {spec} names an OpenCL device, but --backend is numpy")
+    os.environ[cl_devices.DEVICE_ENV] = spec
 
 
 def _backend(name):
@@ -879,6 +905,7 @@ def _add_compare(sub):
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
     p.add_argument("--aperture", metavar="A", help="aperture (default: the scene file's [defaults], else disk)")
     p.add_argument("--backend", default="auto", choices=BACKENDS)
+    _device_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
@@ -978,7 +1005,12 @@ def cmd_plan(args):
 # info
 # ---------------------------------------------------------------------------
 def _add_info(sub):
-    p = sub.add_parser("info", help="OpenCL platforms and devices, what 'auto' picks, versions")
+    p = sub.add_parser("info", help="OpenCL platforms and devices, whether the kernels build there, what 'auto' "
+                                    "picks, versions")
+    p.add_argument("--no-check", action="store_true",
+                   help="do not build the kernels on each device (the check runs in a child process, once "
+                        "per device and driver: later runs read its verdict)")
+    _device_option(p)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS)
     p.set_defaults(func=cmd_info)
 
@@ -989,6 +1021,40 @@ def _version(mod):
         return version(mod)
     except Exception:
         return None
+
+
+def _print_devices(cl, platforms, check=True):
+    """Every platform and device, ``auto``'s order, and whether the kernels build there."""
+    from .backends import cl_devices
+    from .backends.cl_runtime import kernel_files, kernel_source
+    found = cl_devices.devices(cl)
+    order = {d.key: i for i, d in enumerate(cl_devices.auto_order(found))}
+    programs = [(f, kernel_source(f), ()) for f in kernel_files()]
+    print("OpenCL platforms (P:D is what --device, device= and PYOPENCL_CTX take):")
+    for i, pf in enumerate(platforms):
+        print(f"  [{i}] {pf.name.strip()}  ({pf.version.strip()})")
+        try:
+            devices = pf.get_devices()
+        except cl.Error as exc:
+            print(f"      no devices ({exc})")
+            continue
+        for j, d in enumerate(devices):
+            info = next(x for x in found if (x.platform_index, x.device_index) == (i, j))
+            kind = cl.device_type.to_string(d.type)
+            print(f"      {i}:{j} {d.name.strip()}  [{kind}] {d.max_compute_units} compute units, "
+                  f"{d.global_mem_size / 2**30:.1f} GiB, max alloc {d.max_mem_alloc_size / 2**30:.1f} GiB, "
+                  f"max work-group {d.max_work_group_size}, {d.version.strip()}, driver {d.driver_version.strip()}")
+            rank = f"auto's choice #{order[info.key] + 1}" if info.key in order else "not in auto's order"
+            if not check:
+                print(f"          {rank}; kernels not checked (--no-check)")
+                continue
+            reasons = cl_devices.build_verdicts(info, programs)
+            bad = [(f, r) for (f, _, _), r in zip(programs, reasons) if r is not None]
+            if bad:
+                print(f"          {rank}; kernels DO NOT BUILD: " + "; ".join(
+                    f"{f}: {r.strip().splitlines()[0][:160]}" for f, r in bad))
+            else:
+                print(f"          {rank}; kernels build ({len(programs)} programs, default options)")
 
 
 def cmd_info(args):
@@ -1017,19 +1083,7 @@ def cmd_info(args):
             platforms = []
             print(f"OpenCL platforms: none ({exc}); install PoCL (pip install 'pyopencl[pocl]') or a GPU driver")
         if platforms:
-            print("OpenCL platforms:")
-        for i, pf in enumerate(platforms):
-            print(f"  [{i}] {pf.name.strip()}  ({pf.version.strip()})")
-            try:
-                devices = pf.get_devices()
-            except cl.Error as exc:
-                print(f"      no devices ({exc})")
-                continue
-            for j, d in enumerate(devices):
-                kind = cl.device_type.to_string(d.type)
-                print(f"      [{j}] {d.name.strip()}  [{kind}] {d.max_compute_units} compute units, "
-                      f"{d.global_mem_size / 2**30:.1f} GiB, max alloc {d.max_mem_alloc_size / 2**30:.1f} GiB, "
-                      f"max work-group {d.max_work_group_size}, {d.version.strip()}")
+            _print_devices(cl, platforms, check=not args.no_check)
     from .backends.registry import available_backends, get_backend
     print(f"backends available: {', '.join(available_backends())}")
     try:
@@ -1101,6 +1155,7 @@ def _add_fit(sub):
                    help="aperture, or several to compare, e.g. disk,gaussian (default: the scene file's "
                         "[defaults], else disk)")
     p.add_argument("--backend", default="auto", choices=BACKENDS)
+    _device_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--max-radius", type=_positive_float, metavar="PX", help="largest radius searched")
     _output_option(p, "", "fitted scene file (.toml, or .exr; default SCENE's name + _fit, here)")
@@ -1192,6 +1247,7 @@ def main(argv=None) -> int:
     warnings.formatwarning = lambda message, category, *_a, **_k: f"{PROG}: warning: {message}\n"
     try:
         with guard((signal.SIGINT, signal.SIGTERM)):  # both stop the work and remove temporary files
+            _use_device(args)
             return int(args.func(args) or 0)
     except KeyboardInterrupt:
         if debug:

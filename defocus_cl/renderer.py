@@ -28,7 +28,8 @@ import numpy as np
 
 from ._arrays import all_finite, is_device_array
 from .aperture import get_aperture
-from .backends.registry import get_backend
+from .backends.registry import fall_back, get_backend
+from .errors import KernelBuildError
 from .options import BOUNDARIES, RAY_MODELS
 from .planner import plan as make_plan
 from .planner.classify import AUTO_TILE, footprint_for
@@ -87,10 +88,21 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     >>> bool(np.array_equal(out[:, :4], fg[:, :4]))   # the in-focus occluder is exact
     True
     """
-    be = get_backend(backend, context=context, queue=queue)
-    p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
-                  max_device_bytes=max_device_bytes, backend=be)
-    return execute(p, scene, be, device_output=device_output, progress=progress)
+    def run(be):
+        p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
+                      max_device_bytes=max_device_bytes, backend=be)
+        return execute(p, scene, be, device_output=device_output, progress=progress)
+    return with_fallback(get_backend(backend, context=context, queue=queue), run)
+
+
+def with_fallback(be, run):
+    """``run(be)``; where ``backend="auto"`` chose ``be`` and a kernel does not build on its
+    device, ``run`` again on the next device or on NumPy (:func:`~defocus_cl.backends.registry.fall_back`)."""
+    while True:
+        try:
+            return run(be)
+        except KernelBuildError as exc:
+            be = fall_back(be, exc)
 
 
 def _ray_samples(cocs, ap, n):
@@ -331,17 +343,19 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         n = int(np.count_nonzero(~np.isfinite(a).all(axis=2)))
         raise ValueError(f"image has {n} pixel(s) with non-finite (NaN/Inf) values")
     fp = ap.footprint(r)
-    be = get_backend(backend, context=context, queue=queue)
-    H, W, C = a.shape
-    if mode == "full":
-        h = fp.half
-        full = np.zeros((H + 2 * h, W + 2 * h, C), dtype=be.dtype)
-        full[h:h + H, h:h + W] = a
-        a = full
-        H, W = a.shape[:2]
-    # the image goes to the backend as it is (converted at most once, its channels expanded
-    # there), and comes back with its own channels
-    out = be.download_channels(_normalised(be, be.upload_channels(a), fp, (H, W), boundary), C)
+
+    def run(be, a=a):
+        H, W, C = a.shape
+        if mode == "full":
+            h = fp.half
+            full = np.zeros((H + 2 * h, W + 2 * h, C), dtype=be.dtype)
+            full[h:h + H, h:h + W] = a
+            a = full
+            H, W = a.shape[:2]
+        # the image goes to the backend as it is (converted at most once, its channels expanded
+        # there), and comes back with its own channels
+        return be.download_channels(_normalised(be, be.upload_channels(a), fp, (H, W), boundary), C)
+    out = with_fallback(get_backend(backend, context=context, queue=queue), run)
     return out[..., 0] if squeeze else out
 
 

@@ -1,12 +1,19 @@
 """OpenCL runtime of one backend instance: context, queue, programs, kernels.
 
-* The context and queue are injected or resolved lazily (never at import),
-  honouring ``PYOPENCL_CTX`` through :func:`pyopencl.create_some_context`.
+* The context and queue are injected or resolved lazily (never at import): a ``device``
+  given here, else ``PYOPENCL_CTX`` (through :func:`pyopencl.create_some_context`), else
+  ``$DEFOCUS_CL_DEVICE``, else the first device of
+  :func:`~defocus_cl.backends.cl_devices.auto_order` (GPUs first, then the CPU
+  implementations by their documented rule, skipping devices that failed here).
 * Each ``.cl`` file is built once per (file, options) for this context and
   each ``cl.Kernel`` object is fetched once and cached on this instance (no
   ``lru_cache`` on methods, which would keep contexts alive).
 * A build failure raises :class:`~defocus_cl.errors.KernelBuildError` with
-  the file, options, device name and build log, chained to pyopencl's error.
+  the file, options, device name and build log, chained to pyopencl's error; so does a
+  program that builds but holds no kernels, or lacks the one asked for.  Before a program is
+  built here for the first time on a device, a spawned child builds it and launches its
+  kernels (:func:`~defocus_cl.backends.cl_devices.build_verdict`): a compiler that aborts
+  kills the child, and this process gets the error instead.
 * Accuracy-critical kernels are built without any fast/unsafe math flag;
   :data:`FORBIDDEN_OPTIONS` lists the flags this module refuses.
 * Every choice that depends on the device (CPU or GPU code shape, work-group
@@ -24,6 +31,7 @@ import importlib.resources
 import os
 
 from ..errors import BackendUnavailableError, KernelBuildError
+from . import cl_devices
 
 FORBIDDEN_OPTIONS = ("-cl-fast-relaxed-math", "-cl-unsafe-math-optimizations",
                      "-cl-finite-math-only", "-cl-mad-enable", "-cl-no-signed-zeros")
@@ -97,8 +105,10 @@ class CLRuntime:
     ``profile``: ``None`` (the device's own limits, or ``$DEFOCUS_CL_PROFILE``), ``"gpu"``, or a
     dict of :class:`DeviceProfile` fields to lower (see the module docs)."""
 
-    def __init__(self, context=None, queue=None, profile=None):
+    def __init__(self, context=None, queue=None, profile=None, device=None):
         self._context = context if context is not None else (queue.context if queue is not None else None)
+        self._device_spec = device
+        self._info = None
         self._queue = queue
         self._programs = {}
         self._kernels = {}
@@ -145,7 +155,16 @@ class CLRuntime:
         if self._context is None:
             cl = _import_cl()
             try:
-                if os.environ.get("PYOPENCL_CTX") is not None:
+                spec = self._device_spec
+                if spec is None and os.environ.get("PYOPENCL_CTX") is None:
+                    spec = os.environ.get(cl_devices.DEVICE_ENV) or None
+                if spec is not None:
+                    try:
+                        info = cl_devices.select(spec)
+                    except ValueError as exc:
+                        raise BackendUnavailableError(str(exc)) from None
+                    self._context = cl.Context([cl_devices.cl_device(info, cl)])
+                elif os.environ.get("PYOPENCL_CTX") is not None:
                     self._context = cl.create_some_context(interactive=False)
                 else:
                     self._context = _default_context(cl)
@@ -165,6 +184,13 @@ class CLRuntime:
     def device(self):
         return self.queue.device
 
+    @property
+    def info(self) -> "cl_devices.DeviceInfo":
+        """The device as :mod:`~defocus_cl.backends.cl_devices` describes it."""
+        if self._info is None:
+            self._info = cl_devices.info_of(self.device, self.cl)
+        return self._info
+
     def describe(self) -> str:
         d = self.device
         text = f"{d.platform.name.strip()} / {d.name.strip()} ({d.version.strip()})"
@@ -182,10 +208,19 @@ class CLRuntime:
         if prg is None:
             cl = self.cl
             src = kernel_source(filename)
+            device = self.device.name.strip()
+            if cl_devices.check_enabled():
+                reason = cl_devices.build_verdict(self.info, src, options, filename)
+                if reason is not None:
+                    raise KernelBuildError(filename, options, device, reason)
             try:
                 prg = cl.Program(self.context, src).build(options=list(options))
             except cl.Error as exc:
-                raise KernelBuildError(filename, options, self.device.name.strip(), str(exc)) from exc
+                raise KernelBuildError(filename, options, device, str(exc)) from exc
+            if not program_kernels(cl, prg):
+                raise KernelBuildError(filename, options, device,
+                                       "the program built but holds no kernels (the compiler failed "
+                                       "without saying so, or its cached binary is broken)")
             self._programs[key] = prg
         return prg
 
@@ -193,7 +228,12 @@ class CLRuntime:
         key = (filename, tuple(options), name)
         k = self._kernels.get(key)
         if k is None:
-            k = getattr(self.program(filename, options), name)
+            prg = self.program(filename, options)
+            names = program_kernels(self.cl, prg)
+            if name not in names:
+                raise KernelBuildError(filename, options, self.device.name.strip(),
+                                       f"the program built but has no kernel {name!r} (it has {names})")
+            k = self.cl.Kernel(prg, name)
             self._kernels[key] = k
         return k
 
@@ -218,20 +258,24 @@ class CLRuntime:
         return max(1, min(preferred, self.max_work_group_size(kernel), self.limits.max_work_item_sizes[0]))
 
 
+def program_kernels(cl, prg) -> list:
+    """The kernel names a built program holds (none when the compiler failed silently)."""
+    try:
+        return [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
+    except cl.Error:
+        return []
+
+
 def _default_context(cl):
-    """First GPU if any, else the first device of any platform."""
-    platforms = cl.get_platforms()
-    if not platforms:
+    """The first device of ``auto``'s order (GPUs first; see :mod:`.cl_devices`)."""
+    if not cl.get_platforms():
         raise cl.Error("no OpenCL platform found (PLATFORM_NOT_FOUND_KHR)")
-    for dtype in (cl.device_type.GPU, cl.device_type.ALL):
-        for p in platforms:
-            try:
-                devs = p.get_devices(device_type=dtype)
-            except cl.Error:
-                continue
-            if devs:
-                return cl.Context([devs[0]])
-    raise cl.Error("no OpenCL device found")
+    order = cl_devices.auto_order(cl_devices.devices(cl))
+    if not order:
+        skipped = cl_devices.failed_devices()
+        raise cl.Error("no OpenCL device found" + (f" that builds the kernels (skipped: {skipped})"
+                                                   if skipped else ""))
+    return cl.Context([cl_devices.cl_device(order[0], cl)])
 
 
 def round_up(n: int, m: int) -> int:

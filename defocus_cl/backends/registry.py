@@ -17,7 +17,7 @@ from .._validate import choice
 from .base import Backend
 
 __all__ = ["register_backend", "unregister_backend", "available_backends", "backend_names",
-           "unavailable_reason", "get_backend"]
+           "unavailable_reason", "get_backend", "fall_back"]
 
 
 def _builtin(module, cls, probe=None):
@@ -36,6 +36,8 @@ _FACTORIES = dict(_BUILTIN)
 _default_instances: dict = {}
 _by_queue = LRU(4)
 _fallback_noted = [False]
+#: ids of the instances ``backend="auto"`` chose (only those fall back on a build failure)
+_auto_chosen: set = set()
 
 
 def register_backend(name: str, factory, probe=None):
@@ -82,6 +84,47 @@ def backend_names() -> list[str]:
     return list(_FACTORIES)
 
 
+def _every_device_failed() -> bool:
+    """Whether a build failure has ruled out every OpenCL device for ``auto`` in this process."""
+    from . import cl_devices
+    return bool(cl_devices.failed_devices()) and _FACTORIES["opencl"] is _BUILTIN["opencl"] \
+        and not cl_devices.auto_order()
+
+
+def key_free(context, queue) -> bool:
+    return context is None and queue is None
+
+
+def fall_back(be, exc, *, quiet=False) -> Backend:
+    """The backend ``backend="auto"`` goes on with after ``exc`` (a
+    :class:`~defocus_cl.errors.KernelBuildError`) on ``be``: the next OpenCL device of ``auto``'s
+    order (the failed one is skipped for the rest of the process), else NumPy.  One line on
+    stderr says what was skipped and why.  Raises ``exc`` when ``be`` was not ``auto``'s own."""
+    if id(be) not in _auto_chosen or be is not _default_instances.get("opencl") \
+            or _FACTORIES["opencl"] is not _BUILTIN["opencl"]:
+        raise exc
+    from . import cl_devices
+    import os
+    info = be.rt.info
+    cl_devices.mark_failed(info, str(exc))
+    _default_instances.pop("opencl", None)
+    chosen = os.environ.get("PYOPENCL_CTX") is not None or os.environ.get(cl_devices.DEVICE_ENV)
+    rest = [] if chosen else cl_devices.auto_order()
+    log = [ln.strip() for ln in str(getattr(exc, "log", exc)).splitlines() if ln.strip()]
+    first = f"{getattr(exc, 'filename', 'a kernel')} does not build there ({log[0] if log else exc})"
+    if rest:
+        nxt = get_backend("opencl")
+        _auto_chosen.add(id(nxt))
+        what = f"goes on with {nxt.describe()}"
+    else:
+        nxt = get_backend("numpy")
+        what = "falls back to NumPy (float64, slower)"
+    if not quiet:
+        print(f"defocus_cl: skipping OpenCL device {info.describe()}: {first}; backend='auto' {what}",
+              file=sys.stderr)
+    return nxt
+
+
 def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Backend:
     """Resolve ``backend`` (a name or an instance) to a backend instance.
 
@@ -95,8 +138,11 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Bac
         raise TypeError(f"backend must be one of {['auto'] + backend_names()} or a backend instance, "
                         f"got {backend!r}")
     choice("backend", backend, set(_FACTORIES) | {"auto"})
+    auto = backend == "auto" and key_free(context, queue)
     if backend == "auto":
         reason = unavailable_reason("opencl")
+        if reason is None and _every_device_failed():
+            reason = "no OpenCL device here builds the kernels"
         if reason is None:
             backend = "opencl"
         else:
@@ -115,6 +161,8 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Bac
             if reason is not None:
                 raise BackendUnavailableError(f"backend {backend!r} is not available: {reason}")
             inst = _default_instances[backend] = factory()
+        if auto:
+            _auto_chosen.add(id(inst))
         return inst
     hit = _by_queue.get((backend, id(key)))
     if hit is not None and hit[0] is key:

@@ -1,0 +1,373 @@
+"""OpenCL devices: which there are, which ``backend="auto"`` takes, how a user picks one, and
+whether a program builds there, asked of a child process so that a compiler crash cannot take
+this one down.
+
+* :func:`devices` lists every device of every platform as a :class:`DeviceInfo` (indices,
+  names, versions, kind), in the loader's order.
+* :func:`auto_order` is the order ``backend="auto"`` tries them in: GPUs first (discrete before
+  integrated, then by compute units), then CPU implementations by :data:`CPU_PREFERENCE`:
+  Intel's OpenCL CPU runtime, then PoCL with the newest LLVM, then any other. The rule and the
+  measurements behind it are in ``benchmarks/results/cpu_opencl.md``. A device where a program
+  failed to build in this process (:func:`mark_failed`) is left out.
+* :func:`select` resolves a user's choice (``device=`` / ``--device`` / ``$DEFOCUS_CL_DEVICE``):
+  ``"P:D"`` platform and device indices as ``PYOPENCL_CTX`` takes them, an index into
+  :func:`devices`, or words that must all occur (case-insensitive) in the device's
+  description, e.g. ``"intel"``, ``"pocl 3.1"``, ``"llvm 14"``, ``"nvidia"``.
+* :func:`build_verdict` says whether a program (source, options) builds **and its kernels
+  compile for a launch** on a device. PoCL compiles a kernel's work-group function at its
+  first launch, which is where PyPI's PoCL 3.0 once aborted the process (an LLVM error cannot
+  be caught). So the first time a program is seen for a device it is built and each kernel
+  launched once on dummy arguments in a spawned child (spawned, not forked: the OpenCL
+  runtimes run threads), and the verdict is kept on disk keyed by the source, the options,
+  the platform and driver versions and the device's name and version (PoCL's includes the
+  ``HSTR`` target), so later processes pay nothing. ``$DEFOCUS_CL_BUILD_CHECK=0`` skips the
+  child (a trusted driver, or a measurement of what the child costs).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+
+DEVICE_ENV = "DEFOCUS_CL_DEVICE"
+CHECK_ENV = "DEFOCUS_CL_BUILD_CHECK"
+#: seconds a child may take to build and launch one program before it counts as failed
+CHECK_TIMEOUT = 600.0
+#: CPU implementations in the order ``auto`` prefers them (the first pattern that matches the
+#: platform's name and version ranks it); PoCL's are then ordered by their LLVM version
+CPU_PREFERENCE = (("intel", r"intel"), ("pocl", r"portable computing language|pocl"))
+
+
+@dataclasses.dataclass(frozen=True)
+class DeviceInfo:
+    """One OpenCL device as :func:`devices` found it."""
+
+    platform_index: int
+    device_index: int
+    platform: str
+    platform_version: str
+    name: str
+    version: str
+    driver_version: str
+    is_gpu: bool
+    is_cpu: bool
+    host_unified_memory: bool
+    compute_units: int
+
+    @property
+    def spec(self) -> str:
+        """``"P:D"``: what ``PYOPENCL_CTX``, ``--device`` and ``device=`` take for this device."""
+        return f"{self.platform_index}:{self.device_index}"
+
+    @property
+    def key(self) -> str:
+        """What identifies the device and its compiler across processes."""
+        return "|".join((self.platform, self.platform_version, self.name, self.version, self.driver_version))
+
+    @property
+    def kind(self) -> str:
+        return "GPU" if self.is_gpu else ("CPU" if self.is_cpu else "other")
+
+    def describe(self) -> str:
+        return f"{self.platform} {self.platform_version} / {self.name} ({self.version}, driver {self.driver_version})"
+
+    def llvm_version(self) -> tuple:
+        m = re.search(r"LLVM (\d+)(?:\.(\d+))?", self.platform_version)
+        return (int(m.group(1)), int(m.group(2) or 0)) if m else (0, 0)
+
+
+def _info(cl, pi, p, di, d) -> DeviceInfo:
+    return DeviceInfo(platform_index=pi, device_index=di, platform=p.name.strip(),
+                      platform_version=p.version.strip(), name=d.name.strip(), version=d.version.strip(),
+                      driver_version=d.driver_version.strip(), is_gpu=bool(d.type & cl.device_type.GPU),
+                      is_cpu=bool(d.type & cl.device_type.CPU),
+                      host_unified_memory=bool(d.host_unified_memory), compute_units=int(d.max_compute_units))
+
+
+def devices(cl=None) -> list[DeviceInfo]:
+    """Every device of every platform (a platform that fails to list its devices has none)."""
+    if cl is None:
+        import pyopencl as cl
+    out = []
+    for pi, p in enumerate(cl.get_platforms()):
+        try:
+            devs = p.get_devices()
+        except cl.Error:
+            continue
+        out += [_info(cl, pi, p, di, d) for di, d in enumerate(devs)]
+    return out
+
+
+def info_of(device, cl=None) -> DeviceInfo:
+    """The :class:`DeviceInfo` of a ``pyopencl.Device`` (its indices found in the loader's list)."""
+    if cl is None:
+        import pyopencl as cl
+    for pi, p in enumerate(cl.get_platforms()):
+        if p.int_ptr != device.platform.int_ptr:
+            continue
+        for di, d in enumerate(p.get_devices()):
+            if d.int_ptr == device.int_ptr:
+                return _info(cl, pi, p, di, d)
+    return _info(cl, -1, device.platform, -1, device)
+
+
+def cl_device(info: DeviceInfo, cl=None):
+    """The ``pyopencl.Device`` of ``info`` (checked by name: the loader's order must not have
+    changed under it)."""
+    if cl is None:
+        import pyopencl as cl
+    d = cl.get_platforms()[info.platform_index].get_devices()[info.device_index]
+    if d.name.strip() != info.name:
+        raise LookupError(f"OpenCL device {info.spec} is now {d.name.strip()!r}, not {info.name!r}")
+    return d
+
+
+#: keys of devices on which a program failed to build in this process (``auto`` skips them)
+_failed: dict = {}
+
+
+def mark_failed(info_or_key, reason: str):
+    key = info_or_key.key if isinstance(info_or_key, DeviceInfo) else str(info_or_key)
+    _failed[key] = reason
+
+
+def failed_devices() -> dict:
+    """``{device key: reason}`` of the devices ``auto`` skips in this process."""
+    return dict(_failed)
+
+
+def forget_failures():
+    _failed.clear()
+
+
+def _cpu_rank(info: DeviceInfo):
+    text = f"{info.platform} {info.platform_version}".lower()
+    for i, (_, pattern) in enumerate(CPU_PREFERENCE):
+        if re.search(pattern, text):
+            return (i, tuple(-v for v in info.llvm_version()))
+    return (len(CPU_PREFERENCE), (0, 0))
+
+
+def rank_key(info: DeviceInfo):
+    """Sort key of ``auto``'s order (see the module docs)."""
+    if info.is_gpu:
+        return (0, info.host_unified_memory, -info.compute_units, info.platform_index, info.device_index)
+    return (1,) + _cpu_rank(info) + (info.platform_index, info.device_index)
+
+
+def auto_order(found=None) -> list[DeviceInfo]:
+    """The devices ``backend="auto"`` tries, best first, without those that failed here."""
+    found = devices() if found is None else found
+    return sorted((d for d in found if d.key not in _failed), key=rank_key)
+
+
+def select(spec, found=None) -> DeviceInfo:
+    """The device a user's ``spec`` names (see the module docs); ``ValueError`` naming the
+    spec and the devices there are when none or several match."""
+    found = devices() if found is None else found
+    listing = "; ".join(f"{d.spec} {d.describe()}" for d in found) or "none"
+    if isinstance(spec, int) and not isinstance(spec, bool):
+        if 0 <= spec < len(found):
+            return found[spec]
+        raise ValueError(f"device={spec!r}: there are {len(found)} OpenCL devices ({listing})")
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"device must be 'P:D', an index or words of a device's description, got {spec!r}")
+    text = spec.strip()
+    m = re.fullmatch(r"(\d+)(?::(\d+))?", text)
+    if m:
+        if m.group(2) is None:
+            return select(int(m.group(1)), found)
+        hit = [d for d in found if (d.platform_index, d.device_index) == (int(m.group(1)), int(m.group(2)))]
+        if hit:
+            return hit[0]
+        raise ValueError(f"device={spec!r}: no OpenCL device {text} (devices: {listing})")
+    words = text.lower().split()
+    hit = [d for d in found if all(w in d.describe().lower() for w in words)]
+    if len(hit) == 1:
+        return hit[0]
+    if not hit:
+        raise ValueError(f"device={spec!r} matches no OpenCL device (devices: {listing})")
+    best = sorted(hit, key=rank_key)
+    return best[0]
+
+
+# -- build verdicts ------------------------------------------------------------------------
+def _verdict_dir() -> str:
+    base = os.environ.get("DEFOCUS_CL_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME") or \
+        os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "defocus_cl", "build-verdicts")
+
+
+def _verdict_key(info: DeviceInfo, source: str, options) -> str:
+    import pyopencl
+    h = hashlib.sha256()
+    for part in (info.key, pyopencl.VERSION_TEXT, " ".join(options), source):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+def check_enabled() -> bool:
+    return os.environ.get(CHECK_ENV, "1").strip().lower() not in ("0", "no", "off", "false")
+
+
+def build_verdict(info: DeviceInfo, source: str, options, filename: str = "<source>"):
+    """``None`` when ``source`` with ``options`` builds and its kernels compile on ``info``
+    (asked of a spawned child the first time, then read from the verdict cache), else the
+    reason: the build log, or how the child died."""
+    return build_verdicts(info, [(filename, source, tuple(options))])[0]
+
+
+def build_verdicts(info: DeviceInfo, programs) -> list:
+    """:func:`build_verdict` of each ``(filename, source, options)``: the ones not cached are
+    asked of one child together (one that kills the child is named, and the rest asked again)."""
+    programs = [(f, src, tuple(o)) for f, src, o in programs]
+    paths = [os.path.join(_verdict_dir(), _verdict_key(info, src, o) + ".json") for _, src, o in programs]
+    out = [None] * len(programs)
+    todo = []
+    for i, path in enumerate(paths):
+        try:
+            with open(path) as fh:
+                out[i] = json.load(fh)["reason"]
+        except (OSError, ValueError, KeyError):
+            todo.append(i)
+    while todo:
+        got, died = _ask_child(info, [programs[i] for i in todo])
+        for j, reason in enumerate(got):
+            i = todo[j]
+            if reason is not None and reason.startswith(_UNUSABLE):
+                out[i] = None  # the child could not run at all (not the program's fault): build here
+                continue
+            out[i] = reason
+            _keep(paths[i], info, programs[i], reason)
+        if died is not None:  # the program after the last verdict killed the child
+            i = todo[len(got)]
+            out[i] = died.replace("{file}", programs[i][0])
+            _keep(paths[i], info, programs[i], out[i])
+            todo = todo[len(got) + 1:]
+        else:
+            todo = todo[len(got):] if len(got) < len(todo) else []
+    return out
+
+
+_UNUSABLE = "defocus_cl-check-unusable:"
+
+
+def _keep(path, info, program, reason):
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            json.dump({"device": info.key, "file": program[0], "options": list(program[2]), "reason": reason}, fh)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # an unwritable cache only costs the next process another child
+
+
+def _ask_child(info, programs):
+    """``(verdicts, died)``: one verdict per program the child finished, in order, and ``None``
+    or why the child died on the next one (with ``{file}`` for its name)."""
+    env = dict(os.environ)
+    env.pop("PYOPENCL_CTX", None)
+    request = json.dumps({"platform": info.platform_index, "device": info.device_index, "name": info.name,
+                          "programs": [{"file": f, "source": src, "options": list(o)} for f, src, o in programs]})
+    try:
+        res = subprocess.run([sys.executable, "-m", "defocus_cl.backends.cl_devices"], input=request,
+                             capture_output=True, text=True, timeout=CHECK_TIMEOUT * len(programs), env=env)
+        stdout, stderr, rc = res.stdout, res.stderr, res.returncode
+    except subprocess.TimeoutExpired as exc:
+        stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
+        stderr, rc = "", None
+    except OSError as exc:
+        return [f"{_UNUSABLE} {exc}"] * len(programs), None
+    verdicts = []
+    for line in stdout.splitlines():
+        if line.startswith("{"):
+            try:
+                v = json.loads(line)
+            except ValueError:
+                continue
+            if v.get("unusable"):
+                return [f"{_UNUSABLE} {v['reason']}"] * len(programs), None
+            verdicts.append(v.get("reason"))
+    if len(verdicts) >= len(programs):
+        return verdicts[:len(programs)], None
+    tail = (stderr or "").strip()[-4000:]
+    if rc is None:
+        died = f"building {{file}} took more than {CHECK_TIMEOUT:.0f} s in the check process"
+    elif rc < 0:
+        import signal
+        try:
+            sig = signal.Signals(-rc).name
+        except ValueError:
+            sig = f"signal {-rc}"
+        died = f"the compiler killed the check process ({sig}) building {{file}}:\n{tail}"
+    elif "No module named" in tail and "defocus_cl" in tail:
+        return [f"{_UNUSABLE} {tail}"] * len(programs), None
+    else:
+        died = f"the check process exited {rc} building {{file}}:\n{tail}"
+    return verdicts, died
+
+
+def _dummy_args(cl, ctx, kernel, device):
+    """One argument per kernel parameter: a small zeroed buffer for a pointer, 1 for a number."""
+    import numpy as np
+    aq = cl.kernel_arg_address_qualifier
+    args = []
+    for i in range(kernel.num_args):
+        qual = kernel.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)
+        tname = kernel.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip().rstrip("*").strip()
+        if qual == aq.LOCAL:
+            args.append(cl.LocalMemory(1024))
+        elif qual in (aq.GLOBAL, aq.CONSTANT) or "*" in kernel.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME):
+            args.append(cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                                  hostbuf=np.zeros(4096, np.uint8)))
+        else:
+            base = re.sub(r"\d+$", "", tname.replace("const", "").strip())
+            width = int(re.search(r"(\d+)$", tname).group(1)) if re.search(r"\d+$", tname) else 1
+            dtype = {"float": np.float32, "double": np.float64, "int": np.int32, "uint": np.uint32,
+                     "long": np.int64, "ulong": np.uint64, "short": np.int16, "ushort": np.uint16,
+                     "char": np.int8, "uchar": np.uint8, "size_t": np.uint64}.get(base, np.int32)
+            args.append(np.ones(width, dtype) if width > 1 else dtype(1))
+    return args
+
+
+def _child_main():
+    """The check process: build each program, launch each of its kernels once, print one
+    verdict line per program as it goes."""
+    req = json.loads(sys.stdin.read())
+    if os.environ.get("DEFOCUS_CL_CHECK_SELFTEST") == "abort":  # tests: a compiler that aborts
+        os.abort()
+    try:
+        import pyopencl as cl
+        d = cl.get_platforms()[req["platform"]].get_devices()[req["device"]]
+        if d.name.strip() != req["name"]:
+            raise LookupError(f"device {req['platform']}:{req['device']} is {d.name.strip()!r}")
+        ctx = cl.Context([d])
+        q = cl.CommandQueue(ctx)
+    except Exception as exc:  # noqa: BLE001 - the child reports, the parent decides
+        print(json.dumps({"unusable": True, "reason": f"{type(exc).__name__}: {exc}"}), flush=True)
+        return
+    for prog in req["programs"]:
+        try:
+            prg = cl.Program(ctx, prog["source"]).build(options=prog["options"] + ["-cl-kernel-arg-info"])
+            names = [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
+            if not names:
+                raise RuntimeError("the program built but holds no kernels")
+            for n in names:
+                k = cl.Kernel(prg, n)
+                k(q, (1,), (1,), *_dummy_args(cl, ctx, k, d))
+            q.finish()
+        except Exception as exc:  # noqa: BLE001
+            print(json.dumps({"reason": f"{type(exc).__name__}: {exc}"}), flush=True)
+            continue
+        print(json.dumps({"reason": None}), flush=True)
+
+
+if __name__ == "__main__":
+    _child_main()
