@@ -47,8 +47,8 @@ class OpenCLBackend(Backend):
     dtype = np.dtype(np.float32)
     device_resident = True
 
-    def __init__(self, context=None, queue=None, async_transfers=True, profile=None):
-        self.rt = CLRuntime(context=context, queue=queue, profile=profile)
+    def __init__(self, context=None, queue=None, async_transfers=True, profile=None, device=None):
+        self.rt = CLRuntime(context=context, queue=queue, profile=profile, device=device)
         #: enqueue uploads without waiting for them (the host converts the next layer while the
         #: device works); the host copies stay referenced until the queue has run them
         self.async_transfers = bool(async_transfers)

@@ -125,8 +125,13 @@ def fall_back(be, exc, *, quiet=False) -> Backend:
     return nxt
 
 
-def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Backend:
+def get_backend(backend="auto", *, context=None, queue=None, quiet=False, device=None) -> Backend:
     """Resolve ``backend`` (a name or an instance) to a backend instance.
+
+    ``device`` picks the OpenCL device (``"P:D"`` as ``defocus-cl info`` lists them, or words
+    of its description such as ``"intel"`` or ``"pocl 3.1"``: see
+    :func:`defocus_cl.backends.cl_devices.select`); it implies ``backend="opencl"`` when
+    ``backend`` is ``"auto"``.
 
     ``"auto"`` is OpenCL when a device exists, else NumPy with a one-line
     notice on stderr (once per process).  Instances are reused: one per name, and for
@@ -138,6 +143,17 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False) -> Bac
         raise TypeError(f"backend must be one of {['auto'] + backend_names()} or a backend instance, "
                         f"got {backend!r}")
     choice("backend", backend, set(_FACTORIES) | {"auto"})
+    if device is not None:
+        if backend not in ("auto", "opencl") or context is not None or queue is not None:
+            raise ValueError(f"device={device!r} picks an OpenCL device: it goes with backend='opencl' and "
+                             f"no context or queue, got backend={backend!r}")
+        from . import cl_devices
+        spec = cl_devices.select(device).spec  # a clear error now, not at the first launch
+        hit = _by_queue.get(("opencl", "device", spec))
+        if hit is None:
+            hit = _FACTORIES["opencl"][0](device=spec)
+            _by_queue.put(("opencl", "device", spec), hit)
+        return hit
     auto = backend == "auto" and key_free(context, queue)
     if backend == "auto":
         reason = unavailable_reason("opencl")
