@@ -60,8 +60,11 @@ GPU_PROFILE = "gpu,max_constant_buffer_size=4096"
 
 def run(tmp_path, args, script=str(DRIVER), extra=("--check-api", "--data-races"), profile=""):
     log = tmp_path / "oclgrind.log"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYOPENCL_CTX", "OCL_ICD_VENDORS", "DEFOCUS_CL_PROFILE")}
-    env.update(OCLGRIND_MAX_WGSIZE="256", OCLGRIND_LOCAL_MEM_SIZE="49152", PYTHONUNBUFFERED="1")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYOPENCL_CTX", "OCL_ICD_VENDORS", "DEFOCUS_CL_PROFILE", "DEFOCUS_CL_DEVICE")}
+    # Oclgrind is a simulator, not a compiler that can crash: no check process per program
+    env.update(OCLGRIND_MAX_WGSIZE="256", OCLGRIND_LOCAL_MEM_SIZE="49152", PYTHONUNBUFFERED="1",
+               DEFOCUS_CL_BUILD_CHECK="0")
     if profile:
         env["DEFOCUS_CL_PROFILE"] = profile
     cmd = [oclgrind(), *LIMITS, *extra, "--log", str(log), sys.executable, script, *args]

@@ -11,8 +11,9 @@ this one down.
   failed to build in this process (:func:`mark_failed`) is left out.
 * :func:`select` resolves a user's choice (``device=`` / ``--device`` / ``$DEFOCUS_CL_DEVICE``):
   ``"P:D"`` platform and device indices as ``PYOPENCL_CTX`` takes them, an index into
-  :func:`devices`, or words that must all occur (case-insensitive) in the device's
-  description, e.g. ``"intel"``, ``"pocl 3.1"``, ``"llvm 14"``, ``"nvidia"``.
+  :func:`devices`, or text found (case-insensitive) in the device's description, e.g.
+  ``"intel"``, ``"pocl 3.1"``, ``"llvm 14"``, ``"nvidia"`` (as a phrase, else as words in any
+  order; of several matches, the one ``auto`` ranks first).
 * :func:`build_verdict` says whether a program (source, options) builds **and its kernels
   compile for a launch** on a device. PoCL compiles a kernel's work-group function at its
   first launch, which is where PyPI's PoCL 3.0 once aborted the process (an LLVM error cannot
@@ -35,6 +36,8 @@ import sys
 import tempfile
 
 DEVICE_ENV = "DEFOCUS_CL_DEVICE"
+#: changes when what a verdict means changes (old verdicts are then asked again)
+VERDICT_FORMAT = "2"
 CHECK_ENV = "DEFOCUS_CL_BUILD_CHECK"
 #: seconds a child may take to build and launch one program before it counts as failed
 CHECK_TIMEOUT = 600.0
@@ -186,8 +189,10 @@ def select(spec, found=None) -> DeviceInfo:
         if hit:
             return hit[0]
         raise ValueError(f"device={spec!r}: no OpenCL device {text} (devices: {listing})")
-    words = text.lower().split()
-    hit = [d for d in found if all(w in d.describe().lower() for w in words)]
+    phrase = " ".join(text.lower().split())
+    hit = [d for d in found if phrase in " ".join(d.describe().lower().split())]
+    if not hit:  # then the words in any order
+        hit = [d for d in found if all(w in d.describe().lower() for w in phrase.split())]
     if len(hit) == 1:
         return hit[0]
     if not hit:
@@ -206,7 +211,7 @@ def _verdict_dir() -> str:
 def _verdict_key(info: DeviceInfo, source: str, options) -> str:
     import pyopencl
     h = hashlib.sha256()
-    for part in (info.key, pyopencl.VERSION_TEXT, " ".join(options), source):
+    for part in (VERDICT_FORMAT, info.key, pyopencl.VERSION_TEXT, " ".join(options), source):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:32]
@@ -256,6 +261,9 @@ def build_verdicts(info: DeviceInfo, programs) -> list:
 
 
 _UNUSABLE = "defocus_cl-check-unusable:"
+#: how a verdict starts when the compiler itself rejected the program (a plain build error, safe
+#: to repeat in-process for pyopencl's own error; anything else is not repeated here)
+BUILD_ERROR = "build error: "
 
 
 def _keep(path, info, program, reason):
@@ -356,6 +364,10 @@ def _child_main():
     for prog in req["programs"]:
         try:
             prg = cl.Program(ctx, prog["source"]).build(options=prog["options"] + ["-cl-kernel-arg-info"])
+        except Exception as exc:  # noqa: BLE001
+            print(json.dumps({"reason": BUILD_ERROR + f"{type(exc).__name__}: {exc}"}), flush=True)
+            continue
+        try:
             names = [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
             if not names:
                 raise RuntimeError("the program built but holds no kernels")

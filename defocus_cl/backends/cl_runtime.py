@@ -211,8 +211,9 @@ class CLRuntime:
             device = self.device.name.strip()
             if cl_devices.check_enabled():
                 reason = cl_devices.build_verdict(self.info, src, options, filename)
-                if reason is not None:
+                if reason is not None and not reason.startswith(cl_devices.BUILD_ERROR):
                     raise KernelBuildError(filename, options, device, reason)
+                # a plain compile error is safe to repeat here: the build below raises it
             try:
                 prg = cl.Program(self.context, src).build(options=list(options))
             except cl.Error as exc:

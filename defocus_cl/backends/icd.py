@@ -18,8 +18,10 @@ set by hand.
   ``$OCL_ICD_VENDORS`` / ``$OPENCL_VENDOR_PATH`` where set) and, for ocl-icd, pyopencl's own
   PoCL (``$PYOPENCL_HOME/.libs/pocl.icd``), so a system PoCL, a GPU driver and whatever the
   user set stay visible.  ``OCL_ICD_VENDORS`` is left alone: it *replaces* the vendors folder.
-  Libraries in ``OCL_ICD_FILENAMES`` are loaded first, so among CPU-only platforms Intel's
-  comes first and ``PYOPENCL_CTX`` platform indices of the others move up by one.
+  Libraries in ``OCL_ICD_FILENAMES`` are loaded first and ocl-icd then orders platforms by
+  their GPU and CPU counts only, so Intel's CPU platform comes before the other CPU-only ones:
+  on a machine without a GPU it is platform 0 and the others' ``PYOPENCL_CTX`` indices grow
+  by one.
 * The loader reads these variables once, at the first OpenCL call of the process (such as
   ``pyopencl.get_platforms()``), not at ``import pyopencl``.  Call :func:`register_bundled_icds`
   before that call; called later it changes nothing in this process (which cannot be detected
