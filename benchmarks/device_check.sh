@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
-# One-shot GPU check: on a machine with an NVIDIA or AMD OpenCL platform, say whether one is
-# found, run the OpenCL core of the test suite on it and the two host-to-host benchmarks, and
-# write everything into one results file.  Sized to finish in under 10 minutes.
+# One-shot GPU check: on a machine with an NVIDIA or AMD OpenCL platform, first run the offline
+# GPU compile check (benchmarks/gpu_compile.py: clang-15 + libclc, ptxas; skipped where those
+# tools are missing), say whether a GPU platform is found, record the driver's own register
+# counts for every GPU-profile kernel variant (benchmarks/driver_registers.py; NVIDIA:
+# -cl-nv-verbose build logs), run the OpenCL core of the test suite on it and the two
+# host-to-host benchmarks, and write everything into one results file.  Sized to finish in
+# under 10 minutes.
 #
 #   bash benchmarks/device_check.sh [OUTDIR]          # OUTDIR default: $OUT, else benchmarks/results
 #   DEVICE_CHECK_DRY_RUN=1 bash benchmarks/device_check.sh /tmp/x   # any OpenCL device (PoCL), small sizes
@@ -39,6 +43,30 @@ export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}"
     echo "- host: $(uname -srm), $(nproc) cores; dry run: $dry"
     command -v nvidia-smi >/dev/null 2>&1 && echo "- nvidia-smi: $(nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>&1 | head -1)"
 } > "$report"
+
+# 0. the offline compile check (no GPU needed), the same as CI's .ci/gpu_compile: exit 2 when
+#    clang-15 / libclc / ptxas are not on this machine (skipped), 1 on a compile error
+t0=$(date +%s)
+gc_out="$(timeout 240 "$py" "$top/benchmarks/gpu_compile.py" --check --out "$outdir/device_gpu_compile.md" \
+          --json "$outdir/device_gpu_compile.json" 2>&1)"
+gc_rc=$?
+echo "$gc_out" | tail -3
+{
+    echo
+    echo "## Offline GPU compile check ($(( $(date +%s) - t0 )) s, exit $gc_rc)"
+    echo
+    if [ "$gc_rc" = 2 ]; then
+        echo "Skipped: $(echo "$gc_out" | grep 'missing tools' | head -1)"
+    elif [ -s "$outdir/device_gpu_compile.md" ]; then
+        grep -E '^- (clang|libclc|ptxas):' "$outdir/device_gpu_compile.md"
+        echo
+        grep -E '^Compile failures' "$outdir/device_gpu_compile.md"
+        echo
+        sed -n '/^## Per kernel/,/^## Every/p' "$outdir/device_gpu_compile.md" | sed '$d' | sed 's/^## /### /'
+        echo "Every variant: \`device_gpu_compile.md\`."
+    fi
+    if [ "$gc_rc" = 1 ]; then echo '```'; echo "$gc_out" | grep -v '^ *#[0-9]' | tail -40; echo '```'; fi
+} >> "$report"
 
 # 1. which OpenCL platforms exist, and pick the GPU one
 platforms="$("$py" - <<'PY' 2>&1
@@ -81,7 +109,26 @@ if [ -z "$gpu_platform" ] && [ "$dry" != 1 ]; then
 fi
 [ -n "$gpu_platform" ] && export PYOPENCL_CTX="${PYOPENCL_CTX:-$gpu_platform:0}"
 
-# 2. the OpenCL core of the suite (every model, every kernel) on that device
+# 2. the driver's own counts: every GPU-profile variant built on that device (NVIDIA: with
+#    -cl-nv-verbose, its log's "Used N registers" lines), beside the offline ptxas counts of step 0
+t0=$(date +%s)
+dr_out="$(timeout 180 "$py" -P "$top/benchmarks/driver_registers.py" --out "$outdir/device_driver_registers.md" \
+          --offline "$outdir/device_gpu_compile.json" 2>&1)"
+dr_rc=$?
+echo "$dr_out" | tail -3
+{
+    echo
+    echo "## Driver register counts ($(( $(date +%s) - t0 )) s, exit $dr_rc)"
+    echo
+    if [ -s "$outdir/device_driver_registers.md" ]; then
+        sed '1,2d; s/^## /### /' "$outdir/device_driver_registers.md"
+        echo "Build logs: \`device_driver_registers.md.logs.txt\`."
+    else
+        echo '```'; echo "$dr_out" | tail -20; echo '```'
+    fi
+} >> "$report"
+
+# 3. the OpenCL core of the suite (every model, every kernel) on that device
 tests=(tests/test_models.py tests/test_cl_convolve.py tests/test_plan.py tests/test_ray_shortcut.py
        tests/test_zero_copy.py tests/test_opencl_backend.py tests/test_properties.py tests/test_kernel_sources.py)
 cd "$top"
@@ -100,7 +147,7 @@ echo "$test_out" | tail -15
     echo '```'
 } >> "$report"
 
-# 3. the benchmarks, host arrays in and out (the device is whatever PYOPENCL_CTX names)
+# 4. the benchmarks, host arrays in and out (the device is whatever PYOPENCL_CTX names)
 if [ "$dry" = 1 ]; then size=256; repeat=2; else size=4096; repeat=5; fi
 for bench in "bench_blur.py --size $size --repeat $repeat --no-fft --out $outdir/device_bench_blur.md" \
              "bench_render.py --size $size --repeat $repeat --out $outdir/device_bench_render.md"; do
@@ -118,4 +165,4 @@ for bench in "bench_blur.py --size $size --repeat $repeat --no-fft --out $outdir
 done
 rm -f "$outdir/bench.log"
 echo "device_check: wrote $report"
-[ "$rc" = 0 ]
+[ "$rc" = 0 ] && [ "$gc_rc" != 1 ] && [ "$dr_rc" = 0 ]

@@ -182,3 +182,16 @@ def test_select_by_words_indices_and_errors():
         cl_devices.select("5:0", found)
     # auto: the GPU, then Intel, then PoCL by newest LLVM
     assert [d.name for d in sorted(found, key=cl_devices.rank_key)] == ["H100", "cpu-c", "cpu-a", "cpu-b"]
+
+
+def test_device_keyword_picks_a_device():
+    _opencl_or_fail()
+    found = cl_devices.devices()
+    for info in found:
+        be = dc.get_backend("opencl", device=info.spec)
+        assert be.rt.info.key == info.key
+        assert dc.get_backend(device=info.spec) is be
+    with pytest.raises(ValueError, match="matches no OpenCL device"):
+        dc.get_backend("opencl", device="no such device anywhere")
+    with pytest.raises(ValueError, match="goes with backend='opencl'"):
+        dc.get_backend("numpy", device=found[0].spec)

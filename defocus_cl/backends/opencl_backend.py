@@ -400,7 +400,8 @@ class OpenCLBackend(Backend):
         mask_d = self._to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)), dtype=np.uint8))
         if front is not None:
             front_alpha = self._new((H, W), np.float32)
-            self._launch1d(self._k("rpb_gather.cl", "alpha_plane"), plane, front_alpha.data, layers[0].data,
+            # from the program already built for the gather (no second build of the file)
+            self._launch1d(self._k("rpb_gather.cl", "alpha_plane", options), plane, front_alpha.data, layers[0].data,
                            np.int32(plane))
             front_d, front_alpha_d = front.data, front_alpha.data
         else:
