@@ -1069,7 +1069,8 @@ def cmd_info(args):
     except ImportError:
         print("OpenImageIO: not installed (pip install OpenImageIO): image files cannot be read or written")
     try:
-        import pyopencl as cl
+        from .backends.cl_devices import import_cl
+        cl = import_cl()
     except ImportError:
         print("pyopencl: not installed (pip install 'pyopencl[pocl]')")
         cl = None

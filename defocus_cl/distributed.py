@@ -183,11 +183,13 @@ def _worker_index() -> int:
 
 def _device_context():
     """A context on the worker's own GPU where the node has several (worker index modulo their
-    number) and ``PYOPENCL_CTX`` does not choose; None otherwise (the backend's default)."""
-    if os.environ.get("PYOPENCL_CTX") is not None:
+    number) and neither ``PYOPENCL_CTX`` nor ``$DEFOCUS_CL_DEVICE`` chooses; None otherwise (the
+    backend's default)."""
+    if os.environ.get("PYOPENCL_CTX") is not None or os.environ.get("DEFOCUS_CL_DEVICE"):
         return None
     try:
-        import pyopencl as cl
+        from .backends.cl_devices import import_cl
+        cl = import_cl()
         gpus = [d for p in cl.get_platforms() for d in p.get_devices(device_type=cl.device_type.GPU)]
     except Exception:  # noqa: BLE001 - no platform, no GPU: the backend's own choice and message
         return None

@@ -37,7 +37,7 @@ import tempfile
 
 DEVICE_ENV = "DEFOCUS_CL_DEVICE"
 #: changes when what a verdict means changes (old verdicts are then asked again)
-VERDICT_FORMAT = "2"
+VERDICT_FORMAT = "3"
 CHECK_ENV = "DEFOCUS_CL_BUILD_CHECK"
 #: seconds a child may take to build and launch one program before it counts as failed
 CHECK_TIMEOUT = 600.0
@@ -92,10 +92,19 @@ def _info(cl, pi, p, di, d) -> DeviceInfo:
                       host_unified_memory=bool(d.host_unified_memory), compute_units=int(d.max_compute_units))
 
 
+def import_cl():
+    """pyopencl, with the OpenCL drivers of pip extras made visible to its loader first
+    (:func:`~defocus_cl.backends.icd.register_bundled_icds`)."""
+    from .icd import register_bundled_icds
+    register_bundled_icds()
+    import pyopencl
+    return pyopencl
+
+
 def devices(cl=None) -> list[DeviceInfo]:
     """Every device of every platform (a platform that fails to list its devices has none)."""
     if cl is None:
-        import pyopencl as cl
+        cl = import_cl()
     out = []
     for pi, p in enumerate(cl.get_platforms()):
         try:
@@ -315,11 +324,23 @@ def _ask_child(info, programs):
         except ValueError:
             sig = f"signal {-rc}"
         died = f"the compiler killed the check process ({sig}) building {{file}}:\n{tail}"
-    elif "No module named" in tail and "defocus_cl" in tail:
-        return [f"{_UNUSABLE} {tail}"] * len(programs), None
+    elif "Traceback (most recent call last)" in tail:
+        # the check's own Python failed (not the compiler): no verdict, the parent builds itself
+        return verdicts + [f"{_UNUSABLE} {tail}"] * (len(programs) - len(verdicts)), None
     else:
         died = f"the check process exited {rc} building {{file}}:\n{tail}"
     return verdicts, died
+
+
+def program_kernels(cl, prg) -> list:
+    """The kernel names a built program holds (none when the compiler failed silently).  The
+    count is asked first: Intel's runtime answers the names of an empty program with an error."""
+    try:
+        if int(prg.get_info(cl.program_info.NUM_KERNELS)) == 0:
+            return []
+        return [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
+    except cl.Error:
+        return []
 
 
 def _dummy_args(cl, ctx, kernel, device):
@@ -363,12 +384,14 @@ def _child_main():
         return
     for prog in req["programs"]:
         try:
-            prg = cl.Program(ctx, prog["source"]).build(options=prog["options"] + ["-cl-kernel-arg-info"])
+            # not from pyopencl's binary cache: Intel's runtime drops the argument info there
+            prg = cl.Program(ctx, prog["source"]).build(options=prog["options"] + ["-cl-kernel-arg-info"],
+                                                        cache_dir=False)
         except Exception as exc:  # noqa: BLE001
             print(json.dumps({"reason": BUILD_ERROR + f"{type(exc).__name__}: {exc}"}), flush=True)
             continue
         try:
-            names = [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
+            names = program_kernels(cl, prg)
             if not names:
                 raise RuntimeError("the program built but holds no kernels")
             for n in names:

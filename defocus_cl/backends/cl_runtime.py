@@ -49,7 +49,7 @@ def kernel_files() -> list[str]:
 
 def _import_cl():
     try:
-        import pyopencl as cl
+        cl = cl_devices.import_cl()
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise BackendUnavailableError(
             "backend 'opencl' needs pyopencl: pip install 'pyopencl[pocl]'") from exc
@@ -218,7 +218,7 @@ class CLRuntime:
                 prg = cl.Program(self.context, src).build(options=list(options))
             except cl.Error as exc:
                 raise KernelBuildError(filename, options, device, str(exc)) from exc
-            if not program_kernels(cl, prg):
+            if not cl_devices.program_kernels(cl, prg):
                 raise KernelBuildError(filename, options, device,
                                        "the program built but holds no kernels (the compiler failed "
                                        "without saying so, or its cached binary is broken)")
@@ -230,7 +230,7 @@ class CLRuntime:
         k = self._kernels.get(key)
         if k is None:
             prg = self.program(filename, options)
-            names = program_kernels(self.cl, prg)
+            names = cl_devices.program_kernels(self.cl, prg)
             if name not in names:
                 raise KernelBuildError(filename, options, self.device.name.strip(),
                                        f"the program built but has no kernel {name!r} (it has {names})")
@@ -257,14 +257,6 @@ class CLRuntime:
 
     def local_size_1d(self, kernel, preferred=64) -> int:
         return max(1, min(preferred, self.max_work_group_size(kernel), self.limits.max_work_item_sizes[0]))
-
-
-def program_kernels(cl, prg) -> list:
-    """The kernel names a built program holds (none when the compiler failed silently)."""
-    try:
-        return [n for n in prg.get_info(cl.program_info.KERNEL_NAMES).split(";") if n]
-    except cl.Error:
-        return []
 
 
 def _default_context(cl):

@@ -28,7 +28,8 @@ def probe():
     """None when an OpenCL device is usable, else the reason (cached per process)."""
     if "reason" not in _probe_cache:
         try:
-            import pyopencl as cl
+            from .cl_devices import import_cl
+            cl = import_cl()
         except ImportError:
             _probe_cache["reason"] = "pyopencl is not installed (pip install 'pyopencl[pocl]')"
         else:
