@@ -195,3 +195,14 @@ def test_device_keyword_picks_a_device():
         dc.get_backend("opencl", device="no such device anywhere")
     with pytest.raises(ValueError, match="goes with backend='opencl'"):
         dc.get_backend("numpy", device=found[0].spec)
+
+
+def test_render_to_file_falls_back_too(fresh, monkeypatch, capfd):
+    _bad_source(monkeypatch, BAD_SOURCE)
+    path = fresh / "out.exr"
+    dc.render_to_file(_scene(), str(path), model="coombs", backend="auto", max_pass=16)
+    got = dc.io.read_image(str(path))
+    ref = dc.render(_scene(), model="coombs", backend="numpy")
+    assert got.shape == ref.shape and rel_l2(got, ref) < 1e-6
+    assert "falls back to NumPy" in capfd.readouterr().err
+    assert [p.name for p in fresh.iterdir() if p.suffix == ".exr"] == ["out.exr"]  # no partial file left
