@@ -37,7 +37,7 @@ import tempfile
 
 DEVICE_ENV = "DEFOCUS_CL_DEVICE"
 #: changes when what a verdict means changes (old verdicts are then asked again)
-VERDICT_FORMAT = "3"
+VERDICT_FORMAT = "4"
 CHECK_ENV = "DEFOCUS_CL_BUILD_CHECK"
 #: seconds a child may take to build and launch one program before it counts as failed
 CHECK_TIMEOUT = 600.0
@@ -286,50 +286,124 @@ def _keep(path, info, program, reason):
         pass  # an unwritable cache only costs the next process another child
 
 
-def _ask_child(info, programs):
-    """``(verdicts, died)``: one verdict per program the child finished, in order, and ``None``
-    or why the child died on the next one (with ``{file}`` for its name)."""
-    env = dict(os.environ)
-    env.pop("PYOPENCL_CTX", None)
-    request = json.dumps({"platform": info.platform_index, "device": info.device_index, "name": info.name,
-                          "programs": [{"file": f, "source": src, "options": list(o)} for f, src, o in programs]})
+#: the running check processes, one per device and environment: (process, stderr file)
+_checkers: dict = {}
+
+
+def _checker_key(info, env):
+    return (info.key, hashlib.sha256(repr(sorted(env.items())).encode()).hexdigest())
+
+
+def _start_checker(info, env):
+    err = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen([sys.executable, "-m", "defocus_cl.backends.cl_devices"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=err, text=True, bufsize=1, env=env)
+    proc.stdin.write(json.dumps({"platform": info.platform_index, "device": info.device_index,
+                                 "name": info.name}) + "\n")
+    proc.stdin.flush()
+    return proc, err
+
+
+def _read_line(proc, timeout):
+    """One line from the check process, ``""`` when it died, ``None`` on a time-out."""
+    import select
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    if not ready:
+        return None
+    return proc.stdout.readline()
+
+
+def _death(proc, err, killed=False):
+    """Why the check process ended (``{file}``: the program it was building), and whether it was
+    the compiler (else the check's own Python failed: no verdict)."""
     try:
-        res = subprocess.run([sys.executable, "-m", "defocus_cl.backends.cl_devices"], input=request,
-                             capture_output=True, text=True, timeout=CHECK_TIMEOUT * len(programs), env=env)
-        stdout, stderr, rc = res.stdout, res.stderr, res.returncode
-    except subprocess.TimeoutExpired as exc:
-        stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        stderr, rc = "", None
-    except OSError as exc:
-        return [f"{_UNUSABLE} {exc}"] * len(programs), None
-    verdicts = []
-    for line in stdout.splitlines():
-        if line.startswith("{"):
-            try:
-                v = json.loads(line)
-            except ValueError:
-                continue
-            if v.get("unusable"):
-                return [f"{_UNUSABLE} {v['reason']}"] * len(programs), None
-            verdicts.append(v.get("reason"))
-    if len(verdicts) >= len(programs):
-        return verdicts[:len(programs)], None
-    tail = (stderr or "").strip()[-4000:]
-    if rc is None:
-        died = f"building {{file}} took more than {CHECK_TIMEOUT:.0f} s in the check process"
-    elif rc < 0:
+        rc = proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        rc = proc.wait()
+    err.seek(0)
+    tail = err.read().strip()[-4000:]
+    err.close()
+    if killed:
+        return f"building {{file}} took more than {CHECK_TIMEOUT:.0f} s in the check process", True
+    if rc < 0:
         import signal
         try:
             sig = signal.Signals(-rc).name
         except ValueError:
             sig = f"signal {-rc}"
-        died = f"the compiler killed the check process ({sig}) building {{file}}:\n{tail}"
-    elif "Traceback (most recent call last)" in tail:
-        # the check's own Python failed (not the compiler): no verdict, the parent builds itself
-        return verdicts + [f"{_UNUSABLE} {tail}"] * (len(programs) - len(verdicts)), None
-    else:
-        died = f"the check process exited {rc} building {{file}}:\n{tail}"
-    return verdicts, died
+        return f"the compiler killed the check process ({sig}) building {{file}}:\n{tail}", True
+    if "Traceback (most recent call last)" in tail:
+        return f"{_UNUSABLE} {tail}", False
+    return f"the check process exited {rc} building {{file}}:\n{tail}", True
+
+
+def _ask_child(info, programs):
+    """``(verdicts, died)``: one verdict per program the check process finished, in order, and
+    ``None`` or why it died on the next one (with ``{file}`` for its name).  The process stays
+    up for the next programs of this device (one start per device and process, not per
+    program); one that died is started again for the next."""
+    env = dict(os.environ)
+    env.pop("PYOPENCL_CTX", None)
+    key = _checker_key(info, env)
+    verdicts = []
+    for f, src, o in programs:
+        entry = _checkers.get(key)
+        if entry is None:
+            try:
+                entry = _checkers[key] = _start_checker(info, env)
+            except OSError as exc:
+                return verdicts + [f"{_UNUSABLE} {exc}"] * (len(programs) - len(verdicts)), None
+            line = _read_line(entry[0], CHECK_TIMEOUT)
+            v = _parse(line)
+            if v is None or v.get("unusable"):  # no context there: not the programs' fault
+                _checkers.pop(key, None)
+                reason = v["reason"] if v else _death(entry[0], entry[1], killed=line is None)[0]
+                if line is None:
+                    entry[0].kill()
+                return verdicts + [f"{_UNUSABLE} {reason}"] * (len(programs) - len(verdicts)), None
+        proc, err = entry
+        try:
+            proc.stdin.write(json.dumps({"file": f, "source": src, "options": list(o)}) + "\n")
+            proc.stdin.flush()
+        except OSError:
+            pass  # it died: the read below says how
+        line = _read_line(proc, CHECK_TIMEOUT)
+        v = _parse(line)
+        if v is None:
+            _checkers.pop(key, None)
+            if line is None:
+                proc.kill()
+            died, compiler = _death(proc, err, killed=line is None)
+            if not compiler:
+                return verdicts + [died] * (len(programs) - len(verdicts)), None
+            return verdicts, died
+        verdicts.append(v.get("reason"))
+    return verdicts, None
+
+
+def _parse(line):
+    if not line:
+        return None
+    try:
+        return json.loads(line)
+    except ValueError:
+        return None
+
+
+def _close_checkers():
+    for proc, err in list(_checkers.values()):
+        try:
+            proc.stdin.close()
+            proc.wait(timeout=5)
+        except Exception:  # noqa: BLE001 - at exit: nothing more to do
+            proc.kill()
+        err.close()
+    _checkers.clear()
+
+
+import atexit  # noqa: E402 - beside what it closes
+atexit.register(_close_checkers)
 
 
 def program_kernels(cl, prg) -> list:
@@ -367,11 +441,9 @@ def _dummy_args(cl, ctx, kernel, device):
 
 
 def _child_main():
-    """The check process: build each program, launch each of its kernels once, print one
-    verdict line per program as it goes."""
-    req = json.loads(sys.stdin.read())
-    if os.environ.get("DEFOCUS_CL_CHECK_SELFTEST") == "abort":  # tests: a compiler that aborts
-        os.abort()
+    """The check process: open the device named on the first line, then for each program line
+    build it, launch each of its kernels once and answer one verdict line."""
+    req = json.loads(sys.stdin.readline())
     try:
         import pyopencl as cl
         d = cl.get_platforms()[req["platform"]].get_devices()[req["device"]]
@@ -382,26 +454,40 @@ def _child_main():
     except Exception as exc:  # noqa: BLE001 - the child reports, the parent decides
         print(json.dumps({"unusable": True, "reason": f"{type(exc).__name__}: {exc}"}), flush=True)
         return
-    for prog in req["programs"]:
-        try:
-            # not from pyopencl's binary cache: Intel's runtime drops the argument info there
-            prg = cl.Program(ctx, prog["source"]).build(options=prog["options"] + ["-cl-kernel-arg-info"],
-                                                        cache_dir=False)
-        except Exception as exc:  # noqa: BLE001
-            print(json.dumps({"reason": BUILD_ERROR + f"{type(exc).__name__}: {exc}"}), flush=True)
-            continue
-        try:
-            names = program_kernels(cl, prg)
-            if not names:
-                raise RuntimeError("the program built but holds no kernels")
-            for n in names:
-                k = cl.Kernel(prg, n)
-                k(q, (1,), (1,), *_dummy_args(cl, ctx, k, d))
-            q.finish()
-        except Exception as exc:  # noqa: BLE001
-            print(json.dumps({"reason": f"{type(exc).__name__}: {exc}"}), flush=True)
-            continue
-        print(json.dumps({"reason": None}), flush=True)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        prog = json.loads(line)
+        if os.environ.get("DEFOCUS_CL_CHECK_SELFTEST") == "abort":  # tests: a compiler that aborts
+            os.abort()
+        print(json.dumps({"reason": _check(cl, ctx, q, d, prog)}), flush=True)
+
+
+def _check(cl, ctx, q, d, prog):
+    """None, or why ``prog`` does not build or launch."""
+    def build(extra):
+        # not from pyopencl's binary cache: Intel's runtime drops the argument info there
+        return cl.Program(ctx, prog["source"]).build(options=prog["options"] + extra, cache_dir=False)
+    try:
+        # the options as the parent gives them, so that PoCL's kernel cache serves the parent
+        prg = build([])
+    except Exception as exc:  # noqa: BLE001
+        return BUILD_ERROR + f"{type(exc).__name__}: {exc}"
+    try:
+        names = program_kernels(cl, prg)
+        if not names:
+            raise RuntimeError("the program built but holds no kernels")
+        for n in names:
+            k = cl.Kernel(prg, n)
+            try:
+                args = _dummy_args(cl, ctx, k, d)
+            except cl.Error:  # no argument info without -cl-kernel-arg-info here
+                k = cl.Kernel(build(["-cl-kernel-arg-info"]), n)
+                args = _dummy_args(cl, ctx, k, d)
+            k(q, (1,), (1,), *args)
+        q.finish()
+    except Exception as exc:  # noqa: BLE001
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 if __name__ == "__main__":
