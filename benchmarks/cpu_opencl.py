@@ -63,6 +63,14 @@ def opencl_line(path):
     return m.group(1) if m else "?"
 
 
+def _names(cl_devices, words, found, info):
+    """Whether ``words`` (``--device`` text) picks ``info`` among ``found``."""
+    try:
+        return cl_devices.select(words, found).key == info.key
+    except ValueError:
+        return False
+
+
 def summary(devices):
     name, flags, fm = cpu_facts()
     simd = [f for f in flags if re.match(r"(sse|ssse|avx|fma|f16c)", f)]
@@ -86,6 +94,26 @@ def summary(devices):
         cells = [f"{blur[d].get(r, ['?', '?'])[0]}x / {blur[d].get(r, ['?', '?'])[1]}x" for r in radii]
         lines.append(f"| {d}: {opencl_line(OUT / f'bench_blur_{slug(d)}.md')} | " + " | ".join(cells)
                      + f" | {rr[0]}x ({rr[1]}x) |")
+    # auto's rule against this run: the geometric mean of every ratio above, per implementation
+    import math
+    score = {}
+    for d in devices:
+        vals = [float(v) for r in radii for v in blur[d].get(r, []) if v not in (None, "?")]
+        vals += [float(v) for v in render_ratio(OUT / f"bench_render_{slug(d)}.md") if v != "?"]
+        score[d] = math.exp(sum(math.log(v) for v in vals) / len(vals)) if vals else float("nan")
+    ranked = sorted(devices, key=lambda d: -score[d])
+    names = []
+    try:
+        from defocus_cl.backends import cl_devices
+        found = cl_devices.devices()
+        for x in cl_devices.auto_order(found):
+            names += [w for w in devices if not x.is_gpu and _names(cl_devices, w, found, x)][:1]
+    except Exception as exc:  # noqa: BLE001 - the summary still stands without the rule
+        names = [f"(auto's order unknown here: {exc})"]
+    lines += ["", "Geometric mean of the ratios above: " + ", ".join(f"{d} {score[d]:.2f}x" for d in ranked) + ".",
+              f"By that mean the order is {' > '.join(ranked)}; `backend=\"auto\"` tries the CPU implementations "
+              f"here in the order {' > '.join(names)} "
+              f"({'the same' if names == ranked else 'not the same'})."]
     (HERE / "results" / "cpu_opencl.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
