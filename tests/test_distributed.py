@@ -347,10 +347,14 @@ def test_a_worker_takes_the_gpu_of_its_index_unless_pyopencl_ctx_chooses(monkeyp
         Context=lambda devices: ("context", tuple(devices)))
     monkeypatch.setitem(sys.modules, "pyopencl", fake)
     monkeypatch.delenv("PYOPENCL_CTX", raising=False)
+    monkeypatch.delenv("DEFOCUS_CL_DEVICE", raising=False)
     monkeypatch.setattr(dd, "_worker_index", lambda: 4)
     assert dd._device_context() == ("context", ("gpu1",))  # worker 4 of a 3-GPU node: GPU 4 mod 3
     monkeypatch.setenv("PYOPENCL_CTX", "0:2")
     assert dd._device_context() is None  # PYOPENCL_CTX chooses: the backend's own context
     monkeypatch.delenv("PYOPENCL_CTX")
+    monkeypatch.setenv("DEFOCUS_CL_DEVICE", "nvidia")
+    assert dd._device_context() is None  # so does --device / $DEFOCUS_CL_DEVICE
+    monkeypatch.delenv("DEFOCUS_CL_DEVICE")
     del gpus[1:]
     assert dd._device_context() is None  # one GPU: nothing to choose
