@@ -153,7 +153,7 @@ def _use_device(args):
     try:
         cl_devices.select(spec)
     except ValueError as exc:
-        raise CLIError(f"--device {spec}: {str(exc).split(': ', 1)[-1]}") from None
+        raise CLIError(str(exc).replace(f"device={spec!r}", f"--device {spec!r}", 1)) from None
     except Exception as exc:  # no OpenCL at all
         raise CLIError(f"--device {spec}: no OpenCL platform ({exc})") from None
     if getattr(args, "backend", "auto") == "numpy":

@@ -206,3 +206,11 @@ def test_render_to_file_falls_back_too(fresh, monkeypatch, capfd):
     assert got.shape == ref.shape and rel_l2(got, ref) < 1e-6
     assert "falls back to NumPy" in capfd.readouterr().err
     assert [p.name for p in fresh.iterdir() if p.suffix == ".exr"] == ["out.exr"]  # no partial file left
+
+
+def test_cli_device_option_names_the_devices_when_none_matches(capsys):
+    _opencl_or_fail()
+    from defocus_cl.cli import main
+    assert main(["info", "--no-check", "--device", "no such device anywhere"]) == 1
+    err = capsys.readouterr().err
+    assert "--device 'no such device anywhere' matches no OpenCL device (devices: 0:0 " in err
