@@ -6,15 +6,16 @@ host's features (AVX-512 on a Zen 4 EPYC) but compiles kernels for the core LLVM
 crosses two calling conventions: the process aborted in LLVM ("Do not know how to scalarize
 this operator's operand"), or the vector's upper half came back as garbage.
 
-The fault is reproduced wherever the suite runs:
-* where it happens by itself (``tests/abi_probe.py`` says ``garbled``), as it is;
-* else, on a host whose PoCL library variant is the AVX-512 one, in a copy of the install
-  (symbolic links, in a temporary folder) whose AVX-512 library is the AVX2 one: the same
-  disagreement the other way round, which ``abi_probe`` must then show.
-Then every model x aperture kind x boundary x profile renders within 1e-6 of NumPy in two
-fresh processes, the second from PoCL's kernel cache (``tests/render_every_model.py``).
+``tests/abi_probe.py`` says whether this host has the fault (``garbled``) or not (``intact``:
+an Intel core LLVM 14 knows, or a host without AVX-512, where library and target agree).
+Either way every model x aperture kind x boundary x profile must render within 1e-6 of NumPy
+in two fresh processes, the second from PoCL's kernel cache (``tests/render_every_model.py``);
+the test says which case it ran.  The fault cannot be made on a host that lacks it: QEMU's
+TCG has no AVX-512 (PoCL then loads its AVX2 library), PoCL 3.0 takes no CPU name and refuses
+target flags, and swapping its AVX-512 library for the AVX2 one on this host removes the
+disagreement instead (on an AVX-512 Xeon such a library may simply be inlined: not checked).  ``tests/test_kernel_sources.py`` keeps the rule on every host.
 
-Time budget: about 40 s per render run here (2 cores), 2-3 minutes for the test in all.
+Time budget: about 30 s per render run here (2 cores), about a minute for the test.
 """
 from __future__ import annotations
 
@@ -32,17 +33,14 @@ HERE = Path(__file__).resolve().parent
 RUN_TIMEOUT = 600
 
 
-def _pypi_pocl():
-    """(pyopencl package dir, pocl_binary_distribution dir) of PyPI's PoCL, or None."""
+def _pypi_pocl() -> bool:
+    """Whether PyPI's PoCL (pyopencl's ``pocl`` extra) is installed."""
     try:
         import pyopencl
-        import pocl_binary_distribution
+        import pocl_binary_distribution  # noqa: F401
     except ImportError:
-        return None
-    pkg = Path(pyopencl.__file__).parent
-    if not list((pkg / ".libs").glob("libpocl*.so*")):
-        return None
-    return pkg, Path(pocl_binary_distribution.__file__).parent
+        return False
+    return bool(list((Path(pyopencl.__file__).parent / ".libs").glob("libpocl*.so*")))
 
 
 def _device_spec():
@@ -59,41 +57,8 @@ def _run(args, env, timeout=RUN_TIMEOUT):
                           cwd=HERE.parent)
 
 
-def _library_in_use(env, spec):
-    """The kernel library file PoCL loads (from its debug log)."""
-    res = _run([str(HERE / "abi_probe.py"), spec], dict(env, POCL_DEBUG="all", POCL_KERNEL_CACHE="0"))
-    m = re.search(r"Using (\S+\.bc) as the built-in lib", res.stdout + res.stderr)
-    return m.group(1) if m else None
-
-
-def _swapped_install(tmp, pkg, pocl, library):
-    """A copy of pyopencl and PyPI's PoCL made of links, its AVX-512 library the AVX2 one."""
-    (tmp / "pyopencl" / ".libs").mkdir(parents=True)
-    for f in pkg.iterdir():
-        if f.name not in (".libs", "__init__.py"):
-            (tmp / "pyopencl" / f.name).symlink_to(f)
-    (tmp / "pyopencl" / "__init__.py").write_text((pkg / "__init__.py").read_text())  # PYOPENCL_HOME: here
-    for f in (pkg / ".libs").iterdir():
-        (tmp / "pyopencl" / ".libs" / f.name).symlink_to(f)
-    share = pocl / ".libs" / "share" / "pocl"
-    (tmp / "pocl_binary_distribution" / ".libs" / "share" / "pocl").mkdir(parents=True)
-    for f in pocl.iterdir():
-        if f.name != ".libs":
-            (tmp / "pocl_binary_distribution" / f.name).symlink_to(f)
-    for f in (pocl / ".libs").iterdir():
-        if f.name != "share":
-            (tmp / "pocl_binary_distribution" / ".libs" / f.name).symlink_to(f)
-    for f in share.iterdir():
-        target = f
-        if f.name == Path(library).name:
-            target = share / f.name.replace("avx512", "avx2")
-        (tmp / "pocl_binary_distribution" / ".libs" / "share" / "pocl" / f.name).symlink_to(target)
-    return tmp
-
-
-def test_every_model_renders_where_pocl_library_and_target_disagree(tmp_path):
-    found = _pypi_pocl()
-    spec = _device_spec() if found else None
+def test_every_model_renders_on_pypi_pocl_whatever_the_cpu(tmp_path):
+    spec = _device_spec() if _pypi_pocl() else None
     if spec is None:
         msg = "PyPI's PoCL 3.0 (pyopencl[pocl]) is not installed, or lists no device"
         if IN_CI:
@@ -103,21 +68,12 @@ def test_every_model_renders_where_pocl_library_and_target_disagree(tmp_path):
     env.pop("PYOPENCL_CTX", None)
     env.pop("DEFOCUS_CL_DEVICE", None)
     probe = _run([str(HERE / "abi_probe.py"), spec], dict(env, POCL_KERNEL_CACHE="0"))
-    how = "by itself"
-    if "garbled" not in probe.stdout:
-        library = _library_in_use(env, spec)
-        if library is None or "avx512" not in Path(library).name:
-            msg = (f"cannot reproduce here: PoCL's kernel library is {library} (the disagreement needs an "
-                   f"AVX-512 host); the probe said {probe.stdout.strip()!r} {probe.stderr[-300:]!r}")
-            if IN_CI:
-                pytest.fail(msg)
-            pytest.skip(msg)
-        site = _swapped_install(tmp_path / "site", *found, library)
-        env["PYTHONPATH"] = os.pathsep.join([str(site), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        probe = _run([str(HERE / "abi_probe.py"), spec], dict(env, POCL_KERNEL_CACHE="0"))
-        how = f"with {Path(library).name} replaced by the AVX2 library"
-    assert "garbled" in probe.stdout or probe.returncode < 0, \
-        f"the reproduction ({how}) did not show the fault: {probe.stdout!r} {probe.stderr[-500:]!r}"
+    # (its verdict is what counts: PoCL 3.0 may abort at interpreter exit after printing it)
+    assert probe.stdout.split()[:1] in (["garbled"], ["intact"]), \
+        f"the probe died: {probe.returncode} {probe.stdout!r} {probe.stderr[-500:]!r}"
+    how = "with the fault (library and target disagree)" if probe.stdout.startswith("garbled") else \
+        "without the fault here (library and target agree)"
+    print(f"{spec}: {how}: {probe.stdout.strip()}")
     env["POCL_CACHE_DIR"] = str(tmp_path / "pocl-cache")
     for run in ("empty kernel cache", "PoCL's kernel cache"):
         res = _run([str(HERE / "render_every_model.py"), spec], env)
