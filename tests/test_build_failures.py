@@ -214,3 +214,22 @@ def test_cli_device_option_names_the_devices_when_none_matches(capsys):
     assert main(["info", "--no-check", "--device", "no such device anywhere"]) == 1
     err = capsys.readouterr().err
     assert "--device 'no such device anywhere' matches no OpenCL device (devices: 0:0 " in err
+
+
+def test_every_variant_the_package_builds_builds_here(fresh):
+    """Every (kernel file, options) program of ``benchmarks/results/kernel_variants.json`` (both
+    profiles; ``tests/test_gpu_compile.py`` keeps that list up to date) builds on this device and
+    its kernels launch (the check process), and builds in this process with its kernels found."""
+    import json
+    from pathlib import Path
+    variants = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+                           / "kernel_variants.json").read_text())
+    programs = sorted({(v["file"], tuple(v["options"])) for v in variants})
+    assert {f for f, _ in programs} == set(cl_runtime.kernel_files())
+    rt = dc.get_backend("opencl").rt
+    reasons = cl_devices.build_verdicts(rt.info, [(f, cl_runtime.kernel_source(f), o) for f, o in programs])
+    bad = [f"{f} {' '.join(o)}: {r}" for (f, o), r in zip(programs, reasons) if r is not None]
+    assert not bad, f"on {rt.describe()}:\n" + "\n".join(bad)
+    for v in variants:
+        for name in v["kernels"]:
+            rt.kernel(v["file"], name, tuple(v["options"]))
