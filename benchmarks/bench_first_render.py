@@ -37,6 +37,7 @@ import defocus_cl as dc
 from defocus_cl.backends.opencl_backend import OpenCLBackend
 import pyopencl as cl
 model, words = sys.argv[1], sys.argv[2].lower().split()
+# the device picked by hand, not by dc.get_backend(device=): the earlier commit has no device=
 devs = [(p, d) for p in cl.get_platforms() for d in p.get_devices()]
 hit = [d for p, d in devs if all(w in f"{p.name} {p.version} {d.name} {d.version}".lower() for w in words)]
 be = OpenCLBackend(context=cl.Context([hit[0]]))

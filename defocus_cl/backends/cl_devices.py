@@ -72,10 +72,6 @@ class DeviceInfo:
         """What identifies the device and its compiler across processes."""
         return "|".join((self.platform, self.platform_version, self.name, self.version, self.driver_version))
 
-    @property
-    def kind(self) -> str:
-        return "GPU" if self.is_gpu else ("CPU" if self.is_cpu else "other")
-
     def describe(self) -> str:
         return f"{self.platform} {self.platform_version} / {self.name} ({self.version}, driver {self.driver_version})"
 
@@ -417,25 +413,26 @@ def program_kernels(cl, prg) -> list:
         return []
 
 
-def _dummy_args(cl, ctx, kernel, device):
+def _dummy_args(cl, ctx, kernel):
     """One argument per kernel parameter: a small zeroed buffer for a pointer, 1 for a number."""
     import numpy as np
     aq = cl.kernel_arg_address_qualifier
+    scalars = {"float": np.float32, "double": np.float64, "int": np.int32, "uint": np.uint32,
+               "long": np.int64, "ulong": np.uint64, "short": np.int16, "ushort": np.uint16,
+               "char": np.int8, "uchar": np.uint8, "size_t": np.uint64}
     args = []
     for i in range(kernel.num_args):
         qual = kernel.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)
-        tname = kernel.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip().rstrip("*").strip()
+        tname = kernel.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME)
         if qual == aq.LOCAL:
             args.append(cl.LocalMemory(1024))
-        elif qual in (aq.GLOBAL, aq.CONSTANT) or "*" in kernel.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME):
+        elif qual in (aq.GLOBAL, aq.CONSTANT) or "*" in tname:
             args.append(cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                   hostbuf=np.zeros(4096, np.uint8)))
-        else:
-            base = re.sub(r"\d+$", "", tname.replace("const", "").strip())
-            width = int(re.search(r"(\d+)$", tname).group(1)) if re.search(r"\d+$", tname) else 1
-            dtype = {"float": np.float32, "double": np.float64, "int": np.int32, "uint": np.uint32,
-                     "long": np.int64, "ulong": np.uint64, "short": np.int16, "ushort": np.uint16,
-                     "char": np.int8, "uchar": np.uint8, "size_t": np.uint64}.get(base, np.int32)
+        else:  # "int", "float4", "const uint"...: 1 in every lane
+            m = re.fullmatch(r"(?:const\s+)?([a-z_]+?)(\d*)", tname.strip())
+            dtype = scalars.get(m.group(1), np.int32) if m else np.int32
+            width = int(m.group(2)) if m and m.group(2) else 1
             args.append(np.ones(width, dtype) if width > 1 else dtype(1))
     return args
 
@@ -459,10 +456,10 @@ def _child_main():
         prog = json.loads(line)
         if os.environ.get("DEFOCUS_CL_CHECK_SELFTEST") == "abort":  # tests: a compiler that aborts
             os.abort()
-        print(json.dumps({"reason": _check(cl, ctx, q, d, prog)}), flush=True)
+        print(json.dumps({"reason": _check(cl, ctx, q, prog)}), flush=True)
 
 
-def _check(cl, ctx, q, d, prog):
+def _check(cl, ctx, q, prog):
     """None, or why ``prog`` does not build or launch."""
     def build(extra):
         # not from pyopencl's binary cache: Intel's runtime drops the argument info there
@@ -479,10 +476,10 @@ def _check(cl, ctx, q, d, prog):
         for n in names:
             k = cl.Kernel(prg, n)
             try:
-                args = _dummy_args(cl, ctx, k, d)
+                args = _dummy_args(cl, ctx, k)
             except cl.Error:  # no argument info without -cl-kernel-arg-info here
                 k = cl.Kernel(build(["-cl-kernel-arg-info"]), n)
-                args = _dummy_args(cl, ctx, k, d)
+                args = _dummy_args(cl, ctx, k)
             k(q, (1,), (1,), *args)
         q.finish()
     except Exception as exc:  # noqa: BLE001

@@ -9,7 +9,9 @@ built-in back.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import weakref
 
 from .._cache import LRU
 from ..errors import BackendUnavailableError
@@ -36,8 +38,8 @@ _FACTORIES = dict(_BUILTIN)
 _default_instances: dict = {}
 _by_queue = LRU(4)
 _fallback_noted = [False]
-#: ids of the instances ``backend="auto"`` chose (only those fall back on a build failure)
-_auto_chosen: set = set()
+#: the instances ``backend="auto"`` chose (only those fall back on a build failure)
+_auto_chosen = weakref.WeakSet()
 
 
 def register_backend(name: str, factory, probe=None):
@@ -91,20 +93,15 @@ def _every_device_failed() -> bool:
         and not cl_devices.auto_order()
 
 
-def key_free(context, queue) -> bool:
-    return context is None and queue is None
-
-
 def fall_back(be, exc, *, quiet=False) -> Backend:
     """The backend ``backend="auto"`` goes on with after ``exc`` (a
     :class:`~defocus_cl.errors.KernelBuildError`) on ``be``: the next OpenCL device of ``auto``'s
     order (the failed one is skipped for the rest of the process), else NumPy.  One line on
     stderr says what was skipped and why.  Raises ``exc`` when ``be`` was not ``auto``'s own."""
-    if id(be) not in _auto_chosen or be is not _default_instances.get("opencl") \
+    if be not in _auto_chosen or be is not _default_instances.get("opencl") \
             or _FACTORIES["opencl"] is not _BUILTIN["opencl"]:
         raise exc
     from . import cl_devices
-    import os
     info = be.rt.info
     cl_devices.mark_failed(info, str(exc))
     _default_instances.pop("opencl", None)
@@ -114,7 +111,7 @@ def fall_back(be, exc, *, quiet=False) -> Backend:
     first = f"{getattr(exc, 'filename', 'a kernel')} does not build there ({log[0] if log else exc})"
     if rest:
         nxt = get_backend("opencl")
-        _auto_chosen.add(id(nxt))
+        _auto_chosen.add(nxt)
         what = f"goes on with {nxt.describe()}"
     else:
         nxt = get_backend("numpy")
@@ -154,7 +151,7 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False, device
             hit = _FACTORIES["opencl"][0](device=spec)
             _by_queue.put(("opencl", "device", spec), hit)
         return hit
-    auto = backend == "auto" and key_free(context, queue)
+    auto = backend == "auto" and context is None and queue is None
     if backend == "auto":
         reason = unavailable_reason("opencl")
         if reason is None and _every_device_failed():
@@ -178,7 +175,7 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False, device
                 raise BackendUnavailableError(f"backend {backend!r} is not available: {reason}")
             inst = _default_instances[backend] = factory()
         if auto:
-            _auto_chosen.add(id(inst))
+            _auto_chosen.add(inst)
         return inst
     hit = _by_queue.get((backend, id(key)))
     if hit is not None and hit[0] is key:
