@@ -3,6 +3,8 @@
 The models, boundaries and backends a render accepts, the options a scene file's
 ``[defaults]`` and the command line may set, and the default number of aperture samples.
 The renderer, the planner, scene files and the CLI all read these; none keeps its own list.
+Lists a lower module must read itself are defined there once and handed on from here
+(``DEPTH_KINDS`` from ``rgbd``).
 
 >>> from defocus_cl import options
 >>> options.MODELS
@@ -15,16 +17,21 @@ from __future__ import annotations
 import math
 
 from .aperture import Aperture, get_aperture
+from .rgbd import DEPTH_KINDS
 from ._validate import choice, positive_int
 
-__all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "RAY_MODELS", "DEFAULT_SAMPLES", "RENDER_KEYS",
-           "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
+__all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "RAY_MODELS", "NONFINITE", "DEPTH_KINDS", "DEFAULT_SAMPLES",
+           "RENDER_KEYS", "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
 
 MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
 #: models that trace rays and so take ``samples``
 RAY_MODELS = ("rpb", "auto")
 BOUNDARIES = ("zero", "epc")
 BACKENDS = ("auto", "opencl", "numpy")
+#: what a layer does with NaN/Inf pixels: refuse them, or read them as transparent black
+NONFINITE = ("raise", "zero")
+# DEPTH_KINDS (how a depth map's values are read) is defined by ``rgbd``, which interprets
+# them, and handed on here so the CLI and scene files take every choice list from one module.
 #: aperture samples of the ray models when ``samples=None``: at least this many
 DEFAULT_SAMPLES = 256
 #: the options that say *which* image a render makes (scene-file ``[defaults]``, CLI flags)
