@@ -28,7 +28,7 @@ import uuid
 
 import numpy as np
 
-from ._arrays import all_finite
+from ._sink import PassSink, tile_for
 from ._version import __version__
 from .backends.registry import get_backend
 from .errors import DefocusError
@@ -321,6 +321,13 @@ def _spool_read(path):
     return px
 
 
+def _unspooled(value):
+    """A pass's ``(region, pixels)`` as it came back, its pixels read from the spool file if
+    they were spooled (``render_to_file``'s ``spool``)."""
+    region, pixels = value
+    return region, (_spool_read(pixels) if isinstance(pixels, str) else pixels)
+
+
 def _local_workers(client) -> bool:
     """Whether every worker listens on this machine's loopback (an embedded LocalCluster): they
     then see the client's files."""
@@ -500,15 +507,6 @@ def sweep(scene, outputs, *, frames=None, focus=None, f_number=None, client=None
     return outputs
 
 
-def _tile_for(plan, path):
-    """The EXR tile edge of a streamed output (one that divides the pass edge), None for
-    other formats (written in bands of full rows)."""
-    if os.path.splitext(os.fspath(path))[1].lower() != ".exr":
-        return None
-    size = plan.passes[0].region[1] - plan.passes[0].region[0] if len(plan.passes) > 1 else 64
-    return next((t for t in (64, 32, 16, 8) if size % t == 0), None)
-
-
 def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, half=False, bits=None,
                    attributes=None, max_pass=None, progress=None, window=None, spool=None, **options):
     """:func:`defocus_cl.render_to_file` with each pass of the plan run on a Dask worker.
@@ -543,8 +541,8 @@ def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, ha
         p = make_plan(sc, max_pass=DEFAULT_MAX_PASS if max_pass is None else max_pass, backend=be, **options)
         H, W = p.shape
         plan_f = _shared(cl, dataclasses.replace(p, passes=[]), f"defocus-plan-{tag}")
-        tile = _tile_for(p, path)
-        sink = _Sink(path, W, tile, len(p.passes))
+        tile = tile_for(p, path)
+        sink = PassSink(path, W, tile)
         folder = None
         if spool or (spool is None and _local_workers(cl)):
             stem = os.path.basename(os.fspath(path))
@@ -560,47 +558,10 @@ def render_to_file(scene, path, *, client=None, workers=None, scheduler=None, ha
                     return cl.submit(_pass_task, scene_f, plan_f, p.passes[k], k, name, folder,
                                      key=f"defocus-pass-{k}-{tag}", pure=False, retries=0)
 
-                _run(cl, submit, len(p.passes), progress, "passes", sink,
+                _run(cl, submit, len(p.passes), progress, "passes", lambda k, value: sink(k, *_unspooled(value)),
                      window=2 * _workers(cl) + 1 if window is None else window)
         finally:
             if folder is not None:
                 _remove_spool(folder)
     return writer.path
 
-
-class _Sink:
-    """Writes the passes' tiles as they arrive: tiled EXR at once; other formats in bands of
-    full rows, in plan order (passes that come early wait for their band)."""
-
-    def __init__(self, path, width, tile, n):
-        self.path, self.W, self.tile, self.writer = os.fspath(path), width, tile, None
-        self.early, self.next = {}, 0
-        self.band = None
-
-    def __call__(self, k, value):
-        region, pixels = value
-        if isinstance(pixels, str):  # spooled (render_to_file's spool)
-            pixels = _spool_read(pixels)
-            value = (region, pixels)
-        y0, y1, x0, x1 = region
-        if not all_finite(pixels):
-            bad = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
-            raise FloatingPointError(f"{self.path}: {bad} non-finite output pixel(s) in rows {y0}:{y1}, "
-                                     f"columns {x0}:{x1}; nothing was written")
-        if self.tile:
-            self.writer.write_region(y0, y1, x0, x1, pixels)
-            return
-        self.early[k] = value
-        while self.next in self.early:
-            self._rows(*self.early.pop(self.next))
-            self.next += 1
-
-    def _rows(self, region, pixels):
-        y0, y1, x0, x1 = region
-        if self.band is None or self.band[0] != (y0, y1):
-            self.band = [(y0, y1), np.zeros((y1 - y0, self.W, 4), pixels.dtype), -(-self.W // (x1 - x0))]
-        self.band[1][:, x0:x1] = pixels
-        self.band[2] -= 1
-        if self.band[2] == 0:
-            self.writer.write_rows(self.band[1])
-            self.band = None

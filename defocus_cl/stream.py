@@ -2,11 +2,7 @@
 (:class:`~defocus_cl.io.StreamWriter`), so the frame is never held whole."""
 from __future__ import annotations
 
-import os
-
-import numpy as np
-
-from ._arrays import all_finite
+from ._sink import PassSink, tile_for
 from ._interrupt import guard
 from .backends.registry import get_backend
 from .planner import DEFAULT_MAX_PASS, plan as make_plan
@@ -55,35 +51,13 @@ def render_to_file(scene, path, *, half=False, bits=None, attributes=None, max_p
         # passes bound the host memory of a stream: every model keeps the ray models' pass cap
         p = make_plan(sc, max_pass=DEFAULT_MAX_PASS if max_pass is None else max_pass, backend=be, **options)
         H, W = p.shape
-        band = {"rows": None, "box": None, "left": 0}
-        # EXR is written tiled, each pass as it comes (tiles that divide the pass edge);
-        # other formats by bands of full rows
-        size = p.passes[0].region[1] - p.passes[0].region[0] if len(p.passes) > 1 else 64
-        tile = next((t for t in (64, 32, 16, 8) if size % t == 0), None)
-        if os.path.splitext(os.fspath(path))[1].lower() != ".exr":
-            tile = None
-
-        def sink(region, pixels):
-            y0, y1, x0, x1 = region
-            if not all_finite(pixels):
-                n = int(np.count_nonzero(~np.isfinite(pixels).all(axis=2)))
-                raise FloatingPointError(f"{path}: {n} non-finite output pixel(s) in rows {y0}:{y1}, "
-                                         f"columns {x0}:{x1}; nothing was written")
-            if tile:
-                writer.write_region(y0, y1, x0, x1, pixels)
-                return
-            if band["box"] != (y0, y1):
-                band["rows"] = np.zeros((y1 - y0, W, 4), pixels.dtype)  # the backend's precision
-                band["box"] = (y0, y1)
-                band["left"] = -(-W // (x1 - x0))  # passes across the band (its first starts at x = 0)
-            band["rows"][:, x0:x1] = pixels
-            band["left"] -= 1
-            if band["left"] == 0:
-                writer.write_rows(band["rows"])
-                band["rows"] = None
+        tile = tile_for(p, path)
+        sink = PassSink(path, W, tile)
+        count = iter(range(len(p.passes)))
 
         with guard(), StreamWriter(path, H, W, 4, half=half, bits=bits, attributes=attributes, tile=tile) as writer:
-            execute(p, sc, be, sink=sink, progress=progress)
+            sink.writer = writer
+            execute(p, sc, be, sink=lambda region, pixels: sink(next(count), region, pixels), progress=progress)
         return writer.path
     # a kernel that does not build under backend='auto': the whole file again on the next device
     return with_fallback(be, stream)
