@@ -22,7 +22,6 @@ import dataclasses
 import importlib.util
 import os
 import re
-import sys
 import time
 import uuid
 

@@ -161,8 +161,10 @@ def run(args) -> int:
     chk = report.checks(rows, refs)
     autopos = report.auto_position(rows)
     wall = time.perf_counter() - t_start
-    headline = report.write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, plots, sheets, wall,
-                            command_line(args), backends, ref_backend, scenes, chk, autopos)
+    headline = report.write_report(report.ReportRun(
+        doc=doc, out_dir=out_dir, cfg=cfg, rows=rows, refs=refs, srows=srows, fits=fits, costs=costs,
+        bandwidth=bandwidth, plots=plots, wall=wall, argv=command_line(args), backends=backends,
+        ref_backend=ref_backend, suite=scenes, chk=chk, autopos=autopos))
     suite.log("\n".join(headline))
     failed = [c for c in chk if not c[5]]
     suite.log(f"bench: {len(rows)} measurements, {len(srows)} scaling points, {len(chk) - len(failed)}/{len(chk)} "

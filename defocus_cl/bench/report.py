@@ -3,6 +3,7 @@ markdown of ``BENCHMARKS.md`` (see :mod:`defocus_cl.bench`)."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import math
 import os
@@ -288,9 +289,10 @@ def auto_position(rows):
     return res
 
 
-def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, plots, sheets, wall, argv,
-                 backends, ref_backend, suite, chk, autopos):
-    rel = lambda p: os.path.relpath(p, doc.parent).replace(os.sep, "/")  # noqa: E731
+def _header(run: ReportRun) -> list:
+    """The title and how the run was made: machine, backends, versions, timing, truth, error."""
+    cfg, bandwidth, wall, argv, backends = run.cfg, run.bandwidth, run.wall, run.argv, run.backends
+    ref_backend = run.ref_backend
     v = versions()
     head, dirty = git_state()
     be_desc = {}
@@ -327,6 +329,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
       "*max err* is the largest absolute linear error in the interior. HDR values are not rescaled, so an "
       "error of 1 next to a star of 100 costs as much as anywhere else.")
     A("")
+    return L
+
+
+def _scenes(run: ReportRun) -> list:
+    """The scenes and the camera."""
+    cfg, suite = run.cfg, run.suite
+    L = []
+    A = L.append
     A(f"## Scenes ({cfg.size} x {cfg.size} px, photographs from scikit-image)")
     A("")
     A("Camera: 50 mm f/2.8, 5.4 mm sensor across the image; the front plane at 1.5 m, the back plane at 4 m, "
@@ -339,7 +349,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
           + ", ".join(f"{d:g}" for d in spec.depths) + " m.")
     A("")
 
-    disk = [r for r in rows if r["aperture"] == cfg.apertures[0]]
+    return L
+
+
+def _headline(run: ReportRun) -> list:
+    """Every model on the disk aperture, median and worst over all cases."""
+    suite, disk = run.suite, run.disk
+    L = []
+    A = L.append
     A("## Headline: every model, disk aperture, over all scenes and focus cases")
     A("")
     A(f"Median over the {len(suite) * len(CASES)} scene/focus cases (and the minimum, the worst case). "
@@ -360,6 +377,15 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
         A(line)
         headline.append(line)
     A("")
+    run.headline = headline
+    return L
+
+
+def _thesis_ordering(run: ReportRun) -> list:
+    """PSNR per scene and focus case, as the thesis orders the models."""
+    cfg, refs, backends, disk = run.cfg, run.refs, run.backends, run.disk
+    L = []
+    A = L.append
     A("### Thesis ordering, as measured")
     A("")
     A("PSNR (dB) against the converged ray model per scene and focus case, OpenCL backend, disk aperture; "
@@ -382,6 +408,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
           + f" | {fmt_db(ref['self_psnr'])} | {fmt_db(ref.get('backend_agreement_psnr', math.nan))} | "
           f"{ref['auto_rpb_tiles']}/{ref['auto_tiles']} |")
     A("")
+    return L
+
+
+def _claims(run: ReportRun) -> list:
+    """The claims :func:`checks` tested, with their failures."""
+    chk = run.chk
+    L = []
+    A = L.append
     A("### Claims checked in this run")
     A("")
     groups = {}
@@ -393,11 +427,27 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
         fails = [f"{s}, {c}, {a}: {v}" for s, c, a, v, ok in items if not ok]
         A(f"| {name} | {sum(ok for *_, ok in items)}/{len(items)} | " + ("; ".join(fails) if fails else "none") + " |")
     A("")
+    return L
+
+
+def _pareto(run: ReportRun) -> list:
+    """The time-against-PSNR plots."""
+    plots, rel = run.plots, run.rel
+    L = []
+    A = L.append
     A("## Time against PSNR (Pareto fronts)")
     A("")
     for p in plots["pareto"]:
         A(f"![{p.stem}]({rel(p)})")
         A("")
+    return L
+
+
+def _other_apertures(run: ReportRun) -> list:
+    """The models on the other apertures."""
+    cfg, rows = run.cfg, run.rows
+    L = []
+    A = L.append
     A("## Other apertures")
     A("")
     A("Focus cases " + ", ".join(CASES[i][0] for i in cfg.extra_cases) + " of every scene; truth: rpb with the "
@@ -415,6 +465,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
             A(f"| {ap} | {model} | {be} | {_fmt_t(_median([r['time_s'] for r in rs]))} | "
               f"{fmt_db(_median(ps))} ({fmt_db(min(ps))}) | {fmt_db(_median(pe))} ({fmt_db(min(pe))}) |")
     A("")
+    return L
+
+
+def _sheets(run: ReportRun) -> list:
+    """The comparison sheets."""
+    plots, rel = run.plots, run.rel
+    L = []
+    A = L.append
     A("## Comparison sheets (one per focus case)")
     A("")
     A("Images and the luminance of one row (yellow line), OpenCL backend, disk aperture; the truth (rpb 2N) "
@@ -423,6 +481,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     for p in plots["sheets"]:
         A(f"![{p.stem}]({rel(p)})")
         A("")
+    return L
+
+
+def _scaling(run: ReportRun) -> list:
+    """Time against resolution, radius and layer count, with the fitted exponents."""
+    cfg, srows, fits, plots, rel = run.cfg, run.srows, run.fits, run.plots, run.rel
+    L = []
+    A = L.append
     A("## Scaling")
     A("")
     A("Fitted exponent `a` of `time ~ x^a` (log-log least squares). Resolution: x = pixels (2 layers, "
@@ -447,6 +513,15 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     for p in plots["scaling"]:
         A(f"![{p.stem}]({rel(p)})")
         A("")
+    return L
+
+
+def _conclusions(run: ReportRun) -> list:
+    """The conclusions drawn from the numbers, and the fitting results."""
+    cfg, rows, refs, fits, costs = run.cfg, run.rows, run.refs, run.fits, run.costs
+    bandwidth, backends, autopos, rel = run.bandwidth, run.backends, run.autopos, run.rel
+    L = []
+    A = L.append
     A("## Conclusions")
     A("")
     for line in conclusions(rows, refs, autopos, costs, bandwidth, fits, cfg, backends):
@@ -454,6 +529,14 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     A("")
     for line in fit_section(rel):
         A(line)
+    return L
+
+
+def _files(run: ReportRun) -> list:
+    """Where the raw numbers are, and how to reproduce them."""
+    out_dir, rel = run.out_dir, run.rel
+    L = []
+    A = L.append
     A("## Files")
     A("")
     A(f"- Every measurement: [`{rel(out_dir / 'speed_vs_error.csv')}`]({rel(out_dir / 'speed_vs_error.csv')}), "
@@ -462,9 +545,53 @@ def write_report(doc, out_dir, cfg, rows, refs, srows, fits, costs, bandwidth, p
     A("- Reproduce: `defocus-cl bench` from the repository root (writes this file and `benchmarks/results/`); "
       "`defocus-cl bench --quick -o DIR` runs the same pipeline on tiny inputs in under a minute (CI).")
     A("")
-    doc.write_text("\n".join(L))
-    return headline
+    return L
 
+
+@dataclasses.dataclass
+class ReportRun:
+    """What one benchmark run measured, handed to every section of :func:`write_report`."""
+    doc: Path
+    out_dir: Path
+    cfg: object
+    rows: list
+    refs: list
+    srows: list
+    fits: dict
+    costs: dict
+    bandwidth: float
+    plots: dict
+    wall: float
+    argv: str
+    backends: list
+    ref_backend: str
+    suite: list
+    chk: list
+    autopos: object
+    headline: list = dataclasses.field(default_factory=list)
+
+    @property
+    def disk(self) -> list:
+        """The rows of the first aperture (the disk): the headline's and the thesis table's."""
+        return [r for r in self.rows if r["aperture"] == self.cfg.apertures[0]]
+
+    def rel(self, path) -> str:
+        """``path`` relative to the report, with forward slashes (markdown links)."""
+        return os.path.relpath(path, self.doc.parent).replace(os.sep, "/")
+
+
+#: the report's sections, in order: each a function of the run that returns its markdown lines
+SECTIONS = (_header, _scenes, _headline, _thesis_ordering, _claims, _pareto, _other_apertures, _sheets, _scaling,
+            _conclusions, _files)
+
+
+def write_report(run: ReportRun) -> list:
+    """Write ``BENCHMARKS.md`` (``run.doc``) section by section; returns the headline rows."""
+    lines = []
+    for section in SECTIONS:
+        lines += section(run)
+    run.doc.write_text("\n".join(lines))
+    return run.headline
 
 #: the committed output of benchmarks/bench_fit.py (a run of its own: fits take minutes)
 FIT_RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "bench_fit.md"
