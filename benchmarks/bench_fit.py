@@ -39,6 +39,7 @@ import numpy as np
 from defocus_cl.bench.report import cpu_name
 
 import defocus_cl as dc
+from defocus_cl.geometry import Box
 from defocus_cl.aperture import Disk, ImageAperture, Polygon, polygon_ray_coverage
 
 
@@ -73,7 +74,7 @@ def thesis(W, H, samples, rng):
     rows = []
     for model in ("auto", "coombs"):
         t0 = time.perf_counter()
-        r = dc.fit(start, photo, model=model, aperture=("disk", "gaussian"), region=region, backend="opencl",
+        r = dc.fit(start, photo, model=model, aperture=("disk", "gaussian"), region=Box.from_xyxy(*region), backend="opencl",
                    max_radius=40.0)
         secs = time.perf_counter() - t0
         for name, c in r.candidates.items():
@@ -95,7 +96,7 @@ def bias(rng, samples, radii=(1.0, 2.0, 4.0, 8.0), N=96):
         for r in radii:
             ref = dc.render(dc.Scene([dc.Layer(plane, coc=r)]), model="rpb", samples=samples, backend="opencl")
             s = dc.Scene([dc.Layer(plane, coc=0.5)])
-            reg = (12, 12, N - 12, N - 12)
+            reg = Box.from_xyxy(12, 12, N - 12, N - 12)
             a = dc.fit(s, ref, backend="opencl", region=reg)
             c = dc.fit(s, ref, model="coombs", backend="opencl", region=reg)
             rows.append((label, r, a.radii[0], c.radii[0], math.sqrt(r * r + 1 / 3), a.psnr, c.psnr))

@@ -39,6 +39,7 @@ import numpy as np
 from .aperture import Aperture, Disk, get_aperture
 from .backends.registry import get_backend
 from .camera import ThinLens
+from .geometry import Box
 from .options import MODELS
 from .renderer import render
 from .scene import Layer, Scene, as_scene
@@ -89,7 +90,7 @@ class FitResult:
     psnr: float
     residual: np.ndarray
     scene: Scene
-    region: tuple
+    region: tuple          # (x0, y0, x1, y1), as :attr:`box` names it
     camera: ThinLens | None = None
     at_bound: list = dataclasses.field(default_factory=list)
     alternatives: list = dataclasses.field(default_factory=list)
@@ -102,6 +103,11 @@ class FitResult:
     @property
     def radii(self):
         return [abs(c) for c in self.cocs]
+
+    @property
+    def box(self) -> Box:
+        """The pixels compared, with named fields."""
+        return Box.from_xyxy(*self.region)
 
     def summary(self) -> str:
         """The fit as text: one line per layer, the exposure, the error, the notes."""
@@ -152,9 +158,17 @@ def _photo_array(photo, shape):
 
 
 def _region(region, shape):
+    """``region`` as ``(x0, y0, x1, y1)``: a :class:`~defocus_cl.geometry.Box`, or (deprecated)
+    a plain sequence in that corner order."""
     H, W = shape
     if region is None:
         return (0, 0, W, H)
+    if isinstance(region, Box):
+        region = region.xyxy
+    else:
+        warnings.warn("fit(region=(x0, y0, x1, y1)) as a plain sequence is deprecated and will be removed "
+                      "in the next release; pass defocus_cl.geometry.Box.from_xyxy(x0, y0, x1, y1), whose "
+                      "fields are named", DeprecationWarning, stacklevel=3)
     try:
         x0, y0, x1, y1 = (int(v) for v in region)
     except (TypeError, ValueError):
@@ -491,8 +505,10 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
         Default ``"auto"``: its kernel is the ray model's, which photographs follow.
     aperture : str, Aperture, or a sequence of them
         Several are each fitted; the best (lowest MSE) is returned and ``candidates`` holds all.
-    region : (x0, y0, x1, y1), optional
-        The pixels compared (half-open; default the frame).
+    region : defocus_cl.geometry.Box, optional
+        The pixels compared (half-open; default the frame), e.g.
+        ``Box.from_xyxy(x0, y0, x1, y1)``.  A plain ``(x0, y0, x1, y1)`` sequence still works
+        and is deprecated.
     fit : {"radii", "camera"}
         Each layer's radius, or the camera's focus distance (and f-number, ``f_number=True``)
         for layers that give depths.

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
+from defocus_cl.geometry import Box
 from defocus_cl.fitting import psnr
 
 from conftest import rel_l2, require_module, require_opencl
@@ -74,7 +75,7 @@ def test_coombs_fit_reports_its_area_coverage_bias(three_planes):
 def test_region_and_exposure(three_planes):
     scene, photo, truth, planes, names = three_planes
     dim = 0.5 * photo + 0.1   # another exposure
-    r = dc.fit(scene, dim, backend="opencl", region=(0, 0, 40, 64), fit="radii")
+    r = dc.fit(scene, dim, backend="opencl", region=Box.from_xyxy(0, 0, 40, 64), fit="radii")
     assert r.gain == pytest.approx(0.5, abs=0.01) and r.offset == pytest.approx(0.1, abs=0.005)
     assert r.residual.shape == (64, 40, 3)
     assert abs(r.cocs[0] - truth[0]) < 0.1
@@ -145,7 +146,7 @@ def test_saturated_pixels_are_left_out():
 
 @pytest.mark.parametrize("kw, err, match", [
     (dict(photo=np.zeros((5, 5, 3))), ValueError, "5x5 px but the scene is 8x8"),
-    (dict(region=(0, 0, 9, 8)), ValueError, "region"),
+    (dict(region=Box.from_xyxy(0, 0, 9, 8)), ValueError, "region"),
     (dict(fit="camera"), ValueError, "camera"),
     (dict(fit="focus"), ValueError, "fit must be one of"),
     (dict(aperture=[]), ValueError, "empty"),
@@ -249,3 +250,18 @@ def test_benchmarks_md_copies_the_thesis_fit_table(tmp_path):
     assert lines[0].startswith("## Fitting the blur") and "| 1 | 2 |" in text and "other" not in text
     assert "2026-12-16 10:00 UTC" in text and "The thesis' situation (8x8):" in text
     assert "python benchmarks/bench_fit.py" in "\n".join(fit_section(str, tmp_path / "missing.md"))
+
+
+def test_region_as_a_plain_sequence_is_deprecated_and_keeps_its_meaning():
+    """``region=(x0, y0, x1, y1)`` still selects the same pixels as the named ``Box``, with a warning."""
+    rng = np.random.default_rng(3)
+    plane = rng.uniform(0.2, 0.8, (24, 32, 4))
+    plane[..., 3] = 1.0
+    photo = dc.render(dc.Scene([dc.Layer(plane, coc=2.0)]), model="coombs", backend="numpy")[..., :3]
+    start = dc.Scene([dc.Layer(plane, coc=1.0)])
+    with pytest.warns(DeprecationWarning, match="Box.from_xyxy"):
+        old = dc.fit(start, photo, model="coombs", backend="numpy", region=(4, 2, 30, 20))
+    new = dc.fit(start, photo, model="coombs", backend="numpy", region=Box.from_xyxy(4, 2, 30, 20))
+    assert old.region == new.region == (4, 2, 30, 20)
+    assert new.box == Box(y0=2, y1=20, x0=4, x1=30)
+    assert old.cocs == new.cocs and old.residual.shape == (18, 26, 3)
