@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from ..aperture import Aperture, Footprint, get_aperture
+from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
 from ..scene import Scene
 
 __all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "classify_pixels",
@@ -23,7 +24,6 @@ __all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "c
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
 AUTO_TILE = 8
 
-Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
 
 
 

@@ -43,6 +43,7 @@ import numpy as np
 from ..aperture import Aperture, Footprint
 from ..backends.registry import get_backend
 from ..errors import DeviceMemoryError
+from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
 from ..options import RAY_MODELS, check_model_options, default_samples
 from ..scene import Scene, as_scene
 from . import memory
@@ -63,18 +64,17 @@ DEFAULT_MAX_PASS = 1024
 MAX_PASS_PIXELS = 2**31 - 1
 
 
-Box = tuple  # (y0, y1, x0, x1), half-open, frame coordinates
 
 
 def _dilate(box: Box, r: int, limit: Box) -> Box:
     y0, y1, x0, x1 = box
     ly0, ly1, lx0, lx1 = limit
-    return (max(y0 - r, ly0), min(y1 + r, ly1), max(x0 - r, lx0), min(x1 + r, lx1))
+    return Box(max(y0 - r, ly0), min(y1 + r, ly1), max(x0 - r, lx0), min(x1 + r, lx1))
 
 
 def _intersect(a: Box, b: Box) -> Box | None:
     y0, y1, x0, x1 = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
-    return (y0, y1, x0, x1) if (y0 < y1 and x0 < x1) else None
+    return Box(y0, y1, x0, x1) if (y0 < y1 and x0 < x1) else None
 
 
 _area = memory.area
@@ -393,7 +393,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
             ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, win, bboxes, culled, be, shortcut)
             if model in RAY_MODELS:
                 nbytes += memory.ray_table_bytes(n_samples, len(cocs), reg, AUTO_TILE)
-            passes.append(Pass(reg, win, ops, None, None, None, nbytes, cost))
+            passes.append(Pass(Box(*reg), Box(*win), ops, None, None, None, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
         fits = ((budget is None or biggest <= budget) and (per_buffer is None or biggest_buf <= per_buffer)
