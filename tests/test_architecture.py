@@ -268,3 +268,156 @@ def test_every_hard_case_test_is_in_the_guarantees_table():
             and re.search(r"Row '", ast.get_docstring(n) or "")}
     table = set(re.findall(r"\| `(test_\w+)` \|", (top / "docs" / "guarantees.md").read_text()))
     assert len(rows) >= 30 and table == rows, (sorted(rows - table), sorted(table - rows))
+
+
+# ---------------------------------------------------------------------------
+# each fact in one place, rooms a newcomer can find, public hooks
+# ---------------------------------------------------------------------------
+#: the longest module the house allows (docs/architecture.md, "Rooms")
+MAX_MODULE_LINES = 800
+
+
+def long_modules(root: Path, package: str, limit: int = MAX_MODULE_LINES) -> list:
+    """``"module: N lines"`` for every module of ``root`` longer than ``limit``."""
+    return sorted(f"{m}: {n} lines" for m, (path, _) in _modules(root, package).items()
+                  if (n := len(path.read_text().splitlines())) > limit)
+
+
+def _strings(node):
+    """The strings of a tuple/list/set literal of two or more string constants, else None."""
+    if isinstance(node, (ast.Tuple, ast.List, ast.Set)) and len(node.elts) >= 2 \
+            and all(isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts):
+        return frozenset(e.value for e in node.elts)
+    return None
+
+
+def _is_literal(node) -> bool:
+    if isinstance(node, ast.Constant):
+        return True
+    if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+        return all(_is_literal(e) for e in node.elts)
+    if isinstance(node, ast.UnaryOp):
+        return _is_literal(node.operand)
+    return False
+
+
+def facts_twice(root: Path, package: str) -> dict:
+    """Facts written in more than one place.
+
+    * ``constants``: an UPPER_CASE module-level name given a literal value in two modules
+      (one defines it, the others import it);
+    * ``choices``: a literal list of strings equal, as a set, to a module-level UPPER_CASE
+      choice list, written anywhere but at that list's definition;
+    * ``thin_lens``: ``1/a - 1/b`` (the thin-lens circle of confusion's core) outside ``camera``.
+    """
+    defined, lists, literals, lens = {}, {}, [], []
+    for mod, (path, _) in _modules(root, package).items():
+        tree = ast.parse(path.read_text(), filename=str(path))
+        top = set()
+        for node in tree.body:
+            if isinstance(node, (ast.Assign, ast.AnnAssign)):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                for t in targets:
+                    if isinstance(t, ast.Name) and t.id.isupper() and node.value is not None \
+                            and _is_literal(node.value):
+                        defined.setdefault(t.id, []).append(mod)
+                        top.add(id(node.value))
+                        if (s := _strings(node.value)) is not None:
+                            lists.setdefault(s, []).append(f"{mod}.{t.id}")
+        for node in ast.walk(tree):
+            if (s := _strings(node)) is not None and id(node) not in top:
+                literals.append((s, f"{mod}:{node.lineno}"))
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub) and mod.rpartition(".")[2] != "camera" \
+                    and all(isinstance(side, ast.BinOp) and isinstance(side.op, ast.Div)
+                            and isinstance(side.left, ast.Constant) and side.left.value == 1
+                            for side in (node.left, node.right)):
+                lens.append(f"{mod}:{node.lineno}")
+    return {
+        "constants": sorted(f"{n} in {', '.join(ms)}" for n, ms in defined.items() if len(set(ms)) > 1),
+        "choices": sorted(f"{where} repeats {', '.join(lists[s])}" for s, where in literals if s in lists)
+                   + sorted(f"{', '.join(names)} are one list" for names in lists.values() if len(names) > 1),
+        "thin_lens": sorted(lens),
+    }
+
+
+#: words that tell a subclass to write or set a name
+_HOOK_WORDS = (r"(?:define|defines|defining|implement|implements|implementing|override|overrides|set|sets|"
+               r"supply|supplies|supplying|subclass|subclasses|built on|builds on)")
+
+
+def private_hooks(root: Path, package: str, docs: Path | None = None) -> list:
+    """Documented hooks with an underscore name: an abstract method named ``_x``, or a
+    docstring (or a page of ``docs``) that tells a user to define, implement, override, set or
+    subclass ``_x``."""
+    import re
+    pattern = re.compile(r"\b" + _HOOK_WORDS + r"\b(?:[\s,]+[\w()]+){0,3}?[\s,]+``?(_[A-Za-z]\w*)")
+    hits = []
+    for mod, (path, _) in _modules(root, package).items():
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name.startswith("_") \
+                    and not node.name.startswith("__") \
+                    and any((isinstance(d, ast.Name) and d.id == "abstractmethod")
+                            or (isinstance(d, ast.Attribute) and d.attr == "abstractmethod")
+                            for d in node.decorator_list):
+                hits.append(f"{mod}:{node.lineno} abstract {node.name}")
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+                for m in pattern.finditer(ast.get_docstring(node) or ""):
+                    hits.append(f"{mod}: docstring of {getattr(node, 'name', 'the module')} names {m.group(1)}")
+    for page in sorted(docs.rglob("*.md")) if docs is not None else []:
+        for m in pattern.finditer(page.read_text()):
+            hits.append(f"{page.name} names {m.group(1)}")
+    return sorted(hits)
+
+
+def test_no_module_is_over_the_line_limit():
+    assert long_modules(PACKAGE, "defocus_cl") == []
+
+
+def test_each_constant_choice_list_and_formula_has_one_definition():
+    assert facts_twice(PACKAGE, "defocus_cl") == {"constants": [], "choices": [], "thin_lens": []}
+
+
+def test_no_documented_hook_is_underscore_named():
+    assert private_hooks(PACKAGE, "defocus_cl", PACKAGE.parent / "docs") == []
+
+
+def test_backend_is_abstract_and_a_backend_without_a_primitive_fails_when_made():
+    import inspect
+
+    import pytest
+
+    from defocus_cl.backends.base import Backend
+    assert inspect.isabstract(Backend)
+    missing = sorted(Backend.__abstractmethods__)
+    assert "rpb" in missing and "convolve" in missing
+    # every primitive but rpb: the class cannot be made, and the error names what it lacks
+    body = {name: (lambda self, *a, **k: None) for name in missing if name != "rpb"}
+    half = type("HalfBackend", (Backend,), dict(body, name="half"))
+    with pytest.raises(TypeError, match="rpb"):
+        half()
+
+
+def test_the_fact_and_room_checks_can_fail(tmp_path):
+    """A made-up package that repeats a constant, a choice list and the thin-lens formula,
+    has a long module and documents a private hook, is caught by each check."""
+    long_body = "x = 1\n" * (MAX_MODULE_LINES + 1)
+    _write(tmp_path / "pkg", {
+        "__init__.py": "",
+        "options.py": 'EDGES = ("zero", "epc")\nTOLERANCE = 0.5\n',
+        "scene.py": 'TOLERANCE = 0.5\n'
+                    'def f(k, d, z):\n    """A subclass defines ``_footprint(c)``."""\n'
+                    '    return k * (1.0 / d - 1.0 / z), ("epc", "zero")\n',
+        "camera.py": "def coc(k, d, z):\n    return k * (1 / d - 1 / z)\n",
+        "big.py": long_body,
+        "hooks.py": "import abc\nclass A(abc.ABC):\n    @abc.abstractmethod\n    def _kernel(self):\n        pass\n",
+    })
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "x.md").write_text("A layer sets its placement and\n`_shape` by hand.\n")
+    assert long_modules(tmp_path / "pkg", "pkg") == [f"pkg.big: {MAX_MODULE_LINES + 1} lines"]
+    assert facts_twice(tmp_path / "pkg", "pkg") == {
+        "constants": ["TOLERANCE in pkg.options, pkg.scene"],
+        "choices": ["pkg.scene:4 repeats pkg.options.EDGES"],
+        "thin_lens": ["pkg.scene:4"]}
+    assert private_hooks(tmp_path / "pkg", "pkg", tmp_path / "docs") == [
+        "pkg.hooks:4 abstract _kernel", "pkg.scene: docstring of f names _footprint", "x.md names _shape"]
