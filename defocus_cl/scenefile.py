@@ -443,16 +443,29 @@ def _build(path, layers_in, camera, defaults, at=""):
 # ---------------------------------------------------------------------------
 # sequences: per-frame images and camera keys
 # ---------------------------------------------------------------------------
-_FRAME_FIELD = re.compile(r"%[-+ #0]*\d*[diu]")
+#: a printf integer field that numbers the frames of a sequence: ``%04d``, ``%d``
+FRAME_FIELD = re.compile(r"%[-+ #0]*\d*[diu]")
+
+
+def frame_fields(pattern):
+    """``(fields, well_formed)`` of a frame pattern: how many :data:`FRAME_FIELD` it holds
+    (``%%`` is a literal percent sign), and whether it is one such field and no other ``%``.
+
+    >>> from defocus_cl.scenefile import frame_fields
+    >>> frame_fields("out.%04d.exr"), frame_fields("plate.exr"), frame_fields("%d_%d.exr")
+    ((1, True), (0, False), (2, False))
+    """
+    rest = pattern.replace("%%", "")
+    n = len(FRAME_FIELD.findall(rest))
+    return n, n == 1 and rest.count("%") == 1
 
 
 def _frame_image(path, where, img, frame):
     """``img`` with its printf frame field (if any) filled with ``frame``."""
-    rest = img.replace("%%", "")
-    fields = _FRAME_FIELD.findall(rest)
+    fields, well_formed = frame_fields(img)
     if not fields:
         return img
-    if len(fields) != 1 or rest.count("%") != 1:
+    if not well_formed:
         raise SceneFileError(f"{path}: {where} image {img!r}: a sequence needs one frame-number field "
                              "such as %04d")
     if frame is None:

@@ -5,11 +5,16 @@ convolution scratch (:meth:`Backend.scratch_estimate`) and its device limits
 (:meth:`Backend.device_limits`); nothing here knows which backend it is.  The figures are
 upper bounds of what :mod:`defocus_cl.renderer` holds at once, which the tests compare with
 the OpenCL backend's measured peak.
+
+The host side, for a render held in memory at once: :func:`host_frame_bytes` estimates it
+from a frame's size (read from file headers, before any pixel), :func:`host_need` sets it
+against :func:`available_host_bytes`, and :func:`require_host_memory` refuses a frame that
+cannot fit with :class:`~defocus_cl.errors.HostMemoryError`.
 """
 from __future__ import annotations
 
 __all__ = ["device_budget", "layer_step_bytes", "pass_bytes", "ray_table_bytes", "scratch_bytes",
-           "available_host_bytes", "host_frame_bytes"]
+           "available_host_bytes", "host_frame_bytes", "host_need", "require_host_memory", "format_gib"]
 
 
 def area(box) -> int:
@@ -103,3 +108,51 @@ def host_frame_bytes(height, width, n_layers, itemsize, *, layer_itemsize=4, fra
     and the copy a file encoder makes (``itemsize``: the backend's, :attr:`Backend.dtype`)."""
     px = int(height) * int(width)
     return px * 4 * (int(n_layers) * int(layer_itemsize) + (int(frames) + 1) * int(itemsize))
+
+
+def format_gib(n) -> str:
+    """``n`` bytes in GiB with one decimal, as messages about memory give them.
+
+    >>> from defocus_cl.planner.memory import format_gib
+    >>> format_gib(3 * 2**30), format_gib(5000)
+    ('3.0 GiB', '0.0 GiB')
+    """
+    return f"{n / 2**30:.1f} GiB"
+
+
+def host_need(height, width, n_layers, backend, *, frames=1):
+    """``(bytes, available)``: the host bytes an in-memory render of the frame needs
+    (:func:`host_frame_bytes` with ``backend``'s output type, :attr:`Backend.dtype`) and
+    :func:`available_host_bytes` now (None where it is not known)."""
+    need = host_frame_bytes(height, width, n_layers, backend.dtype.itemsize, frames=frames)
+    return need, available_host_bytes()
+
+
+def require_host_memory(what, height, width, n_layers, backend, *, frames=1, advice=None):
+    """Refuse, before anything is allocated, an in-memory render that cannot fit the host.
+
+    Parameters
+    ----------
+    what : str
+        What is refused, the message's first words (a command line, a file name).
+    height, width, n_layers : int
+        The frame's size and its number of layers.
+    backend : Backend
+        The backend that renders it (its :attr:`Backend.dtype` sizes the output).
+    frames : int
+        Output frames held at once (several panels, or frames on local workers).
+    advice : str, optional
+        What to do instead, appended to the message.
+
+    Raises
+    ------
+    HostMemoryError
+        When the frame needs more than :func:`available_host_bytes`; the message names
+        the bytes needed and available.  Nothing is raised where availability is unknown.
+    """
+    need, avail = host_need(height, width, n_layers, backend, frames=frames)
+    if avail is not None and need > avail:
+        from ..errors import HostMemoryError
+        raise HostMemoryError(f"{what}: {width} x {height} px with {n_layers} layer(s) needs about "
+                              f"{format_gib(need)} ({need} bytes) of host memory, {format_gib(avail)} "
+                              f"({avail} bytes) is available" + (f"; {advice}" if advice else ""))

@@ -1,0 +1,191 @@
+"""The flags several commands share, and reading them back from the parsed arguments.
+
+Every choice list comes from :mod:`defocus_cl.options` (and the aperture names from
+:mod:`defocus_cl.aperture`); none is kept here.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+from ..aperture import APERTURES
+from ..options import BACKENDS, BOUNDARIES, MODELS, NONFINITE, RENDER_KEYS
+from ._base import DEFAULTS, CLIError
+from .progress import PROGRESS_ENV
+
+#: the bit depths an integer output takes (PNG 8/16, TIFF 8/16/32)
+_BITS = (8, 16, 32)
+#: what ``--aperture`` takes, for its help
+_APERTURE_HELP = " | ".join(list(APERTURES) + ["polygon:N", "an image file"])
+
+
+def _render_options(p, *, focus=True, base=None):
+    """``base``: the built-in defaults of a command without a scene file (the demo's)."""
+    if base is None:
+        g = p.add_argument_group("render options (each default: the scene file's [defaults], else the built-in)")
+        where = "the scene file's [defaults], else "
+        base = DEFAULTS
+    else:
+        g = p.add_argument_group("render options")
+        where = ""
+    g.add_argument("--model", choices=MODELS, help=f"defocus model (default: {where}{base['model']})")
+    g.add_argument("--aperture", metavar="A",
+                   help=f"{_APERTURE_HELP} (default: {where}{base['aperture']})")
+    g.add_argument("--boundary", choices=BOUNDARIES, help=f"frame boundary (default: {where}{base['boundary']})")
+    g.add_argument("--backend", default="auto", choices=BACKENDS,
+                   help="compute backend (default auto: OpenCL if a device exists)")
+    _device_option(g)
+    g.add_argument("--samples", type=_positive_int, metavar="S",
+                   help=f"aperture samples of rpb/auto (default: {where}the model's own)")
+    if focus:
+        g.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
+    g.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show tracebacks on errors")
+
+
+def _positive_float(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {s!r}")
+    return v
+
+
+def _positive_int(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
+def _settings(args, file_defaults, base=DEFAULTS):
+    """model/aperture/boundary/samples: command line, else scene file, else ``base``."""
+    out = dict(base)
+    out.update({k: v for k, v in (file_defaults or {}).items() if v is not None})
+    for k in RENDER_KEYS:
+        v = getattr(args, k, None)
+        if v is not None:
+            out[k] = v
+    return out
+
+
+def _nonfinite_option(p):
+    p.add_argument("--nonfinite", choices=NONFINITE,
+                   help="NaN/Inf colour where alpha > 0 in a layer: raise an error, or replace it with 0 "
+                        "(default: the scene file's nonfinite keys, else raise)")
+
+
+def _device_option(p):
+    p.add_argument("--device", metavar="DEV",
+                   help="OpenCL device: P:D (platform:device, as 'defocus-cl info' lists them), or words of "
+                        "its description, e.g. intel, 'pocl 3.1', nvidia (default: $DEFOCUS_CL_DEVICE, else "
+                        "auto's choice)")
+
+
+def _use_device(args):
+    """``--device``: checked against the devices there are, then in force for the whole command
+    (as ``$DEFOCUS_CL_DEVICE``, so that local Dask workers take it too)."""
+    spec = getattr(args, "device", None)
+    if spec is None:
+        return
+    from ..backends import cl_devices
+    try:
+        cl_devices.select(spec)
+    except ValueError as exc:
+        raise CLIError(str(exc).replace(f"device={spec!r}", f"--device {spec!r}", 1)) from None
+    except Exception as exc:  # no OpenCL at all
+        raise CLIError(f"--device {spec}: no OpenCL platform ({exc})") from None
+    if getattr(args, "backend", "auto") == "numpy":
+        raise CLIError(f"--device {spec} names an OpenCL device, but --backend is numpy")
+    os.environ[cl_devices.DEVICE_ENV] = spec
+
+
+def _budget_option(p):
+    p.add_argument("--max-device-mb", type=_positive_float, metavar="MB",
+                   help="device memory one pass may use; larger renders run tile by tile (same image)")
+
+
+def _budget(args):
+    mb = getattr(args, "max_device_mb", None)
+    return None if mb is None else int(mb * 2**20)
+
+
+def _parse_xy(s):
+    try:
+        x, y = (int(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a pixel X,Y such as 120,80, got {s!r}") from None
+    return x, y
+
+
+def _focus_at_options(p):
+    g = p.add_argument_group("focus where you point")
+    g.add_argument("--focus-at", type=_parse_xy, metavar="X,Y",
+                   help="focus on the surface seen at pixel X,Y (the depth map's value, or the front-most layer "
+                        "covering it)")
+    g.add_argument("--focus-layer", metavar="NAME", help="focus on the layer called NAME")
+
+
+def _pointed_focus(scene, args):
+    """The focus distance ``--focus-at`` / ``--focus-layer`` point at (None: neither given)."""
+    at, layer = getattr(args, "focus_at", None), getattr(args, "focus_layer", None)
+    given = [n for n, v in (("--focus", getattr(args, "focus", None)), ("--focus-at", at),
+                            ("--focus-layer", layer)) if v is not None]
+    if len(given) > 1:
+        raise CLIError(f"give one of {', '.join(given)}, not several")
+    if at is None and layer is None:
+        return None
+    if scene.camera is None:
+        raise CLIError(f"{' '.join(given)} needs a camera, but the scene has none (its layers give coc in pixels)")
+    if at is not None:
+        d = scene.depth_at(*at)
+        if not math.isfinite(d):
+            raise CLIError(f"--focus-at {at[0]},{at[1]}: the surface there is infinitely far; a thin lens cannot "
+                           "focus at infinity here (give --focus D)")
+        return d
+    return scene.layer_depth(layer)
+
+
+def _format_options(p, half="write a half-float EXR", bits="PNG/TIFF bit depth"):
+    """``--half`` and ``--bits``: how an output file stores its values."""
+    p.add_argument("--half", action="store_true", help=half)
+    p.add_argument("--bits", type=int, choices=_BITS, help=bits)
+
+
+def _output_option(p, default=None, help="output file (.exr, .png, .tif)"):
+    p.add_argument("-o", "--output", required=default is None, default=default, metavar="OUT", help=help)
+
+
+def _cluster_options(p, what):
+    g = p.add_argument_group("Dask cluster (pip install 'defocus_cl[distributed]'; docs/distributed.md)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--workers", type=_positive_int, metavar="N",
+                   help=f"render {what} on N local worker processes (an embedded Dask LocalCluster)")
+    x.add_argument("--scheduler", metavar="ADDR",
+                   help=f"render {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
+                        "(inputs and outputs on storage every worker sees)")
+
+
+def _on_cluster(args):
+    return getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None
+
+
+def _progress_option(p):
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on a terminal, for work that runs over a second; "
+                        f"{PROGRESS_ENV}=1/0 says the same)")
+
+
+def _forced(args):
+    flag = getattr(args, "progress", None)
+    if flag is not None:
+        return flag
+    env = os.environ.get(PROGRESS_ENV, "").strip().lower()
+    return {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}.get(env)
