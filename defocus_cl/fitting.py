@@ -40,7 +40,7 @@ from .aperture import Aperture, Disk, get_aperture
 from .backends.registry import get_backend
 from .camera import ThinLens
 from .geometry import Box
-from .options import MODELS
+from .options import BOUNDARIES, MODELS, RAY_MODELS
 from .renderer import render
 from .scene import Layer, Scene, as_scene
 from ._interrupt import check
@@ -48,8 +48,9 @@ from ._validate import choice, finite_real, positive_int
 
 __all__ = ["fit", "FitResult", "psnr", "write_fitted_scene", "RAY_KERNEL_MODELS"]
 
-#: models whose convolution kernel is the ray kernel (no radius bias against a photograph)
-RAY_KERNEL_MODELS = ("auto", "rpb")
+#: models whose convolution kernel is the ray kernel (no radius bias against a photograph):
+#: the ray models, which trace it
+RAY_KERNEL_MODELS = RAY_MODELS
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: points of the coarse scan of a radius interval (or of the focus distance, in dioptres)
 SCAN = 9
@@ -547,7 +548,7 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
     sc = as_scene(scene)
     choice("model", model, set(MODELS))
     choice("fit", fit, {"radii", "camera"})
-    choice("boundary", boundary, {"zero", "epc"})
+    choice("boundary", boundary, set(BOUNDARIES))
     sweeps = positive_int("sweeps", sweeps)
     photo_a = _photo_array(photo, sc.shape)
     reg = _region(region, sc.shape)

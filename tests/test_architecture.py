@@ -304,8 +304,8 @@ def _is_literal(node) -> bool:
 def facts_twice(root: Path, package: str) -> dict:
     """Facts written in more than one place.
 
-    * ``constants``: an UPPER_CASE module-level name given a literal value in two modules
-      (one defines it, the others import it);
+    * ``constants``: an UPPER_CASE module-level name given the same literal value in two
+      modules (one defines it, the others import it);
     * ``choices``: a literal list of strings equal, as a set, to a module-level UPPER_CASE
       choice list, written anywhere but at that list's definition;
     * ``thin_lens``: ``1/a - 1/b`` (the thin-lens circle of confusion's core) outside ``camera``.
@@ -320,7 +320,7 @@ def facts_twice(root: Path, package: str) -> dict:
                 for t in targets:
                     if isinstance(t, ast.Name) and t.id.isupper() and node.value is not None \
                             and _is_literal(node.value):
-                        defined.setdefault(t.id, []).append(mod)
+                        defined.setdefault((t.id, ast.dump(node.value)), []).append(mod)
                         top.add(id(node.value))
                         if (s := _strings(node.value)) is not None:
                             lists.setdefault(s, []).append(f"{mod}.{t.id}")
@@ -333,7 +333,7 @@ def facts_twice(root: Path, package: str) -> dict:
                             for side in (node.left, node.right)):
                 lens.append(f"{mod}:{node.lineno}")
     return {
-        "constants": sorted(f"{n} in {', '.join(ms)}" for n, ms in defined.items() if len(set(ms)) > 1),
+        "constants": sorted(f"{n} in {', '.join(ms)}" for (n, _), ms in defined.items() if len(set(ms)) > 1),
         "choices": sorted(f"{where} repeats {', '.join(lists[s])}" for s, where in literals if s in lists)
                    + sorted(f"{', '.join(names)} are one list" for names in lists.values() if len(names) > 1),
         "thin_lens": sorted(lens),
@@ -404,8 +404,8 @@ def test_the_fact_and_room_checks_can_fail(tmp_path):
     long_body = "x = 1\n" * (MAX_MODULE_LINES + 1)
     _write(tmp_path / "pkg", {
         "__init__.py": "",
-        "options.py": 'EDGES = ("zero", "epc")\nTOLERANCE = 0.5\n',
-        "scene.py": 'TOLERANCE = 0.5\n'
+        "options.py": 'EDGES = ("zero", "epc")\nTOLERANCE = 0.5\nHINT = "pip install a"\n',
+        "scene.py": 'TOLERANCE = 0.5\nHINT = "pip install b"\n'
                     'def f(k, d, z):\n    """A subclass defines ``_footprint(c)``."""\n'
                     '    return k * (1.0 / d - 1.0 / z), ("epc", "zero")\n',
         "camera.py": "def coc(k, d, z):\n    return k * (1 / d - 1 / z)\n",
@@ -417,7 +417,7 @@ def test_the_fact_and_room_checks_can_fail(tmp_path):
     assert long_modules(tmp_path / "pkg", "pkg") == [f"pkg.big: {MAX_MODULE_LINES + 1} lines"]
     assert facts_twice(tmp_path / "pkg", "pkg") == {
         "constants": ["TOLERANCE in pkg.options, pkg.scene"],
-        "choices": ["pkg.scene:4 repeats pkg.options.EDGES"],
-        "thin_lens": ["pkg.scene:4"]}
+        "choices": ["pkg.scene:5 repeats pkg.options.EDGES"],
+        "thin_lens": ["pkg.scene:5"]}
     assert private_hooks(tmp_path / "pkg", "pkg", tmp_path / "docs") == [
         "pkg.hooks:4 abstract _kernel", "pkg.scene: docstring of f names _footprint", "x.md names _shape"]
