@@ -5,10 +5,11 @@ render of the layers match a photograph of the same scene.
 render with the photograph over a region, with an exposure gain and offset fitted alongside
 in closed form (photographs and layers rarely share exposure):
 
-* ``fit="radii"``: each layer's signed blur radius, by coordinate descent -- per layer a
-  coarse scan of its interval, then Brent's search in the best bracket, repeated
-  until no radius moves by more than ``tol``.  Every layer keeps its side of the focus plane
-  and the front-to-back order (a layer's interval ends at its neighbours' radii).
+* ``fit="radii"``: each layer's circle of confusion ``coc`` (signed; its radius is ``|coc|``),
+  by coordinate descent -- per layer a coarse scan of its interval, then Brent's search in
+  the best bracket, repeated until no ``coc`` moves by more than ``tol``.  Every layer keeps
+  its side of the focus plane and the front-to-back order (a layer's interval ends at its
+  neighbours' ``coc``).
 * ``fit="camera"``: the one thin-lens focus distance (and, with ``f_number=True``, the
   f-number) whose radii do, for scenes whose layers give depths.  The focus distance is
   scanned in dioptres and every local minimum refined; where two fit equally well (a focus
@@ -341,7 +342,7 @@ def _local_minima(f, lo, hi, n, tol):
 # ---------------------------------------------------------------------------
 # the fits
 # ---------------------------------------------------------------------------
-def _fit_radii(obj, start, max_radius, tol, sweeps):
+def _fit_cocs(obj, start, max_radius, tol, sweeps):
     n = len(start)
     c = [float(v) for v in start]
     side = []
@@ -457,7 +458,7 @@ def _one(scene, photo_a, region, model, ap_name, ap, mode, boundary, be, samples
     obj = _Objective(scene, photo_a, region, model, ap, boundary, be, samples, reach, progress, est, keep)
     cam = None
     if mode == "radii":
-        cocs, at = _fit_radii(obj, start, max_radius, tol, sweeps)
+        cocs, at = _fit_cocs(obj, start, max_radius, tol, sweeps)
     else:
         cam, alts, at = _fit_camera(obj, scene, focus_range, fit_fnum, fnum_range, tol, sweeps, max_radius)
         cocs = _camera_cocs(scene, cam)
