@@ -12,6 +12,8 @@ from scipy import integrate
 import defocus_cl as dc
 from defocus_cl.aperture import Aperture, Disk, Footprint, disk_coverage
 
+from conftest import REL_L2, assert_close, rel_l2
+
 SUBPIXEL_RADII = [1e-6, 0.0625, 0.3, 0.5, 0.999, 1.0, 1.001, math.sqrt(2) - 1e-6, math.sqrt(2), math.sqrt(2) + 1e-6]
 
 
@@ -136,11 +138,25 @@ def test_blur_rejects_bad_radius_naming_it(bad, pattern):
 
 @pytest.mark.parametrize("ap", [dc.Disk(), dc.Gaussian(), dc.Polygon(7)])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
-def test_kernel_rejects_nonfinite_radius_naming_it(ap, bad):
-    with pytest.raises(ValueError, match=r"radius must be finite, got " + repr(bad)):
+def test_kernel_rejects_nonfinite_coc_naming_it(ap, bad):
+    with pytest.raises(ValueError, match=r"coc must be finite, got " + repr(bad)):
         ap.kernel(bad)
-    with pytest.raises(ValueError, match=r"radius must be finite"):
+    with pytest.raises(ValueError, match=r"coc must be finite"):
         ap.footprint(bad)
+    with pytest.raises(ValueError, match=r"coc must be finite"):
+        ap.ray_footprint(bad)
+
+
+def test_kernel_radius_keyword_is_a_deprecated_alias_of_coc():
+    ap = dc.Polygon(5)
+    with pytest.warns(DeprecationWarning, match=r"kernel\(radius=\) is deprecated"):
+        k = ap.kernel(radius=-3.5)
+    assert np.array_equal(k, ap.kernel(-3.5)) and np.array_equal(k, ap.kernel(coc=-3.5))
+    assert not np.array_equal(k, ap.kernel(3.5))        # the signed coc, as before: not |radius|
+    with pytest.raises(TypeError):
+        ap.kernel(1.0, radius=1.0)
+    with pytest.raises(TypeError):
+        ap.kernel()
 
 
 def test_signed_radius_mirrors_the_footprint():
@@ -384,10 +400,8 @@ class _WideDisk(Aperture):
     def __init__(self, support=1.0):
         self.support = support
 
-    def _footprint(self, c):
-        from defocus_cl.aperture import disk_coverage
-        w = disk_coverage(2 * abs(c))
-        return Footprint(w / w.sum(), "spans", None, c, self.name)
+    def coverage(self, coc):
+        return disk_coverage(2 * abs(coc))
 
     def samples(self, n):
         return Disk().samples(n)[0] * 2.0, Disk().samples(n)[1]
@@ -407,7 +421,7 @@ def test_a_kernel_beyond_its_declared_support_is_refused():
     a kernel reaching further rendered a wrong image silently (cropping on and off differed by
     0.029).  It is refused, naming the aperture and the support it needs."""
     sc = _wide_scene()
-    with pytest.raises(ValueError, match=r"aperture 'wide': kernel at radius 3\.0 reaches 6 px, beyond its "
+    with pytest.raises(ValueError, match=r"aperture 'wide': kernel at coc 3\.0 reaches 6 px, beyond its "
                                          r"declared support \(1\.0 x \|c\| -> 4 px\); set support >= 2"):
         dc.render(sc, model="coombs", aperture=_WideDisk(), backend="numpy")
 
@@ -425,3 +439,112 @@ def test_a_declared_support_makes_cropping_exact():
         cropped = dc.render(sc, model=model, aperture=ap, samples=64, backend="numpy")
         whole = dc.execute(dc.plan(sc, model=model, aperture=ap, samples=64, backend="numpy", optimise=False), sc)
         assert np.abs(cropped - whole).max() <= 1e-12, model
+
+
+# ---------------------------------------------------------------------------
+# an aperture written outside the package, with public names only
+# ---------------------------------------------------------------------------
+class _Box(Aperture):
+    """A square box: ``coverage`` is ``(2 |c| + 1)^2`` equal weights; the samples are the 5 x 5
+    lattice points of ``[-1, 1]^2``, so at ``|c| = 2`` every ray lands on a pixel centre."""
+    name = "box"
+    support = math.sqrt(2.0)
+
+    def coverage(self, coc):
+        h = int(round(abs(coc)))
+        return np.ones((2 * h + 1, 2 * h + 1))
+
+    def samples(self, n):
+        u = np.linspace(-1.0, 1.0, 5)
+        x, y = np.meshgrid(u, u)
+        return np.stack([x.ravel(), y.ravel()], axis=1), np.full(25, 1.0 / 25)
+
+
+def _box_mean(img, h):
+    """The mean over the ``(2 h + 1)^2`` box around each pixel, zero outside the frame, by hand."""
+    H, W = img.shape[:2]
+    pad = np.pad(img, ((h, h), (h, h), (0, 0)))
+    return sum(pad[dy:dy + H, dx:dx + W] for dy in range(2 * h + 1) for dx in range(2 * h + 1)) / (2 * h + 1) ** 2
+
+
+@pytest.mark.parametrize("model", ["convolve", "coombs", "mcb", "rpb", "auto"])
+@pytest.mark.parametrize("coc", [2.0, -2.0])
+def test_an_outside_aperture_renders_as_its_kernel(backend, model, coc):
+    """Row 'a user aperture'.  ``coverage`` and ``samples`` are all a user writes: every model
+    renders the box mean, on both backends (the rays in the interior, where none leaves the
+    frame: they land on pixel centres there, so they are the box exactly)."""
+    img = np.random.default_rng(5).random((30, 34, 4))
+    img[..., 3] = 1.0
+    out = np.asarray(dc.render(dc.Scene([dc.Layer(img, coc=coc)]), model=model, aperture=_Box(), samples=25,
+                               backend=backend), np.float64)
+    want = _box_mean(img, 2)
+    if model in ("rpb", "auto"):
+        out, want = out[2:-2, 2:-2], want[2:-2, 2:-2]
+    assert_close(out, want, backend, what=f"box {model} coc={coc}")
+    # the ray model is not a blur that ignored the aperture: a disk differs by far more
+    disk = np.asarray(dc.render(dc.Scene([dc.Layer(img, coc=coc)]), model=model, samples=25, backend=backend))
+    if model in ("rpb", "auto"):
+        disk = disk[2:-2, 2:-2]
+    assert rel_l2(disk, want) > 1e3 * REL_L2[backend]
+
+
+def test_an_outside_aperture_is_checked_not_cached():
+    ap = _Box()
+    assert ap.footprint(2.0) is not ap.footprint(2.0) and ap.footprint(2.0).weights.flags.writeable
+    assert dc.Disk().footprint(2.0) is dc.Disk().footprint(2.0)
+    assert ap.ray_footprint(2.0).kind == "spans" and np.array_equal(ap.ray_footprint(2.0).weights,
+                                                                     np.full((5, 5), 1 / 25))
+    assert ap.footprint(0.0).kind == "identity" and ap.footprint(0.4).kind == "identity"
+
+    class Even(_Box):
+        def coverage(self, coc):
+            return np.ones((4, 4))
+    with pytest.raises(ValueError, match=r"aperture 'box': kernel at coc 2\.0 must be a square array of odd side"):
+        Even().footprint(2.0)
+
+    class BadKind(_Box):
+        def coverage(self, coc):
+            return Footprint(np.ones((3, 3)) / 9, "round", None, coc, self.name)
+    with pytest.raises(ValueError, match=r"footprint kind must be one of"):
+        BadKind().footprint(1.0)
+
+    class Unscaled(_Box):   # a Footprint whose weights do not sum to 1 is scaled to
+        def coverage(self, coc):
+            g = np.ones(3)
+            return Footprint(np.outer(g, g), "separable", g, coc, self.name)
+    fp = Unscaled().footprint(1.0)
+    assert fp.kind == "separable" and np.allclose(fp.weights, 1 / 9) and np.allclose(np.outer(fp.w1d, fp.w1d), 1 / 9)
+    with pytest.raises(NotImplementedError, match=r"implement coverage\(coc\)"):
+        Aperture().footprint(1.0)
+
+
+def test_cacheable_is_declared_per_class():
+    class MyDisk(dc.Disk):
+        pass
+    assert dc.Disk.cacheable and not MyDisk.cacheable and not Aperture.cacheable
+    assert MyDisk().footprint(3.0) is not MyDisk().footprint(3.0)
+
+
+def test_the_old_private_hook_still_works_with_a_deprecation_warning():
+    """``_footprint(c)`` was the documented hook: for one release it stands in for ``coverage``."""
+    with pytest.warns(DeprecationWarning, match=r"_Old\._footprint\(c\) is deprecated.*coverage\(coc\)") as rec:
+        class _Old(Aperture):
+            name = "old"
+
+            def _footprint(self, c):
+                w = disk_coverage(c)
+                return Footprint(w / w.sum(), "spans", None, c, self.name)
+
+        class _BigDisk(Disk):   # a built-in's subclass: its own hook wins over the parent's
+            support = 2.0
+
+            def _footprint(self, c):
+                w = disk_coverage(2 * c)
+                return Footprint(w / w.sum(), "spans", None, c, self.name)
+    assert {r.filename for r in rec} == {__file__}       # the warning points at the class statement
+    assert np.array_equal(_Old().kernel(2.5), Disk().kernel(2.5))
+    assert np.array_equal(_BigDisk().kernel(2.5), Disk().kernel(5.0))
+    img = np.random.default_rng(3).random((20, 22, 4))
+    a = dc.render(dc.Scene([dc.Layer(img, coc=2.5)]), model="coombs", aperture=_Old(), backend="numpy")
+    b = dc.render(dc.Scene([dc.Layer(img, coc=2.5)]), model="coombs", aperture="disk", backend="numpy")
+    assert np.array_equal(a, b)

@@ -1,0 +1,62 @@
+"""Apertures by name: ``get_aperture`` resolves a built-in name, ``"polygon:N"``, an image file
+or an instance; an image file is read once per file version."""
+from __future__ import annotations
+
+import os
+
+from .._cache import LRU
+from .base import Aperture
+from .disk import Disk
+from .gaussian import Gaussian
+from .image import ImageAperture
+from .polygon import Polygon
+
+#: file extensions :func:`get_aperture` reads as an :class:`ImageAperture`
+IMAGE_EXTENSIONS = (".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg")
+_IMAGE_FILES = LRU(8)  # ImageApertures read from files, by (path, mtime, size)
+
+
+def _image_aperture(path: str) -> ImageAperture:
+    """An :class:`ImageAperture` of ``path``, read once per file version."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    ap = _IMAGE_FILES.get(key)
+    if ap is None:
+        ap = ImageAperture(path)
+        _IMAGE_FILES.put(key, ap)
+    return ap
+
+
+def is_image_path(name) -> bool:
+    """Whether an aperture name is an image file (``image:PATH``, or a name ending in one of
+    :data:`IMAGE_EXTENSIONS`) rather than a built-in aperture."""
+    return isinstance(name, str) and (name.startswith("image:")
+                                      or os.path.splitext(name)[1].lower() in IMAGE_EXTENSIONS)
+
+
+APERTURES = {"disk": Disk, "gaussian": Gaussian, "polygon": Polygon}
+
+
+def get_aperture(aperture) -> Aperture:
+    """Resolve ``"disk"``, ``"gaussian"``, ``"polygon"`` / ``"polygon:N"``, an image file
+    (``"bokeh.png"`` or ``"image:PATH"``: an :class:`ImageAperture`) or an :class:`Aperture`."""
+    if isinstance(aperture, Aperture):
+        return aperture
+    if is_image_path(aperture) and aperture.partition(":")[0] not in APERTURES:
+        path = aperture[len("image:"):] if aperture.startswith("image:") else aperture
+        if not os.path.isfile(path):
+            raise ValueError(f"aperture image {path!r}: no such file")
+        return _image_aperture(path)
+    if isinstance(aperture, str):
+        name, _, arg = aperture.partition(":")
+        if name in APERTURES:
+            if arg:
+                if name != "polygon":
+                    raise ValueError(f"aperture {aperture!r}: only 'polygon:N' takes a parameter")
+                try:
+                    return Polygon(int(arg))
+                except ValueError:
+                    raise ValueError(f"aperture {aperture!r}: 'polygon:N' needs an integer N >= 3") from None
+            return APERTURES[name]()
+    raise ValueError(f"aperture must be one of {sorted(APERTURES)} (or 'polygon:N', an image file, or an Aperture), "
+                     f"got {aperture!r}")
