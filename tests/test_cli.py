@@ -415,3 +415,78 @@ def test_render_help_says_where_each_default_comes_from(capsys):
     with pytest.raises(SystemExit):
         cli.main(["demo", "--help"])
     assert "frame boundary (default: epc)" in " ".join(capsys.readouterr().out.split())
+
+
+def _choices(parser):
+    """``{(command, option): choices}`` of every option with a choice list, subcommands included."""
+    import argparse
+    out = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out.update({(name, opt): c for (_, opt), c in _choices(sub).items()})
+        elif action.choices is not None and action.option_strings:
+            out[("", action.option_strings[-1])] = action.choices
+    return out
+
+
+def test_every_choice_list_is_the_one_in_options():
+    """The command line keeps no choice list of its own: each is the very tuple of
+    defocus_cl.options (so a new model, boundary or depth kind reaches every command)."""
+    from defocus_cl import options
+    found = _choices(cli.build_parser())
+    want = {"--model": options.MODELS, "--boundary": options.BOUNDARIES, "--backend": options.BACKENDS,
+            "--nonfinite": options.NONFINITE, "--depth-kind": options.DEPTH_KINDS}
+    seen = set()
+    for (command, opt), choices in found.items():
+        if opt in want:
+            assert choices is want[opt], (command, opt, choices)
+            seen.add(opt)
+        else:
+            assert opt == "--bits" and list(choices) == [8, 16, 32], (command, opt, choices)
+    assert seen == set(want)
+    assert {c for c, o in found if o == "--nonfinite"} == {"render", "plan", "sweep", "compare", "fit"}
+
+
+def test_compare_shows_every_model_and_ends_with_the_reference():
+    from defocus_cl import options
+    assert {m for _, m, _ in cli.COMPARE if m is not None} == set(options.MODELS)
+    assert {b for _, m, b in cli.COMPARE if m is not None} == set(options.BOUNDARIES)
+    assert cli.COMPARE[-1][1] == "rpb"
+
+
+def test_sweep_frame_pattern_is_the_scene_files(monkeypatch):
+    """``sweep -o`` and a scene file's image sequences read one definition of a frame field
+    (scenefile.FRAME_FIELD): widening it there widens what -o takes."""
+    import re
+    from defocus_cl import scenefile
+    for pattern in ("o.%04d.exr", "o.%d.exr", "o.%%d.%03d.exr", "o.%-3i.exr", "o.exr", "o.%d.%d.exr",
+                    "o.%s.exr", "o.%04d.%s.exr"):
+        ok = scenefile.frame_fields(pattern)[1]
+        if ok:
+            assert cli.frame_path(pattern, 7) == pattern % 7
+        else:
+            with pytest.raises(cli.CLIError, match="needs one frame-number field"):
+                cli.frame_path(pattern, 7)
+    with pytest.raises(cli.CLIError):
+        cli.frame_path("o.%x.exr", 7)
+    monkeypatch.setattr(scenefile, "FRAME_FIELD", re.compile(r"%[-+ #0]*\d*[diux]"))
+    assert cli.frame_path("o.%x.exr", 255) == "o.ff.exr"
+
+
+def test_fit_region_is_a_named_box():
+    """``fit --region X0,Y0,X1,Y1`` hands fit() a Box, not the deprecated plain tuple."""
+    from defocus_cl.geometry import Box
+    args = cli.build_parser().parse_args(["fit", "s.toml", "p.exr", "--region", "1,2,30,40"])
+    assert type(args.region) is Box and args.region.xyxy == (1, 2, 30, 40)
+
+
+def test_host_memory_check_is_the_planners(monkeypatch, tmp_path, capsys):
+    """The command line's refusal is planner.memory's (one check, one message)."""
+    from defocus_cl.planner import memory
+    calls = []
+    real = memory.require_host_memory
+    monkeypatch.setattr(memory, "require_host_memory", lambda *a, **k: calls.append((a, k)) or real(*a, **k))
+    assert cli.main(["demo", "--size", "16x12", "-o", str(tmp_path / "d.png"), *NP]) == 0, capsys.readouterr().err
+    assert len(calls) == 1 and calls[0][0][:4] == ("demo --size 16x12", 12, 16, 3)
+    assert "--stream" in calls[0][1]["advice"]

@@ -4,6 +4,9 @@ naming the bytes needed, the bytes available and ``--stream`` (a fake, small ava
 injected: no real huge allocation)."""
 from __future__ import annotations
 
+import io
+import os
+
 import numpy as np
 import pytest
 
@@ -27,9 +30,71 @@ def test_the_estimate_counts_layers_and_frames():
     assert issubclass(HostMemoryError, (DefocusError, MemoryError))
 
 
-def test_available_host_bytes_is_known_here():
+def _meminfo_bytes(key):
+    with open("/proc/meminfo") as fh:
+        return next(int(line.split()[1]) * 1024 for line in fh if line.startswith(key + ":"))
+
+
+def test_available_host_bytes_is_this_hosts_figure():
+    """The figure of this host, not None (None turns every refusal off): on Linux the kernel's
+    MemAvailable, which changes between two reads but stays positive and within MemTotal;
+    elsewhere free pages times the page size."""
     n = memory.available_host_bytes()
-    assert n is None or n > 0
+    if os.path.exists("/proc/meminfo"):
+        assert isinstance(n, int) and 0 < n <= _meminfo_bytes("MemTotal")
+        assert abs(n - _meminfo_bytes("MemAvailable")) < 0.25 * _meminfo_bytes("MemTotal")
+    else:
+        assert n == os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") and n > 0
+
+
+class _MemInfo(io.StringIO):
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_available_host_bytes_reads_memavailable_then_free_pages(monkeypatch):
+    """MemAvailable (kiB) when /proc/meminfo has it; free pages x page size when it cannot be
+    read or lacks the line; None only where neither is known."""
+    text = "MemTotal:       16000000 kB\nMemFree:  1000 kB\nMemAvailable:    8000000 kB\n"
+    monkeypatch.setattr(memory, "open", lambda path, *a, **k: _MemInfo(text), raising=False)
+    assert memory.available_host_bytes() == 8000000 * 1024
+    pages = {"SC_AVPHYS_PAGES": 300, "SC_PAGE_SIZE": 4096}
+    monkeypatch.setattr(os, "sysconf", lambda name: pages[name])
+    monkeypatch.setattr(memory, "open", lambda path, *a, **k: _MemInfo("MemTotal: 1 kB\n"), raising=False)
+    assert memory.available_host_bytes() == 300 * 4096
+
+    def unreadable(path, *a, **k):
+        raise PermissionError(path)
+    monkeypatch.setattr(memory, "open", unreadable, raising=False)
+    assert memory.available_host_bytes() == 300 * 4096
+
+    def unknown(name):
+        raise ValueError(f"unrecognized configuration name {name!r}")
+    monkeypatch.setattr(os, "sysconf", unknown)
+    assert memory.available_host_bytes() is None
+
+
+class _Float32Backend:
+    dtype = np.dtype(np.float32)
+
+
+def test_require_host_memory_names_both_figures_and_the_advice(monkeypatch):
+    need = memory.host_frame_bytes(100, 200, 3, 4, frames=2)
+    monkeypatch.setattr(memory, "available_host_bytes", lambda: need)
+    assert memory.host_need(100, 200, 3, _Float32Backend(), frames=2) == (need, need)
+    memory.require_host_memory("x", 100, 200, 3, _Float32Backend(), frames=2)      # exactly fits
+    with pytest.raises(HostMemoryError) as e:
+        memory.require_host_memory("sweep s.toml", 100, 200, 3, _Float32Backend(), frames=3, advice="stream it")
+    more = memory.host_frame_bytes(100, 200, 3, 4, frames=3)
+    assert str(e.value) == (f"sweep s.toml: 200 x 100 px with 3 layer(s) needs about {memory.format_gib(more)} "
+                            f"({more} bytes) of host memory, {memory.format_gib(need)} ({need} bytes) is "
+                            "available; stream it")
+    monkeypatch.setattr(memory, "available_host_bytes", lambda: None)    # unknown: nothing is refused
+    memory.require_host_memory("x", 10**6, 10**6, 9, _Float32Backend())
+    assert memory.format_gib(int(2.25 * 2**30)) == "2.2 GiB" and memory.format_gib(2**31) == "2.0 GiB"
 
 
 @pytest.fixture
