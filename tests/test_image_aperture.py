@@ -35,13 +35,13 @@ def _same(k, ref):
     return rel_l2(_padded(k, n), _padded(ref, n))
 
 
-@pytest.mark.parametrize("r", [8.0, 8.3, 13.7, 16.0, 32.0, 64.0, 96.0, -8.0, -20.5])
-def test_a_rasterised_disk_is_the_disk(disk_image, r):
+@pytest.mark.parametrize("coc", [8.0, 8.3, 13.7, 16.0, 32.0, 64.0, 96.0, -8.0, -20.5])
+def test_a_rasterised_disk_is_the_disk(disk_image, coc):
     ap = ImageAperture(disk_image)
-    assert ap.radius == 256.5
-    assert _same(ap.footprint(r).weights, Disk().footprint(r).weights) < 1e-3
-    # the ray kernel: the same rim edges, against the bilinear tent (6.8e-5 at r = 96)
-    assert _same(ap.ray_footprint(r).weights, Disk().ray_footprint(r).weights) < 1e-3
+    assert ap.radius == 256.5                      # in image pixels: the disk image's own radius
+    assert _same(ap.footprint(coc).weights, Disk().footprint(coc).weights) < 1e-3
+    # the ray kernel: the same rim edges, against the bilinear tent (6.8e-5 at coc = 96)
+    assert _same(ap.ray_footprint(coc).weights, Disk().ray_footprint(coc).weights) < 1e-3
 
 
 def test_polygon_ray_coverage_is_the_polygon_against_the_tent():
@@ -60,14 +60,14 @@ def test_polygon_ray_coverage_is_the_polygon_against_the_tent():
         assert _same(polygon_ray_coverage(Polygon(256).vertices(r)), disk_ray_coverage(r)) < 5e-4
 
 
-@pytest.mark.parametrize("r", [8.0, 16.0, 21.3, 32.0, 64.0, 96.0, -11.0])
-def test_a_rasterised_polygon_is_the_polygon_and_reflects_in_front(hexagon_image, r):
+@pytest.mark.parametrize("coc", [8.0, 16.0, 21.3, 32.0, 64.0, 96.0, -11.0])
+def test_a_rasterised_polygon_is_the_polygon_and_reflects_in_front(hexagon_image, coc):
     ap = ImageAperture(hexagon_image)
-    assert _same(ap.footprint(r).weights, Polygon(6).footprint(r).weights) < 1e-3
-    ray = polygon_ray_coverage(Polygon(6).vertices(r))
-    assert _same(ap.ray_footprint(r).weights, ray / ray.sum()) < 1e-3
+    assert _same(ap.footprint(coc).weights, Polygon(6).footprint(coc).weights) < 1e-3
+    ray = polygon_ray_coverage(Polygon(6).vertices(coc))
+    assert _same(ap.ray_footprint(coc).weights, ray / ray.sum()) < 1e-3
     # in front of the focus plane the kernel is the image rotated by 180 degrees
-    assert rel_l2(ap.footprint(-abs(r)).weights, ap.footprint(abs(r)).weights[::-1, ::-1]) < 1e-12
+    assert rel_l2(ap.footprint(-abs(coc)).weights, ap.footprint(abs(coc)).weights[::-1, ::-1]) < 1e-12
 
 
 def test_uniform_shapes_keep_single_spans(disk_image):
@@ -147,9 +147,9 @@ def test_the_convolution_is_the_footprint_on_both_backends(backend):
     ap = ImageAperture(img)
     x = np.random.default_rng(0).random((30, 34, 4))
     x[..., 3] = 1.0
-    for r in (3.0, -6.5):
-        out = dc.render(dc.Scene([dc.Layer(x, coc=r)]), model="coombs", aperture=ap, backend=backend)
-        assert_close(out, brute_convolve(x, ap.footprint(r)), backend, what=f"soft oval r={r}")
+    for coc in (3.0, -6.5):
+        out = dc.render(dc.Scene([dc.Layer(x, coc=coc)]), model="coombs", aperture=ap, backend=backend)
+        assert_close(out, brute_convolve(x, ap.footprint(coc)), backend, what=f"soft oval coc={coc}")
 
 
 def test_ray_samples_converge_to_the_ray_footprint():

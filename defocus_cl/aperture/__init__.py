@@ -37,4 +37,5 @@ from .polygon import Polygon, polygon_ray_coverage
 from .registry import APERTURES, IMAGE_EXTENSIONS, get_aperture, is_image_path
 
 __all__ = ["Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "Footprint", "get_aperture", "APERTURES",
-           "IMAGE_EXTENSIONS", "is_image_path"]
+           "IMAGE_EXTENSIONS", "is_image_path", "disk_coverage", "disk_ray_coverage", "polygon_ray_coverage",
+           "GOLDEN_ANGLE"]
