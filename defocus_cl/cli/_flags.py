@@ -33,9 +33,7 @@ def _render_options(p, *, focus=True, base=None):
     g.add_argument("--aperture", metavar="A",
                    help=f"{_APERTURE_HELP} (default: {where}{base['aperture']})")
     g.add_argument("--boundary", choices=BOUNDARIES, help=f"frame boundary (default: {where}{base['boundary']})")
-    g.add_argument("--backend", default="auto", choices=BACKENDS,
-                   help="compute backend (default auto: OpenCL if a device exists)")
-    _device_option(g)
+    _backend_option(g)
     g.add_argument("--samples", type=_positive_int, metavar="S",
                    help=f"aperture samples of rpb/auto (default: {where}the model's own)")
     if focus:
@@ -80,6 +78,13 @@ def _nonfinite_option(p):
     p.add_argument("--nonfinite", choices=NONFINITE,
                    help="NaN/Inf colour where alpha > 0 in a layer: raise an error, or replace it with 0 "
                         "(default: the scene file's nonfinite keys, else raise)")
+
+
+def _backend_option(p):
+    """``--backend`` and ``--device``: what computes."""
+    p.add_argument("--backend", default="auto", choices=BACKENDS,
+                   help="compute backend (default auto: OpenCL if a device exists)")
+    _device_option(p)
 
 
 def _device_option(p):

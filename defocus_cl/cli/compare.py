@@ -5,9 +5,9 @@ import argparse
 import os
 
 from .._version import __version__
-from ..options import BACKENDS, RAY_MODELS, RENDER_DEFAULTS
+from ..options import RAY_MODELS, RENDER_DEFAULTS
 from ._base import CLIError
-from ._flags import (_device_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
+from ._flags import (_backend_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
                      _progress_option)
 from ._steps import _backend, _prepared, _render, _require_host_memory
 from .progress import WorkBar
@@ -32,8 +32,7 @@ def add_compare(sub):
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
     p.add_argument("--aperture", metavar="A", help="aperture (default: the scene file's [defaults], else "
                                                     f"{RENDER_DEFAULTS['aperture']})")
-    p.add_argument("--backend", default="auto", choices=BACKENDS)
-    _device_option(p)
+    _backend_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     p.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")

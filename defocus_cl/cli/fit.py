@@ -6,9 +6,9 @@ import os
 import sys
 
 from ..geometry import Box
-from ..options import BACKENDS, MODELS, RENDER_DEFAULTS
+from ..options import MODELS, RENDER_DEFAULTS
 from ._base import PROG, CLIError
-from ._flags import (_device_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
+from ._flags import (_backend_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
                      _progress_option)
 from ._steps import _backend, _load
 from .progress import WorkBar
@@ -43,8 +43,7 @@ def add_fit(sub):
     p.add_argument("--aperture", metavar="A[,B]",
                    help="aperture, or several to compare, e.g. disk,gaussian (default: the scene file's "
                         f"[defaults], else {RENDER_DEFAULTS['aperture']})")
-    p.add_argument("--backend", default="auto", choices=BACKENDS)
-    _device_option(p)
+    _backend_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--max-radius", type=_positive_float, metavar="PX", help="largest radius searched")
     _output_option(p, "", "fitted scene file (.toml, or .exr; default SCENE's name + _fit, here)")
