@@ -20,10 +20,10 @@ from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, Ke
 from .options import BOUNDARIES, MODELS
 from .planner import Plan, plan
 from .renderer import blur, execute, render
-from .scene import FileLayer, Layer, Scene
+from .scene import FileLayer, LazyLayer, Layer, Scene
 from .stream import render_to_file
 
-__all__ = ["ThinLens", "Layer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
+__all__ = ["ThinLens", "Layer", "LazyLayer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
            "available_backends", "get_backend", "register_backend", "unregister_backend",
            "fit", "FitResult", "Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",

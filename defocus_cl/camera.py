@@ -9,7 +9,9 @@ pitch ``p`` (all SI, metres)::
     c(z) = K (1/d_o - 1/z)
 
 ``c > 0`` behind the focus plane, ``c < 0`` in front of it, ``c = 0`` in
-focus; ``c`` grows with ``z``.  Layers keep the thesis' constant-``d_i``
+focus; ``c`` grows with ``z``, towards ``K / d_o`` at ``z = inf``.  This is the one place
+the formula is written: scenes, depth maps and deep images all call :meth:`ThinLens.coc`
+(or :meth:`ThinLens.coc_of_inverse_depth`, the same line in ``w = 1/z``).  Layers keep the thesis' constant-``d_i``
 approximation (§3.1): all layers are aligned on the sensor grid.
 """
 from __future__ import annotations
@@ -21,7 +23,11 @@ import numpy as np
 
 from ._validate import finite_positive
 
-__all__ = ["ThinLens"]
+__all__ = ["ThinLens", "FIELDS"]
+
+#: the parameters of a :class:`ThinLens`, as file headers name them (after a prefix:
+#: ``defocus_cl:focal_length`` ...; :meth:`ThinLens.to_attributes`)
+FIELDS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,28 +107,67 @@ class ThinLens:
     def coc(self, depth):
         """Signed circle-of-confusion radius in pixels of a plane at ``depth`` m.
 
-        Accepts a scalar or an array; raises ``ValueError`` for a depth that is
-        not finite and positive.
+        Accepts a scalar or an array; ``inf`` (a plane at infinity) gives ``K / d_o``, the
+        limit.  Raises ``ValueError`` for a depth that is NaN, ``-inf`` or not positive.
+
+        >>> cam = ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0, pixel_pitch=5e-6)
+        >>> cam.coc(float("inf")) == cam.coc_scale / cam.focus_distance
+        True
         """
         z = np.asarray(depth, dtype=np.float64)
-        if not np.all(np.isfinite(z)) or np.any(z <= 0):
-            raise ValueError(f"depth must be finite and > 0 (metres), got {depth!r}")
-        c = self.coc_scale * (1.0 / self.focus_distance - 1.0 / z)
+        if np.any(np.isnan(z)) or np.any(z <= 0):
+            raise ValueError(f"depth must be finite and > 0 (metres), or inf (a plane at infinity), got {depth!r}")
+        return self.coc_of_inverse_depth(1.0 / z)
+
+    def coc_of_inverse_depth(self, inverse_depth):
+        """:meth:`coc` of planes given by their inverse depth ``w = 1/z`` (1/m; 0 at infinity):
+        ``K (1/d_o - w)``, linear in ``w``.  Scalar in, float out; an array in, an array out.
+        No check: ``w`` is what a depth map or the caller made finite already."""
+        c = self.coc_scale * (1.0 / self.focus_distance - np.asarray(inverse_depth, dtype=np.float64))
         return float(c) if np.ndim(c) == 0 else c
 
-    def depth_at_coc(self, coc):
+    def depth_at_coc(self, coc, *, clip=False):
         """Inverse of :meth:`coc`: the depth in metres whose signed radius is ``coc``.
 
-        ``coc`` must be below ``K / d_o`` (the radius of a plane at infinity);
-        at exactly that value the depth is ``inf``.
+        ``coc`` must be at most ``K / d_o`` (the radius of a plane at infinity);
+        at exactly that value the depth is ``inf``.  ``clip=True``: a radius beyond it gives
+        ``inf`` too, instead of raising (a radius computed from depths at infinity may lie a
+        rounding error beyond it).
         """
         c = np.asarray(coc, dtype=np.float64)
         if not np.all(np.isfinite(c)):
             raise ValueError(f"coc must be finite, got {coc!r}")
         inv = 1.0 / self.focus_distance - c / self.coc_scale
-        if np.any(inv < 0):
+        if clip:
+            inv = np.maximum(inv, 0.0)
+        elif np.any(inv < 0):
             limit = self.coc_scale / self.focus_distance
             raise ValueError(f"coc must be <= {limit:.6g} px (a plane at infinity) for this camera, got {coc!r}")
         with np.errstate(divide="ignore"):
             z = np.where(inv == 0, math.inf, 1.0 / np.where(inv == 0, 1.0, inv))
         return float(z) if np.ndim(z) == 0 else z
+
+    # -- the camera in a file's header ------------------------------------
+    def to_attributes(self, prefix) -> dict:
+        """The header attributes that describe this camera: ``{prefix + field: value}`` for
+        each of :data:`FIELDS` (files use ``defocus_cl.io.ATTR_PREFIX``).
+
+        >>> cam = ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0, pixel_pitch=5e-6)
+        >>> ThinLens.from_attributes(cam.to_attributes("lens:"), "lens:") == cam
+        True
+        """
+        return {prefix + f: float(getattr(self, f)) for f in FIELDS}
+
+    @classmethod
+    def from_attributes(cls, attributes, prefix):
+        """The camera that :meth:`to_attributes` wrote into ``attributes`` (a header's dict),
+        or None when it holds none of the four.  Raises ``ValueError`` naming the missing
+        attributes of a partial camera, and ``ValueError``/``TypeError`` naming the attribute
+        for a value that is not a finite positive number."""
+        present = [f for f in FIELDS if prefix + f in attributes]
+        if not present:
+            return None
+        missing = [prefix + f for f in FIELDS if f not in present]
+        if missing:
+            raise ValueError(f"has a partial camera: missing {', '.join(missing)}")
+        return cls(**{f: finite_positive(prefix + f, attributes[prefix + f]) for f in FIELDS})

@@ -5,11 +5,12 @@ depth ``Z`` (a *point* sample), or spread evenly over ``Z .. ZBack`` (a *volume*
 ``ZBack > Z``).  :func:`load_deep` turns them into a layered :class:`~defocus_cl.Scene`
 for a given camera (docs/deep.md):
 
-1. every sample gets its signed radius ``c(z) = K (1/d_o - 1/z)`` (``z = inf`` is valid:
-   ``c = K / d_o``); a volume sample covers ``c(Z) .. c(ZBack)``;
+1. every sample gets its signed radius ``c(z) = K (1/d_o - 1/z)``
+   (:meth:`~defocus_cl.ThinLens.coc`; ``z = inf`` is valid: ``c = K / d_o``); a volume
+   sample covers ``c(Z) .. c(ZBack)``;
 2. the range of ``c`` is cut into the fewest equal slices no wider than
-   ``2 * coc_tolerance`` (:func:`_coc_slices`), so no sample's blur radius moves by more
-   than ``coc_tolerance`` px;
+   ``2 * coc_tolerance`` (their edges are :func:`defocus_cl.rgbd.coc_edges`), so no sample's
+   blur radius moves by more than ``coc_tolerance`` px;
 3. a volume sample is split across the slices it spans, Beer-Lambert style: the piece
    covering a fraction ``f`` of its depth extent gets alpha ``1 - (1 - a)^f`` and its colour
    scaled by the same ratio as its alpha (by ``f`` where ``a = 0``), so that the pieces
@@ -41,26 +42,37 @@ import warnings
 import numpy as np
 
 from . import io as dio
-from .camera import ThinLens
+from .camera import FIELDS, ThinLens
 from .errors import DefocusError
+from .rgbd import DEFAULT_COC_TOLERANCE, coc_edges
 from .scene import ALPHA_TOLERANCE, Layer, Scene
 from ._cache import LRU
 from ._validate import choice, finite_positive
 
-__all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr", "frame_size",
+__all__ = ["DeepImage", "DeepScene", "DeepFileError", "load_deep", "read_deep_exr", "write_deep_exr", "sliced_size",
            "DEFAULT_COC_TOLERANCE", "INVALID_Z"]
 
 #: the most slices one scene may need (beyond it the radii or the Z units are wrong)
 MAX_SLICES = 10000
-#: the largest change of a sample's blur radius the slicing allows, pixels
-DEFAULT_COC_TOLERANCE = 0.5
+# DEFAULT_COC_TOLERANCE, the largest change of a sample's blur radius the slicing allows (px),
+# is the one of RGB-D slicing (defocus_cl.rgbd), imported above and handed on here.
 #: policies for samples whose Z is NaN or not beyond the focal length (zero, negative, too near)
 INVALID_Z = ("drop", "raise")
-_CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
 _COLOUR = ("R", "G", "B")
-#: the samples :func:`frame_size` read, kept for the :func:`load_deep` of the same file that
+#: the samples :func:`sliced_size` read, kept for the :func:`load_deep` of the same file that
 #: follows it (the command line asks for both): taken out by that load, so held only between
 _READ = LRU(1)
+#: old names kept for one release, with a DeprecationWarning: ``old name -> new name``
+_DEPRECATED = {"frame_size": "sliced_size"}
+
+
+def __getattr__(name):
+    if name in _DEPRECATED:
+        new = _DEPRECATED[name]
+        warnings.warn(f"defocus_cl.deep.{name} is deprecated; use defocus_cl.deep.{new}", DeprecationWarning,
+                      stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class DeepFileError(DefocusError, ValueError):
@@ -133,12 +145,11 @@ class DeepImage:
             elif scene.camera is None:
                 raise ValueError(f"{lay.label}: is placed by coc={c!r} px and the scene has no camera to turn "
                                  "it into a depth; give the scene a camera (or the layer a depth)")
-            elif c > scene.camera.coc_scale / scene.camera.focus_distance:
+            elif c > scene.camera.coc(math.inf):
                 raise ValueError(f"{lay.label}: coc={c!r} px lies beyond the radius of a plane at infinity "
-                                 f"({scene.camera.coc_scale / scene.camera.focus_distance:.6g} px) for the "
-                                 "scene's camera: no depth gives it")
+                                 f"({scene.camera.coc(math.inf):.6g} px) for the scene's camera: no depth gives it")
             else:
-                depths.append(_depth_at(scene.camera, np.float64(c)).item())
+                depths.append(scene.camera.depth_at_coc(c, clip=True))
         masks = [lay.content().reshape(-1) for lay in scene.layers]
         counts = np.sum(masks, axis=0).astype(np.int64)
         # pixel-major order, layers front to back within a pixel
@@ -151,22 +162,13 @@ class DeepImage:
             sel = layer_of == k
             rgba[sel] = lay.rgba.reshape(-1, 4)[pix_of[sel]]
         z = np.asarray(depths, dtype=np.float64)[layer_of]
-        attrs = {}
-        if scene.camera is not None:
-            attrs = {f"{dio.ATTR_PREFIX}{a}": float(getattr(scene.camera, a)) for a in _CAM_ATTRS}
+        attrs = {} if scene.camera is None else scene.camera.to_attributes(dio.ATTR_PREFIX)
         return cls(H, W, counts, rgba, z, z.copy(), attrs, "scene")
 
     def camera(self):
         """The camera of the ``defocus_cl:*`` header attributes, or None when there are none."""
-        P = dio.ATTR_PREFIX
-        present = [a for a in _CAM_ATTRS if P + a in self.attributes]
-        if not present:
-            return None
-        missing = [P + a for a in _CAM_ATTRS if a not in present]
-        if missing:
-            raise DeepFileError(f"{self.source}: has a partial camera: missing {', '.join(missing)}")
         try:
-            return ThinLens(**{a: self.attributes[P + a] for a in _CAM_ATTRS})
+            return ThinLens.from_attributes(self.attributes, dio.ATTR_PREFIX)
         except (TypeError, ValueError) as exc:
             raise DeepFileError(f"{self.source}: camera attributes: {exc}") from None
 
@@ -242,35 +244,6 @@ def write_deep_exr(path, source):
 # ---------------------------------------------------------------------------
 # slicing
 # ---------------------------------------------------------------------------
-def _coc_slices(c_min, c_max, tolerance):
-    """Slice edges and centres in circle-of-confusion space.
-
-    Contract: ``c_min <= c_max`` (signed radii in px, finite) and ``tolerance > 0`` (px) give
-    ``(edges, centres)``, float64 arrays of ``n + 1`` and ``n`` values with
-    ``n = max(1, ceil((c_max - c_min) / (2 * tolerance)))``: ``edges`` increase from
-    ``edges[0] == c_min`` to ``edges[-1] == c_max`` in equal steps of at most
-    ``2 * tolerance``, and ``centres[k]`` is the middle of ``edges[k] .. edges[k + 1]``, so
-    every ``c`` in that slice lies within ``tolerance`` of it.  ``n`` is the fewest equal
-    slices that cover the range so.  ``c_min == c_max`` gives one slice of width 0.
-    """
-    span = float(c_max) - float(c_min)
-    n = max(1, int(math.ceil(span / (2.0 * float(tolerance)))))
-    edges = np.linspace(float(c_min), float(c_max), n + 1)
-    return edges, 0.5 * (edges[:-1] + edges[1:])
-
-
-def _coc_of(camera, z):
-    """Signed radius of depths ``z`` (``inf`` gives ``K / d_o``)."""
-    return camera.coc_scale * (1.0 / camera.focus_distance - 1.0 / z)
-
-
-def _depth_at(camera, c):
-    """Depths of radii ``c`` (at or beyond ``K / d_o``: ``inf``)."""
-    inv = np.maximum(1.0 / camera.focus_distance - c / camera.coc_scale, 0.0)
-    with np.errstate(divide="ignore"):
-        return np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
-
-
 def _ranges(starts, lengths):
     """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])``, vectorised."""
     lengths = np.asarray(lengths, dtype=np.int64)
@@ -341,8 +314,8 @@ def _slice_count(deep: DeepImage, camera: ThinLens, tolerance: float) -> int:
     that slice empty), from the samples' radii alone: no pixel is composited."""
     if deep.z.size == 0:
         raise DeepFileError(f"{deep.source}: has no valid samples: nothing to make a scene of")
-    cf, cb = _coc_of(camera, deep.z), _coc_of(camera, deep.zback)
-    edges, _ = _coc_slices(*_coc_range(deep, cf, cb, tolerance), tolerance)
+    cf, cb = camera.coc(deep.z), camera.coc(deep.zback)
+    edges = coc_edges(*_coc_range(deep, cf, cb, tolerance), tolerance)
     n = edges.size - 1
     k0 = np.clip(np.searchsorted(edges, cf, side="right") - 1, 0, n - 1)
     k1 = np.clip(np.searchsorted(edges, cb, side="right") - 1, 0, n - 1)
@@ -360,10 +333,10 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
     # each pixel's samples by depth (front, then back, then file order)
     first = np.lexsort((deep.zback, deep.z, deep.pixel))
     z, zb, sample_pix = deep.z[first], deep.zback[first], deep.pixel[first]
-    cf, cb = _coc_of(camera, z), _coc_of(camera, zb)
-    edges, _ = _coc_slices(*_coc_range(deep, cf, cb, tolerance), tolerance)
+    cf, cb = camera.coc(z), camera.coc(zb)
+    edges = coc_edges(*_coc_range(deep, cf, cb, tolerance), tolerance)
     n = edges.size - 1
-    zedge = _depth_at(camera, edges)
+    zedge = camera.depth_at_coc(edges, clip=True)
 
     def slice_of(c):
         return np.clip(np.searchsorted(edges, c, side="right") - 1, 0, n - 1)
@@ -393,7 +366,7 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
         own, val = own[order], val[order]
         same = (own[1:] == own[:-1]) & (val[1:] > val[:-1])
         t_lo, t_hi, t_src = val[:-1][same], val[1:][same], own[:-1][same]
-        t_k = slice_of(_coc_of(camera, 0.5 * (t_lo + t_hi)))
+        t_k = slice_of(camera.coc(0.5 * (t_lo + t_hi)))
 
     H, W = deep.height, deep.width
     layers, error = [], 0.0
@@ -420,7 +393,7 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
         with np.errstate(invalid="ignore"):   # inf - inf of points at infinity, unused
             f = np.where(pt, 1.0, (zhi - zlo) / np.where(pt, 1.0, zb[src] - z[src]))
         layers.append(_slice_layer(deep, camera, first[src], sample_pix[src], pt, f,
-                                   _coc_of(camera, zlo), _coc_of(camera, zhi), len(layers)))
+                                   camera.coc(zlo), camera.coc(zhi), len(layers)))
         error = max(error, layers[-1][1])
     if progress is not None:
         progress(n, n, f"{len(layers)} layers")
@@ -485,7 +458,7 @@ def _slice_layer(deep, camera, sample, pix, point, f, clo, chi, index):
     lo, hi = float(clo.min()), float(chi.max())
     rep = 0.5 * (lo + hi)
     img = out.reshape(H, W, 4).astype(np.float32)
-    depth = float(_depth_at(camera, np.float64(rep)))
+    depth = camera.depth_at_coc(rep, clip=True)
     name = f"slice{index}"
     layer = Layer(img, depth=depth, name=name) if math.isfinite(depth) else Layer(img, coc=rep, name=name)
     return layer, max(rep - lo, hi - rep)
@@ -546,7 +519,7 @@ def _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress=None, 
         camera = deep.camera()
         if camera is None:
             raise DeepFileError(f"{deep.source}: needs a camera to place its samples and its header has none "
-                                f"({', '.join(dio.ATTR_PREFIX + a for a in _CAM_ATTRS)}): pass "
+                                f"({', '.join(dio.ATTR_PREFIX + a for a in FIELDS)}): pass "
                                 "camera=ThinLens(...), or use a TOML scene file with [camera] and "
                                 "[deep] image = ...")
     elif not isinstance(camera, ThinLens):
@@ -558,10 +531,12 @@ def _prepared(source, camera, coc_tolerance, invalid_z, z_scale, progress=None, 
         return _checked(deep, invalid_z, camera), camera, tol
 
 
-def frame_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop", z_scale=1.0):
-    """``(height, width, layers)`` that :func:`load_deep` makes of ``source``, from its samples'
-    depths without compositing any pixel (the layer count is an upper bound: a volume that
-    ends on a slice edge may leave a slice empty).  The samples are read and checked."""
+def sliced_size(source, *, camera=None, coc_tolerance=DEFAULT_COC_TOLERANCE, invalid_z="drop", z_scale=1.0):
+    """``(height, width, layers)`` of the scene :func:`load_deep` slices ``source`` into (same
+    arguments), from its samples' depths without compositing any pixel (the layer count is an
+    upper bound: a volume that ends on a slice edge may leave a slice empty).  The samples are
+    read and checked, and kept for a :func:`load_deep` of the same file that follows.
+    (``frame_size``, its old name, is deprecated.)"""
     deep, camera, tol = _prepared(source, camera, coc_tolerance, invalid_z, z_scale, quiet=True)
     return deep.height, deep.width, _slice_count(deep, camera, tol)
 

@@ -34,15 +34,18 @@ import warnings
 import numpy as np
 
 from . import _threads
+from .geometry import Box
 from ._validate import finite_positive
 
-__all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "inverse_depth", "fill_unknown",
+__all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "coc_edges", "inverse_depth",
+           "fill_unknown",
            "slice_layers", "Slice", "recover_highlights", "HIGHLIGHT_THRESHOLD", "HIGHLIGHT_GAIN", "EDGE_WINDOW",
            "REACH_SUPPORT"]
 
 #: the depth encodings :func:`inverse_depth` understands
 DEPTH_KINDS = ("metric", "disparity", "inverse")
-#: the largest error, in pixels of blur radius, that slicing may add to any pixel
+#: the largest error, in pixels of blur radius, that slicing may add to any pixel (or deep sample:
+#: :mod:`defocus_cl.deep` takes its default from here)
 DEFAULT_COC_TOLERANCE = 0.5
 #: a depth edge: ``c`` rises by more than ``2 coc_tolerance`` within this many pixels
 EDGE_WINDOW = 2
@@ -115,12 +118,29 @@ class Slicing:
         return front, back, t
 
 
-def _even(a, b, step):
-    """Levels from ``a`` to ``b`` (both included), evenly spaced no wider than ``step``."""
-    if b <= a:
-        return [float(a)]
-    n = int(math.ceil((b - a) / step - 1e-12)) + 1
-    return [float(v) for v in np.linspace(a, b, max(n, 2))]
+def coc_edges(c_min, c_max, coc_tolerance=DEFAULT_COC_TOLERANCE) -> np.ndarray:
+    """The fewest evenly spaced radii from ``c_min`` to ``c_max`` (both included) no more than
+    ``2 coc_tolerance`` apart, as float64.
+
+    ``n + 1`` values for ``n = max(1, ceil((c_max - c_min) / (2 coc_tolerance)))`` (a
+    quotient a rounding error above a whole number counts as that number), so every value
+    between two neighbours lies within ``coc_tolerance`` of the nearer one, and of their middle.
+    ``c_min == c_max`` gives the two ends, equal.  Both slicings stand on it: the levels of a
+    run of values in :func:`coc_slices`, and the slice edges of deep samples
+    (:mod:`defocus_cl.deep`).
+
+    >>> coc_edges(-1.0, 2.0, 0.5).tolist()
+    [-1.0, 0.0, 1.0, 2.0]
+    """
+    tol = finite_positive("coc_tolerance", coc_tolerance)
+    lo, hi = float(c_min), float(c_max)
+    n = max(1, int(math.ceil((hi - lo) / (2.0 * tol) - 1e-12)))
+    return np.linspace(lo, hi, n + 1)
+
+
+def _even(a, b, tol):
+    """Levels from ``a`` to ``b`` (both included): one when ``b <= a``, else :func:`coc_edges`."""
+    return [float(a)] if b <= a else coc_edges(a, b, tol).tolist()
 
 
 def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slicing:
@@ -140,8 +160,10 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
     * when ``anchor`` (default 0, the focus plane) lies inside a cluster, it is a level, so a
       surface in focus is sharp exactly.
 
-    The count is at most ``ceil(width / (2 coc_tolerance)) + 2`` per cluster.  Deep-image
-    samples, and any other source of per-sample ``c``, are binned with the same call.
+    The count is at most ``ceil(width / (2 coc_tolerance)) + 2`` per cluster; the levels
+    between a cluster's ends are :func:`coc_edges`.  Deep-image samples are binned another
+    way (:mod:`defocus_cl.deep`: equal slices from the smallest radius to the largest, which
+    a volume sample may span, each sample whole in its slice) on the same :func:`coc_edges`.
 
     Examples
     --------
@@ -168,13 +190,13 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
                 lv, snap = [float(anchor)], a < b
             else:
                 # a side within tol of the anchor needs no level of its own: it snaps to the anchor
-                lv = (_even(a, anchor, 2 * tol)[:-1] if anchor - a > tol else []) + \
-                     (_even(anchor, b, 2 * tol) if b - anchor > tol else [float(anchor)])
+                lv = (_even(a, anchor, tol)[:-1] if anchor - a > tol else []) + \
+                     (_even(anchor, b, tol) if b - anchor > tol else [float(anchor)])
                 snap = False
         elif b - a <= 2 * tol:
             lv, snap = [0.5 * (a + b)], a < b
         else:
-            lv, snap = _even(a, b, 2 * tol), False
+            lv, snap = _even(a, b, tol), False
         levels += lv
         snapped += [snap] * len(lv)
         cluster += [k] * len(lv)
@@ -530,8 +552,9 @@ class Slice:
     """One slice of :func:`slice_layers`, kept as what makes its pixels rather than as a
     frame of them: the photo's share on the slice's own pixels (from the per-pixel maps all
     slices share) and a patch of continuation and fill under nearer slices.  ``region(box)``
-    gives the premultiplied float32 pixels of a box; ``bbox`` bounds every non-zero pixel
-    (None: none); ``rgba`` makes the whole frame."""
+    gives the premultiplied float32 pixels of a box; ``bbox`` (a
+    :class:`~defocus_cl.geometry.Box`) bounds every non-zero pixel (None: none); ``rgba`` makes
+    the whole frame."""
 
     def __init__(self, maps, m, level, runs, patch, bbox):
         self._maps, self._m, self.level, self._runs, self._patch, self.bbox = maps, m, level, runs, patch, bbox
@@ -617,11 +640,11 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     step = 4 * TILE
     bands = [(a, min(H, a + step)) for a in range(0, H, step)]
     if len(bands) > 1 and H * W >= _threads.MIN_ELEMENTS // 4:
-        parts = list(_threads._executor().map(lambda ab: per_pixel(*ab), bands))
+        band_cols = list(_threads._executor().map(lambda ab: per_pixel(*ab), bands))
     else:
-        parts = [per_pixel(a, b) for a, b in bands]
-    col_hi = np.max([p[0] for p in parts], axis=0)
-    col_lo = np.min([p[1] for p in parts], axis=0)
+        band_cols = [per_pixel(a, b) for a, b in bands]
+    col_hi = np.max([p[0] for p in band_cols], axis=0)
+    col_lo = np.min([p[1] for p in band_cols], axis=0)
     # a source of another precision is converted once here, not once per slice below
     rgba32 = rgba if rgba.dtype == np.float32 else np.empty(rgba.shape, np.float32)
     if rgba32 is not rgba:
@@ -711,7 +734,7 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
                     rows_any[pbox[0]:pbox[1]] |= nz.any(axis=1)
                     cols_any[pbox[2]:pbox[3]] |= nz.any(axis=0)
         rows, cols = np.nonzero(rows_any)[0], np.nonzero(cols_any)[0]
-        bbox = None if rows.size == 0 else (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        bbox = None if rows.size == 0 else Box(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
         return L, Slice(maps, m, L, runs, patch, bbox)
 
     # slices are independent: NumPy releases the GIL, so they run on up to 4 threads

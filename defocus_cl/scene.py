@@ -26,129 +26,25 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 import os
 import warnings
 
 import numpy as np
 
 from . import _threads
-from ._arrays import all_finite, is_device_array
+from ._arrays import is_device_array
 from .camera import ThinLens
-from ._validate import choice, finite_real
+from .geometry import Box
+from .options import NONFINITE
+from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, nonzero, placement,
+                      storage_dtype)
+from ._validate import choice
 
-__all__ = ["Layer", "FileLayer", "Scene", "ALPHA_TOLERANCE", "as_scene"]
+__all__ = ["Layer", "LazyLayer", "FileLayer", "Scene", "ALPHA_TOLERANCE", "as_scene"]
 
-ALPHA_TOLERANCE = 1e-3
-_FLOAT_KINDS = (np.float16, np.float32, np.float64)
-
-
-def _as_float_image(name: str, arr, what: str) -> np.ndarray:
-    if is_device_array(arr):
-        arr = arr.get()
-    a = np.asarray(arr)
-    if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer):
-        raise TypeError(
-            f"{name}: {what} has dtype {a.dtype}; pass linear float data (float16/32/64): decode sRGB "
-            "integers with defocus_cl.io.srgb_to_linear(arr / 255) (or / 65535), or read 8/16-bit files "
-            "with defocus_cl.io.read_image, which converts sRGB to linear once")
-    if not np.issubdtype(a.dtype, np.floating) or a.dtype.type not in _FLOAT_KINDS:
-        raise TypeError(f"{name}: {what} has unsupported dtype {a.dtype}; use float16, float32 or float64")
-    return a  # converted once, when copied into the layer (big-endian / strided / Fortran are fine)
-
-
-def storage_dtype(*dtypes) -> np.dtype:
-    """The precision a layer keeps: float64 if any input is float64, else float32."""
-    return np.dtype(np.float64 if any(np.dtype(d).itemsize == 8 for d in dtypes) else np.float32)
-
-
-def _placement(label, depth, coc):
-    """Validated ``(depth, coc)``: exactly one given."""
-    if (depth is None) == (coc is None):
-        raise ValueError(f"{label}: give exactly one of depth= (metres) or coc= (signed pixels), "
-                         f"got depth={depth!r}, coc={coc!r}")
-    if depth is not None:
-        d = finite_real(f"{label}: depth", depth)
-        if d <= 0:
-            raise ValueError(f"{label}: depth must be > 0 metres, got {depth!r}")
-        depth = d
-    if coc is not None:
-        coc = finite_real(f"{label}: coc", coc)
-    return depth, coc
-
-
-def _validated(label, out, *, warn=True, where=""):
-    """Apply the input policy (module docs) to premultiplied RGBA ``out`` in place.  One
-    min and one max over alpha decide the common case (NaN and Inf show in them)."""
-    alpha_v = out[..., 3]
-    ranges = _threads.map_bands(lambda a, b: (float(alpha_v[a:b].min()), float(alpha_v[a:b].max())),
-                                alpha_v.shape[0], alpha_v.size)
-    lo, hi = min(r[0] for r in ranges), max(r[1] for r in ranges)
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        n = int(np.count_nonzero(~np.isfinite(alpha_v)))
-        raise ValueError(f"{label}: alpha has {n} non-finite pixel(s){where}")
-    if lo < -ALPHA_TOLERANCE or hi > 1 + ALPHA_TOLERANCE:
-        raise ValueError(f"{label}: alpha must lie in [0, 1], got range [{lo:.6g}, {hi:.6g}]{where}")
-    if lo < 0 or hi > 1:
-        if warn:
-            n = int(np.count_nonzero((alpha_v < 0) | (alpha_v > 1)))
-            warnings.warn(f"{label}: {n} alpha value(s) within {ALPHA_TOLERANCE} outside [0, 1] clamped{where}",
-                          RuntimeWarning, stacklevel=3)
-        np.clip(alpha_v, 0.0, 1.0, out=alpha_v)
-    return out
-
-
-def _colour_policy(label, out, nonfinite, *, warn=True, where=""):
-    if all_finite(out):  # the common case, in one reading pass (alpha is finite already)
-        return out
-    alpha_v = out[..., 3]
-    bad = ~np.isfinite(out[..., :3])
-    if bad.any():
-        under = bad & (alpha_v[..., None] == 0)
-        out[..., :3][under] = 0.0
-        rest = bad & ~under
-        if rest.any():
-            n = int(np.count_nonzero(rest.any(axis=2)))
-            if nonfinite == "raise":
-                raise ValueError(f"{label}: {n} pixel(s) with alpha > 0 have NaN/Inf colour{where} "
-                                 "(pass nonfinite='zero' to replace them with 0)")
-            if warn:
-                warnings.warn(f"{label}: {n} pixel(s) with NaN/Inf colour set to 0{where}", RuntimeWarning,
-                              stacklevel=3)
-            out[..., :3][rest] = 0.0
-    return out
-
-
-_MAGNITUDE = {4: np.uint64(0x7FFFFFFF7FFFFFFF), 8: np.uint64(0x7FFFFFFFFFFFFFFF)}
-
-
-def _nonzero(px: np.ndarray) -> np.ndarray:
-    """Pixels of ``px`` (``(..., 4)``) with any channel non-zero (colour under alpha 0 counts;
-    -0.0 is zero).  On the bits: the channels OR-ed as 64-bit words, sign bits masked off
-    (one pass where four comparisons and three ORs took 2.5x as long)."""
-    size = px.dtype.itemsize
-    if (px.ndim >= 2 and px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size
-            and px.dtype.isnative):
-        v = px.view(np.uint64)                  # (..., 2) for float32, (..., 4) for float64
-        mask = np.empty(px.shape[:-1], dtype=bool)
-
-        def band(a, b):
-            o = v[a:b, ..., 0] | v[a:b, ..., 1]
-            for k in range(2, v.shape[-1]):
-                o |= v[a:b, ..., k]
-            o &= _MAGNITUDE[size]
-            np.not_equal(o, 0, out=mask[a:b])
-        _threads.map_bands(band, px.shape[0], px.size)
-        return mask
-    return (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
-
-
-def _content_bbox(rows_any: np.ndarray, cols_any: np.ndarray):
-    rows = np.nonzero(rows_any)[0]
-    if rows.size == 0:
-        return None
-    cols = np.nonzero(cols_any)[0]
-    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
-
+#: a lazy layer's content box before a scan or its constructor gave it
+_UNKNOWN = object()
 
 class Layer:
     """One in-focus plane of a layered depth scene.
@@ -187,13 +83,13 @@ class Layer:
         self.name = str(name) if name is not None else None
         label = self.label
         choice(f"{label}: alpha_mode", alpha_mode, {"premultiplied", "straight"})
-        choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
-        self.depth, self._coc = _placement(label, depth, coc)
+        choice(f"{label}: nonfinite", nonfinite, set(NONFINITE))
+        self.depth, self._coc = placement(label, depth, coc)
 
         device = rgba if (is_device_array(rgba) and alpha is None
                           and alpha_mode == "premultiplied" and getattr(rgba, "dtype", None) == np.float32
                           and getattr(rgba, "ndim", 0) == 3 and rgba.shape[2] == 4) else None
-        a = _as_float_image(label, rgba, "rgba")
+        a = as_float_image(label, rgba, "rgba")
         if a.ndim != 3:
             raise ValueError(f"{label}: rgba must have shape (H, W, C) with C in {{1, 3, 4}}, got shape {a.shape}")
         h, w, ch = a.shape
@@ -204,7 +100,7 @@ class Layer:
         if alpha is not None:
             if ch == 4:
                 raise ValueError(f"{label}: alpha= given for a 4-channel rgba of shape {a.shape}; pass one or the other")
-            al = _as_float_image(label, alpha, "alpha")
+            al = as_float_image(label, alpha, "alpha")
             if al.ndim == 3 and al.shape[2] == 1:
                 al = al[..., 0]
             if al.shape != (h, w):
@@ -218,10 +114,10 @@ class Layer:
             out[..., :3] = a if ch == 3 else a[..., :1]
             out[..., 3] = al if alpha is not None else 1.0
 
-        _validated(label, out)
+        check_alpha(label, out)
         if alpha_mode == "straight":
             out[..., :3] *= out[..., 3:4]
-        _colour_policy(label, out, nonfinite)
+        check_colour(label, out, nonfinite)
         self.rgba = out
         #: a pyopencl (H, W, 4) float32 array this layer came from, when validation left it as
         #: it was: an OpenCL render on its context copies it on the device instead of uploading
@@ -236,8 +132,9 @@ class Layer:
         return self.rgba.shape[:2]
 
     def region(self, box) -> np.ndarray:
-        """Premultiplied RGBA of ``box = (y0, y1, x0, x1)`` in the layer's precision (float32 or
-        float64, see the module docs; a view: do not modify)."""
+        """Premultiplied RGBA of ``box = (y0, y1, x0, x1)`` (a :class:`~defocus_cl.geometry.Box`
+        or a tuple) in the layer's precision (float32 or float64, see the module docs; a view:
+        do not modify)."""
         y0, y1, x0, x1 = box
         return self.rgba[y0:y1, x0:x1]
 
@@ -249,16 +146,17 @@ class Layer:
         whole = box is None or tuple(box) == (0, H, 0, W)
         if whole and getattr(self, "_content_mask", None) is not None:
             return self._content_mask
-        m = _nonzero(self.region(box if box is not None else (0, H, 0, W)) if pixels is None else pixels)
+        m = nonzero(self.region(box if box is not None else (0, H, 0, W)) if pixels is None else pixels)
         if whole:
             self._content_mask = m
         return m
 
     def content_bbox(self):
-        """``(y0, y1, x0, x1)`` around every pixel with any non-zero channel (None: empty)."""
+        """The :class:`~defocus_cl.geometry.Box` around every pixel with any non-zero channel
+        (None: empty)."""
         if not hasattr(self, "_bbox"):
             nz = self.content()
-            self._bbox = _content_bbox(nz.any(axis=1), nz.any(axis=0))
+            self._bbox = content_box(nz.any(axis=1), nz.any(axis=0))
         return self._bbox
 
     def coc_with(self, camera: ThinLens | None) -> float:
@@ -278,16 +176,131 @@ class Layer:
         return f"{type(self).__name__}({self.label!r}, shape={tuple(self.shape) + (4,)}, {where})"
 
 
-class _LazyLayer(Layer):
-    """A layer whose pixels are read (or composed) per region on demand: renders read only
-    the windows their passes need, so host memory stays bounded by the pass size."""
+class LazyLayer(Layer):
+    """A layer whose pixels are made per region on demand, never held whole.
+
+    Renders read only the windows their passes need (:func:`defocus_cl.render_to_file`
+    streams the frame through), so host memory stays bounded by the pass size.  Another file
+    format, a procedural plane or a composition of layers subclasses it:
+
+    * its constructor calls ``super().__init__(shape=(H, W), coc=... or depth=..., ...)``,
+      with ``bbox=`` when it knows the box of its non-zero pixels (regions outside it are
+      then zero without a read; without one, :meth:`content_bbox` scans the layer once, in
+      bands of :attr:`BAND_ROWS` rows, when a plan needs it);
+    * it implements :meth:`read`.
+
+    :meth:`region` is what renders call: :meth:`read` of the part of the box inside the
+    bounding box, with :class:`Layer`'s input policy applied (module docs), each kind of
+    warning once per layer.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(H, W)``, the frame in pixels.
+    depth, coc : float, optional
+        The placement, exactly one, as for :class:`Layer`.
+    name : str, optional
+        Used in error messages.
+    bbox : Box or (y0, y1, x0, x1), optional
+        Bounds every non-zero pixel (an empty box: the layer holds nothing).
+    nonfinite : {"raise", "zero"}
+        Policy for NaN/Inf where alpha > 0, as for :class:`Layer`.
+    validate : bool
+        Apply the input policy to what :meth:`read` returns (``False``: the pixels are made
+        from validated ones).
+    source : str, optional
+        Where the pixels come from (a file), named in the policy's messages.
+
+    Examples
+    --------
+    >>> import numpy as np, defocus_cl as dc
+    >>> class Checker(dc.LazyLayer):
+    ...     def __init__(self, shape, cell, *, coc):
+    ...         super().__init__(shape=shape, coc=coc, name="checker")
+    ...         self.cell = cell
+    ...     def read(self, box):
+    ...         y, x = np.mgrid[box[0]:box[1], box[2]:box[3]] // self.cell
+    ...         return np.repeat(((x + y) % 2).astype(np.float32)[..., None], 4, axis=2)
+    >>> lay = Checker((32, 32), 4, coc=2.0)
+    >>> lay.region((2, 6, 0, 1))[:, 0, 3].tolist(), lay.content_bbox()
+    ([0.0, 0.0, 1.0, 1.0], Box(y0=0, y1=32, x0=0, x1=32))
+    >>> dc.render(dc.Scene([lay]), model="convolve").shape
+    (32, 32, 4)
+    """
 
     #: rows read at a time when a whole-frame property is computed
     BAND_ROWS = 64
 
+    def __init__(self, *, shape, depth=None, coc=None, name=None, bbox=None, nonfinite="raise",
+                 validate=True, source=None):
+        self.name = str(name) if name is not None else None
+        label = self.label
+        choice(f"{label}: nonfinite", nonfinite, set(NONFINITE))
+        self.depth, self._coc = placement(label, depth, coc)
+        try:
+            h, w = (operator.index(v) for v in shape)
+        except (TypeError, ValueError):
+            raise ValueError(f"{label}: shape must be (H, W), two integers, got {shape!r}") from None
+        if h <= 0 or w <= 0:
+            raise ValueError(f"{label}: shape must be positive, got {shape!r}")
+        self._shape = (h, w)
+        self._bbox = _UNKNOWN
+        if bbox is not None:
+            y0, y1, x0, x1 = (int(v) for v in bbox)
+            y0, y1, x0, x1 = max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)
+            self._bbox = Box(y0, y1, x0, x1) if y0 < y1 and x0 < x1 else None
+        self._nonfinite, self.validate = nonfinite, bool(validate)
+        self.source = None if source is None else str(source)
+        self.device_rgba = None
+        self._warned = False
+
     @property
     def shape(self):
         return self._shape
+
+    def read(self, box) -> np.ndarray:
+        """The subclass hook: premultiplied linear RGBA of ``box = Box(y0, y1, x0, x1)``,
+        shape ``(y1 - y0, x1 - x0, 4)``, float32 or float64, in a new array (the input
+        policy may change it in place).  Called by :meth:`region` for boxes inside the frame
+        and the bounding box (when known), never for an empty one."""
+        raise NotImplementedError(f"{type(self).__name__} must implement read(box)")
+
+    def region(self, box) -> np.ndarray:
+        """Premultiplied RGBA of ``box = (y0, y1, x0, x1)`` (a :class:`~defocus_cl.geometry.Box`
+        or a tuple): :meth:`read` of its part inside the content's bounding box, the input
+        policy applied; zero outside that box (float32 zeros where nothing is read)."""
+        y0, y1, x0, x1 = (int(v) for v in box)
+        b = self._bbox
+        if b is None:
+            r0 = r1 = c0 = c1 = 0
+        elif b is _UNKNOWN:
+            r0, r1, c0, c1 = y0, y1, x0, x1
+        else:
+            r0, r1, c0, c1 = max(y0, b.y0), min(y1, b.y1), max(x0, b.x0), min(x1, b.x1)
+        if r0 >= r1 or c0 >= c1:
+            return np.zeros((max(y1 - y0, 0), max(x1 - x0, 0), 4), np.float32)
+        px = self._checked(self.read(Box(r0, r1, c0, c1)), r0, r1, c0, c1)
+        if (r0, r1, c0, c1) == (y0, y1, x0, x1):
+            return px
+        out = np.zeros((y1 - y0, x1 - x0, 4), px.dtype)
+        out[r0 - y0:r1 - y0, c0 - x0:c1 - x0] = px
+        return out
+
+    def _checked(self, px, r0, r1, c0, c1):
+        px = as_float_image(self.label, px, "read(box)")
+        if px.shape != (r1 - r0, c1 - c0, 4):
+            raise ValueError(f"{self.label}: read({Box(r0, r1, c0, c1)}) returned shape {px.shape}, expected "
+                             f"{(r1 - r0, c1 - c0, 4)}")
+        if px.dtype == np.float16:
+            px = px.astype(np.float32)
+        if self.validate:
+            if not px.flags.writeable:
+                px = px.copy()
+            where = f" in rows {r0}:{r1}" + (f" of {self.source}" if self.source else "")
+            fixed = check_alpha(self.label, px, warn=not self._warned, where=where)
+            fixed |= check_colour(self.label, px, self._nonfinite, warn=not self._warned, where=where)
+            self._warned |= fixed
+        return px
 
     @property
     def rgba(self):
@@ -299,22 +312,23 @@ class _LazyLayer(Layer):
         """As :meth:`Layer.content`, never kept: the frame's mask is what laziness avoids."""
         if box is None:
             box = (0, self._shape[0], 0, self._shape[1])
-        return _nonzero(self.region(box) if pixels is None else pixels)
+        return nonzero(self.region(box) if pixels is None else pixels)
 
     def content_bbox(self):
-        """From one scan of the layer in bands of :attr:`BAND_ROWS` rows."""
-        if not hasattr(self, "_bbox"):
+        """The bounding box given to the constructor, else one scan of the layer in bands of
+        :attr:`BAND_ROWS` rows (kept)."""
+        if self._bbox is _UNKNOWN:
             H, W = self._shape
             rows, cols = np.zeros(H, bool), np.zeros(W, bool)
             for y in range(0, H, self.BAND_ROWS):
                 nz = self.content((y, min(y + self.BAND_ROWS, H), 0, W))
                 rows[y:y + nz.shape[0]] = nz.any(axis=1)
                 cols |= nz.any(axis=0)
-            self._bbox = _content_bbox(rows, cols)
+            self._bbox = content_box(rows, cols)
         return self._bbox
 
 
-class FileLayer(_LazyLayer):
+class FileLayer(LazyLayer):
     """A layer read from an image file region by region (OpenImageIO), never whole.
 
     Same placement (``depth``/``coc``) and input policy as :class:`Layer`; the file is
@@ -348,27 +362,21 @@ class FileLayer(_LazyLayer):
 
     def __init__(self, path, *, depth=None, coc=None, name=None, alpha="auto", colorspace="auto",
                  subimage=0, nonfinite="raise", progress=None, cache_dir=None):
-        import os
         from . import io
         self.path = os.fspath(path)
-        self.name = str(name) if name is not None else os.path.splitext(os.path.basename(self.path))[0]
-        label = self.label
-        choice(f"{label}: nonfinite", nonfinite, {"raise", "zero"})
-        self.depth, self._coc = _placement(label, depth, coc)
-        self.device_rgba = None
-        self._nonfinite = nonfinite
-        self._checked = False
+        name = str(name) if name is not None else os.path.splitext(os.path.basename(self.path))[0]
         self._src = io.ImageRegions(self.path, alpha=alpha, colorspace=colorspace, subimage=subimage)
-        self._shape = self._src.shape
-        self._tiled = self._src.tiled
         try:
+            super().__init__(shape=self._src.shape, depth=depth, coc=coc, name=name, nonfinite=nonfinite,
+                             source=self.path)
+            self._tiled = self._src.tiled
             with warnings.catch_warnings(record=True) as fixed:
                 warnings.simplefilter("always")
                 self._scan(progress, cache_dir)  # one pass over the file: validates, finds the content
         except BaseException:
             self._src.close()
             raise
-        self._checked = True
+        self._warned = True         # the scan warned, once for the file
         self._src.largest_read = 0  # from here on: the reads of regions
         if fixed:  # one warning for the file, not one per band
             more = f" (and {len(fixed) - 1} more band(s))" if len(fixed) > 1 else ""
@@ -381,12 +389,12 @@ class FileLayer(_LazyLayer):
         for y0, px in self._src.scan(rows, cache=not self._tiled, directory=cache_dir, progress=progress):
             y1 = y0 + px.shape[0]
             where = f" in rows {y0}:{y1} of {self.path}"
-            _validated(self.label, px, where=where)
-            _colour_policy(self.label, px, self._nonfinite, where=where)
-            nz = _nonzero(px)
+            check_alpha(self.label, px, where=where)
+            check_colour(self.label, px, self._nonfinite, where=where)
+            nz = nonzero(px)
             rows_any[y0:y1] = nz.any(axis=1)
             cols_any |= nz.any(axis=0)
-        self._bbox = _content_bbox(rows_any, cols_any)
+        self._bbox = content_box(rows_any, cols_any)
 
     @property
     def cache_path(self):
@@ -399,65 +407,49 @@ class FileLayer(_LazyLayer):
         construction's scan (a tiled read decodes whole tiles)."""
         return self._src.largest_read
 
-    def region(self, box) -> np.ndarray:
-        """Premultiplied RGBA float32 of ``box`` (the input policy applied); zero outside the
-        content's bounding box, which is not read."""
-        y0, y1, x0, x1 = (int(v) for v in box)
-        b = self._bbox if self._checked else (y0, y1, x0, x1)
-        r0, r1, c0, c1 = (y0, y1, x0, x1) if b is None else (max(y0, b[0]), min(y1, b[1]), max(x0, b[2]), min(x1, b[3]))
-        if b is None or r0 >= r1 or c0 >= c1:
-            return np.zeros((y1 - y0, x1 - x0, 4), np.float32)
-        px = self._src.region(r0, r1, c0, c1)
-        where = f" in rows {r0}:{r1} of {self.path}"
-        _validated(self.label, px, warn=not self._checked, where=where)
-        _colour_policy(self.label, px, self._nonfinite, warn=not self._checked, where=where)
-        if (r0, r1, c0, c1) == (y0, y1, x0, x1):
-            return px
-        out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
-        out[r0 - y0:r1 - y0, c0 - x0:c1 - x0] = px
-        return out
+    def read(self, box) -> np.ndarray:
+        """Float32 premultiplied RGBA of ``box`` from the file (or its tiled cache)."""
+        return self._src.region(*box)
 
     def close(self):
         """Close the file and remove its tiled cache (the layer cannot be read after)."""
         self._src.close()
 
 
-class _OverLayer(_LazyLayer):
-    """Lazy premultiplied *over* of layers (front first), e.g. file layers at equal depth."""
+class _OverLayer(LazyLayer):
+    """Lazy premultiplied *over* of ``layers`` (front first), e.g. file layers at equal depth."""
 
-    def __init__(self, parts, name, depth, coc):
-        self.parts, self.name, self.depth, self._coc = list(parts), name, depth, coc
-        self.device_rgba = None
-        self._shape = tuple(parts[0].shape)
+    def __init__(self, layers, name, depth, coc):
+        super().__init__(shape=layers[0].shape, depth=depth, coc=coc, name=name, validate=False)
+        self.layers = list(layers)
 
-    def region(self, box) -> np.ndarray:
-        out = np.array(self.parts[-1].region(box), dtype=np.float64)
-        for lay in reversed(self.parts[:-1]):
+    def read(self, box) -> np.ndarray:
+        out = np.array(self.layers[-1].region(box), dtype=np.float64)
+        for lay in reversed(self.layers[:-1]):
             out = _over(lay.region(box), out)
         return out
 
     def content_bbox(self):
-        boxes = [b for b in (p.content_bbox() for p in self.parts) if b is not None]
-        if not boxes:
-            return None
-        return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
-                max(b[3] for b in boxes))
+        """The box around the layers' boxes (no scan of its own)."""
+        if self._bbox is _UNKNOWN:
+            boxes = [b for b in (lay.content_bbox() for lay in self.layers) if b is not None]
+            self._bbox = Box(min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
+                             max(b[3] for b in boxes)) if boxes else None
+        return self._bbox
 
 
-class _SliceLayer(_LazyLayer):
+class _SliceLayer(LazyLayer):
     """A slice of an RGB-D photograph (:meth:`Scene.from_depth`): its pixels are made per
     region from the photo and the slicing's per-pixel maps (:class:`defocus_cl.rgbd.Slice`),
     so slicing writes no frame per slice; built from validated pixels (no second check)."""
 
-    def __init__(self, part, name):
-        self.part, self.name, self.depth, self._coc = part, name, None, float(part.level)
-        self.device_rgba = None
-        self._shape = tuple(part.shape)
-        self._bbox = part.bbox
+    def __init__(self, rgbd_slice, name):
+        bbox = rgbd_slice.bbox if rgbd_slice.bbox is not None else Box(0, 0, 0, 0)
+        super().__init__(shape=rgbd_slice.shape, coc=float(rgbd_slice.level), name=name, bbox=bbox, validate=False)
+        self.slice = rgbd_slice
 
-    def region(self, box) -> np.ndarray:
-        """Premultiplied RGBA float32 of ``box`` (a new array)."""
-        return self.part.region(box)
+    def read(self, box) -> np.ndarray:
+        return self.slice.region(box)
 
 
 def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
@@ -512,9 +504,9 @@ class Scene:
             if mcocs and cocs[i] == mcocs[-1]:
                 prev = merged[-1]
                 name = f"{prev.name}+{layers[i].name}"
-                if isinstance(prev, _LazyLayer) or isinstance(layers[i], _LazyLayer):
-                    parts = (prev.parts if isinstance(prev, _OverLayer) else [prev]) + [layers[i]]
-                    m = _OverLayer(parts, name, prev.depth, prev._coc)
+                if isinstance(prev, LazyLayer) or isinstance(layers[i], LazyLayer):
+                    over = (prev.layers if isinstance(prev, _OverLayer) else [prev]) + [layers[i]]
+                    m = _OverLayer(over, name, prev.depth, prev._coc)
                 else:
                     m = Layer.__new__(Layer)
                     m.name, m.depth, m._coc = name, prev.depth, prev._coc
@@ -731,7 +723,7 @@ class Scene:
         flat = getattr(self, "_flat", None)
         if flat is None:
             coc = self.dominant_coc()
-            if any(isinstance(l, _LazyLayer) for l in self.layers):
+            if any(isinstance(l, LazyLayer) for l in self.layers):
                 flat = Scene([_OverLayer(self.layers, "flattened", None, coc)])
             else:
                 flat = Scene([Layer(self.composite(), coc=coc, name="flattened")])
@@ -769,12 +761,11 @@ class Scene:
 def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
     from . import rgbd
-    c = camera.coc_scale * (1.0 / camera.focus_distance - source.inverse_depth)
+    c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd.coc_slices(c, source.coc_tolerance)
-    layers = []
-    for level, part in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress):
-        layers.append(_SliceLayer(part, f"{source.name}@{level:+.4g}px"))
+    layers = [_SliceLayer(sl, f"{source.name}@{level:+.4g}px")
+              for level, sl in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress)]
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

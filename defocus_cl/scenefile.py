@@ -57,9 +57,9 @@ import re
 
 from . import io as dio
 from .aperture import get_aperture, is_image_path
-from .camera import ThinLens
+from .camera import FIELDS, ThinLens
 from .errors import DefocusError
-from .options import BOUNDARIES, MODELS, RENDER_KEYS
+from .options import BOUNDARIES, MODELS, NONFINITE, RENDER_KEYS
 from .scene import FileLayer, Layer, Scene
 
 try:  # Python >= 3.11
@@ -67,7 +67,7 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
-__all__ = ["SceneFile", "SceneFileError", "load_scene", "is_rgbd", "frame_size", "save_layered_exr",
+__all__ = ["SceneFile", "SceneFileError", "load_scene", "is_rgbd", "scene_size", "save_layered_exr",
            "camera_attributes", "DEFAULT_KEYS", "check_frames", "frame_camera", "file_defaults"]
 
 TOP_KEYS = ("camera", "defaults", "layers", "deep", "rgbd")
@@ -83,8 +83,19 @@ RGBD_KEYS = ("image", "depth", "kind", "scale", "baseline", "focal_px", "dispari
 RGBD_LAYER_ESTIMATE = 32
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
 DEFAULT_KEYS = RENDER_KEYS + ("nonfinite",)
-NONFINITE = ("raise", "zero")
-_CAM_ATTRS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
+# NONFINITE (a layer's ``nonfinite`` choices) comes from defocus_cl.options, as the render options do
+#: old names kept for one release, with a DeprecationWarning: ``old name -> new name``
+_DEPRECATED = {"frame_size": "scene_size"}
+
+
+def __getattr__(name):
+    if name in _DEPRECATED:
+        import warnings
+        new = _DEPRECATED[name]
+        warnings.warn(f"defocus_cl.scenefile.{name} is deprecated; use defocus_cl.scenefile.{new}",
+                      DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class SceneFileError(DefocusError, ValueError):
@@ -547,9 +558,7 @@ def check_frames(path, frames):
 # ---------------------------------------------------------------------------
 def camera_attributes(camera) -> dict:
     """Header attributes describing ``camera`` (empty for ``None``)."""
-    if camera is None:
-        return {}
-    return {f"{dio.ATTR_PREFIX}{k}": float(getattr(camera, k)) for k in _CAM_ATTRS}
+    return {} if camera is None else camera.to_attributes(dio.ATTR_PREFIX)
 
 
 def _load_exr(path, stream=False, nonfinite=None, headers=False, progress=None):
@@ -577,20 +586,13 @@ def _load_exr(path, stream=False, nonfinite=None, headers=False, progress=None):
         layers_in.append((where, name or f"part{k}", None, d, c))
     _unique_names(path, [lay[1] for lay in layers_in])
     _same_size(path, [(where, name, h, w) for (where, name, *_), (h, w) in zip(layers_in, sizes)])
-    present = [a for a in _CAM_ATTRS if P + a in first]
-    camera = None
-    if present:
-        missing = [P + a for a in _CAM_ATTRS if P + a not in first]
-        if missing:
-            raise SceneFileError(f"{path}: part 0 has a partial camera: missing {', '.join(missing)}")
-        try:
-            camera = ThinLens(**{a: _number(path, "part 0", P + a, first[P + a], positive=True)
-                                 for a in _CAM_ATTRS})
-        except ValueError as exc:
-            raise SceneFileError(f"{path}: part 0 camera: {exc}") from None
-    elif any(d is not None for _, _, _, d, _ in layers_in):
+    try:
+        camera = ThinLens.from_attributes(first, P)
+    except (TypeError, ValueError) as exc:
+        raise SceneFileError(f"{path}: part 0 {exc}") from None
+    if camera is None and any(d is not None for _, _, _, d, _ in layers_in):
         raise SceneFileError(f"{path}: parts give {P}depth but part 0 has no camera attributes "
-                             f"({', '.join(P + a for a in _CAM_ATTRS)})")
+                             f"({', '.join(P + a for a in FIELDS)})")
     if headers == "meta":
         return camera, defaults
     if headers:
@@ -629,9 +631,11 @@ def save_layered_exr(path, scene: Scene, *, defaults=None, half=False):
     return dio.write_parts(path, parts, half=half, attributes=common)
 
 
-def frame_size(path, frame=None):
-    """``(height, width, number of layers)`` of a scene file, from its text and the images'
-    headers: every check :func:`load_scene` makes without pixels, and no pixel read."""
+def scene_size(path, frame=None):
+    """``(height, width, number of layers)`` of the scene a file describes (at ``frame`` of a
+    sequence), from its text and the images' headers: every check :func:`load_scene` makes
+    without pixels, and no pixel read (a deep EXR's samples are read, not composited:
+    :func:`defocus_cl.deep.sliced_size`).  (``frame_size``, its old name, is deprecated.)"""
     return _dispatch(path, headers=True, frame=frame)
 
 
@@ -674,12 +678,12 @@ def _is_deep(path):
 
 def _load_deep(path, camera, options, headers=False, where=None):
     """A deep EXR (docs/deep.md) sliced into layers; ``camera`` None: the file's own."""
-    from .deep import frame_size, load_deep
+    from .deep import load_deep, sliced_size
     try:
         if headers == "meta":  # the camera: given, else the file's own (its samples are read and kept)
             return (camera if camera is not None else load_deep(path, **options).camera), {}
         if headers:  # the samples' depths, no pixel composited (a deep file has no cheaper header)
-            return frame_size(path, camera=camera, **options)
+            return sliced_size(path, camera=camera, **options)
         scene = load_deep(path, camera=camera, **options)
     except (DefocusError, ValueError, TypeError) as exc:
         raise SceneFileError(f"{where}: {exc}" if where else str(exc)) from None
@@ -703,7 +707,8 @@ def _load_deep_toml(path, doc, headers, frame=None):
     if "z_scale" in raw:
         options["z_scale"] = _number(path, "[deep]", "z_scale", raw["z_scale"], positive=True)
     if "invalid_z" in raw:
-        options["invalid_z"] = _string(path, "[deep]", "invalid_z", raw["invalid_z"], ("drop", "raise"))
+        from .deep import INVALID_Z
+        options["invalid_z"] = _string(path, "[deep]", "invalid_z", raw["invalid_z"], INVALID_Z)
     defaults = doc.get("defaults", {})
     if not isinstance(defaults, dict):
         raise SceneFileError(f"{path}: defaults must be a table ([defaults]), got {defaults!r}")

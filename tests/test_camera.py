@@ -127,7 +127,7 @@ def test_non_number_is_type_error():
     (float("nan"), r"got nan"),
     (-1.0, r"got -1\.0"),
     (0.0, r"got 0\.0"),
-    (float("inf"), r"got inf"),
+    (float("-inf"), r"got -inf"),
 ])
 def test_invalid_depth_raises_naming_value(cam, depth, pattern):
     with pytest.raises(ValueError, match=r"depth must be finite and > 0.*" + pattern):
@@ -139,3 +139,43 @@ def test_invalid_depth_in_array(cam):
         cam.coc(np.array([1.0, 2.0, np.nan]))
     with pytest.raises(ValueError, match=r"depth must be finite and > 0"):
         cam.coc(np.array([1.0, -2.0]))
+
+
+def test_coc_at_infinity_is_the_limit(cam):
+    """``c(inf) = K / d_o``, the value finite depths approach from below, as a scalar and in an
+    array; the inverse gives inf back."""
+    limit = cam.coc_scale / cam.focus_distance
+    assert cam.coc(math.inf) == limit and isinstance(cam.coc(math.inf), float)
+    c = cam.coc(np.array([1.0, 4.0, np.inf]))
+    assert c[2] == limit and c[1] < limit and c[0] == cam.coc(1.0)
+    assert cam.depth_at_coc(cam.coc(math.inf)) == math.inf
+
+
+def test_coc_of_inverse_depth_is_coc_of_the_depth(cam):
+    z = np.array([0.3, 2.0, 7.5, np.inf])
+    np.testing.assert_array_equal(cam.coc_of_inverse_depth(1.0 / z), cam.coc(z))
+    assert cam.coc_of_inverse_depth(0.25) == cam.coc(4.0)
+    assert cam.coc_of_inverse_depth(0.0) == cam.coc(math.inf)
+
+
+def test_depth_at_coc_clip_gives_inf_beyond_the_limit(cam):
+    limit = cam.coc_scale / cam.focus_distance
+    with pytest.raises(ValueError, match=r"plane at infinity"):
+        cam.depth_at_coc(np.nextafter(limit, 2 * limit))
+    assert cam.depth_at_coc(np.nextafter(limit, 2 * limit), clip=True) == math.inf
+    z = cam.depth_at_coc(np.array([-10.0, 0.0, limit, limit * 2]), clip=True)
+    assert z.tolist() == [cam.depth_at_coc(-10.0), 2.0, math.inf, math.inf]
+
+
+def test_camera_attributes_round_trip_and_their_errors(cam):
+    attrs = cam.to_attributes("defocus_cl:")
+    assert attrs == {"defocus_cl:focal_length": 0.05, "defocus_cl:f_number": 2.0,
+                     "defocus_cl:focus_distance": 2.0, "defocus_cl:pixel_pitch": 5e-6}
+    assert dc.ThinLens.from_attributes(attrs, "defocus_cl:") == cam
+    assert dc.ThinLens.from_attributes({"defocus_cl:depth": 1.0}, "defocus_cl:") is None
+    with pytest.raises(ValueError, match=r"partial camera: missing defocus_cl:focal_length, defocus_cl:pixel_pitch"):
+        dc.ThinLens.from_attributes({"defocus_cl:f_number": 2.0, "defocus_cl:focus_distance": 2.0}, "defocus_cl:")
+    with pytest.raises(ValueError, match=r"defocus_cl:f_number must be > 0, got -2\.0"):
+        dc.ThinLens.from_attributes({**attrs, "defocus_cl:f_number": -2.0}, "defocus_cl:")
+    with pytest.raises(TypeError, match=r"defocus_cl:f_number must be a real number, got 'x'"):
+        dc.ThinLens.from_attributes({**attrs, "defocus_cl:f_number": "x"}, "defocus_cl:")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from defocus_cl import deep
+from defocus_cl import deep, rgbd
 from defocus_cl import io as dio
 from defocus_cl.scenefile import SceneFileError, load_scene
 
@@ -266,16 +266,34 @@ def test_volume_against_thin_layers_at_their_own_depths_converges_with_the_toler
 # ---------------------------------------------------------------------------
 # the binning
 # ---------------------------------------------------------------------------
-def test_coc_slices_contract():
+def test_coc_edges_contract():
+    """The slice edges deep binning uses (rgbd.coc_edges, shared with RGB-D slicing): the
+    fewest equal slices of at most 2 tol from c_min to c_max."""
     for c_min, c_max, tol in ((-10.0, 20.0, 0.5), (3.0, 3.0, 0.5), (-1.0, 1.0, 1.0), (0.0, 7.3, 0.25)):
-        edges, centres = deep._coc_slices(c_min, c_max, tol)
-        n = len(centres)
-        assert edges[0] == c_min and edges[-1] == c_max and len(edges) == n + 1
+        edges = rgbd.coc_edges(c_min, c_max, tol)
+        n = len(edges) - 1
+        assert edges[0] == c_min and edges[-1] == c_max and n >= 1
         assert np.all(np.diff(edges) <= 2 * tol * (1 + 1e-12)) and np.all(np.diff(edges) >= 0)
-        np.testing.assert_allclose(centres, 0.5 * (edges[:-1] + edges[1:]))
         assert n == max(1, math.ceil((c_max - c_min) / (2 * tol)))   # n - 1 slices of 2 tol fall short
         assert (n - 1) * 2 * tol < (c_max - c_min) or n == 1
-    assert len(deep._coc_slices(-10.0, 20.0, 0.5)[1]) == 30
+    assert len(rgbd.coc_edges(-10.0, 20.0, 0.5)) == 31
+    with pytest.raises(ValueError, match="coc_tolerance"):
+        rgbd.coc_edges(0.0, 1.0, 0.0)
+    # the layers of a deep scene sit at the middles of these edges' slices
+    d, *_ = _fog()
+    s = deep.load_deep(d, camera=CAM, coc_tolerance=0.5)
+    np.testing.assert_array_equal(s.coc_edges, rgbd.coc_edges(s.coc_edges[0], s.coc_edges[-1], 0.5))
+
+
+def test_one_tolerance_default_and_the_old_names_warn(tmp_path):
+    assert deep.DEFAULT_COC_TOLERANCE == rgbd.DEFAULT_COC_TOLERANCE == 0.5
+    assert "DEFAULT_COC_TOLERANCE" in deep.__all__
+    with pytest.warns(DeprecationWarning, match=r"deep\.frame_size is deprecated; use defocus_cl\.deep\.sliced_size"):
+        assert deep.frame_size is deep.sliced_size
+    with pytest.warns(DeprecationWarning, match=r"scenefile\.frame_size is deprecated; use defocus_cl\.scenefile\.scene_size"):
+        assert dc.scenefile.frame_size is dc.scenefile.scene_size
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        deep.no_such_name
 
 
 @pytest.mark.parametrize("tol", [0.5, 0.2, 2.0])
@@ -304,7 +322,7 @@ def test_binning_keeps_every_sample_within_the_tolerance(tol):
     assert np.all(held[:, points].sum(axis=0) == 1)                      # a point sample: one layer
     assert len(s) <= max(1, math.ceil((cb.max() - cf.min()) / (2 * tol)))
     assert s.coc_error <= tol
-    assert deep.frame_size(d, camera=CAM, coc_tolerance=tol) == (1, n, len(s))   # counted, not built
+    assert deep.sliced_size(d, camera=CAM, coc_tolerance=tol) == (1, n, len(s))   # counted, not built
     np.testing.assert_allclose(s.composite()[0], rgba.astype(np.float32), rtol=0, atol=1e-6)
 
 
@@ -336,7 +354,7 @@ def test_load_scene_and_cli_read_a_deep_exr(tmp_path, capsys):
     path = deep.write_deep_exr(tmp_path / "shot.exr", scene)
     sf = load_scene(path)
     assert isinstance(sf.scene, deep.DeepScene) and len(sf.scene) == 3
-    assert dc.scenefile.frame_size(path) == (H, W, 3) == deep.frame_size(path)
+    assert dc.scenefile.scene_size(path) == (H, W, 3) == deep.sliced_size(path)
     out = tmp_path / "out.exr"
     assert cli.main(["render", str(path), "-o", str(out), "--backend", "numpy", "--model", "mcb"]) == 0
     want = dc.render(scene, model="mcb", backend="numpy")
@@ -344,14 +362,14 @@ def test_load_scene_and_cli_read_a_deep_exr(tmp_path, capsys):
     capsys.readouterr()
 
 
-def test_frame_size_then_load_reads_the_file_once_and_a_changed_file_again(tmp_path, monkeypatch):
+def test_sliced_size_then_load_reads_the_file_once_and_a_changed_file_again(tmp_path, monkeypatch):
     path = deep.write_deep_exr(tmp_path / "shot.exr", _layered(np.random.default_rng(6)))
     reads = []
     real = deep.read_deep_exr
     monkeypatch.setattr(deep, "read_deep_exr", lambda p, **kw: reads.append(p) or real(p, **kw))
-    assert deep.frame_size(path)[2] == len(deep.load_deep(path)) == 3
+    assert deep.sliced_size(path)[2] == len(deep.load_deep(path)) == 3
     assert len(reads) == 1 and len(deep._READ) == 0     # the load took the samples: nothing held
-    deep.frame_size(path)
+    deep.sliced_size(path)
     d, *_ = _fog()
     deep.write_deep_exr(path, dataclasses.replace(d, attributes={
         f"defocus_cl:{a}": float(getattr(CAM, a)) for a in ("focal_length", "f_number", "focus_distance",
@@ -368,7 +386,7 @@ def test_toml_deep_table_takes_the_camera_and_tolerance(tmp_path):
     sf = load_scene(tmp_path / "s.toml")
     assert sf.defaults == {"model": "rpb"} and sf.scene.coc_tolerance == 0.25 and sf.camera == CAM
     assert len(sf.scene) == len(deep.load_deep(d, camera=CAM, coc_tolerance=0.25))
-    assert dc.scenefile.frame_size(tmp_path / "s.toml") == (H, W, len(sf.scene))
+    assert dc.scenefile.scene_size(tmp_path / "s.toml") == (H, W, len(sf.scene))
     (tmp_path / "bad.toml").write_text("[deep]\nimage = \"fog.exr\"\nfocus = 3\n")
     with pytest.raises(SceneFileError, match=r"bad.toml: unknown key 'focus' in \[deep\]"):
         load_scene(tmp_path / "bad.toml")

@@ -181,7 +181,7 @@ def test_conv_float32_normalised_disk_alpha_never_exceeds_one(backend, r):
 class _NegativeAperture(Aperture):
     name = "negative"
 
-    def _footprint(self, c):
+    def coverage(self, c):
         w = np.array([[0, -0.1, 0], [-0.1, 1.4, -0.1], [0, -0.1, 0]])
         return Footprint(w, "spans", None, c, self.name)
 
@@ -189,7 +189,7 @@ class _NegativeAperture(Aperture):
 class _NaNAperture(Aperture):
     name = "nan"
 
-    def _footprint(self, c):
+    def coverage(self, c):
         return Footprint(np.full((3, 3), np.nan), "spans", None, c, self.name)
 
 

@@ -388,7 +388,7 @@ class Pinhole(Aperture):
     """A vanishing aperture: the single ray through the lens centre."""
     name = "pinhole"
 
-    def _footprint(self, c):
+    def coverage(self, c):
         return Footprint(np.ones((1, 1)), "identity", np.ones(1), c, self.name)
 
     def samples(self, n, coc_sign=1.0):

@@ -364,3 +364,123 @@ def test_scene_names_unnamed_layers_without_touching_the_callers():
     sc = dc.Scene([a, b])
     assert a.name is None                       # the caller's object is unchanged
     assert [l.name for l in sc.layers] == ["front", "0"]
+
+
+# ---------------------------------------------------------------------------
+# a lazy layer written outside the package (dc.LazyLayer: the public hook)
+# ---------------------------------------------------------------------------
+class Checkerboard(dc.LazyLayer):
+    """A procedurally generated plane: a checkerboard of two premultiplied colours inside a
+    disk of alpha 1 (0 outside), made per region and never whole; it records what was read."""
+
+    def __init__(self, shape, cell, *, coc=None, depth=None, bbox=None, dtype=np.float32, **kw):
+        super().__init__(shape=shape, coc=coc, depth=depth, bbox=bbox, name="checker", **kw)
+        self.cell, self.dtype, self.reads = cell, dtype, []
+
+    def read(self, box):
+        self.reads.append(tuple(box))
+        y0, y1, x0, x1 = box
+        y, x = np.mgrid[y0:y1, x0:x1]
+        H, W = self.shape
+        a = (np.hypot(y - H / 2 + 0.5, x - W / 2 + 0.5) < 0.4 * min(H, W)).astype(np.float64)
+        odd = ((y // self.cell + x // self.cell) % 2).astype(np.float64)
+        px = np.stack([0.9 * odd + 0.1, 0.2 + 0.5 * (1 - odd), 0.3 + 0.0 * odd, np.ones_like(odd)], axis=-1)
+        return (px * a[..., None]).astype(self.dtype)
+
+
+def test_outside_lazy_layer_renders_as_the_same_pixels_in_memory():
+    lazy = Checkerboard((H, W), 5, coc=3.5)
+    assert isinstance(lazy, dc.Layer) and lazy.shape == (H, W) and lazy.coc == 3.5 and lazy.name == "checker"
+    whole = lazy.rgba
+    assert whole.shape == (H, W, 4) and whole.dtype == np.float32 and lazy.reads == [(0, H, 0, W)]
+    mem = dc.Layer(whole, coc=3.5, name="checker")
+    back = dc.Layer(rgba(np.random.default_rng(0), alpha=1.0), coc=-2.0, name="back")
+    assert lazy.content_bbox() == mem.content_bbox() and isinstance(lazy.content_bbox(), dc.geometry.Box)
+    b, n0 = lazy.content_bbox(), len(lazy.reads)
+    assert b != (0, H, 0, W)               # the disk leaves a margin: reads are cropped to it
+    for model in ("convolve", "mcb", "coombs", "rpb"):
+        opts = {"samples": 64} if model == "rpb" else {}
+        got = dc.render(dc.Scene([lazy, back]), model=model, backend="numpy", **opts)
+        want = dc.render(dc.Scene([mem, back]), model=model, backend="numpy", **opts)
+        assert np.array_equal(got, want), model
+    # once the content box is known, every read lies inside it
+    assert len(lazy.reads) > n0
+    assert all(b.y0 <= y0 < y1 <= b.y1 and b.x0 <= x0 < x1 <= b.x1 for y0, y1, x0, x1 in lazy.reads[n0:])
+
+
+def test_outside_lazy_layer_streams_through_render_to_file(tmp_path):
+    from conftest import require_module
+    require_module("OpenImageIO")
+    lazy = Checkerboard((H, W), 4, coc=-3.0)
+    lazy.BAND_ROWS = 8                  # the content box's scan, in bands of 8 rows
+    mem = dc.Layer(lazy.rgba, coc=-3.0, name="checker")
+    back = dc.Layer(rgba(np.random.default_rng(1), alpha=1.0), coc=2.0, name="back")
+    lazy.reads.clear()
+    path = dc.render_to_file(dc.Scene([lazy, back]), tmp_path / "out.exr", max_pass=16, model="coombs",
+                             backend="numpy")
+    want = dc.render(dc.Scene([mem, back]), model="coombs", backend="numpy")
+    np.testing.assert_allclose(dc.io.read_image(path), want.astype(np.float32), rtol=0, atol=0)
+    # read region by region: many windows, none the whole frame
+    assert len(lazy.reads) > 4 and (0, H, 0, W) not in lazy.reads
+    assert max((y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in lazy.reads) < H * W
+
+
+def test_lazy_layer_bbox_given_skips_reads_and_equal_depth_merges():
+    box = dc.geometry.Box(8, 40, 10, 46)
+    lazy = Checkerboard((H, W), 3, coc=1.0, bbox=box)
+    assert lazy.content_bbox() == box and lazy.reads == []          # no scan: the constructor said
+    assert np.array_equal(lazy.region((0, 4, 0, 4)), np.zeros((4, 4, 4))) and lazy.reads == []
+    part = lazy.region((4, 12, 40, 50))
+    assert lazy.reads == [(8, 12, 40, 46)] and part.shape == (8, 10, 4) and not part[:4].any()
+    empty = Checkerboard((H, W), 3, coc=1.0, bbox=(5, 5, 0, W))
+    assert empty.content_bbox() is None and not empty.rgba.any() and empty.reads == []
+    # merged with an in-memory layer at the same coc: a lazy over, pixel for pixel
+    lazy2 = Checkerboard((H, W), 3, coc=1.0, bbox=box)
+    front = dc.Layer(rgba(np.random.default_rng(2), alpha=0.5), coc=1.0, name="front")
+    merged = dc.Scene([front, lazy2]).layers[0]
+    assert isinstance(merged, dc.LazyLayer) and merged.name == "front+checker"
+    want = front.rgba + (1 - front.rgba[..., 3:]) * lazy2.rgba
+    np.testing.assert_array_equal(merged.rgba, want)
+
+
+def test_lazy_layer_applies_the_input_policy_and_checks_read():
+    class Bad(Checkerboard):
+        def read(self, box):
+            px = super().read(box).astype(np.float64)
+            px[..., 3] = np.where(px[..., 3] > 0, 1 + 0.5 * ALPHA_TOLERANCE, 0.0)   # clamped, warned once
+            y0, y1, x0, x1 = box
+            if y0 <= 24 < y1 and x0 <= 24 < x1:
+                px[24 - y0, 24 - x0, 0] = np.nan                      # one NaN, where alpha > 0
+            return px
+    lay = Bad((H, W), 4, depth=3.0, dtype=np.float64)
+    with pytest.warns(RuntimeWarning, match=r"layer 'checker': .*alpha value\(s\) within .* clamped in rows 20:24"):
+        px = lay.region((20, 24, 20, 30))
+    assert px.dtype == np.float64 and px[..., 3].max() == 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lay.region((10, 20, 20, 30))                                  # once per layer
+    with pytest.raises(ValueError, match=r"layer 'checker': 1 pixel\(s\) with alpha > 0 have NaN/Inf colour in rows 24:25"):
+        lay.region((24, 25, 24, 25))
+    z = Bad((H, W), 4, coc=0.0, nonfinite="zero")
+    with pytest.warns(RuntimeWarning):
+        assert z.region((24, 25, 24, 25))[0, 0, 0] == 0.0
+
+    class Wrong(dc.LazyLayer):
+        def read(self, box):
+            return np.zeros((2, 2, 4), np.float32)
+    with pytest.raises(ValueError, match=r"layer 'w': read\(Box\(y0=0, y1=4, x0=0, x1=4\)\) returned shape \(2, 2, 4\)"):
+        Wrong(shape=(8, 8), coc=0.0, name="w").region((0, 4, 0, 4))
+
+    class Ints(Wrong):
+        def read(self, box):
+            return np.zeros((box[1] - box[0], box[3] - box[2], 4), np.uint8)
+    with pytest.raises(TypeError, match=r"layer 'i': read\(box\) has dtype uint8"):
+        Ints(shape=(8, 8), coc=0.0, name="i").region((0, 4, 0, 4))
+    with pytest.raises(NotImplementedError, match="must implement read"):
+        dc.LazyLayer(shape=(4, 4), coc=0.0).region((0, 1, 0, 1))
+    with pytest.raises(ValueError, match="exactly one of depth"):
+        dc.LazyLayer(shape=(4, 4))
+    with pytest.raises(ValueError, match=r"shape must be \(H, W\), two integers"):
+        dc.LazyLayer(shape=(4.5, 4), coc=0.0)
+    with pytest.raises(ValueError, match=r"nonfinite must be one of"):
+        dc.LazyLayer(shape=(4, 4), coc=0.0, nonfinite="drop")
