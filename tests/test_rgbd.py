@@ -47,6 +47,13 @@ def test_coc_slices_keep_every_value_within_tolerance(values, tol):
         assert sel.sum() <= math.ceil(w / (2 * tol)) + 2
 
 
+def test_coc_slices_levels_between_a_runs_ends_are_coc_edges():
+    values = np.linspace(0.7, 6.1, 200)              # one run, the focus plane outside it
+    np.testing.assert_array_equal(rgbd.coc_slices(values, 0.4).levels, rgbd.coc_edges(0.7, 6.1, 0.4))
+    s = rgbd.coc_slices(np.linspace(-3.3, 2.2, 300), 0.5)   # the focus plane inside: edges on each side
+    np.testing.assert_array_equal(s.levels, np.r_[rgbd.coc_edges(-3.3, 0.0, 0.5)[:-1], rgbd.coc_edges(0.0, 2.2, 0.5)])
+
+
 def test_coc_slices_exact_depths_and_the_focus_plane_are_levels():
     assert rgbd.coc_slices([-5.0, -5.0, 0.0, 6.0, 6.0]).levels.tolist() == [-5.0, 0.0, 6.0]
     s = rgbd.coc_slices(np.linspace(-2.3, 7.9, 300))
@@ -247,6 +254,7 @@ def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeyp
         nz = px.any(axis=2)
         rows, cols = np.nonzero(nz.any(axis=1))[0], np.nonzero(nz.any(axis=0))[0]
         assert lay.content_bbox() == (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+        assert isinstance(lay.content_bbox(), dc.geometry.Box) and isinstance(lay, dc.LazyLayer)
     assert any(l.rgba[150, 35, 3] == 1.0 for l in s.layers[1:])      # filled behind the occluder
     assert np.abs(s.composite() - img).max() < 1e-6
 

@@ -221,6 +221,14 @@ def test_layered_exr_rejections(tmp_path):
     dio.write_parts(tmp_path / "partial.exr", [("a", img, {"defocus_cl:coc": 1.0, "defocus_cl:f_number": 2.0})])
     with pytest.raises(SceneFileError, match=r"partial\.exr: part 0 has a partial camera: missing defocus_cl:focal_length"):
         load_scene(tmp_path / "partial.exr")
+    cam = {f"defocus_cl:{k}": v for k, v in
+           (("focal_length", 0.05), ("f_number", 2.0), ("focus_distance", 2.0), ("pixel_pitch", 1e-5))}
+    dio.write_parts(tmp_path / "badcam.exr", [("a", img, {"defocus_cl:coc": 1.0, **cam, "defocus_cl:f_number": -2.0})])
+    with pytest.raises(SceneFileError, match=r"badcam\.exr: part 0 defocus_cl:f_number must be > 0, got -2\.0"):
+        load_scene(tmp_path / "badcam.exr")
+    dio.write_parts(tmp_path / "near.exr", [("a", img, {"defocus_cl:coc": 1.0, **cam, "defocus_cl:focus_distance": 0.04})])
+    with pytest.raises(SceneFileError, match=r"near\.exr: part 0 focus_distance must exceed focal_length"):
+        load_scene(tmp_path / "near.exr")
     dio.write_parts(tmp_path / "neg.exr", [("a", img, {"defocus_cl:depth": -1.0})])
     with pytest.raises(SceneFileError, match=r"neg\.exr: part 0 \('a'\) defocus_cl:depth must be > 0"):
         load_scene(tmp_path / "neg.exr")
@@ -323,3 +331,16 @@ def test_nonfinite_in_a_layered_exr_default(tmp_path):
     assert sf.defaults["nonfinite"] == "zero"
     with pytest.raises(SceneFileError, match="NaN/Inf"):
         load_scene(tmp_path / "l.exr", nonfinite="raise")
+
+
+def test_scene_size_and_the_camera_attributes_of_a_layered_exr(tmp_path):
+    """scene_size reads headers only; the camera's header attributes are ThinLens's own
+    (to_attributes on write, from_attributes on read)."""
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.8, focus_distance=3.0, pixel_pitch=1e-5)
+    img = np.ones((5, 7, 4), np.float32)
+    scene = dc.Scene([dc.Layer(img, depth=2.0, name="a"), dc.Layer(img, coc=4.0, name="b")], camera=cam)
+    path = save_layered_exr(tmp_path / "s.exr", scene)
+    assert dc.scenefile.camera_attributes(cam) == cam.to_attributes(dio.ATTR_PREFIX)
+    assert dc.ThinLens.from_attributes(dio.read_header(path), dio.ATTR_PREFIX) == cam
+    assert dc.scenefile.scene_size(path) == (5, 7, 2)
+    assert load_scene(path).camera == cam
