@@ -553,11 +553,17 @@ class Scene:
 
         Parameters
         ----------
-        image : array_like (H, W, 3|4) or path
-            Linear colour (premultiplied if it has alpha, unless ``alpha_mode="straight"``),
-            or integer sRGB with ``encoding="srgb"`` (uint8 / uint16, decoded with
-            :func:`defocus_cl.io.srgb_to_linear`), or an image file (read with
-            :func:`defocus_cl.io.read_image`).
+        image : array_like (H, W, 1|3|4) or path
+            An array, decoded by :func:`defocus_cl.io.decode_array`: linear floats, or
+            sRGB-encoded values with ``encoding="srgb"`` (uint8 / uint16 codes, or floats in
+            ``[0, 1]``); or an image file, read with :func:`defocus_cl.io.read_image`.
+        encoding : {None, "linear", "srgb"}
+            How an array's values encode light (``None``: linear).  An integer array needs
+            ``"srgb"``.
+        alpha_mode : {"premultiplied", "straight", "auto"}
+            How a linear array's colour relates to its alpha (``"auto"``: premultiplied).
+            sRGB-encoded values have straight alpha, as 8/16-bit files do; a file's
+            convention is its format's (:func:`defocus_cl.io.read_image`).
         depth : array_like (H, W) or path
             The depth map in the encoding ``kind`` names (a file is read with
             :func:`defocus_cl.io.read_depth`: integer files as their integers, never
@@ -593,57 +599,27 @@ class Scene:
         >>> [round(c, 3) for c in s.cocs], s.depth_at(6, 2)
         ([-16.026, 8.013], 4.0)
         """
-        from . import rgbd
+        from . import io, rgbd
         from ._validate import choice as _choice
-        _choice("from_depth: encoding", encoding, {None, "linear", "srgb"})
+        _choice("from_depth: encoding", "linear" if encoding is None else encoding, io.ENCODINGS)
+        _choice("from_depth: alpha_mode", alpha_mode, io.ALPHA_MODES)
         if not isinstance(camera, ThinLens):
             raise TypeError(f"from_depth: camera must be a ThinLens, got {type(camera).__name__}")
-        src_name = name
-        encoded_max = None
         if isinstance(image, (str, os.PathLike)):
-            from . import io
-            img = io.read_image(image)
+            rgba, levels = io.read_image(image), None
             src_name = name if name != "rgbd" else str(image)
-            if highlights:
-                straight = np.where(img[..., 3:4] > 0, img[..., :3] / np.maximum(img[..., 3:4], 1e-30), 0.0)
-                encoded_max = io.linear_to_srgb(np.clip(straight, 0, 1)).max(axis=2)
-            alpha_mode = "premultiplied"
         else:
-            img = np.asarray(image.get() if is_device_array(image) else image)
-            if img.dtype == np.bool_ or np.issubdtype(img.dtype, np.integer):
-                if encoding != "srgb":
-                    raise TypeError(
-                        f"from_depth: image has dtype {img.dtype}; pass encoding='srgb' to decode sRGB integers "
-                        "(defocus_cl.io.srgb_to_linear does it: srgb_to_linear(arr / 255)), or linear floats")
-                from . import io
-                top = float(np.iinfo(img.dtype).max) if img.dtype != np.bool_ else 1.0
-                enc = img.astype(np.float64) / top
-                if enc.ndim == 3 and enc.shape[2] in (3, 4):
-                    col = io.srgb_to_linear(enc[..., :3])
-                    encoded_max = enc[..., :3].max(axis=2)
-                    img = np.concatenate([col, enc[..., 3:]], axis=2) if enc.shape[2] == 4 else col
-                    if enc.shape[2] == 4:
-                        alpha_mode = "straight"
-                else:
-                    img = enc
-            elif encoding == "srgb":
-                from . import io
-                encoded_max = np.asarray(img, np.float64)[..., :3].max(axis=2)
-                col = io.srgb_to_linear(np.asarray(img, np.float64)[..., :3])
-                img = np.concatenate([col, np.asarray(img, np.float64)[..., 3:]], axis=2)
-                if img.shape[2] == 4:
-                    alpha_mode = "straight"
+            srgb = encoding == "srgb"
+            rgba, levels = io.decode_array(image, encoding="srgb" if srgb else "linear",
+                                           alpha_mode="auto" if srgb else alpha_mode, name="from_depth: image")
+            src_name = name
         if highlights:
             opts = dict(highlights) if isinstance(highlights, dict) else {}
-            if encoded_max is None:
-                from . import io
-                a = np.asarray(img, np.float64)
-                encoded_max = io.linear_to_srgb(np.clip(a[..., :3], 0, 1)).max(axis=2)
-            img = np.asarray(img, np.float64).copy()
-            img[..., :3] = rgbd.recover_highlights(img[..., :3], encoded_max, **opts)
-        base = Layer(img, coc=0.0, alpha_mode=alpha_mode, nonfinite=nonfinite, name=src_name)
+            levels = io.srgb_level(rgba) if levels is None else levels
+            rgba = np.array(rgba, np.float64)
+            rgba[..., :3] = rgbd.recover_highlights(rgba[..., :3], levels, **opts)
+        base = Layer(rgba, coc=0.0, nonfinite=nonfinite, name=src_name)
         if isinstance(depth, (str, os.PathLike)):
-            from . import io
             dname = str(depth)
             depth = io.read_depth(depth)
         else:

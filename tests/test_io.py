@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from defocus_cl import io as dio
+from defocus_cl.io import _oiio  # the OpenImageIO calls, where a test makes a write fail
 
 from conftest import require_module  # noqa: E402
 
@@ -343,13 +344,13 @@ def test_failed_write_leaves_existing_file_untouched(tmp_path, monkeypatch):
     dio.write_image(p, np.ones((4, 4, 4), np.float32))
     before = p.read_bytes()
 
-    real = dio._write_oiio
+    real = _oiio.write_oiio
 
     def half_then_fail(path, tmp, items):
         real(path, tmp, items)  # the temporary file is complete...
         raise dio.ImageIOError(f"{path}: simulated failure")  # ...and the run dies before the rename
 
-    monkeypatch.setattr(dio, "_write_oiio", half_then_fail)
+    monkeypatch.setattr(_oiio, "write_oiio", half_then_fail)
     with pytest.raises(dio.ImageIOError, match="simulated"):
         dio.write_image(p, np.zeros((4, 4, 4), np.float32))
     assert p.read_bytes() == before
@@ -360,7 +361,7 @@ def test_failed_write_leaves_existing_file_untouched(tmp_path, monkeypatch):
             fh.write(b"half a file")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(dio, "_write_oiio", interrupted)
+    monkeypatch.setattr(_oiio, "write_oiio", interrupted)
     with pytest.raises(KeyboardInterrupt):
         dio.write_image(p, np.zeros((4, 4, 4), np.float32))
     assert p.read_bytes() == before
@@ -428,3 +429,135 @@ def test_white_disk_png_with_straight_alpha_has_no_dark_fringe_after_blur(tmp_pa
     a = out[..., 3]
     m = a > 1e-3
     np.testing.assert_allclose(out[..., :3][m] / a[m][:, None], 1.0, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# the package's rooms, and arrays held in memory (decode_array)
+# ---------------------------------------------------------------------------
+def test_one_module_of_io_imports_openimageio():
+    import ast
+    from pathlib import Path
+    root = Path(dio.__file__).parent
+    importers = []
+    for path in sorted(root.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split(".")[0] == "OpenImageIO" for n in names):
+                importers.append(path.name)
+    assert importers == ["_oiio.py"]
+
+
+def test_the_choice_lists_are_the_ones_the_readers_check():
+    assert dio.ALPHA_MODES == ("auto", "straight", "premultiplied")
+    assert dio.COLORSPACES == ("auto", "srgb", "linear")
+    with pytest.raises(ValueError, match=r"alpha must be one of \['auto', 'premultiplied', 'straight'\], got 'x'"):
+        dio.read_rows("any.exr", 0, 1, alpha="x")
+    with pytest.raises(ValueError, match=r"colorspace must be one of \['auto', 'linear', 'srgb'\], got 'p3'"):
+        dio.read_parts("any.exr", colorspace="p3")
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_decode_array_of_srgb_codes_is_srgb_to_linear_of_them(dtype):
+    top = np.iinfo(dtype).max
+    rng = np.random.default_rng(3)
+    codes = rng.integers(0, top + 1, (5, 7, 3)).astype(dtype)
+    rgba, levels = dio.decode_array(codes, encoding="srgb")
+    assert rgba.shape == (5, 7, 4) and rgba.dtype == np.float64
+    assert np.array_equal(rgba[..., :3], dio.srgb_to_linear(codes / top))
+    assert np.all(rgba[..., 3] == 1.0)
+    assert np.array_equal(levels, codes.max(axis=2) / top)
+    # floats in [0, 1] are the same values, and encoding them back gives the codes
+    same, same_levels = dio.decode_array(codes / top, encoding="srgb")
+    assert np.array_equal(same, rgba) and np.array_equal(same_levels, levels)
+    assert np.array_equal(np.rint(dio.linear_to_srgb(rgba[..., :3]) * top), codes)
+    # the level an encoded file would hold, from the linear image
+    np.testing.assert_allclose(dio.srgb_level(rgba), levels, atol=1e-12)
+
+
+def test_decode_array_premultiplies_straight_srgb_as_a_png_is_read(tmp_path):
+    codes = np.array([[[255, 128, 0, 128], [10, 200, 30, 0], [40, 40, 40, 255]]], np.uint8)
+    _raw_write(tmp_path / "s.png", codes, "uint8")
+    rgba, levels = dio.decode_array(codes, encoding="srgb")           # "auto": straight
+    np.testing.assert_allclose(rgba, dio.read_image(tmp_path / "s.png"), rtol=1e-6, atol=1e-7)
+    a = codes[..., 3] / 255
+    assert np.array_equal(rgba[..., :3], dio.srgb_to_linear(codes[..., :3] / 255) * a[..., None])
+    assert np.array_equal(levels, codes[..., :3].max(axis=2) / 255)
+    assert np.array_equal(dio.decode_array(codes, encoding="srgb", alpha_mode="straight")[0], rgba)
+
+
+def test_decode_array_undoes_premultiplied_srgb_as_an_associated_tiff_is_read(tmp_path):
+    codes = np.array([[[100, 100, 100, 128], [200, 50, 0, 255], [0, 0, 0, 0]]], np.uint8)
+    _raw_write(tmp_path / "assoc.tif", codes, "uint8", straight=False)
+    rgba, levels = dio.decode_array(codes, encoding="srgb", alpha_mode="premultiplied")
+    np.testing.assert_allclose(rgba, dio.read_image(tmp_path / "assoc.tif"), rtol=1e-6, atol=1e-7)
+    assert levels[0, 0] == pytest.approx(100 / 128)  # the straight colour's level
+
+
+def test_decode_array_of_linear_floats():
+    rgba = np.random.default_rng(1).random((4, 5, 4)).astype(np.float32)
+    out, levels = dio.decode_array(rgba)
+    assert out is rgba and levels is None                               # premultiplied: as it was
+    straight, _ = dio.decode_array(rgba, alpha_mode="straight")
+    assert straight.dtype == np.float32
+    assert np.array_equal(straight[..., :3], rgba[..., :3] * rgba[..., 3:])
+    assert np.array_equal(straight[..., 3], rgba[..., 3])
+    rgb, _ = dio.decode_array(rgba[..., :3].astype(np.float16))
+    assert rgb.dtype == np.float32 and np.all(rgb[..., 3] == 1.0)
+    assert np.array_equal(rgb[..., :3], rgba[..., :3].astype(np.float16).astype(np.float32))
+    grey, _ = dio.decode_array(np.full((2, 3, 1), 0.25))
+    assert grey.dtype == np.float64 and np.all(grey == [0.25, 0.25, 0.25, 1.0])
+    # alpha a hair outside [0, 1] is left for Layer to judge; colour gets it clipped
+    edge = np.array([[[0.5, 0.5, 0.5, 1.0005], [0.5, 0.5, 0.5, -0.0005]]])
+    out, _ = dio.decode_array(edge, alpha_mode="straight")
+    assert out[..., 3].tolist() == [[1.0005, -0.0005]] and out[..., :3].tolist() == [[[0.5] * 3, [0.0] * 3]]
+
+
+def test_decode_array_errors_name_the_input_and_the_value():
+    codes = np.zeros((2, 2, 3), np.uint8)
+    with pytest.raises(TypeError, match=r"photo has dtype uint8; pass encoding='srgb'.*srgb_to_linear"):
+        dio.decode_array(codes, name="photo")
+    with pytest.raises(TypeError, match=r"photo has dtype bool"):
+        dio.decode_array(np.zeros((2, 2, 3), bool), name="photo")
+    with pytest.raises(TypeError, match=r"photo has unsupported dtype complex128"):
+        dio.decode_array(np.zeros((2, 2, 3), complex), name="photo")
+    with pytest.raises(ValueError, match=r"photo must have shape \(H, W, C\).*got shape \(2, 2, 2\)"):
+        dio.decode_array(np.zeros((2, 2, 2), np.uint8), encoding="srgb", name="photo")
+    with pytest.raises(ValueError, match=r"got shape \(2, 2\)"):
+        dio.decode_array(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"encoding must be one of \['linear', 'srgb'\], got 'gamma'"):
+        dio.decode_array(codes, encoding="gamma")
+    with pytest.raises(ValueError, match=r"alpha_mode must be one of \['auto', 'premultiplied', 'straight'\], "
+                                         r"got 'assoc'"):
+        dio.decode_array(codes, encoding="srgb", alpha_mode="assoc")
+
+
+def test_from_depth_takes_what_decode_array_gives():
+    import defocus_cl as dc
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5)
+    codes = np.random.default_rng(2).integers(0, 256, (3, 4, 4)).astype(np.uint8)
+    z = np.full((3, 4), 2.0)
+    alpha_mode = "premultiplied"   # a linear array's convention; sRGB values stay straight
+    s = dc.Scene.from_depth(codes, z, camera=cam, encoding="srgb", alpha_mode=alpha_mode)
+    want = dio.decode_array(codes, encoding="srgb")[0]
+    assert np.array_equal(s.rgbd.rgba, want)                           # what it sliced
+    np.testing.assert_allclose(s.composite(), want, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match=r"from_depth: encoding must be one of \['linear', 'srgb'\], got 'gamma'"):
+        dc.Scene.from_depth(codes, z, camera=cam, encoding="gamma")
+    with pytest.raises(ValueError, match=r"from_depth: alpha_mode must be one of .*got 'assoc'"):
+        dc.Scene.from_depth(codes / 255, z, camera=cam, alpha_mode="assoc")
+
+
+def test_highlights_of_an_array_are_those_of_the_same_image_in_a_file(tmp_path):
+    """The level a highlight is judged by is that of the straight colour, for an array as for
+    a file: semi-transparent premultiplied pixels are not darker than their colour."""
+    import defocus_cl as dc
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5)
+    rng = np.random.default_rng(4)
+    rgba = rng.random((6, 5, 4)).astype(np.float32)
+    rgba[..., :3] *= rgba[..., 3:]
+    dio.write_image(tmp_path / "p.exr", rgba)
+    z = np.full((6, 5), 2.0)
+    from_file = dc.Scene.from_depth(tmp_path / "p.exr", z, camera=cam, highlights=True).rgbd.rgba
+    from_array = dc.Scene.from_depth(rgba, z, camera=cam, highlights=True).rgbd.rgba
+    assert np.array_equal(from_array, from_file)
