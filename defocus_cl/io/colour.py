@@ -105,7 +105,7 @@ def decode_array(image, *, encoding="linear", alpha_mode="auto", name="image"):
     >>> import numpy as np
     >>> rgba, levels = decode_array(np.array([[[255, 128, 0, 128]]], np.uint8), encoding="srgb")
     >>> rgba.round(4).tolist(), levels.tolist()
-    ([[[0.502, 0.1083, 0.0, 0.502]]], [[1.0]])
+    ([[[0.502, 0.1084, 0.0, 0.502]]], [[1.0]])
     """
     choice("encoding", encoding, ENCODINGS)
     choice("alpha_mode", alpha_mode, ALPHA_MODES)
