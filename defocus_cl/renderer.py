@@ -30,6 +30,7 @@ from ._arrays import all_finite, is_device_array
 from .aperture import get_aperture
 from .backends.registry import fall_back, get_backend
 from .errors import KernelBuildError
+from .geometry import Point
 from .options import BOUNDARIES, RAY_MODELS
 from .planner import plan as make_plan
 from .planner.classify import AUTO_TILE, footprint_for
@@ -227,7 +228,7 @@ def _run_pass(be, sc, ap, plan, p):
         hp = img if fp.kind == "identity" else be.convolve(img, fp)
         beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
         oy0, oy1, ox0, ox1 = op.region
-        be.composite(acc, hp, beta, dst=(oy0 - ry0, ox0 - rx0), src=(oy0 - wy0, ox0 - wx0),
+        be.composite(acc, hp, beta, at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(ox0 - wx0, oy0 - wy0),
                      size=(oy1 - oy0, ox1 - ox0))
         if op in live[:keep]:
             convs[op.layer] = hp
@@ -243,8 +244,7 @@ def _run_pass(be, sc, ap, plan, p):
         if keep == 2:
             mask = _estimators(mask, sc.layers[ks[0]].region(p.region)[..., 3])
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
-               origin=(ry0 - wy0, rx0 - wx0), mask=mask,
-               edges="clamp" if plan.boundary == "epc" else "zero",
+               offset=Point(rx0 - wx0, ry0 - wy0), mask=mask, boundary=plan.boundary,
                front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None)
     return acc
 
@@ -284,7 +284,7 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
             continue
         fp = ap.footprint(op.coc)
         h = _normalised(be, q, fp, wshape, plan.boundary)
-        be.add(out, h, dst=(0, 0), src=(ry0 - wy0, rx0 - wx0), size=rshape)
+        be.add(out, h, at=Point(0, 0), src_at=Point(rx0 - wx0, ry0 - wy0), size=rshape)
         del q, h  # one layer step on the device at a time
     return out
 

@@ -11,7 +11,8 @@
  *   hp    the blurred layer, pitch src_pitch; the region starts at (src_x0, src_y0)
  *   beta  floats with hp's layout: the EPC normaliser h * 1_image (read only if has_beta)
  * Work: 2-D range covering (w, h); out-of-range work-items return.
- * No -D switches.  Launched by OpenCLBackend.composite (defocus_cl/backends/opencl_backend.py).
+ * No -D switches.  Launched by OpenCLBackend.composite (defocus_cl/backends/opencl_backend.py)
+ * through cl_launch.COMPOSITE.
  */
 __kernel void composite(__global float4 *acc, const int acc_pitch, const int acc_x0, const int acc_y0,
                         __global const float4 *hp, __global const float *beta,

@@ -14,7 +14,8 @@
  * Launch: 2-D global (>= W, >= H), guarded.
  *
  * -D switches: none.
- * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine.beta.
+ * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine.beta through
+ * cl_launch.CONVOLVE_BETA.
  */
 __kernel void convolve_beta(__global float *dst, int H, int W, int h,
                             __global const float *shi, __global const float *slo)

@@ -31,7 +31,8 @@
  *   DC_NT  1: non-temporal stores (__builtin_nontemporal_store: the layout is
  *          written once and exceeds the caches; skips the read-for-ownership
  *          of every line written); 0 (default): plain stores (GPUs).
- * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._layout.
+ * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine (its layout step) through
+ * cl_launch.CONVOLVE_LAYOUT.
  */
 
 #define DC_TWO_SUM(a, b, s, e) do { s = (a) + (b); float16 bb_ = s - (a); \

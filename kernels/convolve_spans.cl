@@ -65,7 +65,8 @@
  *   DC_CHUNK_OUTER  loop order, above (default 0).
  *   DC_TRIPLE  1: L/hi/lo interleaved (stride 3) and spans; 0 (default): L alone.
  *   DC_BR, DC_BJ  register block rows (2 or 4) and j (1, 2 or 4; default 2 x 1).
- * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine._taps.
+ * Launched by defocus_cl.backends.cl_convolve.ConvolutionEngine (its tap step) through
+ * cl_launch.CONVOLVE_SPANS.
  */
 #ifndef DC_WIDE
 #define DC_WIDE 0

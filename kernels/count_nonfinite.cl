@@ -4,7 +4,8 @@
  *       checked on the device, for images handed over as pyopencl arrays)
  * Buffers: img n = H*W float4 (row-major RGBA); count one int, zeroed by the host.
  * Work: 1-D range over n, rounded up; out-of-range work-items return.
- * No -D switches.  Launched by OpenCLBackend.count_nonfinite (defocus_cl/backends/opencl_backend.py).
+ * No -D switches.  Launched by OpenCLBackend.count_nonfinite (defocus_cl/backends/opencl_backend.py)
+ * through cl_launch.COUNT_NONFINITE.
  */
 __kernel void count_nonfinite(__global const float4 *img, const int n, volatile __global int *count)
 {

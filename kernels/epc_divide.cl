@@ -5,7 +5,9 @@
  *
  * Buffers: hp, out: row-major float4 RGBA, n = H*W pixels (out may alias hp);
  *          beta: n floats, the convolution of the all-ones image with the same kernel.
- * No -D switches.  Launched by OpenCLBackend.epc_divide (defocus_cl/backends/opencl_backend.py).
+ * Work: 1-D range over n, rounded up; out-of-range work-items return.
+ * No -D switches.  Launched by OpenCLBackend.epc_divide (defocus_cl/backends/opencl_backend.py)
+ * through cl_launch.EPC_DIVIDE.
  */
 __kernel void epc_divide(__global float4 *out,
                          __global const float4 *hp,

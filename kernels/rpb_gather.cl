@@ -38,23 +38,26 @@
  *   weights n_samples floats w_s; wsum (an argument) is their sum, taken on the host
  *   front, front_alpha  H*W float4 / H*W float (layer-window coordinates), read only when
  *           front_split != 0 (layer 0 must then be defocused: focus_layer != 0); alpha_plane
- *           (below) makes front_alpha from layer 0.  rpb_gather_pair takes layer 1 alone
+ *           (channels.cl) makes front_alpha from layer 0.  rpb_gather_pair takes layer 1 alone
  *           (layer1) and its convolution (back) instead of the stack
  * -D switches:
  *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
  *                                    exceed the device's constant buffer size)
- *   CLAMP_EDGES (default 0)          0: rays leaving the layers see nothing (zero padding);
- *                                    1: they see the nearest edge pixel (boundary="epc": the
- *                                    scene is taken to continue past the frame)
+ *   BOUNDARY_EPC (default 0)         the render's boundary, the rays' way.  0 (boundary="zero"):
+ *                                    rays leaving the layers see nothing (zero padding);
+ *                                    1 (boundary="epc"): they see the nearest edge pixel (the
+ *                                    scene is taken to continue past the frame; the
+ *                                    convolutions divide by beta instead)
  *   MIN_RATIO_COVERAGE (default 1e-3) below this convolved front coverage front_share
  *                                    keeps the front's colour as it is
- * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py).
+ * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py) through
+ * cl_launch.RPB_GATHER and cl_launch.RPB_GATHER_PAIR (work-group: cl_launch.tile_groups).
  */
 #ifndef SAMPLES_IN_CONSTANT
 #define SAMPLES_IN_CONSTANT 1
 #endif
-#ifndef CLAMP_EDGES
-#define CLAMP_EDGES 0
+#ifndef BOUNDARY_EPC
+#define BOUNDARY_EPC 0
 #endif
 #if SAMPLES_IN_CONSTANT
 #define SAMPLE_SPACE __constant
@@ -64,7 +67,7 @@
 
 inline float4 fetch(__global const float4 *img, const int H, const int W, const int x, const int y)
 {
-#if CLAMP_EDGES
+#if BOUNDARY_EPC
     return img[(size_t)clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
 #else
     return (x >= 0 && x < W && y >= 0 && y < H) ? img[(size_t)y * W + x] : (float4)(0.0f);
@@ -88,7 +91,7 @@ inline float16 fetch4(__global const float4 *img, const int H, const int W, cons
 /* one pixel of an alpha-only plane, zero outside (or its nearest edge pixel) */
 inline float fetch_a(__global const float *a, const int H, const int W, const int x, const int y)
 {
-#if CLAMP_EDGES
+#if BOUNDARY_EPC
     return a[(size_t)clamp(y, 0, H - 1) * W + clamp(x, 0, W - 1)];
 #else
     return (x >= 0 && x < W && y >= 0 && y < H) ? a[(size_t)y * W + x] : 0.0f;
@@ -374,10 +377,3 @@ __kernel void rpb_gather_pair(__global float4 *out,
     store4(out, r, want, xo, yo, out_w, x, y, H, W);
 }
 
-/* The alpha channel of a float4 plane as a float plane (for rpb_gather's front_alpha). */
-__kernel void alpha_plane(__global float *dst, __global const float4 *src, const int n)
-{
-    const size_t i = get_global_id(0);
-    if (i < (size_t)n)
-        dst[i] = src[i].w;
-}

@@ -119,7 +119,7 @@ def main(argv=None) -> int:
             ref = dc.get_backend("numpy").beta((h, w), fp)[..., 0]
             bad += check(f"beta {h}x{w} {fp.aperture}", be.download(be.beta((h, w), fp)), ref)
 
-    # --- every model on tiny scenes (composite, epc_divide, mcb_under, accumulate, rpb_gather)
+    # --- every model on tiny scenes (composite, epc_divide, under, add, rpb_gather, alpha_plane)
     scene_sizes = [(1, 1), (1, 9), (9, 1), (7, 9)] if not args.quick else [(1, 1), (7, 9)]
     for (h, w) in scene_sizes:
         fg = rng.random((h, w, 4))
@@ -136,7 +136,7 @@ def main(argv=None) -> int:
         }
         for sname, sc in scenes.items():
             for model, boundary in (("convolve", "zero"), ("mcb", "zero"), ("mcb", "epc"), ("coombs", "zero"),
-                                    ("coombs", "epc"), ("rpb", "zero"), ("auto", "zero")):
+                                    ("coombs", "epc"), ("rpb", "zero"), ("rpb", "epc"), ("auto", "zero"), ("auto", "epc")):
                 kw = dict(model=model, boundary=boundary, samples=8)
                 ref = dc.render(sc, backend="numpy", **kw)
                 got = dc.render(sc, backend=be, **kw)

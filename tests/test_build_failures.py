@@ -21,7 +21,7 @@ from defocus_cl.backends import cl_devices, cl_runtime, registry
 
 from conftest import IN_CI, rel_l2
 
-BAD_SOURCE = "__kernel void accumulate(__global float4 *dst) { this is not OpenCL C; }\n"
+BAD_SOURCE = "__kernel void add(__global float4 *dst) { this is not OpenCL C; }\n"
 EMPTY_SOURCE = "/* nothing but a helper */\ninline float twice(float x) { return 2.0f * x; }\n"
 
 
@@ -86,7 +86,7 @@ def test_a_kernel_that_does_not_build_is_a_kernel_build_error(fresh, monkeypatch
 def test_a_missing_kernel_is_a_kernel_build_error(fresh):
     be = dc.get_backend("opencl")
     with pytest.raises(dc.KernelBuildError, match="no kernel 'not_there'"):
-        be.rt.kernel("accumulate.cl", "not_there")
+        be.rt.kernel("add.cl", "not_there")
 
 
 @pytest.mark.parametrize("text", [BAD_SOURCE, EMPTY_SOURCE])
@@ -139,13 +139,13 @@ def test_a_compiler_that_aborts_kills_only_the_check_process(fresh, monkeypatch)
     monkeypatch.setenv("DEFOCUS_CL_CHECK_SELFTEST", "abort")
     be = dc.get_backend("opencl")
     with pytest.raises(dc.KernelBuildError, match="SIGABRT"):
-        be.rt.program("accumulate.cl")
+        be.rt.program("add.cl")
     # the verdict is kept: the next process reads it and starts no child
     monkeypatch.delenv("DEFOCUS_CL_CHECK_SELFTEST")
     files = list(fresh.rglob("*.json"))
     assert len(files) == 1
     code = ("import defocus_cl as dc\n"
-            "try:\n    dc.get_backend('opencl').rt.program('accumulate.cl')\n"
+            "try:\n    dc.get_backend('opencl').rt.program('add.cl')\n"
             "except dc.KernelBuildError as e:\n    print('KBE', 'SIGABRT' in str(e))\n")
     env = dict(os.environ, DEFOCUS_CL_CACHE_DIR=str(fresh), DEFOCUS_CL_DEVICE=be.rt.info.spec)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
@@ -154,7 +154,7 @@ def test_a_compiler_that_aborts_kills_only_the_check_process(fresh, monkeypatch)
 
 def test_verdicts_are_per_device_source_and_options(fresh):
     info = dc.get_backend("opencl").rt.info
-    src = cl_runtime.kernel_source("accumulate.cl")
+    src = cl_runtime.kernel_source("add.cl")
     assert cl_devices.build_verdict(info, src, ()) is None
     assert cl_devices.build_verdict(info, src, ("-DUNUSED=1",)) is None
     assert len(list(fresh.rglob("*.json"))) == 2

@@ -225,15 +225,16 @@ def test_plan_and_tables_are_cached(engine):
     assert engine.plan(Gaussian().footprint(3.0)).path == "separable"
 
 
-def test_kernels_build_alone(engine):
-    """Every engine kernel file builds with its defaults and with the CPU options."""
-    for fn, name in [("convolve_spans.cl", "convolve_spans"), ("convolve_layout.cl", "convolve_layout"),
-                     ("convolve_beta.cl", "convolve_beta")]:
-        engine.runtime.kernel(fn, name)
-    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1",))
-    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_WIDE=1", "-DDC_TILE_JB=8"))
-    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_TILE_JB=8", "-DDC_CHUNK_OUTER=1"))
-    engine.runtime.kernel("convolve_spans.cl", "convolve_spans", ("-DDC_TILE_JB=8", "-DDC_TRIPLE=1"))
+def test_register_block_switches_are_read_and_checked(engine):
+    """convolve_spans.cl reads its register-block switches: a block it has no code for fails
+    the build with the kernel's own message, as KernelBuildError (a switch the kernel did not
+    read would build).  The shapes the engine uses build and run in test_tilings and, with the
+    GPU profile's 2 x 1 block, in test_gpu_paths."""
+    from defocus_cl.errors import KernelBuildError
+    for opts, msg in ((("-DDC_BJ=3",), "DC_BJ must be 1, 2 or 4"), (("-DDC_BR=3", "-DDC_WIDE=1"), "DC_BR must be 2 or 4")):
+        with pytest.raises(KernelBuildError, match=msg) as info:
+            engine.runtime.program("convolve_spans.cl", opts)
+        assert info.value.options == opts
 
 
 @pytest.mark.parametrize("tiling", [(4, 4, 1 << 30), (4, 4, 3), (8, 8, 1), (16, 12, 5), (32, 64, 4),

@@ -14,6 +14,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
+
 KERNELS = Path(__file__).resolve().parents[1] / "kernels"
 #: buffers that are short tables, not images: indexing them in int is fine
 TABLES = {"taps", "weights", "tiles", "spans", "tapw", "chunks", "count", "shi", "slo"}
@@ -160,3 +162,79 @@ def test_the_wide_builtin_check_finds_a_bad_kernel():
            "/* vload16( in a comment is fine */\n"
            "float16 g(float16 a, float16 b) { return fmax(a, b); }\n")
     assert _wide_builtin_calls(bad) == [(1, "vload16"), (3, "fmax")]
+
+
+# ---------------------------------------------------------------- launchers and build switches
+SCALARS = {"int": "int32", "uint": "uint32", "float": "float32"}
+
+
+def kernel_signatures(src) -> dict:
+    """``{kernel: [(argument, dtype name or None for a buffer), ...]}`` of every ``__kernel``."""
+    src = re.sub(r"/\*.*?\*/|//[^\n]*", " ", src, flags=re.S)
+    out = {}
+    for m in re.finditer(r"__kernel\s+(?:\w+\s+)*?void\s+(\w+)\s*\(([^)]*)\)", src):
+        args = []
+        for param in (p.strip() for p in m.group(2).split(",")):
+            words = re.findall(r"\w+", param)
+            if "*" in param:
+                args.append((words[-1], None))
+            else:
+                args.append((words[-1], SCALARS.get(words[-2], words[-2])))
+        out[m.group(1)] = args
+    return out
+
+
+def test_every_kernel_has_one_launcher_that_matches_its_signature():
+    """cl_launch declares each ``__kernel`` once, with the source's argument names, order and
+    scalar types (buffers as BUFFER): the argument list lives in the source and in one launcher."""
+    from defocus_cl.backends import cl_launch
+    declared = {(f.name, k): sig for f in sorted(KERNELS.glob("*.cl"))
+                for k, sig in kernel_signatures(f.read_text()).items()}
+    assert set(cl_launch.LAUNCHERS) == set(declared), (sorted(set(declared) - set(cl_launch.LAUNCHERS)),
+                                                        sorted(set(cl_launch.LAUNCHERS) - set(declared)))
+    for key, launcher in cl_launch.LAUNCHERS.items():
+        got = [(n, None if t is cl_launch.BUFFER else np.dtype(t).name) for n, t in launcher.args]
+        assert got == declared[key], key
+
+
+def test_the_signature_reader_reads_qualifiers():
+    src = ("/* __kernel void not_me(int a) */\n__kernel DC_ATTR void k(__global const float4 *restrict a,\n"
+           "  SAMPLE_SPACE const float *w, const int n, float s, volatile __global int *c) {}\n")
+    assert kernel_signatures(src) == {"k": [("a", None), ("w", None), ("n", "int32"), ("s", "float32"),
+                                            ("c", None)]}
+
+
+def switches_read(src) -> set:
+    """Names a kernel source tests or defines with the preprocessor (its ``-D`` switches)."""
+    src = re.sub(r"/\*.*?\*/|//[^\n]*", " ", src, flags=re.S)
+    names = set()
+    for line in re.findall(r"^\s*#\s*(?:if|ifdef|ifndef|elif)\b([^\n]*)", src, flags=re.M):
+        names |= set(re.findall(r"[A-Za-z_]\w*", line)) - {"defined"}
+    return names
+
+
+def unread_switches(options_by_file) -> list:
+    """``(file, switch)`` of every ``-DNAME`` passed to a file that does not read NAME."""
+    bad = []
+    for fname, options in options_by_file:
+        read = switches_read((KERNELS / fname).read_text())
+        for opt in options:
+            name = re.match(r"-D(\w+)", opt)
+            if name and name.group(1) not in read:
+                bad.append((fname, name.group(1)))
+    return sorted(set(bad))
+
+
+def test_every_build_switch_passed_is_read_by_its_kernel():
+    """Every ``-D`` option of every program the package builds (benchmarks/results/
+    kernel_variants.json, both profiles) is a switch its kernel file reads: a misspelt or
+    stale switch would build and change nothing."""
+    import json
+    variants = json.loads((KERNELS.parent / "benchmarks" / "results" / "kernel_variants.json").read_text())
+    assert variants and unread_switches((v["file"], v["options"]) for v in variants) == []
+
+
+def test_the_switch_check_finds_an_unread_switch():
+    assert unread_switches([("convolve_spans.cl", ("-DDC_WIDE=1", "-DDC_TILE_JB=8")),
+                            ("rpb_gather.cl", ("-DBOUNDARY_EPC=1", "-DCLAMP_EDGES=1"))]) == [
+        ("convolve_spans.cl", "DC_TILE_JB"), ("rpb_gather.cl", "CLAMP_EDGES")]

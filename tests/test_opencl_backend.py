@@ -18,9 +18,10 @@ from conftest import REL_L2, rel_l2, require_opencl
 EXPECTED_KERNELS = {
     "composite.cl": {"composite"},
     "epc_divide.cl": {"epc_divide"},
-    "mcb_under.cl": {"mcb_under"},
-    "accumulate.cl": {"accumulate"},
-    "rpb_gather.cl": {"rpb_gather", "rpb_gather_pair", "alpha_plane"},
+    "under.cl": {"under"},
+    "add.cl": {"add"},
+    "rpb_gather.cl": {"rpb_gather", "rpb_gather_pair"},
+    "channels.cl": {"expand_channels", "pack_channels", "alpha_plane"},
     "count_nonfinite.cl": {"count_nonfinite"},
     "convolve_layout.cl": {"convolve_layout"},
     "convolve_spans.cl": {"convolve_spans"},
@@ -107,9 +108,21 @@ def test_injected_context_and_queue_are_used(clb):
 
 
 def test_pyopencl_ctx_is_honoured(clb, monkeypatch):
-    monkeypatch.setenv("PYOPENCL_CTX", "0")
-    rt = cl_runtime.CLRuntime()
-    assert rt.context.devices[0].platform.name == __import__("pyopencl").get_platforms()[0].name
+    """``PYOPENCL_CTX="P"`` (and ``"P:D"``) picks that platform's device, for every platform
+    there is (here PoCL 3.0, Debian's PoCL 3.1 and Intel's CPU runtime), and wins over
+    ``$DEFOCUS_CL_DEVICE`` naming another platform's device."""
+    from defocus_cl.backends import cl_devices
+    cl = cl_devices.import_cl()
+    platforms = cl.get_platforms()
+    for i, plat in enumerate(platforms):
+        want = plat.get_devices()[0]
+        other = platforms[(i + 1) % len(platforms)].get_devices()[0]
+        monkeypatch.setenv(cl_devices.DEVICE_ENV, cl_devices.info_of(other, cl).spec)
+        for ctx in (str(i), f"{i}:0"):
+            monkeypatch.setenv("PYOPENCL_CTX", ctx)
+            dev = cl_runtime.CLRuntime().device
+            assert (dev.platform.name, dev.name, dev.int_ptr) == (plat.name, want.name, want.int_ptr), \
+                (ctx, dev.platform.name, [p.name for p in platforms])
 
 
 def test_one_upload_per_layer_and_one_download_per_render(clb):
@@ -221,7 +234,7 @@ def test_async_transfers_give_the_same_image_and_release_host_copies():
             p = dc.plan(sc, model=model, samples=16, backend=be, max_pass=32)
             assert len(p.passes) == 12         # 3 x 4 passes of 32 px
             imgs.append(dc.execute(p, sc, be))
-            assert be._pending == []          # every host copy was released once its upload ran
+            assert be.mem.pending == []       # every host copy was released once its upload ran
         assert np.array_equal(imgs[0], imgs[1]), model
     out = dc.render(sc, model="coombs", backend=asyn, device_output=True)
-    assert asyn._pending == [] and out.shape == (h, w, 4)
+    assert asyn.mem.pending == [] and out.shape == (h, w, 4)

@@ -1,83 +1,132 @@
-"""The backend protocol: the few primitives every model is written against.
+"""The backend interface: the few primitives every model is written against.
 
 An *image* is a backend-owned handle to an ``(H, W, 4)`` premultiplied RGBA
 array (NumPy float64 array, or an OpenCL float4 buffer).  The renderer
 (:mod:`defocus_cl.renderer`) and the planner use only the methods declared here, so each
-model exists once and nothing asks a backend what it is.  Methods with a body are
-defaults that a backend without asynchronous transfers, device memory or scratch
-buffers (the NumPy reference) simply inherits; a backend subclasses :class:`Backend`
-to get them.
+model exists once and nothing asks a backend what it is.
+
+:class:`Backend` is an abstract base class.  Its primitives (:meth:`~Backend.upload`,
+:meth:`~Backend.download`, :meth:`~Backend.zeros`, :meth:`~Backend.convolve`,
+:meth:`~Backend.beta`, :meth:`~Backend.composite`, :meth:`~Backend.epc_divide`,
+:meth:`~Backend.under`, :meth:`~Backend.add`, :meth:`~Backend.rpb`,
+:meth:`~Backend.describe`) are abstract: a backend that lacks one cannot be made (a
+``TypeError`` names what is missing).  Every method added later has a default here, what a
+backend without asynchronous transfers, device memory or scratch buffers (the NumPy
+reference) does, so a backend written against an earlier release keeps working.
+
+Positions are points ``(x, y)`` (:class:`~defocus_cl.geometry.Point`); sizes and shapes are
+array shapes ``(h, w)``.  ``composite``, ``add`` and ``rpb`` once took their positions as
+``(y, x)`` (``dst=``, ``src=``, ``origin=``) and ``rpb`` its frame-edge choice as
+``edges="zero"|"clamp"``: callers passing those keywords get a ``DeprecationWarning`` and the
+same result, and a backend class that still implements them is called with them (converted;
+one ``DeprecationWarning`` when the class is made).
 
 The registry of backends by name is :mod:`defocus_cl.backends.registry`.
 """
 from __future__ import annotations
 
-from typing import Protocol, Sequence, runtime_checkable
+import abc
+import functools
+import inspect
+import warnings
+import weakref
+from typing import Sequence
 
 import numpy as np
 
 from ..aperture import Footprint
+from ..geometry import Point
+from ..options import BOUNDARIES
+
+__all__ = ["Backend", "MIN_RATIO_COVERAGE", "check_front", "check_boundary", "implements", "members"]
 
 #: ``rpb(front=...)``: below this convolved front coverage its colour is taken as it is,
 #: not rescaled (both backends, and the ``rpb_gather`` kernel's ``-DMIN_RATIO_COVERAGE``)
 MIN_RATIO_COVERAGE = 1e-3
 
+#: ``rpb(edges=)``'s values, deprecated, as ``boundary=`` names them
+EDGES_TO_BOUNDARY = {"zero": "zero", "clamp": "epc"}
 
-@runtime_checkable
-class Backend(Protocol):
+
+class Backend(abc.ABC):
+    """What a backend implements: the primitives below (abstract) and, optionally, the
+    capabilities after them (defaults for a host-memory, synchronous backend).
+
+    A backend sets the class attributes :attr:`name` and :attr:`dtype` and is made available
+    by name through :func:`~defocus_cl.backends.registry.register_backend`.
+    """
+
     name: str
     #: dtype of what :meth:`download` returns
     dtype: np.dtype
 
+    # -- primitives: every backend implements these ------------------------------------
+    @abc.abstractmethod
     def upload(self, rgba: np.ndarray):
         """Host ``(H, W, 4)`` float64 array -> image."""
 
+    @abc.abstractmethod
     def download(self, img) -> np.ndarray:
         """Image -> host ``(H, W, 4)`` array of :attr:`dtype`."""
 
+    @abc.abstractmethod
+    def zeros(self, shape):
+        """A zero image of shape ``(H, W)``."""
+
+    @abc.abstractmethod
     def convolve(self, img, footprint: Footprint):
         """Same-size, zero-padded gather convolution ``h * img`` (all four channels)."""
 
+    @abc.abstractmethod
     def beta(self, shape, footprint: Footprint):
         """The EPC normaliser ``h * 1_image`` for an image of ``shape`` (an opaque handle)."""
 
-    def composite(self, acc, hp, beta=None, *, dst=(0, 0), src=(0, 0), size=None):
+    @abc.abstractmethod
+    def composite(self, acc, hp, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
         """Back-to-front coombs step on a region: ``acc <- hp' + (1 - hp'.a) acc`` with
         ``hp' = hp / beta`` when ``beta`` is given (exactly 0 where ``beta == 0``) and
-        ``hp'.a`` clamped to ``[0, 1]``.  The ``size = (h, w)`` region starts at ``dst``
-        ``(y, x)`` in ``acc`` and at ``src`` in ``hp``/``beta`` (default: all of ``hp``).
-        Returns ``acc``, updated in place."""
+        ``hp'.a`` clamped to ``[0, 1]``.  The region, of shape ``size = (h, w)`` (default: all
+        of ``hp``), starts at the point ``at = (x, y)`` in ``acc`` and at ``src_at = (x, y)``
+        in ``hp`` and ``beta``.  Returns ``acc``, updated in place."""
 
+    @abc.abstractmethod
     def epc_divide(self, hp, beta):
         """``hp / beta`` (exactly 0 where ``beta == 0``), alpha clamped to ``[0, 1]``."""
 
+    @abc.abstractmethod
     def under(self, acc, layer):
         """Front-to-back in-focus step for MCB: returns ``q = (1 - acc.a) layer`` and
         updates ``acc <- acc + q`` in place (``acc`` starts as zeros)."""
 
-    def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
-        """``a += b`` on a region (as in :meth:`composite`), alpha clamped to ``[0, 1]``
-        (MCB's sum of components passes 1 at edges).  Returns ``a``."""
+    @abc.abstractmethod
+    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
+        """``a += b`` on a region (``at``, ``src_at`` and ``size`` as in :meth:`composite`),
+        alpha clamped to ``[0, 1]`` (MCB's sum of components passes 1 at edges).  Returns
+        ``a``."""
 
-    def zeros(self, shape):
-        """A zero image of ``(H, W)``."""
-
+    @abc.abstractmethod
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
-            *, out=None, tiles=None, tile_size: int = 16, origin=(0, 0), mask=None, edges="zero",
+            *, out=None, tiles=None, tile_size: int = 16, offset=Point(0, 0), mask=None, boundary="zero",
             front=None, back=None):
         """Ray gather (docs/design.md, "rpb") over ``layers`` front to back for aperture points ``samples``
-        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps, zero outside the layers.
+        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
         those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
-        ``(y, x)`` looks at layer pixel ``(y, x) + origin`` (layers may carry a halo).  A boolean
-        ``mask`` shaped like ``out`` limits the written pixels further.  ``edges="clamp"``: rays
-        leaving the layers see their edge pixel instead of nothing.
+        ``(x, y)`` looks at layer pixel ``(x, y) + offset`` (``offset`` a point ``(x, y)``: the
+        layers may carry a halo).  A boolean ``mask`` shaped like ``out`` limits the written
+        pixels further.
+
+        ``boundary`` is the render's frame-edge choice (:data:`defocus_cl.BOUNDARIES`), carried
+        out the rays' way: ``"zero"``, rays leaving the layers see nothing; ``"epc"``, they
+        see the layers' nearest edge pixel (the scene is taken to continue past the frame).
+        The convolutions carry out ``"epc"`` differently, dividing by :meth:`beta`
+        (docs/design.md, "auto").
 
         ``front``: ``layers[0]`` (defocused) already convolved with the kernel the ray taps
         converge to (:meth:`~defocus_cl.aperture.Aperture.ray_footprint`), same shape as the
         layers.  The front's colour term is then taken from it and only its alpha is sampled
         (for the layers behind): the same expectation without that term's sampling error, and
-        cheaper rays.  Needs ``edges="zero"``.
+        cheaper rays.  Needs ``boundary="zero"``.
 
         ``back`` (with ``front``, two layers, both defocused): ``layers[1]`` convolved likewise.
         ``mask`` then holds an estimator per pixel: 1 = ``front + E[(1 - A_0) P_1]``, 2 =
@@ -87,10 +136,11 @@ class Backend(Protocol):
         In both forms the alpha channel's front coverage comes from the rays, so a ray bundle
         that ends on opaque layers has coverage 1."""
 
+    @abc.abstractmethod
     def describe(self) -> str:
         """One line naming the backend and its device."""
 
-    # -- with defaults: what a host-memory, synchronous backend does --------------------
+    # -- capabilities, with defaults: what a host-memory, synchronous backend does ---------
     #: images can stay on a device and be handed out as device arrays (``device_output``)
     device_resident: bool = False
 
@@ -106,8 +156,8 @@ class Backend(Protocol):
 
     def scratch_estimate(self, shape, footprint: Footprint) -> dict:
         """Upper bound of the scratch a convolution of a ``shape = (h, w)`` image with
-        ``footprint`` keeps cached, by part (``{"part": bytes}``; one buffer set per part is
-        reused for every size, so the planner takes the largest per part)."""
+        ``footprint`` keeps cached, by buffer (``{"buffer": bytes}``; one buffer set per name is
+        reused for every size, so the planner takes the largest per name)."""
         return {}
 
     @property
@@ -152,8 +202,102 @@ class Backend(Protocol):
         """Pixels of ``img`` with any NaN/Inf channel."""
         return int(np.count_nonzero(~np.isfinite(self.download(img)).all(axis=2)))
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for method, renamed in RENAMED_KEYWORDS.items():
+            impl = cls.__dict__.get(method)
+            if impl is not None and impl not in _adapters:
+                setattr(cls, method, _adapter(cls, method, impl, renamed))
 
-def check_front(front, back, layers, cocs, edges, mask):
+
+def members() -> tuple:
+    """Every public name of :class:`Backend`: the primitives, the capabilities, ``name`` and
+    ``dtype``."""
+    names = set(Backend.__annotations__) | {n for n in vars(Backend) if not n.startswith("_")}
+    return tuple(sorted(names))
+
+
+def implements(obj) -> bool:
+    """Whether ``obj`` is a :class:`Backend` or has every one of its :func:`members` (a
+    duck-typed backend, such as a proxy forwarding to a real one, as the interface accepted
+    when it was a ``typing.Protocol``)."""
+    return isinstance(obj, Backend) or all(hasattr(obj, n) for n in members())
+
+
+# -- deprecated keywords ------------------------------------------------------------------
+def _yx_to_point(v):
+    y, x = v
+    return Point(x, y)
+
+
+def _point_to_yx(v):
+    x, y = v
+    return (y, x)
+
+
+def _edges_to_boundary(v):
+    if v not in EDGES_TO_BOUNDARY:
+        raise ValueError(f"edges must be one of {sorted(EDGES_TO_BOUNDARY)}, got {v!r}")
+    return EDGES_TO_BOUNDARY[v]
+
+
+def _boundary_to_edges(v):
+    return {b: e for e, b in EDGES_TO_BOUNDARY.items()}[check_boundary(v)]
+
+
+#: per method, ``(old keyword, new keyword, old -> new, new -> old, what the new one is)``
+RENAMED_KEYWORDS = {
+    "composite": (("dst", "at", _yx_to_point, _point_to_yx, "a point (x, y)"),
+                  ("src", "src_at", _yx_to_point, _point_to_yx, "a point (x, y)")),
+    "add": (("dst", "at", _yx_to_point, _point_to_yx, "a point (x, y)"),
+            ("src", "src_at", _yx_to_point, _point_to_yx, "a point (x, y)")),
+    "rpb": (("origin", "offset", _yx_to_point, _point_to_yx, "a point (x, y)"),
+            ("edges", "boundary", _edges_to_boundary, _boundary_to_edges, "'zero' or 'epc'; 'clamp' is 'epc'")),
+}
+_adapters = weakref.WeakSet()
+
+
+def _adapter(cls, method, impl, renamed):
+    """``impl`` taking both the current keywords and the deprecated ones of ``renamed``
+    (a caller's deprecated keyword warns and is converted); an ``impl`` written with the
+    deprecated keywords is called with them (one warning, now, for the class)."""
+    try:
+        params = inspect.signature(impl).parameters
+    except (TypeError, ValueError):  # not a plain function: left as it is
+        return impl
+    any_kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    speaks_old = {old for old, new, *_ in renamed if old in params and new not in params and not any_kw}
+    if speaks_old:
+        news = [f"{new}= ({what})" for old, new, _, _, what in renamed if old in speaks_old]
+        warnings.warn(f"{cls.__qualname__}.{method} implements the deprecated keyword(s) "
+                      f"{', '.join(o + '=' for o in sorted(speaks_old))}; implement {', '.join(news)} "
+                      f"instead (the renderer passes those; see defocus_cl.backends.base)",
+                      DeprecationWarning, stacklevel=4)  # the class statement
+
+    @functools.wraps(impl)
+    def call(self, *args, **kw):
+        for old, new, to_new, to_old, what in renamed:
+            if old in kw:
+                if new in kw:
+                    raise TypeError(f"{method}() got both {old}= (deprecated) and {new}=")
+                warnings.warn(f"{method}({old}=) is deprecated: pass {new}= ({what})", DeprecationWarning,
+                              stacklevel=2)
+                kw[new] = to_new(kw.pop(old))
+            if old in speaks_old and new in kw:
+                kw[old] = to_old(kw.pop(new))
+        return impl(self, *args, **kw)
+    _adapters.add(call)
+    return call
+
+
+def check_boundary(boundary) -> str:
+    """``boundary`` when it is one of :data:`defocus_cl.BOUNDARIES`, else a ``ValueError``."""
+    if boundary not in BOUNDARIES:
+        raise ValueError(f"boundary must be one of {list(BOUNDARIES)}, got {boundary!r}")
+    return boundary
+
+
+def check_front(front, back, layers, cocs, boundary, mask):
     """Validate ``rpb(front=..., back=...)`` (see :meth:`Backend.rpb`)."""
     if back is not None:
         if front is None or len(layers) != 2:
@@ -170,8 +314,9 @@ def check_front(front, back, layers, cocs, edges, mask):
         return
     if cocs[0] == 0:
         raise ValueError("rpb front= needs a defocused front layer (cocs[0] != 0); an in-focus one is exact already")
-    if edges != "zero":
-        raise ValueError(f"rpb front= needs edges='zero' (the convolution is zero-padded), got edges={edges!r}")
+    if boundary != "zero":
+        raise ValueError(f"rpb front= needs boundary='zero' (edges='zero'): the convolution is zero-padded, "
+                         f"got boundary={boundary!r}")
     if tuple(front.shape[:2]) != tuple(layers[0].shape[:2]):
         raise ValueError(f"rpb front shape {tuple(front.shape[:2])} differs from the layers' "
                          f"{tuple(layers[0].shape[:2])}")

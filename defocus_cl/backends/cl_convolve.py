@@ -22,7 +22,7 @@ Paths (chosen per footprint, see :meth:`ConvolutionEngine.plan`):
 Both tap paths read a quarter-interleaved, zero-padded copy of the image
 (``kernels/convolve_layout.cl``): aligned float16 loads, no border guards.
 On CPUs the spans kernel works on tiles of 64 j x 32 rows (16 for large footprints) and runs the
-kernel rows in chunks of 16 (see ``_tiling`` and ``kernels/convolve_spans.cl``):
+kernel rows in chunks of 16 (see :meth:`ConvolutionEngine.tiling` and ``kernels/convolve_spans.cl``):
 loads, not arithmetic, bound it, and a chunk keeps the rows in use between
 reuses in L1/L2.  Every path sums each chunk (rows ``|dy|`` in ``ACC_CHUNK``)
 from zero, span sums and weighted taps apart, the disk's equal-weight taps
@@ -43,13 +43,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._cache import LRU
+from .cl_launch import CONVOLVE_BETA, CONVOLVE_LAYOUT, CONVOLVE_SPANS
 from .cl_runtime import round_up
 
 __all__ = ["ConvolutionEngine", "ConvolutionPlan"]
-
-SPANS_FILE = "convolve_spans.cl"
-LAYOUT_FILE = "convolve_layout.cl"
-BETA_FILE = "convolve_beta.cl"
 
 
 # Cost model (time per output pixel, in units of one tap = one aligned float16
@@ -222,9 +219,6 @@ class ConvolutionEngine:
         # 512-bit vectors: CPU devices only
         return ("-DDC_WIDE=1",) if self._is_cpu() else ()
 
-    def _k(self, filename, name, options=()):
-        return self.runtime.kernel(filename, name, options)
-
     def _buffer(self, name, nbytes):
         """Scratch buffer of at least ``nbytes`` (grown, never shrunk)."""
         cur = self._scratch.get(name)
@@ -326,26 +320,17 @@ class ConvolutionEngine:
                 raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
         return H, W
 
-    #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up
-    #: to ``SMALL_HALF`` rows from the centre, up to ``LARGE_HALF`` and beyond; measured on PoCL /
-    #: 2-core Xeon at 2048^2 (CPU time, engines side by side in one process).
-    #: A small footprint's 4x4 item fits L1 as is.  A larger one runs its
-    #: kernel rows in chunks of 16, each chunk swept over all the bands of a
-    #: 64-wide tile (``chunk_outer``: consecutive bands share 15 of
-    #: their 19 input rows in L1/L2; partial sums go back to dst between
-    #: chunks).  Finishing one band at a time instead (2r+4 rows x 6 windows
-    #: per band: 2.7 MB at r=96, out of L2) was 1.5x slower at r=96; chunks of
-    #: 4 / 8 / 32 rows 1.1-1.7x slower; tiles 16 or 32 wide a few % slower.
-    #: Tiles 32 rows tall (16 from LARGE_HALF on) rather than 64: 5-8 % faster at
-    #: r=8..32, 11-19 % at r=48..96 (interleaved A/B on the shared machine, after
-    #: the layout's streaming stores): the partial sums of a shorter tile stay in
-    #: L2 between chunks.
+    #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up to
+    #: ``SMALL_HALF`` rows from the centre, up to ``LARGE_HALF`` and beyond: loads bound the spans
+    #: kernel, so a larger footprint runs its kernel rows in chunks swept over a short, wide
+    #: tile whose input rows and partial sums stay in L1/L2 (measured: benchmarks/bench_conv_tiling.py,
+    #: benchmarks/results/bench_conv_tiling.md).
     SMALL_HALF = 3
     LARGE_HALF = 32
     CPU_TILING = ((4, 4, 1 << 30, 0), (64, 32, 16, 1), (64, 16, 16, 1))
     GPU_TILING = (1, 2, 2 * ACC_CHUNK, 0)
 
-    def _tiling(self, half=0):
+    def tiling(self, half=0):
         """(tile_j, tile_rows, chunk_rows, chunk_outer) of the spans kernel."""
         if self._tiling_arg is not None:
             t = tuple(self._tiling_arg)
@@ -371,26 +356,19 @@ class ConvolutionEngine:
         ACC_CHUNK, or all h + 1 when that is within 1.5 chunks (r=8: one chunk of 9, not 8 + 1:
         a chunk-outer sweep pays a dst round trip per chunk; measured 4-10 % at r=8).  Other
         balancings moved the HDR error (r=32 in chunks of 9: 4.3e-7 against 2.6e-7 in 8s)."""
-        c = min(max(self._tiling(h)[2] // 2, 1), ACC_CHUNK)
+        c = min(max(self.tiling(h)[2] // 2, 1), ACC_CHUNK)
         return h + 1 if 2 * (h + 1) <= 3 * c else c
 
     def _taps(self, lay, hl, dst, H, W, Q, h, pitch, tables, wspan, wait_for, triple=0):
-        tj, tr, _, outer = self._tiling(h)
+        tj, tr, _, outer = self.tiling(h)
         br, bj = self._block()
         opts = self._options() + (f"-DDC_TILE_J={tj}", f"-DDC_CHUNK_OUTER={outer}", f"-DDC_TRIPLE={triple}",
                                   f"-DDC_BR={br}", f"-DDC_BJ={bj}")
-        k = self._k(SPANS_FILE, "convolve_spans", opts)
-        lx, ly = self.runtime.local_size_2d(k, preferred=(1, 1) if self._is_cpu() else (32, 4))
-        gx = round_up(-(-Q // tj), lx)
-        gy = round_up(-(-H // tr), ly)
-        i32 = np.int32
         wsh = np.float32(wspan)
         wsl = np.float32(float(wspan) - float(wsh))
         spans, taps, tapw, chunks, nchunks = tables
-        return k(self.runtime.queue, (gx, gy), (lx, ly), lay, hl, dst,
-                 i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(tr),
-                 spans, wsh, wsl, taps, tapw, chunks, i32(nchunks),
-                 wait_for=wait_for)
+        return CONVOLVE_SPANS(self.runtime, (-(-Q // tj), -(-H // tr)), lay, hl, dst, H, W, Q, h, pitch, tr,
+                              spans, wsh, wsl, taps, tapw, chunks, nchunks, options=opts, wait_for=wait_for)
 
     @staticmethod
     def _layout_geometry(H, W, h):
@@ -416,8 +394,6 @@ class ConvolutionEngine:
 
     def _layout(self, src, H, W, h, want_prefix, wait_for):
         """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
-        # CPUs: streaming stores (the layout is written once, read by the next kernel)
-        k = self._k(LAYOUT_FILE, "convolve_layout", ("-DDC_NT=1",) if self._is_cpu() else ())
         Q, rows, pitch, nbytes = self._layout_geometry(H, W, h)
         if want_prefix:
             # lay, hi, lo interleaved (stride 3): a span end and the taps
@@ -425,11 +401,9 @@ class ConvolutionEngine:
             lay = hl = self._buffer("layout_prefix", 3 * nbytes)
         else:
             lay = hl = self._buffer("layout", nbytes)
-        ls = self.runtime.local_size_1d(k, preferred=4 if self._is_cpu() else 64)
-        i32 = np.int32
-        ev = k(self.runtime.queue, (round_up(rows, ls),), (ls,), src, lay,
-               i32(H), i32(W), i32(Q), i32(h), i32(pitch), i32(rows), i32(1 if want_prefix else 0),
-               wait_for=wait_for)
+        # CPUs: streaming stores (the layout is written once, read by the next kernel)
+        ev = CONVOLVE_LAYOUT(self.runtime, (rows,), src, lay, H, W, Q, h, pitch, rows, int(bool(want_prefix)),
+                             options=("-DDC_NT=1",) if self._is_cpu() else (), wait_for=wait_for)
         return lay, hl, Q, pitch, ev
 
     def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None):
@@ -490,8 +464,4 @@ class ConvolutionEngine:
         b = p.buffers.get("sat")
         if b is None:
             b = p.buffers["sat"] = (self._upload(s_hi), self._upload(s_lo))
-        k = self._k(BETA_FILE, "convolve_beta")
-        lx, ly = self.runtime.local_size_2d(k, preferred=(64, 1) if self._is_cpu() else (16, 16))
-        i32 = np.int32
-        return k(self.runtime.queue, (round_up(W, lx), round_up(H, ly)), (lx, ly), dst,
-                 i32(H), i32(W), i32(h), b[0], b[1], wait_for=wait_for)
+        return CONVOLVE_BETA(self.runtime, (W, H), dst, H, W, h, b[0], b[1], wait_for=wait_for)

@@ -14,11 +14,13 @@ outside the frame.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
 from ..aperture import Footprint
-from .base import MIN_RATIO_COVERAGE, Backend, check_front
+from ..geometry import Point
+from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_front
 
 
 def _pad(img, h):
@@ -96,22 +98,27 @@ def _coverage_ratio(sampled, exact):
     return np.where(ok, sampled / np.where(ok, exact, 1.0), 1.0)
 
 
-def ray_gather(layers, cocs, samples, weights, edges="zero", front=None, back=None, modes=None):
+def ray_gather(layers, cocs, samples, weights, boundary="zero", front=None, back=None, modes=None):
     """Reference ray gather (docs/design.md §3), float64.
 
     ``out = sum_s w_s sum_k T_k(x, s) P_k(x + c_k s) / sum_s w_s`` with
     ``T_k = prod_{j<k} (1 - A_j(x + c_j s))``.  Layers with ``c_k = 0`` are
     factored as ``P_k(x) * sum_s w_s T_k / sum_s w_s``, so an opaque in-focus
-    front layer comes out exactly.  ``edges="zero"``: rays leaving the layers
-    see nothing; ``"clamp"``: they see the nearest edge pixel (the scene is
-    taken to continue past the frame).  ``front``, ``back``, ``modes``: see
+    front layer comes out exactly.  ``boundary="zero"``: rays leaving the layers
+    see nothing; ``"epc"``: they see the nearest edge pixel (the scene is
+    taken to continue past the frame; ``"clamp"``, deprecated, is ``"epc"``).  ``front``, ``back``, ``modes``: see
     ``Backend.rpb`` (the front's colour term from its convolution; with ``back``, per pixel
     ``modes == 2`` takes the complementary estimator ``back - E[A_0 P_1]``).
     """
+    if boundary == "clamp":
+        warnings.warn("ray_gather(boundary='clamp') is deprecated: pass boundary='epc'", DeprecationWarning,
+                      stacklevel=2)
+        boundary = "epc"
+    check_boundary(boundary)
     H, W, _ = layers[0].shape
     reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
     p = int(math.ceil(reach)) + 2
-    if edges == "clamp":
+    if boundary == "epc":
         pads = [None if c == 0 else np.pad(l, ((p, p), (p, p), (0, 0)), mode="edge") for l, c in zip(layers, cocs)]
     else:
         pads = [None if c == 0 else _pad(l, p) for l, c in zip(layers, cocs)]
@@ -172,15 +179,16 @@ class NumpyBackend(Backend):
     def beta(self, shape, footprint):
         return convolve(np.ones(tuple(shape) + (1,)), footprint)
 
-    def composite(self, acc, hp, beta=None, *, dst=(0, 0), src=(0, 0), size=None):
+    def composite(self, acc, hp, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
         h, w = size if size is not None else hp.shape[:2]
-        v = hp[src[0]:src[0] + h, src[1]:src[1] + w]
+        (ax, ay), (sx, sy) = at, src_at
+        v = hp[sy:sy + h, sx:sx + w]
         if beta is not None:
-            b = beta[src[0]:src[0] + h, src[1]:src[1] + w]
+            b = beta[sy:sy + h, sx:sx + w]
             with np.errstate(divide="ignore", invalid="ignore"):
                 v = np.where(b > 0, v / np.where(b > 0, b, 1.0), 0.0)
         a = np.clip(v[..., 3:4], 0.0, 1.0)
-        region = acc[dst[0]:dst[0] + h, dst[1]:dst[1] + w]
+        region = acc[ay:ay + h, ax:ax + w]
         res = (1.0 - a) * region
         res[..., :3] += v[..., :3]
         res[..., 3:4] += a
@@ -198,20 +206,21 @@ class NumpyBackend(Backend):
         acc += q
         return q
 
-    def add(self, a, b, *, dst=(0, 0), src=(0, 0), size=None):
+    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
         h, w = size if size is not None else b.shape[:2]
-        region = a[dst[0]:dst[0] + h, dst[1]:dst[1] + w]
-        region += b[src[0]:src[0] + h, src[1]:src[1] + w]
+        (ax, ay), (sx, sy) = at, src_at
+        region = a[ay:ay + h, ax:ax + w]
+        region += b[sy:sy + h, sx:sx + w]
         np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
-    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, origin=(0, 0),
-            mask=None, edges="zero", front=None, back=None):
-        check_front(front, back, layers, cocs, edges, mask)
+    def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
+            mask=None, boundary="zero", front=None, back=None):
+        check_front(front, back, layers, cocs, check_boundary(boundary), mask)
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         H, W = layers[0].shape[:2]
-        oy, ox = origin
+        ox, oy = offset
         if out is None:
             out = np.zeros((H, W, 4))
         oh, ow = out.shape[:2]
@@ -246,7 +255,7 @@ class NumpyBackend(Backend):
                 if back is not None:  # the estimator choices, in layer-window coordinates of the crop
                     md = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
                     md[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0] = mask[y0:y1, x0:x1]
-                r = ray_gather(crop, list(cocs), samples, weights, edges, fr, bk, md)[
+                r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)[
                     ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
                 if mask is None:
                     out[y0:y1, x0:x1] = r

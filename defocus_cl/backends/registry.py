@@ -16,7 +16,7 @@ import weakref
 from .._cache import LRU
 from ..errors import BackendUnavailableError
 from .._validate import choice
-from .base import Backend
+from .base import Backend, implements
 
 __all__ = ["register_backend", "unregister_backend", "available_backends", "backend_names",
            "unavailable_reason", "get_backend", "fall_back"]
@@ -135,7 +135,7 @@ def get_backend(backend="auto", *, context=None, queue=None, quiet=False, device
     OpenCL one per injected context/queue, so programs are built once.
     """
     if not isinstance(backend, str):
-        if isinstance(backend, Backend):
+        if implements(backend):
             return backend
         raise TypeError(f"backend must be one of {['auto'] + backend_names()} or a backend instance, "
                         f"got {backend!r}")
