@@ -231,7 +231,8 @@ def test_failed_or_interrupted_render_leaves_the_old_output(scene_dir, capsys, m
         raise KeyboardInterrupt
 
     monkeypatch.undo()
-    monkeypatch.setattr(dio, "_write_oiio", interrupted_write)
+    from defocus_cl.io import _oiio  # the one module that talks to OpenImageIO
+    monkeypatch.setattr(_oiio, "write_oiio", interrupted_write)
     rc, _, err = run(["render", scene_dir / "scene.toml", "-o", out, *NP], capsys)
     assert rc == 130
     assert out.read_bytes() == before
