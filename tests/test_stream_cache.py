@@ -47,14 +47,15 @@ def test_scanline_files_are_decoded_once_into_a_tiled_cache(tmp_path, monkeypatc
     dio.write_image(path, img, **kw)
     whole = dio.read_image(path)
     rows = {}
-    real = dio._raw_region
+    from defocus_cl.io import _oiio  # the one module that reads through OpenImageIO
+    real = _oiio.raw_region
 
     def counting(inp, spec, subimage, p, y0, y1, x0, x1):
         if spec.tile_width == 0:  # the scanline file itself (its cache is tiled)
             rows[p] = rows.get(p, 0) + (y1 - y0)
         return real(inp, spec, subimage, p, y0, y1, x0, x1)
 
-    monkeypatch.setattr(dio, "_raw_region", counting)
+    monkeypatch.setattr(_oiio, "raw_region", counting)
     cache = tmp_path / "cache"
     cache.mkdir()
     lay = dc.FileLayer(path, coc=2.0, cache_dir=cache)
