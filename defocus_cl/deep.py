@@ -58,7 +58,7 @@ MAX_SLICES = 10000
 # is the one of RGB-D slicing (defocus_cl.rgbd), imported above and handed on here.
 #: policies for samples whose Z is NaN or not beyond the focal length (zero, negative, too near)
 INVALID_Z = ("drop", "raise")
-_COLOUR = ("R", "G", "B")
+_COLOUR = dio.COLOUR_CHANNELS
 #: the samples :func:`sliced_size` read, kept for the :func:`load_deep` of the same file that
 #: follows it (the command line asks for both): taken out by that load, so held only between
 _READ = LRU(1)

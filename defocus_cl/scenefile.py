@@ -245,8 +245,8 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None, pr
             depth = _number(path, where, "depth", t["depth"], positive=True)
         else:
             coc = _number(path, where, "coc", t["coc"])
-        alpha = _string(path, where, "alpha", t.get("alpha", "auto"), ("auto", "straight", "premultiplied"))
-        cs = _string(path, where, "colorspace", t.get("colorspace", "auto"), ("auto", "srgb", "linear"))
+        alpha = _string(path, where, "alpha", t.get("alpha", "auto"), dio.ALPHA_MODES)
+        cs = _string(path, where, "colorspace", t.get("colorspace", "auto"), dio.COLORSPACES)
         sub = t.get("subimage", 0)
         if isinstance(sub, bool) or not isinstance(sub, int) or sub < 0:
             raise SceneFileError(f"{path}: {where} subimage must be an integer >= 0, got {sub!r}")
