@@ -37,6 +37,7 @@ from ._arrays import is_device_array
 from .camera import ThinLens
 from .geometry import Box
 from .options import NONFINITE
+from .rgbd import DEFAULT_COC_TOLERANCE
 from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, nonzero, placement,
                       storage_dtype)
 from ._validate import choice
@@ -547,7 +548,7 @@ class Scene:
     @classmethod
     def from_depth(cls, image, depth, *, camera: ThinLens, kind="metric", scale=None, baseline=None,
                    focal_px=None, disparity_offset=0.0, near=None, far=None, references=None,
-                   coc_tolerance=0.5, fill=True, encoding=None, alpha_mode="premultiplied",
+                   coc_tolerance=DEFAULT_COC_TOLERANCE, fill=True, encoding=None, alpha_mode="premultiplied",
                    highlights=False, nonfinite="raise", name="rgbd", focus_at=None, progress=None) -> "Scene":
         """A layered scene from a photograph and its per-pixel depth (docs/rgbd.md).
 
@@ -575,7 +576,7 @@ class Scene:
             The camera that renders it (its focus and pixel pitch place the slices).
         coc_tolerance : float
             The largest error, in pixels of blur radius, slicing may add to any pixel
-            (default 0.5): the slices are the fewest that keep it
+            (default :data:`defocus_cl.rgbd.DEFAULT_COC_TOLERANCE`, 0.5): the slices are the fewest that keep it
             (:func:`defocus_cl.rgbd.coc_slices`).
         fill : bool
             Extend each slice under nearer ones across depth edges with its own colour

@@ -68,7 +68,8 @@ except ImportError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
 __all__ = ["SceneFile", "SceneFileError", "load_scene", "is_rgbd", "scene_size", "save_layered_exr",
-           "camera_attributes", "DEFAULT_KEYS", "check_frames", "frame_camera", "file_defaults"]
+           "camera_attributes", "DEFAULT_KEYS", "check_frames", "frame_camera", "file_defaults", "FRAME_FIELD",
+           "frame_fields"]
 
 TOP_KEYS = ("camera", "defaults", "layers", "deep", "rgbd")
 DEEP_KEYS = ("image", "coc_tolerance", "invalid_z", "z_scale")

@@ -64,8 +64,8 @@ def _require_host_memory(what, h, w, n, be, frames=1):
 def _fits_in_memory(args):
     """False (with a note) when ``render``'s frame would not fit the host's memory at once."""
     from ..planner import memory
-    from ..scenefile import frame_size
-    h, w, n = frame_size(args.scene)
+    from ..scenefile import scene_size
+    h, w, n = scene_size(args.scene)
     need, avail = memory.host_need(h, w, n, _backend(args.backend))
     if avail is None or need <= avail:
         return True

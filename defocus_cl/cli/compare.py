@@ -45,8 +45,8 @@ def add_compare(sub):
 
 def cmd_compare(args):
     from .. import _sheet
-    from ..scenefile import frame_size
-    h, w, n = frame_size(args.scene)
+    from ..scenefile import scene_size
+    h, w, n = scene_size(args.scene)
     _require_host_memory(f"compare {args.scene}", h, w, n, _backend(args.backend), frames=len(COMPARE))
     scene, settings, be = _prepared(args)
     row = scene.height // 2 if args.row is None else args.row
