@@ -2,18 +2,15 @@
  *
  * Math.  expand_channels: dst[i] = (src[C i], ..., src[C i + C - 1], 0, ...) -- the C
  * channels of pixel i, the missing ones 0 (what every kernel reads: one float4 per pixel);
- * pack_channels: dst[C i + c] = src[i].s_c for c < C (the inverse: the first C channels);
- * alpha_plane: dst[i] = src[i].w (the alpha channel alone).
+ * pack_channels: dst[C i + c] = src[i].s_c for c < C (the inverse: the first C channels).
  *
- * Buffers.  The C-channel image: n*C float, pixel-interleaved, row-major (alpha_plane: C = 1).
+ * Buffers.  The C-channel image: n*C float, pixel-interleaved, row-major.
  * The RGBA image: n float4.  n = H*W pixels.  Launch: 1-D, global size >= n (guarded).
  *
- * -D switches: none (C is an argument, 1 <= C <= 4), so the file is built once per device
- * whatever the other programs' switches.
- * Launched by defocus_cl.backends.opencl_backend.OpenCLBackend (through cl_launch):
- * expand_channels and pack_channels by upload_channels and download_channels (dc.blur of a
- * (H, W) or (H, W, C < 4) image, so it is not padded on the host); alpha_plane by rpb, for
- * rpb_gather's front_alpha (the rays tap a quarter of the front's bytes).
+ * -D switches: none (C is an argument, 1 <= C <= 4).
+ * Launched by defocus_cl.backends.opencl_backend.OpenCLBackend.upload_channels and
+ * .download_channels (dc.blur of a (H, W) or (H, W, C < 4) image, so it is not padded on
+ * the host), through cl_launch.EXPAND_CHANNELS and cl_launch.PACK_CHANNELS.
  */
 __kernel void expand_channels(__global float4 *dst, __global const float *src, const int n, const int C)
 {
@@ -39,11 +36,4 @@ __kernel void pack_channels(__global float *dst, __global const float4 *src, con
     if (C > 1) p[1] = v.y;
     if (C > 2) p[2] = v.z;
     if (C > 3) p[3] = v.w;
-}
-
-__kernel void alpha_plane(__global float *dst, __global const float4 *src, const int n)
-{
-    const size_t i = get_global_id(0);
-    if (i < (size_t)n)
-        dst[i] = src[i].w;
 }

@@ -38,7 +38,9 @@
  *   weights n_samples floats w_s; wsum (an argument) is their sum, taken on the host
  *   front, front_alpha  H*W float4 / H*W float (layer-window coordinates), read only when
  *           front_split != 0 (layer 0 must then be defocused: focus_layer != 0); alpha_plane
- *           (channels.cl) makes front_alpha from layer 0.  rpb_gather_pair takes layer 1 alone
+ *           (below) makes front_alpha from layer 0: dst[i] = src[i].w, 1-D over H*W.  It
+ *           sits in this file so that the gather's one program build serves it (a program
+ *           of its own cost a cold first render ~0.6 s more on PoCL 3.0).  rpb_gather_pair takes layer 1 alone
  *           (layer1) and its convolution (back) instead of the stack
  * -D switches:
  *   SAMPLES_IN_CONSTANT (default 1)  taps/weights in __constant memory (set 0 when they
@@ -51,7 +53,8 @@
  *   MIN_RATIO_COVERAGE (default 1e-3) below this convolved front coverage front_share
  *                                    keeps the front's colour as it is
  * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py) through
- * cl_launch.RPB_GATHER and cl_launch.RPB_GATHER_PAIR (work-group: cl_launch.tile_groups).
+ * cl_launch.RPB_GATHER and cl_launch.RPB_GATHER_PAIR (work-group: cl_launch.tile_groups), and
+ * alpha_plane through cl_launch.ALPHA_PLANE with the gather's own -D switches.
  */
 #ifndef SAMPLES_IN_CONSTANT
 #define SAMPLES_IN_CONSTANT 1
@@ -377,3 +380,11 @@ __kernel void rpb_gather_pair(__global float4 *out,
     store4(out, r, want, xo, yo, out_w, x, y, H, W);
 }
 
+
+/* The alpha channel of a float4 plane as a float plane (rpb_gather's front_alpha). */
+__kernel void alpha_plane(__global float *dst, __global const float4 *src, const int n)
+{
+    const size_t i = get_global_id(0);
+    if (i < (size_t)n)
+        dst[i] = src[i].w;
+}

@@ -20,8 +20,8 @@ EXPECTED_KERNELS = {
     "epc_divide.cl": {"epc_divide"},
     "under.cl": {"under"},
     "add.cl": {"add"},
-    "rpb_gather.cl": {"rpb_gather", "rpb_gather_pair"},
-    "channels.cl": {"expand_channels", "pack_channels", "alpha_plane"},
+    "rpb_gather.cl": {"rpb_gather", "rpb_gather_pair", "alpha_plane"},
+    "channels.cl": {"expand_channels", "pack_channels"},
     "count_nonfinite.cl": {"count_nonfinite"},
     "convolve_layout.cl": {"convolve_layout"},
     "convolve_spans.cl": {"convolve_spans"},
@@ -238,3 +238,33 @@ def test_async_transfers_give_the_same_image_and_release_host_copies():
         assert np.array_equal(imgs[0], imgs[1]), model
     out = dc.render(sc, model="coombs", backend=asyn, device_output=True)
     assert asyn.mem.pending == [] and out.shape == (h, w, 4)
+
+
+def test_the_ray_shortcut_builds_no_program_of_its_own(clb, rng):
+    """auto's front shortcut launches alpha_plane from the gather's own program (the same file
+    and switches): a render builds each kernel file once, and rpb_gather.cl with one set of
+    switches (a program of its own for alpha_plane cost a cold first render ~0.6 s on PoCL 3.0)."""
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    h, w = 32, 40
+    fg = rng.random((h, w, 4))
+    fg[..., 3] = (np.arange(w) < 18).astype(float)
+    fg[..., :3] *= fg[..., 3:]
+    bg = rng.random((h, w, 4))
+    bg[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(bg, coc=4.0)])
+    be = OpenCLBackend(context=clb.rt.context)
+    p = dc.plan(sc, model="auto", samples=16, backend=be)
+    assert p.ray_front >= 0 and p.ray_pair
+    built = []
+    real = be.rt.program
+
+    def program(filename, options=()):
+        built.append((filename, tuple(options)))
+        return real(filename, options)
+    be.rt.program = program
+    out = dc.execute(p, sc, be)
+    rays = {o for f, o in built if f == "rpb_gather.cl"}
+    assert len(rays) == 1 and "channels.cl" not in {f for f, _ in built}, built
+    kernels = {k for (f, o, k) in be.rt._kernels if f == "rpb_gather.cl"}
+    assert kernels == {"rpb_gather_pair", "alpha_plane"}, kernels
+    assert rel_l2(out, dc.render(sc, model="auto", samples=16, backend="numpy")) <= REL_L2["opencl"]

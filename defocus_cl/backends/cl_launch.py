@@ -121,7 +121,7 @@ EXPAND_CHANNELS = Launcher("channels.cl", "expand_channels", (("dst", BUFFER), (
                                                               ("C", I32)))
 PACK_CHANNELS = Launcher("channels.cl", "pack_channels", (("dst", BUFFER), ("src", BUFFER), ("n", I32),
                                                           ("C", I32)))
-ALPHA_PLANE = Launcher("channels.cl", "alpha_plane", (("dst", BUFFER), ("src", BUFFER), ("n", I32)))
+ALPHA_PLANE = Launcher("rpb_gather.cl", "alpha_plane", (("dst", BUFFER), ("src", BUFFER), ("n", I32)))
 
 _RAYS_HEAD = (("out", BUFFER), ("tiles", BUFFER), ("n_tiles", I32), ("tile_size", I32), ("layers", BUFFER),
               ("taps", BUFFER), ("weights", BUFFER), ("n_samples", I32), ("wsum", F32))

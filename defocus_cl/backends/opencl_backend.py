@@ -263,7 +263,8 @@ class OpenCLBackend(Backend):
                                                          dtype=np.uint8))
         if front is not None:
             front_alpha = self.mem.new((H, W), np.float32)
-            K.ALPHA_PLANE(self.rt, (plane,), front_alpha.data, layers[0].data, plane)
+            # from the program built for the gather (its options): no build of its own
+            K.ALPHA_PLANE(self.rt, (plane,), front_alpha.data, layers[0].data, plane, options=options)
             front_d, front_alpha_d = front.data, front_alpha.data
         else:
             front_d, front_alpha_d = mask_d.data, mask_d.data  # not read
