@@ -208,7 +208,7 @@ def _layer_progress(progress, k, n, name):
                                                   f"scanning layer {k + 1}/{n} {name!r}")
 
 
-def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None, progress=None):
+def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None, progress=None, rgbd=None):
     try:
         with open(path, "rb") as fh:
             doc = _toml.load(fh)
@@ -220,6 +220,11 @@ def _load_toml(path, stream=False, nonfinite=None, headers=False, frame=None, pr
     if "deep" in doc:
         return _load_deep_toml(path, doc, headers, frame)
     base = os.path.dirname(os.path.abspath(path))
+    if rgbd:
+        if "rgbd" not in doc or not isinstance(doc["rgbd"], dict):
+            raise SceneFileError(f"{path}: {', '.join(sorted(rgbd))} apply to a photo with a depth map, and this "
+                                 "scene file has no [rgbd] table")
+        doc = dict(doc, rgbd={**doc["rgbd"], **rgbd})
     if "rgbd" in doc:
         return _load_rgbd(path, doc, base, nonfinite, headers, frame)
 
@@ -652,7 +657,7 @@ def file_defaults(path, frame=None) -> dict:
     return _dispatch(path, headers="meta", frame=frame)[1]
 
 
-def load_scene(path, *, stream=False, nonfinite=None, frame=None, progress=None) -> SceneFile:
+def load_scene(path, *, stream=False, nonfinite=None, frame=None, progress=None, rgbd=None) -> SceneFile:
     """Load a ``.toml`` scene file or a layered ``.exr`` as a :class:`SceneFile`.
 
     ``stream=True``: the layers are :class:`~defocus_cl.FileLayer` objects (one per image
@@ -666,8 +671,12 @@ def load_scene(path, *, stream=False, nonfinite=None, frame=None, progress=None)
     their headers), the camera -- runs for every layer before any pixel is read.
 
     ``frame``: the frame of a sequence (a TOML file's ``%04d`` images and
-    ``[[camera.keys]]``; see the module docs); a layered EXR is the same at every frame."""
-    return _dispatch(path, stream=stream, nonfinite=nonfinite, frame=frame, progress=progress)
+    ``[[camera.keys]]``; see the module docs); a layered EXR is the same at every frame.
+
+    ``rgbd``: ``[rgbd]`` keys that override the file's own, checked as the file's are
+    (``{"highlights": True, "fill": False}``: the CLI's ``--highlights`` and ``--no-fill``);
+    only for a file with an ``[rgbd]`` table."""
+    return _dispatch(path, stream=stream, nonfinite=nonfinite, frame=frame, progress=progress, rgbd=rgbd)
 
 
 def _is_deep(path):
@@ -741,7 +750,10 @@ def _dispatch(path, **kw):
     ext = os.path.splitext(path)[1].lower()
     if ext == ".toml":
         return _load_toml(path, kw.get("stream", False), _nonfinite(path, kw.get("nonfinite")), kw.get("headers"),
-                          kw.get("frame"), kw.get("progress"))
+                          kw.get("frame"), kw.get("progress"), kw.get("rgbd"))
+    if kw.get("rgbd"):
+        raise SceneFileError(f"{path}: {', '.join(sorted(kw['rgbd']))} apply to a photo with a depth map (a .toml "
+                             "scene file's [rgbd] table), not to a layered .exr")
     if ext == ".exr":
         if _is_deep(path):
             return _load_deep(path, None, {}, kw.get("headers"))

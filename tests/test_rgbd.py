@@ -448,3 +448,49 @@ def test_rgbd_sequence_sweeps_with_keyed_focus_and_names_a_missing_frame(photo, 
     err = capsys.readouterr().err
     assert "frame 3" in err and "photo.0003.png" in err
     assert not list(photo.glob("more.*"))
+
+
+@pytest.mark.parametrize("flag", ["--highlights", "--no-fill"])
+def test_rgbd_flags_apply_to_a_photo_with_depth_and_to_an_rgbd_scene_file(photo, flag, capsys):
+    """``--highlights`` and ``--no-fill`` change the render of a photo given with ``--depth``
+    and of the same photo given by a scene file's ``[rgbd]`` table, alike (the table was
+    refused them); a layered scene file still refuses them."""
+    from defocus_cl import cli
+    img = dc.io.read_image(photo / "photo.png")[..., :3]
+    img[2:6, 2:20] = 1.0   # clipped highlights, for --highlights to recover
+    dc.io.write_image(photo / "photo.png", img, bits=8)
+    (photo / "scene.toml").write_text(
+        '[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\n\n'
+        '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\nfocus_at = [2, 2]\n')
+    depth_form = ["render", str(photo / "photo.png"), "--depth", str(photo / "depth.exr"), "--focus-at", "2,2",
+                  *CAMFLAGS]
+    file_form = ["render", str(photo / "scene.toml"), "--backend", "numpy"]
+    out = {}
+    for name, args in (("depth", depth_form), ("file", file_form)):
+        for with_flag in (False, True):
+            path = photo / f"{name}{int(with_flag)}.exr"
+            assert cli.main(args + ["-o", str(path)] + ([flag] if with_flag else [])) == 0, capsys.readouterr().err
+            out[name, with_flag] = dc.io.read_image(path)
+    assert np.array_equal(out["depth", True], out["file", True])
+    assert np.array_equal(out["depth", False], out["file", False])
+    assert np.abs(out["file", True] - out["file", False]).max() > 1e-3   # the flag did something
+    layered = photo / "layers.toml"
+    layered.write_text('[[layers]]\nimage = "photo.png"\ncoc = 1.0\n')
+    assert cli.main(["render", str(layered), "-o", str(photo / "x.exr"), flag, "--backend", "numpy"]) == 1
+    assert "apply to a photo with --depth" in capsys.readouterr().err
+    assert cli.main(file_form + ["-o", str(photo / "y.exr"), "--depth-kind", "inverse"]) == 1
+    assert "[rgbd] table" in capsys.readouterr().err
+
+
+def test_load_scene_rgbd_overrides_are_checked_like_the_files_keys(photo):
+    from defocus_cl.scenefile import SceneFileError
+    (photo / "scene.toml").write_text(
+        '[camera]\nfocal_length = 0.05\nf_number = 2\npixel_pitch = 1e-5\nfocus_distance = 2\n\n'
+        '[rgbd]\nimage = "photo.png"\ndepth = "depth.exr"\n')
+    with pytest.raises(SceneFileError, match="highlights must be true or false"):
+        dc.load_scene(photo / "scene.toml", rgbd={"highlights": "yes"})
+    with pytest.raises(SceneFileError, match="unknown key 'blur'"):
+        dc.load_scene(photo / "scene.toml", rgbd={"blur": 3})
+    (photo / "layers.toml").write_text('[[layers]]\nimage = "photo.png"\ncoc = 1.0\n')
+    with pytest.raises(SceneFileError, match="no \\[rgbd\\] table"):
+        dc.load_scene(photo / "layers.toml", rgbd={"fill": False})

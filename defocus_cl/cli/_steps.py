@@ -18,7 +18,18 @@ from ._flags import _pointed_focus, _settings
 
 def _load(path, stream=False, args=None, frame=None, progress=None):
     from ..scenefile import load_scene
-    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), frame=frame, progress=progress)
+    return load_scene(path, stream=stream, nonfinite=getattr(args, "nonfinite", None), frame=frame, progress=progress,
+                      rgbd=_rgbd_overrides(args))
+
+
+def _rgbd_overrides(args):
+    """The ``[rgbd]`` keys a command's flags override (``--highlights``, ``--no-fill``), or None."""
+    out = {}
+    if getattr(args, "highlights", False):
+        out["highlights"] = True
+    if getattr(args, "no_fill", False):
+        out["fill"] = False
+    return out or None
 
 
 def _camera_for(scene, args, source, *, focus=None):

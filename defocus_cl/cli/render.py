@@ -95,8 +95,9 @@ def _close_file_layers(scene):
 def cmd_render(args):
     if getattr(args, "depth", None) is not None:
         return render_rgbd(args)
-    check_no_rgbd_flags(args)
-    if is_rgbd_file(args.scene):
+    rgbd_file = is_rgbd_file(args.scene)
+    check_no_rgbd_flags(args, rgbd_file=rgbd_file)
+    if rgbd_file:
         if args.stream or _on_cluster(args):
             raise CLIError(f"{args.scene}: --stream and --workers/--scheduler read layer files region by region; "
                            "an [rgbd] photo is sliced in memory")

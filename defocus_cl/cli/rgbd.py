@@ -48,10 +48,17 @@ def add_rgbd_options(p):
     g.add_argument("--pixel-pitch", type=_positive_float, metavar="M", help="pixel pitch, metres")
 
 
-def check_no_rgbd_flags(args):
-    """Refuse the flags of a photo with a depth map on a command without ``--depth``."""
+def check_no_rgbd_flags(args, *, rgbd_file=False):
+    """Refuse the flags of a photo with a depth map on a command without ``--depth``.  On a
+    scene file with an ``[rgbd]`` table (``rgbd_file``) ``--highlights`` and ``--no-fill``
+    apply (they override its keys); the depth and camera flags are the table's own keys."""
     used = [f"--{a.replace('_', '-')}" for a, _ in _RGBD_FLAGS + tuple((c, c) for c in _CAMERA_FLAGS)
             if getattr(args, a, None) is not None]
+    if rgbd_file:
+        if used:
+            raise CLIError(f"{args.scene}: {', '.join(used)} apply to a photo with --depth FILE; this scene file's "
+                           "[rgbd] table and [camera] give them")
+        return
     used += ["--no-fill"] if getattr(args, "no_fill", False) else []
     used += ["--highlights"] if getattr(args, "highlights", False) else []
     if used:
