@@ -13,9 +13,11 @@ pyopencl nor OpenImageIO.
 """
 from ._version import __version__
 from .aperture import Aperture, Disk, Gaussian, ImageAperture, Polygon, get_aperture
+from .backends.base import Backend
 from .backends.registry import available_backends, get_backend, register_backend, unregister_backend
 from .camera import ThinLens
 from .fitting import FitResult, fit
+from .geometry import Box, Point
 from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
 from .options import BOUNDARIES, MODELS
 from .planner import Plan, plan
@@ -24,7 +26,7 @@ from .scene import FileLayer, LazyLayer, Layer, Scene
 from .stream import render_to_file
 
 __all__ = ["ThinLens", "Layer", "LazyLayer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
-           "available_backends", "get_backend", "register_backend", "unregister_backend",
+           "Backend", "available_backends", "get_backend", "register_backend", "unregister_backend", "Box", "Point",
            "fit", "FitResult", "Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]

@@ -1,5 +1,5 @@
-"""The renderer: the defocus models of docs/design.md §3, written once against the backend
-protocol (:class:`~defocus_cl.backends.base.Backend`).
+"""The renderer: the defocus models of docs/design.md §3, written once against the abstract
+backend class (:class:`~defocus_cl.backends.base.Backend`).
 
 ``P_k`` premultiplied colour (+ alpha in channel 3), ``h_k`` the footprint of
 radius ``|c_k|``, layers front (0) to back (n-1):

@@ -116,8 +116,8 @@ def test_bad_shortcut_arguments_name_the_problem(backend):
     layers = [be.upload(l.rgba) for l in sc.layers]
     s, w = Disk().samples(8)
     f = be.convolve(layers[0], Disk().ray_footprint(C_FRONT))
-    with pytest.raises(ValueError, match="edges='zero'"):
-        be.rpb(layers, sc.cocs, s, w, front=f, edges="clamp")
+    with pytest.raises(ValueError, match="boundary='zero'"):
+        be.rpb(layers, sc.cocs, s, w, front=f, boundary="epc")
     with pytest.raises(ValueError, match="defocused front"):
         be.rpb(layers, [0.0, C_BACK], s, w, front=f)
     with pytest.raises(ValueError, match="needs front="):
