@@ -9,7 +9,7 @@ Run:  python benchmarks/bench_rgbd.py [--size 256] [--samples 2048] [--cost-size
    to the float tolerance; inside them, PSNR with the fill and without it.
 2. **Seams.**  A textured plane tilted through depth (coc from -10 px at the left edge to
    +20.75 px at the right) from its RGB-D image, against its exact thin-lens image
-   (tests/rgbd_truth.py: every aperture ray solved against the plane; sunflower disk
+   (tests/_support/rgbd_truth.py: every aperture ray solved against the plane; sunflower disk
    samples with R2 sensor offsets).  PSNR over the pixels whose rays all meet the plane
    inside the frame (elsewhere the truth needs texture the image does not hold), and over
    the whole frame; with the default tolerance (0.5 px) and against naive binary slicing
@@ -37,7 +37,7 @@ TOP = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(TOP / "tests"))
 
 import defocus_cl as dc  # noqa: E402
-import rgbd_truth as rt  # noqa: E402
+from _support import rgbd_truth as rt  # noqa: E402
 
 CAM = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=1e-5)
 

@@ -105,6 +105,65 @@ def backend(request):
     return request.param
 
 
+def new_opencl_backend(profile=None):
+    """A fresh OpenCL backend on the device under test (required under CI=true) with the
+    launch shapes of ``profile``: None, the device's own; ``"gpu"`` (or ``"gpu,LIMIT=V"``),
+    a GPU's, on whatever device runs the tests."""
+    require_opencl()
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    return OpenCLBackend(profile=profile)
+
+
+@pytest.fixture
+def opencl_backend():
+    """The registry's OpenCL backend, the one ``render(backend="opencl")`` uses (required
+    under CI=true)."""
+    require_opencl()
+    import defocus_cl as dc
+    return dc.get_backend("opencl")
+
+
+@pytest.fixture(params=["device", "gpu"])
+def opencl_profiled(request):
+    """A fresh OpenCL backend with the device's own launch shapes, then with a GPU's."""
+    return new_opencl_backend(None if request.param == "device" else "gpu")
+
+
+#: the camera and the two layers (``fg`` at 1 m over ``bg`` at 6 m) of the tests' scene files
+TWO_LAYER_TOML = """
+[camera]
+focal_length = 0.05
+f_number = 2.0
+focus_distance = 2.0
+pixel_pitch = 2e-4
+{keys}
+[defaults]
+{defaults}
+
+[[layers]]
+name = "fg"
+image = "{fg}"
+depth = 1.0
+
+[[layers]]
+name = "bg"
+image = "{bg}"
+depth = 6.0
+"""
+
+
+def write_two_layer_scene(folder, fg, bg, *, fg_name="fg.png", bg_name="bg.exr", defaults='model = "coombs"',
+                          keys="", name="scene.toml"):
+    """Write ``fg`` and ``bg`` (premultiplied RGBA) as image files in ``folder`` and a scene
+    file over them (:data:`TWO_LAYER_TOML`); returns the scene file's path."""
+    from defocus_cl import io as dio
+    dio.write_image(folder / fg_name, fg)
+    dio.write_image(folder / bg_name, bg)
+    path = folder / name
+    path.write_text(TWO_LAYER_TOML.format(fg=fg_name, bg=bg_name, defaults=defaults, keys=keys))
+    return path
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20070101)

@@ -14,7 +14,7 @@ from defocus_cl import cli
 from defocus_cl import io as dio
 from defocus_cl.scenefile import SceneFileError
 
-from conftest import IN_CI, require_module  # noqa: E402
+from conftest import IN_CI, require_module, write_two_layer_scene  # noqa: E402
 
 require_module("OpenImageIO")
 
@@ -30,29 +30,7 @@ def scene_dir(tmp_path):
     bg = np.random.default_rng(0).random((h, w, 4)).astype(np.float32)
     bg[..., 3] = 1.0
     bg[2, 9, :3] = 1e7
-    dio.write_image(tmp_path / "fg.png", fg)
-    dio.write_image(tmp_path / "bg.exr", bg)
-    (tmp_path / "scene.toml").write_text("""
-[camera]
-focal_length = 0.05
-f_number = 2.0
-focus_distance = 2.0
-pixel_pitch = 2e-4
-
-[defaults]
-model = "mcb"
-boundary = "epc"
-
-[[layers]]
-name = "fg"
-image = "fg.png"
-depth = 1.0
-
-[[layers]]
-name = "bg"
-image = "bg.exr"
-depth = 6.0
-""")
+    write_two_layer_scene(tmp_path, fg, bg, defaults='model = "mcb"\nboundary = "epc"')
     (tmp_path / "coc.toml").write_text("""
 [[layers]]
 image = "fg.png"

@@ -6,10 +6,10 @@ host's features (AVX-512 on a Zen 4 EPYC) but compiles kernels for the core LLVM
 crosses two calling conventions: the process aborted in LLVM ("Do not know how to scalarize
 this operator's operand"), or the vector's upper half came back as garbage.
 
-``tests/abi_probe.py`` says whether this host has the fault (``garbled``) or not (``intact``:
+``tests/_support/abi_probe.py`` says whether this host has the fault (``garbled``) or not (``intact``:
 an Intel core LLVM 14 knows, or a host without AVX-512, where library and target agree).
 Either way every model x aperture kind x boundary x profile must render within 1e-6 of NumPy
-in two fresh processes, the second from PoCL's kernel cache (``tests/render_every_model.py``);
+in two fresh processes, the second from PoCL's kernel cache (``tests/_support/render_every_model.py``);
 the test says which case it ran.  The fault cannot be made on a host that lacks it: QEMU's
 TCG has no AVX-512 (PoCL then loads its AVX2 library), PoCL 3.0 takes no CPU name and refuses
 target flags, and swapping its AVX-512 library for the AVX2 one on this host removes the
@@ -67,7 +67,7 @@ def test_every_model_renders_on_pypi_pocl_whatever_the_cpu(tmp_path):
     env = dict(os.environ, DEFOCUS_CL_CACHE_DIR=str(tmp_path / "verdicts"))
     env.pop("PYOPENCL_CTX", None)
     env.pop("DEFOCUS_CL_DEVICE", None)
-    probe = _run([str(HERE / "abi_probe.py"), spec], dict(env, POCL_KERNEL_CACHE="0"))
+    probe = _run([str(HERE / "_support" / "abi_probe.py"), spec], dict(env, POCL_KERNEL_CACHE="0"))
     # (its verdict is what counts: PoCL 3.0 may abort at interpreter exit after printing it)
     assert probe.stdout.split()[:1] in (["garbled"], ["intact"]), \
         f"the probe died: {probe.returncode} {probe.stdout!r} {probe.stderr[-500:]!r}"
@@ -76,7 +76,7 @@ def test_every_model_renders_on_pypi_pocl_whatever_the_cpu(tmp_path):
     print(f"{spec}: {how}: {probe.stdout.strip()}")
     env["POCL_CACHE_DIR"] = str(tmp_path / "pocl-cache")
     for run in ("empty kernel cache", "PoCL's kernel cache"):
-        res = _run([str(HERE / "render_every_model.py"), spec], env)
+        res = _run([str(HERE / "_support" / "render_every_model.py"), spec], env)
         tail = res.stdout[-1500:] + res.stderr[-1500:]
         assert res.returncode == 0, f"{run} ({how}): exit {res.returncode}\n{tail}"
         assert re.search(r"^80 passed, 0 failed", res.stdout, re.M), tail

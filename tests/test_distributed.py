@@ -20,7 +20,7 @@ from defocus_cl.scene import FileLayer, Layer, Scene
 from defocus_cl.scenefile import SceneFileError, load_scene
 from defocus_cl.stream import render_to_file as serial_stream
 
-from conftest import require_module, require_opencl  # noqa: E402
+from conftest import TWO_LAYER_TOML, require_module, require_opencl, write_two_layer_scene  # noqa: E402
 
 require_module("OpenImageIO")
 require_module("distributed")
@@ -29,26 +29,9 @@ from defocus_cl import distributed as dd  # noqa: E402
 
 OCL = ["--backend", "opencl"]
 
-SCENE = """
-[camera]
-focal_length = 0.05
-f_number = 2.0
-focus_distance = 2.0
-pixel_pitch = 2e-4
-{keys}
-[defaults]
-model = "coombs"
-
-[[layers]]
-name = "fg"
-image = "{fg}"
-depth = 1.0
-
-[[layers]]
-name = "bg"
-image = "bg.exr"
-depth = 6.0
-"""
+def _scene_text(fg, keys=""):
+    """The tests' two-layer scene file over ``fg`` (a file or a ``%04d`` sequence) and ``bg.exr``."""
+    return TWO_LAYER_TOML.format(fg=fg, bg="bg.exr", defaults='model = "coombs"', keys=keys)
 
 
 def _layers(h, w, seed=0):
@@ -72,9 +55,7 @@ def client():
 @pytest.fixture()
 def scene_dir(tmp_path):
     fg, bg = _layers(64, 72)
-    dio.write_image(tmp_path / "fg.exr", fg)
-    dio.write_image(tmp_path / "bg.exr", bg)
-    (tmp_path / "scene.toml").write_text(SCENE.format(fg="fg.exr", keys=""))
+    write_two_layer_scene(tmp_path, fg, bg, fg_name="fg.exr")
     return tmp_path
 
 
@@ -100,14 +81,14 @@ def test_camera_keys_interpolate_in_inverse_distance_and_hold(tmp_path):
     dio.write_image(tmp_path / "bg.exr", bg)
     keys = ("[[camera.keys]]\nframe = 10\nfocus_distance = 1.0\n"
             "[[camera.keys]]\nframe = 20\nfocus_distance = 4.0\nf_number = 4.0\n")
-    (tmp_path / "s.toml").write_text(SCENE.format(fg="fg.exr", keys=keys))
+    (tmp_path / "s.toml").write_text(_scene_text("fg.exr", keys))
     at = {f: load_scene(tmp_path / "s.toml", frame=f).camera for f in (5, 10, 15, 20, 30)}
     assert at[5].focus_distance == at[10].focus_distance == 1.0  # held before the first key
     assert at[30].focus_distance == at[20].focus_distance == 4.0  # and after the last
     assert at[15].focus_distance == pytest.approx(1 / (0.5 / 1.0 + 0.5 / 4.0))  # halfway in 1/d: 1.6 m
     assert at[15].f_number == 4.0 and at[15].focal_length == 0.05  # f_number keyed once: held
     assert load_scene(tmp_path / "s.toml").camera.focus_distance == 2.0  # no frame: the [camera]
-    (tmp_path / "bad.toml").write_text(SCENE.format(fg="fg.exr", keys="[[camera.keys]]\nfocus_distance = 1.0\n"))
+    (tmp_path / "bad.toml").write_text(_scene_text("fg.exr", "[[camera.keys]]\nfocus_distance = 1.0\n"))
     with pytest.raises(SceneFileError, match=r"camera.keys\[0\] needs frame"):
         load_scene(tmp_path / "bad.toml")
 
@@ -143,7 +124,7 @@ def test_sequence_frames_and_keys_on_the_cluster_equal_serial(tmp_path, client, 
     dio.write_image(tmp_path / "bg.exr", bg)
     keys = ("[[camera.keys]]\nframe = 1001\nfocus_distance = 1.2\n"
             "[[camera.keys]]\nframe = 1003\nfocus_distance = 5.0\n")
-    (tmp_path / "seq.toml").write_text(SCENE.format(fg="fg.%04d.exr", keys=keys))
+    (tmp_path / "seq.toml").write_text(_scene_text("fg.%04d.exr", keys))
     a, b = tmp_path / "a" / "o.%04d.exr", tmp_path / "b" / "o.%04d.exr"
     assert cli.main(["sweep", str(tmp_path / "seq.toml"), "--frames", "1001-1003", "-o", str(a), *OCL]) == 0
     sc = load_scene(tmp_path / "seq.toml", frame=1002).scene
@@ -284,7 +265,7 @@ def test_bad_input_on_a_worker_fails_once_with_the_serial_error(tmp_path, client
             fg[5, 5] = [np.nan, 0.0, 0.0, 1.0]  # NaN colour where alpha > 0: refused on load
         dio.write_image(tmp_path / f"fg.{f:04d}.exr", fg)
     dio.write_image(tmp_path / "bg.exr", bg)
-    (tmp_path / "seq.toml").write_text(SCENE.format(fg="fg.%04d.exr", keys=""))
+    (tmp_path / "seq.toml").write_text(_scene_text("fg.%04d.exr", ""))
     base = ["sweep", str(tmp_path / "seq.toml"), "--frames", "1-3", *OCL]
     assert cli.main(base + ["-o", str(tmp_path / "a" / "o.%d.exr")]) == 1
     serial_err = capsys.readouterr().err.strip().splitlines()[-1]

@@ -4,7 +4,7 @@ Eq. 3.5 as written divides the blurred front layer by its own alpha map,
 ``EPC = (h * P_f) / alpha`` with ``alpha = h * A_f``, and composites
 ``alpha * EPC + (1 - alpha) * C``.  The shipped models use the division-free
 form ``h * P_f + (1 - alpha) C`` (docs/design.md §3), which is the same in exact
-arithmetic.  Here the literal form (``coombs_literal`` in ``tests/literal_epc.py``)
+arithmetic.  Here the literal form (``coombs_literal`` in ``tests/_support/literal_epc.py``)
 runs on a scene whose front layer has constant straight colour and alpha in
 bands of ``10**-k`` (k = 0..20, then 1e-30, 1e-45 and exactly 0), so every
 band has one exact EPC value: the straight colour (0.5, 0.25, 0.75).
@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from literal_epc import coombs_literal
+from _support.literal_epc import coombs_literal
 
 from conftest import REL_L2, assert_close
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from conftest import REL_L2, rel_l2, require_opencl
+from conftest import REL_L2, new_opencl_backend, rel_l2, require_opencl
 
 TOP = Path(__file__).resolve().parents[1]
 #: the GPU shapes, with a constant buffer small enough that ray samples go to global memory
@@ -30,9 +30,7 @@ CORE = ["tests/test_models.py", "tests/test_cl_convolve.py", "tests/test_plan.py
 
 @pytest.fixture
 def gpu_backend():
-    require_opencl()
-    from defocus_cl.backends.opencl_backend import OpenCLBackend
-    return OpenCLBackend(profile=PROFILE)
+    return new_opencl_backend(PROFILE)
 
 
 def test_profile_takes_the_gpu_branches(gpu_backend):

@@ -21,7 +21,7 @@ from defocus_cl.aperture import Aperture, Disk, Footprint
 
 dc.available_backends()   # fill the backend registry first: see test_backend_registry_is_import_order_independent
 from defocus_cl.backends.numpy_backend import convolve as np_convolve  # noqa: E402
-from literal_epc import coombs_literal
+from _support.literal_epc import coombs_literal
 
 from conftest import REL_L2, assert_close, rel_l2
 

@@ -1,12 +1,12 @@
 """Every OpenCL kernel under Oclgrind, on tiny and odd sizes, with GPU limits.
 
-Runs ``tests/oclgrind_driver.py`` (dc.blur for every aperture and engine
+Runs ``tests/_support/oclgrind_driver.py`` (dc.blur for every aperture and engine
 path including radius >> image, the EPC normaliser, dc.render for every
 model and boundary, auto tiles and tiled passes; sizes 1x1, 1xN, Nx1, 2x2,
 widths 7/9/65) under::
 
     oclgrind --max-wgsize 256 --local-mem-size 49152 --check-api --data-races \\
-             --log LOG python tests/oclgrind_driver.py
+             --log LOG python tests/_support/oclgrind_driver.py
 
 The ``oclgrind`` wrapper LD_PRELOADs ``liboclgrind-rt.so``, which takes the
 OpenCL entry points ahead of the ICD loader inside pyopencl's wheel: the
@@ -35,7 +35,7 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).resolve().parent
-DRIVER = HERE / "oclgrind_driver.py"
+DRIVER = HERE / "_support" / "oclgrind_driver.py"
 IN_CI = os.environ.get("CI", "").lower() == "true"
 LIMITS = ["--max-wgsize", "256", "--local-mem-size", "49152"]
 TIMEOUT = 240

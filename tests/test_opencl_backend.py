@@ -29,12 +29,6 @@ EXPECTED_KERNELS = {
 }
 
 
-@pytest.fixture
-def clb():
-    require_opencl()
-    return dc.get_backend("opencl")
-
-
 def _kernels_in(src):
     return set(re.findall(r"__kernel\s+(?:\w+\s+)*?void\s+(\w+)", src))
 
@@ -46,35 +40,35 @@ def test_every_expected_kernel_is_installed():
         assert names <= _kernels_in(cl_runtime.kernel_source(fname)), fname
 
 
-def test_every_kernel_file_has_a_header_and_builds_alone(clb):
+def test_every_kernel_file_has_a_header_and_builds_alone(opencl_backend):
     for fname in cl_runtime.kernel_files():
         src = cl_runtime.kernel_source(fname)
         assert src.lstrip().startswith("/*"), f"{fname} lacks its header comment"
         assert _kernels_in(src), f"{fname} declares no __kernel"
-        clb.rt.program(fname)  # defaults only: every -D switch has an #ifndef default
+        opencl_backend.rt.program(fname)  # defaults only: every -D switch has an #ifndef default
 
 
-def test_program_and_kernel_objects_are_cached(clb):
-    k1 = clb.rt.kernel("composite.cl", "composite")
-    k2 = clb.rt.kernel("composite.cl", "composite")
+def test_program_and_kernel_objects_are_cached(opencl_backend):
+    k1 = opencl_backend.rt.kernel("composite.cl", "composite")
+    k2 = opencl_backend.rt.kernel("composite.cl", "composite")
     assert k1 is k2
-    assert clb.rt.program("composite.cl") is clb.rt.program("composite.cl")
+    assert opencl_backend.rt.program("composite.cl") is opencl_backend.rt.program("composite.cl")
 
 
-def test_build_failure_raises_our_error_with_log_and_device(clb, monkeypatch):
+def test_build_failure_raises_our_error_with_log_and_device(opencl_backend, monkeypatch):
     monkeypatch.setattr(cl_runtime, "kernel_source", lambda f: "__kernel void broken(__global float *x) { x[0] = y; }")
-    rt = cl_runtime.CLRuntime(context=clb.rt.context)
+    rt = cl_runtime.CLRuntime(context=opencl_backend.rt.context)
     with pytest.raises(KernelBuildError) as info:
         rt.program("broken.cl", ("-DFOO=1",))
     err = info.value
     assert err.filename == "broken.cl" and "-DFOO=1" in str(err)
-    assert clb.rt.device.name.strip() in str(err)
+    assert opencl_backend.rt.device.name.strip() in str(err)
     assert "y" in err.log and err.__cause__ is not None
 
 
-def test_unsafe_math_options_are_refused(clb):
+def test_unsafe_math_options_are_refused(opencl_backend):
     with pytest.raises(ValueError, match="fast-relaxed-math"):
-        clb.rt.program("composite.cl", ("-cl-fast-relaxed-math",))
+        opencl_backend.rt.program("composite.cl", ("-cl-fast-relaxed-math",))
 
 
 def test_import_touches_neither_pyopencl_nor_oiio():
@@ -94,9 +88,9 @@ def test_auto_falls_back_to_numpy_with_a_notice(no_opencl_platform, capsys):
         dc.get_backend("opencl")
 
 
-def test_injected_context_and_queue_are_used(clb):
+def test_injected_context_and_queue_are_used(opencl_backend):
     import pyopencl as cl
-    ctx = cl.Context([clb.rt.device])
+    ctx = cl.Context([opencl_backend.rt.device])
     q = cl.CommandQueue(ctx)
     be = dc.get_backend("opencl", queue=q)
     assert be.rt.queue is q and be.rt.context == ctx
@@ -107,7 +101,7 @@ def test_injected_context_and_queue_are_used(clb):
     assert rel_l2(out, ref) <= REL_L2["opencl"]
 
 
-def test_pyopencl_ctx_is_honoured(clb, monkeypatch):
+def test_pyopencl_ctx_is_honoured(opencl_backend, monkeypatch):
     """``PYOPENCL_CTX="P"`` (and ``"P:D"``) picks that platform's device, for every platform
     there is (here PoCL 3.0, Debian's PoCL 3.1 and Intel's CPU runtime), and wins over
     ``$DEFOCUS_CL_DEVICE`` naming another platform's device."""
@@ -125,7 +119,7 @@ def test_pyopencl_ctx_is_honoured(clb, monkeypatch):
                 (ctx, dev.platform.name, [p.name for p in platforms])
 
 
-def test_one_upload_per_layer_and_one_download_per_render(clb):
+def test_one_upload_per_layer_and_one_download_per_render(opencl_backend):
     rng = np.random.default_rng(3)
     layers = []
     for k, c in enumerate((-3.0, 0.0, 4.0)):
@@ -134,7 +128,7 @@ def test_one_upload_per_layer_and_one_download_per_render(clb):
         a[..., :3] *= a[..., 3:]
         layers.append(dc.Layer(a, coc=c))
     scene = dc.Scene(layers)
-    be = dc.backends.opencl_backend.OpenCLBackend(context=clb.rt.context)
+    be = dc.backends.opencl_backend.OpenCLBackend(context=opencl_backend.rt.context)
     for model in ("coombs", "mcb", "rpb"):
         up0, down0 = be.bytes_uploaded, be.bytes_downloaded
         dc.render(scene, model=model, backend=be, samples=16)
@@ -142,18 +136,18 @@ def test_one_upload_per_layer_and_one_download_per_render(clb):
         assert be.bytes_downloaded - down0 == 16 * 20 * 16, model
 
 
-def test_device_arrays_in_and_out(clb):
+def test_device_arrays_in_and_out(opencl_backend):
     import pyopencl.array as cla
     rng = np.random.default_rng(4)
     host = rng.random((12, 17, 4)).astype(np.float32)
-    dev = cla.to_device(clb.queue, host)
+    dev = cla.to_device(opencl_backend.queue, host)
     out = dc.blur(dev, 3.0, backend="opencl")
     assert isinstance(out, cla.Array) and out.shape == (12, 17, 4)
     ref = dc.blur(host.astype(np.float64), 3.0, backend="numpy")
     assert rel_l2(out.get(), ref) <= REL_L2["opencl"]
 
 
-def test_render_takes_and_returns_device_arrays(clb):
+def test_render_takes_and_returns_device_arrays(opencl_backend):
     import pyopencl.array as cla
     rng = np.random.default_rng(5)
     fg = rng.random((20, 24, 4)).astype(np.float32)
@@ -161,10 +155,10 @@ def test_render_takes_and_returns_device_arrays(clb):
     fg[..., :3] *= fg[..., 3:]
     bg = rng.random((20, 24, 4)).astype(np.float32)
     bg[..., 3] = 1
-    dev = [cla.to_device(clb.queue, a) for a in (fg, bg)]
+    dev = [cla.to_device(opencl_backend.queue, a) for a in (fg, bg)]
     scene = dc.Scene([dc.Layer(dev[0], coc=-2.0), dc.Layer(dev[1], coc=3.0)])
     assert all(l.device_rgba is not None for l in scene.layers)
-    be = dc.backends.opencl_backend.OpenCLBackend(context=clb.rt.context)
+    be = dc.backends.opencl_backend.OpenCLBackend(context=opencl_backend.rt.context)
     scene_host = dc.Scene([dc.Layer(fg, coc=-2.0), dc.Layer(bg, coc=3.0)])
     for model in ("coombs", "rpb", "auto"):
         up0 = be.bytes_uploaded
@@ -240,7 +234,7 @@ def test_async_transfers_give_the_same_image_and_release_host_copies():
     assert asyn.mem.pending == [] and out.shape == (h, w, 4)
 
 
-def test_the_ray_shortcut_builds_no_program_of_its_own(clb, rng):
+def test_the_ray_shortcut_builds_no_program_of_its_own(opencl_backend, rng):
     """auto's front shortcut launches alpha_plane from the gather's own program (the same file
     and switches): a render builds each kernel file once, and rpb_gather.cl with one set of
     switches (a program of its own for alpha_plane cost a cold first render ~0.6 s on PoCL 3.0)."""
@@ -252,7 +246,7 @@ def test_the_ray_shortcut_builds_no_program_of_its_own(clb, rng):
     bg = rng.random((h, w, 4))
     bg[..., 3] = 1.0
     sc = dc.Scene([dc.Layer(fg, coc=-3.0), dc.Layer(bg, coc=4.0)])
-    be = OpenCLBackend(context=clb.rt.context)
+    be = OpenCLBackend(context=opencl_backend.rt.context)
     p = dc.plan(sc, model="auto", samples=16, backend=be)
     assert p.ray_front >= 0 and p.ray_pair
     built = []

@@ -14,7 +14,7 @@ import pytest
 
 import defocus_cl as dc
 from defocus_cl import rgbd
-import rgbd_truth as rt
+from _support import rgbd_truth as rt
 
 CAM = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=1e-5)
 

@@ -1,6 +1,6 @@
 """Does this OpenCL device pass a 16-wide vector through a library builtin intact?
 
-    python tests/abi_probe.py DEVICE      (DEVICE as --device takes it)
+    python tests/_support/abi_probe.py DEVICE      (DEVICE as --device takes it)
 
 Prints ``intact`` or ``garbled`` (and exits 0), or dies as the compiler does.  A kernel calls
 ``vload16`` from a helper and writes the vector back: where PoCL's prebuilt kernel library

@@ -3,7 +3,7 @@
 Run by tests/test_oclgrind.py as::
 
     oclgrind --max-wgsize 256 --local-mem-size 49152 --check-api --data-races \\
-             --log LOG python tests/oclgrind_driver.py [--broken]
+             --log LOG python tests/_support/oclgrind_driver.py [--broken]
 
 The ``oclgrind`` wrapper LD_PRELOADs Oclgrind's OpenCL runtime, which
 overrides the ICD loader bundled in pyopencl's wheel, so the only platform

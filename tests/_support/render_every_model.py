@@ -2,7 +2,7 @@
 compare each with the NumPy float64 reference; print one line per case and exit 1 if any
 differs by more than 1e-6 relative L2 (or is not finite), 0 otherwise.
 
-    python tests/render_every_model.py [DEVICE]
+    python tests/_support/render_every_model.py [DEVICE]
 
 ``DEVICE`` as ``--device`` takes it (default: ``$DEFOCUS_CL_DEVICE``, else auto's choice).
 Used by tests/test_cpu_targets.py in fresh processes (so that the second run reads PoCL's
