@@ -159,7 +159,8 @@ def report(rows, check, noise, samples, backend):
         "",
         "The rows with the radius scaled by 0.99 and 1.01 show that a camera 1 % off would be seen.",
         "",
-        "| plane | radius scale | coc (px) | rpb, 1024 samples (dB) | convolve (dB) | truth noise: mean of 2 seeds (dB) | seed vs seed (dB) |",
+        "| plane | radius scale | coc (px) | rpb, 1024 samples (dB) | convolve (dB) "
+        "| truth noise: mean of 2 seeds (dB) | seed vs seed (dB) |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, sc, c, p, pc, nm, ns in check:
@@ -195,7 +196,8 @@ def main(argv=None):
     ap.add_argument("--case", action="append", choices=rc.CASES)
     ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_rgbd_edges.md"))
     args = ap.parse_args(argv)
-    backend = "auto (OpenCL if a device exists, else NumPy)"
+    be = dc.get_backend("auto", quiet=True)
+    backend = f"auto: {type(be).__name__}, {be.describe()}"
     warm = rc.load_case(rc.CASES[0])                   # compile the kernels before anything is timed
     scene = dc.Scene.from_depth(warm["image"], warm["depth"], camera=warm["camera"]["between"])
     for model in ("auto", "rpb"):

@@ -6,6 +6,10 @@ The renderer is Mitsuba 3, which the project does not contain and does not depen
     python benchmarks/rgbd_cases.py                   # renders only what is missing
     python benchmarks/rgbd_cases.py --force           # renders everything again
 
+A file is missing when it, or its entry in its ``case.json``, is absent: delete one to render
+it again; delete ``camera_check/check.json`` to redo the camera check.  On 2 shared cores the
+whole set takes about 15 minutes (each thin-lens truth 50 to 85 s).
+
 Without ``mitsuba`` installed, :func:`load_case` still reads the cached renders under
 ``benchmarks/data/rgbd_occlusion/``, so neither CI nor the benchmark renders.
 
@@ -24,7 +28,9 @@ the optical axis in metres, float: the foreground's depth where it covers at lea
 the pixel, else the background's), ``coverage.exr`` (the foreground's share of each
 pixel), ``truth_<focus>.exr`` for focus ``fg``, ``bg`` and ``between`` (thin lens, the
 mean of two renders with independent seeds) and ``case.json`` (camera, depths, sample
-counts, the two seeds' PSNR).  ``camera_check/`` holds a single textured plane, pinhole and
+counts, the two seeds' PSNR over the frame and over :func:`regions`' band and away).
+Colour is stored as half floats (rounding: about 79 dB PSNR, below the truth's noise, 60 to
+70 dB), depth as float.  ``camera_check/`` holds a single textured plane, pinhole and
 thin lens, that shows :func:`camera` is Mitsuba's lens (bench_rgbd_edges.py measures it).
 
 The camera.  Mitsuba's thin lens sends each ray from a point ``a`` of the aperture disk
@@ -197,7 +203,8 @@ def _background(mi, z, size, texels_per_px=4, half_px=None, mask=False):
     half_px = size / 2.0 + 40.0 if half_px is None else half_px
     n = int(round(2 * half_px * texels_per_px))
     g = (np.arange(n) + 0.5) / n * 2.0 * half_px - half_px
-    # bitmap row 0 is v = 0 of the rectangle; the flips below were checked against renders
+    # the rectangle faces the camera (its normal flipped to -Z); whether the texture shows
+    # mirrored changes no measurement, pinhole and thin lens see the same plane
     uu, vv = np.meshgrid(g, g)
     tex = np.zeros((n, n, 3)) if mask else background_texture(uu, vv)
     T = mi.ScalarTransform4f
@@ -205,7 +212,8 @@ def _background(mi, z, size, texels_per_px=4, half_px=None, mask=False):
     shape = {"type": "rectangle",
              "to_world": T().translate([0.0, 0.0, z]).scale([half_m, half_m, 1.0]).rotate([0, 0, 1], 180)
              .rotate([1, 0, 0], 180)}
-    shape.update(_emitter(mi, {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(tex, np.float32)), "raw": True,
+    bitmap = mi.Bitmap(np.ascontiguousarray(tex, np.float32))    # a copy: Mitsuba keeps no view of tex
+    shape.update(_emitter(mi, {"type": "bitmap", "bitmap": bitmap, "raw": True,
                                "filter_type": "bilinear", "wrap_mode": "clamp"}))
     return shape
 
