@@ -547,20 +547,19 @@ def test_arrays_dtypes_documented_conversion_or_type_error(backend, rng, dtype, 
 def _budget_view(name, global_mem, max_alloc):
     """Plan-time stand-in for a device with the given limits (the planner asks the backend's
     ``device_limits``; pixel and scratch sizes are the real backend's)."""
-    from defocus_cl.backends.base import Backend
     real = dc.get_backend(name)
 
-    class BudgetView(Backend):
+    class BudgetView:
+        """The real backend with the device limits of a smaller device (a proxy: every other
+        member is the real backend's)."""
         dtype = real.dtype
 
         def device_limits(self):
             return global_mem, max_alloc
 
-        def scratch_estimate(self, shape, footprint):
-            return real.scratch_estimate(shape, footprint)
-    view = BudgetView()
-    view.name = name
-    return view
+        def __getattr__(self, attr):
+            return getattr(real, attr)
+    return BudgetView()
 
 
 @pytest.mark.parametrize("model,boundary", [("coombs", "zero"), ("coombs", "epc"), ("mcb", "zero"), ("auto", "zero")])
