@@ -217,6 +217,7 @@ class RGBDSource:
     name: str = "rgbd"
     coc_tolerance: float = DEFAULT_COC_TOLERANCE
     fill: bool = True
+    split_edges: bool = True
 
 
 # ---------------------------------------------------------------------------

@@ -38,6 +38,7 @@ from .camera import ThinLens
 from .geometry import Box
 from .options import NONFINITE
 from .rgbd import DEFAULT_COC_TOLERANCE
+from ._matte import split_edges
 from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, nonzero, placement,
                       storage_dtype)
 from ._validate import choice
@@ -453,6 +454,25 @@ class _SliceLayer(LazyLayer):
         return self.slice.region(box)
 
 
+class _EdgeLayer(LazyLayer):
+    """The near share of the split edge pixels at one level (:mod:`defocus_cl._matte`), sparse."""
+
+    def __init__(self, shape, ys, xs, share, coc, name):
+        order = np.lexsort((xs, ys))
+        self.ys, self.xs, self.share = ys[order], xs[order], share[order]
+        bbox = Box(int(self.ys[0]), int(self.ys[-1]) + 1, int(self.xs.min()), int(self.xs.max()) + 1)
+        super().__init__(shape=shape, coc=coc, name=name, bbox=bbox, validate=False)
+
+    def read(self, box) -> np.ndarray:
+        y0, y1, x0, x1 = box
+        out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+        a, b = np.searchsorted(self.ys, [y0, y1])
+        ys, xs = self.ys[a:b], self.xs[a:b]
+        m = (xs >= x0) & (xs < x1)
+        out[ys[m] - y0, xs[m] - x0] = self.share[a:b][m]
+        return out
+
+
 def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
     """Premultiplied *over*, in float64 whatever the layers' precision (a merge of equal-depth
     layers, or the flattened image, is then the same for every input layout and dtype)."""
@@ -549,7 +569,8 @@ class Scene:
     def from_depth(cls, image, depth, *, camera: ThinLens, kind="metric", scale=None, baseline=None,
                    focal_px=None, disparity_offset=0.0, near=None, far=None, references=None,
                    coc_tolerance=DEFAULT_COC_TOLERANCE, fill=True, encoding=None, alpha_mode="premultiplied",
-                   highlights=False, nonfinite="raise", name="rgbd", focus_at=None, progress=None) -> "Scene":
+                   highlights=False, nonfinite="raise", name="rgbd", focus_at=None, progress=None,
+                   split_edges=True) -> "Scene":
         """A layered scene from a photograph and its per-pixel depth (docs/rgbd.md).
 
         Parameters
@@ -581,6 +602,11 @@ class Scene:
         fill : bool
             Extend each slice under nearer ones across depth edges with its own colour
             (push-pull), as far as their blur can reveal.  ``False`` leaves it empty there.
+        split_edges : bool
+            Split the photograph's pixels on a depth edge, which hold light of both surfaces,
+            into the near surface's colour with a coverage alpha over the far surface's colour
+            (``defocus_cl._matte``; docs/rgbd.md §4).  ``False`` leaves each whole in the slice
+            its depth puts it in.
         highlights : bool or dict
             Opt-in highlight recovery for 8-bit photographs
             (:func:`defocus_cl.rgbd.recover_highlights`; a dict gives ``threshold``/``gain``).
@@ -652,7 +678,8 @@ class Scene:
                                  "focus distance instead")
             camera = camera.with_focus(1.0 / wf)
         source = rgbd.RGBDSource(rgba=base.rgba, inverse_depth=w, name=str(name),
-                                 coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill))
+                                 coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill),
+                                 split_edges=bool(split_edges))
         return _sliced(source, camera, progress)
 
     def depth_at(self, x, y) -> float:
@@ -741,8 +768,20 @@ def _sliced(source, camera, progress=None) -> Scene:
     c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd.coc_slices(c, source.coc_tolerance)
+    rgba, edges = source.rgba, None
+    if source.split_edges:
+        rgba, c, edges = split_edges(rgba, c, source.coc_tolerance)
     layers = [_SliceLayer(sl, f"{source.name}@{level:+.4g}px")
-              for level, sl in rgbd.slice_layers(source.rgba, c, slicing, fill=source.fill, progress=progress)]
+              for level, sl in rgbd.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress)]
+    if edges is not None:
+        # each split edge pixel's near share, laid at the level nearest its surface's radius
+        ys, xs, share, near = edges
+        levels = np.asarray(slicing.levels, np.float64)
+        which = np.abs(near[:, None] - levels[None, :]).argmin(axis=1)
+        for k in np.unique(which):
+            at = which == k
+            layers.append(_EdgeLayer(c.shape, ys[at], xs[at], share[at], float(levels[k]),
+                                     f"{source.name}@{levels[k]:+.4g}px edges"))
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
+from defocus_cl import scene as scene_mod
 from defocus_cl import rgbd
 from _support import rgbd_truth as rt
 
@@ -218,17 +219,51 @@ def test_flattened_scene_renders_as_its_layers_outside_the_hidden_bands():
     assert rt.psnr(filled[band], ref[band]) > rt.psnr(empty[band], ref[band]) + 3
 
 
-def test_mixed_edge_pixels_keep_their_colour():
+def test_mixed_edge_pixels_are_split_into_both_surfaces_and_composite_back():
+    """An anti-aliased column on a depth edge: each of its pixels goes to the far surface with
+    that surface's colour and lays the near colour over it with a coverage alpha (about
+    0.5 here), so the all-in-focus image is the photograph; ``split_edges=False`` leaves it
+    whole in the slice its depth puts it in."""
     scene, flat, c, _ = _layered()
     mixed = flat.copy()
     mixed[14:34, 9] = 0.5 * flat[14:34, 8] + 0.5 * flat[14:34, 10]     # an anti-aliased column
     s = dc.Scene.from_depth(mixed[..., :3], _depth_of(c), camera=CAM)
     assert np.abs(s.composite()[..., :3] - mixed[..., :3]).max() < 1e-6
-    back, front = s.layers[-1].rgba, s.layers[0].rgba
+    front = s.layers[0].rgba
+    assert np.all(np.abs(front[15:33, 9, 3] - 0.5) < 0.15)              # the near share, about half
+    whole = dc.Scene.from_depth(mixed[..., :3], _depth_of(c), camera=CAM, split_edges=False)
+    assert np.abs(whole.composite()[..., :3] - mixed[..., :3]).max() < 1e-6
+    back = whole.layers[-1].rgba
     assert np.abs(back[14:34, 9, :3] - mixed[14:34, 9, :3]).max() < 1e-6       # whole, in its own slice
-    assert not front[14:34, 9].any()
+    assert not whole.layers[0].rgba[14:34, 9].any()
     assert np.abs(dc.render(s.with_camera(CAM.with_focus(s.depth_at(9, 20))), model="convolve")[0, 9, :3]
                   - mixed[0, 9, :3]).max() < 1e-6
+
+
+def test_no_slice_behind_takes_the_foreground_colour():
+    """A pure red disk over a background with no red, its edge anti-aliased: no slice behind
+    it (its own pixels, the split edge pixels' far colour, the fill under it) holds more red
+    than the background has, and the split edges lay their red over it at the disk's blur."""
+    H, W = 64, 80
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    bg = np.stack([np.zeros((H, W)), 0.3 + 0.3 * np.sin(xx / 5.0) ** 2, 0.2 + 0.5 * (yy / H)], axis=2)
+    r = np.hypot(xx - 40.0, yy - 30.0)
+    cover = np.clip(14.5 - r, 0.0, 1.0)                # anti-aliased disk
+    img = cover[..., None] * np.array([0.9, 0.0, 0.0]) + (1.0 - cover[..., None]) * bg
+    z = np.where(cover >= 0.5, 1.0, 4.0)
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=1.0, pixel_pitch=1e-5)
+    s = dc.Scene.from_depth(img, z, camera=cam)
+    behind = [lay.rgba for lay, c in zip(s.layers, s.cocs) if c > 0.0]
+    assert behind and max(px[..., 0].max() for px in behind) <= 1e-6
+    assert max(px[..., 3].max() for px in behind) == 1.0             # the fill is there, opaque
+    assert np.abs(s.composite()[..., :3] - img).max() < 1e-5
+    front = s.layers[0].rgba
+    ring = (cover > 0.05) & (cover < 0.95)
+    assert np.all(front[..., 0][ring] > 0) and np.all(front[..., 3][ring] < 1.0)
+    # whole edge pixels put the disk's red into the background's slice: what the split avoids
+    whole = dc.Scene.from_depth(img, z, camera=cam, split_edges=False)
+    assert np.abs(whole.composite()[..., :3] - img).max() < 1e-5
+    assert max(lay.rgba[..., 0].max() for lay, c in zip(whole.layers, whole.cocs) if c > 0.0) > 0.05
 
 
 def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeypatch):
@@ -248,7 +283,9 @@ def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeyp
     assert s.cocs == whole.cocs and len(s) > 8
     for lay, ref in zip(s.layers, whole.layers):
         px = lay.rgba
-        assert px.dtype == np.float32 and px.shape == (H, W, 4)
+        # a slice is float32; a slice with split edge pixels laid over it is their float64 merge
+        assert px.dtype == (np.float32 if isinstance(lay, scene_mod._SliceLayer) else np.float64)
+        assert px.shape == (H, W, 4)
         assert np.array_equal(px, ref.rgba)
         assert np.array_equal(lay.region((120, 260, 7, 61)), px[120:260, 7:61])
         nz = px.any(axis=2)
