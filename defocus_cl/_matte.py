@@ -26,13 +26,14 @@ MIN_CONTRAST = 1e-4
 
 
 def _box3(x, op):
-    """``op`` (np.minimum or np.maximum) over each pixel's 3 x 3 neighbourhood, edges replicated."""
-    h, w = x.shape
-    p = np.pad(x, 1, mode="edge")
+    """``op`` (np.minimum or np.maximum) over each pixel's 3 x 3 neighbourhood, edges
+    replicated: along rows, then along columns."""
     out = x.copy()
-    for dy in (0, 1, 2):
-        for dx in (0, 1, 2):
-            out = op(out, p[dy:dy + h, dx:dx + w])
+    op(out[1:], x[:-1], out=out[1:])
+    op(out[:-1], x[1:], out=out[:-1])
+    rows = out.copy()
+    op(out[:, 1:], rows[:, :-1], out=out[:, 1:])
+    op(out[:, :-1], rows[:, 1:], out=out[:, :-1])
     return out
 
 
