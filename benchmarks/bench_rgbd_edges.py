@@ -65,10 +65,19 @@ def parse_fill(word):
 
 
 def fill_values(requested):
+    """The slicing options measured: ``from_depth`` keywords, with a label.  By default the
+    default slicing (fill and split edge pixels), the fill with edge pixels left whole (the
+    slicing before the split), and neither."""
     params = inspect.signature(dc.Scene.from_depth).parameters
     if "fill" not in params:
-        return [None]
-    return [parse_fill(w) for w in requested] if requested else [True, False]
+        return [("default", {})]
+    if requested:
+        return [(f"fill={parse_fill(w)}", {"fill": parse_fill(w)}) for w in requested]
+    if "split_edges" not in params:
+        return [("fill", {"fill": True}), ("no fill", {"fill": False})]
+    return [("fill, split edges", {"fill": True, "split_edges": True}),
+            ("fill, whole edge pixels", {"fill": True, "split_edges": False}),
+            ("no fill, whole edge pixels", {"fill": False, "split_edges": False})]
 
 
 def timed(fn, *a, **kw):
@@ -83,15 +92,15 @@ def render_rgb(scene, model, samples):
     return np.asarray(out, np.float64)[..., :3], t
 
 
-def measure_case(case, fill, samples, models=("auto", "rpb")):
+def measure_case(case, option, samples, models=("auto", "rpb")):
     """Rows ``(case, focus, fill, model, band dB, away dB, slicing s, render s, slices, truth
     noise band dB, truth noise away dB)``."""
     data = rc.load_case(case)
     band, away = regions(data["depth"])
     rows = []
+    fill, kw = option
     for focus in rc.FOCUS:
         cam = data["camera"][focus]
-        kw = {} if fill is None else {"fill": fill}
         scene, t_slice = timed(dc.Scene.from_depth, data["image"], data["depth"], camera=cam, **kw)
         truth = data["truth"][focus]
         noise = data["meta"]["files"][f"truth_{focus}.exr"]
@@ -171,7 +180,7 @@ def report(rows, check, noise, samples, backend):
               "The last two columns are the truth's own noise in the same regions (mean of two seeds, "
               "estimated from their difference): a PSNR near it is limited by the truth, not the render.",
               "",
-              "| case | focus | fill | model | band (dB) | away (dB) | slicing (s) | render (s) | slices "
+              "| case | focus | slicing | model | band (dB) | away (dB) | slicing (s) | render (s) | slices "
               "| truth noise band (dB) | truth noise away (dB) |",
               "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for case, focus, fill, model, b, a, ts, tr, n, nb, na in rows:
@@ -188,6 +197,27 @@ def report(rows, check, noise, samples, backend):
     return "\n".join(lines) + "\n"
 
 
+def figure(path, case="hair", focus="bg", gain=8.0):
+    """The hardest case side by side: the truth, the fill with edge pixels left whole, the fill
+    with split edge pixels (top row); each one's error against the truth times ``gain``
+    (bottom row; the truth's own noise under it).  Written as an 8-bit sRGB PNG."""
+    data = rc.load_case(case)
+    truth = data["truth"][focus]
+    cam = data["camera"][focus]
+    panels = [truth]
+    for split in (False, True):
+        scene = dc.Scene.from_depth(data["image"], data["depth"], camera=cam, split_edges=split)
+        panels.append(render_rgb(scene, "auto", 0)[0])
+    top = np.concatenate(panels, axis=1)
+    errs = [np.zeros_like(truth)] + [np.clip(np.abs(p - truth) * gain, 0, 1) for p in panels[1:]]
+    bottom = np.concatenate(errs, axis=1)
+    img = np.clip(np.concatenate([top, bottom], axis=0), 0, 1)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    dc.io.write_image(path, img, bits=8)
+    return path
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--fill", action="append", default=[],
@@ -195,6 +225,8 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=256, help="rpb's aperture samples")
     ap.add_argument("--case", action="append", choices=rc.CASES)
     ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_rgbd_edges.md"))
+    ap.add_argument("--figure", default=str(TOP / "docs" / "images" / "rgbd_edges_hair_bg.png"),
+                    help="the side-by-side figure of the hardest case (docs/rgbd.md)")
     args = ap.parse_args(argv)
     be = dc.get_backend("auto", quiet=True)
     backend = f"auto: {type(be).__name__}, {be.describe()}"
@@ -211,6 +243,7 @@ def main(argv=None):
             for r in measure_case(case, fill, args.samples):
                 print(r, flush=True)
                 rows.append(r)
+    print("wrote", figure(args.figure), flush=True)
     text = report(rows, check, noise_rows(), args.samples, backend)
     pathlib.Path(args.out).write_text(text)
     print(text)
