@@ -79,7 +79,7 @@ CAMERA_KEY_KEYS = ("frame", "focus_distance", "f_number")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
 #: keys of an ``[rgbd]`` table: a photograph and its depth map (``Scene.from_depth``)
 RGBD_KEYS = ("image", "depth", "kind", "scale", "baseline", "focal_px", "disparity_offset", "near", "far",
-             "coc_tolerance", "fill", "highlights", "focus_at", "name", "nonfinite")
+             "coc_tolerance", "fill", "split_edges", "highlights", "focus_at", "name", "nonfinite")
 #: the slice count is known only once the depth is read: the host-memory checks assume this many
 RGBD_LAYER_ESTIMATE = 32
 #: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
@@ -345,7 +345,7 @@ def _load_rgbd(path, doc, base, nonfinite=None, headers=False, frame=None):
         kw["far"] = float(far)
     if "disparity_offset" in raw:
         kw["disparity_offset"] = _number(path, where, "disparity_offset", raw["disparity_offset"])
-    for key in ("fill", "highlights"):
+    for key in ("fill", "split_edges", "highlights"):
         if key in raw:
             if not isinstance(raw[key], bool):
                 raise SceneFileError(f"{path}: {where} {key} must be true or false, got {raw[key]!r}")

@@ -487,7 +487,7 @@ def test_rgbd_sequence_sweeps_with_keyed_focus_and_names_a_missing_frame(photo, 
     assert not list(photo.glob("more.*"))
 
 
-@pytest.mark.parametrize("flag", ["--highlights", "--no-fill"])
+@pytest.mark.parametrize("flag", ["--highlights", "--no-fill", "--whole-edge-pixels"])
 def test_rgbd_flags_apply_to_a_photo_with_depth_and_to_an_rgbd_scene_file(photo, flag, capsys):
     """``--highlights`` and ``--no-fill`` change the render of a photo given with ``--depth``
     and of the same photo given by a scene file's ``[rgbd]`` table, alike (the table was

@@ -23,12 +23,15 @@ def _load(path, stream=False, args=None, frame=None, progress=None):
 
 
 def _rgbd_overrides(args):
-    """The ``[rgbd]`` keys a command's flags override (``--highlights``, ``--no-fill``), or None."""
+    """The ``[rgbd]`` keys a command's flags override (``--highlights``, ``--no-fill``,
+    ``--whole-edge-pixels``), or None."""
     out = {}
     if getattr(args, "highlights", False):
         out["highlights"] = True
     if getattr(args, "no_fill", False):
         out["fill"] = False
+    if getattr(args, "whole_edge_pixels", False):
+        out["split_edges"] = False
     return out or None
 
 

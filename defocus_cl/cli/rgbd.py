@@ -41,6 +41,9 @@ def add_rgbd_options(p):
     g.add_argument("--coc-tolerance", type=_positive_float, metavar="PX",
                    help=f"largest blur-radius error slicing may add, pixels (default {DEFAULT_COC_TOLERANCE:g})")
     g.add_argument("--no-fill", action="store_true", help="leave hidden background empty instead of filling it")
+    g.add_argument("--whole-edge-pixels", action="store_true",
+                   help="leave each depth-edge pixel whole in the slice of its depth instead of splitting it "
+                        "between the two surfaces (docs/rgbd.md)")
     g.add_argument("--highlights", action="store_true",
                    help="recover clipped highlights of an 8-bit photo before blurring (docs/rgbd.md)")
     g.add_argument("--focal-length", type=_positive_float, metavar="M", help="focal length, metres (0.05 is 50 mm)")
@@ -50,7 +53,7 @@ def add_rgbd_options(p):
 
 def check_no_rgbd_flags(args, *, rgbd_file=False):
     """Refuse the flags of a photo with a depth map on a command without ``--depth``.  On a
-    scene file with an ``[rgbd]`` table (``rgbd_file``) ``--highlights`` and ``--no-fill``
+    scene file with an ``[rgbd]`` table (``rgbd_file``) ``--highlights``, ``--no-fill`` and ``--whole-edge-pixels``
     apply (they override its keys); the depth and camera flags are the table's own keys."""
     used = [f"--{a.replace('_', '-')}" for a, _ in _RGBD_FLAGS + tuple((c, c) for c in _CAMERA_FLAGS)
             if getattr(args, a, None) is not None]
@@ -60,6 +63,7 @@ def check_no_rgbd_flags(args, *, rgbd_file=False):
                            "[rgbd] table and [camera] give them")
         return
     used += ["--no-fill"] if getattr(args, "no_fill", False) else []
+    used += ["--whole-edge-pixels"] if getattr(args, "whole_edge_pixels", False) else []
     used += ["--highlights"] if getattr(args, "highlights", False) else []
     if used:
         raise CLIError(f"{', '.join(used)} apply to a photo with --depth FILE (or a scene file's [rgbd] table)")
@@ -111,6 +115,7 @@ def render_rgbd(args):
     with WorkBar("render", force=_forced(args)) as bar:
         bar.note("slicing the depth map")
         scene = Scene.from_depth(args.scene, args.depth, camera=cam, focus_at=focus_at, fill=not args.no_fill,
+                                 split_edges=not args.whole_edge_pixels,
                                  highlights=args.highlights, progress=bar, **kw)
         attrs = _attributes(scene, settings, be, args.scene)
         attrs["defocus_cl:depth"] = os.path.basename(args.depth)
