@@ -14,6 +14,8 @@ Run:  python benchmarks/bench_rgbd.py [--size 256] [--samples 2048] [--cost-size
    inside the frame (elsewhere the truth needs texture the image does not hold), and over
    the whole frame; with the default tolerance (0.5 px) and against naive binary slicing
    (each pixel whole in its nearest level, no sharing, no continuation, no fill).
+4. **Depth edges** of ray-traced photographs (section 4): the cases of
+   benchmarks/bench_rgbd_edges.py, each slicing option.
 3. **Cost.**  Slicing a 12-megapixel RGB-D image (a floor through depth with two
    occluders) against a ``coombs`` render of the slices on the OpenCL backend, one after
    the other in this run.
@@ -163,6 +165,28 @@ def cost_section(w, h, repeat):
     return n, min(slice_t), min(render_t), be.describe()
 
 
+def edges_section():
+    """Section 4: the ray-traced occlusion cases of benchmarks/rgbd_cases.py (cached Mitsuba
+    renders), each slicing option, ``auto``: PSNR near the depth edges and away, and the time."""
+    sys.path.insert(0, str(TOP / "benchmarks"))
+    import bench_rgbd_edges as be
+    warm = be.rc.load_case(be.rc.CASES[0])          # kernels built before anything is timed
+    be.render_rgb(dc.Scene.from_depth(warm["image"], warm["depth"], camera=warm["camera"]["fg"]), "auto", 0)
+    L = ["## 4. Depth edges of ray-traced photographs", "",
+         "`benchmarks/bench_rgbd_edges.py`'s cases (Mitsuba 3 renders, cached): a textured background at 2 m behind "
+         "a foreground at 1 m with a straight, a curved and a hair-thin edge, at three focus settings; the truth is "
+         "the thin-lens render. PSNR (peak 1) in the band within 12 px of a depth edge and away from it, `auto`; "
+         "details and `rpb` in [bench_rgbd_edges.md](bench_rgbd_edges.md).", "",
+         "| slicing | band: lowest | band: median | away: lowest | slicing, 9 renders | render, 9 renders |",
+         "|---|---|---|---|---|---|"]
+    for label, kw in be.fill_values([]):
+        rows = [r for case in be.rc.CASES for r in be.measure_case(case, (label, kw), 0, models=("auto",))]
+        band, away = [r[4] for r in rows], [r[5] for r in rows]
+        L.append(f"| {label} | {min(band):.1f} dB | {float(np.median(band)):.1f} dB | {min(away):.1f} dB | "
+                 f"{sum(r[6] for r in rows):.2f} s | {sum(r[7] for r in rows):.2f} s |")
+    return L + [""]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=256, help="width of the truth and seam scenes (height 3/4)")
@@ -220,6 +244,7 @@ def main(argv=None):
           f"backend='opencl')` on {device}.", "",
           "| slicing (`Scene.from_depth`) | coombs render | slicing / render |", "|---|---|---|",
           f"| {t_slice:.2f} s | {t_render:.2f} s | {100 * t_slice / t_render:.0f} % |", ""]
+    L += edges_section()
     text = "\n".join(L)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     pathlib.Path(args.out).write_text(text)
