@@ -441,35 +441,34 @@ class _OverLayer(LazyLayer):
 
 
 class _SliceLayer(LazyLayer):
-    """A slice of an RGB-D photograph (:meth:`Scene.from_depth`): its pixels are made per
-    region from the photo and the slicing's per-pixel maps (:class:`defocus_cl.rgbd.Slice`),
-    so slicing writes no frame per slice; built from validated pixels (no second check)."""
+    """A slice of an RGB-D photograph (:meth:`Scene.from_depth`), made per region from the
+    photo and the slicing's maps (:class:`defocus_cl.rgbd.Slice`; validated pixels), with the
+    near share of the split depth-edge pixels at its level laid over it (``edges = (ys, xs,
+    rgba)``, :mod:`defocus_cl._matte`); a level of edges alone has ``rgbd_slice=None``."""
 
-    def __init__(self, rgbd_slice, name):
-        bbox = rgbd_slice.bbox if rgbd_slice.bbox is not None else Box(0, 0, 0, 0)
-        super().__init__(shape=rgbd_slice.shape, coc=float(rgbd_slice.level), name=name, bbox=bbox, validate=False)
-        self.slice = rgbd_slice
-
-    def read(self, box) -> np.ndarray:
-        return self.slice.region(box)
-
-
-class _EdgeLayer(LazyLayer):
-    """The near share of the split edge pixels at one level (:mod:`defocus_cl._matte`), sparse."""
-
-    def __init__(self, shape, ys, xs, share, coc, name):
-        order = np.lexsort((xs, ys))
-        self.ys, self.xs, self.share = ys[order], xs[order], share[order]
-        bbox = Box(int(self.ys[0]), int(self.ys[-1]) + 1, int(self.xs.min()), int(self.xs.max()) + 1)
-        super().__init__(shape=shape, coc=coc, name=name, bbox=bbox, validate=False)
+    def __init__(self, rgbd_slice, name, *, level=None, shape=None, edges=None):
+        boxes = [] if rgbd_slice is None or rgbd_slice.bbox is None else [rgbd_slice.bbox]
+        if edges is not None:
+            order = np.lexsort((edges[1], edges[0]))
+            edges = tuple(e[order] for e in edges)
+            boxes.append(Box(int(edges[0][0]), int(edges[0][-1]) + 1, int(edges[1].min()), int(edges[1].max()) + 1))
+        bbox = Box(min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
+                   max(b[3] for b in boxes)) if boxes else Box(0, 0, 0, 0)
+        level = float(rgbd_slice.level if rgbd_slice is not None else level)
+        super().__init__(shape=rgbd_slice.shape if rgbd_slice is not None else shape, coc=level, name=name,
+                         bbox=bbox, validate=False)
+        self.slice, self.edges = rgbd_slice, edges
 
     def read(self, box) -> np.ndarray:
         y0, y1, x0, x1 = box
-        out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
-        a, b = np.searchsorted(self.ys, [y0, y1])
-        ys, xs = self.ys[a:b], self.xs[a:b]
-        m = (xs >= x0) & (xs < x1)
-        out[ys[m] - y0, xs[m] - x0] = self.share[a:b][m]
+        out = self.slice.region(box) if self.slice is not None else np.zeros((y1 - y0, x1 - x0, 4), np.float32)
+        if self.edges is not None:
+            ys, xs, share = self.edges
+            a, b = np.searchsorted(ys, [y0, y1])
+            ys, xs, share = ys[a:b], xs[a:b], share[a:b]
+            m = (xs >= x0) & (xs < x1)
+            ry, rx, px = ys[m] - y0, xs[m] - x0, share[m]
+            out[ry, rx] = px + (np.float32(1.0) - px[:, 3:4]) * out[ry, rx]
         return out
 
 
@@ -771,17 +770,17 @@ def _sliced(source, camera, progress=None) -> Scene:
     rgba, edges = source.rgba, None
     if source.split_edges:
         rgba, c, edges = split_edges(rgba, c, source.coc_tolerance)
-    layers = [_SliceLayer(sl, f"{source.name}@{level:+.4g}px")
-              for level, sl in rgbd.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress)]
+    slices = dict(rgbd.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress))
+    at_level = {}
     if edges is not None:
         # each split edge pixel's near share, laid at the level nearest its surface's radius
         ys, xs, share, near = edges
         levels = np.asarray(slicing.levels, np.float64)
         which = np.abs(near[:, None] - levels[None, :]).argmin(axis=1)
-        for k in np.unique(which):
-            at = which == k
-            layers.append(_EdgeLayer(c.shape, ys[at], xs[at], share[at], float(levels[k]),
-                                     f"{source.name}@{levels[k]:+.4g}px edges"))
+        at_level = {float(levels[k]): (ys[which == k], xs[which == k], share[which == k]) for k in np.unique(which)}
+    layers = [_SliceLayer(slices.get(level), f"{source.name}@{level:+.4g}px", level=level, shape=c.shape,
+                          edges=at_level.get(level))
+              for level in sorted(set(slices) | set(at_level))]
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

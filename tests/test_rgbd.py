@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 import defocus_cl as dc
-from defocus_cl import scene as scene_mod
 from defocus_cl import rgbd
 from _support import rgbd_truth as rt
 
@@ -283,9 +282,7 @@ def test_slices_made_per_region_are_their_frame_and_bands_change_nothing(monkeyp
     assert s.cocs == whole.cocs and len(s) > 8
     for lay, ref in zip(s.layers, whole.layers):
         px = lay.rgba
-        # a slice is float32; a slice with split edge pixels laid over it is their float64 merge
-        assert px.dtype == (np.float32 if isinstance(lay, scene_mod._SliceLayer) else np.float64)
-        assert px.shape == (H, W, 4)
+        assert px.dtype == np.float32 and px.shape == (H, W, 4)
         assert np.array_equal(px, ref.rgba)
         assert np.array_equal(lay.region((120, 260, 7, 61)), px[120:260, 7:61])
         nz = px.any(axis=2)
