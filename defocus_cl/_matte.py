@@ -62,22 +62,28 @@ def _nearest(ys, xs, ok, r, H, W):
     return found
 
 
-def _purest(ys, xs, side, colour, other, r, H, W):
-    """For each query, the flat index of the pixel within ``r`` px on its ``side`` (a
-    boolean per query and pixel) whose colour is farthest from ``other`` (the query's other
-    surface's colour); -1 where the window holds none."""
-    best = np.full(ys.size, -1, np.int64)
-    dist = np.full(ys.size, -1.0)
+def _window(ys, xs, side, r, H, W):
+    """For the queries ``(ys[i], xs[i])``, every pixel within ``r`` px (itself included) on
+    the query's ``side`` (``side(q, flat)``: a boolean per query and pixel), as pairs of
+    arrays ``(q, flat)``, one pair per offset."""
     for dy, dx in [(0, 0)] + _offsets(r):
         y, x = ys + dy, xs + dx
-        inside = (y >= 0) & (y < H) & (x >= 0) & (x < W)
-        q = np.nonzero(inside)[0]
-        if q.size == 0:
-            continue
-        flat = y[q] * W + x[q]
-        hit = side(q, flat)
+        q = np.nonzero((y >= 0) & (y < H) & (x >= 0) & (x < W))[0]
+        if q.size:
+            flat = y[q] * W + x[q]
+            hit = side(q, flat)
+            yield q[hit], flat[hit]
+
+
+def _purest(ys, xs, side, colour, other, r, H, W):
+    """For each query, the flat index of the pixel within ``r`` px on its ``side`` whose
+    colour is farthest from ``other`` (the query's other surface's colour); -1 where the
+    window holds none."""
+    best = np.full(ys.size, -1, np.int64)
+    dist = np.full(ys.size, -1.0)
+    for q, flat in _window(ys, xs, side, r, H, W):
         d = np.sum((colour[flat] - other[q]) ** 2, axis=1)
-        better = hit & (d > dist[q])
+        better = d > dist[q]
         best[q[better]] = flat[better]
         dist[q[better]] = d[better]
     return best
@@ -88,14 +94,7 @@ def _range(ys, xs, side, colour, r, H, W):
     px on its ``side``; NaN where the window holds none."""
     lo = np.full((ys.size, 3), np.inf)
     hi = np.full((ys.size, 3), -np.inf)
-    for dy, dx in [(0, 0)] + _offsets(r):
-        y, x = ys + dy, xs + dx
-        inside = (y >= 0) & (y < H) & (x >= 0) & (x < W)
-        q = np.nonzero(inside)[0]
-        if q.size == 0:
-            continue
-        flat = y[q] * W + x[q]
-        q, flat = q[side(q, flat)], flat[side(q, flat)]
+    for q, flat in _window(ys, xs, side, r, H, W):
         np.minimum.at(lo, q, colour[flat])
         np.maximum.at(hi, q, colour[flat])
     none = ~np.isfinite(lo[:, 0])
