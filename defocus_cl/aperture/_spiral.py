@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from .._validate import finite_real
+
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
 
@@ -15,3 +17,16 @@ def _vogel(n: int, radius: float = 1.0, rotation: float = 0.0):
     th = i * GOLDEN_ANGLE + rotation
     return np.stack([rho * np.cos(th), rho * np.sin(th)], axis=1)
 
+
+
+class SpiralSampled:
+    """What the disk and the Gaussian share: ray samples on the Vogel spiral turned by
+    ``sample_rotation`` (the spiral, not the aperture: two renders with different rotations
+    have independent sampling errors, so a reference should not share the spiral), their one
+    parameter and so their cache key."""
+
+    def __init__(self, *, sample_rotation: float = 0.0):
+        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
+
+    def key(self):
+        return (self.name, self.sample_rotation)

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from .._validate import finite_real, positive_int
-from ._spiral import _vogel
+from .._validate import positive_int
+from ._spiral import SpiralSampled, _vogel
 from .base import Aperture
 
 
@@ -95,7 +95,7 @@ def disk_ray_coverage(r: float) -> np.ndarray:
     return np.where(inside, 1.0, np.where(outside, 0.0, np.clip(k, 0.0, 1.0)))
 
 
-class Disk(Aperture):
+class Disk(SpiralSampled, Aperture):
     """Uniform circular aperture (pillbox PSF, thesis eq. 2.3).
 
     Examples
@@ -110,14 +110,6 @@ class Disk(Aperture):
     name = "disk"
     ray_footprint_exact = True
     cacheable = True
-
-    def __init__(self, *, sample_rotation: float = 0.0):
-        #: turns the ray model's sample spiral (not the aperture): two renders with different
-        #: rotations have independent sampling errors (a reference should not share the spiral)
-        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
-
-    def key(self):
-        return (self.name, self.sample_rotation)
 
     def coverage(self, coc):
         """:func:`disk_coverage` at radius ``|coc|`` (the disk is point-symmetric)."""

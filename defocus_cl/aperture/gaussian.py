@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from .._validate import finite_real, positive_int
-from ._spiral import _vogel
+from .._validate import positive_int
+from ._spiral import SpiralSampled, _vogel
 from .base import Aperture, Footprint
 
 
@@ -21,7 +21,7 @@ def _gauss1d(sigma: float) -> np.ndarray:
     return g / g.sum()
 
 
-class Gaussian(Aperture):
+class Gaussian(SpiralSampled, Aperture):
     """Gaussian aperture: ``sigma = |c| / 2`` (per-axis standard deviation of the
     uniform disk of radius ``|c|``), truncated at ``3 sigma``.
 
@@ -38,12 +38,6 @@ class Gaussian(Aperture):
     name = "gaussian"
     support = 1.5
     cacheable = True
-
-    def __init__(self, *, sample_rotation: float = 0.0):
-        self.sample_rotation = finite_real("sample_rotation", sample_rotation)
-
-    def key(self):
-        return (self.name, self.sample_rotation)
 
     def coverage(self, coc):
         """The Gaussian's exact pixel integral at ``sigma = |coc| / 2``: a separable footprint."""
