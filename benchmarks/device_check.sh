@@ -36,6 +36,16 @@ rm -rf "$site/defocus_cl/kernels"
 cp -r "$top/kernels" "$site/defocus_cl/kernels"
 export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}"
 
+# run_step LIMIT CMD...: CMD under a LIMIT-second timeout; sets step_out (stdout and stderr),
+# step_rc and step_s (wall seconds), and prints the output's last lines
+run_step() {
+    local t0; t0=$(date +%s)
+    step_out="$(timeout "$1" "${@:2}" 2>&1)"
+    step_rc=$?
+    step_s=$(( $(date +%s) - t0 ))
+    echo "$step_out" | tail -3
+}
+
 {
     echo "# Device check"
     echo
@@ -46,14 +56,12 @@ export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}"
 
 # 0. the offline compile check (no GPU needed), the same as CI's .ci/gpu_compile: exit 2 when
 #    clang-15 / libclc / ptxas are not on this machine (skipped), 1 on a compile error
-t0=$(date +%s)
-gc_out="$(timeout 240 "$py" "$top/benchmarks/gpu_compile.py" --check --out "$outdir/device_gpu_compile.md" \
-          --json "$outdir/device_gpu_compile.json" 2>&1)"
-gc_rc=$?
-echo "$gc_out" | tail -3
+run_step 240 "$py" "$top/benchmarks/gpu_compile.py" --check --out "$outdir/device_gpu_compile.md" \
+    --json "$outdir/device_gpu_compile.json"
+gc_out="$step_out" gc_rc=$step_rc
 {
     echo
-    echo "## Offline GPU compile check ($(( $(date +%s) - t0 )) s, exit $gc_rc)"
+    echo "## Offline GPU compile check ($step_s s, exit $gc_rc)"
     echo
     if [ "$gc_rc" = 2 ]; then
         echo "Skipped: $(echo "$gc_out" | grep 'missing tools' | head -1)"
@@ -111,14 +119,12 @@ fi
 
 # 2. the driver's own counts: every GPU-profile variant built on that device (NVIDIA: with
 #    -cl-nv-verbose, its log's "Used N registers" lines), beside the offline ptxas counts of step 0
-t0=$(date +%s)
-dr_out="$(timeout 180 "$py" -P "$top/benchmarks/driver_registers.py" --out "$outdir/device_driver_registers.md" \
-          --offline "$outdir/device_gpu_compile.json" 2>&1)"
-dr_rc=$?
-echo "$dr_out" | tail -3
+run_step 180 "$py" -P "$top/benchmarks/driver_registers.py" --out "$outdir/device_driver_registers.md" \
+    --offline "$outdir/device_gpu_compile.json"
+dr_out="$step_out" dr_rc=$step_rc
 {
     echo
-    echo "## Driver register counts ($(( $(date +%s) - t0 )) s, exit $dr_rc)"
+    echo "## Driver register counts ($step_s s, exit $dr_rc)"
     echo
     if [ -s "$outdir/device_driver_registers.md" ]; then
         sed '1,2d; s/^## /### /' "$outdir/device_driver_registers.md"
@@ -132,13 +138,11 @@ echo "$dr_out" | tail -3
 tests=(tests/test_models.py tests/test_cl_convolve.py tests/test_plan.py tests/test_ray_shortcut.py
        tests/test_zero_copy.py tests/test_opencl_backend.py tests/test_properties.py tests/test_kernel_sources.py)
 cd "$top"
-t0=$(date +%s)
-test_out="$(timeout 300 "$py" -P -m pytest -q -p no:cacheprovider -k opencl "${tests[@]}" 2>&1)"
-rc=$?
-echo "$test_out" | tail -15
+run_step 300 "$py" -P -m pytest -q -p no:cacheprovider -k opencl "${tests[@]}"
+test_out="$step_out" rc=$step_rc
 {
     echo
-    echo "## OpenCL tests ($(( $(date +%s) - t0 )) s, exit $rc)"
+    echo "## OpenCL tests ($step_s s, exit $rc)"
     echo
     echo "\`python -m pytest -q -k opencl ${tests[*]}\`"
     echo
