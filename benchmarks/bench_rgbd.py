@@ -152,8 +152,12 @@ def cost_section(w, h, repeat):
     del c, yy
     img = np.random.default_rng(0).random((h, w, 3), dtype=np.float32)
     be = dc.get_backend("opencl")
-    slice_t, render_t = [], []
+    slice_t, render_t, whole_t = [], [], []
     for _ in range(repeat):
+        t0 = time.perf_counter()
+        s = dc.Scene.from_depth(img, z, camera=cam, split_edges=False)   # what the split adds
+        whole_t.append(time.perf_counter() - t0)
+        del s
         t0 = time.perf_counter()
         s = dc.Scene.from_depth(img, z, camera=cam)
         slice_t.append(time.perf_counter() - t0)
@@ -162,7 +166,7 @@ def cost_section(w, h, repeat):
         render_t.append(time.perf_counter() - t0)
         n = len(s)
         del s, out
-    return n, min(slice_t), min(render_t), be.describe()
+    return n, min(slice_t), min(render_t), be.describe(), min(whole_t)
 
 
 def edges_section():
@@ -203,10 +207,10 @@ def main(argv=None):
     (tw, th), truth_rows = truth_section(args.size, args.samples)
     (sw, sh, cmin, cmax, seen_frac, t_truth), seam_rows, fine_rows = seam_section(args.size, args.samples)
     cw, ch = (int(v) for v in args.cost_size.split("x"))
-    n, t_slice, t_render, device = cost_section(cw, ch, args.repeat)
+    n, t_slice, t_render, device, t_whole = cost_section(cw, ch, args.repeat)
     load_after = os.getloadavg()
     cpu = cpu_name()
-    L = [f"# RGB-D input: truth, seams and cost (`benchmarks/bench_rgbd.py`)", "",
+    L = ["# RGB-D input: truth, seams and cost (`benchmarks/bench_rgbd.py`)", "",
          f"Run {started} on {cpu} ({os.cpu_count()} logical cores, shared), Python {platform.python_version()}, "
          f"numpy {np.__version__}; load average {load[0]:.2f} before, {load_after[0]:.2f} after "
          f"(`python benchmarks/bench_rgbd.py --size {args.size} --samples {args.samples} "
@@ -242,8 +246,9 @@ def main(argv=None):
           f"{cw} x {ch} px ({cw * ch / 1e6:.1f} MP), a floor from coc -6 to +8 px with occluders at -8 and +1.5 "
           f"px: {n} slices. Fastest of {args.repeat} runs, one after the other. Render: `dc.render(model='coombs', "
           f"backend='opencl')` on {device}.", "",
-          "| slicing (`Scene.from_depth`) | coombs render | slicing / render |", "|---|---|---|",
-          f"| {t_slice:.2f} s | {t_render:.2f} s | {100 * t_slice / t_render:.0f} % |", ""]
+          "| slicing (`Scene.from_depth`) | coombs render | slicing / render | slicing, edge pixels whole |",
+          "|---|---|---|---|",
+          f"| {t_slice:.2f} s | {t_render:.2f} s | {100 * t_slice / t_render:.0f} % | {t_whole:.2f} s |", ""]
     L += edges_section()
     text = "\n".join(L)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)

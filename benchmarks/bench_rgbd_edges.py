@@ -143,7 +143,139 @@ def noise_rows():
     return out
 
 
-def report(rows, check, noise, samples, backend):
+# -- the alternatives docs/rgbd.md weighs against the default slicing ------------------------
+def _neighbour_min(z):
+    h, w = z.shape
+    p = np.pad(z, 1, mode="edge")
+    return np.min([p[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)], axis=0)
+
+
+def _to_nearer(img, z):
+    """Every pixel with a nearer 3 x 3 neighbour (5 % in depth) takes that neighbour's depth."""
+    near = _neighbour_min(z)
+    return img, np.where(near * 1.05 < z, near, z)
+
+
+def _decontaminated(img, z):
+    """The far side's mixed pixels take the colour of the nearest pixel of that surface that
+    is on no edge (scipy's Euclidean distance transform)."""
+    from scipy.ndimage import distance_transform_edt
+    mixed = _neighbour_min(z) * 1.05 < z
+    near_side = -_neighbour_min(-z) > z * 1.05
+    _, (iy, ix) = distance_transform_edt(mixed | near_side, return_indices=True)
+    out = img.copy()
+    out[mixed] = img[iy[mixed], ix[mixed]]
+    return out, z
+
+
+def _fill_with(method):
+    """A replacement of ``rgbd._fill`` (same arguments: the patch, the hidden pixels, the
+    sources, the fallback sources, the reach) that fills the hidden pixels by ``method``."""
+    from defocus_cl import rgbd
+
+    def fill(res, hidden, src, fallback, reach):
+        if not src.any():
+            src = fallback
+        y0, y1, x0, x1 = rgbd._box_of(hidden, reach, hidden.shape)
+        r, h, s = res[y0:y1, x0:x1], hidden[y0:y1, x0:x1], src[y0:y1, x0:x1]
+        if not s.any():
+            s = s | fallback[y0:y1, x0:x1]
+        a = r[..., 3]
+        straight = np.stack([np.where(a > 0, r[..., k] / np.where(a > 0, a, 1.0), 0.0) for k in range(3)],
+                            axis=2).astype(np.float32)
+        if method == "nearest source":
+            from scipy.ndimage import distance_transform_edt
+            _, (iy, ix) = distance_transform_edt(~s, return_indices=True)
+            out = straight[iy, ix]
+        elif method == "biharmonic (scikit-image)":
+            from skimage.restoration import inpaint_biharmonic
+            out = inpaint_biharmonic(straight, ~s, channel_axis=-1)
+        else:
+            import cv2
+            flag = cv2.INPAINT_NS if method.startswith("Navier") else cv2.INPAINT_TELEA
+            out = np.stack([cv2.inpaint(np.ascontiguousarray(straight[..., k]), (~s).astype(np.uint8), 3, flag)
+                            for k in range(3)], axis=2)
+        for k in range(3):
+            np.copyto(r[..., k], out[..., k], where=h)
+        r[..., 3][h] = 1.0
+    return fill
+
+
+def _oracle_scene(data, focus):
+    """The scene as it was made: the foreground with its true coverage as alpha over the whole
+    background (its texture, 4 x 4 samples a pixel): what no slicing can beat."""
+    z = data["depth"]
+    H, W = z.shape
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
+    o = (np.arange(4) + 0.5) / 4
+    bg = np.mean([rc.background_texture(xs + ox - W / 2, -(ys + oy - H / 2)) for oy in o for ox in o], axis=0)
+    cov = data["coverage"]
+    fg = np.clip(data["image"] - (1.0 - cov)[..., None] * bg, 0.0, None)
+    return dc.Scene([dc.Layer(np.dstack([fg, cov]), depth=rc.Z_FG),
+                     dc.Layer(np.dstack([bg, np.ones((H, W))]), depth=rc.Z_BG)], camera=data["camera"][focus])
+
+
+#: ``(label, prepare(image, depth) -> (image, depth), from_depth keywords, fill method)``
+ALTERNATIVES = (
+    ("default: fill, split edges", None, {}, None),
+    ("edge pixels whole", None, {"split_edges": False}, None),
+    ("edge pixels to the nearer surface", _to_nearer, {"split_edges": False}, None),
+    ("far side's edge pixels decontaminated", _decontaminated, {"split_edges": False}, None),
+    ("split, fill by nearest source", None, {}, "nearest source"),
+    ("split, fill by cv2.inpaint Navier-Stokes", None, {}, "Navier-Stokes (cv2)"),
+    ("split, fill by cv2.inpaint Telea", None, {}, "Telea (cv2)"),
+    ("split, fill by biharmonic inpainting", None, {}, "biharmonic (scikit-image)"),
+)
+
+
+def alternatives():
+    """Rows ``(label, band dB per case x focus, slicing s over the nine)``, ``auto``; the last
+    row is the scene as it was made (true coverage, true hidden background)."""
+    from defocus_cl import rgbd
+    data = {case: rc.load_case(case) for case in rc.CASES}
+    rows = []
+    for label, prepare, kw, method in ALTERNATIVES:
+        saved = rgbd._fill
+        if method is not None:
+            rgbd._fill = _fill_with(method)
+        try:
+            bands, t_slice = [], 0.0
+            for case, d in data.items():
+                band, _ = regions(d["depth"])
+                img, z = (d["image"], d["depth"]) if prepare is None else prepare(d["image"], d["depth"])
+                for focus in rc.FOCUS:
+                    scene, t = timed(dc.Scene.from_depth, img, z, camera=d["camera"][focus], **kw)
+                    t_slice += t
+                    bands.append(psnr(render_rgb(scene, "auto", 0)[0][band], d["truth"][focus][band]))
+        finally:
+            rgbd._fill = saved
+        rows.append((label, bands, t_slice))
+    bands = []
+    for case, d in data.items():
+        band, _ = regions(d["depth"])
+        for focus in rc.FOCUS:
+            bands.append(psnr(render_rgb(_oracle_scene(d, focus), "auto", 0)[0][band], d["truth"][focus][band]))
+    rows.append(("the scene as made (true coverage and background)", bands, math.nan))
+    return rows
+
+
+def alternatives_section(rows):
+    base = np.asarray(rows[0][1])
+    lines = ["", "## Alternatives", "",
+             "The choices docs/rgbd.md weighs, `auto`, band PSNR over the nine case x focus pairs: the lowest and "
+             "the highest, and the change against the default, pair by pair.  *nearer*: every pixel with a 5 % "
+             "nearer 3 x 3 neighbour takes its depth; *decontaminated*: the far side's edge pixels take the "
+             "nearest clean far colour; the fills replace push-pull where the slicing fills (the same pixels).",
+             "", "| slicing | band: lowest | band: highest | change: least | change: most | slicing, 9 (s) |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for label, bands, t in rows:
+        d = np.asarray(bands) - base
+        lines.append(f"| {label} | {min(bands):.2f} | {max(bands):.2f} | {d.min():+.2f} | {d.max():+.2f} | "
+                     + ("-" if math.isnan(t) else f"{t:.2f}") + " |")
+    return lines
+
+
+def report(rows, check, noise, samples, backend, alts=()):
     inner_noise = {name: p["meta"]["truth"].get("psnr_mean_est_inner", math.nan)
                    for name, p in rc.load_camera_check().items()}
     lines = [
@@ -186,6 +318,8 @@ def report(rows, check, noise, samples, backend):
     for case, focus, fill, model, b, a, ts, tr, n, nb, na in rows:
         lines.append(f"| {case} | {focus} | {fill} | {model} | {b:.2f} | {a:.2f} | {ts:.2f} | {tr:.2f} | {n} "
                      f"| {nb:.1f} | {na:.1f} |")
+    if alts:
+        lines += alternatives_section(alts)
     lines += ["", "## Truth noise", "",
               "Each render is the mean of two with independent seeds (Mitsuba `ldsampler`); the mean's "
               "error is estimated as the seed-vs-seed difference less 6.02 dB (a quarter of its variance), "
@@ -244,7 +378,10 @@ def main(argv=None):
                 print(r, flush=True)
                 rows.append(r)
     print("wrote", figure(args.figure), flush=True)
-    text = report(rows, check, noise_rows(), args.samples, backend)
+    alts = alternatives()
+    for label, bands, t in alts:
+        print("alternative", label, [round(b, 2) for b in bands], flush=True)
+    text = report(rows, check, noise_rows(), args.samples, backend, alts)
     pathlib.Path(args.out).write_text(text)
     print(text)
 

@@ -25,8 +25,58 @@ SEARCH = 4
 MIN_CONTRAST = 1e-4
 
 
+class _Colours:
+    """The colour (float64 RGB) of pixels by flat index, read from the image where it lies:
+    only the pixels a search touches are converted, never the frame."""
+
+    def __init__(self, rgba):
+        self.px = np.asarray(rgba).reshape(-1, rgba.shape[-1])
+
+    def __getitem__(self, flat):
+        return self.px[flat, :3].astype(np.float64)
+
+
+#: the tile edge of the search for depth edges (tiles whose neighbourhood spans less than the
+#: step hold none, and are not looked into pixel by pixel)
+TILE = 32
+
+
+def _candidates(c, step):
+    """Rows and columns of the pixels that may lie on a depth edge: those of every tile of
+    :data:`TILE` px whose radii, with its eight neighbour tiles', span more than ``step``
+    (one read of ``c``; a smooth surface gives none)."""
+    H, W = c.shape
+    rows, cols = np.arange(0, H, TILE), np.arange(0, W, TILE)
+    tmin = np.minimum.reduceat(np.minimum.reduceat(c, rows, axis=0), cols, axis=1)
+    tmax = np.maximum.reduceat(np.maximum.reduceat(c, rows, axis=0), cols, axis=1)
+    busy = _box3(tmax, np.maximum) - _box3(tmin, np.minimum) > step
+    ty, tx = np.nonzero(busy)
+    if ty.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    dy, dx = np.divmod(np.arange(TILE * TILE), TILE)
+    ys = (ty[:, None] * TILE + dy[None, :]).ravel()
+    xs = (tx[:, None] * TILE + dx[None, :]).ravel()
+    inside = (ys < H) & (xs < W)
+    return ys[inside], xs[inside]
+
+
+def _neighbours(c, ys, xs):
+    """The least and the greatest radius of each pixel's 3 x 3 neighbourhood (edges
+    replicated), and its own, at the pixels ``(ys, xs)``."""
+    H, W = c.shape
+    own = c[ys, xs]
+    lo, hi = own.copy(), own.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                v = c[np.clip(ys + dy, 0, H - 1), np.clip(xs + dx, 0, W - 1)]
+                np.minimum(lo, v, out=lo)
+                np.maximum(hi, v, out=hi)
+    return lo, hi, own
+
+
 def _box3(x, op):
-    """``op`` (np.minimum or np.maximum) over each pixel's 3 x 3 neighbourhood, edges
+    """``op`` (np.minimum or np.maximum) over each cell's 3 x 3 neighbourhood, edges
     replicated: along rows, then along columns."""
     out = x.copy()
     op(out[1:], x[:-1], out=out[1:])
@@ -127,17 +177,20 @@ def split_edges(rgba, coc, tolerance):
     step = 2.0 * tolerance
     c = np.asarray(coc, np.float64)
     opaque = np.asarray(rgba[..., 3]) >= 1.0
-    lo, hi = _box3(c, np.minimum), _box3(c, np.maximum)
-    far_side = opaque & (c - lo > step)            # a nearer neighbour: the far side of an edge
-    near_side = opaque & (hi - c > step) & ~far_side
-    mixed = far_side | near_side
-    if not mixed.any():
+    ys, xs = _candidates(c, step)
+    lo, hi, own = _neighbours(c, ys, xs)
+    far = own - lo > step                          # a nearer neighbour: the far side of an edge
+    near = (hi - own > step) & ~far
+    keep = opaque[ys, xs] & (far | near)
+    if not keep.any():
         return rgba, coc, None
-    ys, xs = np.nonzero(mixed)
-    c_near = np.where(far_side[ys, xs], lo[ys, xs], c[ys, xs])
-    c_far = np.where(far_side[ys, xs], c[ys, xs], hi[ys, xs])
+    ys, xs, far, lo, hi, own = ys[keep], xs[keep], far[keep], lo[keep], hi[keep], own[keep]
+    mixed = np.zeros((H, W), bool)
+    mixed[ys, xs] = True
+    c_near = np.where(far, lo, own)
+    c_far = np.where(far, own, hi)
     flat_c = c.ravel()
-    colour = np.asarray(rgba[..., :3], np.float64).reshape(-1, 3)
+    colour = _Colours(rgba)
     clean = (opaque & ~mixed).ravel()
     opaque_f = opaque.ravel()
 
