@@ -38,24 +38,24 @@ class _Colours:
 
 #: the tile edge of the search for depth edges (tiles whose neighbourhood spans less than the
 #: step hold none, and are not looked into pixel by pixel)
-TILE = 32
+EDGE_TILE = 32
 
 
 def _candidates(c, step):
     """Rows and columns of the pixels that may lie on a depth edge: those of every tile of
-    :data:`TILE` px whose radii, with its eight neighbour tiles', span more than ``step``
+    :data:`EDGE_TILE` px whose radii, with its eight neighbour tiles', span more than ``step``
     (one read of ``c``; a smooth surface gives none)."""
     H, W = c.shape
-    rows, cols = np.arange(0, H, TILE), np.arange(0, W, TILE)
+    rows, cols = np.arange(0, H, EDGE_TILE), np.arange(0, W, EDGE_TILE)
     tmin = np.minimum.reduceat(np.minimum.reduceat(c, rows, axis=0), cols, axis=1)
     tmax = np.maximum.reduceat(np.maximum.reduceat(c, rows, axis=0), cols, axis=1)
     busy = _box3(tmax, np.maximum) - _box3(tmin, np.minimum) > step
     ty, tx = np.nonzero(busy)
     if ty.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    dy, dx = np.divmod(np.arange(TILE * TILE), TILE)
-    ys = (ty[:, None] * TILE + dy[None, :]).ravel()
-    xs = (tx[:, None] * TILE + dx[None, :]).ravel()
+    dy, dx = np.divmod(np.arange(EDGE_TILE * EDGE_TILE), EDGE_TILE)
+    ys = (ty[:, None] * EDGE_TILE + dy[None, :]).ravel()
+    xs = (tx[:, None] * EDGE_TILE + dx[None, :]).ravel()
     inside = (ys < H) & (xs < W)
     return ys[inside], xs[inside]
 
