@@ -38,6 +38,7 @@ import warnings
 import numpy as np
 
 from .aperture import Aperture, Disk, get_aperture
+from .backends import fft_engine
 from .backends.registry import get_backend
 from .camera import ThinLens
 from .geometry import Box
@@ -193,12 +194,18 @@ class _Objective:
         self.win = (max(y0 - m, 0), min(y1 + m, H), max(x0 - m, 0), min(x1 + m, W))
         wy0, wy1, wx0, wx1 = self.win
         self.crop = (y0 - wy0, y1 - wy0, x0 - wx0, x1 - wx0)
-        self.pixels = [np.ascontiguousarray(lay.region(self.win)) for lay in self.layers]
         self.names = [lay.name for lay in self.layers]
+        # the window's layers, made (converted, checked) once and placed at each evaluation's
+        # radii: their pixels are shared, so the FFT engine keeps their spectra (see render)
+        self.window_layers = [Layer(np.ascontiguousarray(lay.region(self.win)), coc=0.0, name=n)
+                              for lay, n in zip(self.layers, self.names)]
         y = photo[y0:y1, x0:x1]
         self.grey = y.ndim == 2
         self.y = y
         self.keep = keep  # (h, w) bool: the region's pixels compared (None: all)
+        ys = np.ascontiguousarray(y if keep is None else y[keep], np.float64).ravel()
+        # the photograph's sums, once: each evaluation's fit of gain and offset is then five sums
+        self._ys, self._sy, self._syy = ys, float(ys.sum()), float(ys @ ys)
         self.model, self.aperture, self.boundary, self.samples = model, aperture, boundary, samples
         self.backend = backend
         self.cache = {}
@@ -208,7 +215,7 @@ class _Objective:
 
     def scene_for(self, cocs, window=True):
         if window:
-            lays = [Layer(p, coc=float(c), name=n) for p, c, n in zip(self.pixels, cocs, self.names)]
+            lays = [lay.at_coc(float(c)) for lay, c in zip(self.window_layers, cocs)]
         else:
             lays = [Layer(lay.region((0, self.frame[0], 0, self.frame[1])), coc=float(c), name=n)
                     for lay, c, n in zip(self.layers, cocs, self.names)]
@@ -237,13 +244,26 @@ class _Objective:
         r = res if keep is None else res[keep]
         return float((r * r).mean()), gain, offset, res
 
+    def mse(self, x):
+        """The MSE of :meth:`compare` from sums (no residual image): the least-squares gain and
+        offset in closed form, in float64."""
+        xs = np.ascontiguousarray(x if self.keep is None else x[self.keep], np.float64).ravel()
+        n = xs.size
+        sx, sxx, sxy = float(xs.sum()), float(xs @ xs), float(xs @ self._ys)
+        var = sxx - sx * sx / n
+        cov = sxy - sx * self._sy / n
+        vy = self._syy - self._sy * self._sy / n
+        if var <= 0:  # a flat render: the offset alone
+            return max(vy, 0.0) / n
+        return max(vy - cov * cov / var, 0.0) / n
+
     def __call__(self, cocs):
         key = tuple(round(float(c), 12) for c in cocs)
         hit = self.cache.get(key)
         if hit is not None:
             return hit
         check()
-        mse = self.compare(self.render(key))[0]
+        mse = self.mse(self.render(key))
         self.cache[key] = mse
         self.count += 1
         if self.progress is not None:
@@ -605,8 +625,9 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
         if progress is not None:
             def part(done, total, what, i=i, name=name):
                 progress(i * 1000 + int(1000 * done / max(total, 1)), 1000 * len(resolved), f"{name}: {what}")
-        results[name] = _one(sc, photo_a, reg, model, name, ap, fit, boundary, be, samples, max_radius,
-                             focus_range, f_number, f_number_range, tol, sweeps, part, start, saturation)
+        with fft_engine.keep_spectra():  # the window layers' forward transforms, reused at every radius
+            results[name] = _one(sc, photo_a, reg, model, name, ap, fit, boundary, be, samples, max_radius,
+                                 focus_range, f_number, f_number_range, tol, sweeps, part, start, saturation)
     best = min(results.values(), key=lambda r: r.mse)
     if len(results) > 1:
         best.candidates = results

@@ -20,7 +20,7 @@ from .aperture import Aperture, get_aperture
 from .rgbd import DEPTH_KINDS
 from ._validate import choice, positive_int
 
-__all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "RAY_MODELS", "NONFINITE", "DEPTH_KINDS", "DEFAULT_SAMPLES",
+__all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "ENGINES", "ENGINE_ENV", "resolve_engine", "RAY_MODELS", "NONFINITE", "DEPTH_KINDS", "DEFAULT_SAMPLES",
            "RENDER_KEYS", "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
 
 MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
@@ -28,6 +28,10 @@ MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
 RAY_MODELS = ("rpb", "auto")
 BOUNDARIES = ("zero", "epc")
 BACKENDS = ("auto", "opencl", "numpy")
+#: the convolution engines a render may use (:mod:`defocus_cl.planner.engine`)
+ENGINES = ("auto", "spatial", "fft")
+#: the environment variable that gives ``engine=None`` its value (else ``"auto"``)
+ENGINE_ENV = "DEFOCUS_CL_ENGINE"
 #: what a layer does with NaN/Inf pixels: refuse them, or read them as transparent black
 NONFINITE = ("raise", "zero")
 # DEPTH_KINDS (how a depth map's values are read) is defined by ``rgbd``, which interprets
@@ -52,6 +56,17 @@ def default_samples(cocs, aperture: Aperture) -> int:
     """
     r = max((abs(c) for c in cocs), default=0.0) * aperture.support
     return int(max(DEFAULT_SAMPLES, math.ceil(4.0 * math.pi * r)))
+
+
+def resolve_engine(engine):
+    """``engine`` checked; None means ``$DEFOCUS_CL_ENGINE``, else ``"auto"``."""
+    import os
+    if engine is None:
+        engine = os.environ.get(ENGINE_ENV) or "auto"
+        if engine not in ENGINES:
+            raise ValueError(f"${ENGINE_ENV} must be one of {list(ENGINES)}, got {engine!r}")
+        return engine
+    return choice("engine", engine, set(ENGINES))
 
 
 def check_samples(samples):

@@ -31,9 +31,11 @@ from .aperture import get_aperture
 from .backends.registry import fall_back, get_backend
 from .errors import KernelBuildError
 from .geometry import Point
-from .options import BOUNDARIES, RAY_MODELS
+from .backends import fft_engine
+from .options import BOUNDARIES, RAY_MODELS, resolve_engine
 from .planner import plan as make_plan
 from .planner.classify import AUTO_TILE, footprint_for
+from .planner.engine import choose as choose_engine, pixel_tolerance, source_of
 from .scene import as_scene
 from ._interrupt import check, guard
 from ._validate import choice, finite_real
@@ -43,7 +45,7 @@ __all__ = ["render", "execute", "blur"]
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="auto",
            samples=None, max_device_bytes=None, device_output=False, context=None, queue=None,
-           progress=None):
+           progress=None, engine=None):
     """Render the defocused image of a layered scene.
 
     Parameters
@@ -73,6 +75,10 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     progress : callable, optional
         ``progress(done, total, what)``, called as the work advances (units: layer steps of
         the plan's passes; see :func:`execute`).
+    engine : {"auto", "spatial", "fft"}, optional
+        Convolution engine per layer: ``"auto"`` chooses from the radius, the size and the
+        data (:mod:`defocus_cl.planner.engine`; the plan prints each choice and why); None
+        (the default): ``$DEFOCUS_CL_ENGINE``, else ``"auto"``.
 
     Returns
     -------
@@ -91,7 +97,7 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     """
     def run(be):
         p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
-                      max_device_bytes=max_device_bytes, backend=be)
+                      max_device_bytes=max_device_bytes, backend=be, engine=engine)
         return execute(p, scene, be, device_output=device_output, progress=progress)
     return with_fallback(get_backend(backend, context=context, queue=queue), run)
 
@@ -218,15 +224,22 @@ def _run_pass(be, sc, ap, plan, p):
     keep = plan.shortcut(p) if rays else 0
     convs = {}
     for op in reversed(live):  # back to front
-        img = _upload_layer(be, sc.layers[op.layer], op.window)
+        fft = op.engine == "fft" and plan.model != "rpb"
+        # a layer the FFT convolves goes to the device only as its result (and for the rays)
+        img = _upload_layer(be, sc.layers[op.layer], op.window) if (rays or not fft) else None
         if rays:
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
             continue
         fp = footprint_for(ap, plan.model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
-        hp = img if fp.kind == "identity" else be.convolve(img, fp)
-        beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
+        if fft:  # divided by beta already for "epc"
+            layer = sc.layers[op.layer]
+            hp = _convolve_fft(be, layer.region(op.window), fp, img, plan.boundary, source=source_of(layer, op.window))
+        else:
+            hp = img if fp.kind == "identity" else be.convolve(img, fp)
+        beta = (be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity" and not fft)
+                else None)
         oy0, oy1, ox0, ox1 = op.region
         be.composite(acc, hp, beta, at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(ox0 - wx0, oy0 - wy0),
                      size=(oy1 - oy0, ox1 - ox0))
@@ -247,6 +260,17 @@ def _run_pass(be, sc, ap, plan, p):
                offset=Point(rx0 - wx0, ry0 - wy0), mask=mask, boundary=plan.boundary,
                front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None)
     return acc
+
+
+def _convolve_fft(be, pixels, fp, img=None, boundary="zero", source=None):
+    """``fp * pixels`` (divided by beta for ``boundary="epc"``) by the host FFT engine as an
+    image of ``be`` (pixels at risk from the spatial path: of ``img``, the same pixels on
+    ``be``, when it is there already)."""
+    def spatial():
+        h = be.convolve(img, fp)
+        return be.download(be.epc_divide(h, be.beta(pixels.shape[:2], fp)) if boundary == "epc" else h)
+    return be.convolve_fft(pixels, fp, rel_tol=pixel_tolerance(be.dtype), boundary=boundary,
+                           spatial=spatial if img is not None else None, source=source)
 
 
 def _estimators(mask, front_alpha):
@@ -283,16 +307,18 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
         if op.region is None:  # only attenuates the layers behind in this pass
             continue
         fp = ap.footprint(op.coc)
-        h = _normalised(be, q, fp, wshape, plan.boundary)
+        h = _normalised(be, q, fp, wshape, plan.boundary, op.engine)
         be.add(out, h, at=Point(0, 0), src_at=Point(rx0 - wx0, ry0 - wy0), size=rshape)
         del q, h  # one layer step on the device at a time
     return out
 
 
-def _normalised(be, img, fp, shape, boundary):
-    """``h * img``, divided by ``beta = h * 1`` when ``boundary == "epc"``."""
+def _normalised(be, img, fp, shape, boundary, engine="spatial"):
+    """``h * img`` (by ``engine``), divided by ``beta = h * 1`` when ``boundary == "epc"``."""
     if fp.kind == "identity":
         return img
+    if engine == "fft":
+        return _convolve_fft(be, be.download(img), fp, img, boundary)
     h = be.convolve(img, fp)
     if boundary == "epc":
         return be.epc_divide(h, be.beta(shape, fp))
@@ -300,14 +326,17 @@ def _normalised(be, img, fp, shape, boundary):
 
 
 def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mode="same",
-         context=None, queue=None):
+         context=None, queue=None, engine=None):
     """Blur one plane with the aperture's kernel at ``radius`` pixels.
 
     ``image`` is ``(H, W)`` or ``(H, W, C)`` with ``C <= 4``; every channel is
     convolved with the same kernel (zero padding; ``boundary="epc"``
     renormalises at the frame).  ``mode="full"`` returns the ``(H + 2h, W + 2h)``
     result, which conserves the image's sum.  Returns float64 (NumPy) or
-    float32 (OpenCL) with the input's channel layout.
+    float32 (OpenCL) with the input's channel layout.  ``engine``: ``"auto"`` (the
+    spatial kernels or the host FFT, whichever :mod:`defocus_cl.planner.engine` predicts
+    faster where it keeps the accuracy), ``"spatial"`` or ``"fft"``; None:
+    ``$DEFOCUS_CL_ENGINE``, else ``"auto"``.
 
     Examples
     --------
@@ -324,6 +353,7 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         raise ValueError(f"radius must be >= 0 pixels, got {radius!r}")
     choice("boundary", boundary, set(BOUNDARIES))
     choice("mode", mode, {"same", "full"})
+    engine = resolve_engine(engine)
     if mode == "full" and boundary == "epc":
         raise ValueError("mode='full' with boundary='epc' is undefined: the EPC normaliser is zero outside the frame")
     ap = get_aperture(aperture)
@@ -352,6 +382,11 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
             full[h:h + H, h:h + W] = a
             a = full
             H, W = a.shape[:2]
+        how, _ = choose_engine(be, fp, (H, W), lambda: a, engine)
+        if how == "fft":
+            return fft_engine.convolve(a, fp, rel_tol=pixel_tolerance(be.dtype), dtype=be.dtype, boundary=boundary,
+                                       spatial=lambda: be.download_channels(
+                                           _normalised(be, be.upload_channels(a), fp, (H, W), boundary), C))
         # the image goes to the backend as it is (converted at most once, its channels expanded
         # there), and comes back with its own channels
         return be.download_channels(_normalised(be, be.upload_channels(a), fp, (H, W), boundary), C)

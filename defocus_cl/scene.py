@@ -173,6 +173,13 @@ class Layer:
     def coc(self):
         return self._coc
 
+    def at_coc(self, coc) -> "Layer":
+        """The same layer placed at ``coc`` instead: its pixels shared, not copied or checked
+        again (a fit renders one layer at many radii)."""
+        lay = copy.copy(self)
+        lay.depth, lay._coc = placement(self.label, None, coc)
+        return lay
+
     def __repr__(self):
         where = f"depth={self.depth!r}" if self.depth is not None else f"coc={self._coc!r}"
         return f"{type(self).__name__}({self.label!r}, shape={tuple(self.shape) + (4,)}, {where})"

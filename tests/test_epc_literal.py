@@ -25,7 +25,9 @@ Measured (NumPy 2.x pocketfft; numbers in docs/guarantees.md):
 The shipped path (``dc.render(model="coombs")``, both boundaries, both
 backends) is finite, inside the input range and within the tolerance table
 of the float64 reference on every band, alpha = 0 and float32 denormals
-included.  No shipped convolution uses an FFT (test_hard_cases::test_conv_no_fft_path_exact_zeros_stay_zero).
+included.  The shipped FFT engine never feeds its noise to a division: its support is exact, so
+pixels whose exact value is 0 are 0 (test_hard_cases::test_conv_no_fft_path_exact_zeros_stay_zero),
+and coombs multiplies rather than divides by alpha.
 """
 from __future__ import annotations
 

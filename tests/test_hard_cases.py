@@ -150,18 +150,29 @@ def test_conv_hdr_dark_pixels_keep_relative_accuracy(backend, aperture, r):
     assert rel.max() <= HDR_REL[backend]
 
 
-def test_conv_no_fft_path_exact_zeros_stay_zero(backend, rng):
-    """Row 'FFT path, if any': the shipped convolutions are spatial (no FFT),
-    so pixels whose exact value is 0 are exactly 0 and nothing is negative."""
+@pytest.mark.parametrize("engine", ["spatial", "fft"])
+def test_conv_no_fft_path_exact_zeros_stay_zero(backend, rng, engine):
+    """Row 'FFT path': on both engines pixels whose exact value is 0 are exactly 0 (the FFT's
+    support is per channel: the green-only patch leaves red and blue exactly 0 around it) and
+    nothing is negative (per-pixel accuracy of dark pixels: tests/test_fft_engine.py)."""
     img = np.zeros((40, 120, 4))
     img[15:25, 5:25] = F32(rng.random((10, 20, 4))) * 1e4
+    img[10:30, 70:90, 1] = F32(rng.random((20, 20))) * 1e-3    # green only, dark
+    img[10:30, 70:90, 3] = 1.0
     for aperture, r in (("disk", 6.5), ("gaussian", 5.0), ("polygon:7", 8.0)):
         fp = dc.get_aperture(aperture).footprint(r)
         ref = brute_convolve(img, fp)
         for boundary in ("zero", "epc"):
-            out = as64(dc.blur(img, r, aperture=aperture, boundary=boundary, backend=backend))
+            out = as64(dc.blur(img, r, aperture=aperture, boundary=boundary, backend=backend, engine=engine))
             assert np.all(out[ref == 0] == 0), (aperture, boundary)
             assert out.min() >= 0
+            if boundary == "zero":
+                assert_close(out, ref, backend, what=f"{aperture} {engine}")
+        lay = img.copy()
+        lay[..., 3] = lay[..., 3] > 0     # a layer's alpha lies in [0, 1]
+        out = as64(dc.render(dc.Scene([dc.Layer(lay, coc=r)]), aperture=aperture, backend=backend, engine=engine))
+        assert np.all(out[brute_convolve(lay, fp) == 0] == 0)
+        assert np.all(out[..., 0][:, 60:] == 0) and np.all(out[..., 2][:, 60:] == 0)
 
 
 @pytest.mark.parametrize("r", [0.7, 1.5, 3.3, 7.77, 15.5, 31.0])
@@ -243,10 +254,11 @@ def test_epc_normaliser_exactly_zero_gives_exact_zero(backend):
     bg[..., 3] = 1.0
     sc = dc.Scene([dc.Layer(np.zeros((12, 12, 4)), coc=-3.0), dc.Layer(bg, coc=2.0)])
     for boundary in ("zero", "epc"):
+        # the reference first: it builds the kernels, whose compiler notes are warnings
+        ref = as64(dc.render(dc.Scene([dc.Layer(bg, coc=2.0)]), model="coombs", boundary=boundary, backend=backend))
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             out = as64(dc.render(sc, model="coombs", boundary=boundary, backend=backend))
-        ref = as64(dc.render(dc.Scene([dc.Layer(bg, coc=2.0)]), model="coombs", boundary=boundary, backend=backend))
         assert np.array_equal(out, ref)
 
 

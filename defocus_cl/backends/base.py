@@ -198,6 +198,30 @@ class Backend(abc.ABC):
         out = self.download(img)
         return out if channels == 4 else np.ascontiguousarray(out[..., :channels])
 
+    def convolution_seconds(self, shape, footprint: Footprint):
+        """Predicted seconds of :meth:`convolve` of a ``shape = (h, w)`` image with ``footprint``
+        on this backend, or None when it cannot say (the planner then never prefers the host FFT
+        engine for it: :mod:`defocus_cl.planner.engine`)."""
+        return None
+
+    def convolve_fft(self, pixels, footprint: Footprint, *, rel_tol, boundary="zero", spatial=None, report=None,
+                     source=None):
+        """``footprint * pixels`` (host ``(h, w, 4)``; with ``boundary="epc"`` divided by
+        :meth:`beta`) by the host FFT engine (:func:`defocus_cl.backends.fft_engine.convolve`), as
+        an image of this backend; pixels at risk of missing ``rel_tol`` come from ``spatial()``
+        (default: this backend's :meth:`convolve` and :meth:`epc_divide`).  A backend with a
+        device FFT of its own overrides this.  ``source``: where the pixels came from
+        (:func:`~defocus_cl.backends.fft_engine.keep_spectra`)."""
+        from . import fft_engine
+        if spatial is None:
+            def spatial():
+                img = self.convolve(self.upload(pixels), footprint)
+                if check_boundary(boundary) == "epc":
+                    img = self.epc_divide(img, self.beta(pixels.shape[:2], footprint))
+                return self.download(img)
+        return self.upload(fft_engine.convolve(pixels, footprint, rel_tol=rel_tol, dtype=self.dtype, boundary=boundary,
+                                               spatial=spatial, report=report, source=source))
+
     def count_nonfinite(self, img) -> int:
         """Pixels of ``img`` with any NaN/Inf channel."""
         return int(np.count_nonzero(~np.isfinite(self.download(img)).all(axis=2)))

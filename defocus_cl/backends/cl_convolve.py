@@ -54,6 +54,10 @@ __all__ = ["ConvolutionEngine", "ConvolutionPlan"]
 # the kernels are load-bound (~1.3 zmm loads per cycle), a span is 4 loads,
 # the layout+prefix pass costs about 40 taps.  No on-device calibration yet.
 DEFAULT_COSTS = {"tap": 1.0, "span": 4.0, "prefix": 40.0}
+#: seconds per cost unit and pixel on a CPU device, host to host (``dc.blur`` of 2048^2 RGBA at
+#: r = 8, 32, 96 on the project's 2-core AMD EPYC, Intel's and PoCL's OpenCL: the planner's
+#: yardstick against the FFT engine, benchmarks/results/bench_fft.md)
+CPU_SECONDS_PER_UNIT = 1.3e-10
 
 #: the direct path is never chosen for more taps than this: a float32 sum of n
 #: equal small terms drifts ~n*eps/4 (HDR dark pixels need 1e-5)
@@ -295,6 +299,13 @@ class ConvolutionEngine:
         if dec is not None and (cost["spans"] < cost["direct"] or ddy.size > MAX_DIRECT):
             return ConvolutionPlan("spans", h, len(spans), int(tdy.size), float(np.float32(wspan)), cost, host=host)
         return ConvolutionPlan("direct", h, 0, int(ddy.size), float(np.float32(wspan)), cost, host=host)
+
+    def seconds(self, shape, footprint) -> float:
+        """Predicted seconds of a convolution of a ``shape = (h, w)`` image on a CPU device
+        (:data:`CPU_SECONDS_PER_UNIT` times the plan's cost per pixel)."""
+        p = self.plan(footprint)
+        per_pixel = p.cost.get(p.path, 1.0) if p.path != "identity" else 1.0
+        return float(shape[0]) * float(shape[1]) * per_pixel * CPU_SECONDS_PER_UNIT
 
     def _grouped(self, p: ConvolutionPlan, name, chunk):
         """Device tables (spans, taps, tapw, chunks, nchunks) of table ``name`` for ``chunk``

@@ -1,7 +1,8 @@
 """NumPy float64 backend: the reference every OpenCL kernel is tested against.
 
-Convolution is spatial (no FFT), so pixels whose exact value is 0 stay 0 and
-non-negative data stays non-negative:
+Convolution is spatial, so pixels whose exact value is 0 stay 0 and non-negative data stays
+non-negative (the host FFT engine runs here only when asked, ``engine="fft"``: this backend
+is the tests' oracle):
 
 * ``spans`` footprints (disk, polygon, any kernel): per kernel row, one run of
   equal weight from float64 row prefix sums plus the fractional taps;

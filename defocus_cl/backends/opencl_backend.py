@@ -155,6 +155,13 @@ class OpenCLBackend(Backend):
         self.mem.note_peak()  # the engine's scratch may have grown
         return out
 
+    def convolution_seconds(self, shape, footprint):
+        """The convolution engine's cost model in seconds on a CPU device (None on others: a
+        GPU's images would make a host round trip to reach the FFT engine)."""
+        if not self.rt.is_cpu:
+            return None
+        return self.conv.seconds(shape, footprint)
+
     def beta(self, shape, footprint):
         H, W = shape
         out = self.mem.new((H, W), np.float32)

@@ -10,7 +10,7 @@ import math
 import os
 
 from ..aperture import APERTURES
-from ..options import BACKENDS, BOUNDARIES, MODELS, NONFINITE, RENDER_KEYS
+from ..options import BACKENDS, BOUNDARIES, ENGINES, ENGINE_ENV, MODELS, NONFINITE, RENDER_KEYS
 from ._base import DEFAULTS, CLIError
 from .progress import PROGRESS_ENV
 
@@ -85,6 +85,10 @@ def _backend_option(p):
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="compute backend (default auto: OpenCL if a device exists)")
     _device_option(p)
+    p.add_argument("--engine", choices=ENGINES,
+                   help=f"convolution engine per layer: auto (spatial kernels or the host FFT, whichever the "
+                        f"planner predicts faster where it keeps the accuracy; 'plan' prints each choice), "
+                        f"spatial or fft (default: ${ENGINE_ENV}, else auto)")
 
 
 def _device_option(p):
@@ -96,7 +100,10 @@ def _device_option(p):
 
 def _use_device(args):
     """``--device``: checked against the devices there are, then in force for the whole command
-    (as ``$DEFOCUS_CL_DEVICE``, so that local Dask workers take it too)."""
+    (as ``$DEFOCUS_CL_DEVICE``, so that local Dask workers take it too); ``--engine`` likewise
+    (as ``$DEFOCUS_CL_ENGINE``)."""
+    if getattr(args, "engine", None) is not None:
+        os.environ[ENGINE_ENV] = args.engine
     spec = getattr(args, "device", None)
     if spec is None:
         return

@@ -44,7 +44,8 @@ from ..aperture import Aperture, Footprint
 from ..backends.registry import get_backend
 from ..errors import DeviceMemoryError
 from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
-from ..options import RAY_MODELS, check_model_options, default_samples
+from ..options import RAY_MODELS, check_model_options, default_samples, resolve_engine
+from .engine import choose as choose_engine, source_of
 from ..scene import Scene, as_scene
 from . import memory
 from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, classify_pixels, footprint_for,
@@ -95,11 +96,17 @@ class LayerOp:
     region: Box | None   # output pixels it changes (frame coordinates)
     bytes: int
     cost: float
+    #: the convolution engine (:mod:`~defocus_cl.planner.engine`): "spatial" or "fft", and why
+    engine: str = "spatial"
+    why: str = ""
 
     def __str__(self):
         where = "-" if self.region is None else f"out y{self.region[0]}:{self.region[1]} x{self.region[2]}:{self.region[3]}"
-        return (f"  layer {self.layer} {self.name!r:<12} coc {self.coc:+8.3f}  {self.op:<9} {self.path:<9} "
+        line = (f"  layer {self.layer} {self.name!r:<12} coc {self.coc:+8.3f}  {self.op:<9} {self.path:<9} "
                 f"{where:<28} {self.bytes / 2**20:8.2f} MiB  cost {self.cost:.3g}")
+        if self.op == "convolve":
+            line += f"\n      engine {self.engine}: {self.why}"
+        return line
 
 
 @dataclasses.dataclass
@@ -331,12 +338,24 @@ def _label_pass(p: Pass, sc, ap, model, boundary, optimise, n_samples):
         p.cost += npx * n_samples * len(sc.cocs) * 4.0
 
 
+def _choose_engines(p: Pass, sc, ap, model, be, engine):
+    """Each convolution's engine and its reason (:func:`~defocus_cl.planner.engine.choose`)."""
+    for op in p.ops:
+        if op.op != "convolve":
+            continue
+        fp = footprint_for(ap, model, op.coc)
+        wy0, wy1, wx0, wx1 = op.window
+        layer = sc.layers[op.layer]
+        op.engine, op.why = choose_engine(be, fp, (wy1 - wy0, wx1 - wx0), lambda: layer.region(op.window), engine,
+                                          source_of(layer, op.window))
+
+
 def _crop_box(box):
     return slice(box[0], box[1]), slice(box[2], box[3])
 
 
 def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="auto", samples=None,
-         max_device_bytes=None, context=None, queue=None, optimise=True, max_pass=None) -> Plan:
+         max_device_bytes=None, context=None, queue=None, optimise=True, max_pass=None, engine=None) -> Plan:
     """Plan a render; takes the same options as :func:`defocus_cl.render`.
 
     ``max_device_bytes`` caps the device memory one pass may use; bigger
@@ -345,7 +364,10 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     cropping and empty-tile skipping (every layer over the whole frame): the
     image is the same, which the tests check.  It also turns off ``auto``'s ray
     shortcut (:attr:`Plan.ray_front`), so there its ray pixels differ by the
-    rays' sampling error.
+    rays' sampling error.  ``engine``: the convolution engine of each layer, ``"auto"``
+    (chosen from the radius, the size and the data), ``"spatial"`` or ``"fft"``
+    (:mod:`defocus_cl.planner.engine`; each layer's choice and its reason are in the plan);
+    None (the default): ``$DEFOCUS_CL_ENGINE``, else ``"auto"``.
 
     Examples
     --------
@@ -358,6 +380,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     """
     sc = as_scene(scene)
     ap, samples = check_model_options(model, aperture, boundary, samples)
+    engine = resolve_engine(engine)
     be = get_backend(backend, context=context, queue=queue)
     H, W = sc.shape
     frame = (0, H, 0, W)
@@ -408,5 +431,6 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     # what runs where, per pass, from the layers' pixels inside its window
     for p in passes:
         _label_pass(p, sc, ap, model, boundary, optimise, n_samples)
+        _choose_engines(p, sc, ap, model, be, engine)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
                 budget, list(cocs), [l.name for l in sc.layers], *shortcut)
