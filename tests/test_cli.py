@@ -364,6 +364,24 @@ def test_plan_prints_what_would_run_and_renders_nothing(scene_dir, capsys):
     assert int(out.split("passes ")[1].split(",")[0]) > 1
 
 
+def test_engine_flag_reaches_the_plan_and_the_environment(scene_dir, capsys, monkeypatch):
+    """--engine picks each convolution's engine (printed with its reason), for the whole command
+    as $DEFOCUS_CL_ENGINE; a bad value is argparse's error naming the choices."""
+    monkeypatch.delenv("DEFOCUS_CL_ENGINE", raising=False)
+    rc, out, err = run(["plan", scene_dir / "coc.toml", "--engine", "fft", *NP], capsys)
+    assert rc == 0, err
+    assert "engine fft: engine='fft' asked" in out and os.environ["DEFOCUS_CL_ENGINE"] == "fft"
+    monkeypatch.delenv("DEFOCUS_CL_ENGINE")
+    rc, out, err = run(["plan", scene_dir / "coc.toml", *NP], capsys)
+    assert rc == 0 and "engine spatial" in out and "engine fft" not in out
+    with pytest.raises(SystemExit):
+        cli.main(["plan", str(scene_dir / "coc.toml"), "--engine", "gpu"])
+    assert "invalid choice: 'gpu'" in capsys.readouterr().err
+    monkeypatch.setenv("DEFOCUS_CL_ENGINE", "vkfft")
+    rc, out, err = run(["plan", scene_dir / "coc.toml", *NP], capsys)
+    assert rc != 0 and "$DEFOCUS_CL_ENGINE must be one of" in err and "'vkfft'" in err
+
+
 def test_nonfinite_from_the_command_line(tmp_path, capsys):
     bad = np.full((6, 8, 4), 0.5, np.float32)
     bad[..., 3] = 1.0

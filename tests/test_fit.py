@@ -265,3 +265,21 @@ def test_region_as_a_plain_sequence_is_deprecated_and_keeps_its_meaning():
     assert old.region == new.region == (4, 2, 30, 20)
     assert new.box == Box(y0=2, y1=20, x0=4, x1=30)
     assert old.cocs == new.cocs and old.residual.shape == (18, 26, 3)
+
+
+def test_the_search_mse_from_sums_is_the_reported_mse(rng):
+    """Each evaluation's MSE comes from five sums (no residual image); it is the MSE the result
+    reports (``compare``), to float64 rounding."""
+    from defocus_cl.fitting import _Objective
+    from defocus_cl.aperture import Disk
+    img = rng.random((40, 50, 4))
+    img[..., 3] = 1.0
+    sc = dc.Scene([dc.Layer(img, coc=2.0)])
+    photo = np.asarray(dc.render(dc.Scene([dc.Layer(img, coc=3.0)]), backend="numpy"))[..., :3] * 0.8 + 0.05
+    photo += rng.normal(0, 0.01, photo.shape)
+    for keep in (None, rng.random((30, 40)) > 0.3):
+        obj = _Objective(sc, photo, (5, 5, 45, 35), "coombs", Disk(), "zero", dc.get_backend("numpy"), None, 8,
+                         None, 1, keep)
+        for c in (1.0, 2.5, 4.0):
+            x = obj.render((c,))
+            assert obj.mse(x) == pytest.approx(obj.compare(x)[0], rel=1e-9)
