@@ -197,3 +197,19 @@ def test_opencl_cpu_device_predicts_its_convolutions(opencl_backend):
         assert t is not None and t > 0
     else:
         assert t is None
+
+
+def test_kept_spectra_give_the_same_result_and_go_at_the_end(rng):
+    """A fit's renders reuse each layer window's forward transform (keep_spectra): the results
+    are those of fresh transforms, bit for bit, one transform is kept per source, none after."""
+    img = rng.random((70, 90, 4))
+    img[:, :30] = 0
+    fps = [dc.get_aperture("disk").footprint(r) for r in (4.0, 9.5, 4.0)]
+    fresh = [fft_engine.convolve(img, fp, rel_tol=1e-12) for fp in fps]
+    with fft_engine.keep_spectra():
+        with fft_engine.keep_spectra():       # nested: the outermost block owns the cache
+            kept = [fft_engine.convolve(img, fp, rel_tol=1e-12, source=(img, "w")) for fp in fps]
+        assert len(fft_engine._kept.cache) == 1
+    assert fft_engine._kept.cache is None
+    for a, b in zip(fresh, kept):
+        assert np.array_equal(a, b)

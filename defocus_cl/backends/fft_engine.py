@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 
 import numpy as np
 
 from .._cache import LRU
 
-__all__ = ["convolve", "grid", "error_bound", "predicted_bound", "seconds", "library", "FFT_ERROR_FACTOR"]
+__all__ = ["convolve", "grid", "beta", "error_bound", "predicted_bound", "seconds", "host_bytes", "library",
+           "keep_spectra", "FFT_ERROR_FACTOR"]
 
 #: the per-pixel error bound's factor over ``u log2(n) rms``: 5.6x the largest ratio measured
 #: (1.44: an impulse at r = 4, float64; benchmarks/bench_fft.py runs the adversarial set)
@@ -56,8 +58,11 @@ def library() -> str:
     return f"ducc0 {ducc0.__version__}"
 
 
+_CORES = max(1, os.cpu_count() or 1)
+
+
 def _threads() -> int:
-    return max(1, os.cpu_count() or 1)
+    return _CORES
 
 
 def _good(n: int) -> int:
@@ -90,10 +95,10 @@ def _r2c(x):
     return np.fft.rfft2(x, axes=(-2, -1))
 
 
-def _c2r(X, shape):
+def _c2r(X, shape, out=None):
     if _ducc is not None:
         return _ducc.c2r(X, axes=(-2, -1), lastsize=shape[-1], forward=False, inorm=2, nthreads=_threads(),
-                         allow_overwriting_input=True)
+                         allow_overwriting_input=True, out=out)
     return np.fft.irfft2(X, s=shape[-2:], axes=(-2, -1))
 
 
@@ -136,15 +141,24 @@ def predicted_bound(rms, L0, L1, rel_tol) -> float:
 #: cost model (seconds), measured on the project's 2-core AMD EPYC (Zen 4), ducc0 on both cores:
 #: a forward and inverse real transform per channel per grid point per log2 of the grid, and the
 #: engine's passes over the image (planar copy, statistics, support, clamp, interleave) per pixel
-SECONDS_PER_POINT_LOG = 2.6e-10
-SECONDS_PER_PIXEL = 1.2e-8
+SECONDS_PER_POINT_LOG = 4.5e-10
+SECONDS_PER_PIXEL = 2.0e-8
+#: ... and per call (the transforms' set-up, the first touch of fresh arrays)
+SECONDS_PER_CALL = 4e-3
 
 
 def seconds(height, width, half, channels=4) -> float:
     """Predicted seconds of :func:`convolve` for an image of this size (host to host)."""
     L0, L1 = grid(height, width, half)
     n = L0 * L1
-    return channels * n * math.log2(n) * SECONDS_PER_POINT_LOG + height * width * SECONDS_PER_PIXEL
+    return channels * n * math.log2(n) * SECONDS_PER_POINT_LOG + height * width * SECONDS_PER_PIXEL + SECONDS_PER_CALL
+
+
+def host_bytes(height, width, half, channels=4) -> int:
+    """Host memory :func:`convolve` holds at its peak: the float64 grid, its spectrum and the
+    result grid, and the output."""
+    L0, L1 = grid(height, width, half)
+    return int(channels * (L0 * L1 * 8 * 2 + L0 * (L1 // 2 + 1) * 16) + height * width * channels * 8)
 
 
 #: rows per step of the passes before and after the transforms (a step's planes stay in cache)
@@ -176,22 +190,26 @@ class _Prepared:
     transforms of its 0/1 masks (made on first use).  Nothing in it depends on the footprint
     but the grid, so a fit's renders at many radii reuse it (:func:`keep_spectra`)."""
 
-    def __init__(self, x_in, L0, L1):
+    def __init__(self, x_in, L0, L1, x):
         from .. import _threads
         H, W, C = x_in.shape
         self.shape, self.grid = (H, W, C), (L0, L1)
-        x = np.empty((C, L0, L1))
         x[:, H:] = 0.0
         x[:, :H, W:] = 0.0
 
-        def pre(r0, r1):  # planar float64 copy, sum of squares, extremes, zero counts: one pass
-            acc = np.zeros((4, C))
+        def pre(r0, r1):
+            """Planar float64 copy, sum of squares, extremes, zeros and maxima counted: one pass."""
+            acc = np.zeros((5, C))
+            acc[1:3] = 0.0
             for a, b in _steps(r0, r1):
                 v = x[:, a:b, :W]
                 np.copyto(v, x_in[a:b].transpose(2, 0, 1))
                 acc[0] += np.einsum("cij,cij->c", v, v)
                 acc[1] = np.minimum(acc[1], v.min(axis=(1, 2)))
-                acc[2] = np.maximum(acc[2], v.max(axis=(1, 2)))
+                top = v.max(axis=(1, 2))
+                at = np.count_nonzero(v == top[:, None, None], axis=(1, 2))
+                acc[4] = np.where(top > acc[2], at, np.where(top == acc[2], acc[4] + at, acc[4]))
+                acc[2] = np.maximum(acc[2], top)
                 acc[3] += np.count_nonzero(v == 0, axis=(1, 2))
             return acc
         parts = _threads.map_bands(pre, H, H * W * C)
@@ -199,14 +217,13 @@ class _Prepared:
         self.lo = np.min([p[1] for p in parts], axis=0)  # both include 0
         self.hi = np.max([p[2] for p in parts], axis=0)
         self.zeros = sum(p[3] for p in parts)
+        at_max = sum(np.where(p[2] == self.hi, p[4], 0) for p in parts)
         # the 0/1 masks the supports and tops are made of, kept small (bits) until transformed
         self.nonzero = [np.packbits(x[c, :H, :W] != 0) if self.zeros[c] else None for c in range(C)]
-        #: per channel: (the pixels *not* at the channel's maximum, packed; how many are at it)
-        self.below_max = []
-        for c in range(C):
-            m = x[c, :H, :W] == self.hi[c] if self.hi[c] > 0 else None
-            n = int(np.count_nonzero(m)) if m is not None else 0
-            self.below_max.append((np.packbits(~m), n) if n else (None, 0))
+        #: per channel: (the pixels *not* at the channel's maximum, packed; how many are at it),
+        #: made only where a footprint of some size could lie wholly at the maximum
+        self.below_max = [(np.packbits(x[c, :H, :W] != self.hi[c]), int(at_max[c]))
+                          if self.hi[c] > 0 and at_max[c] >= MIN_TOP else (None, 0) for c in range(C)]
         self.X = _r2c(x)
         self._masks = []   # (bits, outside, float32 spectrum)
 
@@ -228,7 +245,21 @@ class _Prepared:
         return spec
 
 
-_kept = {"depth": 0, "cache": None}
+#: the fewest maxima a channel needs for its tops to be looked for (a 3 x 3 footprint's taps)
+MIN_TOP = 9
+
+_kept = threading.local()   # per thread: depth (of nested blocks), cache
+#: one float64 grid per thread reused from call to call (fresh arrays of this size cost their
+#: page faults); a thread's calls run one after the other
+_scratch = threading.local()
+
+
+def _grid_buffer(shape):
+    buf = getattr(_scratch, "grid", None)
+    if buf is None or buf.shape != shape:
+        _scratch.grid = None
+        buf = _scratch.grid = np.empty(shape)
+    return buf
 #: bytes of prepared images :func:`keep_spectra` holds at most (the least recent go first)
 KEEP_BYTES = 1 << 30
 
@@ -238,36 +269,39 @@ class keep_spectra:
     convolves, keyed by their source (``convolve(source=...)``: the renderer passes the
     layer's pixel array and window), so rendering the same layers again at other radii
     transforms only back.  The pixels of a kept source must not change inside the block (an
-    in-memory layer's never do).  Cleared when the outermost block ends."""
+    in-memory layer's never do).  Per thread; cleared when the thread's outermost block ends."""
 
     def __enter__(self):
-        if _kept["depth"] == 0:
-            _kept["cache"] = []
-        _kept["depth"] += 1
+        if getattr(_kept, "depth", 0) == 0:
+            _kept.depth, _kept.cache = 0, []
+        _kept.depth += 1
         return self
 
     def __exit__(self, *exc):
-        _kept["depth"] -= 1
-        if _kept["depth"] == 0:
-            _kept["cache"] = None
+        _kept.depth -= 1
+        if _kept.depth == 0:
+            _kept.cache = None
         return False
 
 
 def _prepared(x_in, L0, L1, source):
-    cache = _kept["cache"]
+    """``(prepared image, kept)``: from the kept ones when ``source`` names one (its spectrum must
+    then not be changed), else made on the scratch grid."""
+    cache = getattr(_kept, "cache", None)
+    grid_shape = (x_in.shape[2], L0, L1)
     if cache is None or source is None:
-        return _Prepared(x_in, L0, L1)
+        return _Prepared(x_in, L0, L1, _grid_buffer(grid_shape)), False
     owner, key = source
     for i, (ref, k, prep) in enumerate(cache):
         if ref() is owner and k == key and prep.grid == (L0, L1) and prep.shape == x_in.shape:
             cache.append(cache.pop(i))
-            return prep
-    prep = _Prepared(x_in, L0, L1)
+            return prep, True
+    prep = _Prepared(x_in, L0, L1, _grid_buffer(grid_shape))
     import weakref
     cache.append((weakref.ref(owner), key, prep))
     while len(cache) > 1 and sum(p.nbytes for _, _, p in cache) > KEEP_BYTES:
         cache.pop(0)
-    return prep
+    return prep, True
 
 
 def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, boundary="zero", source=None):
@@ -291,7 +325,7 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
     w = np.asarray(fp.weights, np.float64)
     wsum = float(w.sum())
     taps = int(np.count_nonzero(w))
-    prep = _prepared(x_in, L0, L1, source)
+    prep, kept = _prepared(x_in, L0, L1, source)
     rms, lo, hi = prep.rms, prep.lo * wsum, prep.hi * wsum
     binary = _spectrum(fp, L0, L1, binary=True)
     done = []
@@ -313,7 +347,13 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
     for c, (bits, n) in enumerate(prep.below_max):
         if bits is not None and n >= taps:
             top[c] = ~dilated(bits, 0.0 if epc else 1.0)
-    y = _c2r(prep.X * _spectrum(fp, L0, L1), (C, L0, L1))
+    if kept:  # the kept spectrum stays as it is
+        X = prep.X * _spectrum(fp, L0, L1)
+    else:
+        X, prep.X = prep.X, None
+        X *= _spectrum(fp, L0, L1)
+    y = _c2r(X, (C, L0, L1), out=_grid_buffer((C, L0, L1)))
+    del X
     if epc:
         b = beta(H, W, fp)
         lo, hi = prep.lo, prep.hi  # a weighted mean's range

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..backends import fft_engine
+from .memory import available_host_bytes, format_gib
 from ..options import resolve_engine
 
 __all__ = ["choose", "pixel_tolerance", "layer_statistics", "source_of", "DARK_QUANTILE", "SUBSAMPLE"]
@@ -101,6 +102,9 @@ def choose(backend, footprint, shape, pixels, engine=None, source=None) -> tuple
         return "spatial", f"{backend.name}: spatial kernels (no host FFT for this backend)"
     if t_fft >= t_sp:
         return "spatial", f"spatial ~{t_sp * 1e3:.0f} ms < fft ~{t_fft * 1e3:.0f} ms"
+    need, have = fft_engine.host_bytes(h, w, footprint.half), available_host_bytes()
+    if have is not None and need > have // 2:
+        return "spatial", f"the FFT would hold {format_gib(need)} of host memory, {format_gib(have)} is free"
     msq, dark = _statistics(pixels, source)
     tol = pixel_tolerance(backend.dtype)
     scale = h * w / (L0 * L1)  # the grid's zeros lower its mean square
