@@ -83,10 +83,16 @@ def _good(n: int) -> int:
     return best
 
 
+#: the grid's margin is the footprint's half-width rounded up to a multiple of this, so that
+#: nearby radii share a grid (and a fit's kept transforms)
+GRID_STEP = 32
+
+
 def grid(height: int, width: int, half: int) -> tuple:
     """``(L0, L1)``: the FFT grid of an ``height x width`` image and a footprint of half-width
     ``half`` (each at least the side plus ``half``: enough for a same-size result)."""
-    return _good(int(height) + int(half)), _good(int(width) + int(half))
+    m = -(-int(half) // GRID_STEP) * GRID_STEP
+    return _good(int(height) + m), _good(int(width) + m)
 
 
 def _r2c(x):
