@@ -199,6 +199,8 @@ class _Objective:
         # radii: their pixels are shared, so the FFT engine keeps their spectra (see render)
         self.window_layers = [Layer(np.ascontiguousarray(lay.region(self.win)), coc=0.0, name=n)
                               for lay, n in zip(self.layers, self.names)]
+        for lay in self.window_layers:
+            lay.content_bbox()  # its content mask and box, found once: every placement shares them
         y = photo[y0:y1, x0:x1]
         self.grey = y.ndim == 2
         self.y = y
