@@ -213,3 +213,19 @@ def test_kept_spectra_give_the_same_result_and_go_at_the_end(rng):
     assert fft_engine._kept.cache is None
     for a, b in zip(fresh, kept):
         assert np.array_equal(a, b)
+
+
+def test_a_corner_of_zeros_as_big_as_a_corners_taps_is_exactly_zero(rng):
+    """The support is skipped only when a channel has fewer zeros than any pixel's in-image taps:
+    a 2 x 2 block of zeros in a corner (the corner pixel's 4 taps of a 3 x 3 kernel) is exactly
+    0 there; three zeros leave no pixel without a non-zero tap."""
+    fp = dc.get_aperture("disk").footprint(0.9)
+    assert fp.weights.shape == (3, 3) and np.all(fp.weights > 0)
+    img = rng.random((20, 30, 1)) + 0.5
+    img[:2, :2] = 0
+    out = fft_engine.convolve(img, fp, rel_tol=1e-12)
+    assert out[0, 0, 0] == 0
+    assert np.count_nonzero(out == 0) == 1
+    img[1, 1] = 1.0
+    out = fft_engine.convolve(img, fp, rel_tol=1e-12)
+    assert np.count_nonzero(out == 0) == 0

@@ -175,10 +175,11 @@ def _steps(r0, r1):
     return ((a, min(a + _STEP, r1)) for a in range(r0, r1, _STEP))
 
 
-def beta(height, width, fp) -> np.ndarray:
+def beta(height, width, fp, weights=None) -> np.ndarray:
     """The EPC normaliser ``fp * 1_image`` (``(H, W)`` float64) from the footprint's summed-area
-    table: the weights of the taps inside the image."""
-    w = np.asarray(fp.weights, np.float64)
+    table: the weights of the taps inside the image (``weights``: other weights of the same
+    size instead, e.g. 0/1 taps to count them)."""
+    w = np.asarray(fp.weights if weights is None else weights, np.float64)
     h = w.shape[0] // 2
     sat = np.zeros((w.shape[0] + 1, w.shape[1] + 1))
     sat[1:, 1:] = np.cumsum(np.cumsum(w, axis=0), axis=1)
@@ -310,6 +311,25 @@ def _prepared(x_in, L0, L1, source):
     return prep, True
 
 
+_fewest = LRU(16)
+
+
+def _fewest_taps(fp, H, W) -> int:
+    """The fewest non-zero taps any pixel of an ``H x W`` image has inside the image."""
+    w = np.asarray(fp.weights)
+    key = (w.shape, hash(w.tobytes()), H, W)
+    n = _fewest.get(key)
+    if n is None:
+        h = w.shape[0] // 2
+        # rows and columns farther than h from every edge see the same taps: keep one of them
+        ys = np.unique(np.r_[np.arange(min(H, h + 1)), np.arange(max(H - h - 1, 0), H)])
+        xs = np.unique(np.r_[np.arange(min(W, h + 1)), np.arange(max(W - h - 1, 0), W)])
+        counts = beta(H, W, fp, weights=(w != 0).astype(np.float64))[np.ix_(ys, xs)]
+        n = int(round(float(counts.min())))
+        _fewest.put(key, n)
+    return n
+
+
 def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, boundary="zero", source=None):
     """``fp * rgba`` (zero padding) by a float64 FFT, as an ``(H, W, C)`` array of ``dtype``;
     with ``boundary="epc"``, divided by :func:`beta` (the padding then never counts: a pixel
@@ -343,8 +363,11 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
         d = _c2r(prep.mask(bits, outside) * binary, (L0, L1))[:H, :W] > 0.5
         done.append((bits, outside, d))
         return d
-    # supports: where a channel's exact value may be non-zero (none for a channel without zeros)
-    support = [None if bits is None else dilated(bits, 0.0) for bits in prep.nonzero]
+    # supports: where a channel's exact value may be non-zero; none for a channel with fewer
+    # zeros than any pixel has taps inside the image (each pixel then reads a non-zero one)
+    fewest = _fewest_taps(fp, H, W)
+    support = [None if (bits is None or prep.zeros[c] < fewest) else dilated(bits, 0.0)
+               for c, bits in enumerate(prep.nonzero)]
     # tops: where every tap reads the channel's maximum, so the exact value is that maximum (an
     # opaque layer's alpha is exactly 1 inside); zero padding: only where every tap is inside
     # the image (none for a channel with fewer maxima than taps); epc: the padding never counts
