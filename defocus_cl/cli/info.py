@@ -77,6 +77,9 @@ def cmd_info(args):
         print(f"OpenImageIO {oiio.__version__}  (formats used here: {', '.join(want)})")
     except ImportError:
         print("OpenImageIO: not installed (pip install OpenImageIO): image files cannot be read or written")
+    from ..backends import fft_engine
+    print(f"FFT engine: {fft_engine.library()}, float64 on {os.cpu_count() or 1} thread(s) "
+          f"(engine='auto' weighs it per layer on CPU devices; engine='fft' anywhere)")
     try:
         from ..backends.cl_devices import import_cl
         cl = import_cl()
