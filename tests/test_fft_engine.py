@@ -113,13 +113,17 @@ def test_sparse_hdr_dark_pixels_keep_float32_accuracy(r):
     assert rel.max() <= tol + 2.0 ** -24 * 2, rel.max()
 
 
-def test_pixels_at_risk_come_from_the_spatial_path():
+@pytest.mark.parametrize("boundary", ["zero", "epc"])
+def test_pixels_at_risk_come_from_the_spatial_path(boundary):
     """A 1e12 point beside 1e-6 pixels at float64's tolerance: the FFT's error would swamp the
-    dark pixels, the engine takes them from ``spatial()`` and every pixel keeps the tolerance."""
+    dark pixels, the engine takes them from ``spatial()`` and every pixel keeps the tolerance
+    (with EPC too, where the frame's edge divides the sums by beta < 1)."""
     x = np.full((64, 64, 1), 1e-6)
     x[32, 32] = 1e12
     fp = dc.get_aperture("disk").footprint(8.0)
     exact = brute_convolve(x, fp)
+    if boundary == "epc":
+        exact = exact / brute_convolve(np.ones((64, 64, 1)), fp)
     calls = []
 
     def spatial():
@@ -127,11 +131,11 @@ def test_pixels_at_risk_come_from_the_spatial_path():
         return exact
     rep = {}
     tol = pixel_tolerance(np.float64)
-    out = fft_engine.convolve(x, fp, rel_tol=tol, spatial=spatial, report=rep)
+    out = fft_engine.convolve(x, fp, rel_tol=tol, spatial=spatial, report=rep, boundary=boundary)
     assert calls == [1] and rep["at_risk"] > 1000
     assert np.max(np.abs(out - exact) / exact) <= tol
     # without the fallback the dark pixels are far off: the recomputation is what holds them
-    raw = fft_engine.convolve(x, fp, rel_tol=tol)
+    raw = fft_engine.convolve(x, fp, rel_tol=tol, boundary=boundary)
     assert np.max(np.abs(raw - exact) / exact) > 100 * tol
 
 

@@ -383,10 +383,9 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
         X *= _spectrum(fp, L0, L1)
     y = _c2r(X, (C, L0, L1), out=_grid_buffer((C, L0, L1)))
     del X
+    bnorm = beta(H, W, fp) if epc else None
     if epc:
-        b = beta(H, W, fp)
         lo, hi = prep.lo, prep.hi  # a weighted mean's range
-        _threads.map_bands(lambda r0, r1: np.divide(y[:, r0:r1, :W], b[r0:r1], out=y[:, r0:r1, :W]), H, H * W * C)
     out = np.empty((H, W, C), dtype)
     thr = np.array([predicted_bound(r, L0, L1, rel_tol) for r in rms])[:, None, None]
     lo3, hi3 = lo[:, None, None], hi[:, None, None]
@@ -394,15 +393,19 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
     shared = len({id(m) for m in support}) == 1 and support[0] is not None
     tops = [c for c in range(C) if top[c] is not None]
 
-    def post(r0, r1):  # clamp, exact zeros and tops, pixels at risk, interleave: one pass
+    def post(r0, r1):
+        """Pixels at risk (on the sums, before any division), beta, clamp, exact zeros and tops,
+        interleave: one pass."""
         risky = np.zeros((r1 - r0, W), bool)
         for a, b in _steps(r0, r1):
             v = y[:, a:b, :W]
-            np.clip(v, lo3, hi3, out=v)
             if not signed and (v.min(axis=(1, 2)) >= thr[:, 0, 0]).all():
                 risk = np.zeros(v.shape, bool)  # the common case: nothing near 0 in this step
             else:
                 risk = (np.abs(v) if signed else v) < thr
+            if epc:
+                np.divide(v, bnorm[a:b], out=v)
+            np.clip(v, lo3, hi3, out=v)
             if shared:
                 m = support[0][a:b]
                 v *= m
