@@ -154,7 +154,7 @@ def cost(size, repeat, A, P):
     return rows
 
 
-def fit_time(size, rng):
+def fit_time(size, rng, backends=("opencl", "numpy")):
     """Section 5."""
     N = size
     yy, xx = np.mgrid[:N, :N]
@@ -168,12 +168,34 @@ def fit_time(size, rng):
     photo = np.round(np.clip(photo + rng.normal(0, 0.01, photo.shape), 0, 1) * 255) / 255
     start = dc.Scene([dc.Layer(fg, coc=-2.0, name="fg"), dc.Layer(bg, coc=1.0, name="bg")])
     rows = []
-    for be in ("opencl", "numpy"):
+    for be in backends:
         t0 = time.perf_counter()
         r = dc.fit(start, photo, backend=be)
         secs = time.perf_counter() - t0
         rows.append((be, secs, r.evaluations, secs / r.evaluations, r.cocs[0], r.cocs[1], r.psnr))
     return rows
+
+
+def fit_time_only(a):
+    """Section 5 on OpenCL alone: the time a user waits for a fit of two radii (issue 22's target)."""
+    be = dc.get_backend("opencl")
+    load0 = _load()
+    ft = fit_time(a.size, np.random.default_rng(2007), backends=("opencl",))
+    L = [f"# Time to fit two radii, {a.size}^2, two defocused layers (c = -5, +3; start -2, +1), model auto", "",
+         f"- **date**: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
+         f"- **CPU**: {cpu_name()}, {os.cpu_count()} logical cores",
+         f"- **OpenCL**: {be.describe()}",
+         f"- **load average before / after**: {load0} / {_load()}",
+         f"- command: `python benchmarks/bench_fit.py --fit-time-only --size {a.size}` (section 5 of "
+         "bench_fit.md, without its NumPy row)", "",
+         "| backend | fit s | renders | s per render | fitted c (fg, bg) | PSNR dB |", "|---|---|---|---|---|---|"]
+    for be_name, secs, ev, per, c0, c1, ps in ft:
+        L.append(f"| {be_name} | {secs:.1f} | {ev} | {per:.3f} | {c0:+.3f}, {c1:+.3f} | {ps:.2f} |")
+    text = "\n".join(L) + "\n"
+    out = pathlib.Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(text)
 
 
 def main(argv=None):
@@ -183,8 +205,13 @@ def main(argv=None):
     p.add_argument("--samples", type=int, default=2048)
     p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="tiny inputs (a test that the script runs)")
-    p.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "bench_fit.md"))
+    p.add_argument("--out", help="default benchmarks/results/bench_fit.md (bench_fit_time.md with --fit-time-only)")
+    p.add_argument("--fit-time-only", action="store_true", help="section 5 alone, on the OpenCL device")
     a = p.parse_args(argv)
+    if a.out is None:
+        a.out = str(pathlib.Path(__file__).parent / "results" / ("bench_fit_time.md" if a.fit_time_only else "bench_fit.md"))
+    if a.fit_time_only:
+        return fit_time_only(a)
     if a.quick:
         a.size, a.thesis, a.samples, a.repeat = 48, "96x64", 128, 1
     W, H = (int(v) for v in a.thesis.lower().split("x"))

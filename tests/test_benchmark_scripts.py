@@ -16,7 +16,9 @@ TOP = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("script,args,ok", [
     ("bench_render.py", ["--size", "64", "--repeat", "1"], (0,)),
-    ("bench_blur.py", ["--size", "64", "--repeat", "1", "--radii", "2,8", "--no-fft", "--hdr-size", "64"], (0,)),
+    ("bench_blur.py", ["--size", "64", "--repeat", "1", "--radii", "2,8", "--no-fft", "--hdr-size", "64",
+                       "--sparse-size", "128", "--sweep", "2,6"], (0,)),
+    ("bench_fft.py", ["--size", "64", "--error-size", "24", "--repeat", "1"], (0,)),
     # exits 1 when its own convergence targets are missed, as they are at 32 px and 64 samples
     ("thesis_table.py", ["--size", "32", "--samples", "64"], (0, 1)),
     ("bench_deep.py", ["--size", "32", "--repeat", "1", "--tolerances", "0.5"], (0,)),
@@ -24,6 +26,7 @@ TOP = Path(__file__).resolve().parents[1]
      (0,)),
     ("bench_rgbd.py", ["--size", "48", "--samples", "64", "--cost-size", "120x90", "--repeat", "1"], (0,)),
     ("bench_fit.py", ["--quick"], (0,)),
+    ("bench_fit.py", ["--fit-time-only", "--size", "48"], (0,)),
 ])
 def test_benchmark_script_runs_to_its_report(tmp_path, script, args, ok):
     require_opencl()
