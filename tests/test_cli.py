@@ -367,11 +367,11 @@ def test_plan_prints_what_would_run_and_renders_nothing(scene_dir, capsys):
 def test_engine_flag_reaches_the_plan_and_the_environment(scene_dir, capsys, monkeypatch):
     """--engine picks each convolution's engine (printed with its reason), for the whole command
     as $DEFOCUS_CL_ENGINE; a bad value is argparse's error naming the choices."""
-    monkeypatch.delenv("DEFOCUS_CL_ENGINE", raising=False)
+    monkeypatch.setenv("DEFOCUS_CL_ENGINE", "")  # empty: auto; restored after the test, the CLI's setting too
     rc, out, err = run(["plan", scene_dir / "coc.toml", "--engine", "fft", *NP], capsys)
     assert rc == 0, err
     assert "engine fft: engine='fft' asked" in out and os.environ["DEFOCUS_CL_ENGINE"] == "fft"
-    monkeypatch.delenv("DEFOCUS_CL_ENGINE")
+    monkeypatch.setenv("DEFOCUS_CL_ENGINE", "")
     rc, out, err = run(["plan", scene_dir / "coc.toml", *NP], capsys)
     assert rc == 0 and "engine spatial" in out and "engine fft" not in out
     with pytest.raises(SystemExit):

@@ -62,7 +62,7 @@ def source_of(layer, window):
     """What a layer window's statistics and FFT transform may be kept by: its pixel array (an
     in-memory layer's never change) and the window; None for a layer that reads its pixels
     anew (a :class:`~defocus_cl.LazyLayer`)."""
-    rgba = getattr(layer, "rgba", None)
+    rgba = vars(layer).get("rgba")  # held whole; a lazy layer's ``rgba`` would read the frame
     return (rgba, tuple(int(v) for v in window)) if isinstance(rgba, np.ndarray) else None
 
 
