@@ -218,21 +218,24 @@ def _run_pass(be, sc, ap, plan, p):
     keep = plan.shortcut(p) if rays else 0
     convs = {}
     for op in reversed(live):  # back to front
-        img = _upload_layer(be, sc.layers[op.layer], op.window)
+        img = _upload_layer(be, sc.layers[op.layer], op.window, in_place=not rays)
         if rays:
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
             continue
         fp = footprint_for(ap, plan.model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
-        hp = img if fp.kind == "identity" else be.convolve(img, fp)
         beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
         oy0, oy1, ox0, ox1 = op.region
-        be.composite(acc, hp, beta, at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(ox0 - wx0, oy0 - wy0),
-                     size=(oy1 - oy0, ox1 - ox0))
-        if op in live[:keep]:
+        where = dict(at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(ox0 - wx0, oy0 - wy0), size=(oy1 - oy0, ox1 - ox0))
+        if op in live[:keep]:  # the ray shortcut needs the convolved layer itself
+            hp = img if fp.kind == "identity" else be.convolve(img, fp)
+            be.composite(acc, hp, beta, **where)
             convs[op.layer] = hp
-        del img, hp, beta  # one layer step on the device at a time
+            del hp
+        else:  # the convolved layer is never stored where the backend fuses the two
+            be.convolve_composite(acc, img, fp, beta, **where)
+        del img, beta  # one layer step on the device at a time
     if rays:
         # every live layer of a ray pass is uploaded over the pass window
         wy0, _, wx0, _ = p.window
@@ -261,14 +264,18 @@ def _estimators(mask, front_alpha):
     return np.where(mask, np.where(comp, 2, 1), 0).astype(np.uint8)
 
 
-def _upload_layer(be, layer, window):
+def _upload_layer(be, layer, window, in_place=False):
     """The layer's pixels inside ``window`` on the backend: a device-to-device copy when the
-    layer came from a device array of this backend and the window is the whole frame."""
+    layer came from a device array of this backend and the window is the whole frame.
+    ``in_place``: the image only goes to ``convolve_composite``/``composite``, so a layer held
+    whole in host memory gives its window where it lies (:meth:`Backend.upload_window`)."""
     H, W = layer.shape
     if layer.device_rgba is not None and tuple(window) == (0, H, 0, W):
         img = be.from_device(layer.device_rgba)
         if img is not None:
             return img
+    if in_place and isinstance(vars(layer).get("rgba"), np.ndarray):  # held whole (a lazy layer reads)
+        return be.upload_window(layer.rgba, window)
     return be.upload(layer.region(window))
 
 

@@ -21,7 +21,10 @@
  * relative accuracy next to HDR highlights (a plain float32 running sum is
  * 30-100 % wrong there), and exactly 0 where the data are 0.
  *
- * Buffers: src H*W float4; lay: rows*pitch float16, or with want_prefix
+ * Buffers: src: the H x W image inside a larger row-major float4 array, row y
+ * at src + src_origin + y * src_pitch (pixels; a window of a host layer read
+ * in place, or the whole image: src_origin 0, src_pitch W); lay: rows*pitch
+ * float16, or with want_prefix
  * rows*pitch triples (L, hi, lo) of float16, interleaved: element e of L is
  * lay[3e], of hi lay[3e + 1], of lo lay[3e + 2] (a span end, its hi and lo
  * and the fractional taps beside it share pages and neighbouring lines:
@@ -54,7 +57,8 @@ inline float4 dc_pix(__global const float4 *row, int W, int x)
     return (x >= 0 && x < W) ? v : (float4)(0.0f);
 }
 
-__kernel void convolve_layout(__global const float4 *src, __global float16 *lay,
+__kernel void convolve_layout(__global const float4 *src, const int src_pitch, const long src_origin,
+                              __global float16 *lay,
                               int H, int W, int Q, int h, int pitch, int rows,
                               int want_prefix)
 {
@@ -78,7 +82,7 @@ __kernel void convolve_layout(__global const float4 *src, __global float16 *lay,
         }
         return;
     }
-    __global const float4 *row = src + (size_t)y * W;
+    __global const float4 *row = src + src_origin + (ptrdiff_t)y * src_pitch;
     float16 s = (float16)(0.0f), c = (float16)(0.0f);
     for (int j0 = 0; j0 < pitch; j0 += 8) {
         int n = pitch - j0 < 8 ? pitch - j0 : 8;

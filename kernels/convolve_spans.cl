@@ -58,7 +58,20 @@
  * write is guarded.  Global size (ceil(Q / DC_TILE_J), ceil(H /
  * tile_rows)) rounded up to the work-group.  Indices in ptrdiff_t.
  *
+ * Fused coombs step (DC_FUSE 1).  The final write of each output pixel
+ * (y, x) inside the region [reg_x0, reg_x0 + reg_w) x [reg_y0, reg_y0 + reg_h)
+ * is not a store to dst but the back-to-front step of composite.cl on acc
+ * (pitch acc_pitch pixels, the region at (acc_x0, acc_y0) there), with the
+ * same arithmetic:
+ *     v'  = has_beta ? (beta > 0 ? v / beta : 0) : v      (beta: H*W floats)
+ *     a   = clamp(v'.w, 0, 1);  acc = (v'.xyz, a) + (1 - a) acc
+ * so the convolved layer is never written out and read back.  Pixels outside
+ * the region are dropped.  dst then holds only the partial sums between
+ * chunks (DC_CHUNK_OUTER 1); with DC_CHUNK_OUTER 0 it is not touched.
+ * DC_FUSE 0 (default): the acc, beta and region arguments are not read.
+ *
  * -D switches:
+ *   DC_FUSE  1: the final write is the fused coombs step above; 0 (default) a store.
  *   DC_WIDE  1: ask clang for 512-bit vectors (min_vector_width(512));
  *            0 (default) leaves the compiler's choice.
  *   DC_TILE_J  j per work-item tile, a multiple of DC_BJ (default DC_BJ).
@@ -78,6 +91,9 @@
 #endif
 #ifndef DC_TRIPLE
 #define DC_TRIPLE 0
+#endif
+#ifndef DC_FUSE
+#define DC_FUSE 0
 #endif
 #ifndef DC_TILE_J
 #define DC_TILE_J DC_BJ
@@ -141,6 +157,45 @@ inline float16 dc_load(__global const float4 *dst, int H, int W, int Q, int y, i
     if (j + 3 * Q < W) v.scdef = d[3 * Q];
     return v;
 }
+
+#if DC_FUSE
+/* composite.cl's coombs step for pixel (x, y) of the convolved image, value v */
+inline void dc_coombs(__global float4 *acc, int acc_pitch, int acc_x0, int acc_y0,
+                      __global const float *beta, int has_beta,
+                      int reg_x0, int reg_y0, int reg_w, int reg_h, int W, int y, int x, float4 v)
+{
+    const int rx = x - reg_x0, ry = y - reg_y0;
+    if (x >= W || rx < 0 || rx >= reg_w || ry < 0 || ry >= reg_h)
+        return;
+    if (has_beta) {
+        const float b = beta[(size_t)y * W + x];
+        v = (b > 0.0f) ? v / b : (float4)(0.0f);
+    }
+    const float a = clamp(v.w, 0.0f, 1.0f);
+    __global float4 *d = acc + (size_t)(acc_y0 + ry) * acc_pitch + acc_x0 + rx;
+    *d = (float4)(v.xyz, a) + (1.0f - a) * *d;
+}
+
+/* the final value of the 4 pixels of element (y, j): the coombs step of each */
+inline void dc_final(__global float4 *acc, int acc_pitch, int acc_x0, int acc_y0,
+                     __global const float *beta, int has_beta,
+                     int reg_x0, int reg_y0, int reg_w, int reg_h, int H, int W, int Q, int y, int j, float16 v)
+{
+    if (y >= H || j >= Q || y < reg_y0 || y >= reg_y0 + reg_h)
+        return;
+#define DC_PX(k, lanes) dc_coombs(acc, acc_pitch, acc_x0, acc_y0, beta, has_beta, reg_x0, reg_y0, reg_w, reg_h, \
+                                  W, y, j + (k) * Q, v.lanes)
+    DC_PX(0, s0123);
+    DC_PX(1, s4567);
+    DC_PX(2, s89ab);
+    DC_PX(3, scdef);
+#undef DC_PX
+}
+#define DC_PUT(last, y, j, v) do { if (last) dc_final(acc, acc_pitch, acc_x0, acc_y0, beta, has_beta, reg_x0, \
+        reg_y0, reg_w, reg_h, H, W, Q, y, j, v); else dc_store(dst, H, W, Q, y, j, v); } while (0)
+#else
+#define DC_PUT(last, y, j, v) dc_store(dst, H, W, Q, y, j, v)
+#endif
 
 /* offset of block element (R, J) from a row pointer: in hl (stride 3) / in lay (stride DC_LS) */
 #define DC_O3(R, J) ((R) * p3 + 3 * (J))
@@ -216,7 +271,10 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
                                      int H, int W, int Q, int h, int pitch, int tile_rows,
                                      __global const int4 *spans, float wsh, float wsl,
                                      __global const int8 *taps, __global const float *tapw,
-                                     __global const int8 *chunks, int nchunks)
+                                     __global const int8 *chunks, int nchunks,
+                                     __global float4 *acc, int acc_pitch, int acc_x0, int acc_y0,
+                                     __global const float *beta, int has_beta,
+                                     int reg_x0, int reg_y0, int reg_w, int reg_h)
 {
     int jt = get_global_id(0) * DC_TILE_J;
     int yt = get_global_id(1) * tile_rows;
@@ -226,6 +284,10 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
     int je = jt + DC_TILE_J < Q ? jt + DC_TILE_J : Q;
     const ptrdiff_t p3 = 3 * (ptrdiff_t)pitch, pl = DC_LS * (ptrdiff_t)pitch;
     (void)p3;
+#if !DC_FUSE
+    (void)acc; (void)acc_pitch; (void)acc_x0; (void)acc_y0; (void)beta; (void)has_beta;
+    (void)reg_x0; (void)reg_y0; (void)reg_w; (void)reg_h;
+#endif
 #if DC_CHUNK_OUTER
     for (int c = 0; c < nchunks; ++c) {
         DC_CHUNK_RANGES(c);
@@ -237,7 +299,7 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_CHUNK_TAPS
 #define DC_OUT(R, J) { float16 v = DC_CHUNK_SUM(R, J); \
                 if (c > 0) v = dc_load(dst, H, W, Q, y0 + R, j0 + J) + v; \
-                dc_store(dst, H, W, Q, y0 + R, j0 + J, v); }
+                DC_PUT(c == nchunks - 1, y0 + R, j0 + J, v); }
             DC_EACH(DC_OUT)
 #undef DC_OUT
         }
@@ -258,7 +320,7 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_EACH(DC_ADD)
 #undef DC_ADD
         }
-#define DC_OUT(R, J) dc_store(dst, H, W, Q, y0 + R, j0 + J, A##R##J);
+#define DC_OUT(R, J) DC_PUT(1, y0 + R, j0 + J, A##R##J);
         DC_EACH(DC_OUT)
 #undef DC_OUT
     }

@@ -165,7 +165,7 @@ def test_the_wide_builtin_check_finds_a_bad_kernel():
 
 
 # ---------------------------------------------------------------- launchers and build switches
-SCALARS = {"int": "int32", "uint": "uint32", "float": "float32"}
+SCALARS = {"int": "int32", "uint": "uint32", "long": "int64", "float": "float32"}
 
 
 def kernel_signatures(src) -> dict:

@@ -21,6 +21,10 @@ array shapes ``(h, w)``.  ``composite``, ``add`` and ``rpb`` once took their pos
 same result, and a backend class that still implements them is called with them (converted;
 one ``DeprecationWarning`` when the class is made).
 
+:meth:`~Backend.convolve_composite` and :meth:`~Backend.upload_window` are capabilities with
+defaults made of the primitives: a backend may fuse the convolution's last stage with the
+coombs step, and read a window of a host layer in place.
+
 The registry of backends by name is :mod:`defocus_cl.backends.registry`.
 """
 from __future__ import annotations
@@ -183,6 +187,23 @@ class Backend(abc.ABC):
 
     def finish(self):
         """Wait until every enqueued operation has run."""
+
+    def convolve_composite(self, acc, img, footprint: Footprint, beta=None, *, at=Point(0, 0),
+                           src_at=Point(0, 0), size=None):
+        """:meth:`composite` of ``convolve(img, footprint)`` into ``acc`` (``beta``, ``at``,
+        ``src_at`` and ``size`` as there; an identity footprint composites ``img`` itself).
+        Returns ``acc``.  Default: the two primitives, one after the other; a backend may fuse
+        them so that the convolved layer is never stored."""
+        hp = img if footprint.kind == "identity" else self.convolve(img, footprint)
+        return self.composite(acc, hp, beta, at=at, src_at=src_at, size=size)
+
+    def upload_window(self, rgba: np.ndarray, box):
+        """The pixels of ``box = (y0, y1, x0, x1)`` of the host ``(H, W, 4)`` array ``rgba`` as
+        an image of the box's shape, for :meth:`convolve_composite` and :meth:`composite` (``hp``)
+        only.  Default: :meth:`upload` of the window (a copy); a backend may read the window
+        where it lies instead."""
+        y0, y1, x0, x1 = box
+        return self.upload(rgba[y0:y1, x0:x1])
 
     def upload_channels(self, image: np.ndarray):
         """Host ``(H, W, C)`` float array, ``1 <= C <= 4``, as an image whose missing channels

@@ -46,7 +46,7 @@ from .._cache import LRU
 from .cl_launch import CONVOLVE_BETA, CONVOLVE_LAYOUT, CONVOLVE_SPANS
 from .cl_runtime import round_up
 
-__all__ = ["ConvolutionEngine", "ConvolutionPlan"]
+__all__ = ["ConvolutionEngine", "ConvolutionPlan", "FusedComposite"]
 
 
 # Cost model (time per output pixel, in units of one tap = one aligned float16
@@ -184,6 +184,29 @@ def _grouped_tables(spans, dy, dx, w, chunk):
             np.ascontiguousarray(np.asarray(table, np.int32)), len(table) - 1)
 
 
+@dataclass(frozen=True)
+class FusedComposite:
+    """Where a fused convolution's last stage puts its result (``convolve_spans.cl``,
+    ``DC_FUSE``): the coombs step ``acc <- v' + (1 - v'.a) acc`` with ``v' = v / beta`` when
+    ``beta`` is given, over the region of ``size = (h, w)`` at ``src_at = (x, y)`` of the
+    convolved image and ``at = (x, y)`` of ``acc`` (``acc_pitch`` pixels per row; ``beta``: a
+    float32 buffer of the convolved image's ``H*W`` pixels)."""
+
+    acc: object
+    acc_pitch: int
+    at: tuple
+    src_at: tuple
+    size: tuple
+    beta: object = None
+
+    def args(self) -> tuple:
+        """The kernel's ``acc ... reg_h`` arguments."""
+        (ax, ay), (sx, sy), (h, w) = self.at, self.src_at, self.size
+        beta = self.beta if self.beta is not None else self.acc  # not read without has_beta
+        return (self.acc, int(self.acc_pitch), int(ax), int(ay), beta, int(self.beta is not None),
+                int(sx), int(sy), int(w), int(h))
+
+
 class ConvolutionEngine:
     """Convolution of float4 device images with aperture footprints.
 
@@ -308,17 +331,22 @@ class ConvolutionEngine:
         return b
 
     # ------------------------------------------------------------------ launch
-    def _check(self, src, dst, height, width):
+    def _check(self, src, dst, height, width, src_pitch=None, src_origin=0):
         H, W = int(height), int(width)
         if H < 1 or W < 1:
             raise ValueError(f"image size must be at least 1x1, got {height}x{width}")
+        pitch = W if src_pitch is None else int(src_pitch)
+        if pitch < W or int(src_origin) < 0:
+            raise ValueError(f"src_pitch must be >= the width {W} and src_origin >= 0, got src_pitch={src_pitch!r}, "
+                             f"src_origin={src_origin!r}")
         need = H * W * 16
-        if dst is src or dst == src:
+        if dst is not None and (dst is src or dst == src):
             raise ValueError("dst must be a different buffer from src")
-        for nm, b in (("src", src), ("dst", dst)):
-            if b.size < need:
-                raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {need}")
-        return H, W
+        for nm, b, n in (("src", src, (int(src_origin) + (H - 1) * pitch + W) * 16), ("dst", dst, need)):
+            if b is not None and b.size < n:
+                raise ValueError(f"{nm} holds {b.size} bytes, {H}x{W} float4 needs {n}"
+                                 + (f" (pitch {pitch}, origin {src_origin})" if nm == "src" and n != need else ""))
+        return H, W, pitch
 
     #: CPU tiling (tile_j, tile_rows, chunk_rows, chunk_outer) for footprints up to
     #: ``SMALL_HALF`` rows from the centre, up to ``LARGE_HALF`` and beyond: loads bound the spans
@@ -359,16 +387,23 @@ class ConvolutionEngine:
         c = min(max(self.tiling(h)[2] // 2, 1), ACC_CHUNK)
         return h + 1 if 2 * (h + 1) <= 3 * c else c
 
-    def _taps(self, lay, hl, dst, H, W, Q, h, pitch, tables, wspan, wait_for, triple=0):
+    def _taps(self, lay, hl, dst, H, W, Q, h, pitch, tables, wspan, wait_for, triple=0, fuse=None):
         tj, tr, _, outer = self.tiling(h)
         br, bj = self._block()
         opts = self._options() + (f"-DDC_TILE_J={tj}", f"-DDC_CHUNK_OUTER={outer}", f"-DDC_TRIPLE={triple}",
-                                  f"-DDC_BR={br}", f"-DDC_BJ={bj}")
+                                  f"-DDC_BR={br}", f"-DDC_BJ={bj}") + (("-DDC_FUSE=1",) if fuse is not None else ())
         wsh = np.float32(wspan)
         wsl = np.float32(float(wspan) - float(wsh))
         spans, taps, tapw, chunks, nchunks = tables
+        if fuse is None:
+            tail = (dst, 0, 0, 0, dst, 0, 0, 0, 0, 0)  # not read (DC_FUSE 0)
+        else:
+            # the partial sums between chunks (a chunk-outer sweep) need a plane; else dst is not touched
+            if dst is None:
+                dst = self._buffer("partial", H * W * 16) if outer else fuse.acc
+            tail = fuse.args()
         return CONVOLVE_SPANS(self.runtime, (-(-Q // tj), -(-H // tr)), lay, hl, dst, H, W, Q, h, pitch, tr,
-                              spans, wsh, wsl, taps, tapw, chunks, nchunks, options=opts, wait_for=wait_for)
+                              spans, wsh, wsl, taps, tapw, chunks, nchunks, *tail, options=opts, wait_for=wait_for)
 
     @staticmethod
     def _layout_geometry(H, W, h):
@@ -388,12 +423,14 @@ class ConvolutionEngine:
             return {}
         H, W = (int(v) for v in shape)
         nbytes = cls._layout_geometry(H, W, footprint.half)[3]
+        # "partial": a fused convolution's partial sums between chunks (CPU chunk-outer tiling)
         if footprint.kind == "separable":
-            return {"layout": nbytes, "separable_tmp": H * W * 16}
-        return {"layout": nbytes, "layout_prefix": 3 * nbytes}
+            return {"layout": nbytes, "separable_tmp": H * W * 16, "partial": H * W * 16}
+        return {"layout": nbytes, "layout_prefix": 3 * nbytes, "partial": H * W * 16}
 
-    def _layout(self, src, H, W, h, want_prefix, wait_for):
-        """Quarter-interleaved padded copy (and prefix pair) of ``src``; see convolve_layout.cl."""
+    def _layout(self, src, H, W, h, want_prefix, wait_for, src_pitch=None, src_origin=0):
+        """Quarter-interleaved padded copy (and prefix pair) of ``src`` (row ``y`` at pixel
+        ``src_origin + y * src_pitch``, default ``y * W``); see convolve_layout.cl."""
         Q, rows, pitch, nbytes = self._layout_geometry(H, W, h)
         if want_prefix:
             # lay, hi, lo interleaved (stride 3): a span end and the taps
@@ -402,17 +439,25 @@ class ConvolutionEngine:
         else:
             lay = hl = self._buffer("layout", nbytes)
         # CPUs: streaming stores (the layout is written once, read by the next kernel)
-        ev = CONVOLVE_LAYOUT(self.runtime, (rows,), src, lay, H, W, Q, h, pitch, rows, int(bool(want_prefix)),
+        ev = CONVOLVE_LAYOUT(self.runtime, (rows,), src, W if src_pitch is None else int(src_pitch), int(src_origin),
+                             lay, H, W, Q, h, pitch, rows, int(bool(want_prefix)),
                              options=("-DDC_NT=1",) if self._is_cpu() else (), wait_for=wait_for)
         return lay, hl, Q, pitch, ev
 
-    def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None):
+    def convolve(self, src, dst, height, width, footprint, wait_for=None, *, path=None, src_pitch=None,
+                 src_origin=0, fuse=None):
         """Enqueue ``dst = footprint * src`` (zero padding); returns the last event.
 
-        ``src``/``dst``: distinct ``cl.Buffer`` of ``height*width`` float4.
+        ``src``/``dst``: distinct ``cl.Buffer`` of ``height*width`` float4; ``src`` may be a
+        window of a larger image read in place: its row ``y`` starts at pixel ``src_origin +
+        y * src_pitch`` of the buffer (default: ``src_pitch = width``, ``src_origin = 0``).
+        ``fuse``: a :class:`FusedComposite`: the last stage writes the coombs step into its
+        ``acc`` instead of ``dst`` (``dst`` may then be None; nothing is written to it).
         ``path`` forces ``"direct"`` or ``"spans"`` (tests, benchmarks).
         """
-        H, W = self._check(src, dst, height, width)
+        H, W, src_pitch = self._check(src, dst, height, width, src_pitch, src_origin)
+        if fuse is None and dst is None:
+            raise ValueError("dst is None without fuse=: the convolution has nowhere to go")
         p = self.plan(footprint)
         if path is not None and path not in ("direct", "spans", "identity", "separable"):
             raise ValueError(f"path must be 'direct' or 'spans', got {path!r}")
@@ -423,21 +468,29 @@ class ConvolutionEngine:
         cl = self.cl
         q = self.runtime.queue
         if kind == "identity":
-            return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
+            if fuse is not None:
+                raise ValueError("an identity footprint has no convolution to fuse the composite into")
+            if src_pitch == W and src_origin == 0:
+                return cl.enqueue_copy(q, dst, src, byte_count=H * W * 16, wait_for=wait_for)
+            return cl.enqueue_copy(q, dst, src, src_origin=(int(src_origin) * 16, 0, 0), dst_origin=(0, 0, 0),
+                                   region=(W * 16, H, 1), src_pitches=(src_pitch * 16, 0), dst_pitches=(W * 16, 0),
+                                   wait_for=wait_for)
         ck = self._acc_chunk(p.half)
+        where = dict(src_pitch=src_pitch, src_origin=src_origin)
         if kind == "separable":
             tmp = self._buffer("separable_tmp", H * W * 16)
             h = p.half
-            lay, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for)
+            lay, _, Q, pitch, ev = self._layout(src, H, W, h, False, wait_for, **where)
             ev = self._taps(lay, lay, tmp, H, W, Q, h, pitch, self._grouped(p, "rows", ck), 0.0, [ev])
             lay, _, Q, pitch, ev = self._layout(tmp, H, W, h, False, [ev])
-            return self._taps(lay, lay, dst, H, W, Q, h, pitch, self._grouped(p, "cols", ck), 0.0, [ev])
+            return self._taps(lay, lay, dst, H, W, Q, h, pitch, self._grouped(p, "cols", ck), 0.0, [ev], fuse=fuse)
         if kind == "direct":
-            lay, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for)
-            return self._taps(lay, lay, dst, H, W, Q, p.half, pitch, self._grouped(p, "direct", ck), 0.0, [ev])
-        lay, hl, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for)
+            lay, _, Q, pitch, ev = self._layout(src, H, W, p.half, False, wait_for, **where)
+            return self._taps(lay, lay, dst, H, W, Q, p.half, pitch, self._grouped(p, "direct", ck), 0.0, [ev],
+                              fuse=fuse)
+        lay, hl, Q, pitch, ev = self._layout(src, H, W, p.half, True, wait_for, **where)
         return self._taps(lay, hl, dst, H, W, Q, p.half, pitch, self._grouped(p, "taps", ck), p.host["wspan"],
-                          [ev], triple=1)
+                          [ev], triple=1, fuse=fuse)
 
     def beta(self, dst, height, width, footprint, wait_for=None):
         """Enqueue ``dst = footprint * 1_image`` (the EPC normaliser); returns the event.

@@ -26,6 +26,7 @@ __all__ = ["BUFFER", "Launcher", "LAUNCHERS"]
 #: an argument that is a device buffer (``cl.Buffer``, an array's ``.data``)
 BUFFER = None
 I32 = np.dtype(np.int32)
+I64 = np.dtype(np.int64)
 F32 = np.dtype(np.float32)
 
 
@@ -134,12 +135,14 @@ RPB_GATHER_PAIR = Launcher("rpb_gather.cl", "rpb_gather_pair", (
     ("back", BUFFER)), local=tile_groups)
 
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
-    ("src", BUFFER), ("lay", BUFFER), *_pixels("H", "W", "Q", "h", "pitch", "rows", "want_prefix")),
+    ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),
+    *_pixels("H", "W", "Q", "h", "pitch", "rows", "want_prefix")),
     local=(64,), local_cpu=(4,))
 CONVOLVE_SPANS = Launcher("convolve_spans.cl", "convolve_spans", (
     ("lay", BUFFER), ("hl", BUFFER), ("dst", BUFFER), *_pixels("H", "W", "Q", "h", "pitch", "tile_rows"),
     ("spans", BUFFER), ("wsh", F32), ("wsl", F32), ("taps", BUFFER), ("tapw", BUFFER), ("chunks", BUFFER),
-    ("nchunks", I32)), local=(32, 4), local_cpu=(1, 1))
+    ("nchunks", I32), ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("beta", BUFFER),
+    ("has_beta", I32), *_pixels("reg_x0", "reg_y0", "reg_w", "reg_h")), local=(32, 4), local_cpu=(1, 1))
 CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
     ("dst", BUFFER), *_pixels("H", "W", "h"), ("shi", BUFFER), ("slo", BUFFER)), local=(16, 16), local_cpu=(64, 1))
 

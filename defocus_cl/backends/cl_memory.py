@@ -137,6 +137,45 @@ class DeviceMemory:
         self.bytes_uploaded += host.nbytes  # images only: the count a render's uploads are judged by
         return self._wrap(host) if self._wrappable(host) else self.to_device(host)
 
+    def upload_window(self, host, box):
+        """The window ``box = (y0, y1, x0, x1)`` of the host ``(H, W, 4)`` array ``host`` as an
+        image of the window's shape, with no host copy: on a device in host memory a view into
+        the wrapped rows ``y0:y1`` (its ``offset`` and ``strides`` say where the window lies,
+        marked ``host_backed``), elsewhere a dense device array filled by one rectangular copy.
+        A host array that is not C-contiguous float32 goes through :meth:`upload` (it needs its
+        conversion copy anyway).  Counted in :attr:`bytes_uploaded` by the window's bytes."""
+        import pyopencl as cl
+        y0, y1, x0, x1 = (int(v) for v in box)
+        H, W = host.shape[:2]
+        if (y0, y1, x0, x1) == (0, H, 0, W) or host.dtype != np.float32 or not host.flags.c_contiguous:
+            return self.upload(host[y0:y1, x0:x1])
+        h, w = y1 - y0, x1 - x0
+        band = host[y0:y1]  # whole rows: contiguous
+        if self._wrappable(band):
+            whole = self._wrap(band)
+            self.bytes_uploaded += h * w * 16
+            if w == W:
+                return whole
+            view = self._cla().Array(self.queue, (h, w, 4), np.float32, data=whole.base_data, offset=x0 * 16,
+                                     strides=(W * 16, 16, 4))
+            view.host_backed = True
+            return view
+        arr = self.new((h, w, 4), np.float32)
+        cl.enqueue_copy(self.queue, arr.data, host, buffer_origin=(0, 0, 0), host_origin=(x0 * 16, y0, 0),
+                        region=(w * 16, h, 1), buffer_pitches=(w * 16, 0), host_pitches=(W * 16, 0),
+                        is_blocking=not self.async_transfers)
+        if self.async_transfers:
+            self.pending.append(host)
+        self.bytes_uploaded += h * w * 16
+        return arr
+
+    @staticmethod
+    def where(img):
+        """``(buffer, pitch, origin)`` of an image: its buffer, pixels per row and the pixel index
+        of its first pixel there (a window of :meth:`upload_window` lies inside a larger image;
+        any other image has pitch = its width and origin 0)."""
+        return img.base_data, img.strides[0] // 16, img.offset // 16
+
     def _wrappable(self, host) -> bool:
         """Whether ``host`` can be used in place: a device in host memory, and memory aligned
         for the float4 loads of every kernel (a runtime that wants more alignment for true

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..aperture import Footprint
 from ..geometry import Point
 from . import cl_launch as K
 from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_front
@@ -26,6 +27,8 @@ from .cl_memory import DeviceMemory
 from .cl_runtime import CLRuntime
 
 _probe_cache: dict = {}
+#: the identity footprint: a dense copy of a window image
+_IDENTITY = Footprint(np.ones((1, 1)), "identity")
 
 
 def probe():
@@ -146,14 +149,34 @@ class OpenCLBackend(Backend):
         self.mem.finish()
 
     # -- kernels ------------------------------------------------------------------------
+    def upload_window(self, rgba, box):
+        """The window of a host layer without a host copy (wrapped in place on a device in host
+        memory, one rectangular copy elsewhere): :meth:`DeviceMemory.upload_window`."""
+        return self.mem.upload_window(rgba, box)
+
     def convolve(self, img, footprint):
-        if footprint.kind == "identity":
-            return self.mem.copy(img)
+        buf, pitch, origin = self.mem.where(img)
         H, W = img.shape[:2]
-        out = self.empty_like(img)
-        self.conv.convolve(img.data, out.data, H, W, footprint)
+        if footprint.kind == "identity" and pitch == W and origin == 0:
+            return self.mem.copy(img)
+        out = self.mem.new((H, W, 4), np.float32)
+        self.conv.convolve(buf, out.data, H, W, footprint, src_pitch=pitch, src_origin=origin)
         self.mem.note_peak()  # the engine's scratch may have grown
         return out
+
+    def convolve_composite(self, acc, img, footprint, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
+        """The coombs step of ``convolve(img, footprint)`` fused into the convolution's last
+        stage (``convolve_spans.cl``, ``DC_FUSE``): the convolved layer is never stored."""
+        if footprint.kind == "identity" or self.conv.plan(footprint).path == "identity":
+            return self.composite(acc, img, beta, at=at, src_at=src_at, size=size)
+        from .cl_convolve import FusedComposite
+        buf, pitch, origin = self.mem.where(img)
+        H, W = img.shape[:2]
+        fuse = FusedComposite(acc.data, acc.shape[1], tuple(at), tuple(src_at), tuple(size) if size is not None
+                              else (H, W), None if beta is None else beta.data)
+        self.conv.convolve(buf, None, H, W, footprint, src_pitch=pitch, src_origin=origin, fuse=fuse)
+        self.mem.note_peak()
+        return acc
 
     def beta(self, shape, footprint):
         H, W = shape
@@ -165,8 +188,13 @@ class OpenCLBackend(Backend):
     def composite(self, acc, hp, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
         h, w = size if size is not None else hp.shape[:2]
         (ax, ay), (sx, sy) = at, src_at
-        K.COMPOSITE(self.rt, (w, h), acc.data, acc.shape[1], ax, ay, hp.data, (beta if beta is not None else hp).data,
-                    hp.shape[1], sx, sy, w, h, int(beta is not None))
+        buf, pitch, origin = self.mem.where(hp)
+        if beta is not None and (pitch, origin) != (hp.shape[1], 0):  # beta has the window's own layout
+            hp = self.convolve(hp, _IDENTITY)
+            buf, pitch, origin = hp.data, hp.shape[1], 0
+        oy, ox = divmod(origin, pitch)
+        K.COMPOSITE(self.rt, (w, h), acc.data, acc.shape[1], ax, ay, buf, (beta.data if beta is not None else buf),
+                    pitch, sx + ox, sy + oy, w, h, int(beta is not None))
         return acc
 
     def epc_divide(self, hp, beta):
