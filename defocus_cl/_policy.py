@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from .geometry import Box
 from ._validate import finite_real
 
 __all__ = ["ALPHA_TOLERANCE", "storage_dtype", "as_float_image", "placement", "check_alpha", "check_colour",
-           "nonzero", "content_box"]
+           "nonzero", "content_box", "Ingested", "ingest"]
 
 #: alpha this far outside ``[0, 1]`` is clamped with a warning; further outside it raises
 ALPHA_TOLERANCE = 1e-3
@@ -114,25 +115,37 @@ def check_colour(label, out, nonfinite, *, warn=True, where="") -> bool:
 _MAGNITUDE = {4: np.uint64(0x7FFFFFFF7FFFFFFF), 8: np.uint64(0x7FFFFFFFFFFFFFFF)}
 
 
+def _bits_ok(px) -> bool:
+    size = px.dtype.itemsize
+    return (px.ndim >= 2 and px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size
+            and px.dtype.isnative)
+
+
+def _nonzero_bits(px: np.ndarray, out=None) -> np.ndarray:
+    """:func:`nonzero` of ``px`` on this thread (no bands)."""
+    if not _bits_ok(px):
+        m = (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
+        if out is None:
+            return m
+        out[...] = m
+        return out
+    v = px.view(np.uint64)                  # (..., 2) for float32, (..., 4) for float64
+    o = v[..., 0] | v[..., 1]
+    for k in range(2, v.shape[-1]):
+        o |= v[..., k]
+    o &= _MAGNITUDE[px.dtype.itemsize]
+    return np.not_equal(o, 0, out=out)
+
+
 def nonzero(px: np.ndarray) -> np.ndarray:
     """Pixels of ``px`` (``(..., 4)``) with any channel non-zero (colour under alpha 0 counts;
     -0.0 is zero).  On the bits: the channels OR-ed as 64-bit words, sign bits masked off
     (one pass where four comparisons and three ORs took 2.5x as long)."""
-    size = px.dtype.itemsize
-    if (px.ndim >= 2 and px.dtype.kind == "f" and size in _MAGNITUDE and px.strides[-1] == size
-            and px.dtype.isnative):
-        v = px.view(np.uint64)                  # (..., 2) for float32, (..., 4) for float64
-        mask = np.empty(px.shape[:-1], dtype=bool)
-
-        def band(a, b):
-            o = v[a:b, ..., 0] | v[a:b, ..., 1]
-            for k in range(2, v.shape[-1]):
-                o |= v[a:b, ..., k]
-            o &= _MAGNITUDE[size]
-            np.not_equal(o, 0, out=mask[a:b])
-        _threads.map_bands(band, px.shape[0], px.size)
-        return mask
-    return (px[..., 0] != 0) | (px[..., 1] != 0) | (px[..., 2] != 0) | (px[..., 3] != 0)
+    if not _bits_ok(px):
+        return _nonzero_bits(px)
+    mask = np.empty(px.shape[:-1], dtype=bool)
+    _threads.map_bands(lambda a, b: _nonzero_bits(px[a:b], out=mask[a:b]), px.shape[0], px.size)
+    return mask
 
 
 def content_box(rows_any: np.ndarray, cols_any: np.ndarray):
@@ -142,3 +155,69 @@ def content_box(rows_any: np.ndarray, cols_any: np.ndarray):
         return None
     cols = np.nonzero(cols_any)[0]
     return Box(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+
+
+#: bytes of the output one step of :func:`ingest` writes and then reads back while cached
+#: (measured on the 2-core EPYC, 4 layers of 2048^2: 256 KiB chunks 190 ms, 1 MiB 155 ms, 4 MiB 74 ms,
+#: 16 MiB 86 ms: below 4 MiB the calls per chunk cost more than the cache saves)
+INGEST_CHUNK_BYTES = 1 << 22
+
+
+@dataclass
+class Ingested:
+    """What :func:`ingest` learnt of the pixels on its one pass."""
+
+    #: alpha's smallest and largest value (NaN when some alpha is NaN)
+    alpha_range: tuple
+    #: a finite sum per chunk proved every value finite (False: some chunk's was not)
+    finite: bool
+    #: :func:`nonzero` of the pixels, and the box around it (None: empty)
+    content: np.ndarray
+    bbox: object
+
+    @property
+    def clean(self) -> bool:
+        """Nothing for :func:`check_alpha` and :func:`check_colour` to raise, clamp or zero."""
+        lo, hi = self.alpha_range
+        return self.finite and 0.0 <= lo and hi <= 1.0
+
+
+def ingest(src: np.ndarray, out: np.ndarray) -> Ingested:
+    """Copy ``src`` (``(H, W, 4)``, any float dtype and layout) into ``out`` (C-contiguous,
+    the layer's precision) and, in the same pass, learn what the input policy and the planner
+    need: alpha's range, whether every value is finite, the content mask and its box.
+
+    One band of rows per core, each worked through in chunks of about
+    :data:`INGEST_CHUNK_BYTES`: a chunk is converted, then read while it is still in cache
+    (alpha min and max, a sum, the mask on the bits), so the layer's memory is crossed once
+    where the copy and three later passes crossed it four times."""
+    H, W = out.shape[:2]
+    mask = np.empty((H, W), dtype=bool)
+    rows_any = np.empty(H, dtype=bool)
+    step = max(1, INGEST_CHUNK_BYTES // max(1, W * 4 * out.dtype.itemsize))
+
+    def band(r0, r1):
+        lo, hi, finite = math.inf, -math.inf, True
+        cols = np.zeros(W, dtype=bool)
+        for a in range(r0, r1, step):
+            b = min(a + step, r1)
+            chunk = out[a:b]
+            np.copyto(chunk, src[a:b], casting="unsafe")
+            alpha = chunk[..., 3]
+            lo, hi = min(lo, float(alpha.min())), max(hi, float(alpha.max()))
+            with np.errstate(invalid="ignore", over="ignore"):
+                finite = finite and math.isfinite(float(np.sum(chunk)))
+            m = _nonzero_bits(chunk, out=mask[a:b])
+            rows_any[a:b] = m.any(axis=1)
+            cols |= m.any(axis=0)
+        return lo, hi, finite, cols
+
+    parts = _threads.map_bands(band, H, out.size)
+    lo = min(p[0] for p in parts)
+    hi = max(p[1] for p in parts)
+    if any(math.isnan(p[0]) or math.isnan(p[1]) for p in parts):
+        lo = hi = math.nan
+    cols = parts[0][3]
+    for p in parts[1:]:
+        cols |= p[3]
+    return Ingested((lo, hi), all(p[2] for p in parts), mask, content_box(rows_any, cols))

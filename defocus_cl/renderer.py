@@ -43,7 +43,7 @@ __all__ = ["render", "execute", "blur"]
 
 def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="auto",
            samples=None, max_device_bytes=None, device_output=False, context=None, queue=None,
-           progress=None):
+           progress=None, out=None):
     """Render the defocused image of a layered scene.
 
     Parameters
@@ -73,11 +73,15 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     progress : callable, optional
         ``progress(done, total, what)``, called as the work advances (units: layer steps of
         the plan's passes; see :func:`execute`).
+    out : ndarray, optional
+        A writable host array of shape ``(H, W, 4)`` and the backend's dtype (float32 for
+        OpenCL, float64 for NumPy) that receives the image and is returned; checked before
+        the render (not with ``device_output``).
 
     Returns
     -------
     ndarray, shape (H, W, 4)
-        Premultiplied RGBA; float64 from NumPy, float32 from OpenCL.
+        Premultiplied RGBA; float64 from NumPy, float32 from OpenCL (``out`` when given).
 
     Examples
     --------
@@ -89,11 +93,34 @@ def render(scene, *, model="coombs", aperture="disk", boundary="zero", backend="
     >>> bool(np.array_equal(out[:, :4], fg[:, :4]))   # the in-focus occluder is exact
     True
     """
+    if out is not None and device_output:
+        raise ValueError("out= is a host array: it does not go with device_output=True")
+
     def run(be):
+        if out is not None:
+            _check_out(out, as_scene(scene).shape + (4,), be.dtype)
         p = make_plan(scene, model=model, aperture=aperture, boundary=boundary, samples=samples,
                       max_device_bytes=max_device_bytes, backend=be)
-        return execute(p, scene, be, device_output=device_output, progress=progress)
+        res = execute(p, scene, be, device_output=device_output, progress=progress)
+        if out is None:
+            return res
+        np.copyto(out, res)
+        return out
     return with_fallback(get_backend(backend, context=context, queue=queue), run)
+
+
+def _check_out(out, shape, dtype):
+    """``out`` when it is a writable host array of ``shape`` and ``dtype`` (what the result is),
+    else a ``TypeError``/``ValueError`` naming what it is and what it must be."""
+    if not isinstance(out, np.ndarray):
+        raise TypeError(f"out must be a NumPy array of shape {tuple(shape)} and dtype {np.dtype(dtype)}, "
+                        f"got {type(out).__name__}")
+    if out.shape != tuple(shape) or out.dtype != np.dtype(dtype):
+        raise ValueError(f"out must have shape {tuple(shape)} and dtype {np.dtype(dtype)} (the result's), "
+                         f"got shape {out.shape} and dtype {out.dtype}")
+    if not out.flags.writeable:
+        raise ValueError(f"out (shape {out.shape}, dtype {out.dtype}) is read-only")
+    return out
 
 
 def with_fallback(be, run):
@@ -228,10 +255,11 @@ def _run_pass(be, sc, ap, plan, p):
         beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if (plan.boundary == "epc" and fp.kind != "identity") else None
         oy0, oy1, ox0, ox1 = op.region
         where = dict(at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(ox0 - wx0, oy0 - wy0), size=(oy1 - oy0, ox1 - ox0))
-        if op in live[:keep]:  # the ray shortcut needs the convolved layer itself
+        if fp.kind == "identity" or op in live[:keep]:  # the ray shortcut needs the convolved layer
             hp = img if fp.kind == "identity" else be.convolve(img, fp)
             be.composite(acc, hp, beta, **where)
-            convs[op.layer] = hp
+            if op in live[:keep]:
+                convs[op.layer] = hp
             del hp
         else:  # the convolved layer is never stored where the backend fuses the two
             be.convolve_composite(acc, img, fp, beta, **where)
@@ -307,14 +335,15 @@ def _normalised(be, img, fp, shape, boundary):
 
 
 def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mode="same",
-         context=None, queue=None):
+         context=None, queue=None, out=None):
     """Blur one plane with the aperture's kernel at ``radius`` pixels.
 
     ``image`` is ``(H, W)`` or ``(H, W, C)`` with ``C <= 4``; every channel is
     convolved with the same kernel (zero padding; ``boundary="epc"``
     renormalises at the frame).  ``mode="full"`` returns the ``(H + 2h, W + 2h)``
     result, which conserves the image's sum.  Returns float64 (NumPy) or
-    float32 (OpenCL) with the input's channel layout.
+    float32 (OpenCL) with the input's channel layout; ``out``, a writable host array of that
+    shape and dtype, receives it and is returned (host images only).
 
     Examples
     --------
@@ -335,6 +364,8 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         raise ValueError("mode='full' with boundary='epc' is undefined: the EPC normaliser is zero outside the frame")
     ap = get_aperture(aperture)
     if is_device_array(image):
+        if out is not None:
+            raise ValueError("out= is a host array: a pyopencl image is blurred into a new device array")
         return _blur_device(image, ap.footprint(r), boundary, mode, backend, context, queue)
     a = np.asarray(image)
     if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
@@ -353,6 +384,9 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
 
     def run(be, a=a):
         H, W, C = a.shape
+        if out is not None:
+            grow = 2 * fp.half if mode == "full" else 0
+            _check_out(out, (H + grow, W + grow) + ((C,) if not squeeze else ()), be.dtype)
         if mode == "full":
             h = fp.half
             full = np.zeros((H + 2 * h, W + 2 * h, C), dtype=be.dtype)
@@ -362,8 +396,12 @@ def blur(image, radius, *, aperture="disk", boundary="zero", backend="auto", mod
         # the image goes to the backend as it is (converted at most once, its channels expanded
         # there), and comes back with its own channels
         return be.download_channels(_normalised(be, be.upload_channels(a), fp, (H, W), boundary), C)
-    out = with_fallback(get_backend(backend, context=context, queue=queue), run)
-    return out[..., 0] if squeeze else out
+    res = with_fallback(get_backend(backend, context=context, queue=queue), run)
+    res = res[..., 0] if squeeze else res
+    if out is None:
+        return res
+    np.copyto(out, res)
+    return out
 
 
 def _blur_device(image, fp, boundary, mode, backend, context, queue):

@@ -32,15 +32,14 @@ import warnings
 
 import numpy as np
 
-from . import _threads
 from ._arrays import is_device_array
 from .camera import ThinLens
 from .geometry import Box
 from .options import NONFINITE
 from .rgbd import DEFAULT_COC_TOLERANCE
 from ._matte import split_edges
-from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, nonzero, placement,
-                      storage_dtype)
+from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, ingest, nonzero,
+                      placement, storage_dtype)
 from ._validate import choice
 
 __all__ = ["Layer", "LazyLayer", "FileLayer", "Scene", "ALPHA_TOLERANCE", "as_scene"]
@@ -108,18 +107,21 @@ class Layer:
             if al.shape != (h, w):
                 raise ValueError(f"{label}: alpha shape {al.shape} does not match rgba shape {a.shape}")
         dt = storage_dtype(a.dtype, *(() if alpha is None else (al.dtype,)))
-        if ch == 4:  # the one conversion pass, a band of rows per core
-            out = np.empty((h, w, 4), dtype=dt)
-            _threads.map_bands(lambda r0, r1: np.copyto(out[r0:r1], a[r0:r1], casting="unsafe"), h, out.size)
-        else:
-            out = np.empty((h, w, 4), dtype=dt)
+        out = np.empty((h, w, 4), dtype=dt)
+        seen = ingest(a, out) if ch == 4 else None  # one pass: the conversion, the policy's sums, the mask
+        if ch != 4:
             out[..., :3] = a if ch == 3 else a[..., :1]
             out[..., 3] = al if alpha is not None else 1.0
-
-        check_alpha(label, out)
-        if alpha_mode == "straight":
-            out[..., :3] *= out[..., 3:4]
-        check_colour(label, out, nonfinite)
+        if seen is not None and seen.clean:  # nothing to raise, clamp or zero: no second look
+            if alpha_mode == "straight":
+                out[..., :3] *= out[..., 3:4]  # finite times [0, 1]: finite
+            else:
+                self._content_mask, self._bbox = seen.content, seen.bbox
+        else:
+            check_alpha(label, out)
+            if alpha_mode == "straight":
+                out[..., :3] *= out[..., 3:4]
+            check_colour(label, out, nonfinite)
         self.rgba = out
         #: a pyopencl (H, W, 4) float32 array this layer came from, when validation left it as
         #: it was: an OpenCL render on its context copies it on the device instead of uploading

@@ -198,3 +198,60 @@ def test_engine_refuses_nowhere_to_go_and_bad_pitch(opencl_backend):
         eng.convolve(src, None, 4, 4, fp, src_pitch=3)
     with pytest.raises(ValueError, match="src holds 256 bytes"):
         eng.convolve(src, None, 4, 4, fp, src_pitch=5, src_origin=1)
+
+
+# ------------------------------------------------------------------ out=
+def _scene(rng):
+    a = _layers(rng, (24, 30), 2)
+    return dc.Scene([dc.Layer(a[0], coc=-2.0), dc.Layer(a[1], coc=3.5)])
+
+
+def test_render_into_out(backend):
+    be = dc.get_backend(backend)
+    sc = _scene(np.random.default_rng(8))
+    want = dc.render(sc, backend=backend)
+    out = np.full((24, 30, 4), np.nan, be.dtype)
+    got = dc.render(sc, backend=backend, out=out)
+    assert got is out and np.array_equal(out, want)
+
+
+def test_blur_into_out(backend):
+    be = dc.get_backend(backend)
+    img = np.random.default_rng(9).random((17, 19, 3))
+    for mode, shape in (("same", (17, 19, 3)), ("full", (17 + 2 * 3, 19 + 2 * 3, 3))):
+        want = dc.blur(img, 2.6, backend=backend, mode=mode)
+        out = np.empty(shape, be.dtype)
+        assert dc.blur(img, 2.6, backend=backend, mode=mode, out=out) is out
+        assert np.array_equal(out, want)
+    grey = np.empty((17, 19), be.dtype)
+    assert np.array_equal(dc.blur(img[..., 0], 1.5, backend=backend, out=grey), dc.blur(img[..., 0], 1.5, backend=backend))
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((24, 31, 4)), r"out must have shape \(24, 30, 4\) and dtype {dt} \(the result's\), got shape \(24, 31, 4\)"),
+    (np.zeros((24, 30, 4), np.float16), r"got shape \(24, 30, 4\) and dtype float16"),
+    (np.zeros((24, 30, 3)), r"got shape \(24, 30, 3\)"),
+])
+def test_out_that_does_not_fit_is_named(backend, bad, message):
+    be = dc.get_backend(backend)
+    sc = _scene(np.random.default_rng(10))
+    with pytest.raises(ValueError, match=message.format(dt=be.dtype)):
+        dc.render(sc, backend=backend, out=bad)
+    with pytest.raises(ValueError, match="out must have shape"):
+        dc.blur(np.zeros((5, 6, 4)), 1.0, backend=backend, out=np.zeros((5, 7, 4), be.dtype))
+
+
+def test_out_wrong_dtype_read_only_and_not_an_array(backend):
+    be = dc.get_backend(backend)
+    sc = _scene(np.random.default_rng(11))
+    other = np.float64 if be.dtype == np.float32 else np.float32
+    with pytest.raises(ValueError, match=f"dtype {be.dtype} .*got shape \\(24, 30, 4\\) and dtype {np.dtype(other)}"):
+        dc.render(sc, backend=backend, out=np.zeros((24, 30, 4), other))
+    ro = np.zeros((24, 30, 4), be.dtype)
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match="read-only"):
+        dc.render(sc, backend=backend, out=ro)
+    with pytest.raises(TypeError, match="out must be a NumPy array of shape \\(24, 30, 4\\)"):
+        dc.render(sc, backend=backend, out=[[0.0]])
+    with pytest.raises(ValueError, match="device_output"):
+        dc.render(sc, backend=backend, out=np.zeros((24, 30, 4), be.dtype), device_output=True)

@@ -65,7 +65,7 @@ def test_radius_zero_runs_no_convolution(be, rng):
     sc = dc.Scene([_layer(rng, (xx < 20).astype(float), 0.0), _layer(rng, np.ones((40, 40)), 0.0 + 3.0)])
     cb = CountingBackend(be)
     out = dc.render(sc, model="coombs", backend=cb)
-    assert cb.count("convolve") == 1  # only the defocused background
+    assert cb.count("convolve") + cb.count("convolve_composite") == 1  # only the defocused background
     p = dc.plan(sc, model="coombs", backend="numpy")
     assert [op.op for op in p.ops] == ["composite", "convolve"]
     ref = dc.render(sc, model="coombs", backend=be.name)
