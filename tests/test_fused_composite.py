@@ -255,3 +255,14 @@ def test_out_wrong_dtype_read_only_and_not_an_array(backend):
         dc.render(sc, backend=backend, out=[[0.0]])
     with pytest.raises(ValueError, match="device_output"):
         dc.render(sc, backend=backend, out=np.zeros((24, 30, 4), be.dtype), device_output=True)
+
+
+def test_zeros_clears_a_reused_buffer(opencl_backend):
+    """``zeros`` (the ``zero_fill`` kernel) on a pooled buffer that held data: every value 0."""
+    be = opencl_backend
+    junk = be.upload(np.full((33, 35, 4), 7.0, np.float32))
+    junk = be.convolve(junk, Disk().footprint(1.0))  # a pooled (not host-wrapped) buffer
+    del junk
+    z = be.zeros((33, 35))
+    assert np.array_equal(be.download(z), np.zeros((33, 35, 4), np.float32))
+    assert be.download(be.zeros((1, 1))).shape == (1, 1, 4)

@@ -110,6 +110,7 @@ REGION = _pixels("w", "h")
 COMPOSITE = Launcher("composite.cl", "composite", (
     ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("hp", BUFFER), ("beta", BUFFER),
     *_pixels("src_pitch", "src_x0", "src_y0"), *REGION, ("has_beta", I32)), local=(16, 8))
+ZERO_FILL = Launcher("composite.cl", "zero_fill", (("dst", BUFFER), ("n", I32)), local=(64,))
 ADD = Launcher("add.cl", "add", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
     *REGION), local=(16, 8))
@@ -147,6 +148,6 @@ CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
     ("dst", BUFFER), *_pixels("H", "W", "h"), ("shi", BUFFER), ("slo", BUFFER)), local=(16, 16), local_cpu=(64, 1))
 
 #: every launcher, by ``(file, kernel)``
-LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ADD, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
+LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ZERO_FILL, ADD, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
                                              PACK_CHANNELS, ALPHA_PLANE, RPB_GATHER, RPB_GATHER_PAIR,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}

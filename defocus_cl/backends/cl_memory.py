@@ -215,10 +215,13 @@ class DeviceMemory:
         return arr
 
     def zeros(self, shape):
-        """A tracked ``shape + (4,)`` float32 array of zeros."""
-        import pyopencl as cl
+        """A tracked ``shape + (4,)`` float32 array of zeros (``zero_fill`` in composite.cl: a
+        store per work-item, on every core of a CPU device)."""
+        from .cl_launch import ZERO_FILL
         arr = self.new(tuple(shape) + (4,), np.float32)
-        cl.enqueue_fill_buffer(self.queue, arr.data, np.float32(0), 0, int(arr.nbytes))
+        n = int(np.prod(shape))
+        if n:
+            ZERO_FILL(self.rt, (n,), arr.data, n)
         return arr
 
     def download(self, img):
