@@ -65,9 +65,11 @@
  * same arithmetic:
  *     v'  = has_beta ? (beta > 0 ? v / beta : 0) : v      (beta: H*W floats)
  *     a   = clamp(v'.w, 0, 1);  acc = (v'.xyz, a) + (1 - a) acc
- * so the convolved layer is never written out and read back.  Pixels outside
- * the region are dropped.  dst then holds only the partial sums between
- * chunks (DC_CHUNK_OUTER 1); with DC_CHUNK_OUTER 0 it is not touched.
+ * so the convolved layer is never read back from memory.  Pixels outside the
+ * region are dropped.  DC_CHUNK_OUTER 0: the step is the block's final write,
+ * dst is not touched.  DC_CHUNK_OUTER 1: dst holds the tile's sums (a scratch
+ * plane), and once its last chunk is done the work-item sweeps its tile row by
+ * row, quarter by quarter, while the sums are in L1/L2, and does the step there.
  * DC_FUSE 0 (default): the acc, beta and region arguments are not read.
  *
  * -D switches:
@@ -299,11 +301,24 @@ __kernel DC_ATTR void convolve_spans(__global const float16 *lay, __global const
             DC_CHUNK_TAPS
 #define DC_OUT(R, J) { float16 v = DC_CHUNK_SUM(R, J); \
                 if (c > 0) v = dc_load(dst, H, W, Q, y0 + R, j0 + J) + v; \
-                DC_PUT(c == nchunks - 1, y0 + R, j0 + J, v); }
+                dc_store(dst, H, W, Q, y0 + R, j0 + J, v); }
             DC_EACH(DC_OUT)
 #undef DC_OUT
         }
     }
+#if DC_FUSE
+    /* the tile's final sums, still in L1/L2: the coombs step of each pixel into acc, row by
+     * row and quarter by quarter (runs of DC_TILE_J consecutive pixels: streamed loads where
+     * a read of acc per block element stalled the sweep, 10-15 % on PoCL at r = 8) */
+    for (int y = yt; y < ye; ++y)
+        for (int k = 0; k < 4; ++k)
+            for (int j = jt; j < je; ++j) {
+                const int x = j + k * Q;
+                if (x < W)
+                    dc_coombs(acc, acc_pitch, acc_x0, acc_y0, beta, has_beta, reg_x0, reg_y0, reg_w, reg_h,
+                              W, y, x, dst[(size_t)y * W + x]);
+            }
+#endif
 #else
     for (int y0 = yt; y0 < ye; y0 += DC_BR)
     for (int j0 = jt; j0 < je; j0 += DC_BJ) {
