@@ -18,7 +18,8 @@ Every timed call gets fresh copies of the layers (made outside the timing), so n
 comes from a cache; medians of ``--repeat`` after one warm-up.  The render's time inside
 kernels is measured from OpenCL profiling events (a profiling queue), and the rest --
 validation, conversion, planning, transfers, the Python between kernels -- reported as
-the time outside kernels, with the plan's own time apart.  Errors are relative L2 against
+the time outside kernels, with the plan's own time apart; the time inside is broken down by
+kernel (medians of each kernel's total per render).  Errors are relative L2 against
 a float64 NumPy render of the same scene.  Writes a markdown table with the machine.
 """
 from __future__ import annotations
@@ -80,11 +81,13 @@ class KernelClock:
     def __init__(self):
         from pyopencl import _cl
         self._cl, self.events, self._real = _cl, [], _cl.enqueue_nd_range_kernel
+        self.names = []
 
     def __enter__(self):
-        def recording(*a, **k):
-            ev = self._real(*a, **k)
+        def recording(queue, kernel, *a, **k):
+            ev = self._real(queue, kernel, *a, **k)
             self.events.append(ev)
+            self.names.append(kernel.function_name)
             return ev
         self._cl.enqueue_nd_range_kernel = recording
         return self
@@ -94,6 +97,13 @@ class KernelClock:
 
     def seconds(self):
         return sum((e.profile.end - e.profile.start) for e in self.events) * 1e-9
+
+    def by_kernel(self) -> dict:
+        """Device seconds per kernel name (what the time inside kernels is made of)."""
+        out = {}
+        for name, e in zip(self.names, self.events):
+            out[name] = out.get(name, 0.0) + (e.profile.end - e.profile.start) * 1e-9
+        return out
 
 
 def median(xs):
@@ -126,6 +136,7 @@ def main(argv=None):
     err_hand = float(np.linalg.norm(hand - ref) / np.linalg.norm(ref))
 
     t_hand, t_scene, t_render, t_kernels, t_plan, t_passes = [], [], [], [], [], []
+    t_by_kernel = {}
     load0 = os.getloadavg()
     for _ in range(args.repeat):       # interleaved, fresh arrays each call
         arrs = [a.copy() for a in base]
@@ -143,6 +154,8 @@ def main(argv=None):
         t_scene.append(t1 - t0)
         t_render.append(t2 - t1)
         t_kernels.append(clock.seconds())
+        for name, sec in clock.by_kernel().items():
+            t_by_kernel.setdefault(name, []).append(sec)
         sc2 = make(arrs)
         t0 = time.perf_counter()
         dc.plan(sc2, model="coombs", backend=be)
@@ -182,6 +195,8 @@ def main(argv=None):
         f"| of which outside kernels (validation, conversion, planning, transfers, Python) | {outside:.1f} "
         f"({100 * outside / total_ms:.0f} %) | |",
         f"| of which planning alone (dc.plan) | {plan_ms:.1f} | |",
+        *(f"| kernel `{name}` (all its launches in one render) | {median(v) * 1e3:.1f} | |"
+          for name, v in sorted(t_by_kernel.items(), key=lambda kv: -median(kv[1]))),
         f"| the render in 1024 px passes (`max_pass=1024`, the earlier default) | {passes_ms:.1f} | |",
         "",
         f"Speed-up over the hand-written pipeline: **{hand_ms / total_ms:.2f}x** with the scene made "

@@ -266,3 +266,18 @@ def test_zeros_clears_a_reused_buffer(opencl_backend):
     z = be.zeros((33, 35))
     assert np.array_equal(be.download(z), np.zeros((33, 35, 4), np.float32))
     assert be.download(be.zeros((1, 1))).shape == (1, 1, 4)
+
+
+def test_composite_of_a_window_with_beta(opencl_backend):
+    """``composite`` of a window image with ``beta`` (laid out as the window) reads the window
+    right: the same as of the window copied out."""
+    be = opencl_backend
+    rng = np.random.default_rng(12)
+    big = _layers(rng, (30, 34), 1)[0].astype(np.float32)
+    box = (4, 26, 3, 31)
+    fp = Disk().footprint(2.0)
+    beta = be.beta((22, 28), fp)
+    where = dict(at=Point(1, 2), src_at=Point(2, 1), size=(18, 24))
+    got = be.download(be.composite(be.zeros((30, 34)), be.upload_window(big, box), beta, **where))
+    want = be.download(be.composite(be.zeros((30, 34)), be.upload(big[4:26, 3:31]), beta, **where))
+    assert np.array_equal(got, want)

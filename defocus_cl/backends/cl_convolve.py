@@ -229,11 +229,15 @@ class ConvolutionEngine:
         self.costs = dict(DEFAULT_COSTS if costs is None else costs)
         self._tiling_arg = tiling
         self.last_path = None
+        self._cl = None
 
     # ------------------------------------------------------------------ setup
     @property
     def cl(self):
-        return self.runtime.cl
+        """pyopencl (asked of the runtime once: each ask looks for bundled drivers again)."""
+        if self._cl is None:
+            self._cl = self.runtime.cl
+        return self._cl
 
     def _is_cpu(self) -> bool:
         return self.runtime.is_cpu

@@ -64,16 +64,21 @@ class Launcher:
         if getattr(k, "_dc_launcher", None) is not self:  # once per kernel object
             k.set_scalar_arg_dtypes(list(self.dtypes))
             k._dc_launcher = self
+            k._dc_local = None  # its work-group shape, worked out at its first launch
         return k
 
     def local_size(self, runtime, kernel, extent) -> tuple:
-        """The work-group shape of a launch over ``extent`` on ``runtime``."""
+        """The work-group shape of a launch over ``extent`` on ``runtime`` (a declared shape is
+        worked out once per kernel object: asking the runtime costs a few ms per launch)."""
         if callable(self.local):
             return tuple(self.local(runtime, kernel, extent))
-        pref = self.local_cpu if (self.local_cpu is not None and runtime.is_cpu) else self.local
-        if len(pref) == 1:
-            return (runtime.local_size_1d(kernel, pref[0]),)
-        return runtime.local_size_2d(kernel, pref)
+        shape = getattr(kernel, "_dc_local", None)
+        if shape is None:
+            pref = self.local_cpu if (self.local_cpu is not None and runtime.is_cpu) else self.local
+            shape = (runtime.local_size_1d(kernel, pref[0]),) if len(pref) == 1 else \
+                tuple(runtime.local_size_2d(kernel, pref))
+            kernel._dc_local = shape
+        return shape
 
     def __call__(self, runtime, extent, *args, options=(), wait_for=None):
         """Enqueue the kernel over ``extent`` work-items (one entry per dimension) with ``args``
