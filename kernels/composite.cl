@@ -13,20 +13,7 @@
  * Work: 2-D range covering (w, h); out-of-range work-items return.
  * No -D switches.  Launched by OpenCLBackend.composite (defocus_cl/backends/opencl_backend.py)
  * through cl_launch.COMPOSITE.
- *
- * zero_fill: the accumulator's start, dst[i] = 0 for i < n (float4 pixels); 1-D range over n,
- * rounded up.  A store per work-item on every core, where CPU runtimes' clEnqueueFillBuffer
- * is slower (64 MiB on the 2-core EPYC, medians of 15 paired: Intel CPU OpenCL 66.5 ms
- * against 5.2 ms, PoCL 3.1 16.5 against 7.7 ms, PoCL 3.0 3.8 against 4.2 ms).  Launched by DeviceMemory.zeros
- * (defocus_cl/backends/cl_memory.py) through cl_launch.ZERO_FILL.
  */
-__kernel void zero_fill(__global float4 *dst, const int n)
-{
-    const size_t i = get_global_id(0);
-    if (i < (size_t)n)
-        dst[i] = (float4)(0.0f);
-}
-
 __kernel void composite(__global float4 *acc, const int acc_pitch, const int acc_x0, const int acc_y0,
                         __global const float4 *hp, __global const float *beta,
                         const int src_pitch, const int src_x0, const int src_y0,

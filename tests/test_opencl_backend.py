@@ -26,6 +26,7 @@ EXPECTED_KERNELS = {
     "convolve_layout.cl": {"convolve_layout"},
     "convolve_spans.cl": {"convolve_spans"},
     "convolve_beta.cl": {"convolve_beta"},
+    "zero_fill.cl": {"zero_fill"},
 }
 
 

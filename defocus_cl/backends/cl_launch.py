@@ -115,7 +115,7 @@ REGION = _pixels("w", "h")
 COMPOSITE = Launcher("composite.cl", "composite", (
     ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("hp", BUFFER), ("beta", BUFFER),
     *_pixels("src_pitch", "src_x0", "src_y0"), *REGION, ("has_beta", I32)), local=(16, 8))
-ZERO_FILL = Launcher("composite.cl", "zero_fill", (("dst", BUFFER), ("n", I32)), local=(64,))
+ZERO_FILL = Launcher("zero_fill.cl", "zero_fill", (("dst", BUFFER), ("n", I32)), local=(64,))
 ADD = Launcher("add.cl", "add", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
     *REGION), local=(16, 8))

@@ -215,7 +215,7 @@ class DeviceMemory:
         return arr
 
     def zeros(self, shape):
-        """A tracked ``shape + (4,)`` float32 array of zeros (``zero_fill`` in composite.cl: a
+        """A tracked ``shape + (4,)`` float32 array of zeros (``kernels/zero_fill.cl``: a
         store per work-item, on every core of a CPU device)."""
         from .cl_launch import ZERO_FILL
         arr = self.new(tuple(shape) + (4,), np.float32)
