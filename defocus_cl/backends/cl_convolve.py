@@ -31,8 +31,14 @@ short float32 sums keep HDR dark pixels within ~3e-7 relative (docs/design.md
 §5).  GPUs: one 2-row x 1-j register block per work-item (96 floats of
 accumulators), neighbouring work-items on neighbouring float16.
 
-Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major).
-:meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
+Buffers: ``src``/``dst`` hold ``H*W`` float4 (premultiplied RGBA, row-major); ``src`` may
+be a window of a larger image read in place (``src_pitch``, ``src_origin``: the layout pass
+reads it there).  :meth:`ConvolutionEngine.beta` writes ``H*W`` float32 (one value per pixel).
+
+Fused composite (``fuse=`` a :class:`FusedComposite`, ``convolve_spans.cl``'s ``DC_FUSE``):
+the last stage does the coombs step into an accumulator instead of storing the convolved
+image (the separable path's second pass; a chunk-outer sweep does it over each finished
+tile, whose sums are then in a ``partial`` scratch plane).
 """
 from __future__ import annotations
 

@@ -13,7 +13,9 @@ the buffer pool and the host <-> device transfers), the convolution engine
 (:mod:`~defocus_cl.backends.cl_convolve`) and, here, the other primitives, each one launch of
 a kernel declared in :mod:`~defocus_cl.backends.cl_launch` (``composite``: the coombs step
 fused with the EPC division; ``epc_divide``, ``under``, ``add``, ``rpb_gather``, the channel
-kernels and ``count_nonfinite``).
+kernels and ``count_nonfinite``).  ``convolve_composite`` is one convolution whose last stage
+is that coombs step (the convolved layer is never stored), and ``upload_window`` hands a
+window of a host layer to it where it lies (wrapped on a device in host memory: no copy).
 """
 from __future__ import annotations
 
