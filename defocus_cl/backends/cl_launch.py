@@ -26,6 +26,7 @@ __all__ = ["BUFFER", "Launcher", "LAUNCHERS"]
 #: an argument that is a device buffer (``cl.Buffer``, an array's ``.data``)
 BUFFER = None
 I32 = np.dtype(np.int32)
+I64 = np.dtype(np.int64)
 F32 = np.dtype(np.float32)
 
 
@@ -63,16 +64,21 @@ class Launcher:
         if getattr(k, "_dc_launcher", None) is not self:  # once per kernel object
             k.set_scalar_arg_dtypes(list(self.dtypes))
             k._dc_launcher = self
+            k._dc_local = None  # its work-group shape, worked out at its first launch
         return k
 
     def local_size(self, runtime, kernel, extent) -> tuple:
-        """The work-group shape of a launch over ``extent`` on ``runtime``."""
+        """The work-group shape of a launch over ``extent`` on ``runtime`` (a declared shape is
+        worked out once per kernel object: asking the runtime costs a few ms per launch)."""
         if callable(self.local):
             return tuple(self.local(runtime, kernel, extent))
-        pref = self.local_cpu if (self.local_cpu is not None and runtime.is_cpu) else self.local
-        if len(pref) == 1:
-            return (runtime.local_size_1d(kernel, pref[0]),)
-        return runtime.local_size_2d(kernel, pref)
+        shape = getattr(kernel, "_dc_local", None)
+        if shape is None:
+            pref = self.local_cpu if (self.local_cpu is not None and runtime.is_cpu) else self.local
+            shape = (runtime.local_size_1d(kernel, pref[0]),) if len(pref) == 1 else \
+                tuple(runtime.local_size_2d(kernel, pref))
+            kernel._dc_local = shape
+        return shape
 
     def __call__(self, runtime, extent, *args, options=(), wait_for=None):
         """Enqueue the kernel over ``extent`` work-items (one entry per dimension) with ``args``
@@ -109,6 +115,7 @@ REGION = _pixels("w", "h")
 COMPOSITE = Launcher("composite.cl", "composite", (
     ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("hp", BUFFER), ("beta", BUFFER),
     *_pixels("src_pitch", "src_x0", "src_y0"), *REGION, ("has_beta", I32)), local=(16, 8))
+ZERO_FILL = Launcher("zero_fill.cl", "zero_fill", (("dst", BUFFER), ("n", I32)), local=(64,))
 ADD = Launcher("add.cl", "add", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
     *REGION), local=(16, 8))
@@ -134,16 +141,18 @@ RPB_GATHER_PAIR = Launcher("rpb_gather.cl", "rpb_gather_pair", (
     ("back", BUFFER)), local=tile_groups)
 
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
-    ("src", BUFFER), ("lay", BUFFER), *_pixels("H", "W", "Q", "h", "pitch", "rows", "want_prefix")),
+    ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),
+    *_pixels("H", "W", "Q", "h", "pitch", "rows", "want_prefix")),
     local=(64,), local_cpu=(4,))
 CONVOLVE_SPANS = Launcher("convolve_spans.cl", "convolve_spans", (
     ("lay", BUFFER), ("hl", BUFFER), ("dst", BUFFER), *_pixels("H", "W", "Q", "h", "pitch", "tile_rows"),
     ("spans", BUFFER), ("wsh", F32), ("wsl", F32), ("taps", BUFFER), ("tapw", BUFFER), ("chunks", BUFFER),
-    ("nchunks", I32)), local=(32, 4), local_cpu=(1, 1))
+    ("nchunks", I32), ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("beta", BUFFER),
+    ("has_beta", I32), *_pixels("reg_x0", "reg_y0", "reg_w", "reg_h")), local=(32, 4), local_cpu=(1, 1))
 CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
     ("dst", BUFFER), *_pixels("H", "W", "h"), ("shi", BUFFER), ("slo", BUFFER)), local=(16, 16), local_cpu=(64, 1))
 
 #: every launcher, by ``(file, kernel)``
-LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ADD, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
+LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ZERO_FILL, ADD, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
                                              PACK_CHANNELS, ALPHA_PLANE, RPB_GATHER, RPB_GATHER_PAIR,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}
