@@ -36,6 +36,8 @@ import numpy as np
 from . import _threads
 from .geometry import Box
 from ._validate import finite_positive
+from ._rgbd_masks import (_box_of, _dilate, _fill, _max_box,  # noqa: F401 (re-exported)
+                          _push_pull, _smooth_up, _halve, _max_near)
 
 __all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "coc_edges", "inverse_depth",
            "fill_unknown",
@@ -351,126 +353,6 @@ def fill_unknown(w, *, name="depth"):
     return top
 
 
-# ---------------------------------------------------------------------------
-# masks, box filters and the push-pull fill
-# ---------------------------------------------------------------------------
-def _ax(arr, axis, start, stop):
-    """``arr[start:stop]`` along ``axis`` (0 or 1), a view."""
-    return arr[start:stop] if axis == 0 else arr[:, start:stop]
-
-
-def _box_reduce(x, r, op, fill):
-    """``op`` (``np.bitwise_or`` or ``np.maximum``) over a square of half-width ``r``, outside
-    the array ``fill``: the reduction over windows of 2^k, two of which cover any window
-    (O(log r) passes per axis)."""
-    out = x
-    for axis in (0, 1):
-        n = out.shape[axis]
-        width = 2 * r + 1
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        t = np.pad(out, pad, constant_values=fill)     # length n + 2r along axis
-        span = 1
-        while 2 * span <= width:
-            m = t.shape[axis]
-            t = op(_ax(t, axis, 0, m - span), _ax(t, axis, span, m))   # over [i, i + 2 span)
-            span *= 2
-        out = op(_ax(t, axis, 0, n), _ax(t, axis, width - span, width - span + n))
-    return out
-
-
-def _dilate(mask, r):
-    """Boolean dilation by a square of half-width ``r`` (one byte per pixel per pass)."""
-    r = int(r)
-    if r <= 0 or not mask.any():
-        return mask.copy()
-    return _box_reduce(mask, r, np.bitwise_or, False)
-
-
-def _max_box(x, r):
-    """Largest value within a square of half-width ``r`` (outside the array: -inf)."""
-    r = int(r)
-    if r <= 0:
-        return x.copy()
-    return _box_reduce(x, r, np.maximum, -np.inf)
-
-
-def _max_near(c, r):
-    """Largest value within a square of half-width ``r`` (edges replicate)."""
-    pad = np.pad(c, r, mode="edge")
-    return _max_box(pad, r)[r:-r, r:-r]
-
-
-def _smooth_up(x, shape):
-    """2x upsampling (repeat, then a [1 2 1]/4 pass per axis, edges replicated) cut to ``shape``."""
-    y = np.repeat(np.repeat(x, 2, axis=0), 2, axis=1)[:shape[0], :shape[1]]
-    for axis in (0, 1):
-        n = y.shape[axis]
-        if n < 3:
-            continue
-        p = np.concatenate([_ax(y, axis, 0, 1), y, _ax(y, axis, n - 1, n)], axis=axis)
-        y = 0.25 * (_ax(p, axis, 0, n) + _ax(p, axis, 2, n + 2)) + 0.5 * y
-    return y
-
-
-def _halve(x):
-    """Means of the 2x2 blocks of the plane ``x`` (zero-padded to even sizes)."""
-    h, w = x.shape
-    if h % 2 or w % 2:
-        x = np.pad(x, ((0, h % 2), (0, w % 2)))
-    return 0.25 * (x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2])
-
-
-def _push_pull(colour, weight):
-    """Fill where ``weight`` is 0 from the weighted colours around (a push-pull pyramid):
-    each level averages 2x2 blocks of weight and weighted colour; going back up, a pixel
-    keeps its own average in proportion to its weight and takes the coarser level's,
-    upsampled, for the rest.  Pixels of weight 1 keep their colour exactly.
-
-    ``colour`` is channel-planar, ``(C, H, W)``, and so is the result: every step works on
-    whole planes (the same arithmetic per pixel as on interleaved channels, in long runs)."""
-    W = [weight.astype(np.float32)]
-    S = [[np.asarray(c, np.float32) * W[0] for c in colour]]
-    while min(W[-1].shape) > 1 and (W[-1] <= 0).any():
-        S.append([_halve(c) for c in S[-1]])
-        W.append(_halve(W[-1]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        top = W[-1] > 0
-        val = [np.where(top, c / W[-1], 0.0) for c in S[-1]]
-        if (~top).any() and top.any():  # a coarsest level with holes: its mean
-            mean = np.stack(S[-1], axis=-1).sum(axis=(0, 1)) / W[-1].sum()
-            for v, m in zip(val, mean):
-                v[~top] = m
-        for s, w in zip(reversed(S[:-1]), reversed(W[:-1])):
-            a = np.clip(w, 0.0, 1.0)
-            pos = w > 0
-            inv = np.where(pos, w, 1.0)
-            val = [a * np.where(pos, c / inv, 0.0) + (1.0 - a) * _smooth_up(v, w.shape) for c, v in zip(s, val)]
-    return val
-
-
-def _fill(res, hidden, src, fallback, reach):
-    """Push-pull fill of ``res`` (premultiplied RGBA, opaque sources) at ``hidden``, from the
-    straight colours at ``src`` (``fallback`` if it is empty) within ``reach`` of the holes."""
-    if not src.any():
-        src = fallback
-    box = _box_of(hidden, reach, hidden.shape)
-    y0, y1, x0, x1 = box
-    sl = (slice(y0, y1), slice(x0, x1))
-    r, h, s = res[sl], hidden[sl], src[sl]
-    if not s.any():
-        s = src[sl] | fallback[sl]
-    a = r[..., 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pos = a > 0
-        inv = np.where(pos, a, 1.0)
-        straight = [np.where(pos, r[..., k] / inv, 0.0) for k in range(3)]
-    filled = _push_pull(straight, s.astype(np.float32))
-    for k in range(3):
-        np.copyto(r[..., k], filled[k], where=h)
-    r[..., 3][h] = 1.0
-
-
 #: tile size of the map of which levels are present where (slice_layers)
 TILE = 32
 
@@ -506,11 +388,20 @@ def _runs(here, box, H, W):
 
 
 class _Maps:
-    """What every slice's own pixels are made from: the photo (premultiplied float32) and,
-    per pixel, the two levels sharing it and the weights of their shares."""
+    """What every slice's pixels are made from: the photo (premultiplied float32) and, per
+    pixel, the two levels sharing it, the weights of their shares, whether it is opaque and
+    whether it is on a depth edge; where the levels lie (``tile_bits``: a bit per level per
+    tile of :data:`TILE` px, or, past 64 levels, the level range of every row and column);
+    and optionally, per row and per column, a bit per level whose share is non-zero there
+    (``share_rows``, ``share_cols``: the device path counts them in its pass; without them
+    each slice scans its own share).  The host (:func:`slice_layers`) and the device
+    (:mod:`defocus_cl.rgbd_device`) make the same maps; the slices are made from them alike."""
 
-    def __init__(self, rgba32, front, back, t32, gain32):
+    def __init__(self, rgba32, front, back, t32, gain32, opaque, edge, tile_bits=None, ranges=None,
+                 share_rows=None, share_cols=None):
         self.rgba32, self.front, self.back, self.t32, self.gain32 = rgba32, front, back, t32, gain32
+        self.opaque, self.edge, self.tile_bits, self.ranges = opaque, edge, tile_bits, ranges
+        self.share_rows, self.share_cols = share_rows, share_cols
 
     def share(self, m, box):
         """Level ``m``'s share of the pixels of ``box``: ``(1 - t) P`` where it is the front
@@ -571,16 +462,6 @@ class Slice:
         return self.region((0, H, 0, W))
 
 
-def _box_of(mask, grow, shape):
-    rows = np.nonzero(mask.any(axis=1))[0]
-    if rows.size == 0:
-        return None
-    cols = np.nonzero(mask.any(axis=0))[0]
-    H, W = shape
-    return (max(0, int(rows[0]) - grow), min(H, int(rows[-1]) + 1 + grow),
-            max(0, int(cols[0]) - grow), min(W, int(cols[-1]) + 1 + grow))
-
-
 # ---------------------------------------------------------------------------
 # the slices
 # ---------------------------------------------------------------------------
@@ -600,11 +481,16 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     ``2 tolerance`` within :data:`EDGE_WINDOW` px).  The reach of slice ``m`` is
     ``REACH_SUPPORT (|c_m| + max |c_j|, j nearer) + 2`` px: how far the nearer slices'
     blur and its own can reveal."""
+    return _slices_from(_host_maps(rgba, coc, slicing), coc, slicing, fill=fill, progress=progress)
+
+
+def _host_maps(rgba, coc, slicing: Slicing) -> _Maps:
+    """The per-pixel maps of :func:`slice_layers` (:class:`_Maps`), on the host: one pass in
+    bands of rows, on up to 4 threads."""
     rgba = np.asarray(rgba)
     H, W = coc.shape
     tol = slicing.tolerance
-    levels = slicing.levels
-    n = len(levels)
+    n = len(slicing)
     label = np.int16 if n < 2 ** 15 else np.int64   # labels in two bytes: the per-slice comparisons read less
     front, back = np.empty((H, W), label), np.empty((H, W), label)
     t32, gain32 = np.empty((H, W), np.float32), np.empty((H, W), np.float32)
@@ -650,7 +536,21 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     rgba32 = rgba if rgba.dtype == np.float32 else np.empty(rgba.shape, np.float32)
     if rgba32 is not rgba:
         _threads.map_bands(lambda a, b: np.copyto(rgba32[a:b], rgba[a:b], casting="same_kind"), H, rgba.size)
-    maps = _Maps(rgba32, front, back, t32, gain32)
+    ranges = None if tile_bits is not None else (row_lo, row_hi, col_lo, col_hi)
+    return _Maps(rgba32, front, back, t32, gain32, opaque, edge, tile_bits, ranges)
+
+
+def _slices_from(maps: _Maps, coc, slicing: Slicing, *, fill=True, progress=None):
+    """:func:`slice_layers` from its per-pixel maps: each slice's box, its runs, its
+    continuation and fill (host or device maps alike)."""
+    H, W = coc.shape
+    tol = slicing.tolerance
+    levels = slicing.levels
+    n = len(levels)
+    front, back, opaque, edge, tile_bits = maps.front, maps.back, maps.opaque, maps.edge, maps.tile_bits
+    rgba32 = maps.rgba32
+    if tile_bits is None:
+        row_lo, row_hi, col_lo, col_hi = maps.ranges
 
     def one(m):
         if tile_bits is not None:
@@ -682,13 +582,17 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         if not own_c.any():
             return None
         runs = _runs(here if tile_bits is not None else None, (y0, y1, x0, x1), H, W)
-        rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
-        for (a, b), (c0, c1) in runs:   # where the slice's own share is non-zero, in cache-sized bands
-            for a2 in range(a, b, 4 * TILE):
-                b2 = min(b, a2 + 4 * TILE)
-                nz = _any_channel(maps.share(m, (a2, b2, c0, c1)))
-                rows_any[a2:b2] |= nz.any(axis=1)
-                cols_any[c0:c1] |= nz.any(axis=0)
+        if maps.share_rows is not None:   # counted in the device's pass
+            bit = np.uint64(1) << np.uint64(m)
+            rows_any, cols_any = (maps.share_rows & bit) != 0, (maps.share_cols & bit) != 0
+        else:
+            rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
+            for (a, b), (c0, c1) in runs:   # where the slice's own share is non-zero, in cache-sized bands
+                for a2 in range(a, b, 4 * TILE):
+                    b2 = min(b, a2 + 4 * TILE)
+                    nz = _any_channel(maps.share(m, (a2, b2, c0, c1)))
+                    rows_any[a2:b2] |= nz.any(axis=1)
+                    cols_any[c0:c1] |= nz.any(axis=0)
         patch = None
         if m and reach:
             nearer = (fr < m) & (bk < m) & opaque[sl]   # in nearer slices only
