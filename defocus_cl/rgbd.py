@@ -212,7 +212,8 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
 class RGBDSource:
     """What a scene made by ``Scene.from_depth`` was sliced from, kept so that a new camera
     (``Scene.with_camera``) slices it again: premultiplied ``rgba`` (H, W, 4), inverse depth
-    (1/m, 0 at infinity, unknowns filled) and the slicing options."""
+    (1/m, 0 at infinity, unknowns filled) and the slicing options; ``backend``: the OpenCL
+    backend that makes the per-pixel maps (None: the host)."""
 
     rgba: np.ndarray
     inverse_depth: np.ndarray
@@ -220,6 +221,7 @@ class RGBDSource:
     coc_tolerance: float = DEFAULT_COC_TOLERANCE
     fill: bool = True
     split_edges: bool = True
+    backend: object = None
 
 
 # ---------------------------------------------------------------------------
@@ -324,6 +326,24 @@ def inverse_depth(depth, *, kind="metric", scale=None, baseline=None, focal_px=N
     return w
 
 
+def focus_inverse_depth(w, focus_at) -> float:
+    """The inverse depth ``w`` (1/m) at the pixel ``focus_at = (x, y)`` that ``Scene.from_depth``
+    focuses on; a clear error for a pixel outside the map or infinitely far."""
+    try:
+        fx, fy = focus_at
+    except (TypeError, ValueError):
+        raise ValueError(f"from_depth: focus_at must be a pixel (x, y), got {focus_at!r}") from None
+    H, W = w.shape
+    for v, n, lim in ((fx, "x", W), (fy, "y", H)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < lim:
+            raise ValueError(f"from_depth: focus_at {n} must be an integer pixel in 0..{lim - 1}, got {v!r}")
+    wf = float(w[fy, fx])
+    if wf == 0:
+        raise ValueError(f"from_depth: focus_at ({fx}, {fy}) is infinitely far; give the camera a finite "
+                         "focus distance instead")
+    return wf
+
+
 def fill_unknown(w, *, name="depth"):
     """Fill NaN inverse depth with the farthest (smallest ``1/z``) known value around each hole.
 
@@ -387,7 +407,7 @@ def _runs(here, box, H, W):
     return out
 
 
-class _Maps:
+class PixelMaps:
     """What every slice's pixels are made from: the photo (premultiplied float32) and, per
     pixel, the two levels sharing it, the weights of their shares, whether it is opaque and
     whether it is on a depth edge; where the levels lie (``tile_bits``: a bit per level per
@@ -481,11 +501,11 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     ``2 tolerance`` within :data:`EDGE_WINDOW` px).  The reach of slice ``m`` is
     ``REACH_SUPPORT (|c_m| + max |c_j|, j nearer) + 2`` px: how far the nearer slices'
     blur and its own can reveal."""
-    return _slices_from(_host_maps(rgba, coc, slicing), coc, slicing, fill=fill, progress=progress)
+    return slices_from_maps(host_maps(rgba, coc, slicing), coc, slicing, fill=fill, progress=progress)
 
 
-def _host_maps(rgba, coc, slicing: Slicing) -> _Maps:
-    """The per-pixel maps of :func:`slice_layers` (:class:`_Maps`), on the host: one pass in
+def host_maps(rgba, coc, slicing: Slicing) -> PixelMaps:
+    """The per-pixel maps of :func:`slice_layers` (:class:`PixelMaps`), on the host: one pass in
     bands of rows, on up to 4 threads."""
     rgba = np.asarray(rgba)
     H, W = coc.shape
@@ -537,10 +557,10 @@ def _host_maps(rgba, coc, slicing: Slicing) -> _Maps:
     if rgba32 is not rgba:
         _threads.map_bands(lambda a, b: np.copyto(rgba32[a:b], rgba[a:b], casting="same_kind"), H, rgba.size)
     ranges = None if tile_bits is not None else (row_lo, row_hi, col_lo, col_hi)
-    return _Maps(rgba32, front, back, t32, gain32, opaque, edge, tile_bits, ranges)
+    return PixelMaps(rgba32, front, back, t32, gain32, opaque, edge, tile_bits, ranges)
 
 
-def _slices_from(maps: _Maps, coc, slicing: Slicing, *, fill=True, progress=None):
+def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progress=None):
     """:func:`slice_layers` from its per-pixel maps: each slice's box, its runs, its
     continuation and fill (host or device maps alike)."""
     H, W = coc.shape

@@ -569,7 +569,7 @@ class Scene:
                    focal_px=None, disparity_offset=0.0, near=None, far=None, references=None,
                    coc_tolerance=DEFAULT_COC_TOLERANCE, fill=True, encoding=None, alpha_mode="premultiplied",
                    highlights=False, nonfinite="raise", name="rgbd", focus_at=None, progress=None,
-                   split_edges=True) -> "Scene":
+                   split_edges=True, backend=None) -> "Scene":
         """A layered scene from a photograph and its per-pixel depth (docs/rgbd.md).
 
         Parameters
@@ -615,6 +615,9 @@ class Scene:
             ``scene.with_camera(cam.with_focus(scene.depth_at(x, y)))`` does the same later.
         progress : callable, optional
             ``progress(done, total, what)`` after each slice (as :func:`defocus_cl.render`'s).
+        backend : None, "numpy", "opencl" or a backend instance
+            Where the per-pixel slicing runs (docs/rgbd.md §6): None or ``"numpy"``, the host
+            (the reference); OpenCL, its device (the same levels per pixel).  Kept for :meth:`with_camera`.
 
         Examples
         --------
@@ -625,7 +628,7 @@ class Scene:
         >>> [round(c, 3) for c in s.cocs], s.depth_at(6, 2)
         ([-16.026, 8.013], 4.0)
         """
-        from . import io, rgbd
+        from . import io, rgbd, rgbd_device
         from ._validate import choice as _choice
         _choice("from_depth: encoding", "linear" if encoding is None else encoding, io.ENCODINGS)
         _choice("from_depth: alpha_mode", alpha_mode, io.ALPHA_MODES)
@@ -663,22 +666,10 @@ class Scene:
         w = rgbd.fill_unknown(w, name=dname)
         from ._validate import finite_positive
         if focus_at is not None:
-            try:
-                fx, fy = focus_at
-            except (TypeError, ValueError):
-                raise ValueError(f"from_depth: focus_at must be a pixel (x, y), got {focus_at!r}") from None
-            H, W = base.shape
-            for v, n, lim in ((fx, "x", W), (fy, "y", H)):
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < lim:
-                    raise ValueError(f"from_depth: focus_at {n} must be an integer pixel in 0..{lim - 1}, got {v!r}")
-            wf = float(w[fy, fx])
-            if wf == 0:
-                raise ValueError(f"from_depth: focus_at ({fx}, {fy}) is infinitely far; give the camera a finite "
-                                 "focus distance instead")
-            camera = camera.with_focus(1.0 / wf)
+            camera = camera.with_focus(1.0 / rgbd.focus_inverse_depth(w, focus_at))
         source = rgbd.RGBDSource(rgba=base.rgba, inverse_depth=w, name=str(name),
                                  coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill),
-                                 split_edges=bool(split_edges))
+                                 split_edges=bool(split_edges), backend=rgbd_device.slicing_backend(backend))
         return _sliced(source, camera, progress)
 
     def depth_at(self, x, y) -> float:
@@ -763,14 +754,15 @@ class Scene:
 
 def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
-    from . import rgbd
+    from . import rgbd, rgbd_device
     c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd.coc_slices(c, source.coc_tolerance)
     rgba, edges = source.rgba, None
     if source.split_edges:
         rgba, c, edges = split_edges(rgba, c, source.coc_tolerance)
-    slices = dict(rgbd.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress))
+    slices = dict(rgbd_device.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress,
+                                           backend=source.backend))   # None: on the host
     at_level = {}
     if edges is not None:
         # each split edge pixel's near share, laid at the level nearest its surface's radius

@@ -1,0 +1,162 @@
+"""RGB-D slicing with its per-pixel pass on an OpenCL device (``Scene.from_depth(...,
+backend="opencl")``; docs/rgbd.md §6).
+
+:func:`slice_layers` returns what :func:`defocus_cl.rgbd.slice_layers` returns, with the
+per-pixel maps made by ``kernels/rgbd_slice.cl`` in one pass over the photo and its radii:
+
+* **the assignment** (:meth:`~defocus_cl.rgbd.Slicing.assign`): the same float64 operations in
+  the same order (the source turns contraction off), so every pixel's two levels and its
+  back share ``t`` are the host's bits;
+* **the shares**: the back level's weight ``t / (1 - a (1 - t))`` in float64, rounded to
+  float32 as the host rounds it; whether each share is non-zero on the float32 photo;
+* **opaque pixels and depth edges** (``c`` rising by more than ``2 tolerance`` within
+  :data:`~defocus_cl.rgbd.EDGE_WINDOW` px, edges replicated);
+* **where the levels lie**: a bit per level per tile of :data:`~defocus_cl.rgbd.TILE` px,
+  and per row and per column a bit per level whose share is non-zero there (the host path
+  scans each slice's share for them).
+
+The continuation of each slice under nearer ones and its push-pull fill run on the host from
+these maps, on the boxes within reach of the slice's pixels (the host's own code, so they are
+the host's by construction).  A device without float64, or a slicing of more than 64 levels,
+slices on the host (:func:`device_reason` says why).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import rgbd
+from .backends.cl_launch import BUFFER, I32, Launcher
+
+__all__ = ["slice_layers", "slicing_backend", "device_reason", "LAUNCHERS", "MAX_LEVELS"]
+
+#: the most levels the device pass handles (a bit per level in a 64-bit word)
+MAX_LEVELS = 64
+
+_FILE = "rgbd_slice.cl"
+MAPS = Launcher(_FILE, "rgbd_maps", (
+    ("coc", BUFFER), ("rgba", BUFFER), ("levels", BUFFER), ("snapped", BUFFER), ("first", BUFFER),
+    ("last", BUFFER), ("lower", BUFFER), ("upper", BUFFER), ("nc", I32), ("n", I32), ("edge_step", BUFFER),
+    ("window", I32), ("W", I32), ("H", I32), ("colmax", BUFFER), ("front", BUFFER), ("back", BUFFER), ("t32", BUFFER),
+    ("gain32", BUFFER), ("opaque", BUFFER), ("edge", BUFFER), ("nonzero", BUFFER)), local=(16, 8))
+COLUMN_MAX = Launcher(_FILE, "rgbd_column_max", (("coc", BUFFER), ("window", I32), ("W", I32), ("H", I32),
+                                                 ("colmax", BUFFER)), local=(16, 8))
+TILE_BITS = Launcher(_FILE, "rgbd_tile_bits", (
+    ("front", BUFFER), ("back", BUFFER), ("W", I32), ("H", I32), ("tile", I32), ("tiles_x", I32),
+    ("tiles_y", I32), ("bits", BUFFER)), local=(8, 8))
+SHARE_BITS = Launcher(_FILE, "rgbd_share_bits", (
+    ("front", BUFFER), ("back", BUFFER), ("nonzero", BUFFER), ("W", I32), ("H", I32), ("axis", I32),
+    ("bits", BUFFER)))
+#: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
+LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS)}
+
+
+def slicing_backend(backend):
+    """``Scene.from_depth``'s ``backend``: None for the host (None or ``"numpy"``), else the
+    OpenCL backend instance (a name the registry resolves, or an instance)."""
+    if backend is None or (isinstance(backend, str) and backend == "numpy"):
+        return None
+    from .backends.registry import get_backend
+    be = get_backend(backend)
+    if be.name == "numpy":
+        return None
+    if getattr(be, "rt", None) is None:
+        raise ValueError(f"from_depth: backend {backend!r} has no OpenCL device to slice on; give None, "
+                         "'numpy', 'opencl' or an OpenCL backend instance")
+    return be
+
+
+def device_reason(rt, slicing) -> str | None:
+    """Why ``slicing`` cannot be made on ``rt``'s device (None: it can)."""
+    if len(slicing) > MAX_LEVELS:
+        return f"{len(slicing)} levels (the device pass handles up to {MAX_LEVELS})"
+    if not rt.device.double_fp_config:
+        return f"{rt.device.name.strip()} has no float64 (the assignment is decided in float64)"
+    return None
+
+
+class _Transfers:
+    """Buffers of one slicing on ``rt``: host arrays wrapped in place on a device in host
+    memory (else copied), outputs mapped back there (else read)."""
+
+    def __init__(self, rt):
+        import pyopencl as cl
+        self.cl, self.rt = cl, rt
+        self.unified = bool(rt.limits.host_unified_memory)
+        self.keep = []
+
+    def input(self, host):
+        cl = self.cl
+        host = np.ascontiguousarray(host)
+        mf = cl.mem_flags
+        if self.unified and host.ctypes.data % 64 == 0 and host.flags.writeable:
+            buf = cl.Buffer(self.rt.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=host)
+        else:
+            buf = cl.Buffer(self.rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=host)
+        self.keep.append((host, buf))
+        return buf
+
+    def output(self, shape, dtype):
+        n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        return self.cl.Buffer(self.rt.context, self.cl.mem_flags.READ_WRITE, size=max(n, 1)), tuple(shape), dtype
+
+    def read(self, out):
+        cl = self.cl
+        buf, shape, dtype = out
+        if self.unified:
+            arr, _ = cl.enqueue_map_buffer(self.rt.queue, buf, cl.map_flags.READ | cl.map_flags.WRITE, 0, shape,
+                                           dtype, is_blocking=True)
+            return arr
+        arr = np.empty(shape, dtype)
+        cl.enqueue_copy(self.rt.queue, arr, buf, is_blocking=True)
+        return arr
+
+
+def device_maps(rt, rgba, coc, slicing) -> "rgbd.PixelMaps":
+    """The per-pixel maps of :func:`defocus_cl.rgbd.slice_layers` made on ``rt``'s device."""
+    H, W = coc.shape
+    n = len(slicing)
+    first = np.nonzero(np.r_[True, slicing.cluster[1:] != slicing.cluster[:-1]])[0]
+    last = np.r_[first[1:] - 1, n - 1]
+    tr = _Transfers(rt)
+    double = rgba.dtype == np.float64
+    pix = rgba if double else np.asarray(rgba, np.float32)
+    opts = ("-DRGBD_PIX_DOUBLE=1",) if double else ()
+    c_buf = tr.input(np.asarray(coc, np.float64))
+    p_buf = tr.input(pix)
+    tables = [tr.input(np.asarray(a, dt)) for a, dt in (
+        (slicing.levels, np.float64), (slicing.snapped, np.uint8), (first, np.int32), (last, np.int32),
+        (slicing.lower[first], np.float64), (slicing.upper[first], np.float64))]
+    outs = [tr.output((H, W), dt) for dt in (np.int16, np.int16, np.float32, np.float32, np.uint8, np.uint8,
+                                             np.uint8)]
+    r = rgbd.EDGE_WINDOW
+    colmax = tr.output((H, W + 2 * r), np.float64)
+    COLUMN_MAX(rt, (W + 2 * r, H), c_buf, r, W, H, colmax[0])
+    MAPS(rt, (W, H), c_buf, p_buf, *tables, first.size, n, tr.input(np.array([2.0 * slicing.tolerance])), r, W, H, colmax[0],
+         *(o[0] for o in outs), options=opts)
+    tile = rgbd.TILE
+    tx, ty = -(-W // tile), -(-H // tile)
+    tiles = tr.output((ty, tx), np.uint64)
+    TILE_BITS(rt, (tx, ty), outs[0][0], outs[1][0], W, H, tile, tx, ty, tiles[0])
+    rows, cols = tr.output((H,), np.uint64), tr.output((W,), np.uint64)
+    SHARE_BITS(rt, (H,), outs[0][0], outs[1][0], outs[6][0], W, H, 0, rows[0])
+    SHARE_BITS(rt, (W,), outs[0][0], outs[1][0], outs[6][0], W, H, 1, cols[0])
+    front, back, t32, gain32, opaque, edge, _ = (tr.read(o) for o in outs)
+    rgba32 = pix if not double else np.asarray(rgba, np.float32)
+    return rgbd.PixelMaps(rgba32, front, back, t32, gain32, opaque.view(bool), edge.view(bool), tr.read(tiles),
+                      None, tr.read(rows), tr.read(cols))
+
+
+def slice_layers(rgba, coc, slicing, *, fill=True, progress=None, backend="opencl"):
+    """:func:`defocus_cl.rgbd.slice_layers` with its per-pixel pass on the OpenCL device of
+    ``backend`` (see :func:`slicing_backend`; None: all on the host): the same slices, the
+    levels of every pixel identical, colours and alpha within float32 rounding of the host's
+    (on the devices tested, its bits).  Falls back to the host where :func:`device_reason` says."""
+    be = slicing_backend(backend)
+    if be is None:
+        return rgbd.slice_layers(rgba, coc, slicing, fill=fill, progress=progress)
+    rt = be.rt
+    rgba, coc = np.asarray(rgba), np.asarray(coc, np.float64)
+    if device_reason(rt, slicing) is not None:
+        return rgbd.slice_layers(rgba, coc, slicing, fill=fill, progress=progress)
+    maps = device_maps(rt, rgba, coc, slicing)
+    return rgbd.slices_from_maps(maps, coc, slicing, fill=fill, progress=progress)
