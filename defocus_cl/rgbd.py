@@ -184,9 +184,15 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
     breaks = np.nonzero(np.diff(u) > 2 * tol)[0]
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [u.size - 1]])
+    return slicing_of_clusters([(float(u[s]), float(u[e])) for s, e in zip(starts, ends)], tol, anchor=anchor)
+
+
+def slicing_of_clusters(bounds, tol, *, anchor=0.0) -> Slicing:
+    """The :class:`Slicing` of :func:`coc_slices` from its clusters: ``bounds`` lists the
+    smallest and the largest value ``(a, b)`` of each, ascending (the device finds them
+    without sorting: :func:`defocus_cl.rgbd_device.coc_slices`)."""
     levels, snapped, cluster, lower, upper = [], [], [], [], []
-    for k, (s, e) in enumerate(zip(starts, ends)):
-        a, b = float(u[s]), float(u[e])
+    for k, (a, b) in enumerate(bounds):
         if a <= anchor <= b:
             if max(anchor - a, b - anchor) <= tol:
                 lv, snap = [float(anchor)], a < b

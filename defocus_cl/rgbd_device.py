@@ -25,12 +25,18 @@ from __future__ import annotations
 import numpy as np
 
 from . import rgbd
+from ._validate import finite_positive
 from .backends.cl_launch import BUFFER, I32, Launcher
 
-__all__ = ["slice_layers", "slicing_backend", "device_reason", "LAUNCHERS", "MAX_LEVELS"]
+__all__ = ["coc_slices", "slice_layers", "slicing_backend", "device_reason", "LAUNCHERS", "MAX_LEVELS"]
 
 #: the most levels the device pass handles (a bit per level in a 64-bit word)
 MAX_LEVELS = 64
+#: the most bins of half a tolerance :func:`coc_slices` spreads the radii over on the device
+#: (a wider range of radii is sliced on the host)
+MAX_BINS = 4096
+#: bins times work-items of :func:`coc_slices` (its scratch: 16 bytes each)
+BIN_SCRATCH = 1 << 22
 
 _FILE = "rgbd_slice.cl"
 MAPS = Launcher(_FILE, "rgbd_maps", (
@@ -46,8 +52,11 @@ TILE_BITS = Launcher(_FILE, "rgbd_tile_bits", (
 SHARE_BITS = Launcher(_FILE, "rgbd_share_bits", (
     ("front", BUFFER), ("back", BUFFER), ("nonzero", BUFFER), ("W", I32), ("H", I32), ("axis", I32),
     ("bits", BUFFER)))
+BIN_RANGE = Launcher(_FILE, "rgbd_bin_range", (
+    ("coc", BUFFER), ("n", I32), ("origin", BUFFER), ("width", BUFFER), ("nb", I32), ("lo", BUFFER),
+    ("hi", BUFFER)))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
-LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS)}
+LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE)}
 
 
 def slicing_backend(backend):
@@ -144,6 +153,43 @@ def device_maps(rt, rgba, coc, slicing) -> "rgbd.PixelMaps":
     rgba32 = pix if not double else np.asarray(rgba, np.float32)
     return rgbd.PixelMaps(rgba32, front, back, t32, gain32, opaque.view(bool), edge.view(bool), tr.read(tiles),
                       None, tr.read(rows), tr.read(cols))
+
+
+def _bin_ranges(rt, tr, c_buf, n, origin, width, nb):
+    """Per bin, the least and the greatest finite value (+inf / -inf where none): the
+    :data:`BIN_SCRATCH`-bounded partials of ``rgbd_bin_range``, reduced on the host."""
+    Q = max(1, min(256 if rt.is_cpu else 4096, BIN_SCRATCH // nb))
+    lo, hi = tr.output((nb, Q), np.float64), tr.output((nb, Q), np.float64)
+    BIN_RANGE(rt, (Q,), c_buf, n, tr.input(np.array([float(origin)])), tr.input(np.array([float(width)])), nb,
+              lo[0], hi[0])
+    return tr.read(lo).min(axis=1), tr.read(hi).max(axis=1)
+
+
+def coc_slices(coc, coc_tolerance=rgbd.DEFAULT_COC_TOLERANCE, *, anchor=0.0, backend="opencl"):
+    """:func:`defocus_cl.rgbd.coc_slices` with the clusters found on the device of ``backend``
+    (None: on the host), in two reads of the radii and no sort: the range, then per bin of
+    half a tolerance the least and the greatest value.  A gap wider than ``2 tolerance``
+    falls between two bins, so the clusters and their ends are the host's exactly.  More
+    than :data:`MAX_BINS` bins, or a device without float64: on the host."""
+    be = slicing_backend(backend)
+    c = np.ascontiguousarray(coc, np.float64)
+    if be is None or c.size >= 2 ** 31 or not be.rt.device.double_fp_config:
+        return rgbd.coc_slices(c, coc_tolerance, anchor=anchor)
+    tol = finite_positive("coc_tolerance", coc_tolerance)
+    rt, tr = be.rt, _Transfers(be.rt)
+    c_buf = tr.input(c)
+    lo, hi = _bin_ranges(rt, tr, c_buf, c.size, 0.0, 1.0, 1)     # one bin: the range
+    if not lo[0] <= hi[0]:
+        raise ValueError("coc_slices: no finite circle-of-confusion values to slice")
+    nb = int(min(np.floor((hi[0] - lo[0]) / tol), MAX_BINS)) + 1
+    if nb > MAX_BINS:
+        return rgbd.coc_slices(c, coc_tolerance, anchor=anchor)
+    lo, hi = _bin_ranges(rt, tr, c_buf, c.size, lo[0], tol, nb)
+    full = np.nonzero(lo <= hi)[0]
+    lo, hi = lo[full], hi[full]
+    cut = np.nonzero(lo[1:] - hi[:-1] > 2 * tol)[0]
+    starts, ends = np.r_[0, cut + 1], np.r_[cut, full.size - 1]
+    return rgbd.slicing_of_clusters([(float(lo[a]), float(hi[b])) for a, b in zip(starts, ends)], tol, anchor=anchor)
 
 
 def slice_layers(rgba, coc, slicing, *, fill=True, progress=None, backend="opencl"):

@@ -757,12 +757,12 @@ def _sliced(source, camera, progress=None) -> Scene:
     from . import rgbd, rgbd_device
     c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
-    slicing = rgbd.coc_slices(c, source.coc_tolerance)
+    slicing = rgbd_device.coc_slices(c, source.coc_tolerance, backend=source.backend)   # None: on the host
     rgba, edges = source.rgba, None
     if source.split_edges:
         rgba, c, edges = split_edges(rgba, c, source.coc_tolerance)
     slices = dict(rgbd_device.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress,
-                                           backend=source.backend))   # None: on the host
+                                           backend=source.backend))
     at_level = {}
     if edges is not None:
         # each split edge pixel's near share, laid at the level nearest its surface's radius

@@ -152,3 +152,29 @@ __kernel void rgbd_share_bits(__global const short *front, __global const short 
     }
     bits[q] = b;
 }
+
+/* The clusters of coc_slices without a sort: work-item q of Q reads pixels q, q + Q, ... and
+ * keeps, per bin k of width `width` from origin[0] (k = floor((c - origin) / width), clamped
+ * to 0..nb - 1), the least and the greatest finite radius it saw, in lo/hi[k * Q + q] (+inf /
+ * -inf where none).  Bins of half the largest gap within a cluster hold no gap that breaks
+ * one, and bins follow the values' order, so the clusters are runs of bins (docs/rgbd.md §6). */
+__kernel void rgbd_bin_range(__global const double *coc, const int n, __global const double *origin,
+                             __global const double *width, const int nb, __global double *lo,
+                             __global double *hi)
+{
+    const int q = get_global_id(0), Q = get_global_size(0);
+    for (int k = 0; k < nb; k++) {
+        lo[(size_t)k * Q + q] = INFINITY;
+        hi[(size_t)k * Q + q] = -INFINITY;
+    }
+    const double o = origin[0], w = width[0];
+    for (int p = q; p < n; p += Q) {
+        const double c = coc[p];
+        if (!isfinite(c))
+            continue;
+        const int k = nb > 1 ? clamp((int)floor((c - o) / w), 0, nb - 1) : 0;
+        const size_t s = (size_t)k * Q + q;
+        lo[s] = fmin(lo[s], c);
+        hi[s] = fmax(hi[s], c);
+    }
+}

@@ -219,3 +219,33 @@ def test_the_launchers_match_the_kernel_signatures():
     for key, launcher in rgbd_device.LAUNCHERS.items():
         got = [(n, None if t is cl_launch.BUFFER else np.dtype(t).name) for n, t in launcher.args]
         assert got == declared[key], key
+
+
+def _same_slicing(a, b):
+    for k in ("levels", "snapped", "cluster", "lower", "upper"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    assert a.tolerance == b.tolerance
+
+
+@pytest.mark.parametrize("tol", [0.5, 0.2, 3.0])
+def test_device_clusters_are_the_host_clusters(opencl_backend, tol):
+    from defocus_cl import rgbd_device
+    rng = np.random.default_rng(11)
+    cases = [_adversarial(rng, 131, 173),
+             rng.normal(2.0, 5.0, (64, 100)),
+             np.r_[np.linspace(-3, -1.2, 50), 4.0, 4.3, 9.0][None, :],
+             np.full((5, 7), 3.25),
+             np.r_[-2.0, -2.0 + 2 * tol, -2.0 + 4 * tol + 1e-12, np.nan, np.inf, -np.inf][None, :]]
+    # gaps of exactly 2 tol (no break), a rounding more (a break), each with its ulp neighbours
+    edge = np.array([0.0, 2 * tol, np.nextafter(4 * tol, np.inf) + 2 * tol, 7.0])
+    cases.append(np.r_[edge, np.nextafter(edge, np.inf), np.nextafter(edge, -np.inf)][None, :])
+    for c in cases:
+        _same_slicing(rgbd.coc_slices(c, tol), rgbd_device.coc_slices(c, tol, backend=opencl_backend))
+
+
+def test_device_clusters_fall_back_to_the_host_beyond_their_bins(opencl_backend, monkeypatch):
+    from defocus_cl import rgbd_device
+    c = np.r_[0.0, 1e6][None, :]
+    _same_slicing(rgbd.coc_slices(c), rgbd_device.coc_slices(c, backend=opencl_backend))
+    with pytest.raises(ValueError, match="no finite"):
+        rgbd_device.coc_slices(np.full((2, 2), np.nan), backend=opencl_backend)
