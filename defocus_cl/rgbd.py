@@ -517,7 +517,8 @@ def host_maps(rgba, coc, slicing: Slicing) -> PixelMaps:
     H, W = coc.shape
     tol = slicing.tolerance
     n = len(slicing)
-    label = np.int16 if n < 2 ** 15 else np.int64   # labels in two bytes: the per-slice comparisons read less
+    # labels in one byte (two past 127 levels): the per-slice comparisons read less
+    label = np.int8 if n < 2 ** 7 else np.int16 if n < 2 ** 15 else np.int64
     front, back = np.empty((H, W), label), np.empty((H, W), label)
     t32, gain32 = np.empty((H, W), np.float32), np.empty((H, W), np.float32)
     opaque, edge = np.empty((H, W), bool), np.empty((H, W), bool)

@@ -135,7 +135,7 @@ def device_maps(rt, rgba, coc, slicing) -> "rgbd.PixelMaps":
     tables = [tr.input(np.asarray(a, dt)) for a, dt in (
         (slicing.levels, np.float64), (slicing.snapped, np.uint8), (first, np.int32), (last, np.int32),
         (slicing.lower[first], np.float64), (slicing.upper[first], np.float64))]
-    outs = [tr.output((H, W), dt) for dt in (np.int16, np.int16, np.float32, np.float32, np.uint8, np.uint8,
+    outs = [tr.output((H, W), dt) for dt in (np.int8, np.int8, np.float32, np.float32, np.uint8, np.uint8,
                                              np.uint8)]
     r = rgbd.EDGE_WINDOW
     colmax = tr.output((H, W + 2 * r), np.float64)

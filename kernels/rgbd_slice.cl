@@ -44,7 +44,7 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
                         __global const double *lower, __global const double *upper,
                         const int nc, const int n, __global const double *edge_step, const int window,
                         const int W, const int H, __global const double *colmax,
-                        __global short *front, __global short *back, __global float *t32,
+                        __global char *front, __global char *back, __global float *t32,
                         __global float *gain32, __global uchar *opaque, __global uchar *edge,
                         __global uchar *nonzero)
 {
@@ -79,8 +79,8 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
     const double back_alpha = denom > 0.0 ? alpha * t / denom : 1.0;
     const double gain = alpha > 0.0 ? back_alpha / alpha : 0.0;
     const float tf = (float)t, gf = (float)gain;
-    front[p] = (short)fr;
-    back[p] = (short)bk;
+    front[p] = (char)fr;
+    back[p] = (char)bk;
     t32[p] = tf;
     gain32[p] = gf;
     opaque[p] = alpha >= 1.0;
@@ -114,7 +114,7 @@ __kernel void rgbd_column_max(__global const double *coc, const int window, cons
 }
 
 /* One work-item per tile of `tile` px: a bit per level that is a front or back level there. */
-__kernel void rgbd_tile_bits(__global const short *front, __global const short *back, const int W,
+__kernel void rgbd_tile_bits(__global const char *front, __global const char *back, const int W,
                              const int H, const int tile, const int tiles_x, const int tiles_y,
                              __global ulong *bits)
 {
@@ -133,7 +133,7 @@ __kernel void rgbd_tile_bits(__global const short *front, __global const short *
 
 /* One work-item per row (axis 0) or column (axis 1): a bit per level whose share is non-zero
  * in it. */
-__kernel void rgbd_share_bits(__global const short *front, __global const short *back,
+__kernel void rgbd_share_bits(__global const char *front, __global const char *back,
                               __global const uchar *nonzero, const int W, const int H, const int axis,
                               __global ulong *bits)
 {
