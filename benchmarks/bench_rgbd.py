@@ -19,6 +19,12 @@ Run:  python benchmarks/bench_rgbd.py [--size 256] [--samples 2048] [--cost-size
 3. **Cost.**  Slicing a 12-megapixel RGB-D image (a floor through depth with two
    occluders) against a ``coombs`` render of the slices on the OpenCL backend, one after
    the other in this run.
+5. **Slicing on the device** (section 5): ``Scene.from_depth(..., backend=...)`` on the
+   host and with its per-pixel pass on the OpenCL device the registry ranks first, host to
+   host (the photo in, layers ready to render), median of ``--repeat`` runs taken in turn:
+   the 12 MP image of section 3 into 16 levels in ms per megapixel, with where the time of
+   each goes, and the README's motorcycle example (``examples/rgbd/``) sliced and rendered
+   (``model="auto"``) end to end.
 
 Writes the report to ``benchmarks/results/bench_rgbd.md`` (``--out``).
 """
@@ -142,15 +148,19 @@ def seam_section(size, samples):
     return (W, H, float(c.min()), float(c.max()), float(seen.mean()), t_truth), rows, fine
 
 
-def cost_section(w, h, repeat):
-    cam = CAM   # K = 64 px m: the floor's +8 px stays nearer than infinity (K / d_o = 32 px) at any size
+def cost_inputs(w, h):
+    """Section 3's photo and depth: a floor from -6 px (top) to +8 px (bottom), occluders at -8
+    and +1.5 px (K = 64 px m: the floor's +8 px stays nearer than infinity at any size)."""
     yy = np.arange(h, dtype=np.float64)[:, None] * np.ones((1, w))
-    c = -6.0 + 14.0 * yy / (h - 1)                     # a floor from -6 px (top) to +8 px (bottom)
+    c = -6.0 + 14.0 * yy / (h - 1)
     c[int(h * .3):int(h * .6), int(w * .2):int(w * .45)] = -8.0
     c[int(h * .5):int(h * .8), int(w * .6):int(w * .8)] = 1.5
-    z = depth_of(c, cam)
-    del c, yy
-    img = np.random.default_rng(0).random((h, w, 3), dtype=np.float32)
+    return np.random.default_rng(0).random((h, w, 3), dtype=np.float32), depth_of(c, CAM)
+
+
+def cost_section(w, h, repeat):
+    cam = CAM
+    img, z = cost_inputs(w, h)
     be = dc.get_backend("opencl")
     slice_t, render_t, whole_t = [], [], []
     for _ in range(repeat):
@@ -167,6 +177,110 @@ def cost_section(w, h, repeat):
         n = len(s)
         del s, out
     return n, min(slice_t), min(render_t), be.describe(), min(whole_t)
+
+
+STAGES = (("inverse depth", "rgbd", "inverse_depth"), ("levels", "rgbd_device", "coc_slices"),
+          ("edge split", "scene", "split_edges"), ("per-pixel maps", "rgbd_device", "device_maps"),
+          ("per-pixel maps", "rgbd", "host_maps"), ("slices (continuation, fill)", "rgbd", "slices_from_maps"))
+
+
+def timed_stages():
+    """Wrap the stages of ``Scene.from_depth`` (module attributes it looks up when called);
+    returns ``(seconds by stage, restore)``."""
+    import importlib
+    spent, saved = {}, []
+    for label, mod, name in STAGES:
+        m = importlib.import_module(f"defocus_cl.{mod}")
+        f = getattr(m, name)
+
+        def wrap(*a, _f=f, _label=label, **k):
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                spent[_label] = spent.get(_label, 0.0) + time.perf_counter() - t0
+        saved.append((m, name, f))
+        setattr(m, name, wrap)
+
+    def restore():
+        for m, name, f in saved:
+            setattr(m, name, f)
+    return spent, restore
+
+
+def motorcycle(backend):
+    """The README's example, as examples/rgbd/scene.toml gives it: its slices and its camera."""
+    from defocus_cl import io
+    here = TOP / "examples" / "rgbd"
+    cam = dc.ThinLens(focal_length=0.1, f_number=1.2, focus_distance=2.0, pixel_pitch=0.1 / 994.978)
+    return dc.Scene.from_depth(here / "photo.png", io.read_depth(here / "disparity.exr"), camera=cam,
+                               kind="disparity", baseline=0.193001, focal_px=994.978, disparity_offset=31.086,
+                               focus_at=(330, 250), backend=backend)
+
+
+def device_section(w, h, repeat):
+    """Section 5: host and device slicing in turn, medians; the 12 MP image and the motorcycle."""
+    be = dc.get_backend("opencl")
+    img, z = cost_inputs(w, h)
+    mp = w * h / 1e6
+    runs = {None: [], be: []}
+    stages = {None: [], be: []}
+    same = None
+    for r in range(repeat + 1):                      # the first round builds the kernels, not counted
+        for bk in (None, be):
+            spent, restore = timed_stages()
+            try:
+                t0 = time.perf_counter()
+                s = dc.Scene.from_depth(img, z, camera=CAM, backend=bk)
+                t = time.perf_counter() - t0
+            finally:
+                restore()
+            if r:
+                runs[bk].append(t)
+                stages[bk].append(dict(spent, other=t - sum(spent.values())))
+            if same is None:
+                same = s.cocs
+            else:
+                same = same if same == s.cocs else False
+            del s
+    moto = {None: [], be: []}
+    for r in range(repeat + 1):
+        for bk in (None, be):
+            t0 = time.perf_counter()
+            s = motorcycle(bk)
+            t1 = time.perf_counter()
+            dc.render(s, model="auto", backend=be)
+            t2 = time.perf_counter()
+            if r:
+                moto[bk].append((t1 - t0, t2 - t1, t2 - t0, len(s)))
+    labels = ["inverse depth", "levels", "edge split", "per-pixel maps", "slices (continuation, fill)", "other"]
+    rows = [(name, float(np.median(runs[bk])), {k: float(np.median([d.get(k, 0.0) for d in stages[bk]]))
+                                                for k in labels}, np.median(np.array(moto[bk]), axis=0))
+            for name, bk in (("host (NumPy)", None), ("device (OpenCL)", be))]
+    return dict(device=be.describe(), mp=mp, rows=rows, labels=labels, same=same is not False,
+                n=len(same) if same else 0)
+
+
+def device_lines(d, w, h, repeat):
+    mp = d["mp"]
+    L = ["## 5. Slicing on the device", "",
+         f"`Scene.from_depth(..., backend=None)` (the host) beside `backend=dc.get_backend('opencl')` ({d['device']}: "
+         "the per-pixel maps and the levels as kernels, the continuation and fill on the host from them), host to "
+         f"host: the photo in, the layers ready to render. Median of {repeat} runs each, taken in turn after one "
+         "that builds the kernels; the machine is shared, so the load average above matters.", "",
+         f"{w} x {h} px ({mp:.1f} MP), section 3's floor and occluders, {d['n']} levels (both paths: "
+         f"{'the same' if d['same'] else 'DIFFERENT'} levels):", "",
+         "| slicing | total | per megapixel | " + " | ".join(d["labels"]) + " |",
+         "|---|---|---|" + "---|" * len(d["labels"])]
+    for name, t, stg, _ in d["rows"]:
+        L.append(f"| {name} | {t:.2f} s | {1e3 * t / mp:.0f} ms | " +
+                 " | ".join(f"{stg[k]:.2f} s" for k in d["labels"]) + " |")
+    L += ["", "The motorcycle (`examples/rgbd/`, 741 x 500 px, disparity, focused at pixel (330, 250); "
+          f"{int(d['rows'][0][3][3])} slices), sliced and rendered with `model='auto'` on the OpenCL backend:", "",
+          "| slicing | slicing | render | end to end |", "|---|---|---|---|"]
+    for name, _, _, m in d["rows"]:
+        L.append(f"| {name} | {m[0]:.2f} s | {m[1]:.2f} s | {m[2]:.2f} s |")
+    return L + [""]
 
 
 def edges_section():
@@ -198,6 +312,7 @@ def main(argv=None):
     ap.add_argument("--cost-size", default="4000x3000", help="WxH of the cost image (12 MP)")
     ap.add_argument("--repeat", type=int, default=2, help="cost runs (the fastest is reported)")
     ap.add_argument("--backend", default="numpy", help="backend of sections 1 and 2 (3 is always opencl)")
+    ap.add_argument("--device-repeat", type=int, default=5, help="runs of each path in section 5 (medians)")
     ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_rgbd.md"))
     args = ap.parse_args(argv)
     global BACKEND
@@ -208,13 +323,15 @@ def main(argv=None):
     (sw, sh, cmin, cmax, seen_frac, t_truth), seam_rows, fine_rows = seam_section(args.size, args.samples)
     cw, ch = (int(v) for v in args.cost_size.split("x"))
     n, t_slice, t_render, device, t_whole = cost_section(cw, ch, args.repeat)
+    dev = device_section(cw, ch, args.device_repeat)
     load_after = os.getloadavg()
     cpu = cpu_name()
     L = ["# RGB-D input: truth, seams and cost (`benchmarks/bench_rgbd.py`)", "",
          f"Run {started} on {cpu} ({os.cpu_count()} logical cores, shared), Python {platform.python_version()}, "
          f"numpy {np.__version__}; load average {load[0]:.2f} before, {load_after[0]:.2f} after "
          f"(`python benchmarks/bench_rgbd.py --size {args.size} --samples {args.samples} "
-         f"--cost-size {args.cost_size} --backend {args.backend}`). Figures from one run; sections 1 and 2 on the "
+         f"--cost-size {args.cost_size} --backend {args.backend} --device-repeat {args.device_repeat}`). "
+         "Figures from one run; sections 1 and 2 on the "
          f"{args.backend} backend.", "",
          "## 1. A flattened layered scene sliced back", "",
          f"{tw} x {th} px; blue card at coc -4 px over an orange card at 0 and a textured wall at +5 (hard edges); "
@@ -250,6 +367,7 @@ def main(argv=None):
           "|---|---|---|---|",
           f"| {t_slice:.2f} s | {t_render:.2f} s | {100 * t_slice / t_render:.0f} % | {t_whole:.2f} s |", ""]
     L += edges_section()
+    L += device_lines(dev, cw, ch, args.device_repeat)
     text = "\n".join(L)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     pathlib.Path(args.out).write_text(text)
