@@ -450,19 +450,19 @@ def _any_channel(px):
 
 def _region(maps, m, runs, patch, box):
     """Slice ``m``'s premultiplied float32 pixels over ``box``: its own share on the ``runs``
-    that hold its pixels, then the ``patch`` of continuation and fill (None: none)."""
+    that hold its pixels, then the ``patch`` of continuation and fill (None: none): pieces
+    ``(box, values, mask)``, where ``values`` None reads the photo itself (the continuation)."""
     y0, y1, x0, x1 = box
     out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
     for (a, b), (c0, c1) in runs:
         a, b, c0, c1 = max(a, y0), min(b, y1), max(c0, x0), min(c1, x1)
         if a < b and c0 < c1:
             out[a - y0:b - y0, c0 - x0:c1 - x0] = maps.share(m, (a, b, c0, c1))
-    if patch is not None:
-        (py0, py1, px0, px1), pv, pm = patch
+    for (py0, py1, px0, px1), pv, pm in patch or ():
         a, b, c0, c1 = max(py0, y0), min(py1, y1), max(px0, x0), min(px1, x1)
         if a < b and c0 < c1:
-            np.copyto(out[a - y0:b - y0, c0 - x0:c1 - x0], pv[a - py0:b - py0, c0 - px0:c1 - px0],
-                      where=pm[a - py0:b - py0, c0 - px0:c1 - px0, None])
+            src = maps.rgba32[a:b, c0:c1] if pv is None else pv[a - py0:b - py0, c0 - px0:c1 - px0]
+            np.copyto(out[a - y0:b - y0, c0 - x0:c1 - x0], src, where=pm[a - py0:b - py0, c0 - px0:c1 - px0, None])
     return out
 
 
@@ -648,23 +648,33 @@ def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progr
                     cont[by0:by1, bx0:bx1] &= \
                         near_edge < gc[by0:by1, bx0:bx1].astype(np.float32) - np.float32(2 * tol)
                 filled = fill and behind.any()
-                put = (cont | behind) if filled else cont
-                if put.any():
-                    # the slice's pixels over this box (its own share, the continuation, the fill),
-                    # of which those not its own are kept
-                    gbox = (y0 + ny0, y0 + ny1, x0 + nx0, x0 + nx1)
-                    res_g = _region(maps, m, runs, None, gbox)
-                    np.copyto(res_g, rgba32[gsl], where=cont[..., None])
-                    if filled:
-                        _fill(res_g, behind, (own_g & ~_dilate(seeds, 1)) | cont, own_g | cont, reach)
-                    py0, py1, px0, px1 = _box_of(put, 0, put.shape)
-                    pbox = (gbox[0] + py0, gbox[0] + py1, gbox[2] + px0, gbox[2] + px1)
-                    pm = put[py0:py1, px0:px1]
-                    pv = np.ascontiguousarray(res_g[py0:py1, px0:px1])
-                    patch = (pbox, pv, pm)
-                    nz = pm & _any_channel(pv)
-                    rows_any[pbox[0]:pbox[1]] |= nz.any(axis=1)
-                    cols_any[pbox[2]:pbox[3]] |= nz.any(axis=0)
+                patch = []
+                if cont.any():   # the continuation: the photo's own pixels, read where they lie
+                    cy0, cy1, cx0, cx1 = _box_of(cont, 0, cont.shape)
+                    cbox = (y0 + ny0 + cy0, y0 + ny0 + cy1, x0 + nx0 + cx0, x0 + nx0 + cx1)
+                    cm = cont[cy0:cy1, cx0:cx1]
+                    patch.append((cbox, None, cm))
+                    nz = cm & _any_channel(rgba32[cbox[0]:cbox[1], cbox[2]:cbox[3]])
+                    rows_any[cbox[0]:cbox[1]] |= nz.any(axis=1)
+                    cols_any[cbox[2]:cbox[3]] |= nz.any(axis=0)
+                if filled:
+                    # the fill, on the box of the hidden pixels within reach (the push-pull's own box):
+                    # the slice's pixels there (its own share, the continuation) are its sources
+                    fy0, fy1, fx0, fx1 = _box_of(behind, reach, behind.shape)
+                    fb = (slice(fy0, fy1), slice(fx0, fx1))
+                    fbox = (y0 + ny0 + fy0, y0 + ny0 + fy1, x0 + nx0 + fx0, x0 + nx0 + fx1)
+                    res_f = _region(maps, m, runs, None, fbox)
+                    np.copyto(res_f, rgba32[fbox[0]:fbox[1], fbox[2]:fbox[3]], where=cont[fb][..., None])
+                    _fill(res_f, behind[fb], ((own_g & ~_dilate(seeds, 1)) | cont)[fb], (own_g | cont)[fb], reach)
+                    hy0, hy1, hx0, hx1 = _box_of(behind[fb], 0, res_f.shape[:2])
+                    hbox = (fbox[0] + hy0, fbox[0] + hy1, fbox[2] + hx0, fbox[2] + hx1)
+                    hm = behind[fb][hy0:hy1, hx0:hx1]
+                    hv = np.ascontiguousarray(res_f[hy0:hy1, hx0:hx1])
+                    patch.append((hbox, hv, hm))
+                    nz = hm & _any_channel(hv)
+                    rows_any[hbox[0]:hbox[1]] |= nz.any(axis=1)
+                    cols_any[hbox[2]:hbox[3]] |= nz.any(axis=0)
+                patch = patch or None
         rows, cols = np.nonzero(rows_any)[0], np.nonzero(cols_any)[0]
         bbox = None if rows.size == 0 else Box(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
         return L, Slice(maps, m, L, runs, patch, bbox)
