@@ -101,9 +101,11 @@ def _push_pull(colour, weight):
     return val
 
 
-def _fill(res, hidden, src, fallback, reach):
+def _fill(res, hidden, src, fallback, reach, push_pull=None):
     """Push-pull fill of ``res`` (premultiplied RGBA, opaque sources) at ``hidden``, from the
-    straight colours at ``src`` (``fallback`` if it is empty) within ``reach`` of the holes."""
+    straight colours at ``src`` (``fallback`` if it is empty) within ``reach`` of the holes;
+    ``push_pull(colour, weight)`` makes the pyramid (default :func:`_push_pull`; the device
+    path passes its kernels')."""
     if not src.any():
         src = fallback
     box = _box_of(hidden, reach, hidden.shape)
@@ -117,7 +119,7 @@ def _fill(res, hidden, src, fallback, reach):
         pos = a > 0
         inv = np.where(pos, a, 1.0)
         straight = [np.where(pos, r[..., k] / inv, 0.0) for k in range(3)]
-    filled = _push_pull(straight, s.astype(np.float32))
+    filled = (push_pull or _push_pull)(straight, s.astype(np.float32))
     for k in range(3):
         np.copyto(r[..., k], filled[k], where=h)
     r[..., 3][h] = 1.0

@@ -567,9 +567,10 @@ def host_maps(rgba, coc, slicing: Slicing) -> PixelMaps:
     return PixelMaps(rgba32, front, back, t32, gain32, opaque, edge, tile_bits, ranges)
 
 
-def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progress=None):
+def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progress=None, push_pull=None):
     """:func:`slice_layers` from its per-pixel maps: each slice's box, its runs, its
-    continuation and fill (host or device maps alike)."""
+    continuation and fill (host or device maps alike; ``push_pull``: the fill's pyramid, see
+    ``_rgbd_masks._fill``)."""
     H, W = coc.shape
     tol = slicing.tolerance
     levels = slicing.levels
@@ -665,7 +666,8 @@ def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progr
                     fbox = (y0 + ny0 + fy0, y0 + ny0 + fy1, x0 + nx0 + fx0, x0 + nx0 + fx1)
                     res_f = _region(maps, m, runs, None, fbox)
                     np.copyto(res_f, rgba32[fbox[0]:fbox[1], fbox[2]:fbox[3]], where=cont[fb][..., None])
-                    _fill(res_f, behind[fb], ((own_g & ~_dilate(seeds, 1)) | cont)[fb], (own_g | cont)[fb], reach)
+                    args = (res_f, behind[fb], ((own_g & ~_dilate(seeds, 1)) | cont)[fb], (own_g | cont)[fb], reach)
+                    _fill(*args) if push_pull is None else _fill(*args, push_pull=push_pull)
                     hy0, hy1, hx0, hx1 = _box_of(behind[fb], 0, res_f.shape[:2])
                     hbox = (fbox[0] + hy0, fbox[0] + hy1, fbox[2] + hx0, fbox[2] + hx1)
                     hm = behind[fb][hy0:hy1, hx0:hx1]

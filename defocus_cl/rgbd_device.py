@@ -22,6 +22,8 @@ slices on the host (:func:`device_reason` says why).
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from . import rgbd
@@ -30,6 +32,7 @@ from .backends.cl_launch import BUFFER, I32, Launcher
 
 __all__ = ["coc_slices", "slice_layers", "slicing_backend", "device_reason", "LAUNCHERS", "MAX_LEVELS"]
 
+_LOCK = threading.Lock()
 #: the most levels the device pass handles (a bit per level in a 64-bit word)
 MAX_LEVELS = 64
 #: the most bins of half a tolerance :func:`coc_slices` spreads the radii over on the device
@@ -55,8 +58,16 @@ SHARE_BITS = Launcher(_FILE, "rgbd_share_bits", (
 BIN_RANGE = Launcher(_FILE, "rgbd_bin_range", (
     ("coc", BUFFER), ("n", I32), ("origin", BUFFER), ("width", BUFFER), ("nb", I32), ("lo", BUFFER),
     ("hi", BUFFER)))
+_PP = "rgbd_fill.cl"
+PP_PREMUL = Launcher(_PP, "rgbd_pp_premul", (("lvl", BUFFER), ("n", I32)))
+PP_HALVE = Launcher(_PP, "rgbd_pp_halve", (("src", BUFFER), ("h", I32), ("w", I32), ("dst", BUFFER), ("h2", I32),
+                                           ("w2", I32), ("holes", BUFFER)), local=(16, 8))
+PP_TOP = Launcher(_PP, "rgbd_pp_top", (("lvl", BUFFER), ("n", I32), ("val", BUFFER)))
+PP_UP = Launcher(_PP, "rgbd_pp_up", (("lvl", BUFFER), ("h", I32), ("w", I32), ("coarse", BUFFER), ("hc", I32),
+                                     ("wc", I32), ("val", BUFFER)), local=(16, 8))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
-LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE)}
+LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_PREMUL,
+                                                       PP_HALVE, PP_TOP, PP_UP)}
 
 
 def slicing_backend(backend):
@@ -192,6 +203,61 @@ def coc_slices(coc, coc_tolerance=rgbd.DEFAULT_COC_TOLERANCE, *, anchor=0.0, bac
     return rgbd.slicing_of_clusters([(float(lo[a]), float(hi[b])) for a, b in zip(starts, ends)], tol, anchor=anchor)
 
 
+def _pp_options(rt):
+    """Build options of the push-pull: correctly rounded float32 division where the device offers it."""
+    cl = rt.cl
+    ok = rt.device.single_fp_config & cl.device_fp_config.CORRECTLY_ROUNDED_DIVIDE_SQRT
+    return ("-cl-fp32-correctly-rounded-divide-sqrt",) if ok else ()
+
+
+def push_pull(rt, colour, weight):
+    """:func:`defocus_cl._rgbd_masks._push_pull` on ``rt``'s device: ``colour`` (3, h, w) and
+    ``weight`` (h, w) float32 in, the three filled planes out (a kernel per pyramid level; a
+    coarsest level with holes, a strip, is finished on the host as there)."""
+    cl = rt.cl
+    h, w = weight.shape
+    opts = _pp_options(rt)
+    tr = _Transfers(rt)
+    lvl0 = np.empty((4, h, w), np.float32)
+    lvl0[:3] = colour
+    lvl0[3] = weight
+    mf = cl.mem_flags
+    levels = [(cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=lvl0), h, w)]
+    PP_PREMUL(rt, (h * w,), levels[0][0], h * w, options=opts)
+    holes = bool((lvl0[3] <= 0).any())
+    flag = np.zeros(1, np.int32)
+    while min(levels[-1][1:]) > 1 and holes:
+        src, hh, ww = levels[-1]
+        h2, w2 = -(-hh // 2), -(-ww // 2)
+        dst = cl.Buffer(rt.context, mf.READ_WRITE, size=16 * h2 * w2)
+        fbuf = cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=flag)
+        PP_HALVE(rt, (w2, h2), src, hh, ww, dst, h2, w2, fbuf, options=opts)
+        got = np.empty(1, np.int32)
+        cl.enqueue_copy(rt.queue, got, fbuf, is_blocking=True)
+        holes = bool(got[0])
+        levels.append((dst, h2, w2))
+    top, ht, wt = levels[-1]
+    if holes:   # a strip with holes: the host's own code (its mean is a float32 sum in NumPy's order)
+        S = np.empty((4, ht, wt), np.float32)
+        cl.enqueue_copy(rt.queue, S, top, is_blocking=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok = S[3] > 0
+            val = np.stack([np.where(ok, c / S[3], 0.0) for c in S[:3]]).astype(np.float32)
+            if (~ok).any() and ok.any():
+                mean = np.stack(list(S[:3]), axis=-1).sum(axis=(0, 1)) / S[3].sum()
+                for v, m in zip(val, mean):
+                    v[~ok] = m
+        vbuf = cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=val)
+    else:
+        vbuf = cl.Buffer(rt.context, mf.READ_WRITE, size=12 * ht * wt)
+        PP_TOP(rt, (ht * wt,), top, ht * wt, vbuf, options=opts)
+    for (buf, hh, ww), (_, hc, wc) in zip(reversed(levels[:-1]), reversed(levels[1:])):
+        out = cl.Buffer(rt.context, mf.READ_WRITE, size=12 * hh * ww)
+        PP_UP(rt, (ww, hh), buf, hh, ww, vbuf, hc, wc, out, options=opts)
+        vbuf = out
+    return tr.read((vbuf, (3, h, w), np.float32))
+
+
 def slice_layers(rgba, coc, slicing, *, fill=True, progress=None, backend="opencl"):
     """:func:`defocus_cl.rgbd.slice_layers` with its per-pixel pass on the OpenCL device of
     ``backend`` (see :func:`slicing_backend`; None: all on the host): the same slices, the
@@ -205,4 +271,8 @@ def slice_layers(rgba, coc, slicing, *, fill=True, progress=None, backend="openc
     if device_reason(rt, slicing) is not None:
         return rgbd.slice_layers(rgba, coc, slicing, fill=fill, progress=progress)
     maps = device_maps(rt, rgba, coc, slicing)
-    return rgbd.slices_from_maps(maps, coc, slicing, fill=fill, progress=progress)
+
+    def pyramid(colour, weight):   # slices run on threads: one fill on the queue at a time
+        with _LOCK:
+            return push_pull(rt, np.asarray(colour, np.float32), weight)
+    return rgbd.slices_from_maps(maps, coc, slicing, fill=fill, progress=progress, push_pull=pyramid)

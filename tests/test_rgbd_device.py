@@ -208,13 +208,13 @@ def test_from_depth_names_a_backend_it_cannot_slice_on():
 
 
 def test_the_launchers_match_the_kernel_signatures():
-    """rgbd_device declares every ``__kernel`` of ``kernels/rgbd_slice.cl`` once, with the
+    """rgbd_device declares every ``__kernel`` of ``kernels/rgbd_*.cl`` once, with the
     source's argument names, order and scalar types (test_kernel_sources checks the rest)."""
     from test_kernel_sources import KERNELS, kernel_signatures
     from defocus_cl import rgbd_device
     from defocus_cl.backends import cl_launch
-    declared = {("rgbd_slice.cl", k): sig
-                for k, sig in kernel_signatures((KERNELS / "rgbd_slice.cl").read_text()).items()}
+    declared = {(f.name, k): sig for f in sorted(KERNELS.glob("rgbd_*.cl"))
+                for k, sig in kernel_signatures(f.read_text()).items()}
     assert set(rgbd_device.LAUNCHERS) == set(declared)
     for key, launcher in rgbd_device.LAUNCHERS.items():
         got = [(n, None if t is cl_launch.BUFFER else np.dtype(t).name) for n, t in launcher.args]
@@ -249,3 +249,17 @@ def test_device_clusters_fall_back_to_the_host_beyond_their_bins(opencl_backend,
     _same_slicing(rgbd.coc_slices(c), rgbd_device.coc_slices(c, backend=opencl_backend))
     with pytest.raises(ValueError, match="no finite"):
         rgbd_device.coc_slices(np.full((2, 2), np.nan), backend=opencl_backend)
+
+
+@pytest.mark.parametrize("shape,share", [((37, 53), 0.3), ((1, 40), 0.5), ((90, 1), 0.5), ((2, 2), 0.5),
+                                         ((300, 211), 0.01), ((200, 300), 0.0005), ((64, 64), 1.0)])
+def test_the_push_pull_kernels_are_the_host_pyramid(rt, shape, share):
+    # every level shape (odd edges, strips, a coarsest level with holes, none to fill)
+    from defocus_cl import _rgbd_masks, rgbd_device
+    rng = np.random.default_rng(sum(shape))
+    colour = rng.random((3,) + shape).astype(np.float32)
+    weight = (rng.random(shape) < share).astype(np.float32)
+    weight.flat[0] = 1.0
+    host = np.stack(_rgbd_masks._push_pull(list(colour), weight))
+    dev = rgbd_device.push_pull(rt, colour, weight)
+    assert dev.dtype == np.float32 and np.array_equal(host, dev), np.abs(host - dev).max()

@@ -1,0 +1,96 @@
+/* The push-pull fill of RGB-D slicing (defocus_cl.rgbd_device.push_pull): the pyramid of
+ * _rgbd_masks._push_pull, a kernel per level, in float32 with the host's operations in the
+ * host's order (no contraction; divisions correctly rounded where the device offers it), so
+ * its pixels are the host's.
+ *
+ * A level is four planes of h x w floats: the weighted colours S0, S1, S2 and the weight W;
+ * a fill (`val`) is three planes.
+ */
+#pragma OPENCL FP_CONTRACT OFF
+
+/* Level 0: the colours weighted, S_k = C_k W, in place. */
+__kernel void rgbd_pp_premul(__global float *lvl, const int n)
+{
+    const int p = get_global_id(0);
+    if (p >= n)
+        return;
+    const float w = lvl[(size_t)3 * n + p];
+    for (int k = 0; k < 3; k++)
+        lvl[(size_t)k * n + p] = lvl[(size_t)k * n + p] * w;
+}
+
+/* The next level: means of 2 x 2 blocks (zero beyond an odd edge), ((a + b) + c) + d then a
+ * quarter, as the host sums them; holes[0] = 1 where a new weight is <= 0. */
+__kernel void rgbd_pp_halve(__global const float *src, const int h, const int w, __global float *dst,
+                            const int h2, const int w2, __global int *holes)
+{
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= w2 || y >= h2)
+        return;
+    const int down = 2 * y + 1 < h, right = 2 * x + 1 < w;
+    const size_t n = (size_t)h * w, n2 = (size_t)h2 * w2;
+    const size_t p = (size_t)(2 * y) * w + 2 * x;
+    float v = 0.0f;
+    for (int k = 0; k < 4; k++) {
+        __global const float *s = src + k * n;
+        const float x00 = s[p];
+        const float x10 = down ? s[p + w] : 0.0f;
+        const float x01 = right ? s[p + 1] : 0.0f;
+        const float x11 = down && right ? s[p + w + 1] : 0.0f;
+        v = 0.25f * (((x00 + x10) + x01) + x11);
+        dst[k * n2 + (size_t)y * w2 + x] = v;
+    }
+    if (v <= 0.0f)
+        holes[0] = 1;
+}
+
+/* The coarsest level with no hole: val_k = S_k / W. */
+__kernel void rgbd_pp_top(__global const float *lvl, const int n, __global float *val)
+{
+    const int p = get_global_id(0);
+    if (p >= n)
+        return;
+    const float w = lvl[(size_t)3 * n + p];
+    for (int k = 0; k < 3; k++)
+        val[(size_t)k * n + p] = w > 0.0f ? lvl[(size_t)k * n + p] / w : 0.0f;
+}
+
+/* The coarse fill upsampled (repeat, then [1 2 1] / 4 along rows, then along columns, edges
+ * replicated; an axis shorter than 3 is left as repeated), at (i, j) of an h x w level. */
+static float smooth_up(__global const float *vc, const int wc, const int h, const int w, const int i,
+                       const int j)
+{
+    float y1[3];
+    for (int d = -1; d <= 1; d++) {
+        const int jj = clamp(j + d, 0, w - 1) / 2;
+        const float c = vc[(size_t)(i / 2) * wc + jj];
+        if (h >= 3) {
+            const float u = vc[(size_t)(max(i - 1, 0) / 2) * wc + jj];
+            const float l = vc[(size_t)(min(i + 1, h - 1) / 2) * wc + jj];
+            y1[d + 1] = 0.25f * (u + l) + 0.5f * c;
+        } else {
+            y1[d + 1] = c;
+        }
+    }
+    return w >= 3 ? 0.25f * (y1[0] + y1[2]) + 0.5f * y1[1] : y1[1];
+}
+
+/* Up one level: a pixel keeps its own mean in proportion to its weight (clamped to 1) and
+ * takes the coarser fill for the rest. */
+__kernel void rgbd_pp_up(__global const float *lvl, const int h, const int w, __global const float *coarse,
+                         const int hc, const int wc, __global float *val)
+{
+    const int j = get_global_id(0), i = get_global_id(1);
+    if (j >= w || i >= h)
+        return;
+    const size_t n = (size_t)h * w, nc = (size_t)hc * wc, p = (size_t)i * w + j;
+    const float wt = lvl[3 * n + p];
+    const float a = fmin(fmax(wt, 0.0f), 1.0f);
+    const int pos = wt > 0.0f;
+    const float inv = pos ? wt : 1.0f;
+    for (int k = 0; k < 3; k++) {
+        const float own = pos ? lvl[k * n + p] / inv : 0.0f;
+        const float up = smooth_up(coarse + k * nc, wc, h, w, i, j);
+        val[k * n + p] = a * own + (1.0f - a) * up;
+    }
+}
