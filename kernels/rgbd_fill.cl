@@ -28,7 +28,8 @@ __kernel void rgbd_pp_halve(__global const float *src, const int h, const int w,
     if (x >= w2 || y >= h2)
         return;
     const int down = 2 * y + 1 < h, right = 2 * x + 1 < w;
-    const size_t n = (size_t)h * w, n2 = (size_t)h2 * w2;
+    const size_t n = (size_t)h * w;
+    const size_t n2 = (size_t)h2 * w2;
     const size_t p = (size_t)(2 * y) * w + 2 * x;
     float v = 0.0f;
     for (int k = 0; k < 4; k++) {
@@ -83,7 +84,9 @@ __kernel void rgbd_pp_up(__global const float *lvl, const int h, const int w, __
     const int j = get_global_id(0), i = get_global_id(1);
     if (j >= w || i >= h)
         return;
-    const size_t n = (size_t)h * w, nc = (size_t)hc * wc, p = (size_t)i * w + j;
+    const size_t n = (size_t)h * w;
+    const size_t nc = (size_t)hc * wc;
+    const size_t p = (size_t)i * w + j;
     const float wt = lvl[3 * n + p];
     const float a = fmin(fmax(wt, 0.0f), 1.0f);
     const int pos = wt > 0.0f;
