@@ -61,13 +61,15 @@ BIN_RANGE = Launcher(_FILE, "rgbd_bin_range", (
 _PP = "rgbd_fill.cl"
 PP_PREMUL = Launcher(_PP, "rgbd_pp_premul", (("lvl", BUFFER), ("n", I32)))
 PP_HALVE = Launcher(_PP, "rgbd_pp_halve", (("src", BUFFER), ("h", I32), ("w", I32), ("dst", BUFFER), ("h2", I32),
-                                           ("w2", I32), ("holes", BUFFER)), local=(16, 8))
+                                           ("w2", I32)), local=(16, 8))
 PP_TOP = Launcher(_PP, "rgbd_pp_top", (("lvl", BUFFER), ("n", I32), ("val", BUFFER)))
-PP_UP = Launcher(_PP, "rgbd_pp_up", (("lvl", BUFFER), ("h", I32), ("w", I32), ("coarse", BUFFER), ("hc", I32),
-                                     ("wc", I32), ("val", BUFFER)), local=(16, 8))
+PP_ROWS = Launcher(_PP, "rgbd_pp_rows", (("coarse", BUFFER), ("hc", I32), ("wc", I32), ("h", I32), ("rows", BUFFER)),
+                   local=(16, 8))
+PP_UP = Launcher(_PP, "rgbd_pp_up", (("lvl", BUFFER), ("h", I32), ("w", I32), ("rows", BUFFER), ("wc", I32),
+                                     ("val", BUFFER)), local=(16, 8))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
 LAUNCHERS = {(v.file, v.kernel): v for v in (MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_PREMUL,
-                                                       PP_HALVE, PP_TOP, PP_UP)}
+                                                       PP_HALVE, PP_TOP, PP_ROWS, PP_UP)}
 
 
 def slicing_backend(backend):
@@ -212,8 +214,9 @@ def _pp_options(rt):
 
 def push_pull(rt, colour, weight):
     """:func:`defocus_cl._rgbd_masks._push_pull` on ``rt``'s device: ``colour`` (3, h, w) and
-    ``weight`` (h, w) float32 in, the three filled planes out (a kernel per pyramid level; a
-    coarsest level with holes, a strip, is finished on the host as there)."""
+    ``weight`` (h, w, float32, >= 0) in, the three filled planes out (a kernel per pyramid
+    level, enqueued without a wait; a coarsest level with holes, a strip, is finished on the
+    host as there)."""
     cl = rt.cl
     h, w = weight.shape
     opts = _pp_options(rt)
@@ -224,17 +227,18 @@ def push_pull(rt, colour, weight):
     mf = cl.mem_flags
     levels = [(cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=lvl0), h, w)]
     PP_PREMUL(rt, (h * w,), levels[0][0], h * w, options=opts)
-    holes = bool((lvl0[3] <= 0).any())
-    flag = np.zeros(1, np.int32)
+    # where each level has a hole, from the weights' signs alone (a block's mean is > 0 where
+    # one of its weights is: no underflow in a few dozen halvings), so no level waits for one
+    have = weight > 0
+    holes = not have.all()
     while min(levels[-1][1:]) > 1 and holes:
         src, hh, ww = levels[-1]
         h2, w2 = -(-hh // 2), -(-ww // 2)
         dst = cl.Buffer(rt.context, mf.READ_WRITE, size=16 * h2 * w2)
-        fbuf = cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=flag)
-        PP_HALVE(rt, (w2, h2), src, hh, ww, dst, h2, w2, fbuf, options=opts)
-        got = np.empty(1, np.int32)
-        cl.enqueue_copy(rt.queue, got, fbuf, is_blocking=True)
-        holes = bool(got[0])
+        PP_HALVE(rt, (w2, h2), src, hh, ww, dst, h2, w2, options=opts)
+        have = np.pad(have, ((0, hh % 2), (0, ww % 2)))
+        have = have[0::2, 0::2] | have[1::2, 0::2] | have[0::2, 1::2] | have[1::2, 1::2]
+        holes = not have.all()
         levels.append((dst, h2, w2))
     top, ht, wt = levels[-1]
     if holes:   # a strip with holes: the host's own code (its mean is a float32 sum in NumPy's order)
@@ -252,8 +256,10 @@ def push_pull(rt, colour, weight):
         vbuf = cl.Buffer(rt.context, mf.READ_WRITE, size=12 * ht * wt)
         PP_TOP(rt, (ht * wt,), top, ht * wt, vbuf, options=opts)
     for (buf, hh, ww), (_, hc, wc) in zip(reversed(levels[:-1]), reversed(levels[1:])):
+        rows = cl.Buffer(rt.context, mf.READ_WRITE, size=12 * hh * wc)
+        PP_ROWS(rt, (wc, hh), vbuf, hc, wc, hh, rows, options=opts)
         out = cl.Buffer(rt.context, mf.READ_WRITE, size=12 * hh * ww)
-        PP_UP(rt, (ww, hh), buf, hh, ww, vbuf, hc, wc, out, options=opts)
+        PP_UP(rt, (ww, hh), buf, hh, ww, rows, wc, out, options=opts)
         vbuf = out
     return tr.read((vbuf, (3, h, w), np.float32))
 

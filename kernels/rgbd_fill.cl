@@ -20,9 +20,9 @@ __kernel void rgbd_pp_premul(__global float *lvl, const int n)
 }
 
 /* The next level: means of 2 x 2 blocks (zero beyond an odd edge), ((a + b) + c) + d then a
- * quarter, as the host sums them; holes[0] = 1 where a new weight is <= 0. */
+ * quarter, as the host sums them. */
 __kernel void rgbd_pp_halve(__global const float *src, const int h, const int w, __global float *dst,
-                            const int h2, const int w2, __global int *holes)
+                            const int h2, const int w2)
 {
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= w2 || y >= h2)
@@ -31,18 +31,14 @@ __kernel void rgbd_pp_halve(__global const float *src, const int h, const int w,
     const size_t n = (size_t)h * w;
     const size_t n2 = (size_t)h2 * w2;
     const size_t p = (size_t)(2 * y) * w + 2 * x;
-    float v = 0.0f;
     for (int k = 0; k < 4; k++) {
         __global const float *s = src + k * n;
         const float x00 = s[p];
         const float x10 = down ? s[p + w] : 0.0f;
         const float x01 = right ? s[p + 1] : 0.0f;
         const float x11 = down && right ? s[p + w + 1] : 0.0f;
-        v = 0.25f * (((x00 + x10) + x01) + x11);
-        dst[k * n2 + (size_t)y * w2 + x] = v;
+        dst[k * n2 + (size_t)y * w2 + x] = 0.25f * (((x00 + x10) + x01) + x11);
     }
-    if (v <= 0.0f)
-        holes[0] = 1;
 }
 
 /* The coarsest level with no hole: val_k = S_k / W. */
@@ -56,44 +52,53 @@ __kernel void rgbd_pp_top(__global const float *lvl, const int n, __global float
         val[(size_t)k * n + p] = w > 0.0f ? lvl[(size_t)k * n + p] / w : 0.0f;
 }
 
-/* The coarse fill upsampled (repeat, then [1 2 1] / 4 along rows, then along columns, edges
- * replicated; an axis shorter than 3 is left as repeated), at (i, j) of an h x w level. */
-static float smooth_up(__global const float *vc, const int wc, const int h, const int w, const int i,
-                       const int j)
+/* The coarse fill upsampled to h rows, the first half of the host's smooth_up: repeated,
+ * then [1 2 1] / 4 along the columns (edges replicated; fewer than 3 rows: as repeated).  A
+ * row of it depends on the fine column only through its coarse one, so it is kept at the
+ * coarse width: rows (3, h, wc). */
+__kernel void rgbd_pp_rows(__global const float *coarse, const int hc, const int wc, const int h,
+                           __global float *rows)
 {
-    float y1[3];
-    for (int d = -1; d <= 1; d++) {
-        const int jj = clamp(j + d, 0, w - 1) / 2;
-        const float c = vc[(size_t)(i / 2) * wc + jj];
+    const int jc = get_global_id(0), i = get_global_id(1);
+    if (jc >= wc || i >= h)
+        return;
+    const size_t nc = (size_t)hc * wc;
+    const size_t n = (size_t)h * wc;
+    for (int k = 0; k < 3; k++) {
+        __global const float *v = coarse + k * nc;
+        const float c = v[(size_t)(i / 2) * wc + jc];
+        float y = c;
         if (h >= 3) {
-            const float u = vc[(size_t)(max(i - 1, 0) / 2) * wc + jj];
-            const float l = vc[(size_t)(min(i + 1, h - 1) / 2) * wc + jj];
-            y1[d + 1] = 0.25f * (u + l) + 0.5f * c;
-        } else {
-            y1[d + 1] = c;
+            const float u = v[(size_t)(max(i - 1, 0) / 2) * wc + jc];
+            const float l = v[(size_t)(min(i + 1, h - 1) / 2) * wc + jc];
+            y = 0.25f * (u + l) + 0.5f * c;
         }
+        rows[k * n + (size_t)i * wc + jc] = y;
     }
-    return w >= 3 ? 0.25f * (y1[0] + y1[2]) + 0.5f * y1[1] : y1[1];
 }
 
 /* Up one level: a pixel keeps its own mean in proportion to its weight (clamped to 1) and
- * takes the coarser fill for the rest. */
-__kernel void rgbd_pp_up(__global const float *lvl, const int h, const int w, __global const float *coarse,
-                         const int hc, const int wc, __global float *val)
+ * takes the coarser fill for the rest, upsampled (rgbd_pp_rows, then [1 2 1] / 4 along the
+ * row, edges replicated; fewer than 3 columns: as repeated). */
+__kernel void rgbd_pp_up(__global const float *lvl, const int h, const int w, __global const float *rows,
+                         const int wc, __global float *val)
 {
     const int j = get_global_id(0), i = get_global_id(1);
     if (j >= w || i >= h)
         return;
     const size_t n = (size_t)h * w;
-    const size_t nc = (size_t)hc * wc;
+    const size_t nr = (size_t)h * wc;
     const size_t p = (size_t)i * w + j;
+    const size_t r = (size_t)i * wc;
     const float wt = lvl[3 * n + p];
     const float a = fmin(fmax(wt, 0.0f), 1.0f);
     const int pos = wt > 0.0f;
     const float inv = pos ? wt : 1.0f;
+    const int jl = max(j - 1, 0) / 2, jm = j / 2, jr = min(j + 1, w - 1) / 2;
     for (int k = 0; k < 3; k++) {
+        __global const float *y = rows + k * nr + r;
         const float own = pos ? lvl[k * n + p] / inv : 0.0f;
-        const float up = smooth_up(coarse + k * nc, wc, h, w, i, j);
+        const float up = w >= 3 ? 0.25f * (y[jl] + y[jr]) + 0.5f * y[jm] : y[jm];
         val[k * n + p] = a * own + (1.0f - a) * up;
     }
 }
