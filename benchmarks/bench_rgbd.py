@@ -265,9 +265,12 @@ def device_lines(d, w, h, repeat):
     mp = d["mp"]
     L = ["## 5. Slicing on the device", "",
          f"`Scene.from_depth(..., backend=None)` (the host) beside `backend=dc.get_backend('opencl')` ({d['device']}: "
-         "the per-pixel maps and the levels as kernels, the continuation and fill on the host from them), host to "
-         f"host: the photo in, the layers ready to render. Median of {repeat} runs each, taken in turn after one "
-         "that builds the kernels; the machine is shared, so the load average above matters.", "",
+         "the levels, the per-pixel maps and the fill's push-pull pyramid as kernels; each slice's boxes, its "
+         "continuation and the edge split on the host), host to host: the photo in, the layers ready to render. "
+         f"Median of {repeat} runs each, taken in turn after one that builds the kernels; the machine is shared, so "
+         "the load average above matters. *levels*: `coc_slices`; *per-pixel maps*: assignment, share weights, "
+         "opaque and edge pixels, tile and row/column level bits (with their transfers, on the device path); "
+         "*other*: decoding and checking the photo, the radii, the layer objects.", "",
          f"{w} x {h} px ({mp:.1f} MP), section 3's floor and occluders, {d['n']} levels (both paths: "
          f"{'the same' if d['same'] else 'DIFFERENT'} levels):", "",
          "| slicing | total | per megapixel | " + " | ".join(d["labels"]) + " |",
