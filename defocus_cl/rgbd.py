@@ -570,7 +570,8 @@ def host_maps(rgba, coc, slicing: Slicing) -> PixelMaps:
 def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progress=None, push_pull=None):
     """:func:`slice_layers` from its per-pixel maps: each slice's box, its runs, its
     continuation and fill (host or device maps alike; ``push_pull``: the fill's pyramid, see
-    ``_rgbd_masks._fill``)."""
+    ``_rgbd_masks._fill``).  Uses up the maps: their ``opaque`` and ``edge`` planes, which
+    the slices do not read, are released."""
     H, W = coc.shape
     tol = slicing.tolerance
     levels = slicing.levels
@@ -698,6 +699,7 @@ def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progr
     else:
         results = [counted(m) for m in range(n)]
     out = [r for r in results if r is not None]
+    maps.opaque = maps.edge = None   # the slices read only the photo, the levels and the weights
     if progress is not None:
         progress(n, n, "sliced")
     return out

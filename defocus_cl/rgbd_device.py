@@ -162,7 +162,7 @@ def device_maps(rt, rgba, coc, slicing) -> "rgbd.PixelMaps":
     rows, cols = tr.output((H,), np.uint64), tr.output((W,), np.uint64)
     SHARE_BITS(rt, (H,), outs[0][0], outs[1][0], outs[6][0], W, H, 0, rows[0])
     SHARE_BITS(rt, (W,), outs[0][0], outs[1][0], outs[6][0], W, H, 1, cols[0])
-    front, back, t32, gain32, opaque, edge, _ = (tr.read(o) for o in outs)
+    front, back, t32, gain32, opaque, edge = (tr.read(o) for o in outs[:6])   # not the share flags
     rgba32 = pix if not double else np.asarray(rgba, np.float32)
     return rgbd.PixelMaps(rgba32, front, back, t32, gain32, opaque.view(bool), edge.view(bool), tr.read(tiles),
                       None, tr.read(rows), tr.read(cols))
