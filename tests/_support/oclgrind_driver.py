@@ -166,6 +166,25 @@ def main(argv=None) -> int:
     for shape in ((5, 9), (5, 9, 1), (4, 7, 2), (3, 65, 3)):
         img = rng.random(shape).astype(np.float32)
         bad += check(f"blur {shape}", dc.blur(img, 1.6, backend=be), dc.blur(img, 1.6, backend="numpy"))
+    # RGB-D slicing on the device (rgbd_slice.cl, rgbd_fill.cl): the same maps, levels, slices, fill
+    from defocus_cl import _rgbd_masks, rgbd, rgbd_device
+    for (h, w) in ([(1, 1), (1, 9), (9, 1), (2, 2), (7, 9), (33, 65)] if not args.quick else [(1, 1), (7, 9)]):
+        c = rng.uniform(-6.0, 8.0, (h, w))
+        c.flat[0] = -8.0
+        img = rng.random((h, w, 4)).astype(np.float32)
+        img[..., 3] = np.where(rng.random((h, w)) < 0.7, 1.0, img[..., 3])
+        s = rgbd.coc_slices(c)
+        bad += check(f"rgbd levels {h}x{w}", rgbd_device.coc_slices(c, backend=be).levels, s.levels, tol=0)
+        hm, dm = rgbd.host_maps(img, c, s), rgbd_device.device_maps(be.rt, img, c, s)
+        for k in ("front", "back", "t32", "gain32", "opaque", "edge", "tile_bits"):
+            bad += check(f"rgbd maps {k} {h}x{w}", getattr(dm, k).astype(float), getattr(hm, k).astype(float), tol=0)
+        for (_, a), (_, b) in zip(rgbd_device.slice_layers(img, c, s, backend=be), rgbd.slice_layers(img, c, s)):
+            bad += check(f"rgbd slice {h}x{w}", a.rgba, b.rgba, tol=0)
+        weight = (rng.random((h, w)) < 0.4).astype(np.float32)
+        weight.flat[0] = 1.0
+        colour = rng.random((3, h, w)).astype(np.float32)
+        bad += check(f"rgbd push-pull {h}x{w}", rgbd_device.push_pull(be.rt, colour, weight),
+                     np.stack(_rgbd_masks._push_pull(list(colour), weight)), tol=0)
     be.finish()
     print("kernels launched:", " ".join(sorted(fetched)), flush=True)
     print(f"done: {bad} mismatch(es)", flush=True)
