@@ -187,12 +187,14 @@ def kernel_signatures(src) -> dict:
 def test_every_kernel_has_one_launcher_that_matches_its_signature():
     """cl_launch declares each ``__kernel`` once, with the source's argument names, order and
     scalar types (buffers as BUFFER): the argument list lives in the source and in one launcher."""
+    from defocus_cl import rgbd_device
     from defocus_cl.backends import cl_launch
+    launchers = {**cl_launch.LAUNCHERS, **rgbd_device.LAUNCHERS}   # RGB-D slicing declares its own
     declared = {(f.name, k): sig for f in sorted(KERNELS.glob("*.cl"))
                 for k, sig in kernel_signatures(f.read_text()).items()}
-    assert set(cl_launch.LAUNCHERS) == set(declared), (sorted(set(declared) - set(cl_launch.LAUNCHERS)),
-                                                        sorted(set(cl_launch.LAUNCHERS) - set(declared)))
-    for key, launcher in cl_launch.LAUNCHERS.items():
+    assert set(launchers) == set(declared), (sorted(set(declared) - set(launchers)),
+                                             sorted(set(launchers) - set(declared)))
+    for key, launcher in launchers.items():
         got = [(n, None if t is cl_launch.BUFFER else np.dtype(t).name) for n, t in launcher.args]
         assert got == declared[key], key
 
