@@ -1,24 +1,22 @@
-"""RGB-D slicing with its per-pixel pass on an OpenCL device (``Scene.from_depth(...,
-backend="opencl")``; docs/rgbd.md §6).
+"""RGB-D slicing with its per-pixel work on an OpenCL device (``Scene.from_depth(...,
+backend="opencl")``; docs/rgbd.md §6).  The host (:mod:`defocus_cl.rgbd`) is the reference.
 
-:func:`slice_layers` returns what :func:`defocus_cl.rgbd.slice_layers` returns, with the
-per-pixel maps made by ``kernels/rgbd_slice.cl`` in one pass over the photo and its radii:
+* :func:`coc_slices`: the levels from per-bin least and greatest radii (two reads, no sort):
+  the host's :class:`~defocus_cl.rgbd.Slicing` exactly.
+* :func:`device_maps`: the per-pixel maps every slice is made of, in one pass over the photo
+  and its radii (``kernels/rgbd_slice.cl``): the assignment
+  (:meth:`~defocus_cl.rgbd.Slicing.assign`'s float64 operations in its order, contraction
+  off, so each pixel's two levels and back share ``t`` are the host's bits); the back level's
+  weight ``t / (1 - a (1 - t))`` in float64 rounded once to float32; opaque pixels; depth
+  edges; a bit per level per tile of :data:`~defocus_cl.rgbd.TILE` px, and per row and column
+  a bit per level whose share is non-zero there (the host scans each slice's share for them).
+* :func:`push_pull`: the fill's pyramid (``kernels/rgbd_fill.cl``), a kernel per level, the
+  host's float32 operations in its order.
 
-* **the assignment** (:meth:`~defocus_cl.rgbd.Slicing.assign`): the same float64 operations in
-  the same order (the source turns contraction off), so every pixel's two levels and its
-  back share ``t`` are the host's bits;
-* **the shares**: the back level's weight ``t / (1 - a (1 - t))`` in float64, rounded to
-  float32 as the host rounds it; whether each share is non-zero on the float32 photo;
-* **opaque pixels and depth edges** (``c`` rising by more than ``2 tolerance`` within
-  :data:`~defocus_cl.rgbd.EDGE_WINDOW` px, edges replicated);
-* **where the levels lie**: a bit per level per tile of :data:`~defocus_cl.rgbd.TILE` px,
-  and per row and per column a bit per level whose share is non-zero there (the host path
-  scans each slice's share for them).
-
-The continuation of each slice under nearer ones and its push-pull fill run on the host from
-these maps, on the boxes within reach of the slice's pixels (the host's own code, so they are
-the host's by construction).  A device without float64, or a slicing of more than 64 levels,
-slices on the host (:func:`device_reason` says why).
+Each slice's boxes, the masks of its continuation and its fill's sources are made on the host
+from these maps by the host's own code (:func:`defocus_cl.rgbd.slices_from_maps`).  A device
+without float64, or a slicing of more than 64 levels, slices on the host
+(:func:`device_reason` says why).
 """
 from __future__ import annotations
 
@@ -30,7 +28,8 @@ from . import rgbd
 from ._validate import finite_positive
 from .backends.cl_launch import BUFFER, I32, Launcher
 
-__all__ = ["coc_slices", "slice_layers", "slicing_backend", "device_reason", "LAUNCHERS", "MAX_LEVELS"]
+__all__ = ["coc_slices", "slice_layers", "device_maps", "push_pull", "slicing_backend", "device_reason", "LAUNCHERS",
+           "MAX_LEVELS"]
 
 _LOCK = threading.Lock()
 #: the most levels the device pass handles (a bit per level in a 64-bit word)
