@@ -36,8 +36,7 @@ import numpy as np
 from . import _threads
 from .geometry import Box
 from ._validate import finite_positive
-from ._rgbd_masks import (_box_of, _dilate, _fill, _max_box,  # noqa: F401 (re-exported)
-                          _push_pull, _smooth_up, _halve, _max_near)
+from ._rgbd_masks import _box_of, _dilate, _fill, _max_box   # rgbd._fill, _box_of: bench_rgbd_edges swaps the fill
 
 __all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "coc_edges", "inverse_depth",
            "fill_unknown",

@@ -152,7 +152,8 @@ def device_maps(rt, rgba, coc, slicing) -> "rgbd.PixelMaps":
     r = rgbd.EDGE_WINDOW
     colmax = tr.output((H, W + 2 * r), np.float64)
     COLUMN_MAX(rt, (W + 2 * r, H), c_buf, r, W, H, colmax[0])
-    MAPS(rt, (W, H), c_buf, p_buf, *tables, first.size, n, tr.input(np.array([2.0 * slicing.tolerance])), r, W, H, colmax[0],
+    step = tr.input(np.array([2.0 * slicing.tolerance]))
+    MAPS(rt, (W, H), c_buf, p_buf, *tables, first.size, n, step, r, W, H, colmax[0],
          *(o[0] for o in outs), options=opts)
     tile = rgbd.TILE
     tx, ty = -(-W // tile), -(-H // tile)

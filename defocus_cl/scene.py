@@ -754,7 +754,7 @@ class Scene:
 
 def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
-    from . import rgbd, rgbd_device
+    from . import rgbd_device
     c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd_device.coc_slices(c, source.coc_tolerance, backend=source.backend)   # None: on the host
