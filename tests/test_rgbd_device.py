@@ -263,3 +263,27 @@ def test_the_push_pull_kernels_are_the_host_pyramid(rt, shape, share):
     host = np.stack(_rgbd_masks._push_pull(list(colour), weight))
     dev = rgbd_device.push_pull(rt, colour, weight)
     assert dev.dtype == np.float32 and np.array_equal(host, dev), np.abs(host - dev).max()
+
+
+def test_progress_counts_every_slice_on_the_device_path(opencl_backend):
+    img, z = _hard_photo()
+    seen = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        s = dc.Scene.from_depth(img, z, camera=CAM, backend=opencl_backend,
+                                progress=lambda done, total, what: seen.append((done, total, what)))
+    total = len(s.slicing)
+    assert seen[-1] == (total, total, "sliced")
+    assert sorted(d for d, _, w in seen if w != "sliced") == list(range(1, total + 1))
+
+
+def test_a_device_without_float64_slices_on_the_host(opencl_backend, monkeypatch):
+    from defocus_cl import rgbd_device
+    monkeypatch.setattr(rgbd_device, "device_maps", lambda *a, **k: pytest.fail("the device was used"))
+    monkeypatch.setattr(rgbd_device, "device_reason", lambda rt, slicing: "no float64 (made up)")
+    img, z = _hard_photo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        host = dc.Scene.from_depth(img, z, camera=CAM)
+        dev = dc.Scene.from_depth(img, z, camera=CAM, backend=opencl_backend)
+    _assert_same_scene(host, dev)
