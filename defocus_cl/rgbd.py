@@ -36,6 +36,7 @@ import numpy as np
 from . import _threads
 from .geometry import Box
 from ._validate import finite_positive
+from ._rgbd_masks import _box_of, _dilate, _fill, _max_box   # rgbd._fill, _box_of: bench_rgbd_edges swaps the fill
 
 __all__ = ["DEPTH_KINDS", "DEFAULT_COC_TOLERANCE", "Slicing", "RGBDSource", "coc_slices", "coc_edges", "inverse_depth",
            "fill_unknown",
@@ -182,9 +183,15 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
     breaks = np.nonzero(np.diff(u) > 2 * tol)[0]
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [u.size - 1]])
+    return slicing_of_clusters([(float(u[s]), float(u[e])) for s, e in zip(starts, ends)], tol, anchor=anchor)
+
+
+def slicing_of_clusters(bounds, tol, *, anchor=0.0) -> Slicing:
+    """The :class:`Slicing` of :func:`coc_slices` from its clusters: ``bounds`` lists the
+    smallest and the largest value ``(a, b)`` of each, ascending (the device finds them
+    without sorting: :func:`defocus_cl.rgbd_device.coc_slices`)."""
     levels, snapped, cluster, lower, upper = [], [], [], [], []
-    for k, (s, e) in enumerate(zip(starts, ends)):
-        a, b = float(u[s]), float(u[e])
+    for k, (a, b) in enumerate(bounds):
         if a <= anchor <= b:
             if max(anchor - a, b - anchor) <= tol:
                 lv, snap = [float(anchor)], a < b
@@ -210,7 +217,8 @@ def coc_slices(coc, coc_tolerance=DEFAULT_COC_TOLERANCE, *, anchor=0.0) -> Slici
 class RGBDSource:
     """What a scene made by ``Scene.from_depth`` was sliced from, kept so that a new camera
     (``Scene.with_camera``) slices it again: premultiplied ``rgba`` (H, W, 4), inverse depth
-    (1/m, 0 at infinity, unknowns filled) and the slicing options."""
+    (1/m, 0 at infinity, unknowns filled) and the slicing options; ``backend``: the OpenCL
+    backend that makes the per-pixel maps (None: the host)."""
 
     rgba: np.ndarray
     inverse_depth: np.ndarray
@@ -218,6 +226,7 @@ class RGBDSource:
     coc_tolerance: float = DEFAULT_COC_TOLERANCE
     fill: bool = True
     split_edges: bool = True
+    backend: object = None
 
 
 # ---------------------------------------------------------------------------
@@ -322,6 +331,24 @@ def inverse_depth(depth, *, kind="metric", scale=None, baseline=None, focal_px=N
     return w
 
 
+def focus_inverse_depth(w, focus_at) -> float:
+    """The inverse depth ``w`` (1/m) at the pixel ``focus_at = (x, y)`` that ``Scene.from_depth``
+    focuses on; a clear error for a pixel outside the map or infinitely far."""
+    try:
+        fx, fy = focus_at
+    except (TypeError, ValueError):
+        raise ValueError(f"from_depth: focus_at must be a pixel (x, y), got {focus_at!r}") from None
+    H, W = w.shape
+    for v, n, lim in ((fx, "x", W), (fy, "y", H)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < lim:
+            raise ValueError(f"from_depth: focus_at {n} must be an integer pixel in 0..{lim - 1}, got {v!r}")
+    wf = float(w[fy, fx])
+    if wf == 0:
+        raise ValueError(f"from_depth: focus_at ({fx}, {fy}) is infinitely far; give the camera a finite "
+                         "focus distance instead")
+    return wf
+
+
 def fill_unknown(w, *, name="depth"):
     """Fill NaN inverse depth with the farthest (smallest ``1/z``) known value around each hole.
 
@@ -349,126 +376,6 @@ def fill_unknown(w, *, name="depth"):
         up = np.repeat(np.repeat(top, 2, axis=0), 2, axis=1)[:lvl.shape[0], :lvl.shape[1]]
         top = np.where(np.isinf(lvl), up, lvl)
     return top
-
-
-# ---------------------------------------------------------------------------
-# masks, box filters and the push-pull fill
-# ---------------------------------------------------------------------------
-def _ax(arr, axis, start, stop):
-    """``arr[start:stop]`` along ``axis`` (0 or 1), a view."""
-    return arr[start:stop] if axis == 0 else arr[:, start:stop]
-
-
-def _box_reduce(x, r, op, fill):
-    """``op`` (``np.bitwise_or`` or ``np.maximum``) over a square of half-width ``r``, outside
-    the array ``fill``: the reduction over windows of 2^k, two of which cover any window
-    (O(log r) passes per axis)."""
-    out = x
-    for axis in (0, 1):
-        n = out.shape[axis]
-        width = 2 * r + 1
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        t = np.pad(out, pad, constant_values=fill)     # length n + 2r along axis
-        span = 1
-        while 2 * span <= width:
-            m = t.shape[axis]
-            t = op(_ax(t, axis, 0, m - span), _ax(t, axis, span, m))   # over [i, i + 2 span)
-            span *= 2
-        out = op(_ax(t, axis, 0, n), _ax(t, axis, width - span, width - span + n))
-    return out
-
-
-def _dilate(mask, r):
-    """Boolean dilation by a square of half-width ``r`` (one byte per pixel per pass)."""
-    r = int(r)
-    if r <= 0 or not mask.any():
-        return mask.copy()
-    return _box_reduce(mask, r, np.bitwise_or, False)
-
-
-def _max_box(x, r):
-    """Largest value within a square of half-width ``r`` (outside the array: -inf)."""
-    r = int(r)
-    if r <= 0:
-        return x.copy()
-    return _box_reduce(x, r, np.maximum, -np.inf)
-
-
-def _max_near(c, r):
-    """Largest value within a square of half-width ``r`` (edges replicate)."""
-    pad = np.pad(c, r, mode="edge")
-    return _max_box(pad, r)[r:-r, r:-r]
-
-
-def _smooth_up(x, shape):
-    """2x upsampling (repeat, then a [1 2 1]/4 pass per axis, edges replicated) cut to ``shape``."""
-    y = np.repeat(np.repeat(x, 2, axis=0), 2, axis=1)[:shape[0], :shape[1]]
-    for axis in (0, 1):
-        n = y.shape[axis]
-        if n < 3:
-            continue
-        p = np.concatenate([_ax(y, axis, 0, 1), y, _ax(y, axis, n - 1, n)], axis=axis)
-        y = 0.25 * (_ax(p, axis, 0, n) + _ax(p, axis, 2, n + 2)) + 0.5 * y
-    return y
-
-
-def _halve(x):
-    """Means of the 2x2 blocks of the plane ``x`` (zero-padded to even sizes)."""
-    h, w = x.shape
-    if h % 2 or w % 2:
-        x = np.pad(x, ((0, h % 2), (0, w % 2)))
-    return 0.25 * (x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2])
-
-
-def _push_pull(colour, weight):
-    """Fill where ``weight`` is 0 from the weighted colours around (a push-pull pyramid):
-    each level averages 2x2 blocks of weight and weighted colour; going back up, a pixel
-    keeps its own average in proportion to its weight and takes the coarser level's,
-    upsampled, for the rest.  Pixels of weight 1 keep their colour exactly.
-
-    ``colour`` is channel-planar, ``(C, H, W)``, and so is the result: every step works on
-    whole planes (the same arithmetic per pixel as on interleaved channels, in long runs)."""
-    W = [weight.astype(np.float32)]
-    S = [[np.asarray(c, np.float32) * W[0] for c in colour]]
-    while min(W[-1].shape) > 1 and (W[-1] <= 0).any():
-        S.append([_halve(c) for c in S[-1]])
-        W.append(_halve(W[-1]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        top = W[-1] > 0
-        val = [np.where(top, c / W[-1], 0.0) for c in S[-1]]
-        if (~top).any() and top.any():  # a coarsest level with holes: its mean
-            mean = np.stack(S[-1], axis=-1).sum(axis=(0, 1)) / W[-1].sum()
-            for v, m in zip(val, mean):
-                v[~top] = m
-        for s, w in zip(reversed(S[:-1]), reversed(W[:-1])):
-            a = np.clip(w, 0.0, 1.0)
-            pos = w > 0
-            inv = np.where(pos, w, 1.0)
-            val = [a * np.where(pos, c / inv, 0.0) + (1.0 - a) * _smooth_up(v, w.shape) for c, v in zip(s, val)]
-    return val
-
-
-def _fill(res, hidden, src, fallback, reach):
-    """Push-pull fill of ``res`` (premultiplied RGBA, opaque sources) at ``hidden``, from the
-    straight colours at ``src`` (``fallback`` if it is empty) within ``reach`` of the holes."""
-    if not src.any():
-        src = fallback
-    box = _box_of(hidden, reach, hidden.shape)
-    y0, y1, x0, x1 = box
-    sl = (slice(y0, y1), slice(x0, x1))
-    r, h, s = res[sl], hidden[sl], src[sl]
-    if not s.any():
-        s = src[sl] | fallback[sl]
-    a = r[..., 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pos = a > 0
-        inv = np.where(pos, a, 1.0)
-        straight = [np.where(pos, r[..., k] / inv, 0.0) for k in range(3)]
-    filled = _push_pull(straight, s.astype(np.float32))
-    for k in range(3):
-        np.copyto(r[..., k], filled[k], where=h)
-    r[..., 3][h] = 1.0
 
 
 #: tile size of the map of which levels are present where (slice_layers)
@@ -505,12 +412,21 @@ def _runs(here, box, H, W):
     return out
 
 
-class _Maps:
-    """What every slice's own pixels are made from: the photo (premultiplied float32) and,
-    per pixel, the two levels sharing it and the weights of their shares."""
+class PixelMaps:
+    """What every slice's pixels are made from: the photo (premultiplied float32) and, per
+    pixel, the two levels sharing it, the weights of their shares, whether it is opaque and
+    whether it is on a depth edge; where the levels lie (``tile_bits``: a bit per level per
+    tile of :data:`TILE` px, or, past 64 levels, the level range of every row and column);
+    and optionally, per row and per column, a bit per level whose share is non-zero there
+    (``share_rows``, ``share_cols``: the device path counts them in its pass; without them
+    each slice scans its own share).  The host (:func:`slice_layers`) and the device
+    (:mod:`defocus_cl.rgbd_device`) make the same maps; the slices are made from them alike."""
 
-    def __init__(self, rgba32, front, back, t32, gain32):
+    def __init__(self, rgba32, front, back, t32, gain32, opaque, edge, tile_bits=None, ranges=None,
+                 share_rows=None, share_cols=None):
         self.rgba32, self.front, self.back, self.t32, self.gain32 = rgba32, front, back, t32, gain32
+        self.opaque, self.edge, self.tile_bits, self.ranges = opaque, edge, tile_bits, ranges
+        self.share_rows, self.share_cols = share_rows, share_cols
 
     def share(self, m, box):
         """Level ``m``'s share of the pixels of ``box``: ``(1 - t) P`` where it is the front
@@ -533,19 +449,19 @@ def _any_channel(px):
 
 def _region(maps, m, runs, patch, box):
     """Slice ``m``'s premultiplied float32 pixels over ``box``: its own share on the ``runs``
-    that hold its pixels, then the ``patch`` of continuation and fill (None: none)."""
+    that hold its pixels, then the ``patch`` of continuation and fill (None: none): pieces
+    ``(box, values, mask)``, where ``values`` None reads the photo itself (the continuation)."""
     y0, y1, x0, x1 = box
     out = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
     for (a, b), (c0, c1) in runs:
         a, b, c0, c1 = max(a, y0), min(b, y1), max(c0, x0), min(c1, x1)
         if a < b and c0 < c1:
             out[a - y0:b - y0, c0 - x0:c1 - x0] = maps.share(m, (a, b, c0, c1))
-    if patch is not None:
-        (py0, py1, px0, px1), pv, pm = patch
+    for (py0, py1, px0, px1), pv, pm in patch or ():
         a, b, c0, c1 = max(py0, y0), min(py1, y1), max(px0, x0), min(px1, x1)
         if a < b and c0 < c1:
-            np.copyto(out[a - y0:b - y0, c0 - x0:c1 - x0], pv[a - py0:b - py0, c0 - px0:c1 - px0],
-                      where=pm[a - py0:b - py0, c0 - px0:c1 - px0, None])
+            src = maps.rgba32[a:b, c0:c1] if pv is None else pv[a - py0:b - py0, c0 - px0:c1 - px0]
+            np.copyto(out[a - y0:b - y0, c0 - x0:c1 - x0], src, where=pm[a - py0:b - py0, c0 - px0:c1 - px0, None])
     return out
 
 
@@ -571,16 +487,6 @@ class Slice:
         return self.region((0, H, 0, W))
 
 
-def _box_of(mask, grow, shape):
-    rows = np.nonzero(mask.any(axis=1))[0]
-    if rows.size == 0:
-        return None
-    cols = np.nonzero(mask.any(axis=0))[0]
-    H, W = shape
-    return (max(0, int(rows[0]) - grow), min(H, int(rows[-1]) + 1 + grow),
-            max(0, int(cols[0]) - grow), min(W, int(cols[-1]) + 1 + grow))
-
-
 # ---------------------------------------------------------------------------
 # the slices
 # ---------------------------------------------------------------------------
@@ -600,12 +506,18 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     ``2 tolerance`` within :data:`EDGE_WINDOW` px).  The reach of slice ``m`` is
     ``REACH_SUPPORT (|c_m| + max |c_j|, j nearer) + 2`` px: how far the nearer slices'
     blur and its own can reveal."""
+    return slices_from_maps(host_maps(rgba, coc, slicing), coc, slicing, fill=fill, progress=progress)
+
+
+def host_maps(rgba, coc, slicing: Slicing) -> PixelMaps:
+    """The per-pixel maps of :func:`slice_layers` (:class:`PixelMaps`), on the host: one pass in
+    bands of rows, on up to 4 threads."""
     rgba = np.asarray(rgba)
     H, W = coc.shape
     tol = slicing.tolerance
-    levels = slicing.levels
-    n = len(levels)
-    label = np.int16 if n < 2 ** 15 else np.int64   # labels in two bytes: the per-slice comparisons read less
+    n = len(slicing)
+    # labels in one byte (two past 127 levels): the per-slice comparisons read less
+    label = np.int8 if n < 2 ** 7 else np.int16 if n < 2 ** 15 else np.int64
     front, back = np.empty((H, W), label), np.empty((H, W), label)
     t32, gain32 = np.empty((H, W), np.float32), np.empty((H, W), np.float32)
     opaque, edge = np.empty((H, W), bool), np.empty((H, W), bool)
@@ -650,7 +562,23 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     rgba32 = rgba if rgba.dtype == np.float32 else np.empty(rgba.shape, np.float32)
     if rgba32 is not rgba:
         _threads.map_bands(lambda a, b: np.copyto(rgba32[a:b], rgba[a:b], casting="same_kind"), H, rgba.size)
-    maps = _Maps(rgba32, front, back, t32, gain32)
+    ranges = None if tile_bits is not None else (row_lo, row_hi, col_lo, col_hi)
+    return PixelMaps(rgba32, front, back, t32, gain32, opaque, edge, tile_bits, ranges)
+
+
+def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progress=None, push_pull=None):
+    """:func:`slice_layers` from its per-pixel maps: each slice's box, its runs, its
+    continuation and fill (host or device maps alike; ``push_pull``: the fill's pyramid, see
+    ``_rgbd_masks._fill``).  Uses up the maps: their ``opaque`` and ``edge`` planes, which
+    the slices do not read, are released."""
+    H, W = coc.shape
+    tol = slicing.tolerance
+    levels = slicing.levels
+    n = len(levels)
+    front, back, opaque, edge, tile_bits = maps.front, maps.back, maps.opaque, maps.edge, maps.tile_bits
+    rgba32 = maps.rgba32
+    if tile_bits is None:
+        row_lo, row_hi, col_lo, col_hi = maps.ranges
 
     def one(m):
         if tile_bits is not None:
@@ -682,13 +610,17 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
         if not own_c.any():
             return None
         runs = _runs(here if tile_bits is not None else None, (y0, y1, x0, x1), H, W)
-        rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
-        for (a, b), (c0, c1) in runs:   # where the slice's own share is non-zero, in cache-sized bands
-            for a2 in range(a, b, 4 * TILE):
-                b2 = min(b, a2 + 4 * TILE)
-                nz = _any_channel(maps.share(m, (a2, b2, c0, c1)))
-                rows_any[a2:b2] |= nz.any(axis=1)
-                cols_any[c0:c1] |= nz.any(axis=0)
+        if maps.share_rows is not None:   # counted in the device's pass
+            bit = np.uint64(1) << np.uint64(m)
+            rows_any, cols_any = (maps.share_rows & bit) != 0, (maps.share_cols & bit) != 0
+        else:
+            rows_any, cols_any = np.zeros(H, bool), np.zeros(W, bool)
+            for (a, b), (c0, c1) in runs:   # where the slice's own share is non-zero, in cache-sized bands
+                for a2 in range(a, b, 4 * TILE):
+                    b2 = min(b, a2 + 4 * TILE)
+                    nz = _any_channel(maps.share(m, (a2, b2, c0, c1)))
+                    rows_any[a2:b2] |= nz.any(axis=1)
+                    cols_any[c0:c1] |= nz.any(axis=0)
         patch = None
         if m and reach:
             nearer = (fr < m) & (bk < m) & opaque[sl]   # in nearer slices only
@@ -717,23 +649,34 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
                     cont[by0:by1, bx0:bx1] &= \
                         near_edge < gc[by0:by1, bx0:bx1].astype(np.float32) - np.float32(2 * tol)
                 filled = fill and behind.any()
-                put = (cont | behind) if filled else cont
-                if put.any():
-                    # the slice's pixels over this box (its own share, the continuation, the fill),
-                    # of which those not its own are kept
-                    gbox = (y0 + ny0, y0 + ny1, x0 + nx0, x0 + nx1)
-                    res_g = _region(maps, m, runs, None, gbox)
-                    np.copyto(res_g, rgba32[gsl], where=cont[..., None])
-                    if filled:
-                        _fill(res_g, behind, (own_g & ~_dilate(seeds, 1)) | cont, own_g | cont, reach)
-                    py0, py1, px0, px1 = _box_of(put, 0, put.shape)
-                    pbox = (gbox[0] + py0, gbox[0] + py1, gbox[2] + px0, gbox[2] + px1)
-                    pm = put[py0:py1, px0:px1]
-                    pv = np.ascontiguousarray(res_g[py0:py1, px0:px1])
-                    patch = (pbox, pv, pm)
-                    nz = pm & _any_channel(pv)
-                    rows_any[pbox[0]:pbox[1]] |= nz.any(axis=1)
-                    cols_any[pbox[2]:pbox[3]] |= nz.any(axis=0)
+                patch = []
+                if cont.any():   # the continuation: the photo's own pixels, read where they lie
+                    cy0, cy1, cx0, cx1 = _box_of(cont, 0, cont.shape)
+                    cbox = (y0 + ny0 + cy0, y0 + ny0 + cy1, x0 + nx0 + cx0, x0 + nx0 + cx1)
+                    cm = cont[cy0:cy1, cx0:cx1]
+                    patch.append((cbox, None, cm))
+                    nz = cm & _any_channel(rgba32[cbox[0]:cbox[1], cbox[2]:cbox[3]])
+                    rows_any[cbox[0]:cbox[1]] |= nz.any(axis=1)
+                    cols_any[cbox[2]:cbox[3]] |= nz.any(axis=0)
+                if filled:
+                    # the fill, on the box of the hidden pixels within reach (the push-pull's own box):
+                    # the slice's pixels there (its own share, the continuation) are its sources
+                    fy0, fy1, fx0, fx1 = _box_of(behind, reach, behind.shape)
+                    fb = (slice(fy0, fy1), slice(fx0, fx1))
+                    fbox = (y0 + ny0 + fy0, y0 + ny0 + fy1, x0 + nx0 + fx0, x0 + nx0 + fx1)
+                    res_f = _region(maps, m, runs, None, fbox)
+                    np.copyto(res_f, rgba32[fbox[0]:fbox[1], fbox[2]:fbox[3]], where=cont[fb][..., None])
+                    args = (res_f, behind[fb], ((own_g & ~_dilate(seeds, 1)) | cont)[fb], (own_g | cont)[fb], reach)
+                    _fill(*args) if push_pull is None else _fill(*args, push_pull=push_pull)
+                    hy0, hy1, hx0, hx1 = _box_of(behind[fb], 0, res_f.shape[:2])
+                    hbox = (fbox[0] + hy0, fbox[0] + hy1, fbox[2] + hx0, fbox[2] + hx1)
+                    hm = behind[fb][hy0:hy1, hx0:hx1]
+                    hv = np.ascontiguousarray(res_f[hy0:hy1, hx0:hx1])
+                    patch.append((hbox, hv, hm))
+                    nz = hm & _any_channel(hv)
+                    rows_any[hbox[0]:hbox[1]] |= nz.any(axis=1)
+                    cols_any[hbox[2]:hbox[3]] |= nz.any(axis=0)
+                patch = patch or None
         rows, cols = np.nonzero(rows_any)[0], np.nonzero(cols_any)[0]
         bbox = None if rows.size == 0 else Box(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
         return L, Slice(maps, m, L, runs, patch, bbox)
@@ -755,6 +698,7 @@ def slice_layers(rgba, coc, slicing: Slicing, *, fill=True, progress=None):
     else:
         results = [counted(m) for m in range(n)]
     out = [r for r in results if r is not None]
+    maps.opaque = maps.edge = None   # the slices read only the photo, the levels and the weights
     if progress is not None:
         progress(n, n, "sliced")
     return out
