@@ -206,6 +206,9 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
     with warnings.catch_warnings(), scenario("rgbd:slicing"):
         warnings.simplefilter("ignore")
         rgbd = dc.Scene.from_depth(img[..., :3], depth, camera=cam)
+    with warnings.catch_warnings(), scenario("rgbd:slicing on the device"):
+        warnings.simplefilter("ignore")
+        dc.Scene.from_depth(img[..., :3], depth, camera=cam, backend=be).layers[0].region((0, 48, 0, 64))
     for model in ("auto", "coombs"):
         with scenario(f"rgbd:{model}"):
             dc.render(rgbd, model=model, backend=be)
