@@ -116,7 +116,7 @@ def render_rgbd(args):
         bar.note("slicing the depth map")
         scene = Scene.from_depth(args.scene, args.depth, camera=cam, focus_at=focus_at, fill=not args.no_fill,
                                  split_edges=not args.whole_edge_pixels,
-                                 highlights=args.highlights, progress=bar, **kw)
+                                 highlights=args.highlights, progress=bar, backend=be, **kw)
         attrs = _attributes(scene, settings, be, args.scene)
         attrs["defocus_cl:depth"] = os.path.basename(args.depth)
         attrs["defocus_cl:slices"] = len(scene)
