@@ -433,7 +433,7 @@ def test_every_choice_list_is_the_one_in_options():
     from defocus_cl import options
     found = _choices(cli.build_parser())
     want = {"--model": options.MODELS, "--boundary": options.BOUNDARIES, "--backend": options.BACKENDS,
-            "--nonfinite": options.NONFINITE, "--depth-kind": options.DEPTH_KINDS}
+            "--nonfinite": options.NONFINITE, "--depth-kind": options.DEPTH_KINDS, "--engine": options.ENGINES}
     seen = set()
     for (command, opt), choices in found.items():
         if opt in want:
