@@ -60,10 +60,10 @@ __all__ = ["ConvolutionEngine", "ConvolutionPlan", "FusedComposite"]
 # the kernels are load-bound (~1.3 zmm loads per cycle), a span is 4 loads,
 # the layout+prefix pass costs about 40 taps.  No on-device calibration yet.
 DEFAULT_COSTS = {"tap": 1.0, "span": 4.0, "prefix": 40.0}
-#: seconds per cost unit and pixel on a CPU device, host to host (``dc.blur`` of 2048^2 RGBA at
-#: r = 8, 32, 96 on the project's 2-core AMD EPYC, Intel's and PoCL's OpenCL: the planner's
-#: yardstick against the FFT engine, benchmarks/results/bench_fft.md)
-CPU_SECONDS_PER_UNIT = 1.3e-10
+#: seconds per cost unit and pixel on a CPU device, host to host: the planner's yardstick against
+#: the FFT engine (``dc.blur`` of 512^2 and 2048^2 RGBA at r = 4 to 96 on the project's 2-core
+#: AMD EPYC with Intel's OpenCL; benchmarks/results/bench_fft.md, section 3)
+CPU_SECONDS_PER_UNIT = 1.65e-10
 
 #: the direct path is never chosen for more taps than this: a float32 sum of n
 #: equal small terms drifts ~n*eps/4 (HDR dark pixels need 1e-5)
