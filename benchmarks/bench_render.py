@@ -110,6 +110,27 @@ def median(xs):
     return float(np.median(xs))
 
 
+class FFTClock:
+    """Seconds inside the host FFT engine (``fft_engine.convolve``) while the block runs."""
+
+    def __enter__(self):
+        from defocus_cl.backends import fft_engine
+        self.mod, self.real, self.seconds = fft_engine, fft_engine.convolve, 0.0
+
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return self.real(*a, **k)
+            finally:
+                self.seconds += time.perf_counter() - t0
+        fft_engine.convolve = timed
+        return self
+
+    def __exit__(self, *exc):
+        self.mod.convolve = self.real
+        return False
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--size", type=int, default=2048)
@@ -135,7 +156,9 @@ def main(argv=None):
     err_dc = float(np.linalg.norm(out - ref) / np.linalg.norm(ref))
     err_hand = float(np.linalg.norm(hand - ref) / np.linalg.norm(ref))
 
-    t_hand, t_scene, t_render, t_kernels, t_plan, t_passes = [], [], [], [], [], []
+    t_hand, t_scene, t_render, t_kernels, t_plan, t_passes, t_fft, t_spatial = [], [], [], [], [], [], [], []
+    engines = [f"{op.name or op.layer} (c = {op.coc:+g}): {op.engine}"
+               for op in dc.plan(make(base), model="coombs", backend=be).ops if op.op == "convolve"]
     t_by_kernel = {}
     load0 = os.getloadavg()
     for _ in range(args.repeat):       # interleaved, fresh arrays each call
@@ -148,9 +171,10 @@ def main(argv=None):
         t0 = time.perf_counter()
         sc = make(arrs)
         t1 = time.perf_counter()
-        with KernelClock() as clock:
+        with KernelClock() as clock, FFTClock() as fft_clock:
             dc.render(sc, model="coombs", backend=be)
         t2 = time.perf_counter()
+        t_fft.append(fft_clock.seconds)
         t_scene.append(t1 - t0)
         t_render.append(t2 - t1)
         t_kernels.append(clock.seconds())
@@ -165,13 +189,18 @@ def main(argv=None):
         t0 = time.perf_counter()
         dc.execute(dc.plan(sc3, model="coombs", backend=be, max_pass=1024), sc3, be)
         t_passes.append(time.perf_counter() - t0)
+        sc4 = make(arrs)
+        t0 = time.perf_counter()
+        dc.render(sc4, model="coombs", backend=be, engine="spatial")
+        t_spatial.append(time.perf_counter() - t0)
     load1 = os.getloadavg()
 
     hand_ms, scene_ms, render_ms = median(t_hand) * 1e3, median(t_scene) * 1e3, median(t_render) * 1e3
     kern_ms, plan_ms = median(t_kernels) * 1e3, median(t_plan) * 1e3
     passes_ms = median(t_passes) * 1e3
     total_ms = scene_ms + render_ms
-    outside = total_ms - kern_ms
+    fft_ms, spatial_ms = median(t_fft) * 1e3, median(t_spatial) * 1e3
+    outside = total_ms - kern_ms - fft_ms
     cpu = cpu_name()
     lines = [
         f"# Whole coombs render, {n}x{n}, 4 RGBA float32 layers (c = {', '.join(f'{c:+g}' for c in COCS)} px), "
@@ -192,16 +221,19 @@ def main(argv=None):
         f"| defocus_cl: dc.render(model='coombs', backend='opencl') | {render_ms:.1f} | {err_dc:.2e} |",
         f"| defocus_cl: scene + render (what a user waits for) | {total_ms:.1f} | |",
         f"| of which inside OpenCL kernels (profiling events) | {kern_ms:.1f} | |",
-        f"| of which outside kernels (validation, conversion, planning, transfers, Python) | {outside:.1f} "
+        f"| of which inside the host FFT engine (`engine='auto'` chose it for: "
+        f"{', '.join(e for e in engines if e.endswith('fft')) or 'no layer'}) | {fft_ms:.1f} | |",
+        f"| of which outside both (validation, conversion, planning, transfers, Python) | {outside:.1f} "
         f"({100 * outside / total_ms:.0f} %) | |",
         f"| of which planning alone (dc.plan) | {plan_ms:.1f} | |",
         *(f"| kernel `{name}` (all its launches in one render) | {median(v) * 1e3:.1f} | |"
           for name, v in sorted(t_by_kernel.items(), key=lambda kv: -median(kv[1]))),
         f"| the render in 1024 px passes (`max_pass=1024`, the earlier default) | {passes_ms:.1f} | |",
+        f"| the render with `engine='spatial'` (every layer on the spatial kernels) | {spatial_ms:.1f} | |",
         "",
         f"Speed-up over the hand-written pipeline: **{hand_ms / total_ms:.2f}x** with the scene made "
         f"in the timing, {hand_ms / render_ms:.2f}x for the render alone (target: 2x); time outside "
-        f"kernels {100 * outside / total_ms:.0f} % of scene + render (target: <= 10 %).",
+        f"kernels and the FFT engine {100 * outside / total_ms:.0f} % of scene + render (target: <= 10 %).",
     ]
     text = "\n".join(lines) + "\n"
     print(text)

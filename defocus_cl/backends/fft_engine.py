@@ -28,6 +28,7 @@ What it keeps (each tested in ``tests/test_fft_engine.py``):
 from __future__ import annotations
 
 import math
+import mmap
 import os
 import threading
 
@@ -95,10 +96,30 @@ def grid(height: int, width: int, half: int) -> tuple:
     return _good(int(height) + m), _good(int(width) + m)
 
 
-def _r2c(x):
+def _r2c(x, out=None):
     if _ducc is not None:
-        return _ducc.r2c(x, axes=(-2, -1), nthreads=_threads())
+        return _ducc.r2c(x, axes=(-2, -1), nthreads=_threads(), out=out)
     return np.fft.rfft2(x, axes=(-2, -1))
+
+
+#: arrays at least this large come from huge pages where the system lends them on request
+#: (a fresh 64 MiB array's first touch took 20-40 ms in 4 KiB pages, 11 ms in 2 MiB ones)
+HUGE_BYTES = 8 << 20
+
+
+def empty(shape, dtype=np.float64):
+    """An uninitialised array; a large one on transparent huge pages (``MADV_HUGEPAGE``) where
+    the system has them, else ``np.empty``."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    if n < HUGE_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return np.empty(shape, dtype)
+    try:
+        m = mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        m.madvise(mmap.MADV_HUGEPAGE)
+    except (OSError, ValueError, AttributeError):
+        return np.empty(shape, dtype)
+    return np.frombuffer(m, dtype).reshape(shape)  # the array keeps the mapping alive
 
 
 def _c2r(X, shape, out=None):
@@ -197,7 +218,7 @@ class _Prepared:
     transforms of its 0/1 masks (made on first use).  Nothing in it depends on the footprint
     but the grid, so a fit's renders at many radii reuse it (:func:`keep_spectra`)."""
 
-    def __init__(self, x_in, L0, L1, x):
+    def __init__(self, x_in, L0, L1, x, keep=False):
         from .. import _threads
         H, W, C = x_in.shape
         self.shape, self.grid = (H, W, C), (L0, L1)
@@ -231,7 +252,8 @@ class _Prepared:
         #: made only where a footprint of some size could lie wholly at the maximum
         self.below_max = [(np.packbits(x[c, :H, :W] != self.hi[c]), int(at_max[c]))
                           if self.hi[c] > 0 and at_max[c] >= MIN_TOP else (None, 0) for c in range(C)]
-        self.X = _r2c(x)
+        spec = (C, L0, L1 // 2 + 1)  # kept: an array of its own; else the thread's scratch
+        self.X = _r2c(x, out=empty(spec, np.complex128) if keep else _grid_buffer(spec, "spectrum", np.complex128))
         self._masks = []   # (bits, outside, float32 spectrum)
 
     @property
@@ -261,11 +283,13 @@ _kept = threading.local()   # per thread: depth (of nested blocks), cache
 _scratch = threading.local()
 
 
-def _grid_buffer(shape):
-    buf = getattr(_scratch, "grid", None)
-    if buf is None or buf.shape != shape:
-        _scratch.grid = None
-        buf = _scratch.grid = np.empty(shape)
+def _grid_buffer(shape, name="grid", dtype=np.float64):
+    """The thread's scratch array ``name`` of this shape (made anew when the shape changes)."""
+    buf = getattr(_scratch, name, None)
+    if buf is None or buf.shape != shape or buf.dtype != dtype:
+        setattr(_scratch, name, None)
+        buf = empty(shape, dtype)
+        setattr(_scratch, name, buf)
     return buf
 #: bytes of prepared images :func:`keep_spectra` holds at most (the least recent go first)
 KEEP_BYTES = 1 << 30
@@ -303,7 +327,7 @@ def _prepared(x_in, L0, L1, source):
         if ref() is owner and k == key and prep.grid == (L0, L1) and prep.shape == x_in.shape:
             cache.append(cache.pop(i))
             return prep, True
-    prep = _Prepared(x_in, L0, L1, _grid_buffer(grid_shape))
+    prep = _Prepared(x_in, L0, L1, _grid_buffer(grid_shape), keep=True)
     import weakref
     cache.append((weakref.ref(owner), key, prep))
     while len(cache) > 1 and sum(p.nbytes for _, _, p in cache) > KEEP_BYTES:
@@ -386,7 +410,7 @@ def convolve(rgba, fp, *, rel_tol, dtype=np.float64, spatial=None, report=None, 
     bnorm = beta(H, W, fp) if epc else None
     if epc:
         lo, hi = prep.lo, prep.hi  # a weighted mean's range
-    out = np.empty((H, W, C), dtype)
+    out = empty((H, W, C), dtype)
     thr = np.array([predicted_bound(r, L0, L1, rel_tol) for r in rms])[:, None, None]
     lo3, hi3 = lo[:, None, None], hi[:, None, None]
     signed = bool((lo < 0).any())
