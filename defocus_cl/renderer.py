@@ -303,6 +303,7 @@ def _convolve_fft(be, pixels, fp, img=None, boundary="zero", source=None):
     def spatial():
         h = be.convolve(img, fp)
         return be.download(be.epc_divide(h, be.beta(pixels.shape[:2], fp)) if boundary == "epc" else h)
+    be.finish()  # the device's work enqueued so far done: the transforms then have the cores
     return be.convolve_fft(pixels, fp, rel_tol=pixel_tolerance(be.dtype), boundary=boundary,
                            spatial=spatial if img is not None else None, source=source)
 

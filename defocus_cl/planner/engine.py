@@ -4,7 +4,8 @@
 ``engine="auto"`` (the default) takes the FFT where both hold:
 
 * **it is faster**: the FFT's predicted seconds (:func:`~defocus_cl.backends.fft_engine.seconds`)
-  below the spatial kernels' (:meth:`~defocus_cl.backends.base.Backend.convolution_seconds`);
+  at most :data:`FFT_MARGIN` of the spatial kernels'
+  (:meth:`~defocus_cl.backends.base.Backend.convolution_seconds`);
   a backend that cannot predict its own (a GPU, whose images would make a host round trip;
   the NumPy reference) is never sent to the FFT by ``auto``;
 * **it keeps the per-pixel accuracy**: the smallest result the FFT gives to the backend's
@@ -27,6 +28,11 @@ from ..options import resolve_engine
 
 __all__ = ["choose", "pixel_tolerance", "layer_statistics", "source_of", "DARK_QUANTILE", "SUBSAMPLE"]
 
+#: the FFT is taken where its predicted time is at most this share of the spatial kernels': the
+#: predictions' own error is 0.9-1.3x (FFT) and 1.1-1.8x (spatial) of what was measured
+#: (benchmarks/results/bench_fft.md, section 3), and inside a render the FFT's result takes a
+#: composite pass the spatial kernels fuse; in the band between, the two are within that error
+FFT_MARGIN = 0.75
 #: the dark level of a channel: this quantile of its non-zero magnitudes
 DARK_QUANTILE = 0.01
 #: the statistics read every SUBSAMPLE-th row and column of the window
@@ -100,8 +106,9 @@ def choose(backend, footprint, shape, pixels, engine=None, source=None) -> tuple
     t_sp = backend.convolution_seconds((h, w), footprint)
     if t_sp is None:
         return "spatial", f"{backend.name}: spatial kernels (no host FFT for this backend)"
-    if t_fft >= t_sp:
-        return "spatial", f"spatial ~{t_sp * 1e3:.0f} ms < fft ~{t_fft * 1e3:.0f} ms"
+    if t_fft > FFT_MARGIN * t_sp:
+        return "spatial", (f"spatial ~{t_sp * 1e3:.0f} ms, fft ~{t_fft * 1e3:.0f} ms"
+                           + (" (not below 3/4 of it)" if t_fft < t_sp else ""))
     need, have = fft_engine.host_bytes(h, w, footprint.half), available_host_bytes()
     if have is not None and need > have // 2:
         return "spatial", f"the FFT would hold {format_gib(need)} of host memory, {format_gib(have)} is free"
@@ -113,4 +120,4 @@ def choose(backend, footprint, shape, pixels, engine=None, source=None) -> tuple
         if need > d:
             return "spatial", (f"HDR: the FFT keeps {tol:.0e} relative only above {need:.1e}, channel {c}'s "
                                f"dark level is {d:.1e}")
-    return "fft", f"fft ~{t_fft * 1e3:.0f} ms < spatial ~{t_sp * 1e3:.0f} ms ({L1}x{L0} grid)"
+    return "fft", f"fft ~{t_fft * 1e3:.0f} ms < 3/4 of spatial ~{t_sp * 1e3:.0f} ms ({L1}x{L0} grid)"
