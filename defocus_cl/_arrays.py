@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import mmap
 
 import numpy as np
 
@@ -26,3 +27,23 @@ def all_finite(a) -> bool:
     if math.isfinite(sum(_threads.map_bands(band_sum, rows, a.size) if a.ndim else [float(a)])):
         return True
     return bool(np.all(np.isfinite(a)))
+
+
+#: arrays at least this large come from huge pages where the system lends them on request
+#: (a fresh 64 MiB array's first touch took 20-40 ms in 4 KiB pages, 11 ms in 2 MiB ones)
+HUGE_BYTES = 8 << 20
+
+
+def host_empty(shape, dtype=np.float64):
+    """An uninitialised array; a large one on transparent huge pages (``MADV_HUGEPAGE``) where
+    the system has them, else ``np.empty``."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    if n < HUGE_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return np.empty(shape, dtype)
+    try:
+        m = mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        m.madvise(mmap.MADV_HUGEPAGE)
+    except (OSError, ValueError, AttributeError):
+        return np.empty(shape, dtype)
+    return np.frombuffer(m, dtype).reshape(shape)  # the array keeps the mapping alive

@@ -32,7 +32,7 @@ import warnings
 
 import numpy as np
 
-from ._arrays import is_device_array
+from ._arrays import host_empty, is_device_array
 from .camera import ThinLens
 from .geometry import Box
 from .options import NONFINITE
@@ -107,7 +107,7 @@ class Layer:
             if al.shape != (h, w):
                 raise ValueError(f"{label}: alpha shape {al.shape} does not match rgba shape {a.shape}")
         dt = storage_dtype(a.dtype, *(() if alpha is None else (al.dtype,)))
-        out = np.empty((h, w, 4), dtype=dt)
+        out = host_empty((h, w, 4), dtype=dt)  # on huge pages: a fresh frame's first touch costs less
         seen = ingest(a, out) if ch == 4 else None  # one pass: the conversion, the policy's sums, the mask
         if ch != 4:
             out[..., :3] = a if ch == 3 else a[..., :1]

@@ -28,12 +28,12 @@ What it keeps (each tested in ``tests/test_fft_engine.py``):
 from __future__ import annotations
 
 import math
-import mmap
 import os
 import threading
 
 import numpy as np
 
+from .._arrays import host_empty as empty
 from .._cache import LRU
 
 __all__ = ["convolve", "grid", "beta", "error_bound", "predicted_bound", "seconds", "host_bytes", "library",
@@ -102,24 +102,6 @@ def _r2c(x, out=None):
     return np.fft.rfft2(x, axes=(-2, -1))
 
 
-#: arrays at least this large come from huge pages where the system lends them on request
-#: (a fresh 64 MiB array's first touch took 20-40 ms in 4 KiB pages, 11 ms in 2 MiB ones)
-HUGE_BYTES = 8 << 20
-
-
-def empty(shape, dtype=np.float64):
-    """An uninitialised array; a large one on transparent huge pages (``MADV_HUGEPAGE``) where
-    the system has them, else ``np.empty``."""
-    dtype = np.dtype(dtype)
-    n = int(np.prod(shape)) * dtype.itemsize
-    if n < HUGE_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
-        return np.empty(shape, dtype)
-    try:
-        m = mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-        m.madvise(mmap.MADV_HUGEPAGE)
-    except (OSError, ValueError, AttributeError):
-        return np.empty(shape, dtype)
-    return np.frombuffer(m, dtype).reshape(shape)  # the array keeps the mapping alive
 
 
 def _c2r(X, shape, out=None):
