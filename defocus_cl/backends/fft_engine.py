@@ -18,7 +18,7 @@ What it keeps (each tested in ``tests/test_fft_engine.py``):
   the channel's extremes: non-negative input gives non-negative output.
 * **per-pixel accuracy.**  The FFT's absolute error at any pixel is below
   ``E = FFT_ERROR_FACTOR * u * log2(L0 L1) * rms`` (``u = 2^-53``, ``rms`` the channel's root
-  mean square over the grid; the largest ratio measured on adversarial inputs is 1.44, in
+  mean square over the grid; the largest ratio measured on adversarial inputs is 0.73, in
   ``benchmarks/bench_fft.py``).  A pixel inside the support whose result is below
   ``E (1 + 1 / rel_tol)`` could miss ``rel_tol`` relative: such pixels are *at risk* and are
   taken from the spatial path (``spatial=``), so every pixel keeps ``rel_tol``.  The planner
@@ -39,8 +39,8 @@ from .._cache import LRU
 __all__ = ["convolve", "grid", "beta", "error_bound", "predicted_bound", "seconds", "host_bytes", "library",
            "keep_spectra", "FFT_ERROR_FACTOR"]
 
-#: the per-pixel error bound's factor over ``u log2(n) rms``: 5.6x the largest ratio measured
-#: (1.44: an impulse at r = 4, float64; benchmarks/bench_fft.py runs the adversarial set)
+#: the per-pixel error bound's factor over ``u log2(n) rms``: 11x the largest ratio measured
+#: (0.73: half the image zero, r = 16; benchmarks/bench_fft.py runs the adversarial set)
 FFT_ERROR_FACTOR = 8.0
 #: float64 unit roundoff
 _U64 = 2.0 ** -53
