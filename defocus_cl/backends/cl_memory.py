@@ -191,6 +191,9 @@ class DeviceMemory:
         buf = cl.Buffer(self.rt.context, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=host)
         arr = self._cla().Array(self.queue, host.shape, host.dtype, data=buf)
         arr.host_backed = True
+        # the host memory is the buffer's storage: it lives as long as the image does (a result
+        # the host computed, the FFT engine's, has no other owner)
+        arr.host_memory = host
         # the memory must outlive the work enqueued on it, not just the array: kept until the
         # queue is known to have run it (as an asynchronous upload's host copy is)
         self.pending.append((host, buf))

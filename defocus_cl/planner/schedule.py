@@ -338,10 +338,16 @@ def _label_pass(p: Pass, sc, ap, model, boundary, optimise, n_samples):
         p.cost += npx * n_samples * len(sc.cocs) * 4.0
 
 
-def _choose_engines(p: Pass, sc, ap, model, be, engine):
-    """Each convolution's engine and its reason (:func:`~defocus_cl.planner.engine.choose`)."""
+def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
+    """Each convolution's engine and its reason (:func:`~defocus_cl.planner.engine.choose`); the
+    convolutions ``auto``'s rays take (:attr:`Plan.ray_front`) stay spatial: on PoCL the rays'
+    pair estimator disagreed by up to 1.4e-2 in a few pixels when they came from the FFT."""
+    front, pair = shortcut
     for op in p.ops:
         if op.op != "convolve":
+            continue
+        if front >= 0 and (pair or op.layer == front):
+            op.engine, op.why = "spatial", "the rays take this layer's convolution (the ray shortcut)"
             continue
         fp = footprint_for(ap, model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
@@ -431,6 +437,6 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     # what runs where, per pass, from the layers' pixels inside its window
     for p in passes:
         _label_pass(p, sc, ap, model, boundary, optimise, n_samples)
-        _choose_engines(p, sc, ap, model, be, engine)
+        _choose_engines(p, sc, ap, model, be, engine, shortcut)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
                 budget, list(cocs), [l.name for l in sc.layers], *shortcut)
