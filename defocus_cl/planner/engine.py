@@ -16,7 +16,8 @@
   rim of a support) are recomputed on the spatial path by the engine itself.
 
 ``engine="spatial"`` and ``engine="fft"`` force one engine (``"fft"`` keeps every guarantee
-too: pixels at risk are recomputed).  Each choice carries its reason, printed in the plan.
+too: pixels at risk are recomputed), except for the convolutions ``auto``'s rays take (the ray
+shortcut), which the planner keeps spatial.  Each choice carries its reason, printed in the plan.
 """
 from __future__ import annotations
 
