@@ -301,8 +301,7 @@ def _convolve_fft(be, pixels, fp, img=None, boundary="zero", source=None):
     image of ``be`` (pixels at risk from the spatial path: of ``img``, the same pixels on
     ``be``, when it is there already)."""
     def spatial():
-        h = be.convolve(img, fp)
-        return be.download(be.epc_divide(h, be.beta(pixels.shape[:2], fp)) if boundary == "epc" else h)
+        return be.download(_normalised(be, img, fp, pixels.shape[:2], boundary))
     be.finish()  # the device's work enqueued so far done: the transforms then have the cores
     return be.convolve_fft(pixels, fp, rel_tol=pixel_tolerance(be.dtype), boundary=boundary,
                            spatial=spatial if img is not None else None, source=source)

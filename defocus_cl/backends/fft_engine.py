@@ -6,7 +6,7 @@ computed as one cyclic convolution per channel on an ``L0 x L1`` grid with ``L0 
 ``L1 >= W + h`` (5-smooth lengths): no value wrapped around the grid reaches an output pixel.
 The transforms are ``ducc0``'s (the FFT library NumPy's and SciPy's pocketfft grew into; it
 took about half SciPy's CPU time on this project's machine, ``benchmarks/results/bench_fft.md``)
-on every core; without it, ``numpy.fft``.
+on every core.
 
 What it keeps (each tested in ``tests/test_fft_engine.py``):
 
@@ -33,6 +33,8 @@ import threading
 
 import numpy as np
 
+import ducc0.fft as _ducc
+
 from .._arrays import host_empty as empty
 from .._cache import LRU
 
@@ -45,16 +47,8 @@ FFT_ERROR_FACTOR = 8.0
 #: float64 unit roundoff
 _U64 = 2.0 ** -53
 
-try:  # the engine's library; numpy.fft (same algorithm family, one thread) without it
-    import ducc0.fft as _ducc
-except ImportError:  # pragma: no cover - ducc0 is a dependency
-    _ducc = None
-
-
 def library() -> str:
-    """The FFT library in use: ``"ducc0 X.Y"`` or ``"numpy.fft"``."""
-    if _ducc is None:
-        return "numpy.fft"
+    """The FFT library in use: ``"ducc0 X.Y"``."""
     import ducc0
     return f"ducc0 {ducc0.__version__}"
 
@@ -62,26 +56,9 @@ def library() -> str:
 _CORES = max(1, os.cpu_count() or 1)
 
 
-def _threads() -> int:
-    return _CORES
-
-
 def _good(n: int) -> int:
     """The smallest 5-smooth length >= n (fast for a real FFT)."""
-    if _ducc is not None:
-        return int(_ducc.good_size(int(n), True))
-    best = 1 << max(0, (int(n) - 1).bit_length())
-    f5 = 1
-    while f5 < best:
-        f35 = f5
-        while f35 < best:
-            m = f35
-            while m < n:
-                m *= 2
-            best = min(best, m)
-            f35 *= 3
-        f5 *= 5
-    return best
+    return int(_ducc.good_size(int(n), True))
 
 
 #: the grid's margin is the footprint's half-width rounded up to a multiple of this, so that
@@ -97,18 +74,12 @@ def grid(height: int, width: int, half: int) -> tuple:
 
 
 def _r2c(x, out=None):
-    if _ducc is not None:
-        return _ducc.r2c(x, axes=(-2, -1), nthreads=_threads(), out=out)
-    return np.fft.rfft2(x, axes=(-2, -1))
-
-
+    return _ducc.r2c(x, axes=(-2, -1), nthreads=_CORES, out=out)
 
 
 def _c2r(X, shape, out=None):
-    if _ducc is not None:
-        return _ducc.c2r(X, axes=(-2, -1), lastsize=shape[-1], forward=False, inorm=2, nthreads=_threads(),
-                         allow_overwriting_input=True, out=out)
-    return np.fft.irfft2(X, s=shape[-2:], axes=(-2, -1))
+    return _ducc.c2r(X, axes=(-2, -1), lastsize=shape[-1], forward=False, inorm=2, nthreads=_CORES,
+                     allow_overwriting_input=True, out=out)
 
 
 _spectra = LRU(16)
