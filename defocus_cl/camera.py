@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ._validate import finite_positive
+from ._validate import finite_positive, finite_real
 
 __all__ = ["ThinLens", "FIELDS"]
 
@@ -59,6 +59,11 @@ class ThinLens:
     f_number: float
     focus_distance: float
     pixel_pitch: float
+    #: ``(tx, ty)`` degrees: the plane of sharp focus is ``Z = D - X tan(ty) - Y tan(tx)``
+    #: (docs/design.md §8); ``(0, 0)`` is the plane ``Z = D``
+    focus_tilt: tuple = (0.0, 0.0)
+    #: optical vignetting ``v >= 0`` (the cat's eye; 0 none, docs/design.md §8)
+    vignetting: float = 0.0
 
     def __post_init__(self):
         f = finite_positive("focal_length", self.focal_length)
@@ -70,6 +75,19 @@ class ThinLens:
                 f"focus_distance must exceed focal_length ({f!r} m), got {self.focus_distance!r} m")
         for name, v in (("focal_length", f), ("f_number", n), ("focus_distance", d), ("pixel_pitch", p)):
             object.__setattr__(self, name, v)
+        tilt = self.focus_tilt
+        if isinstance(tilt, (str, bytes)) or np.ndim(tilt) != 1 or len(tilt) != 2:
+            raise ValueError(f"focus_tilt must be two angles (tx, ty) in degrees, got {tilt!r}")
+        tx, ty = (finite_real(f"focus_tilt[{i}]", t) for i, t in enumerate(tilt))
+        for i, t in enumerate((tx, ty)):
+            if abs(t) >= 90.0:
+                raise ValueError(f"focus_tilt[{i}] must lie strictly between -90 and 90 degrees, got {t!r}")
+        object.__setattr__(self, "focus_tilt", (tx, ty))
+        v = finite_real("vignetting", self.vignetting)
+        if not 0.0 <= v < 2.0:
+            raise ValueError(f"vignetting must be >= 0 and < 2 (at 2 the frame's corners see no aperture), "
+                             f"got {self.vignetting!r}")
+        object.__setattr__(self, "vignetting", v)
 
     @classmethod
     def from_sensor_width(cls, *, focal_length, f_number, focus_distance, sensor_width, image_width):
@@ -102,6 +120,18 @@ class ThinLens:
 
     def with_f_number(self, f_number) -> "ThinLens":
         return dataclasses.replace(self, f_number=f_number)
+
+    @property
+    def tilted(self) -> bool:
+        """Whether the plane of focus is tilted (``focus_tilt != (0, 0)``)."""
+        return self.focus_tilt != (0.0, 0.0)
+
+    def field(self, shape):
+        """The lens field of an ``(H, W)`` frame (:class:`defocus_cl.lens.LensField`): the
+        ramp every layer's ``c`` gains from the tilt and the vignetting, or None when the lens
+        has neither.  Refuses a tilt that puts ``1/d_f`` outside ``[0, 1/f)`` in the frame."""
+        from .lens import LensField
+        return LensField.of(self, shape)
 
     # -- the map between depth and blur -----------------------------------
     def coc(self, depth):
