@@ -23,11 +23,9 @@ import math
 import numpy as np
 
 from .aperture.base import Footprint
+from .aperture.disk import shifted_disk_coverage
 
-__all__ = ["LensField", "vignette_footprint", "SUBSAMPLES"]
-
-#: sub-samples per pixel edge where a vignetted kernel's mask crosses a tap
-SUBSAMPLES = 8
+__all__ = ["LensField", "vignette_footprint", "window_terms"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,31 +124,6 @@ def window_terms(field, origin):
     return ramp0, field.gx, field.gy, float(ox), float(oy), field.vignetting / field.corner_radius
 
 
-def _tap_fraction(centre, radius, half, ray, q=SUBSAMPLES):
-    """Per tap ``d`` of a ``(2 half + 1)^2`` kernel: the share of its pixel (``ray=False``: the
-    unit box) or of its bilinear tent (``ray=True``) inside the disk of ``radius`` around
-    ``centre = (x, y)`` (pixels): exactly 1 or 0 where the whole support is in or out, else by
-    ``q`` sub-samples per pixel edge."""
-    d = np.arange(-half, half + 1, dtype=np.float64)
-    X, Y = np.meshgrid(d, d)
-    ext = 1.0 if ray else 0.5
-    dist = np.hypot(X - centre[0], Y - centre[1])
-    corner = ext * math.sqrt(2.0)
-    frac = np.where(dist + corner <= radius, 1.0, 0.0)
-    edge = (dist + corner > radius) & (dist - corner < radius)
-    if np.any(edge):
-        n = int(round(2 * ext * q))
-        u = (np.arange(n) + 0.5) / n * 2 * ext - ext
-        wu = (1.0 - np.abs(u)) if ray else np.ones(n)
-        wu = wu / wu.sum()
-        ys, xs = np.nonzero(edge)
-        px = X[ys, xs][:, None, None] + u[None, None, :] - centre[0]
-        py = Y[ys, xs][:, None, None] + u[None, :, None] - centre[1]
-        inside = (px * px + py * py) <= radius * radius
-        frac[ys, xs] = np.einsum("kij,i,j->k", inside.astype(np.float64), wu, wu)
-    return frac
-
-
 def vignette_footprint(fp: Footprint, c: float, shift, support: float, *, ray=False, raw=False):
     """The footprint ``fp`` (an aperture's kernel at signed ``c``) seen through the vignetting
     disk: each weight times the share of its tap inside the disk of radius ``|c| support``
@@ -163,7 +136,7 @@ def vignette_footprint(fp: Footprint, c: float, shift, support: float, *, ray=Fa
             return fp.weights
         return fp
     h = fp.half
-    frac = _tap_fraction((c * ox * support, c * oy * support), abs(c) * support, h, ray)
+    frac = shifted_disk_coverage((c * ox * support, c * oy * support), abs(c) * support, h, ray)
     w = fp.weights * frac
     if raw:
         return w

@@ -31,6 +31,7 @@ from .aperture import get_aperture
 from .backends.registry import fall_back, get_backend
 from .errors import KernelBuildError
 from .geometry import Point
+from .lens import window_terms
 from .backends import fft_engine
 from .options import BOUNDARIES, RAY_MODELS, resolve_engine
 from .planner import plan as make_plan
@@ -253,10 +254,18 @@ def _run_pass(be, sc, ap, plan, p):
     for op in reversed(live):  # back to front
         fft = op.engine == "fft" and plan.model != "rpb"
         # a layer the FFT convolves goes to the device only as its result (and for the rays)
-        img = _upload_layer(be, sc.layers[op.layer], op.window, in_place=not rays) if (rays or not fft) else None
+        img = (_upload_layer(be, sc.layers[op.layer], op.window, in_place=not rays and op.tiling is None)
+               if (rays or not fft) else None)
         if rays:
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
+            continue
+        if op.tiling is not None:  # the lens field: a kernel that varies over the frame
+            oy0, oy1, ox0, ox1 = op.region
+            hp = _field_convolved(be, img, op.window, op.region, op.tiling, plan.boundary)
+            be.composite(acc, hp, None, at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(0, 0),
+                         size=(oy1 - oy0, ox1 - ox0))
+            del img, hp
             continue
         fp = footprint_for(ap, plan.model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
@@ -285,15 +294,38 @@ def _run_pass(be, sc, ap, plan, p):
         wy0, _, wx0, _ = p.window
         ks = sorted(uploaded)
         cocs = [plan.cocs[k] for k in ks]
-        s, w = _ray_samples(cocs, ap, plan.samples)
+        s, w = _ray_samples([plan.reach_cocs[k] for k in ks], ap, plan.samples)
+        lens = None if plan.field is None else dict(field=window_terms(plan.field, (wx0, wy0)), support=ap.support)
         tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
         mask = p.ray_mask
         if keep == 2:
             mask = _estimators(mask, sc.layers[ks[0]].region(p.region)[..., 3])
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
                offset=Point(rx0 - wx0, ry0 - wy0), mask=mask, boundary=plan.boundary,
-               front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None)
+               front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None,
+               **(lens or {}))
     return acc
+
+
+def _field_convolved(be, img, window, region, tiling, boundary):
+    """``img`` (over ``window``, frame coordinates) convolved over ``region`` with the lens
+    field's varying kernel: each knot of ``tiling`` convolves the crop its tent reaches, and the
+    results blend with the tents' weights (docs/design.md §8); divided per knot by its beta
+    with ``boundary="epc"``."""
+    wy0, wy1, wx0, wx1 = window
+    oy0, oy1, ox0, ox1 = region
+    hp = be.zeros((oy1 - oy0, ox1 - ox0))
+    for i, j, (ya, yb, xa, xb), wx, wy in tiling.cells(region):
+        fp = tiling.kernel(i, j)
+        h = fp.half if fp.kind != "identity" else 0
+        sy0, sy1, sx0, sx1 = max(ya - h, wy0), min(yb + h, wy1), max(xa - h, wx0), min(xb + h, wx1)
+        crop = be.zeros((sy1 - sy0, sx1 - sx0))
+        be.add(crop, img, src_at=Point(sx0 - wx0, sy0 - wy0), size=(sy1 - sy0, sx1 - sx0))
+        k = _normalised(be, crop, fp, (sy1 - sy0, sx1 - sx0), boundary)
+        be.add(hp, k, at=Point(xa - ox0, ya - oy0), src_at=Point(xa - sx0, ya - sy0), size=(yb - ya, xb - xa),
+               weights=(wx, wy))
+        del crop, k
+    return hp
 
 
 def _convolve_fft(be, pixels, fp, img=None, boundary="zero", source=None):
@@ -344,9 +376,13 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
         q = be.under(focus, _upload_layer(be, sc.layers[op.layer], p.window))
         if op.region is None:  # only attenuates the layers behind in this pass
             continue
-        fp = ap.footprint(op.coc)
-        h = _normalised(be, q, fp, wshape, plan.boundary, op.engine)
-        be.add(out, h, at=Point(0, 0), src_at=Point(rx0 - wx0, ry0 - wy0), size=rshape)
+        if op.tiling is not None:  # the lens field
+            h = _field_convolved(be, q, p.window, p.region, op.tiling, plan.boundary)
+            be.add(out, h, size=rshape)
+        else:
+            fp = ap.footprint(op.coc)
+            h = _normalised(be, q, fp, wshape, plan.boundary, op.engine)
+            be.add(out, h, at=Point(0, 0), src_at=Point(rx0 - wx0, ry0 - wy0), size=rshape)
         del q, h  # one layer step on the device at a time
     return out
 

@@ -7,7 +7,7 @@
  *   b with pitch b_pitch, region origin (b_x0, b_y0).
  * Work: 2-D range covering (w, h); out-of-range work-items return.  No -D switches.
  * Launched by OpenCLBackend.add (defocus_cl/backends/opencl_backend.py) through
- * cl_launch.ADD.
+ * cl_launch.ADD, and add_weighted (below) through cl_launch.ADD_WEIGHTED.
  */
 __kernel void add(__global float4 *a, const int a_pitch, const int a_x0, const int a_y0,
                   __global const float4 *b, const int b_pitch, const int b_x0, const int b_y0,
@@ -18,6 +18,21 @@ __kernel void add(__global float4 *a, const int a_pitch, const int a_x0, const i
         return;
     const size_t d = (size_t)(a_y0 + j) * a_pitch + a_x0 + i;
     float4 v = a[d] + b[(size_t)(b_y0 + j) * b_pitch + b_x0 + i];
+    v.w = clamp(v.w, 0.0f, 1.0f);
+    a[d] = v;
+}
+
+/* a[dst] = a[dst] + wx[i] * wy[j] * b[src], alpha clamped likewise: the lens field's blend of
+ * tile kernels (docs/design.md §8), wx and wy the region's separable weights (w and h floats). */
+__kernel void add_weighted(__global float4 *a, const int a_pitch, const int a_x0, const int a_y0,
+                           __global const float4 *b, const int b_pitch, const int b_x0, const int b_y0,
+                           const int w, const int h, __global const float *wx, __global const float *wy)
+{
+    const int i = get_global_id(0), j = get_global_id(1);
+    if (i >= w || j >= h)
+        return;
+    const size_t d = (size_t)(a_y0 + j) * a_pitch + a_x0 + i;
+    float4 v = a[d] + (wx[i] * wy[j]) * b[(size_t)(b_y0 + j) * b_pitch + b_x0 + i];
     v.w = clamp(v.w, 0.0f, 1.0f);
     a[d] = v;
 }

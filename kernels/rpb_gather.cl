@@ -53,7 +53,8 @@
  *   MIN_RATIO_COVERAGE (default 1e-3) below this convolved front coverage front_share
  *                                    keeps the front's colour as it is
  * Launched by OpenCLBackend.rpb (defocus_cl/backends/opencl_backend.py) through
- * cl_launch.RPB_GATHER and cl_launch.RPB_GATHER_PAIR (work-group: cl_launch.tile_groups), and
+ * cl_launch.RPB_GATHER, cl_launch.RPB_GATHER_PAIR and cl_launch.RPB_GATHER_FIELD (the lens
+ * field's per-pixel rays, see there; work-group: cl_launch.tile_groups), and
  * alpha_plane through cl_launch.ALPHA_PLANE with the gather's own -D switches.
  */
 #ifndef SAMPLES_IN_CONSTANT
@@ -378,6 +379,95 @@ __kernel void rpb_gather_pair(__global float4 *out,
         r = fetch4(back, H, W, x, y) - r;
     r = r + front_share(fetch4(front, H, W, x, y), sa / wsum);
     store4(out, r, want, xo, yo, out_w, x, y, H, W);
+}
+
+
+/* The bilinear tap of one pixel at (x0 + fx, y0 + fy), fx, fy in [0, 1). */
+inline float4 tap1(__global const float4 *img, const int H, const int W, const int x0, const int y0,
+                   const float fx, const float fy)
+{
+    const float4 a = fetch(img, H, W, x0, y0), b = fetch(img, H, W, x0 + 1, y0);
+    const float4 c = fetch(img, H, W, x0, y0 + 1), d = fetch(img, H, W, x0 + 1, y0 + 1);
+    return (1.0f - fy) * ((1.0f - fx) * a + fx * b) + fy * ((1.0f - fx) * c + fx * d);
+}
+
+/* The ray gather under a lens field (docs/design.md §8): a tilted plane of focus gives every
+ * layer the same ramp, c_k(x) = cocs[k] + ramp0 + gx x + gy y (layer-window coordinates), and
+ * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
+ * renormalised per pixel by the weights that pass.  The taps differ from pixel to pixel, so
+ * each of a work-item's 4 pixels runs its own loop: same tiles, mask and launch shape as
+ * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii. */
+__kernel void rpb_gather_field(__global float4 *out,
+                               __global const int *tiles,
+                               const int n_tiles,
+                               const int tile_size,
+                               __global const float4 *layers,
+                               SAMPLE_SPACE const float2 *points,
+                               SAMPLE_SPACE const float *weights,
+                               const int n_samples,
+                               SAMPLE_SPACE const float *cocs,
+                               const int n_layers,
+                               const int H,
+                               const int W,
+                               const int out_w,
+                               const int out_h,
+                               const int ox,
+                               const int oy,
+                               __global const uchar *mask,
+                               const int has_mask,
+                               const float ramp0,
+                               const float gx,
+                               const float gy,
+                               const float o0x,
+                               const float o0y,
+                               const float kv,
+                               const float R)
+{
+    int xo, yo;
+    if (!item_pixels(tiles, n_tiles, tile_size, out_w, out_h, &xo, &yo))
+        return;
+    uchar want[4];
+    if (!wanted(mask, has_mask, xo, yo, out_w, want))
+        return;
+    const size_t plane = (size_t)H * W;
+    for (int p = 0; p < 4; ++p) {
+        const int x = xo + p + ox, y = yo + oy;
+        if (!want[p] || x < 0 || x >= W || y < 0 || y >= H)
+            continue;
+        const float ramp = ramp0 + gx * (float)x + gy * (float)y;
+        const float vx = R * (o0x + kv * (float)x), vy = R * (o0y + kv * (float)y);
+        float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f), blk = (float4)(0.0f);
+        float ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
+        for (int s = 0; s < n_samples; ++s) {
+            const float2 sp = points[s];
+            const float dx = sp.x - vx, dy = sp.y - vy;
+            if (kv == 0.0f || dx * dx + dy * dy <= R * R) {
+                const float w = weights[s];
+                blk_w += w;
+                float T = w;
+                for (int k = 0; k < n_layers; ++k) {
+                    const float c = cocs[k] + ramp;
+                    const float offx = c * sp.x, offy = c * sp.y;
+                    const float fx = floor(offx), fy = floor(offy);
+                    const float4 v = tap1(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,
+                                          offx - fx, offy - fy);
+                    blk += T * v;
+                    T = T * (1.0f - v.w);
+                    if (T == 0.0f)
+                        break;
+                }
+            }
+            if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
+                kahan4(&acc, &acc_c, blk);
+                const float yw = blk_w - ws_c, tw = ws + yw;
+                ws_c = (tw - ws) - yw;
+                ws = tw;
+                blk = (float4)(0.0f);
+                blk_w = 0.0f;
+            }
+        }
+        store1(out, ws > 0.0f ? acc / ws : (float4)(0.0f), 1, xo + p, yo, out_w, x, y, H, W);
+    }
 }
 
 

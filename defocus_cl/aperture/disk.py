@@ -95,6 +95,24 @@ def disk_ray_coverage(r: float) -> np.ndarray:
     return np.where(inside, 1.0, np.where(outside, 0.0, np.clip(k, 0.0, 1.0)))
 
 
+def shifted_disk_coverage(centre, radius, half, ray):
+    """Per tap ``d`` of a ``(2 half + 1)^2`` kernel: the share of its pixel (``ray=False``: the
+    unit box) or of its bilinear tent (``ray=True``) inside the disk of ``radius`` around
+    ``centre = (x, y)`` (pixels), exactly: the disk's closed forms (:func:`_corner_area`, :func:`_corner_moment`)
+    at the tap's offset from the centre."""
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    X, Y = np.meshgrid(d - centre[0], d - centre[1])
+    if ray:
+        k = np.zeros_like(X)
+        for p, a in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+            for q, b in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+                k += a * b * _corner_moment(np.abs(X + p), np.abs(Y + q), radius)
+    else:
+        k = (_corner_area(X + 0.5, Y + 0.5, radius) - _corner_area(X - 0.5, Y + 0.5, radius)
+             - _corner_area(X + 0.5, Y - 0.5, radius) + _corner_area(X - 0.5, Y - 0.5, radius))
+    return np.clip(k, 0.0, 1.0)
+
+
 class Disk(SpiralSampled, Aperture):
     """Uniform circular aperture (pillbox PSF, thesis eq. 2.3).
 

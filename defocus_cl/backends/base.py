@@ -103,15 +103,16 @@ class Backend(abc.ABC):
         updates ``acc <- acc + q`` in place (``acc`` starts as zeros)."""
 
     @abc.abstractmethod
-    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
+    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None, weights=None):
         """``a += b`` on a region (``at``, ``src_at`` and ``size`` as in :meth:`composite`),
-        alpha clamped to ``[0, 1]`` (MCB's sum of components passes 1 at edges).  Returns
-        ``a``."""
+        alpha clamped to ``[0, 1]`` (MCB's sum of components passes 1 at edges).  ``weights``:
+        ``(wx, wy)``, host arrays of the region's width and height: ``a += wx[i] wy[j] b``
+        (the lens field's blend of tile kernels, docs/design.md §8).  Returns ``a``."""
 
     @abc.abstractmethod
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
             *, out=None, tiles=None, tile_size: int = 16, offset=Point(0, 0), mask=None, boundary="zero",
-            front=None, back=None):
+            front=None, back=None, field=None, support=1.0):
         """Ray gather (docs/design.md, "rpb") over ``layers`` front to back for aperture points ``samples``
         (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
@@ -138,7 +139,13 @@ class Backend(abc.ABC):
         transparent cost nothing there).  The OpenCL kernel takes the choice per 4-pixel run
         (output columns ``4m .. 4m+3``): the caller gives all wanted pixels of a run one value.
         In both forms the alpha channel's front coverage comes from the rays, so a ray bundle
-        that ends on opaque layers has coverage 1."""
+        that ends on opaque layers has coverage 1.
+
+        ``field``: the lens field's terms in the layers' window coordinates, ``(ramp0, gx, gy,
+        o0x, o0y, kv)`` (:func:`defocus_cl.lens.window_terms`; docs/design.md §8): layer pixel
+        ``(x, y)``'s rays cross layer ``k`` at ``c_k + ramp0 + gx x + gy y`` and take only the
+        samples within ``support`` of ``support * (o0x + kv x, o0y + kv y)``, renormalised per
+        pixel.  Not with ``front``/``back``."""
 
     @abc.abstractmethod
     def describe(self) -> str:
@@ -340,6 +347,16 @@ def check_boundary(boundary) -> str:
     if boundary not in BOUNDARIES:
         raise ValueError(f"boundary must be one of {list(BOUNDARIES)}, got {boundary!r}")
     return boundary
+
+
+def check_field(field, front):
+    """Validate ``rpb(field=...)``: six finite numbers, and no ray shortcut beside it."""
+    if field is None:
+        return
+    if len(field) != 6 or not all(np.isfinite(float(t)) for t in field):
+        raise ValueError(f"rpb field= must be six finite numbers (ramp0, gx, gy, o0x, o0y, kv), got {field!r}")
+    if front is not None:
+        raise ValueError("rpb field= does not go with front=: the convolution has no one kernel to give the rays")
 
 
 def check_front(front, back, layers, cocs, boundary, mask):

@@ -119,6 +119,9 @@ ZERO_FILL = Launcher("zero_fill.cl", "zero_fill", (("dst", BUFFER), ("n", I32)),
 ADD = Launcher("add.cl", "add", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
     *REGION), local=(16, 8))
+ADD_WEIGHTED = Launcher("add.cl", "add_weighted", (
+    ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
+    *REGION, ("wx", BUFFER), ("wy", BUFFER)), local=(16, 8))
 UNDER = Launcher("under.cl", "under", (("acc", BUFFER), ("layer", BUFFER), ("n", I32)))
 EPC_DIVIDE = Launcher("epc_divide.cl", "epc_divide", (("out", BUFFER), ("hp", BUFFER), ("beta", BUFFER),
                                                       ("n", I32)))
@@ -139,6 +142,10 @@ RPB_GATHER_PAIR = Launcher("rpb_gather.cl", "rpb_gather_pair", (
     *(("layer1", BUFFER) if n == "layers" else (n, t) for n, t in _RAYS_HEAD),
     *_pixels("H", "W", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER), ("front", BUFFER), ("front_alpha", BUFFER),
     ("back", BUFFER)), local=tile_groups)
+RPB_GATHER_FIELD = Launcher("rpb_gather.cl", "rpb_gather_field", (
+    *(("points", BUFFER) if n == "taps" else (n, t) for n, t in _RAYS_HEAD if n != "wsum"), ("cocs", BUFFER),
+    *_pixels("n_layers", "H", "W", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER), ("has_mask", I32),
+    *((n, F32) for n in ("ramp0", "gx", "gy", "o0x", "o0y", "kv", "R"))), local=tile_groups)
 
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
     ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),
@@ -153,6 +160,6 @@ CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
     ("dst", BUFFER), *_pixels("H", "W", "h"), ("shi", BUFFER), ("slo", BUFFER)), local=(16, 16), local_cpu=(64, 1))
 
 #: every launcher, by ``(file, kernel)``
-LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ZERO_FILL, ADD, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
-                                             PACK_CHANNELS, ALPHA_PLANE, RPB_GATHER, RPB_GATHER_PAIR,
+LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ZERO_FILL, ADD, ADD_WEIGHTED, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
+                                             PACK_CHANNELS, ALPHA_PLANE, RPB_GATHER, RPB_GATHER_PAIR, RPB_GATHER_FIELD,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..aperture import Footprint
 from ..geometry import Point
-from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_front
+from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front
 
 
 def _pad(img, h):
@@ -88,6 +88,64 @@ def _bilinear_shift(pad, p, H, W, dx, dy):
     c = pad[y0 + 1:y0 + 1 + H, x0:x0 + W]
     d = pad[y0 + 1:y0 + 1 + H, x0 + 1:x0 + 1 + W]
     return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
+
+
+def _bilinear_field(pad, p, dx, dy):
+    """Values at ``x + (dx[x], dy[x])`` (per-pixel shifts, ``(H, W)`` arrays) of the image in
+    ``pad`` with a margin ``p`` (the lens field's taps: docs/design.md §8)."""
+    H, W = dx.shape
+    fx, fy = np.floor(dx), np.floor(dy)
+    ix = (np.arange(W)[None, :] + p + fx).astype(np.intp)
+    iy = (np.arange(H)[:, None] + p + fy).astype(np.intp)
+    tx, ty = (dx - fx)[..., None], (dy - fy)[..., None]
+    a, b = pad[iy, ix], pad[iy, ix + 1]
+    c, d = pad[iy + 1, ix], pad[iy + 1, ix + 1]
+    return (1.0 - ty) * ((1.0 - tx) * a + tx * b) + ty * ((1.0 - tx) * c + tx * d)
+
+
+def field_reach(cocs, samples, field, shape):
+    """Largest ``|c_k(x) s|`` of a ray over a window of ``shape`` under the lens field's terms
+    ``field`` (:func:`defocus_cl.lens.window_terms`)."""
+    far = float(np.max(np.hypot(samples[:, 0], samples[:, 1]))) if len(samples) else 0.0
+    ramp0, gx, gy = field[:3]
+    H, W = shape
+    ramps = [ramp0 + gx * x + gy * y for x in (0, W - 1) for y in (0, H - 1)]
+    return max(abs(c + r) for c in cocs for r in ramps) * far
+
+
+def ray_gather_field(layers, cocs, samples, weights, field, support, boundary="zero"):
+    """The reference ray gather under a lens field (docs/design.md §8), float64: output pixel
+    ``x`` takes the rays ``x + c_k(x) s`` with ``c_k(x) = c_k + ramp(x)`` and only the samples
+    with ``|s - support * shift(x)| <= support``, renormalised per pixel by their weights.
+    ``field = (ramp0, gx, gy, o0x, o0y, kv)`` in the layers' window coordinates
+    (:func:`defocus_cl.lens.window_terms`)."""
+    check_boundary(boundary)
+    H, W, _ = layers[0].shape
+    ramp0, gx, gy, o0x, o0y, kv = field
+    X, Y = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    ramp = ramp0 + gx * X + gy * Y
+    vx, vy = support * (o0x + kv * X), support * (o0y + kv * Y)
+    p = int(math.ceil(field_reach(cocs, samples, field, (H, W)))) + 2
+    mode = "edge" if boundary == "epc" else "constant"
+    pads = [np.pad(l, ((p, p), (p, p), (0, 0)), mode=mode) for l in layers]
+    cs = [c + ramp for c in cocs]
+    acc = np.zeros((H, W, 4))
+    wsum = np.zeros((H, W))
+    for (sx, sy), w in zip(samples.tolist(), weights.tolist()):
+        g = np.full((H, W), w)
+        if kv != 0.0:
+            g[(sx - vx) ** 2 + (sy - vy) ** 2 > support * support] = 0.0
+        wsum += g
+        T = g.copy()
+        for k in range(len(layers)):
+            v = _bilinear_field(pads[k], p, cs[k] * sx, cs[k] * sy)
+            acc += T[..., None] * v
+            T *= 1.0 - v[..., 3]
+            if not T.any():
+                break
+    out = acc / np.where(wsum > 0, wsum, 1.0)[..., None]
+    np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
+    return out
 
 
 def _coverage_ratio(sampled, exact):
@@ -207,17 +265,22 @@ class NumpyBackend(Backend):
         acc += q
         return q
 
-    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
+    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None, weights=None):
         h, w = size if size is not None else b.shape[:2]
         (ax, ay), (sx, sy) = at, src_at
         region = a[ay:ay + h, ax:ax + w]
-        region += b[sy:sy + h, sx:sx + w]
+        if weights is None:
+            region += b[sy:sy + h, sx:sx + w]
+        else:
+            wx, wy = (np.asarray(t, np.float64) for t in weights)
+            region += (wy[:, None] * wx[None, :])[..., None] * b[sy:sy + h, sx:sx + w]
         np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
-            mask=None, boundary="zero", front=None, back=None):
+            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0):
         check_front(front, back, layers, cocs, check_boundary(boundary), mask)
+        check_field(field, front)
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
         H, W = layers[0].shape[:2]
@@ -227,7 +290,10 @@ class NumpyBackend(Backend):
         oh, ow = out.shape[:2]
         if tiles is None:
             tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
-        reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
+        if field is None:
+            reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
+        else:
+            reach = field_reach(cocs, samples, field, (H, W))
         halo = int(math.ceil(reach)) + 2
         # merge tiles of one tile row into runs: fewer, larger gathers
         rows = {}
@@ -256,8 +322,13 @@ class NumpyBackend(Backend):
                 if back is not None:  # the estimator choices, in layer-window coordinates of the crop
                     md = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
                     md[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0] = mask[y0:y1, x0:x1]
-                r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)[
-                    ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                if field is None:
+                    r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)
+                else:  # the field's terms moved to the crop's origin
+                    f0, fgx, fgy, fox, foy, fkv = field
+                    terms = (f0 + fgx * cx0 + fgy * cy0, fgx, fgy, fox + fkv * cx0, foy + fkv * cy0, fkv)
+                    r = ray_gather_field(crop, list(cocs), samples, weights, terms, support, boundary)
+                r = r[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
                 if mask is None:
                     out[y0:y1, x0:x1] = r
                 else:

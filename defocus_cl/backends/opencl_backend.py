@@ -24,7 +24,7 @@ import numpy as np
 from ..aperture import Footprint
 from ..geometry import Point
 from . import cl_launch as K
-from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_front
+from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front
 from .cl_memory import DeviceMemory
 from .cl_runtime import CLRuntime
 
@@ -218,10 +218,15 @@ class OpenCLBackend(Backend):
         K.UNDER(self.rt, (n,), acc.data, layer.data, n)
         return layer
 
-    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None):
+    def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None, weights=None):
         h, w = size if size is not None else b.shape[:2]
         (ax, ay), (sx, sy) = at, src_at
-        K.ADD(self.rt, (w, h), a.data, a.shape[1], ax, ay, b.data, b.shape[1], sx, sy, w, h)
+        if weights is None:
+            K.ADD(self.rt, (w, h), a.data, a.shape[1], ax, ay, b.data, b.shape[1], sx, sy, w, h)
+        else:
+            wx, wy = (self.mem.to_device(np.ascontiguousarray(t, dtype=np.float32)) for t in weights)
+            K.ADD_WEIGHTED(self.rt, (w, h), a.data, a.shape[1], ax, ay, b.data, b.shape[1], sx, sy, w, h,
+                           wx.data, wy.data)
         return a
 
     def count_nonfinite(self, img) -> int:
@@ -255,10 +260,11 @@ class OpenCLBackend(Backend):
         return self.download(packed)
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
-            mask=None, boundary="zero", front=None, back=None):
+            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0):
         import pyopencl as cl
         H, W = layers[0].shape[:2]
         check_front(front, back, layers, cocs, check_boundary(boundary), mask)
+        check_field(field, front)
         ox, oy = offset
         L = len(layers)
         plane = H * W
@@ -282,6 +288,9 @@ class OpenCLBackend(Backend):
             stack = layers[1]
         samples = np.asarray(samples, np.float64)
         weights = np.asarray(weights, np.float64)
+        if field is not None:
+            return self._rpb_field(out, tiles, ts, stack, samples, weights, cocs, H, W, ow, oh, ox, oy, mask,
+                                   boundary, field, support)
         off = samples[:, None, :] * np.asarray(cocs, np.float64)[None, :, None]  # (S, L, 2) in float64
         ioff = np.floor(off)
         taps = np.concatenate([ioff, off - ioff], axis=2).astype(np.float32)  # (ox, oy, fx, fy)
@@ -314,4 +323,22 @@ class OpenCLBackend(Backend):
         else:
             K.RPB_GATHER_PAIR(self.rt, extent, *head, H, W, ow, oh, ox, oy, mask_d.data, front_d, front_alpha_d,
                               back.data, options=options)
+        return out
+
+    def _rpb_field(self, out, tiles, ts, stack, samples, weights, cocs, H, W, ow, oh, ox, oy, mask, boundary,
+                   field, support):
+        """:meth:`rpb` under a lens field: ``rpb_gather_field`` (per-pixel c and aperture)."""
+        pts = self.mem.to_device(np.ascontiguousarray(samples, dtype=np.float32))
+        w_d = self.mem.to_device(np.ascontiguousarray(weights, dtype=np.float32))
+        c_d = self.mem.to_device(np.asarray(cocs, np.float32))
+        in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
+        options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
+                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
+        tiles_d = self.mem.to_device(np.ascontiguousarray(np.asarray(tiles, np.int32).reshape(-1)))
+        mask_d = self.mem.to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)),
+                                                         dtype=np.uint8))
+        n_tiles = len(tiles)
+        K.RPB_GATHER_FIELD(self.rt, (ts // 4, ts, n_tiles), out.data, tiles_d.data, n_tiles, ts, stack.data,
+                           pts.data, w_d.data, len(weights), c_d.data, len(cocs), H, W, ow, oh, ox, oy, mask_d.data,
+                           int(mask is not None), *(float(t) for t in field), float(support), options=options)
         return out

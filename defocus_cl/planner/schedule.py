@@ -46,6 +46,7 @@ from ..errors import DeviceMemoryError
 from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
 from ..options import RAY_MODELS, check_model_options, default_samples, resolve_engine
 from .engine import choose as choose_engine, source_of
+from .field import tiling as field_tiling
 from ..scene import Scene, as_scene
 from . import memory
 from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, classify_pixels, footprint_for,
@@ -99,6 +100,8 @@ class LayerOp:
     #: the convolution engine (:mod:`~defocus_cl.planner.engine`): "spatial" or "fft", and why
     engine: str = "spatial"
     why: str = ""
+    #: under a lens field, the knot grid of its varying kernel (:class:`~defocus_cl.planner.field.Tiling`)
+    tiling: object = None
 
     def __str__(self):
         where = "-" if self.region is None else f"out y{self.region[0]}:{self.region[1]} x{self.region[2]}:{self.region[3]}"
@@ -106,6 +109,8 @@ class LayerOp:
                 f"{where:<28} {self.bytes / 2**20:8.2f} MiB  cost {self.cost:.3g}")
         if self.op == "convolve":
             line += f"\n      engine {self.engine}: {self.why}"
+        if self.tiling is not None:
+            line += f"\n      {self.tiling.describe()}"
         return line
 
 
@@ -154,6 +159,14 @@ class Plan:
     #: whether the back layer's is taken too (two defocused layers; see ``Backend.rpb``)
     ray_front: int = -1
     ray_pair: bool = False
+    #: the lens field (tilt, vignetting: :class:`~defocus_cl.lens.LensField`), or None
+    field: object = None
+    #: per layer, the signed ``c(x)`` of largest magnitude over its work (``cocs`` without a field)
+    reach_cocs: list = None
+
+    def __post_init__(self):
+        if self.reach_cocs is None:
+            self.reach_cocs = list(self.cocs)
 
     def shortcut(self, p: "Pass") -> int:
         """Convolutions the rays of pass ``p`` use: 0, 1 (the front's) or 2 (front and back).
@@ -197,6 +210,8 @@ class Plan:
                  + (f" (budget {self.budget / 2**20:.2f} MiB)" if self.budget else "")
                  + f", estimated cost {self.estimated_cost:.3g} tap-pixels",
                  f"  tiles ({AUTO_TILE} px): " + ", ".join(f"{k} {v}" for k, v in sorted(self.model_counts.items()))]
+        if self.field is not None:
+            lines.append(f"  lens field: {self.field.describe()}")
         if self.ray_front >= 0:
             lines.append(f"  rays take layer {self.ray_front}'s colour"
                          + (" and the back layer's" if self.ray_pair else "") + " from the convolution")
@@ -265,30 +280,33 @@ def _pass_shortcut(front, pair, live) -> int:
     return 2 if pair and len(live) == 2 else 1
 
 
-def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, backend, shortcut=(-1, False)):
+def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, backend, shortcut=(-1, False),
+              base=None):
     """The layer operations of the pass over ``region`` (``pass_win``: it dilated by the largest
-    reach), their device bytes and cost."""
+    reach), their device bytes and cost.  ``scene.cocs`` place the reach; ``base``: the layers'
+    own radii the ops carry, where a lens field makes those differ."""
     H, W = scene.shape
     frame = (0, H, 0, W)
     ops, cost = [], 0.0
     cocs = scene.cocs
+    base = cocs if base is None else base
     pixel_bytes = backend.pixel_bytes
     for k, (lay, c) in enumerate(zip(scene.layers, cocs)):
         fp = footprint_for(ap, model, c)
         r = ap.reach(c)
         name = lay.name or str(k)
         if culled[k]:
-            ops.append(LayerOp(k, name, c, "cull", "-", abs(c), r, None, None, 0, 0.0))
+            ops.append(LayerOp(k, name, base[k], "cull", "-", abs(c), r, None, None, 0, 0.0))
             continue
         box = bboxes[k]
         out = None if box is None else _intersect(_dilate(box, r, frame), region)
         if out is None:
             if model == "mcb" and box is not None and _intersect(box, pass_win) is not None:
                 # its in-focus alpha still attenuates the layers behind inside the window
-                ops.append(LayerOp(k, name, c, "attenuate", "-", abs(c), r, pass_win, None,
+                ops.append(LayerOp(k, name, base[k], "attenuate", "-", abs(c), r, pass_win, None,
                                    _area(pass_win) * pixel_bytes, float(_area(pass_win))))
             else:
-                ops.append(LayerOp(k, name, c, "empty", "-", abs(c), r, None, None, 0, 0.0))
+                ops.append(LayerOp(k, name, base[k], "empty", "-", abs(c), r, None, None, 0, 0.0))
             continue
         if model in ("rpb", "auto", "mcb"):  # layers resident over the whole pass window
             win = pass_win
@@ -298,11 +316,11 @@ def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, back
         nbytes = memory.layer_step_bytes(win, pixel_bytes, identity=fp.kind == "identity",
                                          epc=boundary == "epc", rays=model == "rpb")
         op = "rays" if model == "rpb" else ("composite" if fp.kind == "identity" else "convolve")
-        ops.append(LayerOp(k, name, c, op, fp.kind if model != "rpb" else "bilinear", abs(c), r, win, out,
+        ops.append(LayerOp(k, name, base[k], op, fp.kind if model != "rpb" else "bilinear", abs(c), r, win, out,
                            nbytes, _conv_cost(fp, px) if model != "rpb" else 0.0))
         cost += ops[-1].cost
     live = [o for o in ops if o.window is not None]
-    scratch = memory.scratch_bytes(backend, [(o.window, footprint_for(ap, model, o.coc))
+    scratch = memory.scratch_bytes(backend, [(o.window, footprint_for(ap, model, cocs[o.layer]))
                                              for o in live if o.op == "convolve"])
     need_bytes = memory.pass_bytes(model, live, region, pass_win, pixel_bytes,
                                    keep=_pass_shortcut(*shortcut, live) if model == "auto" else 0,
@@ -345,6 +363,9 @@ def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
     front, pair = shortcut
     for op in p.ops:
         if op.op != "convolve":
+            continue
+        if op.tiling is not None:
+            op.engine, op.why = "spatial", "the lens field varies the kernel over the frame (tiles of constant kernel)"
             continue
         if front >= 0 and (pair or op.layer == front):
             op.engine, op.why = "spatial", "the rays take this layer's convolution (the ray shortcut)"
@@ -390,22 +411,27 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     be = get_backend(backend, context=context, queue=queue)
     H, W = sc.shape
     frame = (0, H, 0, W)
+    field = sc.camera.field(sc.shape) if sc.camera is not None else None
     cocs = sc.cocs
     if model == "convolve":
         sc = sc.flattened()
         cocs = sc.cocs
+    base = list(cocs)
+    bboxes = [l.content_bbox() for l in sc.layers] if optimise else [frame] * len(cocs)
+    if field is not None:  # plan by the c(x) that reaches farthest over each layer's work
+        cocs = [_envelope(field, ap, c, b if b is not None else frame, frame) for c, b in zip(base, bboxes)]
+        sc = _Envelope(sc, cocs)
     if optimise:
-        bboxes = [l.content_bbox() for l in sc.layers]
         culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
     else:
-        bboxes = [frame] * len(cocs)
         culled = [False] * len(cocs)
     if model in RAY_MODELS:
         n = samples if samples is not None else default_samples(cocs, ap)
         n_samples = 1 if all(c == 0 for c in cocs) else n
     else:
         n_samples = 0
-    shortcut = _ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise else (-1, False)
+    shortcut = (_ray_shortcut(model, boundary, ap, cocs, bboxes, culled) if optimise and field is None
+                else (-1, False))  # under a lens field no one kernel is the rays' limit
     budget, per_buffer = memory.device_budget(be, max_device_bytes)
     halo = max([ap.reach(c) for c in cocs])
     if max_pass is None:
@@ -419,7 +445,7 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
         passes = []
         for reg in regions:
             win = _dilate(reg, halo, frame)
-            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, win, bboxes, culled, be, shortcut)
+            ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, win, bboxes, culled, be, shortcut, base)
             if model in RAY_MODELS:
                 nbytes += memory.ray_table_bytes(n_samples, len(cocs), reg, AUTO_TILE)
             passes.append(Pass(Box(*reg), Box(*win), ops, None, None, None, nbytes, cost))
@@ -435,8 +461,46 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
                 f"the budget is {budget} bytes (max_device_bytes={max_device_bytes!r})")
         size = max(AUTO_TILE, (size // 2 // AUTO_TILE) * AUTO_TILE or AUTO_TILE)
     # what runs where, per pass, from the layers' pixels inside its window
+    tilings = {}
     for p in passes:
+        if field is not None and model != "rpb":
+            for op in p.ops:
+                if op.op in ("convolve", "composite") or (model == "mcb" and op.region is not None):
+                    if op.layer not in tilings:  # one grid per layer, whatever the pass
+                        box = bboxes[op.layer] if bboxes[op.layer] is not None else frame
+                        tilings[op.layer] = field_tiling(field, ap, model, base[op.layer],
+                                                         _dilate(box, op.reach, frame))
+                    if op.op == "composite" and _identity_everywhere(tilings[op.layer]):
+                        continue  # within half a pixel of focus over all its work: exact as it is
+                    op.tiling = tilings[op.layer]
+                    if op.op == "composite":
+                        op.op = "convolve"
         _label_pass(p, sc, ap, model, boundary, optimise, n_samples)
         _choose_engines(p, sc, ap, model, be, engine, shortcut)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
-                budget, list(cocs), [l.name for l in sc.layers], *shortcut)
+                budget, base, [l.name for l in sc.layers], *shortcut, field=field, reach_cocs=list(cocs))
+
+
+class _Envelope:
+    """A scene as the planner sees it under a lens field: its layers, with ``cocs`` the
+    largest-reaching ``c(x)`` of each (so every reach, crop and cull holds at every pixel)."""
+
+    def __init__(self, scene, cocs):
+        self.layers, self.shape, self.camera = scene.layers, scene.shape, scene.camera
+        self.cocs = list(cocs)
+
+
+def _envelope(field, ap, c, box, frame):
+    """The signed ``c(x)`` of largest magnitude over ``box`` grown by the reach it gives."""
+    env = field.envelope(c, box)
+    for _ in range(3):
+        grown = _dilate(box, ap.reach(env), frame)
+        nxt = field.envelope(c, grown)
+        if nxt == env:
+            break
+        env = nxt
+    return env
+
+
+def _identity_everywhere(t) -> bool:
+    return all(t.kernel(i, j).kind == "identity" for i in range(t.xs.size) for j in range(t.ys.size))
