@@ -16,19 +16,23 @@ radius ``|c|``, truncated at ``3 sigma = 1.5 |c|``) and :class:`Polygon`
 (``n`` straight blades inscribed in the unit circle, rotated by
 ``rotation`` radians; y points down) and :class:`ImageAperture` (any
 non-negative image: a photographed out-of-focus point light, an oval, a
-custom shape; ``get_aperture("bokeh.png")`` reads one).  A user's aperture
+custom shape; ``get_aperture("bokeh.png")`` reads one).  The disk, the polygon and
+the image take ``squeeze=s`` (``0.25 <= s <= 4``, :data:`SQUEEZE_RANGE`): anamorphic, the
+kernel ``|c|`` wide and ``s |c|`` tall (``_squeeze``).  A user's aperture
 subclasses :class:`Aperture` and implements ``coverage(coc)`` and
 ``samples(n)`` (see there).
 
 The rooms: ``base`` (:class:`Aperture`, :class:`Footprint`: the hooks, their checks
 and the cache), ``disk``, ``gaussian``, ``polygon``, ``image`` (the built-in
 apertures), ``registry`` (:func:`get_aperture`); ``_polygons`` (polygon clipping and
-moments), ``_rim`` (an image's antialiased rim) and ``_spiral`` (sample points) are
+moments), ``_rim`` (an image's antialiased rim), ``_spiral`` (sample points) and ``_squeeze``
+(the squeeze the disk, polygon and image share) are
 shared internals.
 """
 from __future__ import annotations
 
 from ._spiral import GOLDEN_ANGLE
+from ._squeeze import SQUEEZE_RANGE, check_squeeze
 from .base import Aperture, Footprint
 from .disk import Disk, disk_coverage, disk_ray_coverage
 from .gaussian import Gaussian
@@ -38,4 +42,4 @@ from .registry import APERTURES, IMAGE_EXTENSIONS, get_aperture, is_image_path
 
 __all__ = ["Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "Footprint", "get_aperture", "APERTURES",
            "IMAGE_EXTENSIONS", "is_image_path", "disk_coverage", "disk_ray_coverage", "polygon_ray_coverage",
-           "GOLDEN_ANGLE"]
+           "GOLDEN_ANGLE", "SQUEEZE_RANGE", "check_squeeze"]

@@ -11,6 +11,7 @@ import numpy as np
 
 from .._validate import finite_real, positive_int
 from ._rim import _rim_polygons, _scatter_rim, _splat_rim
+from ._squeeze import Squeezable, check_squeeze
 from .base import Aperture
 
 #: Rec. 709 luminance of linear RGB
@@ -102,7 +103,7 @@ def _as_grey(image, label):
     return a
 
 
-class ImageAperture(Aperture):
+class ImageAperture(Squeezable, Aperture):
     """An aperture from an image: a photographed out-of-focus point light, an oval, any shape.
 
     ``image`` is a path (read through :mod:`defocus_cl.io`: linear light) or an array
@@ -121,6 +122,8 @@ class ImageAperture(Aperture):
     image (low-discrepancy points weighted by the image; in a two-level image a rim pixel's
     covered part at the top value), and :meth:`ray_footprint` is exactly what they converge to
     (the same squares and cut rim pixels integrated against the bilinear tent).
+    ``squeeze`` (``0.25 <= s <= 4``, default 1) stretches the image vertically by ``s`` (its
+    kernels, its samples' ``y``; its ``support`` times ``max(1, s)``).
 
     Examples
     --------
@@ -135,7 +138,7 @@ class ImageAperture(Aperture):
     ray_footprint_exact = True
     cacheable = True
 
-    def __init__(self, image, *, radius=None, name=None, sample_rotation: float = 0.0):
+    def __init__(self, image, *, radius=None, name=None, squeeze: float = 1.0, sample_rotation: float = 0.0):
         self.path = None
         if isinstance(image, (str, os.PathLike)):
             self.path = os.fspath(image)
@@ -148,6 +151,7 @@ class ImageAperture(Aperture):
             self.name = os.path.basename(self.path)
         grey = _as_grey(image, label)
         self.sample_rotation = finite_real("sample_rotation", sample_rotation)
+        self.squeeze = check_squeeze(squeeze)
         Hf, Wf = grey.shape
         total = grey.sum()
         ys, xs = np.arange(Hf) + 0.5, np.arange(Wf) + 0.5
@@ -185,16 +189,16 @@ class ImageAperture(Aperture):
         ny, nx = np.nonzero(w)
         fx = np.maximum(np.abs(self._ex[nx]), np.abs(self._ex[nx + 1]))
         fy = np.maximum(np.abs(self._ey[ny]), np.abs(self._ey[ny + 1]))
-        self.support = float(np.sqrt(fx * fx + fy * fy).max()) * (1 + 1e-12)
+        self._unsqueezed_support = float(np.sqrt(fx * fx + fy * fy).max()) * (1 + 1e-12)
         self._digest = hashlib.blake2b(w.tobytes() + np.asarray([cx, cy, image_radius]).tobytes() + str(w.shape).encode(),
                                        digest_size=16).hexdigest()
 
     def key(self):
-        return (self.name, self._digest, self.sample_rotation)
+        return (self.name, self._digest, self.sample_rotation, self.squeeze)
 
     def __repr__(self):
         what = repr(self.path) if self.path else f"<{self._w.shape[1]}x{self._w.shape[0]} array>"
-        return f"ImageAperture({what}, radius={self.radius!r})"
+        return f"ImageAperture({what}, radius={self.radius!r}, squeeze={self.squeeze!r})"
 
     @property
     def weights(self) -> np.ndarray:
@@ -204,8 +208,9 @@ class ImageAperture(Aperture):
     def _kernel(self, coc, ray):
         sgn = 1.0 if coc > 0 else -1.0
         radius = abs(coc)   # the blur radius, in layer pixels
+        tall = radius * self.squeeze   # the vertical one (the image stretched by the squeeze)
         rim = self._rim
-        w, ex, ey = self._w, self._ex * radius, self._ey * radius
+        w, ex, ey = self._w, self._ex * radius, self._ey * tall
         spread = w if rim is None else self._w_inner
         if sgn < 0:  # point reflection: the image rotated by 180 degrees
             w, ex, ey, spread = w[::-1, ::-1], -ex[::-1], -ey[::-1], spread[::-1, ::-1]
@@ -218,7 +223,7 @@ class ImageAperture(Aperture):
             image_radius = self.radius
             x0, y0 = self._ex[0], self._ey[0]
             (_splat_rim if ray else _scatter_rim)(k, h, rim, self._rim_mass, lambda u: sgn * radius * (x0 + u / image_radius),
-                                                  lambda v: sgn * radius * (y0 + v / image_radius))
+                                                  lambda v: sgn * tall * (y0 + v / image_radius))
         # a kernel pixel that sees one image value v (and no rim pixel's edge) gets exactly
         # v / (pixel area), so that equal weights stay equal (the span structure of a uniform
         # shape is exact)
@@ -265,6 +270,8 @@ class ImageAperture(Aperture):
         py = np.minimum((v * H).astype(np.int64), H - 1)
         x = self._ex[0] + u * (self._ex[-1] - self._ex[0])
         y = self._ey[0] + v * (self._ey[-1] - self._ey[0])
+        if self.squeeze != 1.0:
+            y = y * self.squeeze
         wt = w[py, px]
         if self._rim is not None:  # a rim pixel of a two-level shape: its covered part, at the top value
             iy, ix, _, _, _, (nx, ny, off) = self._rim

@@ -9,15 +9,18 @@ import numpy as np
 from .._validate import finite_real, positive_int
 from ._polygons import _clip_halfplane, _shoelace, _splat_cells
 from ._spiral import _vogel
+from ._squeeze import Squeezable, check_squeeze
 from .base import Aperture
 
 
-class Polygon(Aperture):
+class Polygon(Squeezable, Aperture):
     """Regular ``blades``-sided aperture inscribed in the unit circle.
 
     ``rotation`` (radians) turns the first vertex from the +x axis towards +y
     (image y points down).  Coverage is the exact area of each pixel inside
-    the polygon (polygon clipping), normalised in float64.
+    the polygon (polygon clipping), normalised in float64.  ``squeeze`` (``0.25 <= s <= 4``,
+    default 1) stretches it vertically: its vertices' ``y`` times ``s`` (clipped exactly as
+    ever), its samples' too, and its ``support`` ``max(1, s)``.
 
     Examples
     --------
@@ -29,28 +32,38 @@ class Polygon(Aperture):
     name = "polygon"
     cacheable = True
 
-    def __init__(self, blades: int = 6, rotation: float = 0.0, *, sample_rotation: float = 0.0):
+    def __init__(self, blades: int = 6, rotation: float = 0.0, *, squeeze: float = 1.0,
+                 sample_rotation: float = 0.0):
         if isinstance(blades, bool) or not isinstance(blades, (int, np.integer)) or blades < 3:
             raise ValueError(f"blades must be an integer >= 3, got {blades!r}")
         self.blades = int(blades)
         self.rotation = finite_real("rotation", rotation)
         self.sample_rotation = finite_real("sample_rotation", sample_rotation)
+        self.squeeze = check_squeeze(squeeze)
 
     def key(self):
-        return (self.name, self.blades, self.rotation, self.sample_rotation)
+        return (self.name, self.blades, self.rotation, self.sample_rotation, self.squeeze)
 
     def __repr__(self):
-        return f"Polygon(blades={self.blades}, rotation={self.rotation!r})"
+        return f"Polygon(blades={self.blades}, rotation={self.rotation!r}, squeeze={self.squeeze!r})"
+
+    def _unit_vertices(self):
+        """The vertices of the unsqueezed polygon, on the unit circle."""
+        t = self.rotation + 2 * math.pi * np.arange(self.blades) / self.blades
+        return np.stack([np.cos(t), np.sin(t)], axis=1)
 
     def vertices(self, scale=1.0):
-        t = self.rotation + 2 * math.pi * np.arange(self.blades) / self.blades
-        return scale * np.stack([np.cos(t), np.sin(t)], axis=1)
+        """The polygon's vertices (squeezed: ``y`` times ``squeeze``) times ``scale``."""
+        v = self._unit_vertices()
+        v[:, 1] *= self.squeeze   # exact for squeeze = 1
+        return scale * v
 
     def coverage(self, coc):
         """The exact area of each pixel inside the polygon scaled by the signed ``coc`` (a ray
         ``x + c s``: ``c < 0`` is the point reflection)."""
         verts = self.vertices(coc)
-        half = int(math.floor(abs(coc) + 0.5))
+        s = self.squeeze
+        half = int(math.floor(max(1.0, s) * abs(coc) + 0.5))
         d = np.arange(-half, half + 1, dtype=np.float64)
         X, Y = np.meshgrid(d, d)
         X, Y = X.ravel(), Y.ravel()
@@ -63,7 +76,9 @@ class Polygon(Aperture):
                            (0.0, 1.0, Y + 0.5), (0.0, -1.0, -(Y - 0.5))):
             px, py, cnt = _clip_halfplane(px, py, cnt, a, b, cc)
         area = _shoelace(px, py, cnt).reshape(2 * half + 1, 2 * half + 1)
-        # exact 0 / 1 for pixels wholly outside / inside (keeps the span structure exact)
+        # exact 0 / 1 for pixels wholly outside / inside (keeps the span structure exact): a
+        # pixel corner (x, y) is inside the squeezed polygon when (x, y / s) is inside the
+        # unsqueezed one, which lies within its edges' apothem
         n = np.stack([np.cos(self.rotation + math.pi * (2 * np.arange(self.blades) + 1) / self.blades),
                       np.sin(self.rotation + math.pi * (2 * np.arange(self.blades) + 1) / self.blades)], 1)
         if coc < 0:
@@ -73,7 +88,7 @@ class Polygon(Aperture):
         corners = [(-0.5, -0.5), (-0.5, 0.5), (0.5, -0.5), (0.5, 0.5)]
         inside = np.ones_like(area, dtype=bool)
         for (ox, oy) in corners:
-            proj = (Xg + ox)[..., None] * n[:, 0] + (Yg + oy)[..., None] * n[:, 1]
+            proj = (Xg + ox)[..., None] * n[:, 0] + ((Yg + oy) / s)[..., None] * n[:, 1]
             inside &= np.all(proj <= apo, axis=-1)
         area = np.where(inside, 1.0, np.clip(area, 0.0, 1.0))
         area[area < 1e-15] = 0.0
@@ -84,13 +99,15 @@ class Polygon(Aperture):
         frac = self.blades * math.sin(2 * math.pi / self.blades) / (2 * math.pi)
         m = int(math.ceil(n / frac)) + 8
         s = _vogel(m, rotation=self.sample_rotation)
-        verts = self.vertices()
+        verts = self._unit_vertices()
         inside = np.ones(m, dtype=bool)
         for i in range(self.blades):
             a, b = verts[i], verts[(i + 1) % self.blades]
             cross = (b[0] - a[0]) * (s[:, 1] - a[1]) - (b[1] - a[1]) * (s[:, 0] - a[0])
             inside &= cross >= 0
         s = s[inside]
+        if self.squeeze != 1.0:
+            s[:, 1] *= self.squeeze
         return s, np.full(len(s), 1.0 / len(s))
 
 

@@ -10,6 +10,7 @@ from .disk import Disk
 from .gaussian import Gaussian
 from .image import ImageAperture
 from .polygon import Polygon
+from ._squeeze import Squeezable, check_squeeze
 
 #: file extensions :func:`get_aperture` reads as an :class:`ImageAperture`
 IMAGE_EXTENSIONS = (".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg")
@@ -37,9 +38,26 @@ def is_image_path(name) -> bool:
 APERTURES = {"disk": Disk, "gaussian": Gaussian, "polygon": Polygon}
 
 
-def get_aperture(aperture) -> Aperture:
+def get_aperture(aperture, *, squeeze=None) -> Aperture:
     """Resolve ``"disk"``, ``"gaussian"``, ``"polygon"`` / ``"polygon:N"``, an image file
-    (``"bokeh.png"`` or ``"image:PATH"``: an :class:`ImageAperture`) or an :class:`Aperture`."""
+    (``"bokeh.png"`` or ``"image:PATH"``: an :class:`ImageAperture`) or an :class:`Aperture`.
+
+    ``squeeze`` (None: the aperture's own) gives the aperture that squeeze (a copy where it
+    differs): the disk, the polygon and image apertures take one (``0.25 <= s <= 4``); any other
+    aperture takes only ``squeeze=1``, which leaves it as it is."""
+    ap = _resolve(aperture)
+    if squeeze is None:
+        return ap
+    s = check_squeeze(squeeze)
+    if isinstance(ap, Squeezable):
+        return ap if ap.squeeze == s else ap.with_squeeze(s)
+    if s != 1.0:
+        raise ValueError(f"aperture {ap.name!r} takes no squeeze (disk, polygon and image apertures do), "
+                         f"got squeeze={squeeze!r}")
+    return ap
+
+
+def _resolve(aperture) -> Aperture:
     if isinstance(aperture, Aperture):
         return aperture
     if is_image_path(aperture) and aperture.partition(":")[0] not in APERTURES:
