@@ -80,7 +80,9 @@ class FitResult:
     ``alternatives`` other focus distances that fit as well; ``notes`` what the caller should
     know (bounds, ambiguity, the area-coverage bias); ``ray_radii`` the area-coverage bias
     removed by its smooth-content rule (``sqrt(r**2 - 1/3)``, only for a disk fitted with an
-    area-coverage model: an upper estimate of the correction on textured content)."""
+    area-coverage model: an upper estimate of the correction on textured content; a disk
+    squeezed by ``s`` has ``2/3 / (1 + s**2)`` for ``1/3``); ``squeeze`` the aperture's
+    anamorphic squeeze (1: none)."""
 
     aperture: str
     model: str
@@ -99,6 +101,7 @@ class FitResult:
     alternatives: list = dataclasses.field(default_factory=list)
     notes: list = dataclasses.field(default_factory=list)
     ray_radii: list | None = None
+    squeeze: float = 1.0
     evaluations: int = 0
     seconds: float = 0.0
     candidates: dict = dataclasses.field(default_factory=dict)
@@ -114,7 +117,8 @@ class FitResult:
 
     def summary(self) -> str:
         """The fit as text: one line per layer, the exposure, the error, the notes."""
-        lines = [f"fit      {self.mode} with model {self.model}, aperture {self.aperture}, region "
+        ap = self.aperture + (f" (squeeze {self.squeeze:g})" if self.squeeze != 1.0 else "")
+        lines = [f"fit      {self.mode} with model {self.model}, aperture {ap}, region "
                  f"x {self.region[0]}..{self.region[2]}, y {self.region[1]}..{self.region[3]}"]
         if self.camera is not None:
             lines.append(f"camera   focus distance {self.camera.focus_distance:.6g} m, f/{self.camera.f_number:.4g}")
@@ -492,11 +496,15 @@ def _one(scene, photo_a, region, model, ap_name, ap, mode, boundary, be, samples
     for name, why in at:
         notes.append(f"{name}: the optimum sits at a bound: {why}")
     ray_radii = None
+    squeeze = float(getattr(ap, "squeeze", 1.0))
     if model not in RAY_KERNEL_MODELS and isinstance(ap, Disk):
-        ray_radii = [math.sqrt(max(c * c - 1.0 / 3.0, 0.0)) for c in cocs]
+        # equal second moments, the two axes summed: (1 + s^2) r^2 / 4 + 2/12 against ... + 2/6
+        bias, rule = (1.0 / 3.0, "1/3") if squeeze == 1.0 else (2.0 / 3.0 / (1.0 + squeeze * squeeze), None)
+        ray_radii = [math.sqrt(max(c * c - bias, 0.0)) for c in cocs]
         notes.append(f"model {model!r} blurs with the area-coverage disk, sharper than a photograph's (ray) kernel: "
-                     "a true radius r fits larger, towards sqrt(r^2 + 1/3) on smooth content (ray radii by that "
-                     "rule: " + ", ".join(f"{v:.4g}" for v in ray_radii) + " px); model 'auto' fits r itself")
+                     f"a true radius r fits larger, towards sqrt(r^2 + {rule or f'{bias:.4g}'}) on smooth content "
+                     "(ray radii by that rule: " + ", ".join(f"{v:.4g}" for v in ray_radii)
+                     + " px); model 'auto' fits r itself")
     if any(0 < abs(c) < 0.5 for c in cocs):
         notes.append("a radius below 0.5 px: an area-coverage disk under half a pixel is the identity, so no "
                      "photograph tells such radii apart (the layer is in focus)")
@@ -510,12 +518,13 @@ def _one(scene, photo_a, region, model, ap_name, ap, mode, boundary, be, samples
     return FitResult(aperture=ap_name, model=model, mode=mode, names=list(obj.names), cocs=[float(c) for c in cocs],
                      gain=gain, offset=offset, mse=mse, psnr=psnr(mse), residual=res, scene=fitted, region=region,
                      camera=cam, at_bound=[a for a, _ in at], alternatives=alts, notes=notes, ray_radii=ray_radii,
-                     evaluations=obj.count, seconds=time.perf_counter() - t0)
+                     squeeze=squeeze, evaluations=obj.count, seconds=time.perf_counter() - t0)
 
 
 def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii", f_number=False,
         boundary="zero", backend="auto", samples=None, max_radius=None, focus_range=None,
-        f_number_range=(0.7, 64.0), saturation="auto", tol=None, sweeps=4, progress=None) -> FitResult:
+        f_number_range=(0.7, 64.0), saturation="auto", tol=None, sweeps=4, progress=None,
+        squeeze=None) -> FitResult:
     """Fit the blur of ``scene``'s layers to a photograph of it.
 
     Parameters
@@ -529,6 +538,9 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
         Default ``"auto"``: its kernel is the ray model's, which photographs follow.
     aperture : str, Aperture, or a sequence of them
         Several are each fitted; the best (lowest MSE) is returned and ``candidates`` holds all.
+    squeeze : float, optional
+        The anamorphic squeeze given to each aperture (``get_aperture(a, squeeze=squeeze)``:
+        the disk, polygon and image take one); None, each aperture's own.
     region : defocus_cl.geometry.Box, optional
         The pixels compared (half-open; default the frame), e.g.
         ``Box.from_xyxy(x0, y0, x1, y1)``.  A plain ``(x0, y0, x1, y1)`` sequence still works
@@ -588,7 +600,7 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
         aps = [aperture]
     resolved = []
     for a in aps:
-        ap = get_aperture(a)
+        ap = get_aperture(a, squeeze=squeeze)
         resolved.append((a if isinstance(a, str) else (ap.name if isinstance(ap, Aperture) else str(a)), ap))
     H, W = sc.shape
     start = list(sc.cocs)
@@ -669,7 +681,8 @@ def write_fitted_scene(result: FitResult, source, path):
     if ext == ".exr":
         defaults = load_scene(src).defaults if os.path.splitext(src)[1].lower() in (".toml", ".exr") else {}
         defaults = dict(defaults, model=result.model,
-                        aperture=result.aperture if isinstance(result.aperture, str) else None)
+                        aperture=result.aperture if isinstance(result.aperture, str) else None,
+                        squeeze=result.squeeze if result.squeeze != 1.0 else None)
         return save_layered_exr(path, result.scene, defaults=defaults)
     if ext != ".toml":
         raise ValueError(f"{path}: a fitted scene is written as .toml or .exr, got {ext or '(none)'!r}")
@@ -700,6 +713,9 @@ def write_fitted_scene(result: FitResult, source, path):
         ap = result.aperture
         full = ap if os.path.isabs(ap) or not os.path.isfile(os.path.join(sdir, ap)) else os.path.join(sdir, ap)
         defaults["aperture"] = os.path.relpath(full, odir) if os.path.isfile(full) else ap
+    defaults.pop("squeeze", None)
+    if result.squeeze != 1.0:
+        defaults["squeeze"] = result.squeeze
     lines.append("[defaults]")
     lines += [f"{k} = {_toml_value(v)}" for k, v in defaults.items()]
     for t in doc.get("layers", []):

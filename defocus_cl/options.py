@@ -21,7 +21,7 @@ from .rgbd import DEPTH_KINDS
 from ._validate import choice, positive_int
 
 __all__ = ["MODELS", "BOUNDARIES", "BACKENDS", "ENGINES", "ENGINE_ENV", "resolve_engine", "RAY_MODELS", "NONFINITE", "DEPTH_KINDS", "DEFAULT_SAMPLES",
-           "RENDER_KEYS", "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
+           "RENDER_KEYS", "APERTURE_OPTIONS", "RENDER_DEFAULTS", "default_samples", "check_samples", "check_model_options"]
 
 MODELS = ("convolve", "mcb", "coombs", "rpb", "auto")
 #: models that trace rays and so take ``samples``
@@ -40,6 +40,10 @@ NONFINITE = ("raise", "zero")
 DEFAULT_SAMPLES = 256
 #: the options that say *which* image a render makes (scene-file ``[defaults]``, CLI flags)
 RENDER_KEYS = ("model", "aperture", "boundary", "samples")
+#: options of the aperture itself that a scene file's ``[defaults]`` and the command line may give
+#: beside ``aperture`` (``squeeze``: the disk's, polygon's or image's anamorphic squeeze; None or
+#: absent, the aperture's own)
+APERTURE_OPTIONS = ("squeeze",)
 #: their defaults in :func:`defocus_cl.render`
 RENDER_DEFAULTS = {"model": "coombs", "aperture": "disk", "boundary": "zero", "samples": None}
 

@@ -11,6 +11,7 @@ TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
     [defaults]                    # optional; the command line overrides them
     model = "coombs"              # convolve | mcb | coombs | rpb | auto
     aperture = "disk"             # disk | gaussian | polygon | polygon:N | an image ("bokeh.png")
+    squeeze = 2.0                 # optional: anamorphic, the blur twice as tall as wide (0.25..4)
     boundary = "epc"              # zero | epc
     samples = 128                 # rpb aperture samples
     nonfinite = "raise"           # raise | zero: NaN/Inf colour where alpha > 0 (a layer may say too)
@@ -56,10 +57,10 @@ import os
 import re
 
 from . import io as dio
-from .aperture import get_aperture, is_image_path
+from .aperture import check_squeeze, get_aperture, is_image_path
 from .camera import FIELDS, ThinLens
 from .errors import DefocusError
-from .options import BOUNDARIES, MODELS, NONFINITE, RENDER_KEYS
+from .options import APERTURE_OPTIONS, BOUNDARIES, MODELS, NONFINITE, RENDER_DEFAULTS, RENDER_KEYS
 from .scene import FileLayer, Layer, Scene
 
 try:  # Python >= 3.11
@@ -82,8 +83,9 @@ RGBD_KEYS = ("image", "depth", "kind", "scale", "baseline", "focal_px", "dispari
              "coc_tolerance", "fill", "split_edges", "highlights", "focus_at", "name", "nonfinite")
 #: the slice count is known only once the depth is read: the host-memory checks assume this many
 RGBD_LAYER_ESTIMATE = 32
-#: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), the others render options
-DEFAULT_KEYS = RENDER_KEYS + ("nonfinite",)
+#: ``nonfinite`` is the layers' NaN/Inf policy (docs/guarantees.md), ``squeeze`` the aperture's
+#: (``APERTURE_OPTIONS``), the others render options
+DEFAULT_KEYS = RENDER_KEYS + APERTURE_OPTIONS + ("nonfinite",)
 # NONFINITE (a layer's ``nonfinite`` choices) comes from defocus_cl.options, as the render options do
 #: old names kept for one release, with a DeprecationWarning: ``old name -> new name``
 _DEPRECATED = {"frame_size": "scene_size"}
@@ -168,6 +170,17 @@ def _check_defaults(path, where, raw: dict) -> dict:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise SceneFileError(f"{path}: {where} samples must be a positive integer, got {value!r}")
             out[key] = int(value)
+        elif key == "squeeze":
+            _number(path, where, key, value)   # a finite number, or its error
+            try:
+                out[key] = check_squeeze(value)
+            except ValueError as exc:
+                raise SceneFileError(f"{path}: {where} {exc}") from None
+    if "squeeze" in out:   # with the file's aperture (a command line may give another, checked there)
+        try:
+            get_aperture(out.get("aperture", RENDER_DEFAULTS["aperture"]), squeeze=out["squeeze"])
+        except ValueError as exc:
+            raise SceneFileError(f"{path}: {where} squeeze: {exc}") from None
     return out
 
 
@@ -722,7 +735,7 @@ def _load_deep_toml(path, doc, headers, frame=None):
     defaults = doc.get("defaults", {})
     if not isinstance(defaults, dict):
         raise SceneFileError(f"{path}: defaults must be a table ([defaults]), got {defaults!r}")
-    _unknown(path, "[defaults]", defaults, RENDER_KEYS)
+    _unknown(path, "[defaults]", defaults, RENDER_KEYS + APERTURE_OPTIONS)
     defaults = _check_defaults(path, "[defaults]", defaults)
     full = img if os.path.isabs(img) else os.path.join(os.path.dirname(os.path.abspath(path)), img)
     camera = None

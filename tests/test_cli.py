@@ -487,3 +487,67 @@ def test_host_memory_check_is_the_planners(monkeypatch, tmp_path, capsys):
     assert cli.main(["demo", "--size", "16x12", "-o", str(tmp_path / "d.png"), *NP]) == 0, capsys.readouterr().err
     assert len(calls) == 1 and calls[0][0][:4] == ("demo --size 16x12", 12, 16, 3)
     assert "--stream" in calls[0][1]["advice"]
+
+
+def _options_by_command(parser):
+    """``{command: {option strings}}`` of the subcommands."""
+    import argparse
+    out = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out[name] = {o for a in sub._actions for o in a.option_strings}
+    return out
+
+
+def test_squeeze_flag_renders_the_squeezed_aperture(tmp_path, capsys):
+    """``--squeeze S`` on every command that takes ``--aperture``; a render with it is the API's
+    render with the squeezed aperture (a point light: an ellipse S times as tall as wide), and its
+    header and summary say so; a squeeze the aperture does not take, or out of range, is refused."""
+    import defocus_cl as dc
+    opts = _options_by_command(cli.build_parser())
+    with_aperture = {c for c, o in opts.items() if "--aperture" in o}
+    assert with_aperture >= {"demo", "render", "plan", "sweep", "compare", "fit"}
+    assert all("--squeeze" in opts[c] for c in with_aperture)
+    light = np.zeros((40, 24, 4), np.float32)
+    light[20, 12] = 1.0
+    dio.write_image(tmp_path / "light.exr", light)
+    (tmp_path / "light.toml").write_text('[[layers]]\nimage = "light.exr"\ncoc = 5.0\n')
+    out = tmp_path / "o.exr"
+    rc, stdout, err = run(["render", tmp_path / "light.toml", "-o", out, "--squeeze", "2", *NP], capsys)
+    assert rc == 0, err
+    want = dc.render(dc.Scene([dc.Layer(light.astype(np.float64), coc=5.0)]), aperture=dc.Disk(squeeze=2),
+                     backend="numpy")
+    img = dio.read_image(out)
+    np.testing.assert_allclose(img, want, rtol=0, atol=1e-7)
+    rows, cols = np.nonzero(img[..., 3].max(axis=1))[0], np.nonzero(img[..., 3].max(axis=0))[0]
+    assert (rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1) == (21, 11)
+    assert dio.read_header(out)["defocus_cl:squeeze"] == 2.0 and "aperture disk, squeeze 2," in stdout
+    rc, stdout, err = run(["plan", tmp_path / "light.toml", "--squeeze", "3", "--aperture", "polygon:5", *NP], capsys)
+    assert rc == 0, err
+    rc, _, err = run(["render", tmp_path / "light.toml", "-o", out, "--squeeze", "2", "--aperture", "gaussian", *NP],
+                     capsys)
+    _one_line_error(rc, err, "aperture 'gaussian' takes no squeeze")
+    for bad in ("5", "0.1", "nan", "wide"):
+        with pytest.raises(SystemExit):
+            cli.main(["render", str(tmp_path / "light.toml"), "-o", str(out), "--squeeze", bad, *NP])
+        assert f"argument --squeeze: expected a number in [0.25, 4], got '{bad}'" in capsys.readouterr().err
+
+
+def test_squeeze_from_the_scene_file_and_the_command_line_over_it(tmp_path, capsys):
+    light = np.zeros((40, 24, 4), np.float32)
+    light[20, 12] = 1.0
+    dio.write_image(tmp_path / "light.exr", light)
+    (tmp_path / "light.toml").write_text('[defaults]\nsqueeze = 0.5\n[[layers]]\nimage = "light.exr"\ncoc = 8.0\n')
+    out = tmp_path / "o.exr"
+    for extra, size in (([], (9, 17)), (["--squeeze", "1"], (17, 17))):
+        rc, _, err = run(["render", tmp_path / "light.toml", "-o", out, *extra, *NP], capsys)
+        assert rc == 0, err
+        a = dio.read_image(out)[..., 3]
+        rows, cols = np.nonzero(a.max(axis=1))[0], np.nonzero(a.max(axis=0))[0]
+        assert (rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1) == size, extra
+    rc, _, err = run(["pack", tmp_path / "light.toml", "-o", tmp_path / "l.exr"], capsys)
+    assert rc == 0, err
+    assert dio.read_header(tmp_path / "l.exr")["defocus_cl:default_squeeze"] == 0.5
+    rc, _, err = run(["render", tmp_path / "light.toml", "-o", out, "--aperture", "gaussian", *NP], capsys)
+    _one_line_error(rc, err, "aperture 'gaussian' takes no squeeze")

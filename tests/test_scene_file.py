@@ -118,6 +118,13 @@ BAD = [
     (_scene_text(defaults="[defaults]\naperture = 'heart'\n"), r"\[defaults\] aperture.*'heart'"),
     (_scene_text(defaults="[defaults]\nsamples = 0\n"), r"\[defaults\] samples must be a positive integer"),
     (_scene_text(defaults="[defaults]\nsamples = 2.5\n"), r"samples must be a positive integer"),
+    (_scene_text(defaults="[defaults]\nsqueeze = 5\n"),
+     r"\[defaults\] squeeze must be a finite number in \[0\.25, 4\], got 5$"),
+    (_scene_text(defaults="[defaults]\nsqueeze = 0.2\n"), r"\[defaults\] squeeze must be a finite number"),
+    (_scene_text(defaults="[defaults]\nsqueeze = 'wide'\n"), r"\[defaults\] squeeze must be a number, got 'wide'"),
+    (_scene_text(defaults="[defaults]\nsqueeze = nan\n"), r"\[defaults\] squeeze must be finite"),
+    (_scene_text(defaults="[defaults]\naperture = 'gaussian'\nsqueeze = 2\n"),
+     r"\[defaults\] squeeze: aperture 'gaussian' takes no squeeze"),
     (_scene_text(extra_layer="coc = 3"), r"layers\[0\] needs exactly one of depth .* or coc"),
     (CAMERA + "[[layers]]\nimage = 'fg.png'\n", r"layers\[0\] needs exactly one of depth"),
     (CAMERA + "[[layers]]\ndepth = 1\n", r"layers\[0\] is missing image"),
@@ -195,6 +202,21 @@ def test_layered_exr_roundtrip(tmp_path):
     assert back.scene.cocs == sf.scene.cocs
     for a, b in zip(sf.scene.layers, back.scene.layers):
         np.testing.assert_array_equal(a.rgba.astype(np.float32), b.rgba)
+
+
+def test_squeeze_in_the_defaults_beside_the_aperture(tmp_path):
+    """``squeeze`` in ``[defaults]`` (or a layered EXR's ``defocus_cl:default_squeeze``): the
+    aperture's anamorphic squeeze, checked with the file's aperture, kept through ``pack``."""
+    _layers(tmp_path)
+    sf = load_scene(_write(tmp_path, _scene_text(defaults='[defaults]\naperture = "polygon:5"\nsqueeze = 2\n')))
+    assert sf.defaults == {"aperture": "polygon:5", "squeeze": 2.0}
+    assert load_scene(_write(tmp_path, _scene_text(defaults="[defaults]\nsqueeze = 0.25\n"))).defaults == {
+        "squeeze": 0.25}   # with the default aperture, the disk
+    save_layered_exr(tmp_path / "layers.exr", sf.scene, defaults=sf.defaults)
+    assert load_scene(tmp_path / "layers.exr").defaults == {"aperture": "polygon:5", "squeeze": 2.0}
+    save_layered_exr(tmp_path / "bad.exr", sf.scene, defaults={"aperture": "gaussian", "squeeze": 2.0})
+    with pytest.raises(SceneFileError, match=r"bad\.exr: part 0 squeeze: aperture 'gaussian' takes no squeeze"):
+        load_scene(tmp_path / "bad.exr")
 
 
 def test_layered_exr_with_coc_layers_and_no_camera(tmp_path):

@@ -15,7 +15,7 @@ from defocus_cl.aperture import SQUEEZE_RANGE, disk_coverage, disk_ray_coverage,
 from defocus_cl.aperture._spiral import _vogel
 from defocus_cl.aperture.disk import _ellipse_taps
 
-from conftest import assert_close, brute_convolve
+from conftest import assert_close, brute_convolve, require_module
 
 
 def _soft_image():
@@ -342,3 +342,28 @@ def test_the_ray_crops_do_not_cut_a_tall_kernel():
     auto = dc.render(sc, model="auto", aperture=ap, samples=512, backend="numpy")
     assert np.abs(auto - whole).max() < 1e-2      # the sampling noise of 512 samples
     assert abs(auto[far, :, 0].sum() / whole[far, :, 0].sum() - 1) < 0.02   # a cut would leave 0 there
+
+
+# ---------------------------------------------------------------------------
+# fitting with a squeezed aperture
+# ---------------------------------------------------------------------------
+def test_fit_takes_the_squeeze_and_the_fitted_scene_file_keeps_it(tmp_path):
+    require_module("OpenImageIO")
+    from defocus_cl import io as dio
+    from defocus_cl.fitting import write_fitted_scene
+    from defocus_cl.scenefile import load_scene
+    rng = np.random.default_rng(1)
+    bg = np.ones((40, 40, 4))
+    bg[..., :3] = rng.random((40, 40, 3))
+    truth = dc.Scene([dc.Layer(bg, coc=3.0)])
+    photo = dc.render(truth, model="auto", aperture=dc.Disk(squeeze=2), backend="numpy")
+    r = dc.fit(dc.Scene([dc.Layer(bg, coc=1.0)]), photo, backend="numpy", squeeze=2, max_radius=8.0)
+    assert r.squeeze == 2.0 and round(r.radii[0], 2) == 3.0 and "aperture disk (squeeze 2)" in r.summary()
+    with pytest.raises(ValueError, match="takes no squeeze"):
+        dc.fit(truth, photo, aperture="gaussian", squeeze=2, backend="numpy")
+    dio.write_image(tmp_path / "bg.exr", bg.astype(np.float32))
+    (tmp_path / "s.toml").write_text('[defaults]\nsqueeze = 3.0\n[[layers]]\nimage = "bg.exr"\ncoc = 1.0\n')
+    write_fitted_scene(r, tmp_path / "s.toml", tmp_path / "fit.toml")
+    assert load_scene(tmp_path / "fit.toml").defaults["squeeze"] == 2.0   # the fit's, not the source's
+    write_fitted_scene(r, tmp_path / "s.toml", tmp_path / "fit.exr")
+    assert load_scene(tmp_path / "fit.exr").defaults["squeeze"] == 2.0

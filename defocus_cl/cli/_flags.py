@@ -9,8 +9,8 @@ import argparse
 import math
 import os
 
-from ..aperture import APERTURES
-from ..options import BACKENDS, BOUNDARIES, ENGINES, ENGINE_ENV, MODELS, NONFINITE, RENDER_KEYS
+from ..aperture import APERTURES, SQUEEZE_RANGE, check_squeeze
+from ..options import APERTURE_OPTIONS, BACKENDS, BOUNDARIES, ENGINES, ENGINE_ENV, MODELS, NONFINITE, RENDER_KEYS
 from ._base import DEFAULTS, CLIError
 from .progress import PROGRESS_ENV
 
@@ -32,6 +32,7 @@ def _render_options(p, *, focus=True, base=None):
     g.add_argument("--model", choices=MODELS, help=f"defocus model (default: {where}{base['model']})")
     g.add_argument("--aperture", metavar="A",
                    help=f"{_APERTURE_HELP} (default: {where}{base['aperture']})")
+    _squeeze_option(g, where)
     g.add_argument("--boundary", choices=BOUNDARIES, help=f"frame boundary (default: {where}{base['boundary']})")
     _backend_option(g)
     g.add_argument("--samples", type=_positive_int, metavar="S",
@@ -41,6 +42,21 @@ def _render_options(p, *, focus=True, base=None):
     g.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show tracebacks on errors")
+
+
+def _squeeze_option(p, where="the scene file's [defaults], else "):
+    lo, hi = SQUEEZE_RANGE
+    p.add_argument("--squeeze", type=_squeeze, metavar="S",
+                   help=f"anamorphic squeeze of the disk, polygon or image aperture: the blur S times as tall as "
+                        f"wide ({lo:g} <= S <= {hi:g}; default: {where}1)")
+
+
+def _squeeze(s):
+    try:
+        return check_squeeze(float(s))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [{SQUEEZE_RANGE[0]:g}, {SQUEEZE_RANGE[1]:g}], "
+                                         f"got {s!r}") from None
 
 
 def _positive_float(s):
@@ -64,14 +80,27 @@ def _positive_int(s):
 
 
 def _settings(args, file_defaults, base=DEFAULTS):
-    """model/aperture/boundary/samples: command line, else scene file, else ``base``."""
+    """model/aperture/boundary/samples (and the aperture's squeeze, when one is given): command
+    line, else scene file, else ``base``.  A squeeze the aperture does not take is refused here,
+    before anything is read or rendered."""
     out = dict(base)
     out.update({k: v for k, v in (file_defaults or {}).items() if v is not None})
-    for k in RENDER_KEYS:
+    for k in RENDER_KEYS + APERTURE_OPTIONS:
         v = getattr(args, k, None)
         if v is not None:
             out[k] = v
+    if out.get("squeeze") is not None:
+        _squeezed(out)
     return out
+
+
+def _squeezed(settings):
+    """The aperture of ``settings`` with its ``squeeze``, or a one-line error."""
+    from ..aperture import get_aperture
+    try:
+        return get_aperture(settings["aperture"], squeeze=settings["squeeze"])
+    except (ValueError, TypeError) as exc:
+        raise CLIError(str(exc)) from None
 
 
 def _nonfinite_option(p):

@@ -13,7 +13,7 @@ import time
 from .._version import __version__
 from ..options import RAY_MODELS, RENDER_KEYS
 from ._base import PROG, CLIError
-from ._flags import _pointed_focus, _settings
+from ._flags import _pointed_focus, _settings, _squeezed
 
 
 def _load(path, stream=False, args=None, frame=None, progress=None):
@@ -61,8 +61,18 @@ def _backend(name):
 
 
 def _model_options(settings) -> dict:
-    """The render options a command's settings give (model, aperture, boundary, samples)."""
-    return {k: settings[k] for k in RENDER_KEYS}
+    """The render options a command's settings give (model, aperture, boundary, samples; the
+    aperture with its squeeze, when the settings give one)."""
+    out = {k: settings[k] for k in RENDER_KEYS}
+    if settings.get("squeeze") is not None:
+        out["aperture"] = _squeezed(settings)
+    return out
+
+
+def _aperture_text(settings) -> str:
+    """The settings' aperture as the summary and the sheet's title say it."""
+    s = settings.get("squeeze")
+    return str(settings["aperture"]) + (f", squeeze {s:g}" if s is not None else "")
 
 
 #: what a command refused for its memory says to do instead
@@ -114,6 +124,8 @@ def _attributes(scene, settings, backend, source):
              P + "cocs": ",".join(f"{c:.6g}" for c in scene.cocs)}
     if settings["samples"] is not None and settings["model"] in RAY_MODELS:
         attrs[P + "samples"] = int(settings["samples"])
+    if settings.get("squeeze") is not None:
+        attrs[P + "squeeze"] = float(settings["squeeze"])
     if source:
         attrs[P + "scene"] = os.path.basename(source)
     attrs.update(camera_attributes(scene.camera))
@@ -137,7 +149,7 @@ def _write(path, image, attrs, args):
 
 def _summary(settings, backend, scene, seconds, out):
     cocs = ", ".join(f"{c:.3g}" for c in scene.cocs)
-    lines = [("model", f"{settings['model']} (aperture {settings['aperture']}, boundary {settings['boundary']}"
+    lines = [("model", f"{settings['model']} (aperture {_aperture_text(settings)}, boundary {settings['boundary']}"
                        + (f", {settings['samples']} samples" if settings["samples"] and settings["model"] in RAY_MODELS
                           else "") + ")"),
              ("backend", backend.name),

@@ -8,8 +8,8 @@ from .._version import __version__
 from ..options import RAY_MODELS, RENDER_DEFAULTS
 from ._base import CLIError
 from ._flags import (_backend_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
-                     _progress_option)
-from ._steps import _backend, _prepared, _render, _require_host_memory
+                     _progress_option, _squeeze_option)
+from ._steps import _aperture_text, _backend, _prepared, _render, _require_host_memory
 from .progress import WorkBar
 
 __all__ = ["COMPARE", "add_compare", "cmd_compare"]
@@ -32,6 +32,7 @@ def add_compare(sub):
     p.add_argument("--row", type=int, help="image row of the profiles (default: the middle)")
     p.add_argument("--aperture", metavar="A", help="aperture (default: the scene file's [defaults], else "
                                                     f"{RENDER_DEFAULTS['aperture']})")
+    _squeeze_option(p)
     _backend_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
@@ -70,7 +71,7 @@ def cmd_compare(args):
         title = os.path.basename(args.scene)
         if cam is not None:
             title += (f"  f={cam.focal_length * 1000:g}mm f/{cam.f_number:g} focus {cam.focus_distance:g}m")
-        title += f"  aperture {settings['aperture']}  backend {be.name}"
+        title += f"  aperture {_aperture_text(settings)}  backend {be.name}"
         sheet = _sheet.draw(panels, row, title=title, reference=len(panels) - 1,
                             use_matplotlib=False if args.no_matplotlib else None)
         from ..io import srgb_to_linear, write_image

@@ -9,7 +9,7 @@ from ..geometry import Box
 from ..options import MODELS, RENDER_DEFAULTS
 from ._base import PROG, CLIError
 from ._flags import (_backend_option, _forced, _nonfinite_option, _output_option, _positive_float, _positive_int,
-                     _progress_option)
+                     _progress_option, _squeeze_option)
 from ._steps import _backend, _load
 from .progress import WorkBar
 
@@ -43,6 +43,7 @@ def add_fit(sub):
     p.add_argument("--aperture", metavar="A[,B]",
                    help="aperture, or several to compare, e.g. disk,gaussian (default: the scene file's "
                         f"[defaults], else {RENDER_DEFAULTS['aperture']})")
+    _squeeze_option(p)
     _backend_option(p)
     p.add_argument("--samples", type=_positive_int, metavar="S", help="aperture samples of rpb and auto")
     p.add_argument("--max-radius", type=_positive_float, metavar="PX", help="largest radius searched")
@@ -82,7 +83,7 @@ def cmd_fit(args):
                   fit="camera" if args.camera else "radii", f_number=args.fit_f_number, backend=be,
                   samples=args.samples if args.samples is not None else sf.defaults.get("samples"),
                   boundary=sf.defaults.get("boundary", RENDER_DEFAULTS["boundary"]), max_radius=args.max_radius,
-                  progress=bar)
+                  progress=bar, squeeze=args.squeeze if args.squeeze is not None else sf.defaults.get("squeeze"))
         bar.note(f"writing {out}")
         write_fitted_scene(res, args.scene, out)
         if args.residual:
