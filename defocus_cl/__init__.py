@@ -21,13 +21,14 @@ from .geometry import Box, Point
 from .errors import BackendUnavailableError, DefocusError, DeviceMemoryError, KernelBuildError
 from .options import BOUNDARIES, MODELS
 from .planner import Plan, plan
+from .preview import coc_map, focus_map
 from .renderer import blur, execute, render
 from .scene import FileLayer, LazyLayer, Layer, Scene
 from .stream import render_to_file
 
 __all__ = ["ThinLens", "Layer", "LazyLayer", "FileLayer", "Scene", "render", "render_to_file", "blur", "plan", "Plan", "execute",
            "Backend", "available_backends", "get_backend", "register_backend", "unregister_backend", "Box", "Point",
-           "fit", "FitResult", "Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "get_aperture", "MODELS", "BOUNDARIES",
+           "fit", "FitResult", "focus_map", "coc_map", "Aperture", "Disk", "Gaussian", "Polygon", "ImageAperture", "get_aperture", "MODELS", "BOUNDARIES",
            "DefocusError", "BackendUnavailableError", "KernelBuildError", "DeviceMemoryError",
            "__version__"]
 
