@@ -1,6 +1,7 @@
 """The commands on one scene: ``demo`` (the built-in scene), ``render`` (a scene file, in memory,
 streamed or on a Dask cluster; a photo with ``--depth`` through :mod:`.rgbd`), ``plan`` (what a
-render would run, printed) and ``pack`` (a scene as one layered EXR)."""
+render would run, printed) and ``pack`` (a scene as one layered EXR).  ``render`` and ``plan``
+also write the focus map and the aperture preview (:mod:`.preview`)."""
 from __future__ import annotations
 
 import argparse
@@ -11,6 +12,7 @@ from ._flags import (_budget, _budget_option, _cluster_options, _focus_at_option
                      _nonfinite_option, _on_cluster, _output_option, _progress_option, _render_options, _settings)
 from ._steps import (_attributes, _backend, _camera_for, _check_output_flags, _Cluster, _fits_in_memory, _load,
                      _model_options, _prepared, _render, _require_host_memory, _summary, _write)
+from .preview import add_preview_options, check_preview_outputs, write_previews
 from .progress import WorkBar
 from .rgbd import add_rgbd_options, check_no_rgbd_flags, is_rgbd_file, render_rgbd
 
@@ -80,6 +82,7 @@ def add_render(sub):
     _progress_option(p)
     _cluster_options(p, "the passes of a --stream render (implies --stream)")
     _focus_at_options(p)
+    add_preview_options(p)
     add_rgbd_options(p)
     p.set_defaults(func=cmd_render)
 
@@ -93,6 +96,7 @@ def _close_file_layers(scene):
 
 
 def cmd_render(args):
+    check_preview_outputs(args)
     if getattr(args, "depth", None) is not None:
         return render_rgbd(args)
     rgbd_file = is_rgbd_file(args.scene)
@@ -107,6 +111,7 @@ def cmd_render(args):
     with WorkBar("render", force=_forced(args)) as bar:
         # streamed layers are scanned (validated, cached) as they load: the bar shows it
         scene, settings, be = _prepared(args, stream=stream, progress=bar if stream else None)
+        looks = write_previews(scene, settings, args, args.scene, bar)
         attrs = _attributes(scene, settings, be, args.scene)
         if _on_cluster(args):
             from ..distributed import render_to_file
@@ -135,6 +140,8 @@ def cmd_render(args):
             bar.note(f"writing {args.output}")
             _write(args.output, out, attrs, args)
     _summary(settings, be, scene, secs, args.output)
+    for line in looks:
+        print(line)
     return 0
 
 
@@ -149,15 +156,19 @@ def add_plan(sub):
     _budget_option(p)
     _nonfinite_option(p)
     _focus_at_options(p)
+    add_preview_options(p)
     p.set_defaults(func=cmd_plan)
 
 
 def cmd_plan(args):
     from ..planner import plan
+    check_preview_outputs(args)
     scene, settings, be = _prepared(args)
     print(plan(scene, max_device_bytes=_budget(args), backend=be, **_model_options(settings)))
     if scene.rgbd is not None:
         print(f"rgbd: {len(scene)} slices from the depth map (coc_tolerance {scene.rgbd.coc_tolerance:g} px)")
+    for line in write_previews(scene, settings, args, args.scene):
+        print(line)
     return 0
 
 

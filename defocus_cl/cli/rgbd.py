@@ -13,6 +13,7 @@ from ..rgbd import DEFAULT_COC_TOLERANCE
 from ._base import PROG, CLIError
 from ._flags import _budget, _forced, _on_cluster, _positive_float, _settings
 from ._steps import _attributes, _backend, _render, _summary, _write
+from .preview import write_previews
 from .progress import WorkBar
 
 __all__ = ["add_rgbd_options", "check_no_rgbd_flags", "is_rgbd_file", "render_rgbd"]
@@ -117,6 +118,7 @@ def render_rgbd(args):
         scene = Scene.from_depth(args.scene, args.depth, camera=cam, focus_at=focus_at, fill=not args.no_fill,
                                  split_edges=not args.whole_edge_pixels,
                                  highlights=args.highlights, progress=bar, backend=be, **kw)
+        looks = write_previews(scene, settings, args, args.scene, bar)
         attrs = _attributes(scene, settings, be, args.scene)
         attrs["defocus_cl:depth"] = os.path.basename(args.depth)
         attrs["defocus_cl:slices"] = len(scene)
@@ -126,4 +128,6 @@ def render_rgbd(args):
     _summary(settings, be, scene, secs, args.output)
     print(f"{'slices':<8} {len(scene)} (coc_tolerance {scene.rgbd.coc_tolerance:g} px, focus "
           f"{scene.camera.focus_distance:.4g} m)")
+    for line in looks:
+        print(line)
     return 0
