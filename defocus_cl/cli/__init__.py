@@ -13,6 +13,7 @@ Commands::
     defocus-cl fit     SCENE PHOTO [--region X0,Y0,X1,Y1] [--camera] [-o fitted.toml] [--residual R.exr]
     defocus-cl pack    SCENE -o layers.exr [--half]
     defocus-cl plan    SCENE [--max-device-mb MB] [render options]   (prints the plan, renders nothing)
+    render and plan also take [--focus-map FILE] [--aperture-preview FILE [--preview-coc C]]
     defocus-cl info
     defocus-cl bench   [--quick] [-o DIR] [--doc FILE]   (needs pip install 'defocus_cl[bench]')
 
@@ -28,6 +29,7 @@ Where things are:
   :mod:`.compare`, :mod:`.fit`, :mod:`.info` (info, bench); each has ``add_<name>(sub)`` and
   ``cmd_<name>(args)``;
 * :mod:`.rgbd`: the flags of a photo with a depth map (``render photo.jpg --depth d.exr``);
+* :mod:`.preview`: ``--focus-map``, ``--aperture-preview`` and ``--preview-coc`` of render and plan;
 * :mod:`.frames`: ``sweep``'s ``--focus A:B:N``, ``--frames A-B`` and its ``-o`` frame pattern;
 * :mod:`.progress`: :class:`WorkBar` and :class:`Progress` on stderr;
 * ``_flags`` (the flags several commands share), ``_steps`` (the steps they share: load,
