@@ -232,11 +232,15 @@ def focus_map(scene, *, saturate=None, legend=False, coc=None) -> np.ndarray:
         lum = rgba[..., :3] @ LUMA
     else:
         lum = _frame_pass(scene, False)[1]
-    grey = FOCUS_DIM * linear_to_srgb(np.clip(np.nan_to_num(lum), 0.0, 1.0))
-    img = focus_colours(coc, grey, s)
-    if legend:
-        img = np.concatenate([img, _legend(scene.width, s)], axis=0)
-    return srgb_to_linear(np.clip(img, 0.0, 1.0))
+    H, W = scene.shape
+    strip = _legend(W, s) if legend else np.zeros((0, W, 3))
+    img = np.empty((H + strip.shape[0], W, 3))
+    for y0 in range(0, H, BAND_ROWS):   # in bands: the colours' temporaries stay small
+        y1 = min(y0 + BAND_ROWS, H)
+        grey = FOCUS_DIM * linear_to_srgb(np.clip(np.nan_to_num(lum[y0:y1]), 0.0, 1.0))
+        img[y0:y1] = srgb_to_linear(np.clip(focus_colours(coc[y0:y1], grey, s), 0.0, 1.0))
+    img[H:] = srgb_to_linear(np.clip(strip, 0.0, 1.0))
+    return img
 
 
 def _legend(width, saturate):
