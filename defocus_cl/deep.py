@@ -461,6 +461,7 @@ def _slice_layer(deep, camera, sample, pix, point, f, clo, chi, index):
     depth = camera.depth_at_coc(rep, clip=True)
     name = f"slice{index}"
     layer = Layer(img, depth=depth, name=name) if math.isfinite(depth) else Layer(img, coc=rep, name=name)
+    layer.placed_by_depth = True  # at infinity: placed by its radius, still a depth
     return layer, max(rep - lo, hi - rep)
 
 

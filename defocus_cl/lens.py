@@ -104,6 +104,14 @@ class LensField:
         """``(c(x), (ox, oy))`` of a layer of base ``c`` at frame pixel ``(X, Y)``."""
         return float(c + self.ramp(X, Y)), tuple(float(t) for t in self.shift(X, Y))
 
+    def for_layer(self, layer):
+        """The field a layer sees: this one, or without the tilt for a layer whose ``c``
+        already holds it (``layer.tilt_in_coc``: an RGB-D slice of a tilted camera); None when
+        nothing is left."""
+        if not getattr(layer, "tilt_in_coc", False) or not self.tilted:
+            return self
+        return dataclasses.replace(self, gx=0.0, gy=0.0) if self.vignetting else None
+
     def describe(self) -> str:
         parts = []
         if self.tilted:
@@ -115,7 +123,8 @@ class LensField:
 
 def window_terms(field, origin):
     """``(ramp0, gx, gy, o0x, o0y, kv)``: in a window whose pixel ``(x, y)`` is frame pixel
-    ``origin + (x, y)``, ``ramp = ramp0 + gx x + gy y`` and ``shift = (o0x + kv x, o0y + kv y)``."""
+    ``origin + (x, y)``, ``ramp = ramp0 + gx x + gy y`` and ``shift = (o0x + kv x, o0y + kv y)``
+    (all zero for ``field=None``)."""
     X0, Y0 = origin
     if field is None:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0

@@ -295,7 +295,8 @@ def _run_pass(be, sc, ap, plan, p):
         ks = sorted(uploaded)
         cocs = [plan.cocs[k] for k in ks]
         s, w = _ray_samples([plan.reach_cocs[k] for k in ks], ap, plan.samples)
-        lens = None if plan.field is None else dict(field=window_terms(plan.field, (wx0, wy0)), support=ap.support)
+        lens = None if plan.field is None else dict(field=window_terms(plan.field, (wx0, wy0)), support=ap.support,
+                                                     ramps=[plan.ramps[k] for k in ks])
         tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
         mask = p.ray_mask
         if keep == 2:
@@ -311,20 +312,30 @@ def _field_convolved(be, img, window, region, tiling, boundary):
     """``img`` (over ``window``, frame coordinates) convolved over ``region`` with the lens
     field's varying kernel: each knot of ``tiling`` convolves the crop its tent reaches, and the
     results blend with the tents' weights (docs/design.md §8); divided per knot by its beta
-    with ``boundary="epc"``."""
+    with ``boundary="epc"``.  Pixels whose own kernel is the identity take ``img`` as it is."""
     wy0, wy1, wx0, wx1 = window
     oy0, oy1, ox0, ox1 = region
     hp = be.zeros((oy1 - oy0, ox1 - ox0))
-    for i, j, (ya, yb, xa, xb), wx, wy in tiling.cells(region):
-        fp = tiling.kernel(i, j)
+    ident = tiling.identity_mask(region)
+    for key, (ya, yb, xa, xb), weights in tiling.cells(region):
+        if ident is not None:
+            m = ident[ya - oy0:yb - oy0, xa - ox0:xb - ox0]
+            if m.all():
+                continue
+            if m.any():
+                weights = np.outer(weights[1], weights[0]) * ~m
+        fp = tiling.kernel(key)
         h = fp.half if fp.kind != "identity" else 0
         sy0, sy1, sx0, sx1 = max(ya - h, wy0), min(yb + h, wy1), max(xa - h, wx0), min(xb + h, wx1)
         crop = be.zeros((sy1 - sy0, sx1 - sx0))
         be.add(crop, img, src_at=Point(sx0 - wx0, sy0 - wy0), size=(sy1 - sy0, sx1 - sx0))
         k = _normalised(be, crop, fp, (sy1 - sy0, sx1 - sx0), boundary)
         be.add(hp, k, at=Point(xa - ox0, ya - oy0), src_at=Point(xa - sx0, ya - sy0), size=(yb - ya, xb - xa),
-               weights=(wx, wy))
+               weights=weights)
         del crop, k
+    if ident is not None:
+        be.add(hp, img, src_at=Point(ox0 - wx0, oy0 - wy0), size=(oy1 - oy0, ox1 - ox0),
+               weights=ident.astype(np.float64))
     return hp
 
 

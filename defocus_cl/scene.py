@@ -163,6 +163,13 @@ class Layer:
             self._bbox = content_box(nz.any(axis=1), nz.any(axis=0))
         return self._bbox
 
+    #: whether the layer stands for scene depth although placed by ``coc`` (an RGB-D or deep
+    #: slice): a tilted plane of focus applies to it (docs/design.md §8)
+    placed_by_depth = False
+    #: whether ``c`` already holds the tilted plane of focus's ramp (an RGB-D slice made by a
+    #: tilted camera: sliced in the tilted ``c``), so no ramp is added at render time
+    tilt_in_coc = False
+
     def coc_with(self, camera: ThinLens | None) -> float:
         if self._coc is not None:
             return self._coc
@@ -455,6 +462,8 @@ class _SliceLayer(LazyLayer):
     near share of the split depth-edge pixels at its level laid over it (``edges = (ys, xs,
     rgba)``, :mod:`defocus_cl._matte`); a level of edges alone has ``rgbd_slice=None``."""
 
+    placed_by_depth = True
+
     def __init__(self, rgbd_slice, name, *, level=None, shape=None, edges=None):
         boxes = [] if rgbd_slice is None or rgbd_slice.bbox is None else [rgbd_slice.bbox]
         if edges is not None:
@@ -524,6 +533,12 @@ class Scene:
             if tuple(lay.shape) != tuple(shape):
                 raise ValueError(f"{lay.label}: shape {tuple(lay.shape) + (4,)} differs from {layers[0].label} "
                                  f"(shape {tuple(shape) + (4,)})")
+        if camera is not None and camera.tilted:
+            for lay in layers:
+                if lay.depth is None and not lay.placed_by_depth:
+                    raise ValueError(f"{lay.label}: is placed by coc={lay._coc!r} px and has no depth, but the camera's "
+                                     f"plane of focus is tilted (focus_tilt={camera.focus_tilt!r}): a tilt needs every "
+                                     "layer's depth; give depth= or an untilted camera")
         self.camera = camera
         self.input_layers = layers
         cocs = [lay.coc_with(camera) for lay in layers]
@@ -765,6 +780,12 @@ def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
     from . import rgbd_device
     c = camera.coc_of_inverse_depth(source.inverse_depth)
+    field = camera.field(c.shape)
+    if field is not None and field.tilted:
+        # slice in the tilted c (docs/design.md §8): each slice's c then holds at its pixels, and
+        # at any one pixel the order of c is still the order of depth (the ramp is shared)
+        H, W = c.shape
+        c = c + field.ramp(np.arange(W)[None, :], np.arange(H)[:, None])
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd_device.coc_slices(c, source.coc_tolerance, backend=source.backend)   # None: on the host
     rgba, edges = source.rgba, None
@@ -782,6 +803,8 @@ def _sliced(source, camera, progress=None) -> Scene:
     layers = [_SliceLayer(slices.get(level), f"{source.name}@{level:+.4g}px", level=level, shape=c.shape,
                           edges=at_level.get(level))
               for level in sorted(set(slices) | set(at_level))]
+    for lay in layers:
+        lay.tilt_in_coc = field is not None and field.tilted
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

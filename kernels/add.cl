@@ -22,17 +22,20 @@ __kernel void add(__global float4 *a, const int a_pitch, const int a_x0, const i
     a[d] = v;
 }
 
-/* a[dst] = a[dst] + wx[i] * wy[j] * b[src], alpha clamped likewise: the lens field's blend of
- * tile kernels (docs/design.md §8), wx and wy the region's separable weights (w and h floats). */
+/* a[dst] = a[dst] + wt * b[src], alpha clamped likewise: the lens field's blend of tile
+ * kernels (docs/design.md §8).  wt = wx[i] * wy[j], the region's separable weights (w and h
+ * floats), or with plane != 0 wt = wx[j * w + i], a w x h plane (wy not read). */
 __kernel void add_weighted(__global float4 *a, const int a_pitch, const int a_x0, const int a_y0,
                            __global const float4 *b, const int b_pitch, const int b_x0, const int b_y0,
-                           const int w, const int h, __global const float *wx, __global const float *wy)
+                           const int w, const int h, __global const float *wx, __global const float *wy,
+                           const int plane)
 {
     const int i = get_global_id(0), j = get_global_id(1);
     if (i >= w || j >= h)
         return;
     const size_t d = (size_t)(a_y0 + j) * a_pitch + a_x0 + i;
-    float4 v = a[d] + (wx[i] * wy[j]) * b[(size_t)(b_y0 + j) * b_pitch + b_x0 + i];
+    const float wt = plane ? wx[(size_t)j * w + i] : wx[i] * wy[j];
+    float4 v = a[d] + wt * b[(size_t)(b_y0 + j) * b_pitch + b_x0 + i];
     v.w = clamp(v.w, 0.0f, 1.0f);
     a[d] = v;
 }

@@ -396,7 +396,8 @@ inline float4 tap1(__global const float4 *img, const int H, const int W, const i
  * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
  * renormalised per pixel by the weights that pass.  The taps differ from pixel to pixel, so
  * each of a work-item's 4 pixels runs its own loop: same tiles, mask and launch shape as
- * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii. */
+ * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
+ * n_layers factors on the ramp (1, or 0 for a layer whose radius holds the tilt already). */
 __kernel void rpb_gather_field(__global float4 *out,
                                __global const int *tiles,
                                const int n_tiles,
@@ -446,7 +447,7 @@ __kernel void rpb_gather_field(__global float4 *out,
                 blk_w += w;
                 float T = w;
                 for (int k = 0; k < n_layers; ++k) {
-                    const float c = cocs[k] + ramp;
+                    const float c = cocs[k] + cocs[n_layers + k] * ramp;
                     const float offx = c * sp.x, offy = c * sp.y;
                     const float fx = floor(offx), fy = floor(offy);
                     const float4 v = tap1(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,

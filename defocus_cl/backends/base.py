@@ -106,13 +106,14 @@ class Backend(abc.ABC):
     def add(self, a, b, *, at=Point(0, 0), src_at=Point(0, 0), size=None, weights=None):
         """``a += b`` on a region (``at``, ``src_at`` and ``size`` as in :meth:`composite`),
         alpha clamped to ``[0, 1]`` (MCB's sum of components passes 1 at edges).  ``weights``:
-        ``(wx, wy)``, host arrays of the region's width and height: ``a += wx[i] wy[j] b``
-        (the lens field's blend of tile kernels, docs/design.md §8).  Returns ``a``."""
+        ``(wx, wy)``, host arrays of the region's width and height: ``a += wx[i] wy[j] b``, or
+        a host ``(h, w)`` plane of weights (the lens field's blend of tile kernels,
+        docs/design.md §8).  Returns ``a``."""
 
     @abc.abstractmethod
     def rpb(self, layers: Sequence, cocs: Sequence[float], samples: np.ndarray, weights: np.ndarray,
             *, out=None, tiles=None, tile_size: int = 16, offset=Point(0, 0), mask=None, boundary="zero",
-            front=None, back=None, field=None, support=1.0):
+            front=None, back=None, field=None, support=1.0, ramps=None):
         """Ray gather (docs/design.md, "rpb") over ``layers`` front to back for aperture points ``samples``
         (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
@@ -145,7 +146,8 @@ class Backend(abc.ABC):
         o0x, o0y, kv)`` (:func:`defocus_cl.lens.window_terms`; docs/design.md §8): layer pixel
         ``(x, y)``'s rays cross layer ``k`` at ``c_k + ramp0 + gx x + gy y`` and take only the
         samples within ``support`` of ``support * (o0x + kv x, o0y + kv y)``, renormalised per
-        pixel.  Not with ``front``/``back``."""
+        pixel.  ``ramps``: per layer, the factor on the ramp (1 by default; 0 for a layer whose
+        ``c`` holds the tilt already).  Not with ``front``/``back``."""
 
     @abc.abstractmethod
     def describe(self) -> str:

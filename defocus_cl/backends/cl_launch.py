@@ -121,7 +121,7 @@ ADD = Launcher("add.cl", "add", (
     *REGION), local=(16, 8))
 ADD_WEIGHTED = Launcher("add.cl", "add_weighted", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
-    *REGION, ("wx", BUFFER), ("wy", BUFFER)), local=(16, 8))
+    *REGION, ("wx", BUFFER), ("wy", BUFFER), ("plane", I32)), local=(16, 8))
 UNDER = Launcher("under.cl", "under", (("acc", BUFFER), ("layer", BUFFER), ("n", I32)))
 EPC_DIVIDE = Launcher("epc_divide.cl", "epc_divide", (("out", BUFFER), ("hp", BUFFER), ("beta", BUFFER),
                                                       ("n", I32)))

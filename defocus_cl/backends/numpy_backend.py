@@ -90,62 +90,79 @@ def _bilinear_shift(pad, p, H, W, dx, dy):
     return (1.0 - fy) * ((1.0 - fx) * a + fx * b) + fy * ((1.0 - fx) * c + fx * d)
 
 
-def _bilinear_field(pad, p, dx, dy):
-    """Values at ``x + (dx[x], dy[x])`` (per-pixel shifts, ``(H, W)`` arrays) of the image in
-    ``pad`` with a margin ``p`` (the lens field's taps: docs/design.md §8)."""
-    H, W = dx.shape
+def _bilinear_points(flat, Wp, p, X, Y, dx, dy):
+    """Bilinear values at ``(X + dx, Y + dy)`` (``X, Y`` integer pixel arrays, ``dx, dy`` real
+    shifts broadcast with them) of an image stored row-major in ``flat`` with width ``Wp`` and
+    a margin ``p`` (the lens field's taps: docs/design.md §8)."""
     fx, fy = np.floor(dx), np.floor(dy)
-    ix = (np.arange(W)[None, :] + p + fx).astype(np.intp)
-    iy = (np.arange(H)[:, None] + p + fy).astype(np.intp)
+    i0 = ((Y + p + fy) * Wp + (X + p + fx)).astype(np.intp)
     tx, ty = (dx - fx)[..., None], (dy - fy)[..., None]
-    a, b = pad[iy, ix], pad[iy, ix + 1]
-    c, d = pad[iy + 1, ix], pad[iy + 1, ix + 1]
-    return (1.0 - ty) * ((1.0 - tx) * a + tx * b) + ty * ((1.0 - tx) * c + tx * d)
+    top = flat[i0] * (1.0 - tx) + flat[i0 + 1] * tx
+    bot = flat[i0 + Wp] * (1.0 - tx) + flat[i0 + Wp + 1] * tx
+    return top * (1.0 - ty) + bot * ty
 
 
-def field_reach(cocs, samples, field, shape):
+def field_reach(cocs, samples, field, shape, ramps=None):
     """Largest ``|c_k(x) s|`` of a ray over a window of ``shape`` under the lens field's terms
-    ``field`` (:func:`defocus_cl.lens.window_terms`)."""
+    ``field`` (:func:`defocus_cl.lens.window_terms`; ``ramps`` as in :meth:`Backend.rpb`)."""
     far = float(np.max(np.hypot(samples[:, 0], samples[:, 1]))) if len(samples) else 0.0
     ramp0, gx, gy = field[:3]
     H, W = shape
-    ramps = [ramp0 + gx * x + gy * y for x in (0, W - 1) for y in (0, H - 1)]
-    return max(abs(c + r) for c in cocs for r in ramps) * far
+    ramps = [1.0] * len(cocs) if ramps is None else ramps
+    at = [ramp0 + gx * x + gy * y for x in (0, W - 1) for y in (0, H - 1)]
+    return max(abs(c + f * r) for c, f in zip(cocs, ramps) for r in at) * far
 
 
-def ray_gather_field(layers, cocs, samples, weights, field, support, boundary="zero"):
+def ray_gather_field(layers, cocs, samples, weights, field, support, boundary="zero", ramps=None, pixels=None):
     """The reference ray gather under a lens field (docs/design.md §8), float64: output pixel
     ``x`` takes the rays ``x + c_k(x) s`` with ``c_k(x) = c_k + ramp(x)`` and only the samples
     with ``|s - support * shift(x)| <= support``, renormalised per pixel by their weights.
     ``field = (ramp0, gx, gy, o0x, o0y, kv)`` in the layers' window coordinates
-    (:func:`defocus_cl.lens.window_terms`)."""
+    (:func:`defocus_cl.lens.window_terms`); ``ramps``: per layer, the factor on the ramp.
+    ``pixels``: ``(ys, xs)`` of the pixels wanted (default all); returns their ``(n, 4)``
+    values, or the ``(H, W, 4)`` image without ``pixels``."""
     check_boundary(boundary)
     H, W, _ = layers[0].shape
+    ramps = [1.0] * len(cocs) if ramps is None else list(ramps)
     ramp0, gx, gy, o0x, o0y, kv = field
-    X, Y = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    if pixels is None:
+        Y, X = (a.ravel() for a in np.mgrid[:H, :W])
+    else:
+        Y, X = (np.asarray(a, np.intp) for a in pixels)
     ramp = ramp0 + gx * X + gy * Y
     vx, vy = support * (o0x + kv * X), support * (o0y + kv * Y)
-    p = int(math.ceil(field_reach(cocs, samples, field, (H, W)))) + 2
+    p = int(math.ceil(field_reach(cocs, samples, field, (H, W), ramps))) + 2
     mode = "edge" if boundary == "epc" else "constant"
-    pads = [np.pad(l, ((p, p), (p, p), (0, 0)), mode=mode) for l in layers]
-    cs = [c + ramp for c in cocs]
-    acc = np.zeros((H, W, 4))
-    wsum = np.zeros((H, W))
-    for (sx, sy), w in zip(samples.tolist(), weights.tolist()):
-        g = np.full((H, W), w)
+    flats = [np.pad(l, ((p, p), (p, p), (0, 0)), mode=mode).reshape(-1, l.shape[2]) for l in layers]
+    Wp = W + 2 * p
+    cs = [c + f * ramp for c, f in zip(cocs, ramps)]
+    acc = np.zeros((X.size, 4))
+    wsum = np.zeros(X.size)
+    chunk = max(1, (1 << 20) // max(X.size, 1))  # samples at a time: a few MB of taps
+    for s0 in range(0, len(weights), chunk):
+        sx, sy = samples[s0:s0 + chunk, 0, None], samples[s0:s0 + chunk, 1, None]
+        g = np.broadcast_to(weights[s0:s0 + chunk, None], (sx.shape[0], X.size)).copy()
         if kv != 0.0:
             g[(sx - vx) ** 2 + (sy - vy) ** 2 > support * support] = 0.0
-        wsum += g
-        T = g.copy()
+        wsum += g.sum(axis=0)
+        T = g
         for k in range(len(layers)):
-            v = _bilinear_field(pads[k], p, cs[k] * sx, cs[k] * sy)
-            acc += T[..., None] * v
-            T *= 1.0 - v[..., 3]
+            v = _bilinear_points(flats[k], Wp, p, X, Y, cs[k] * sx, cs[k] * sy)
+            acc += np.einsum("sn,snc->nc", T, v)
+            T = T * (1.0 - v[..., 3])
             if not T.any():
                 break
-    out = acc / np.where(wsum > 0, wsum, 1.0)[..., None]
-    np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
-    return out
+    out = acc / np.where(wsum > 0, wsum, 1.0)[:, None]
+    np.clip(out[:, 3], 0.0, 1.0, out=out[:, 3])
+    return out if pixels is not None else out.reshape(H, W, 4)
+
+
+def _weight_plane(weights):
+    """``add(weights=)`` as a plane: ``(wx, wy)`` -> ``outer(wy, wx)``; a plane as it is."""
+    if isinstance(weights, tuple):
+        wx, wy = (np.asarray(t, np.float64) for t in weights)
+        return wy[:, None] * wx[None, :]
+    return np.asarray(weights, np.float64)
 
 
 def _coverage_ratio(sampled, exact):
@@ -272,13 +289,13 @@ class NumpyBackend(Backend):
         if weights is None:
             region += b[sy:sy + h, sx:sx + w]
         else:
-            wx, wy = (np.asarray(t, np.float64) for t in weights)
-            region += (wy[:, None] * wx[None, :])[..., None] * b[sy:sy + h, sx:sx + w]
+            wts = _weight_plane(weights)
+            region += wts[..., None] * b[sy:sy + h, sx:sx + w]
         np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
-            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0):
+            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0, ramps=None):
         check_front(front, back, layers, cocs, check_boundary(boundary), mask)
         check_field(field, front)
         samples = np.asarray(samples, np.float64)
@@ -290,10 +307,20 @@ class NumpyBackend(Backend):
         oh, ow = out.shape[:2]
         if tiles is None:
             tiles = [(x, y) for y in range(0, oh, tile_size) for x in range(0, ow, tile_size)]
-        if field is None:
-            reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
-        else:
-            reach = field_reach(cocs, samples, field, (H, W))
+        if field is not None:  # per-pixel rays: gather the wanted pixels of the window at once
+            want = np.zeros((oh, ow), bool)
+            for (x, y) in tiles:
+                want[y:y + tile_size, x:x + tile_size] = True
+            if mask is not None:
+                want &= mask != 0
+            ys, xs = np.nonzero(want)
+            inside = (ys + oy >= 0) & (ys + oy < H) & (xs + ox >= 0) & (xs + ox < W)
+            ys, xs = ys[inside], xs[inside]
+            if ys.size:
+                out[ys, xs] = ray_gather_field(layers, list(cocs), samples, weights, field, support, boundary,
+                                               ramps, pixels=(ys + oy, xs + ox))
+            return out
+        reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
         halo = int(math.ceil(reach)) + 2
         # merge tiles of one tile row into runs: fewer, larger gathers
         rows = {}
@@ -322,13 +349,8 @@ class NumpyBackend(Backend):
                 if back is not None:  # the estimator choices, in layer-window coordinates of the crop
                     md = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
                     md[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0] = mask[y0:y1, x0:x1]
-                if field is None:
-                    r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)
-                else:  # the field's terms moved to the crop's origin
-                    f0, fgx, fgy, fox, foy, fkv = field
-                    terms = (f0 + fgx * cx0 + fgy * cy0, fgx, fgy, fox + fkv * cx0, foy + fkv * cy0, fkv)
-                    r = ray_gather_field(crop, list(cocs), samples, weights, terms, support, boundary)
-                r = r[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
+                r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)[
+                    ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0]
                 if mask is None:
                     out[y0:y1, x0:x1] = r
                 else:

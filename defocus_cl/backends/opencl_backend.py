@@ -224,9 +224,11 @@ class OpenCLBackend(Backend):
         if weights is None:
             K.ADD(self.rt, (w, h), a.data, a.shape[1], ax, ay, b.data, b.shape[1], sx, sy, w, h)
         else:
-            wx, wy = (self.mem.to_device(np.ascontiguousarray(t, dtype=np.float32)) for t in weights)
+            plane = not isinstance(weights, tuple)
+            wx, wy = (weights, np.ones(1)) if plane else weights
+            wx, wy = (self.mem.to_device(np.ascontiguousarray(t, dtype=np.float32)) for t in (wx, wy))
             K.ADD_WEIGHTED(self.rt, (w, h), a.data, a.shape[1], ax, ay, b.data, b.shape[1], sx, sy, w, h,
-                           wx.data, wy.data)
+                           wx.data, wy.data, int(plane))
         return a
 
     def count_nonfinite(self, img) -> int:
@@ -260,7 +262,7 @@ class OpenCLBackend(Backend):
         return self.download(packed)
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
-            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0):
+            mask=None, boundary="zero", front=None, back=None, field=None, support=1.0, ramps=None):
         import pyopencl as cl
         H, W = layers[0].shape[:2]
         check_front(front, back, layers, cocs, check_boundary(boundary), mask)
@@ -290,7 +292,7 @@ class OpenCLBackend(Backend):
         weights = np.asarray(weights, np.float64)
         if field is not None:
             return self._rpb_field(out, tiles, ts, stack, samples, weights, cocs, H, W, ow, oh, ox, oy, mask,
-                                   boundary, field, support)
+                                   boundary, field, support, [1.0] * L if ramps is None else ramps)
         off = samples[:, None, :] * np.asarray(cocs, np.float64)[None, :, None]  # (S, L, 2) in float64
         ioff = np.floor(off)
         taps = np.concatenate([ioff, off - ioff], axis=2).astype(np.float32)  # (ox, oy, fx, fy)
@@ -326,11 +328,11 @@ class OpenCLBackend(Backend):
         return out
 
     def _rpb_field(self, out, tiles, ts, stack, samples, weights, cocs, H, W, ow, oh, ox, oy, mask, boundary,
-                   field, support):
+                   field, support, ramps):
         """:meth:`rpb` under a lens field: ``rpb_gather_field`` (per-pixel c and aperture)."""
         pts = self.mem.to_device(np.ascontiguousarray(samples, dtype=np.float32))
         w_d = self.mem.to_device(np.ascontiguousarray(weights, dtype=np.float32))
-        c_d = self.mem.to_device(np.asarray(cocs, np.float32))
+        c_d = self.mem.to_device(np.concatenate([np.asarray(cocs, np.float32), np.asarray(ramps, np.float32)]))
         in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")

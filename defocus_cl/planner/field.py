@@ -30,6 +30,11 @@ __all__ = ["FIELD_TOLERANCE", "Tiling", "tiling", "kernel_at"]
 FIELD_TOLERANCE = 2e-3
 #: no finer grid than this (pixels between knots)
 MIN_SPACING = 4
+#: a tilt's levels are blended in blocks of this many pixels (each block needs the few radii
+#: its pixels span, not all of the layer's)
+LEVEL_BLOCK = 64
+#: no two levels closer than this (pixels of radius)
+MIN_LEVEL_STEP = 1e-3
 
 
 def kernel_at(field: LensField, ap: Aperture, model: str, c: float, X: float, Y: float) -> Footprint:
@@ -71,6 +76,9 @@ class Tiling:
     xs: np.ndarray
     ys: np.ndarray
     bound: float
+    #: a tilt alone: the radii the kernel is interpolated between (in ``c``, not in position);
+    #: None: the knot grid ``xs`` x ``ys``
+    levels: np.ndarray | None = None
     _kernels: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -80,28 +88,100 @@ class Tiling:
 
     @property
     def constant(self) -> bool:
+        if self.levels is not None:
+            return self.levels.size == 1
         return self.xs.size == 1 and self.ys.size == 1
 
     def describe(self) -> str:
+        if self.levels is not None:
+            return (f"lens field: {self.levels.size} radii from {self.levels[0]:+.3f} to {self.levels[-1]:+.3f} px "
+                    f"in {LEVEL_BLOCK} px blocks, kernel L1 error <= {self.bound:.2g}")
         sx, sy = self.spacing
         return (f"lens field: {self.xs.size}x{self.ys.size} knots ({sx:.1f} x {sy:.1f} px apart), "
                 f"kernel L1 error <= {self.bound:.2g}")
 
-    def kernel(self, i: int, j: int) -> Footprint:
-        """Knot ``(i, j)``'s exact kernel (made once)."""
-        fp = self._kernels.get((i, j))
+    def kernel(self, key) -> Footprint:
+        """The exact kernel of a cell's ``key`` (made once): knot ``(i, j)``'s, or level ``j``'s."""
+        fp = self._kernels.get(key)
         if fp is None:
-            fp = kernel_at(self.field, self.ap, self.model, self.coc, float(self.xs[i]), float(self.ys[j]))
-            self._kernels[(i, j)] = fp
+            if self.levels is not None:
+                fp = footprint_for(self.ap, self.model, float(self.levels[key]))
+            else:
+                i, j = key
+                fp = kernel_at(self.field, self.ap, self.model, self.coc, float(self.xs[i]), float(self.ys[j]))
+            self._kernels[key] = fp
         return fp
 
-    def cells(self, region):
-        """Per knot whose blend weight reaches ``region = (y0, y1, x0, x1)``: ``(i, j, box, wx,
-        wy)``, the pixels it reaches and its separable tent weights over them."""
+    @property
+    def identity_radius(self) -> float:
+        """The largest ``|c|`` whose kernel is the identity (the disk's 1/2; 0 for a ray
+        kernel), to 1e-6: pixels whose ``c(x)`` lies within it take the layer as it is."""
+        r = self._kernels.get("identity")
+        if r is None:
+            lo, hi = 0.0, 1.0
+            if footprint_for(self.ap, self.model, 1e-9).kind != "identity":
+                hi = 0.0
+            elif footprint_for(self.ap, self.model, hi).kind == "identity":
+                lo = hi
+            while hi - lo > 1e-6:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if footprint_for(self.ap, self.model, mid).kind == "identity" else (lo, mid)
+            r = self._kernels["identity"] = lo
+        return r
+
+    def identity_mask(self, region):
+        """Bool over ``region``: the pixels whose exact kernel is the identity (in focus to
+        within the aperture's half pixel), or None when there are none.  The blend would mix
+        them with their knots' kernels; they take the layer as it is instead, so a surface in
+        the tilted plane of focus stays sharp."""
+        r = self.identity_radius
+        if r <= 0.0 or not self.field.tilted or self.levels is not None:  # levels hold it exactly
+            return None
         y0, y1, x0, x1 = region
+        lo, hi = self.field.coc_range(self.coc, region)
+        if lo > r or hi < -r:
+            return None
+        X, Y = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+        m = np.abs(self.coc + self.field.ramp(X, Y)) <= r
+        return m if m.any() else None
+
+    def cells(self, region):
+        """Per kernel whose blend weight reaches ``region = (y0, y1, x0, x1)``: ``(key, box,
+        weights)``, the pixels it reaches and its weights there: a knot's separable tents
+        ``(wx, wy)``, or a level's hat in ``c(x)`` over one block, an ``(h, w)`` plane."""
+        y0, y1, x0, x1 = region
+        if self.levels is not None:
+            yield from self._level_cells(region)
+            return
         for j, wy, ya, yb in _axis(self.ys, y0, y1):
             for i, wx, xa, xb in _axis(self.xs, x0, x1):
-                yield i, j, (ya, yb, xa, xb), wx, wy
+                yield (i, j), (ya, yb, xa, xb), (wx, wy)
+
+    def _level_cells(self, region):
+        y0, y1, x0, x1 = region
+        L = self.levels
+        B = LEVEL_BLOCK
+        for by in range((y0 // B) * B, y1, B):
+            for bx in range((x0 // B) * B, x1, B):
+                box = (max(by, y0), min(by + B, y1), max(bx, x0), min(bx + B, x1))
+                if box[0] >= box[1] or box[2] >= box[3]:
+                    continue
+                X, Y = np.meshgrid(np.arange(box[2], box[3], dtype=np.float64),
+                                   np.arange(box[0], box[1], dtype=np.float64))
+                c = np.clip(self.coc + self.field.ramp(X, Y), L[0], L[-1])
+                if L.size == 1:
+                    yield 0, box, np.ones(c.shape)
+                    continue
+                k = np.clip(np.searchsorted(L, c, side="right") - 1, 0, L.size - 2)
+                t = (c - L[k]) / (L[k + 1] - L[k])
+                for j in range(int(k.min()), int(k.max()) + 2):
+                    w = np.where(k == j, 1.0 - t, 0.0) + np.where(k == j - 1, t, 0.0)
+                    ys, xs = np.nonzero(w > 0)
+                    if ys.size == 0:
+                        continue
+                    sub = (box[0] + int(ys.min()), box[0] + int(ys.max()) + 1,
+                           box[2] + int(xs.min()), box[2] + int(xs.max()) + 1)
+                    yield j, sub, w[sub[0] - box[0]:sub[1] - box[0], sub[2] - box[2]:sub[3] - box[2]]
 
 
 def _axis(knots, lo, hi):
@@ -145,6 +225,8 @@ def tiling(field: LensField, ap: Aperture, model: str, c: float, box, tolerance=
     the box's corners stays within ``tolerance``."""
     H, W = field.shape
     y0, y1, x0, x1 = box
+    if field.tilted and not field.vignetting:
+        return _levels(field, ap, model, c, box, tolerance)
     probes = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]
 
     def worst(T):
@@ -160,3 +242,43 @@ def tiling(field: LensField, ap: Aperture, model: str, c: float, box, tolerance=
         T /= 2.0
         err = worst(T)
     return Tiling(field, ap, model, c, _knots(W, T), _knots(H, T), err)
+
+
+def _levels(field, ap, model, c, box, tolerance):
+    """A tilt alone: the kernel depends on ``c(x)`` only, so it is interpolated in ``c`` between
+    levels over the range the box spans, each interval halved until the blend of its ends is
+    within ``tolerance`` of the exact kernel at its middle; the identity's radius is a level on
+    each side, so every pixel within half a pixel of focus is exact."""
+    lo, hi = field.coc_range(c, box)
+    probe = Tiling(field, ap, model, c, np.zeros(1), np.zeros(1), 0.0)
+    r = probe.identity_radius
+    pts = {lo, hi}
+    for e in (-r, r):
+        if lo < e < hi:
+            pts.add(e)
+    todo = sorted(pts)
+    out, worst = [todo[0]], 0.0
+    stack = [(a, b) for a, b in zip(todo[:-1], todo[1:])][::-1]
+
+    def fp(v):
+        return footprint_for(ap, model, v).weights
+    while stack:
+        a, b = stack.pop()
+        err = _l1(0.5 * _pad_to(fp(a), fp(b)) + 0.5 * _pad_to(fp(b), fp(a)), fp(0.5 * (a + b)))
+        if err > tolerance and b - a > 2 * MIN_LEVEL_STEP:
+            m = 0.5 * (a + b)
+            stack.extend([(m, b), (a, m)])
+            continue
+        worst = max(worst, err)
+        out.append(b)
+    levels = np.unique(np.asarray(out))
+    return Tiling(field, ap, model, c, np.zeros(1), np.zeros(1), worst, levels)
+
+
+def _pad_to(a, b):
+    """``a`` padded with zeros to the larger of the two sides."""
+    h = max(a.shape[0], b.shape[0]) // 2
+    ha = a.shape[0] // 2
+    out = np.zeros((2 * h + 1,) * 2)
+    out[h - ha:h + ha + 1, h - ha:h + ha + 1] = a
+    return out

@@ -163,10 +163,15 @@ class Plan:
     field: object = None
     #: per layer, the signed ``c(x)`` of largest magnitude over its work (``cocs`` without a field)
     reach_cocs: list = None
+    #: per layer, 1.0 where the field's tilt ramp is added to its ``c``, 0.0 where its ``c``
+    #: holds it already (an RGB-D slice of a tilted camera) or there is no tilt
+    ramps: list = None
 
     def __post_init__(self):
         if self.reach_cocs is None:
             self.reach_cocs = list(self.cocs)
+        if self.ramps is None:
+            self.ramps = [0.0] * len(self.cocs)
 
     def shortcut(self, p: "Pass") -> int:
         """Convolutions the rays of pass ``p`` use: 0, 1 (the front's) or 2 (front and back).
@@ -413,13 +418,16 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     frame = (0, H, 0, W)
     field = sc.camera.field(sc.shape) if sc.camera is not None else None
     cocs = sc.cocs
+    fields = [None if field is None else field.for_layer(l) for l in sc.layers]
     if model == "convolve":
+        fields = [fields[0] if all(f == fields[0] for f in fields) else field]
         sc = sc.flattened()
         cocs = sc.cocs
     base = list(cocs)
     bboxes = [l.content_bbox() for l in sc.layers] if optimise else [frame] * len(cocs)
     if field is not None:  # plan by the c(x) that reaches farthest over each layer's work
-        cocs = [_envelope(field, ap, c, b if b is not None else frame, frame) for c, b in zip(base, bboxes)]
+        cocs = [c if f is None else _envelope(f, ap, c, b if b is not None else frame, frame)
+                for c, b, f in zip(base, bboxes, fields)]
         sc = _Envelope(sc, cocs)
     if optimise:
         culled = [False] * len(cocs) if model == "mcb" else [_culled(k, bboxes, cocs, sc, ap) for k in range(len(cocs))]
@@ -466,9 +474,11 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
         if field is not None and model != "rpb":
             for op in p.ops:
                 if op.op in ("convolve", "composite") or (model == "mcb" and op.region is not None):
+                    if fields[op.layer] is None:
+                        continue
                     if op.layer not in tilings:  # one grid per layer, whatever the pass
                         box = bboxes[op.layer] if bboxes[op.layer] is not None else frame
-                        tilings[op.layer] = field_tiling(field, ap, model, base[op.layer],
+                        tilings[op.layer] = field_tiling(fields[op.layer], ap, model, base[op.layer],
                                                          _dilate(box, op.reach, frame))
                     if op.op == "composite" and _identity_everywhere(tilings[op.layer]):
                         continue  # within half a pixel of focus over all its work: exact as it is
@@ -478,7 +488,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
         _label_pass(p, sc, ap, model, boundary, optimise, n_samples)
         _choose_engines(p, sc, ap, model, be, engine, shortcut)
     return Plan((H, W), model, ap, boundary, n_samples, be.name, passes,
-                budget, base, [l.name for l in sc.layers], *shortcut, field=field, reach_cocs=list(cocs))
+                budget, base, [l.name for l in sc.layers], *shortcut, field=field, reach_cocs=list(cocs),
+                ramps=[float(f is not None and f.tilted) for f in fields])
 
 
 class _Envelope:
@@ -503,4 +514,6 @@ def _envelope(field, ap, c, box, frame):
 
 
 def _identity_everywhere(t) -> bool:
-    return all(t.kernel(i, j).kind == "identity" for i in range(t.xs.size) for j in range(t.ys.size))
+    keys = range(t.levels.size) if t.levels is not None else [(i, j) for i in range(t.xs.size)
+                                                                for j in range(t.ys.size)]
+    return all(t.kernel(k).kind == "identity" for k in keys)
