@@ -155,6 +155,15 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
         with scenario(f"auto-samples-beyond-constant:{boundary}"):
             dc.render(small, model="auto", boundary=boundary, samples=samples, backend=be)
             dc.render(pair, model="auto", boundary=boundary, samples=samples, backend=be)
+    # the lens field (docs/design.md §8): rays per pixel (rpb_gather_field), tiles blended (add_weighted)
+    cam = dc.ThinLens(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=6e-5,
+                      focus_tilt=(20.0, -30.0), vignetting=0.8)
+    lensed = dc.Scene([dc.Layer(np.ascontiguousarray(l.rgba), depth=d) for l, d in zip(_layers(24, 32), (1.6, 3.5))],
+                      camera=cam)
+    for boundary in boundaries:
+        for model in ("rpb", "auto", "coombs"):
+            with scenario(f"lens-field:{model}:{boundary}"):
+                dc.render(lensed, model=model, boundary=boundary, backend=be, samples=64)
     # dc.blur: channels 1/3/4, full mode, all path kinds (identity, direct, spans, separable)
     img = np.random.default_rng(1).random((48, 64, 4))
     for kind, ap in aps.items():

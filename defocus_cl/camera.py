@@ -90,13 +90,14 @@ class ThinLens:
         object.__setattr__(self, "vignetting", v)
 
     @classmethod
-    def from_sensor_width(cls, *, focal_length, f_number, focus_distance, sensor_width, image_width):
-        """Camera whose pixel pitch is ``sensor_width / image_width``."""
+    def from_sensor_width(cls, *, focal_length, f_number, focus_distance, sensor_width, image_width, **lens):
+        """Camera whose pixel pitch is ``sensor_width / image_width`` (``lens``: ``focus_tilt``,
+        ``vignetting``)."""
         sw = finite_positive("sensor_width", sensor_width)
         if isinstance(image_width, bool) or not isinstance(image_width, (int, np.integer)) or image_width <= 0:
             raise ValueError(f"image_width must be a positive integer, got {image_width!r}")
         return cls(focal_length=focal_length, f_number=f_number,
-                   focus_distance=focus_distance, pixel_pitch=sw / int(image_width))
+                   focus_distance=focus_distance, pixel_pitch=sw / int(image_width), **lens)
 
     # -- derived quantities -------------------------------------------------
     @property
@@ -120,6 +121,13 @@ class ThinLens:
 
     def with_f_number(self, f_number) -> "ThinLens":
         return dataclasses.replace(self, f_number=f_number)
+
+    def with_lens(self, **lens) -> "ThinLens":
+        """The same camera with ``focus_tilt`` and/or ``vignetting`` changed."""
+        unknown = set(lens) - {"focus_tilt", "vignetting"}
+        if unknown:
+            raise TypeError(f"with_lens() takes focus_tilt and vignetting, got {sorted(unknown)}")
+        return dataclasses.replace(self, **lens)
 
     @property
     def tilted(self) -> bool:

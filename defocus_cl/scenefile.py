@@ -74,7 +74,7 @@ __all__ = ["SceneFile", "SceneFileError", "load_scene", "is_rgbd", "scene_size",
 
 TOP_KEYS = ("camera", "defaults", "layers", "deep", "rgbd")
 DEEP_KEYS = ("image", "coc_tolerance", "invalid_z", "z_scale")
-CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width")
+CAMERA_KEYS = ("focal_length", "f_number", "focus_distance", "pixel_pitch", "sensor_width", "focus_tilt", "vignetting")
 #: ``[[camera.keys]]``: the frame and the values keyed per frame (interpolated in their inverse)
 CAMERA_KEY_KEYS = ("frame", "focus_distance", "f_number")
 LAYER_KEYS = ("name", "image", "depth", "coc", "alpha", "colorspace", "subimage", "nonfinite")
@@ -192,7 +192,15 @@ def _camera(path, raw, image_width):
     for key in ("focal_length", "f_number", "focus_distance"):
         if key not in raw:
             raise SceneFileError(f"{path}: {where} is missing {key}")
-    vals = {k: _number(path, where, k, raw[k], positive=True) for k in raw}
+    lens = {}
+    if "focus_tilt" in raw:
+        t = raw["focus_tilt"]
+        if not isinstance(t, list) or len(t) != 2:
+            raise SceneFileError(f"{path}: {where} focus_tilt must be two angles [tx, ty] in degrees, got {t!r}")
+        lens["focus_tilt"] = tuple(_number(path, where, f"focus_tilt[{i}]", v) for i, v in enumerate(t))
+    if "vignetting" in raw:
+        lens["vignetting"] = _number(path, where, "vignetting", raw["vignetting"])
+    vals = {k: _number(path, where, k, raw[k], positive=True) for k in raw if k not in ("focus_tilt", "vignetting")}
     if vals["focal_length"] >= 1.0:
         raise SceneFileError(f"{path}: {where} focal_length is in metres (50 mm is 0.05), got {raw['focal_length']!r}")
     if ("pixel_pitch" in vals) == ("sensor_width" in vals):
@@ -202,10 +210,10 @@ def _camera(path, raw, image_width):
     try:
         if "pixel_pitch" in vals:
             return ThinLens(focal_length=vals["focal_length"], f_number=vals["f_number"],
-                            focus_distance=vals["focus_distance"], pixel_pitch=vals["pixel_pitch"])
+                            focus_distance=vals["focus_distance"], pixel_pitch=vals["pixel_pitch"], **lens)
         return ThinLens.from_sensor_width(focal_length=vals["focal_length"], f_number=vals["f_number"],
                                           focus_distance=vals["focus_distance"],
-                                          sensor_width=vals["sensor_width"], image_width=image_width)
+                                          sensor_width=vals["sensor_width"], image_width=image_width, **lens)
     except ValueError as exc:
         raise SceneFileError(f"{path}: {where} {exc}") from None
 

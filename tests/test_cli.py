@@ -551,3 +551,49 @@ def test_squeeze_from_the_scene_file_and_the_command_line_over_it(tmp_path, caps
     assert dio.read_header(tmp_path / "l.exr")["defocus_cl:default_squeeze"] == 0.5
     rc, _, err = run(["render", tmp_path / "light.toml", "-o", out, "--aperture", "gaussian", *NP], capsys)
     _one_line_error(rc, err, "aperture 'gaussian' takes no squeeze")
+
+
+def test_focus_tilt_and_vignetting_flags_and_camera_keys(tmp_path, capsys):
+    """``--focus-tilt TX,TY`` and ``--vignetting V`` change the scene's camera as the API's
+    ``ThinLens(focus_tilt=, vignetting=)`` does; the ``[camera]`` keys ``focus_tilt = [tx, ty]``
+    and ``vignetting`` do the same from a file; bad values are one-line errors naming them."""
+    import defocus_cl as dc
+    rng = np.random.default_rng(4)
+    img = rng.random((24, 32, 4)).astype(np.float32)
+    img[..., 3] = 1.0
+    dio.write_image(tmp_path / "wall.exr", img)
+    cam = '[camera]\nfocal_length = 0.05\nf_number = 1.4\nfocus_distance = 2.0\npixel_pitch = 6e-5\n'
+    (tmp_path / "s.toml").write_text(cam + '[[layers]]\nimage = "wall.exr"\ndepth = 3.5\n')
+    out = tmp_path / "o.exr"
+    lens = dict(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=6e-5)
+    layer = dc.Layer(dio.read_image(tmp_path / "wall.exr").astype(np.float64), depth=3.5)
+    for flags, kw in ((["--focus-tilt=-30,10"], dict(focus_tilt=(-30.0, 10.0))),
+                      (["--vignetting", "0.8"], dict(vignetting=0.8))):
+        rc, _, err = run(["render", tmp_path / "s.toml", "-o", out, "--model", "coombs", *flags, *NP], capsys)
+        assert rc == 0, err
+        want = dc.render(dc.Scene([layer], camera=dc.ThinLens(**lens, **kw)), model="coombs", backend="numpy")
+        np.testing.assert_allclose(dio.read_image(out), want, atol=1e-6)
+        plain = dc.render(dc.Scene([layer], camera=dc.ThinLens(**lens)), model="coombs", backend="numpy")
+        assert np.abs(want - plain).max() > 1e-3  # the flag changed the render
+    (tmp_path / "t.toml").write_text(cam + 'focus_tilt = [-30, 10]\nvignetting = 0.8\n'
+                                     '[[layers]]\nimage = "wall.exr"\ndepth = 3.5\n')
+    rc, _, err = run(["render", tmp_path / "t.toml", "-o", out, "--model", "coombs", *NP], capsys)
+    assert rc == 0, err
+    want = dc.render(dc.Scene([layer], camera=dc.ThinLens(**lens, focus_tilt=(-30, 10), vignetting=0.8)),
+                     model="coombs", backend="numpy")
+    np.testing.assert_allclose(dio.read_image(out), want, atol=1e-6)
+    (tmp_path / "bad.toml").write_text(cam + 'vignetting = 3\n[[layers]]\nimage = "wall.exr"\ndepth = 3.5\n')
+    rc, _, err = run(["render", tmp_path / "bad.toml", "-o", out, *NP], capsys)
+    _one_line_error(rc, err, "vignetting must be >= 0 and < 2")
+    (tmp_path / "bad2.toml").write_text(cam + 'focus_tilt = 5\n[[layers]]\nimage = "wall.exr"\ndepth = 3.5\n')
+    rc, _, err = run(["render", tmp_path / "bad2.toml", "-o", out, *NP], capsys)
+    _one_line_error(rc, err, "focus_tilt must be two angles")
+    for flag, bad, msg in (("--focus-tilt", "=95,0", "strictly between -90 and 90"), ("--focus-tilt", "=x", "TX,TY"),
+                           ("--vignetting", "2", ">= 0 and < 2")):
+        with pytest.raises(SystemExit):
+            cli.main(["render", str(tmp_path / "s.toml"), "-o", str(out), flag + bad if bad[0] == "=" else flag,
+                      *([] if bad[0] == "=" else [bad]), *NP])
+        assert msg in capsys.readouterr().err
+    (tmp_path / "c.toml").write_text('[[layers]]\nimage = "wall.exr"\ncoc = 2.0\n')
+    rc, _, err = run(["render", tmp_path / "c.toml", "-o", out, "--vignetting", "1", *NP], capsys)
+    _one_line_error(rc, err, "--vignetting need a camera")

@@ -40,6 +40,12 @@ def _render_options(p, *, focus=True, base=None):
     if focus:
         g.add_argument("--focus", type=_positive_float, metavar="D", help="refocus at D metres")
     g.add_argument("--f-number", type=_positive_float, metavar="N", help="change the f-number")
+    g.add_argument("--focus-tilt", type=_parse_tilt, metavar="TX,TY",
+                   help="tilt the plane of focus: Z = D - X tan(TY) - Y tan(TX), degrees (a miniature look: "
+                        "TX < 0 for ground receding upwards; docs/design.md section 8)")
+    g.add_argument("--vignetting", type=_vignetting, metavar="V",
+                   help="optical vignetting, the cat's eye at the frame's corners (0 <= V < 2; 1: the corner "
+                        "pixels see two disks' intersection one radius apart)")
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show tracebacks on errors")
 
@@ -156,6 +162,26 @@ def _budget_option(p):
 def _budget(args):
     mb = getattr(args, "max_device_mb", None)
     return None if mb is None else int(mb * 2**20)
+
+
+def _parse_tilt(s):
+    try:
+        tx, ty = (float(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two angles TX,TY in degrees such as -20,0, got {s!r}") from None
+    if not all(math.isfinite(t) and abs(t) < 90 for t in (tx, ty)):
+        raise argparse.ArgumentTypeError(f"expected angles strictly between -90 and 90 degrees, got {s!r}")
+    return tx, ty
+
+
+def _vignetting(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not (math.isfinite(v) and 0 <= v < 2):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 and < 2, got {s!r}")
+    return v
 
 
 def _parse_xy(s):

@@ -36,14 +36,25 @@ def _rgbd_overrides(args):
 
 
 def _camera_for(scene, args, source, *, focus=None):
-    """The scene with ``--focus``/``--f-number`` applied."""
+    """The scene with ``--focus``/``--f-number``/``--focus-tilt``/``--vignetting`` applied."""
     focus = getattr(args, "focus", None) if focus is None else focus
     fnum = getattr(args, "f_number", None)
-    if focus is None and fnum is None:
+    tilt, vig = getattr(args, "focus_tilt", None), getattr(args, "vignetting", None)
+    if focus is None and fnum is None and tilt is None and vig is None:
         return scene
     if scene.camera is None:
-        raise CLIError(f"{source}: --focus/--f-number need a camera, but the scene has none "
+        given = [n for n, v in (("--focus", focus), ("--f-number", fnum), ("--focus-tilt", tilt),
+                                ("--vignetting", vig)) if v is not None]
+        raise CLIError(f"{source}: {'/'.join(given)} need a camera, but the scene has none "
                        "(its layers give coc in pixels)")
+    if tilt is not None or vig is not None:
+        lens = {k: v for k, v in (("focus_tilt", tilt), ("vignetting", vig)) if v is not None}
+        try:
+            scene = scene.with_camera(scene.camera.with_lens(**lens))
+        except ValueError as exc:
+            raise CLIError(f"{source}: {exc}") from None
+        if focus is None and fnum is None:
+            return scene
     if scene.rgbd is None and all(lay.depth is None for lay in scene.input_layers):
         print(f"{PROG}: warning: {source}: every layer gives a coc, so --focus/--f-number change nothing",
               file=sys.stderr)

@@ -26,10 +26,12 @@ from .classify import footprint_for
 
 __all__ = ["FIELD_TOLERANCE", "Tiling", "tiling", "kernel_at"]
 
-#: the kernel's L1 interpolation error a tiling may leave (see the module docs)
-FIELD_TOLERANCE = 2e-3
-#: no finer grid than this (pixels between knots)
-MIN_SPACING = 4
+#: the kernel's L1 interpolation error a tiling may leave (see the module docs): a pixel then errs
+#: by at most this share of the largest value its kernel covers, which for images in [0, 1] is
+#: 45 dB (10^(-45/20)) at every pixel, the issue's bound on what the tiles may add
+FIELD_TOLERANCE = 10 ** (-45 / 20)
+#: no finer grid than this (pixels between knots; the plan prints the bound it reached)
+MIN_SPACING = 8
 #: a tilt's levels are blended in blocks of this many pixels (each block needs the few radii
 #: its pixels span, not all of the layer's)
 LEVEL_BLOCK = 64
