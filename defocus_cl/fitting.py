@@ -581,6 +581,10 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
     3.0
     """
     sc = as_scene(scene)
+    if sc.camera is not None and sc.camera.field(sc.shape) is not None:
+        raise ValueError(f"fit() does not model a tilted plane of focus or vignetting yet: the scene's camera has "
+                         f"focus_tilt={sc.camera.focus_tilt!r}, vignetting={sc.camera.vignetting!r}; fit with an "
+                         "untilted, unvignetted camera")
     choice("model", model, set(MODELS))
     choice("fit", fit, {"radii", "camera"})
     choice("boundary", boundary, set(BOUNDARIES))
