@@ -129,6 +129,13 @@ class ThinLens:
             raise TypeError(f"with_lens() takes focus_tilt and vignetting, got {sorted(unknown)}")
         return dataclasses.replace(self, **lens)
 
+    def focused_through(self, points, shape) -> "ThinLens":
+        """The camera whose tilted plane of focus passes through three points ``(x, y, z)``
+        (pixel ``(x, y)`` of an ``(H, W)`` frame at depth ``z`` m): focus distance and
+        ``focus_tilt`` solved (:func:`defocus_cl.lens.focus_through`)."""
+        from .lens import focus_through
+        return focus_through(self, points, shape)
+
     @property
     def tilted(self) -> bool:
         """Whether the plane of focus is tilted (``focus_tilt != (0, 0)``)."""

@@ -25,7 +25,7 @@ import numpy as np
 from .aperture.base import Footprint
 from .aperture.disk import shifted_disk_coverage
 
-__all__ = ["LensField", "vignette_footprint", "window_terms"]
+__all__ = ["LensField", "vignette_footprint", "window_terms", "refuse_without_depth", "with_tilt", "focus_through"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,3 +153,57 @@ def vignette_footprint(fp: Footprint, c: float, shift, support: float, *, ray=Fa
     if not s > 0:
         return fp  # cannot happen for v < 2: the two disks overlap
     return Footprint(w / s, "spans", None, fp.coc, fp.aperture + "+vignetting")
+
+
+def refuse_without_depth(camera, layers):
+    """A tilted camera needs every layer's depth: a ``ValueError`` naming the first layer placed
+    by ``coc`` alone (RGB-D and deep slices stand for depth: ``Layer.placed_by_depth``)."""
+    if camera is None or not camera.tilted:
+        return
+    for lay in layers:
+        if lay.depth is None and not lay.placed_by_depth:
+            raise ValueError(f"{lay.label}: is placed by coc={lay.coc_with(None)!r} px and has no depth, but the "
+                             f"camera's plane of focus is tilted (focus_tilt={camera.focus_tilt!r}): a tilt needs "
+                             "every layer's depth; give depth= or an untilted camera")
+
+
+def with_tilt(c, camera):
+    """``(c + ramp, True)`` for an RGB-D photo's per-pixel ``c`` seen by a tilted camera (it is
+    sliced in the tilted ``c``: each slice's ``c`` then holds at its pixels, and at any one pixel
+    the order of ``c`` is still the order of depth, the ramp being shared), else ``(c, False)``."""
+    field = camera.field(c.shape)
+    if field is None or not field.tilted:
+        return c, False
+    H, W = c.shape
+    return c + field.ramp(np.arange(W)[None, :], np.arange(H)[:, None]), True
+
+
+def focus_through(camera, points, shape):
+    """``camera`` focused and tilted so that its plane of focus passes through three points
+    ``(x, y, z)``: pixel ``(x, y)`` of an ``(H, W)`` frame seeing depth ``z`` metres.  Solves
+    ``1/d_f = a + b (x - cx) + c (y - cy)`` for the three (``a = 1/D``, ``b, c`` the tilt's
+    slopes, docs/design.md §8); refuses points in a line or a plane that would not be in front
+    of the lens, with the values."""
+    pts = [tuple(float(v) for v in p) for p in points]
+    if len(pts) != 3 or any(len(p) != 3 for p in pts):
+        raise ValueError(f"focus through three points (x, y, z), got {points!r}")
+    if not all(math.isfinite(v) for p in pts for v in p) or any(p[2] <= 0 for p in pts):
+        raise ValueError(f"focus through points with finite pixels and depths > 0, got {points!r}")
+    H, W = shape
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    A = np.array([[1.0, x - cx, y - cy] for x, y, _ in pts])
+    if abs(np.linalg.det(A)) < 1e-9 * max(1.0, float(np.abs(A).max())) ** 2:
+        raise ValueError(f"focus through three points: pixels {[p[:2] for p in pts]} lie on one line; "
+                         "they fix no plane")
+    a, b, c = np.linalg.solve(A, np.array([1.0 / z for _, _, z in pts]))
+    f, p = camera.focal_length, camera.pixel_pitch
+    if not a > 0 or 1.0 / a <= f:
+        raise ValueError(f"focus through {points!r}: the plane meets the optical axis at "
+                         f"{'infinity or behind the camera' if not a > 0 else f'{1 / a:.6g} m'}, which must "
+                         f"exceed the focal length {f!r} m")
+    D = 1.0 / a
+    di = f * D / (D - f)
+    ty, tx = (math.degrees(math.atan(k * di * D / p)) for k in (b, c))
+    out = dataclasses.replace(camera, focus_distance=D, focus_tilt=(tx, ty))
+    out.field(shape)  # the tilt must keep focus in front of the lens over the whole frame
+    return out

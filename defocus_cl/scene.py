@@ -34,6 +34,7 @@ import numpy as np
 
 from ._arrays import host_empty, is_device_array
 from .camera import ThinLens
+from .lens import refuse_without_depth, with_tilt
 from .geometry import Box
 from .options import NONFINITE
 from .rgbd import DEFAULT_COC_TOLERANCE
@@ -163,12 +164,8 @@ class Layer:
             self._bbox = content_box(nz.any(axis=1), nz.any(axis=0))
         return self._bbox
 
-    #: whether the layer stands for scene depth although placed by ``coc`` (an RGB-D or deep
-    #: slice): a tilted plane of focus applies to it (docs/design.md §8)
-    placed_by_depth = False
-    #: whether ``c`` already holds the tilted plane of focus's ramp (an RGB-D slice made by a
-    #: tilted camera: sliced in the tilted ``c``), so no ramp is added at render time
-    tilt_in_coc = False
+    placed_by_depth = False  #: an RGB-D/deep slice placed by coc stands for depth: a tilt applies (design §8)
+    tilt_in_coc = False  #: its coc holds a tilted camera's ramp already (an RGB-D slice): none added
 
     def coc_with(self, camera: ThinLens | None) -> float:
         if self._coc is not None:
@@ -533,12 +530,7 @@ class Scene:
             if tuple(lay.shape) != tuple(shape):
                 raise ValueError(f"{lay.label}: shape {tuple(lay.shape) + (4,)} differs from {layers[0].label} "
                                  f"(shape {tuple(shape) + (4,)})")
-        if camera is not None and camera.tilted:
-            for lay in layers:
-                if lay.depth is None and not lay.placed_by_depth:
-                    raise ValueError(f"{lay.label}: is placed by coc={lay._coc!r} px and has no depth, but the camera's "
-                                     f"plane of focus is tilted (focus_tilt={camera.focus_tilt!r}): a tilt needs every "
-                                     "layer's depth; give depth= or an untilted camera")
+        refuse_without_depth(camera, layers)
         self.camera = camera
         self.input_layers = layers
         cocs = [lay.coc_with(camera) for lay in layers]
@@ -637,6 +629,8 @@ class Scene:
             Focus the camera on the surface seen at that pixel (its depth replaces the
             camera's focus distance) before slicing, so that surface is at ``c = 0`` exactly.
             ``scene.with_camera(cam.with_focus(scene.depth_at(x, y)))`` does the same later.
+            Three pixels ``((x0, y0), (x1, y1), (x2, y2))``: the plane of focus is tilted
+            through the three surfaces (``ThinLens.focused_through``; docs/design.md §8).
         progress : callable, optional
             ``progress(done, total, what)`` after each slice (as :func:`defocus_cl.render`'s).
         backend : None, "numpy", "opencl" or a backend instance
@@ -689,7 +683,10 @@ class Scene:
                                name=dname)
         w = rgbd.fill_unknown(w, name=dname)
         from ._validate import finite_positive
-        if focus_at is not None:
+        if focus_at is not None and np.ndim(focus_at) == 2:  # three pixels: the tilted plane through them
+            camera = camera.focused_through([(x, y, 1.0 / rgbd.focus_inverse_depth(w, (x, y))) for x, y in focus_at],
+                                            w.shape)
+        elif focus_at is not None:
             camera = camera.with_focus(1.0 / rgbd.focus_inverse_depth(w, focus_at))
         source = rgbd.RGBDSource(rgba=base.rgba, inverse_depth=w, name=str(name),
                                  coc_tolerance=finite_positive("coc_tolerance", coc_tolerance), fill=bool(fill),
@@ -780,12 +777,7 @@ def _sliced(source, camera, progress=None) -> Scene:
     """The scene of an RGB-D ``source`` (:class:`defocus_cl.rgbd.RGBDSource`) seen by ``camera``."""
     from . import rgbd_device
     c = camera.coc_of_inverse_depth(source.inverse_depth)
-    field = camera.field(c.shape)
-    if field is not None and field.tilted:
-        # slice in the tilted c (docs/design.md §8): each slice's c then holds at its pixels, and
-        # at any one pixel the order of c is still the order of depth (the ramp is shared)
-        H, W = c.shape
-        c = c + field.ramp(np.arange(W)[None, :], np.arange(H)[:, None])
+    c, tilted = with_tilt(c, camera)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd_device.coc_slices(c, source.coc_tolerance, backend=source.backend)   # None: on the host
     rgba, edges = source.rgba, None
@@ -804,7 +796,7 @@ def _sliced(source, camera, progress=None) -> Scene:
                           edges=at_level.get(level))
               for level in sorted(set(slices) | set(at_level))]
     for lay in layers:
-        lay.tilt_in_coc = field is not None and field.tilted
+        lay.tilt_in_coc = tilted
     scene = Scene(layers, camera=camera)
     scene.rgbd = source
     scene.slicing = slicing

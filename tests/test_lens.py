@@ -325,3 +325,32 @@ def test_rgbd_slices_of_a_tilted_camera_hold_the_tilt_within_the_tolerance():
     assert seen.all() and len(sc.layers) > 3
     p = dc.plan(sc, model="coombs", backend="numpy")
     assert all(op.tiling is None for op in p.ops)  # the slices' radii are constant: no ramp again
+
+
+def test_focus_through_three_points_solves_distance_and_tilt():
+    """``focused_through`` inverts the definition: the plane through three points of a tilted
+    plane gives back its distance and tilt; in line, or behind the lens, is refused."""
+    H, W = 60, 80
+    cam = dc.ThinLens(pixel_pitch=3e-5, focal_length=0.1, f_number=1.0, focus_distance=1.0,
+                      focus_tilt=(-35.0, 50.0))
+    cx, cy = (W - 1) / 2, (H - 1) / 2
+    tx, ty = (math.radians(t) for t in cam.focus_tilt)
+
+    def d_f(x, y):
+        return cam.focus_distance / (1 + ((x - cx) * math.tan(ty) + (y - cy) * math.tan(tx))
+                                     * cam.pixel_pitch / cam.sensor_distance)
+    pts = [(3, 7, d_f(3, 7)), (70, 12, d_f(70, 12)), (40, 55, d_f(40, 55))]
+    plain = dc.ThinLens(pixel_pitch=3e-5, focal_length=0.1, f_number=1.0, focus_distance=4.0)
+    got = plain.focused_through(pts, (H, W))
+    assert got.focus_distance == pytest.approx(1.0, rel=1e-9)
+    assert got.focus_tilt == pytest.approx((-35.0, 50.0), abs=1e-7)
+    with pytest.raises(ValueError, match="lie on one line"):
+        plain.focused_through([(0, 0, 2.0), (10, 10, 3.0), (20, 20, 4.0)], (H, W))
+    with pytest.raises(ValueError, match="must exceed the focal length"):
+        plain.focused_through([(0, 0, 0.01), (79, 0, 0.01), (0, 59, 0.01)], (H, W))
+    # from_depth's focus_at with three pixels: the tilted plane's surface comes out in focus
+    y, x = np.mgrid[:H, :W].astype(np.float64)
+    depth = d_f(x, y)
+    photo = _blocks(np.random.default_rng(2), H, W, cell=3).astype(np.float32)
+    sc = dc.Scene.from_depth(photo, depth, camera=plain, focus_at=((3, 7), (70, 12), (40, 55)))
+    assert sc.camera.focus_tilt == pytest.approx((-35.0, 50.0), abs=1e-6) and sc.cocs == [0.0]

@@ -1,0 +1,144 @@
+"""What each lens effect of docs/design.md §8 (and the anamorphic squeeze and colour apertures
+of §2/§7) costs against the plain render, with ``auto`` and with ``coombs``.
+
+Run:  python benchmarks/bench_lens.py [--repeat 3] [--backend opencl] [--out FILE]
+
+Scenes, each rendered plain and with one effect at a time, one after the other in this run on
+one backend, host arrays out:
+
+* **layered**: ``examples/scene/scene.toml`` (three file layers at 1.2, 2 and 10 m, 85 mm f/1.4);
+* **rgbd**: ``examples/rgbd/scene.toml`` (the Middlebury motorcycle, 14 slices); its time is
+  ``scene.with_camera(camera)`` (slicing for the camera) plus the render, since a tilted
+  camera slices the photo in its own ``c``.
+
+Effects: a tilted plane of focus (``focus_tilt=(-25, 0)``: a miniature look), vignetting
+(``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and, where the aperture supports it, a
+colour aperture.  Each time is the median of ``--repeat`` runs after one warm-up.  The
+ratios are the effect's time over the plain render's in the same run.
+
+Writes ``benchmarks/results/bench_lens.md`` (``--out``).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import pathlib
+import platform
+import time
+
+import numpy as np
+
+import defocus_cl as dc
+from defocus_cl.bench.report import cpu_name
+
+TOP = pathlib.Path(__file__).resolve().parents[1]
+MODELS = ("coombs", "auto")
+TARGET = 2.0
+
+
+def median_time(fn, repeat):
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def colour_aperture():
+    """A colour aperture image whose red disk is wider than its blue one (chromatic fringes),
+    or None where this version has no colour apertures."""
+    n = 65
+    y, x = np.mgrid[:n, :n] - (n - 1) / 2
+    r = np.hypot(x, y)
+    img = np.stack([np.clip(32.5 - r, 0, 1), np.clip(30.5 - r, 0, 1), np.clip(28.5 - r, 0, 1)], -1)
+    try:
+        return dc.ImageAperture(img, channels="rgb", radius=32.0)
+    except TypeError:
+        return None
+
+
+def cases(scene):
+    """``(name, scene, aperture)`` per effect."""
+    cam = scene.camera
+    out = [("plain", scene, "disk"),
+           ("tilt (-25, 0)", scene.with_camera(cam.with_lens(focus_tilt=(-25.0, 0.0))), "disk"),
+           ("vignetting 1", scene.with_camera(cam.with_lens(vignetting=1.0)), "disk"),
+           ("squeeze 2", scene, dc.Disk(squeeze=2.0))]
+    grey = dc.ImageAperture(colour_aperture_grey(), radius=32.0)
+    colour = colour_aperture()
+    if colour is not None:
+        out += [("image (luminance)", scene, grey), ("image (colour)", scene, colour)]
+    return out
+
+
+def colour_aperture_grey():
+    n = 65
+    y, x = np.mgrid[:n, :n] - (n - 1) / 2
+    return np.clip(30.5 - np.hypot(x, y), 0, 1)
+
+
+def run(label, scene, backend, repeat, reslice):
+    rows = []
+    for name, sc, ap in cases(scene):
+        for model in MODELS:
+            if reslice:
+                def go(sc=sc, ap=ap, model=model):
+                    dc.render(sc.with_camera(sc.camera), model=model, aperture=ap, backend=backend)
+            else:
+                def go(sc=sc, ap=ap, model=model):
+                    dc.render(sc, model=model, aperture=ap, backend=backend)
+            t = median_time(go, repeat)
+            rows.append((label, name, model, t))
+            print(f"  {label:8s} {name:18s} {model:7s} {t * 1e3:9.1f} ms", flush=True)
+    return rows
+
+
+def report(rows, be, repeat, wall):
+    plain = {(s, m): t for s, n, m, t in rows if n == "plain"}
+    lum = {(s, m): t for s, n, m, t in rows if n == "image (luminance)"}
+    lines = ["# Lens effects: cost against the plain render", "",
+             f"Measured {datetime.date.today().isoformat()} by `python benchmarks/bench_lens.py --repeat {repeat}` "
+             f"({wall:.0f} s).", "",
+             f"- CPU: {cpu_name()}, {os.cpu_count()} logical cores",
+             f"- backend: {be.describe()}",
+             f"- numpy {np.__version__}, Python {platform.python_version()}",
+             f"- load average before the run: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", "",
+             "Median of the runs after one warm-up; host arrays out.  *ratio*: over the plain render of "
+             "the same scene and model in this run (the colour aperture also over the same image aperture "
+             f"as luminance).  The issue's target is at most {TARGET:g}x.", "",
+             "| scene | effect | model | time (ms) | ratio | within 2x |", "|---|---|---|---:|---:|:-:|"]
+    for s, n, m, t in rows:
+        base = lum[(s, m)] if n == "image (colour)" else plain[(s, m)]
+        ratio = t / base
+        lines.append(f"| {s} | {n} | {m} | {t * 1e3:.1f} | {ratio:.2f} | {'yes' if ratio <= TARGET else 'no'} |")
+    lines += ["", "What the times are made of is in docs/design.md §8 (the knots of vignetting and the levels "
+              "of a tilt, printed by `defocus-cl plan`).", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--backend", default="opencl")
+    ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_lens.md"))
+    ap.add_argument("--scenes", default="layered,rgbd")
+    args = ap.parse_args(argv)
+    be = dc.get_backend(args.backend)
+    print(be.describe())
+    t0 = time.perf_counter()
+    rows = []
+    wanted = args.scenes.split(",")
+    if "layered" in wanted:
+        rows += run("layered", dc.load_scene(TOP / "examples" / "scene" / "scene.toml").scene, be, args.repeat, False)
+    if "rgbd" in wanted:
+        rows += run("rgbd", dc.load_scene(TOP / "examples" / "rgbd" / "scene.toml").scene, be, args.repeat, True)
+    text = report(rows, be, args.repeat, time.perf_counter() - t0)
+    pathlib.Path(args.out).write_text(text)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
