@@ -16,7 +16,8 @@ radius ``|c|``, truncated at ``3 sigma = 1.5 |c|``) and :class:`Polygon`
 (``n`` straight blades inscribed in the unit circle, rotated by
 ``rotation`` radians; y points down) and :class:`ImageAperture` (any
 non-negative image: a photographed out-of-focus point light, an oval, a
-custom shape; ``get_aperture("bokeh.png")`` reads one).  The disk, the polygon and
+custom shape; ``get_aperture("bokeh.png")`` reads one; ``channels="rgb"`` or
+``"rgbimage:bokeh.png"``: a colour aperture, a kernel per colour channel).  The disk, the polygon and
 the image take ``squeeze=s`` (``0.25 <= s <= 4``, :data:`SQUEEZE_RANGE`): anamorphic, the
 kernel ``|c|`` wide and ``s |c|`` tall (``_squeeze``).  A user's aperture
 subclasses :class:`Aperture` and implements ``coverage(coc)`` and

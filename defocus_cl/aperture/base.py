@@ -147,6 +147,9 @@ class Aperture:
     #: whether :meth:`key` names everything this class's kernels depend on, so that they may be
     #: cached (declared per class: a subclass that does not set it is not cached)
     cacheable = False
+    #: ``"luminance"``: one kernel for every colour channel; ``"rgb"``: a colour aperture, whose
+    #: red, green and blue each have their own (:attr:`channel_apertures`; docs/design.md §7)
+    channels = "luminance"
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -187,6 +190,18 @@ class Aperture:
         class)."""
         return (self.name,)
 
+    @property
+    def channel_apertures(self):
+        """A colour aperture's three monochrome apertures (red, green, blue), or None (the
+        default): one kernel serves every channel.  They share the colour aperture's centre and
+        ``support``; a colour aperture also implements :meth:`channel_samples`."""
+        return None
+
+    def channel_samples(self, n: int):
+        """A colour aperture's ray samples: ``(m, 2)`` points and ``(m, 3)`` weights (each
+        column one channel's, summing to 1); None (the default) for a monochrome aperture."""
+        return None
+
     # -- the checked forms the models call -----------------------------------------------
     def footprint(self, coc) -> Footprint:
         """Normalised float64 gather kernel at signed circle of confusion ``coc`` (pixels).
@@ -223,6 +238,45 @@ class Aperture:
             raise TypeError("kernel() missing the signed circle of confusion coc")
         return self.footprint(coc).weights
 
+    def channel_footprints(self, coc) -> tuple:
+        """The red, green and blue kernels at ``coc`` (:meth:`footprint` of each of
+        :attr:`channel_apertures`); a monochrome aperture's :meth:`footprint` three times."""
+        aps = self.channel_apertures
+        if aps is None:
+            fp = self.footprint(coc)
+            return (fp, fp, fp)
+        return tuple(a.footprint(coc) for a in aps)
+
+    def channel_ray_footprints(self, coc) -> tuple:
+        """:meth:`ray_footprint` per colour channel, as :meth:`channel_footprints`."""
+        aps = self.channel_apertures
+        if aps is None:
+            fp = self.ray_footprint(coc)
+            return (fp, fp, fp)
+        return tuple(a.ray_footprint(coc) for a in aps)
+
+    def channel_ray_samples(self, n: int):
+        """:meth:`channel_samples`, checked as :meth:`ray_samples` (each column of weights sums
+        to 1); a monochrome aperture's :meth:`ray_samples` with its weights in three columns."""
+        got = self.channel_samples(n) if self.channel_apertures is not None else None
+        if got is None:
+            s, w = self.ray_samples(n)
+            return s, np.repeat(w[:, None], 3, axis=1)
+        s, w = got
+        s = np.asarray(s, dtype=np.float64)
+        w = np.asarray(w, dtype=np.float64)
+        if s.ndim != 2 or s.shape[1] != 2 or w.shape != (s.shape[0], 3) or s.shape[0] == 0:
+            raise ValueError(f"aperture {self.name!r}: channel_samples({n}) must return (m, 2) points and (m, 3) "
+                             f"weights, got shapes {s.shape} and {w.shape}")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(w)) and w.min() >= 0):
+            raise ValueError(f"aperture {self.name!r}: channel_samples({n}) returned non-finite points or negative "
+                             "weights")
+        self._check_support(s, n)
+        if np.abs(w.sum(axis=0) - 1.0).max() > 1e-9:
+            raise ValueError(f"aperture {self.name!r}: channel_samples({n}) weights sum to {w.sum(axis=0)!r} per "
+                             "channel, not 1")
+        return s, w
+
     def reach(self, coc) -> int:
         """Pixels a kernel weight or a ray tap of this aperture may lie from its centre at
         ``coc``: ``ceil(support * |coc|) + 1`` (0 in focus)."""
@@ -240,13 +294,16 @@ class Aperture:
                              f"got shapes {s.shape} and {w.shape}")
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(w)) and w.min() >= 0):
             raise ValueError(f"aperture {self.name!r}: samples({n}) returned non-finite points or negative weights")
+        self._check_support(s, n)
+        if abs(w.sum() - 1.0) > 1e-9:
+            raise ValueError(f"aperture {self.name!r}: samples({n}) weights sum to {w.sum()!r}, not 1")
+        return s, w
+
+    def _check_support(self, s, n):
         far = float(np.sqrt((s * s).sum(axis=1)).max())
         if far > self.support * (1 + 1e-9):
             raise ValueError(f"aperture {self.name!r}: a sample lies at |s| = {far:.6g}, beyond its declared "
                              f"support {self.support!r}; set support >= {far:.6g}")
-        if abs(w.sum() - 1.0) > 1e-9:
-            raise ValueError(f"aperture {self.name!r}: samples({n}) weights sum to {w.sum()!r}, not 1")
-        return s, w
 
     def __repr__(self):
         return f"{type(self).__name__}()"

@@ -9,13 +9,15 @@ import warnings
 
 import numpy as np
 
-from .._validate import finite_real, positive_int
+from .._validate import choice, finite_real, positive_int
 from ._rim import _rim_polygons, _scatter_rim, _splat_rim
 from ._squeeze import Squeezable, check_squeeze
 from .base import Aperture
 
 #: Rec. 709 luminance of linear RGB
 _LUMA = (0.2126, 0.7152, 0.0722)
+#: what ``ImageAperture(channels=)`` takes: one kernel (the luminance) or one per colour channel
+CHANNELS = ("luminance", "rgb")
 
 
 def _tent_integral(t):
@@ -103,6 +105,45 @@ def _as_grey(image, label):
     return a
 
 
+def _as_rgb(image, label):
+    """An ``(H, W, 3)`` float64 array of a colour aperture image (``channels="rgb"``): a colour
+    image's red, green and blue; a greyscale one (or a 4-channel image whose colour is all zero:
+    its alpha) the same in all three.  Each channel is checked as :func:`_as_grey` checks the
+    image, and must hold some light."""
+    a = np.asarray(image)
+    if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer) or not np.issubdtype(a.dtype, np.floating):
+        return _as_grey(image, label)  # its dtype error
+    a = a.astype(np.float64)
+    if a.ndim == 3 and a.shape[2] in (3, 4) and (np.any(a[..., :3]) or a.shape[2] == 3):
+        rgb = np.ascontiguousarray(a[..., :3])
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            grey = _as_grey(image, label)
+        return np.repeat(grey[..., None], 3, axis=2)
+    if rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise ValueError(f"{label}: image must have shape (H, W) or (H, W, C) with C <= 4, got {np.shape(image)}")
+    bad = ~np.isfinite(rgb)
+    if bad.any():
+        raise ValueError(f"{label}: image has {int(bad.sum())} non-finite (NaN/Inf) value(s)")
+    if rgb.min() < 0:
+        raise ValueError(f"{label}: image has {int((rgb < 0).sum())} negative value(s) (min {float(rgb.min())!r}); "
+                         "an aperture is non-negative")
+    for k, letter in enumerate("RGB"):
+        if not rgb[..., k].max() > 0:
+            raise ValueError(f"{label}: channels='rgb' but its {letter} channel is all zero: every channel "
+                             "of a colour aperture needs some light (or use channels='luminance')")
+    return rgb
+
+
+def _luminance(rgb):
+    """The Rec. 709 luminance of ``rgb`` (a grey image's one channel exactly, as :func:`_as_grey`
+    takes it)."""
+    if np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2]):
+        return np.ascontiguousarray(rgb[..., 0])
+    return rgb @ np.asarray(_LUMA)
+
+
 class ImageAperture(Squeezable, Aperture):
     """An aperture from an image: a photographed out-of-focus point light, an oval, any shape.
 
@@ -125,6 +166,15 @@ class ImageAperture(Squeezable, Aperture):
     ``squeeze`` (``0.25 <= s <= 4``, default 1) stretches the image vertically by ``s`` (its
     kernels, its samples' ``y``; its ``support`` times ``max(1, s)``).
 
+    ``channels="rgb"`` (opt-in; the default ``"luminance"`` is the above) makes a colour
+    aperture: each of the image's red, green and blue has its own kernel, normalised on its own
+    (:attr:`channel_apertures`, :meth:`~Aperture.channel_footprints`), all shifted together so
+    that the luminance's centroid is the kernel centre, with the luminance's box and support;
+    the rays take one set of points weighted per channel (:meth:`channel_samples`).  The models
+    composite each channel with its own blurred alpha; the output alpha is the green's
+    (docs/design.md §7).  The aperture's own :meth:`footprint` and :meth:`samples` stay the
+    luminance's (what a monochrome consumer, ``dc.blur`` or the preview, sees).
+
     Examples
     --------
     >>> import numpy as np
@@ -138,7 +188,9 @@ class ImageAperture(Squeezable, Aperture):
     ray_footprint_exact = True
     cacheable = True
 
-    def __init__(self, image, *, radius=None, name=None, squeeze: float = 1.0, sample_rotation: float = 0.0):
+    def __init__(self, image, *, radius=None, name=None, squeeze: float = 1.0, sample_rotation: float = 0.0,
+                 channels: str = "luminance"):
+        self.channels = choice("channels", channels, set(CHANNELS))
         self.path = None
         if isinstance(image, (str, os.PathLike)):
             self.path = os.fspath(image)
@@ -149,7 +201,11 @@ class ImageAperture(Squeezable, Aperture):
             self.name = str(name)
         elif self.path:
             self.name = os.path.basename(self.path)
-        grey = _as_grey(image, label)
+        if self.channels == "rgb":
+            rgb = _as_rgb(image, label)
+            grey = _luminance(rgb)
+        else:
+            grey = _as_grey(image, label)
         self.sample_rotation = finite_real("sample_rotation", sample_rotation)
         self.squeeze = check_squeeze(squeeze)
         Hf, Wf = grey.shape
@@ -158,19 +214,43 @@ class ImageAperture(Squeezable, Aperture):
         cy = float((grey.sum(axis=1) * ys).sum() / total)
         cx = float((grey.sum(axis=0) * xs).sum() / total)
         rows, cols = np.nonzero(grey.any(axis=1))[0], np.nonzero(grey.any(axis=0))[0]
-        y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        w = grey[y0:y1, x0:x1] / total
+        box = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        y0, y1, x0, x1 = box
         if radius is None:
             image_radius = max(Hf, Wf) / 2.0
         elif isinstance(radius, str) and radius == "moment":
             X, Y = np.meshgrid(xs[x0:x1] - cx, ys[y0:y1] - cy)
-            image_radius = math.sqrt(2.0 * float((w * (X * X + Y * Y)).sum()))
+            image_radius = math.sqrt(2.0 * float((grey[y0:y1, x0:x1] / total * (X * X + Y * Y)).sum()))
             if not image_radius > 0:
                 raise ValueError(f"{label}: radius='moment' of a one-pixel shape is 0; give radius= in pixels")
         else:
             image_radius = finite_real("radius", radius)
             if image_radius <= 0:
                 raise ValueError(f"{label}: radius must be > 0 image pixels (or 'moment'), got {radius!r}")
+        self._shape_from(grey, total, cx, cy, box, float(image_radius))
+        self._channel_aps = None
+        if self.channels == "rgb":
+            # each channel its own kernel, normalised on its own, on the luminance's centre, box
+            # and support (so that the three share sample points and one vignetting disk)
+            aps = []
+            for k, letter in enumerate("rgb"):
+                ch = object.__new__(ImageAperture)
+                ch.channels, ch.path, ch.name = "luminance", self.path, f"{self.name}[{letter}]"
+                ch.sample_rotation, ch.squeeze = self.sample_rotation, self.squeeze
+                ch._shape_from(rgb[..., k], rgb[..., k].sum(), cx, cy, box, self.radius,
+                               support=self._unsqueezed_support)
+                ch._channel_aps = None
+                aps.append(ch)
+            self._channel_aps = tuple(aps)
+            self._digest = hashlib.blake2b("".join(a._digest for a in aps).encode() + self._digest.encode(),
+                                           digest_size=16).hexdigest()
+
+    def _shape_from(self, grey, total, cx, cy, box, image_radius, support=None):
+        """The weights, edges, rim and support of the image ``grey`` (its sum ``total``) over its
+        box ``(y0, y1, x0, x1)``, centred on ``(cx, cy)`` (image pixels) and scaled by
+        ``image_radius``; ``support``: the unsqueezed support to take instead of its own."""
+        y0, y1, x0, x1 = box
+        w = grey[y0:y1, x0:x1] / total
         self.radius = float(image_radius)
         #: image pixel edges in units of image_radius (so that scaling by |coc| gives layer pixels),
         #: from the centroid
@@ -186,19 +266,38 @@ class ImageAperture(Squeezable, Aperture):
             inner[self._rim[0], self._rim[1]] = 0.0
             self._rim_mass = w[self._rim[0], self._rim[1]]
             self._w_inner = inner
-        ny, nx = np.nonzero(w)
-        fx = np.maximum(np.abs(self._ex[nx]), np.abs(self._ex[nx + 1]))
-        fy = np.maximum(np.abs(self._ey[ny]), np.abs(self._ey[ny + 1]))
-        self._unsqueezed_support = float(np.sqrt(fx * fx + fy * fy).max()) * (1 + 1e-12)
+        if support is None:
+            ny, nx = np.nonzero(w)
+            fx = np.maximum(np.abs(self._ex[nx]), np.abs(self._ex[nx + 1]))
+            fy = np.maximum(np.abs(self._ey[ny]), np.abs(self._ey[ny + 1]))
+            support = float(np.sqrt(fx * fx + fy * fy).max()) * (1 + 1e-12)
+        self._unsqueezed_support = support
         self._digest = hashlib.blake2b(w.tobytes() + np.asarray([cx, cy, image_radius]).tobytes() + str(w.shape).encode(),
                                        digest_size=16).hexdigest()
 
     def key(self):
-        return (self.name, self._digest, self.sample_rotation, self.squeeze)
+        if self._channel_aps is None:
+            return (self.name, self._digest, self.sample_rotation, self.squeeze)
+        return (self.name, self._digest, self.sample_rotation, self.squeeze, self.channels)
 
     def __repr__(self):
         what = repr(self.path) if self.path else f"<{self._w.shape[1]}x{self._w.shape[0]} array>"
-        return f"ImageAperture({what}, radius={self.radius!r}, squeeze={self.squeeze!r})"
+        extra = f", channels={self.channels!r}" if self._channel_aps is not None else ""
+        return f"ImageAperture({what}, radius={self.radius!r}, squeeze={self.squeeze!r}{extra})"
+
+    @property
+    def channel_apertures(self):
+        """With ``channels="rgb"``: the three monochrome apertures of the red, green and blue
+        channels (each normalised on its own, all on the luminance's centroid, box and support);
+        None with ``channels="luminance"``."""
+        return self._channel_aps
+
+    def with_squeeze(self, squeeze):
+        """A copy of this aperture with squeeze ``squeeze`` (checked; its channels' too)."""
+        new = super().with_squeeze(squeeze)
+        if self._channel_aps is not None:
+            new._channel_aps = tuple(a.with_squeeze(new.squeeze) for a in self._channel_aps)
+        return new
 
     @property
     def weights(self) -> np.ndarray:
@@ -255,7 +354,31 @@ class ImageAperture(Squeezable, Aperture):
     def samples(self, n):
         """Points of a low-discrepancy (R2) sequence over the shape's bounding box, each
         weighted by the image value under it (in a two-level image, a rim pixel's covered part
-        weighs the top value and the rest 0, as in the kernels); points of weight 0 are dropped."""
+        weighs the top value and the rest 0, as in the kernels); points of weight 0 are dropped.
+        With ``channels="rgb"`` these are the luminance's (:meth:`channel_samples` gives the
+        channels' weights)."""
+        u, v, px, py, s = self._points(n)
+        wt = self._weights_at(u, v, px, py)
+        keep = wt > 0
+        wt = wt[keep]
+        return s[keep], wt / wt.sum()
+
+    def channel_samples(self, n):
+        """With ``channels="rgb"``: one set of points (:meth:`samples`' sequence over the shared
+        box) and per point the weight of each channel, ``(m, 3)``, each column summing to 1 (a
+        point is kept where some channel has weight); with ``channels="luminance"``, None."""
+        if self._channel_aps is None:
+            return None
+        u, v, px, py, s = self._points(n)
+        wt = np.stack([a._weights_at(u, v, px, py) for a in self._channel_aps], axis=1)
+        keep = wt.max(axis=1) > 0
+        wt = wt[keep]
+        sums = [np.ascontiguousarray(wt[:, k]).sum() for k in range(3)]  # as samples() sums them
+        return s[keep], wt / np.asarray(sums)
+
+    def _points(self, n):
+        """``(u, v, px, py, s)``: the R2 sequence's unit coordinates over the box, the image
+        pixel under each, and the aperture points ``s`` (squeezed)."""
         n = positive_int("samples", n)
         w = self._w
         fill = np.count_nonzero(w) / w.size
@@ -272,6 +395,12 @@ class ImageAperture(Squeezable, Aperture):
         y = self._ey[0] + v * (self._ey[-1] - self._ey[0])
         if self.squeeze != 1.0:
             y = y * self.squeeze
+        return u, v, px, py, np.stack([x, y], axis=1)
+
+    def _weights_at(self, u, v, px, py):
+        """The image's weight at the points of :meth:`_points`."""
+        w = self._w
+        H, W = w.shape
         wt = w[py, px]
         if self._rim is not None:  # a rim pixel of a two-level shape: its covered part, at the top value
             iy, ix, _, _, _, (nx, ny, off) = self._rim
@@ -282,7 +411,4 @@ class ImageAperture(Squeezable, Aperture):
             qq = q[on]
             inside = nx[qq] * (u[on] * W) + ny[qq] * (v[on] * H) <= off[qq]
             wt[on] = np.where(inside, w.max(), 0.0)
-        keep = wt > 0
-        s = np.stack([x[keep], y[keep]], axis=1)
-        wt = wt[keep]
-        return s, wt / wt.sum()
+        return wt
