@@ -382,6 +382,82 @@ __kernel void rpb_gather_pair(__global float4 *out,
 }
 
 
+/* rpb_gather for a colour aperture (docs/design.md §7): the same rays and one transmittance
+ * T per ray, but each sample s has a weight per colour channel, weights[s] = (w_r, w_g, w_b,
+ * w_g) (the alpha takes the green's: the output alpha is the green channel's), and each
+ * channel is normalised by its own sum (wsum_r, wsum_g, wsum_b, summed on the host in float64
+ * from the float32 weights):
+ *     I_ch(x) = sum_s w_s,ch sum_k T_k(x, s) P_k,ch(x + c_k s)  /  sum_s w_s,ch
+ * The in-focus layer is factored out per channel as in rpb_gather; no front_split (the
+ * front's convolution would be three kernels').  Same tiles, mask and launch as rpb_gather. */
+__kernel void rpb_gather_colour(__global float4 *out,
+                                __global const int *tiles,
+                                const int n_tiles,
+                                const int tile_size,
+                                __global const float4 *layers,
+                                SAMPLE_SPACE const float4 *taps,
+                                SAMPLE_SPACE const float4 *weights,
+                                const int n_samples,
+                                const float wsum_r,
+                                const float wsum_g,
+                                const float wsum_b,
+                                const int n_layers,
+                                const int H,
+                                const int W,
+                                const int focus_layer,
+                                const int out_w,
+                                const int out_h,
+                                const int ox,
+                                const int oy,
+                                __global const uchar *mask,
+                                const int has_mask)
+{
+    int xo, yo;
+    if (!item_pixels(tiles, n_tiles, tile_size, out_w, out_h, &xo, &yo))
+        return;
+    const int x = xo + ox, y = yo + oy;
+    uchar want[4];
+    if (!wanted(mask, has_mask, xo, yo, out_w, want))
+        return;
+    const size_t plane = (size_t)H * W;
+    float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
+    float16 tau = (float16)(0.0f), tau_c = (float16)(0.0f), blk_tau = (float16)(0.0f);
+    const float4 focus_alpha = focus_layer >= 0 ? alphas(fetch4(layers + (size_t)focus_layer * plane, H, W, x, y))
+                                                : (float4)(0.0f);
+
+    for (int s = 0; s < n_samples; ++s) {
+        const float4 w4 = weights[s];
+        const float16 w = (float16)(w4, w4, w4, w4);
+        float4 T = (float4)(1.0f);
+        for (int k = 0; k < n_layers; ++k) {
+            float4 a;
+            const float4 tp = taps[s * n_layers + k];
+            if (k == focus_layer) {
+                blk_tau += spread(T) * w;
+                a = focus_alpha;
+            } else {
+                const float16 v = tap4(layers + (size_t)k * plane, H, W, x + (int)tp.x, y + (int)tp.y, tp.z, tp.w);
+                blk += (spread(T) * w) * v;
+                a = alphas(v);
+            }
+            T = T * (1.0f - a);
+            if (all(T == (float4)(0.0f)))
+                break;
+        }
+        if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
+            kahan16(&acc, &acc_c, blk);
+            kahan16(&tau, &tau_c, blk_tau);
+            blk = blk_tau = (float16)(0.0f);
+        }
+    }
+    const float4 ws4 = (float4)(wsum_r, wsum_g, wsum_b, wsum_g);
+    const float16 ws = (float16)(ws4, ws4, ws4, ws4);
+    float16 r = acc / ws;
+    if (focus_layer >= 0)
+        r = r + (tau / ws) * fetch4(layers + (size_t)focus_layer * plane, H, W, x, y);
+    store4(out, r, want, xo, yo, out_w, x, y, H, W);
+}
+
 /* The bilinear tap of one pixel at (x0 + fx, y0 + fy), fx, fy in [0, 1). */
 inline float4 tap1(__global const float4 *img, const int H, const int W, const int x0, const int y0,
                    const float fx, const float fy)
@@ -396,7 +472,21 @@ inline float4 tap1(__global const float4 *img, const int H, const int W, const i
  * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
  * renormalised per pixel by the weights that pass.  The taps differ from pixel to pixel, so
  * each of a work-item's 4 pixels runs its own loop: same tiles, mask and launch shape as
- * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii. */
+ * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii.
+ * -DCOLOUR_WEIGHTS=1 (default 0): a colour aperture's weights, 4 floats per sample (w_r, w_g,
+ * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule). */
+#ifndef COLOUR_WEIGHTS
+#define COLOUR_WEIGHTS 0
+#endif
+#if COLOUR_WEIGHTS
+typedef float4 weight_t;
+#define WEIGHT_AT(w, s) vload4((s), (w))
+#define WEIGHTED(v, ws) select((float4)(0.0f), (v) / (ws), isgreater((ws), (float4)(0.0f)))
+#else
+typedef float weight_t;
+#define WEIGHT_AT(w, s) ((w)[(s)])
+#define WEIGHTED(v, ws) ((ws) > 0.0f ? (v) / (ws) : (float4)(0.0f))
+#endif
 __kernel void rpb_gather_field(__global float4 *out,
                                __global const int *tiles,
                                const int n_tiles,
@@ -437,21 +527,29 @@ __kernel void rpb_gather_field(__global float4 *out,
         const float ramp = ramp0 + gx * (float)x + gy * (float)y;
         const float vx = R * (o0x + kv * (float)x), vy = R * (o0y + kv * (float)y);
         float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f), blk = (float4)(0.0f);
-        float ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
+        weight_t ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
         for (int s = 0; s < n_samples; ++s) {
             const float2 sp = points[s];
             const float dx = sp.x - vx, dy = sp.y - vy;
             if (kv == 0.0f || dx * dx + dy * dy <= R * R) {
-                const float w = weights[s];
+                const weight_t w = WEIGHT_AT(weights, s);
                 blk_w += w;
-                float T = w;
+#if COLOUR_WEIGHTS
+                float T = 1.0f;   /* the transmittance; the weights per channel */
+#else
+                float T = w;      /* the weight times the transmittance */
+#endif
                 for (int k = 0; k < n_layers; ++k) {
                     const float c = cocs[k] + ramp;
                     const float offx = c * sp.x, offy = c * sp.y;
                     const float fx = floor(offx), fy = floor(offy);
                     const float4 v = tap1(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,
                                           offx - fx, offy - fy);
+#if COLOUR_WEIGHTS
+                    blk += (T * w) * v;
+#else
                     blk += T * v;
+#endif
                     T = T * (1.0f - v.w);
                     if (T == 0.0f)
                         break;
@@ -459,14 +557,14 @@ __kernel void rpb_gather_field(__global float4 *out,
             }
             if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
                 kahan4(&acc, &acc_c, blk);
-                const float yw = blk_w - ws_c, tw = ws + yw;
+                const weight_t yw = blk_w - ws_c, tw = ws + yw;
                 ws_c = (tw - ws) - yw;
                 ws = tw;
                 blk = (float4)(0.0f);
                 blk_w = 0.0f;
             }
         }
-        store1(out, ws > 0.0f ? acc / ws : (float4)(0.0f), 1, xo + p, yo, out_w, x, y, H, W);
+        store1(out, WEIGHTED(acc, ws), 1, xo + p, yo, out_w, x, y, H, W);
     }
 }
 

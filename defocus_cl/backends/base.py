@@ -23,7 +23,9 @@ one ``DeprecationWarning`` when the class is made).
 
 :meth:`~Backend.convolve_composite` and :meth:`~Backend.upload_window` are capabilities with
 defaults made of the primitives: a backend may fuse the convolution's last stage with the
-coombs step, and read a window of a host layer in place.
+coombs step, and read a window of a host layer in place.  :meth:`~Backend.composite_channel`
+and :meth:`~Backend.convolve_composite_channel` are the coombs step (and MCB's sum) of one
+colour channel, for colour apertures; the first has a host-memory default.
 
 The registry of backends by name is :mod:`defocus_cl.backends.registry`.
 """
@@ -42,7 +44,8 @@ from ..aperture import Footprint
 from ..geometry import Point
 from ..options import BOUNDARIES
 
-__all__ = ["Backend", "MIN_RATIO_COVERAGE", "check_front", "check_boundary", "implements", "members"]
+__all__ = ["Backend", "MIN_RATIO_COVERAGE", "check_front", "check_boundary", "check_weights", "composite_channel",
+           "implements", "members"]
 
 #: ``rpb(front=...)``: below this convolved front coverage its colour is taken as it is,
 #: not rescaled (both backends, and the ``rpb_gather`` kernel's ``-DMIN_RATIO_COVERAGE``)
@@ -114,7 +117,10 @@ class Backend(abc.ABC):
             *, out=None, tiles=None, tile_size: int = 16, offset=Point(0, 0), mask=None, boundary="zero",
             front=None, back=None, field=None, support=1.0):
         """Ray gather (docs/design.md, "rpb") over ``layers`` front to back for aperture points ``samples``
-        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps.
+        (``(m, 2)``, x then y) with ``weights`` (sum 1); bilinear taps.  A colour aperture's
+        ``weights`` are ``(m, 3)``, a column per colour channel (each summing to 1): the same rays
+        and transmittance, each channel weighted and normalised by its own column, the alpha by
+        the green's (docs/design.md §7); not with ``front``/``back``.
         With ``tiles`` (a list of ``(x, y)`` origins of ``tile_size`` squares in ``out``) only
         those pixels are computed, written into ``out`` (which keeps the rest).  Output pixel
         ``(x, y)`` looks at layer pixel ``(x, y) + offset`` (``offset`` a point ``(x, y)``: the
@@ -203,6 +209,35 @@ class Backend(abc.ABC):
         them so that the convolved layer is never stored."""
         hp = img if footprint.kind == "identity" else self.convolve(img, footprint)
         return self.composite(acc, hp, beta, at=at, src_at=src_at, size=size)
+
+    def composite_channel(self, acc, hp, channel, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None,
+                          alpha=False, add=False):
+        """One colour channel of the :meth:`composite` step, for a colour aperture whose
+        channels each have their own kernel (docs/design.md §7): with ``hp' = hp / beta``
+        (exactly 0 where ``beta == 0``) and ``a = clamp(hp'.a, 0, 1)``, channel ``c = channel``
+        (0, 1, 2: red, green, blue) of ``acc`` becomes ``hp'.c + (1 - a) acc.c`` -- the colour
+        composited with its own blurred alpha -- and with ``alpha`` the alpha ``a + (1 - a)
+        acc.a``.  ``add=True`` is MCB's sum instead (:meth:`add`): ``acc.c += hp'.c``, with
+        ``alpha`` ``acc.a = clamp(acc.a + hp'.a, 0, 1)``.  ``at``, ``src_at`` and ``size`` as in
+        :meth:`composite`; the other channels of ``acc`` are left as they are.  Returns ``acc``.
+
+        Default: on the host, for a backend whose :meth:`download` of ``acc`` is ``acc`` itself
+        (host memory); a device backend implements it."""
+        host = self.download(acc)
+        if host is not acc:
+            raise NotImplementedError(f"backend {self.name!r} does not implement composite_channel, which a colour "
+                                      "aperture (channels='rgb') needs")
+        return composite_channel(host, self.download(hp), channel, None if beta is None else self.download(beta),
+                                 at, src_at, size, alpha, add)
+
+    def convolve_composite_channel(self, acc, img, footprint: Footprint, channel, beta=None, *, at=Point(0, 0),
+                                   src_at=Point(0, 0), size=None, alpha=False, add=False):
+        """:meth:`composite_channel` of ``convolve(img, footprint)`` into ``acc`` (the arguments
+        as there): only channel ``channel`` and the alpha of the convolution are read, so a
+        backend may convolve just those two.  Default: :meth:`convolve`, then
+        :meth:`composite_channel`."""
+        hp = img if footprint.kind == "identity" else self.convolve(img, footprint)
+        return self.composite_channel(acc, hp, channel, beta, at=at, src_at=src_at, size=size, alpha=alpha, add=add)
 
     def upload_window(self, rgba: np.ndarray, box):
         """The pixels of ``box = (y0, y1, x0, x1)`` of the host ``(H, W, 4)`` array ``rgba`` as
@@ -357,6 +392,48 @@ def check_field(field, front):
         raise ValueError(f"rpb field= must be six finite numbers (ramp0, gx, gy, o0x, o0y, kv), got {field!r}")
     if front is not None:
         raise ValueError("rpb field= does not go with front=: the convolution has no one kernel to give the rays")
+
+
+def composite_channel(acc, hp, channel, beta=None, at=Point(0, 0), src_at=Point(0, 0), size=None, alpha=False,
+                      add=False):
+    """One colour channel of the coombs step (``add=False``) or of MCB's sum (``add=True``) on
+    host arrays, for a colour aperture (:meth:`Backend.composite_channel`: the NumPy reference's
+    and the default's; ``composite.cl``'s ``composite_channel`` is its OpenCL twin): with
+    ``v = hp / beta`` (exactly 0 where ``beta == 0``) and ``a = clamp(v.a, 0, 1)``, ``acc.c <- v.c + (1 - a) acc.c``
+    (``add``: ``acc.c += v.c``) for ``c = channel``; with ``alpha`` also ``acc.a <- a + (1 - a) acc.a``
+    (``add``: ``acc.a <- clamp(acc.a + v.a, 0, 1)``).  ``acc`` is updated in place and returned."""
+    h, w = size if size is not None else hp.shape[:2]
+    (ax, ay), (sx, sy) = at, src_at
+    v = hp[sy:sy + h, sx:sx + w][..., [channel, 3]]
+    if beta is not None:
+        b = beta[sy:sy + h, sx:sx + w]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.where(b > 0, v / np.where(b > 0, b, 1.0), 0.0)
+    region = acc[ay:ay + h, ax:ax + w]
+    if add:
+        region[..., channel] += v[..., 0]
+        if alpha:
+            region[..., 3] = np.clip(region[..., 3] + v[..., 1], 0.0, 1.0)
+        return acc
+    a = np.clip(v[..., 1], 0.0, 1.0)
+    region[..., channel] = v[..., 0] + (1.0 - a) * region[..., channel]
+    if alpha:
+        region[..., 3] = a + (1.0 - a) * region[..., 3]
+    return acc
+
+
+def check_weights(samples, weights, front=None):
+    """``rpb``'s ``weights`` as float64: ``(m,)``, or ``(m, 3)`` for a colour aperture (a column
+    per channel), ``m`` the number of ``samples``; a colour aperture's go without ``front=``."""
+    w = np.asarray(weights, np.float64)
+    m = np.shape(samples)[0]
+    if w.shape not in ((m,), (m, 3)):
+        raise ValueError(f"rpb weights must have shape ({m},) or ({m}, 3) (one per sample, or one per sample and "
+                         f"colour channel), got {w.shape}")
+    if w.ndim == 2 and front is not None:
+        raise ValueError("rpb front= does not go with a colour aperture's (m, 3) weights: the front's convolution "
+                         "is one kernel's, the channels have three")
+    return w
 
 
 def check_front(front, back, layers, cocs, boundary, mask):

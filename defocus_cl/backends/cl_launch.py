@@ -115,6 +115,10 @@ REGION = _pixels("w", "h")
 COMPOSITE = Launcher("composite.cl", "composite", (
     ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("hp", BUFFER), ("beta", BUFFER),
     *_pixels("src_pitch", "src_x0", "src_y0"), *REGION, ("has_beta", I32)), local=(16, 8))
+COMPOSITE_CHANNEL = Launcher("composite.cl", "composite_channel", (
+    ("acc", BUFFER), *_pixels("acc_pitch", "acc_x0", "acc_y0"), ("hp", BUFFER), *_pixels("src_pitch", "src_x0", "src_y0"),
+    ("beta", BUFFER), *_pixels("beta_pitch", "beta_x0", "beta_y0"), *REGION,
+    *_pixels("has_beta", "channel", "with_alpha", "add", "fold_at", "fold_shift")), local=(16, 8))
 ZERO_FILL = Launcher("zero_fill.cl", "zero_fill", (("dst", BUFFER), ("n", I32)), local=(64,))
 ADD = Launcher("add.cl", "add", (
     ("a", BUFFER), *_pixels("a_pitch", "a_x0", "a_y0"), ("b", BUFFER), *_pixels("b_pitch", "b_x0", "b_y0"),
@@ -131,6 +135,9 @@ EXPAND_CHANNELS = Launcher("channels.cl", "expand_channels", (("dst", BUFFER), (
                                                               ("C", I32)))
 PACK_CHANNELS = Launcher("channels.cl", "pack_channels", (("dst", BUFFER), ("src", BUFFER), ("n", I32),
                                                           ("C", I32)))
+FOLD_CHANNEL = Launcher("channels.cl", "fold_channel", (
+    ("dst", BUFFER), ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), *_pixels("H", "W", "Wf", "shift", "channel")),
+    local=(16, 8))
 ALPHA_PLANE = Launcher("rpb_gather.cl", "alpha_plane", (("dst", BUFFER), ("src", BUFFER), ("n", I32)))
 
 _RAYS_HEAD = (("out", BUFFER), ("tiles", BUFFER), ("n_tiles", I32), ("tile_size", I32), ("layers", BUFFER),
@@ -138,6 +145,10 @@ _RAYS_HEAD = (("out", BUFFER), ("tiles", BUFFER), ("n_tiles", I32), ("tile_size"
 RPB_GATHER = Launcher("rpb_gather.cl", "rpb_gather", (
     *_RAYS_HEAD, *_pixels("n_layers", "H", "W", "focus_layer", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER),
     ("has_mask", I32), ("front", BUFFER), ("front_alpha", BUFFER), ("front_split", I32)), local=tile_groups)
+RPB_GATHER_COLOUR = Launcher("rpb_gather.cl", "rpb_gather_colour", (
+    *(a for a in _RAYS_HEAD if a[0] != "wsum"), ("wsum_r", F32), ("wsum_g", F32), ("wsum_b", F32),
+    *_pixels("n_layers", "H", "W", "focus_layer", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER),
+    ("has_mask", I32)), local=tile_groups)
 RPB_GATHER_PAIR = Launcher("rpb_gather.cl", "rpb_gather_pair", (
     *(("layer1", BUFFER) if n == "layers" else (n, t) for n, t in _RAYS_HEAD),
     *_pixels("H", "W", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER), ("front", BUFFER), ("front_alpha", BUFFER),
@@ -160,6 +171,7 @@ CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
     ("dst", BUFFER), *_pixels("H", "W", "h"), ("shi", BUFFER), ("slo", BUFFER)), local=(16, 16), local_cpu=(64, 1))
 
 #: every launcher, by ``(file, kernel)``
-LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, ZERO_FILL, ADD, ADD_WEIGHTED, UNDER, EPC_DIVIDE, COUNT_NONFINITE, EXPAND_CHANNELS,
-                                             PACK_CHANNELS, ALPHA_PLANE, RPB_GATHER, RPB_GATHER_PAIR, RPB_GATHER_FIELD,
+LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, COMPOSITE_CHANNEL, ZERO_FILL, ADD, ADD_WEIGHTED, UNDER, EPC_DIVIDE,
+                                             COUNT_NONFINITE, EXPAND_CHANNELS, PACK_CHANNELS, FOLD_CHANNEL, ALPHA_PLANE,
+                                             RPB_GATHER, RPB_GATHER_COLOUR, RPB_GATHER_PAIR, RPB_GATHER_FIELD,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}

@@ -21,7 +21,8 @@ import numpy as np
 
 from ..aperture import Footprint
 from ..geometry import Point
-from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front
+from .base import (MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front, check_weights,
+                   composite_channel)
 
 
 def _pad(img, h):
@@ -130,6 +131,22 @@ def ray_gather_field(layers, cocs, samples, weights, field, support, boundary="z
     pads = [np.pad(l, ((p, p), (p, p), (0, 0)), mode=mode) for l in layers]
     cs = [c + ramp for c in cocs]
     acc = np.zeros((H, W, 4))
+    if weights.ndim == 2:  # a colour aperture's (m, 3): each channel its own weights and sum
+        wsum = np.zeros((H, W, 4))
+        for (sx, sy), wv in zip(samples.tolist(), _channel_weights(weights)):
+            T = np.ones((H, W))
+            if kv != 0.0:
+                T[(sx - vx) ** 2 + (sy - vy) ** 2 > support * support] = 0.0
+            wsum += T[..., None] * wv
+            for k in range(len(layers)):
+                v = _bilinear_field(pads[k], p, cs[k] * sx, cs[k] * sy)
+                acc += T[..., None] * wv * v
+                T *= 1.0 - v[..., 3]
+                if not T.any():
+                    break
+        out = acc / np.where(wsum > 0, wsum, 1.0)
+        np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
+        return out
     wsum = np.zeros((H, W))
     for (sx, sy), w in zip(samples.tolist(), weights.tolist()):
         g = np.full((H, W), w)
@@ -155,6 +172,47 @@ def _coverage_ratio(sampled, exact):
     exact coverage is below :data:`MIN_RATIO_COVERAGE` (colour under alpha 0 included)."""
     ok = exact >= MIN_RATIO_COVERAGE
     return np.where(ok, sampled / np.where(ok, exact, 1.0), 1.0)
+
+
+def _channel_weights(weights):
+    """A colour aperture's ``(m, 3)`` sample weights as ``(m, 4)``: red, green, blue and the
+    green's again for the alpha (the output's alpha is the green channel's)."""
+    return np.ascontiguousarray(weights[:, [0, 1, 2, 1]])
+
+
+def ray_gather_colour(layers, cocs, samples, weights, boundary="zero"):
+    """:func:`ray_gather` with a colour aperture's weights ``(m, 3)`` (docs/design.md §3,
+    "rpb"): the same rays and one transmittance ``T``, each colour channel weighted by its own
+    ``w_s,ch`` and normalised by its own sum, the alpha by the green's."""
+    check_boundary(boundary)
+    H, W, _ = layers[0].shape
+    w4 = _channel_weights(weights)
+    reach = max(abs(c) for c in cocs) * float(np.max(np.abs(samples))) if len(samples) else 0.0
+    p = int(math.ceil(reach)) + 2
+    mode = "edge" if boundary == "epc" else "constant"
+    pads = [None if c == 0 else np.pad(l, ((p, p), (p, p), (0, 0)), mode=mode) for l, c in zip(layers, cocs)]
+    acc = np.zeros((H, W, 4))
+    tau = [np.zeros((H, W, 4)) if c == 0 else None for c in cocs]
+    T = np.empty((H, W))
+    for (sx, sy), wv in zip(samples.tolist(), w4):
+        T.fill(1.0)
+        for k, c in enumerate(cocs):
+            if c == 0:
+                v = layers[k]
+                tau[k] += T[..., None] * wv
+            else:
+                v = _bilinear_shift(pads[k], p, H, W, c * sx, c * sy)
+                acc += T[..., None] * wv * v
+            T *= 1.0 - v[..., -1]
+            if not T.any():
+                break
+    wsum = w4.sum(axis=0)
+    out = acc / wsum
+    for k, c in enumerate(cocs):
+        if c == 0:
+            out += tau[k] / wsum * layers[k]
+    np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
+    return out
 
 
 def ray_gather(layers, cocs, samples, weights, boundary="zero", front=None, back=None, modes=None):
@@ -260,6 +318,20 @@ class NumpyBackend(Backend):
         np.clip(out[..., 3], 0.0, 1.0, out=out[..., 3])
         return out
 
+    def composite_channel(self, acc, hp, channel, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None,
+                          alpha=False, add=False):
+        return composite_channel(acc, hp, channel, beta, at, src_at, size, alpha, add)
+
+    def convolve_composite_channel(self, acc, img, footprint, channel, beta=None, *, at=Point(0, 0),
+                                   src_at=Point(0, 0), size=None, alpha=False, add=False):
+        """The channel's and the alpha's convolution only (two of the four channels)."""
+        hp = img if footprint.kind == "identity" else convolve(img[..., [channel, 3]], footprint)
+        if footprint.kind != "identity":  # as a four-channel image: the channel in its place
+            full = np.zeros(hp.shape[:2] + (4,))
+            full[..., channel], full[..., 3] = hp[..., 0], hp[..., 1]
+            hp = full
+        return composite_channel(acc, hp, channel, beta, at, src_at, size, alpha, add)
+
     def under(self, acc, layer):
         q = (1.0 - acc[..., 3:4]) * layer
         acc += q
@@ -282,7 +354,7 @@ class NumpyBackend(Backend):
         check_front(front, back, layers, cocs, check_boundary(boundary), mask)
         check_field(field, front)
         samples = np.asarray(samples, np.float64)
-        weights = np.asarray(weights, np.float64)
+        weights = check_weights(samples, weights, front)
         H, W = layers[0].shape[:2]
         ox, oy = offset
         if out is None:
@@ -322,7 +394,9 @@ class NumpyBackend(Backend):
                 if back is not None:  # the estimator choices, in layer-window coordinates of the crop
                     md = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
                     md[ly0 - cy0:ly1 - cy0, lx0 - cx0:lx1 - cx0] = mask[y0:y1, x0:x1]
-                if field is None:
+                if field is None and weights.ndim == 2:
+                    r = ray_gather_colour(crop, list(cocs), samples, weights, boundary)
+                elif field is None:
                     r = ray_gather(crop, list(cocs), samples, weights, boundary, fr, bk, md)
                 else:  # the field's terms moved to the crop's origin
                     f0, fgx, fgy, fox, foy, fkv = field

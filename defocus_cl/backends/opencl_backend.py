@@ -12,8 +12,11 @@ The backend is three pieces: device memory (:class:`~defocus_cl.backends.cl_memo
 the buffer pool and the host <-> device transfers), the convolution engine
 (:mod:`~defocus_cl.backends.cl_convolve`) and, here, the other primitives, each one launch of
 a kernel declared in :mod:`~defocus_cl.backends.cl_launch` (``composite``: the coombs step
-fused with the EPC division; ``epc_divide``, ``under``, ``add``, ``rpb_gather``, the channel
-kernels and ``count_nonfinite``).  ``convolve_composite`` is one convolution whose last stage
+fused with the EPC division; ``composite_channel``: one colour channel of it, for a colour
+aperture; ``epc_divide``, ``under``, ``add``, ``rpb_gather`` (``rpb_gather_colour`` with a colour
+aperture's per-channel weights), the channel kernels and ``count_nonfinite``).  A colour
+aperture's channel convolves two channels, not four: ``convolve_composite_channel`` folds the
+channel and the alpha into an image about half as wide (``fold_channel``).  ``convolve_composite`` is one convolution whose last stage
 is that coombs step (the convolved layer is never stored), and ``upload_window`` hands a
 window of a host layer to it where it lies (wrapped on a device in host memory: no copy).
 """
@@ -24,7 +27,7 @@ import numpy as np
 from ..aperture import Footprint
 from ..geometry import Point
 from . import cl_launch as K
-from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front
+from .base import MIN_RATIO_COVERAGE, Backend, check_boundary, check_field, check_front, check_weights
 from .cl_memory import DeviceMemory
 from .cl_runtime import CLRuntime
 
@@ -206,6 +209,58 @@ class OpenCLBackend(Backend):
                     pitch, sx + ox, sy + oy, w, h, int(beta is not None))
         return acc
 
+    def composite_channel(self, acc, hp, channel, beta=None, *, at=Point(0, 0), src_at=Point(0, 0), size=None,
+                          alpha=False, add=False):
+        """One colour channel of the coombs step (MCB's sum with ``add``), ``composite.cl``'s
+        ``composite_channel``: ``hp`` read where it lies (a window of a host layer too)."""
+        h, w = size if size is not None else hp.shape[:2]
+        (ax, ay), (sx, sy) = at, src_at
+        buf, pitch, origin = self.mem.where(hp)
+        oy, ox = divmod(origin, pitch)
+        self._composite_channel(acc, (ax, ay), buf, pitch, sx + ox, sy + oy, beta, hp.shape[1], sx, sy, w, h,
+                                channel, alpha, add, 0, 0)
+        return acc
+
+    def _composite_channel(self, acc, at, buf, pitch, x0, y0, beta, beta_pitch, bx0, by0, w, h, channel, alpha, add,
+                           fold_at, fold_shift):
+        """``composite_channel``'s launch: ``buf`` (pitch ``pitch``) read from ``(x0, y0)``, or
+        folded (``fold_at > 0``), ``beta`` (pitch ``beta_pitch``) from ``(bx0, by0)``."""
+        K.COMPOSITE_CHANNEL(self.rt, (w, h), acc.data, acc.shape[1], int(at[0]), int(at[1]), buf, pitch, x0, y0,
+                            beta.data if beta is not None else buf, beta_pitch, bx0, by0, w, h, int(beta is not None),
+                            int(channel), int(bool(alpha)), int(bool(add)), int(fold_at), int(fold_shift))
+
+    def convolve_composite_channel(self, acc, img, footprint, channel, beta=None, *, at=Point(0, 0),
+                                   src_at=Point(0, 0), size=None, alpha=False, add=False):
+        """One channel of a colour aperture's coombs step (MCB's sum with ``add``): the image's
+        channel and alpha folded into an image about half as wide (``channels.cl``,
+        ``fold_channel``: its two halves side by side, each a kernel's half-width wider), that
+        convolved, and ``composite_channel`` reading the two halves back; where the kernel is
+        too wide for a fold to save work, the whole image is convolved."""
+        if footprint.kind == "identity" or self.conv.plan(footprint).path == "identity":
+            return self.composite_channel(acc, img, channel, beta, at=at, src_at=src_at, size=size, alpha=alpha,
+                                          add=add)
+        H, W = img.shape[:2]
+        h_, w_ = size if size is not None else (H, W)
+        (ax, ay), (sx, sy) = at, src_at
+        half = footprint.half
+        fold_at = (W + 1) // 2
+        if fold_at + half >= W:  # no narrower: convolve all four channels
+            hp = self.convolve(img, footprint)
+            self._composite_channel(acc, (ax, ay), hp.data, W, sx, sy, beta, W, sx, sy, w_, h_, channel, alpha, add,
+                                    0, 0)
+            return acc
+        buf, pitch, origin = self.mem.where(img)
+        Wf, shift = fold_at + half, fold_at - half
+        folded = self.mem.new((H, Wf, 4), np.float32)
+        K.FOLD_CHANNEL(self.rt, (Wf, H), folded.data, buf, pitch, origin, H, W, Wf, shift, int(channel))
+        conv = self.mem.new((H, Wf, 4), np.float32)
+        self.conv.convolve(folded.data, conv.data, H, Wf, footprint)
+        self.mem.note_peak()
+        del folded
+        self._composite_channel(acc, (ax, ay), conv.data, Wf, sx, sy, beta, W, sx, sy, w_, h_, channel, alpha, add,
+                                fold_at, shift)
+        return acc
+
     def epc_divide(self, hp, beta):
         n = hp.shape[0] * hp.shape[1]
         K.EPC_DIVIDE(self.rt, (n,), hp.data, hp.data, beta.data, n)
@@ -287,7 +342,7 @@ class OpenCLBackend(Backend):
         else:             # the pair kernel reads the back layer itself
             stack = layers[1]
         samples = np.asarray(samples, np.float64)
-        weights = np.asarray(weights, np.float64)
+        weights = check_weights(samples, weights, front)
         if field is not None:
             return self._rpb_field(out, tiles, ts, stack, samples, weights, cocs, H, W, ow, oh, ox, oy, mask,
                                    boundary, field, support)
@@ -298,9 +353,10 @@ class OpenCLBackend(Backend):
         # the ray tables go through the tracked, asynchronous path like the layers (a blocking
         # to_device here waited for every convolution enqueued before it)
         taps_d = self.mem.to_device(np.ascontiguousarray(taps.reshape(-1, 4)))
-        w32 = weights.astype(np.float32)
+        colour = weights.ndim == 2
+        w32 = np.ascontiguousarray(weights[:, [0, 1, 2, 1]] if colour else weights, dtype=np.float32)
         w_d = self.mem.to_device(w32)
-        wsum = float(np.sum(w32, dtype=np.float64))  # the sum of the weights the kernel reads
+        wsum = np.sum(w32, axis=0, dtype=np.float64)  # the sum of the weights the kernel reads (per channel)
         in_const = taps.nbytes + w_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
@@ -316,7 +372,12 @@ class OpenCLBackend(Backend):
             front_d, front_alpha_d = mask_d.data, mask_d.data  # not read
         n_tiles = len(tiles)
         extent = (ts // 4, ts, n_tiles)
-        head = (out.data, tiles_d.data, n_tiles, ts, stack.data, taps_d.data, w_d.data, len(weights), wsum)
+        if colour:
+            K.RPB_GATHER_COLOUR(self.rt, extent, out.data, tiles_d.data, n_tiles, ts, stack.data, taps_d.data, w_d.data,
+                                len(weights), *(float(v) for v in wsum[:3]), L, H, W, focus[0] if focus else -1,
+                                ow, oh, ox, oy, mask_d.data, int(mask is not None), options=options)
+            return out
+        head = (out.data, tiles_d.data, n_tiles, ts, stack.data, taps_d.data, w_d.data, len(weights), float(wsum))
         if back is None:
             K.RPB_GATHER(self.rt, extent, *head, L, H, W, focus[0] if focus else -1, ow, oh, ox, oy, mask_d.data,
                          int(mask is not None), front_d, front_alpha_d, int(front is not None), options=options)
@@ -329,11 +390,12 @@ class OpenCLBackend(Backend):
                    field, support):
         """:meth:`rpb` under a lens field: ``rpb_gather_field`` (per-pixel c and aperture)."""
         pts = self.mem.to_device(np.ascontiguousarray(samples, dtype=np.float32))
-        w_d = self.mem.to_device(np.ascontiguousarray(weights, dtype=np.float32))
+        colour = weights.ndim == 2  # a colour aperture's: (w_r, w_g, w_b, w_g) per sample
+        w_d = self.mem.to_device(np.ascontiguousarray(weights[:, [0, 1, 2, 1]] if colour else weights, dtype=np.float32))
         c_d = self.mem.to_device(np.asarray(cocs, np.float32))
         in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
-                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f")
+                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f") + (("-DCOLOUR_WEIGHTS=1",) if colour else ())
         tiles_d = self.mem.to_device(np.ascontiguousarray(np.asarray(tiles, np.int32).reshape(-1)))
         mask_d = self.mem.to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)),
                                                          dtype=np.uint8))
