@@ -35,7 +35,7 @@ from .lens import window_terms
 from .backends import fft_engine
 from .options import BOUNDARIES, RAY_MODELS, resolve_engine
 from .planner import plan as make_plan
-from .planner.classify import AUTO_TILE, footprint_for
+from .planner.classify import AUTO_TILE, channel_footprints_for, footprint_for
 from .planner.engine import choose as choose_engine, pixel_tolerance, source_of
 from .scene import as_scene
 from ._interrupt import check, guard
@@ -141,9 +141,12 @@ def with_fallback(be, run):
 
 
 def _ray_samples(cocs, ap, n):
+    """The rays' aperture points and weights: ``(m,)`` weights, or a colour aperture's ``(m, 3)``
+    (a column per channel, docs/design.md §7)."""
+    colour = ap.channel_apertures is not None
     if all(c == 0 for c in cocs):
-        return np.zeros((1, 2)), np.ones(1)
-    return ap.ray_samples(n)
+        return np.zeros((1, 2)), np.ones((1, 3) if colour else 1)
+    return ap.channel_ray_samples(n) if colour else ap.ray_samples(n)
 
 
 def execute(plan, scene, backend=None, *, device_output=False, sink=None, progress=None):
@@ -251,6 +254,7 @@ def _run_pass(be, sc, ap, plan, p):
     # then need not sample
     keep = plan.shortcut(p) if rays else 0
     convs = {}
+    colour = ap.channel_apertures is not None
     for op in reversed(live):  # back to front
         fft = op.engine == "fft" and plan.model != "rpb"
         # a layer the FFT convolves goes to the device only as its result (and for the rays)
@@ -259,6 +263,10 @@ def _run_pass(be, sc, ap, plan, p):
         if rays:
             uploaded[op.layer] = img  # the ray gather needs every layer afterwards
         if plan.model == "rpb":
+            continue
+        if colour:  # a kernel per colour channel, each composited with its own blurred alpha
+            _colour_step(be, acc, sc, ap, plan, op, img, fft, p.region)
+            del img
             continue
         if op.tiling is not None:  # the lens field: a kernel that varies over the frame
             oy0, oy1, ox0, ox1 = op.region
@@ -305,6 +313,36 @@ def _run_pass(be, sc, ap, plan, p):
                front=convs.get(ks[0]) if keep else None, back=convs.get(ks[-1]) if keep == 2 else None,
                **(lens or {}))
     return acc
+
+
+def _colour_step(be, acc, sc, ap, plan, op, img, fft, pass_region):
+    """One layer's coombs step with a colour aperture (docs/design.md §7): for each channel
+    ``ch`` with kernel ``h_ch``, ``C_ch <- h_ch * P_ch + (1 - h_ch * A) C_ch``; the alpha is the
+    green's (``h_g * A`` composited).  ``img``: the layer over ``op.window`` (None where the FFT
+    convolves it from the host)."""
+    ry0, _, rx0, _ = pass_region
+    oy0, oy1, ox0, ox1 = op.region
+    wy0, wy1, wx0, wx1 = op.window
+    at = Point(ox0 - rx0, oy0 - ry0)
+    size = (oy1 - oy0, ox1 - ox0)
+    where = dict(at=at, src_at=Point(ox0 - wx0, oy0 - wy0), size=size)
+    tilings = op.tiling
+    fps = channel_footprints_for(ap, plan.model, op.coc)
+    layer = sc.layers[op.layer]
+    for ch, fp in enumerate(fps):
+        green = ch == 1
+        if tilings is not None:  # the lens field: the channel's own varying kernel
+            hp = _field_convolved(be, img, op.window, op.region, tilings[ch], plan.boundary)
+            be.composite_channel(acc, hp, ch, None, at=at, src_at=Point(0, 0), size=size, alpha=green)
+        elif fft:
+            hp = _convolve_fft(be, layer.region(op.window), fp, img, plan.boundary, source=source_of(layer, op.window))
+            be.composite_channel(acc, hp, ch, None, alpha=green, **where)
+        elif fp.kind == "identity":
+            be.composite_channel(acc, img, ch, None, alpha=green, **where)
+        else:
+            beta = be.beta((wy1 - wy0, wx1 - wx0), fp) if plan.boundary == "epc" else None
+            be.convolve_composite_channel(acc, img, fp, ch, beta, alpha=green, **where)
+            del beta
 
 
 def _field_convolved(be, img, window, region, tiling, boundary):
@@ -372,9 +410,27 @@ def _run_mcb(be, sc, ap, plan, p, live, rshape):
     wshape = (wy1 - wy0, wx1 - wx0)
     focus = be.zeros(wshape)  # in-focus accumulation: focus.a = 1 - T_k
     out = be.zeros(rshape)
+    colour = ap.channel_apertures is not None
     for op in live:  # front to back
         q = be.under(focus, _upload_layer(be, sc.layers[op.layer], p.window))
         if op.region is None:  # only attenuates the layers behind in this pass
+            continue
+        if colour:  # I_ch = sum_k h_ch,k * (T_k P_k,ch); the alpha the green kernel's
+            src = Point(rx0 - wx0, ry0 - wy0)
+            for ch, fp in enumerate(ap.channel_footprints(op.coc)):
+                green = ch == 1
+                if op.tiling is not None:
+                    h = _field_convolved(be, q, p.window, p.region, op.tiling[ch], plan.boundary)
+                    be.composite_channel(out, h, ch, None, size=rshape, alpha=green, add=True)
+                elif op.engine == "fft":
+                    h = _normalised(be, q, fp, wshape, plan.boundary, op.engine)
+                    be.composite_channel(out, h, ch, None, src_at=src, size=rshape, alpha=green, add=True)
+                else:
+                    beta = be.beta(wshape, fp) if plan.boundary == "epc" and fp.kind != "identity" else None
+                    be.convolve_composite_channel(out, q, fp, ch, beta, src_at=src, size=rshape, alpha=green, add=True)
+                    h = beta = None
+                del h
+            del q
             continue
         if op.tiling is not None:  # the lens field
             h = _field_convolved(be, q, p.window, p.region, op.tiling, plan.boundary)

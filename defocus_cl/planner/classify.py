@@ -19,7 +19,8 @@ from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
 from ..scene import Scene
 
 __all__ = ["AUTO_TILE", "EMPTY", "CONVOLVE", "COOMBS", "RPB", "MCB", "NAMES", "classify_pixels",
-           "classify_tiles", "frame_band", "reached_pixels", "tile_codes", "disk_rows", "bool_reach_disk", "footprint_for"]
+           "classify_tiles", "frame_band", "reached_pixels", "tile_codes", "disk_rows", "bool_reach_disk", "footprint_for",
+           "channel_footprints_for"]
 
 #: tile edge (pixels) of the ``auto`` classification and of the ray gather's tile list
 AUTO_TILE = 8
@@ -99,7 +100,8 @@ def frame_band(scene: Scene, aperture, window: Box) -> np.ndarray:
     defocused layer from the frame edge: where rays leave the frame or ``beta < 1``."""
     ap = get_aperture(aperture)
     H, W = scene.shape
-    r = max([max(ap.reach(c), footprint_for(ap, "auto", c).half) for c in scene.cocs if c != 0], default=0)
+    r = max([max(ap.reach(c), *(fp.half for fp in channel_footprints_for(ap, "auto", c))) for c in scene.cocs if c != 0],
+            default=0)
     ys = np.arange(window[0], window[1])
     xs = np.arange(window[2], window[3])
     return ((ys < r) | (ys >= H - r))[:, None] | ((xs < r) | (xs >= W - r))[None, :]
@@ -189,3 +191,9 @@ def footprint_for(ap: Aperture, model: str, coc: float) -> Footprint:
     (the aperture smoothed by the bilinear tent of the ray taps), so its convolution and ray
     regions agree; every other model the area-coverage kernel."""
     return ap.ray_footprint(coc) if model == "auto" else ap.footprint(coc)
+
+
+def channel_footprints_for(ap: Aperture, model: str, coc: float) -> tuple:
+    """:func:`footprint_for` per colour channel (red, green, blue): a colour aperture's three
+    kernels (docs/design.md §7), a monochrome one's one kernel three times."""
+    return ap.channel_ray_footprints(coc) if model == "auto" else ap.channel_footprints(coc)

@@ -31,14 +31,16 @@ def device_budget(backend, max_device_bytes):
     return (g if max_device_bytes is None else min(max_device_bytes, g)), limits[1]
 
 
-def layer_step_bytes(window, pixel_bytes, *, identity, epc, rays=False) -> int:
+def layer_step_bytes(window, pixel_bytes, *, identity, epc, rays=False, colour=False) -> int:
     """Transient bytes of one layer's step over ``window``: its upload and, unless its kernel
     is the identity, the blurred copy (plus the float32 beta plane with ``epc``); for the ray
-    model, the layer and its copy in the ray stack."""
+    model, the layer and its copy in the ray stack.  A colour aperture's channel step holds a
+    folded copy and its convolution (each about half the window, a kernel wider) or one whole
+    convolution: counted as two blurred copies."""
     px = area(window)
     if rays:
         return 2 * px * pixel_bytes
-    n = px * pixel_bytes * (1 if identity else 2)
+    n = px * pixel_bytes * (1 if identity else (3 if colour else 2))
     return n + (px * 4 if epc and not identity else 0)
 
 
@@ -77,11 +79,11 @@ def pass_bytes(model, live, region, pass_window, pixel_bytes, *, keep=0, scratch
     return need
 
 
-def ray_table_bytes(n_samples, n_layers, region, tile) -> int:
-    """The ray gather's tables for a pass: taps per sample and layer, weights, the tile list
-    (every tile listed at most) and the pixel mask."""
+def ray_table_bytes(n_samples, n_layers, region, tile, *, colour=False) -> int:
+    """The ray gather's tables for a pass: taps per sample and layer, weights (four per sample
+    for a colour aperture), the tile list (every tile listed at most) and the pixel mask."""
     ntiles = -(-(region[1] - region[0]) // tile) * -(-(region[3] - region[2]) // tile)
-    return n_samples * (n_layers * 16 + 4) + ntiles * 8 + area(region)
+    return n_samples * (n_layers * 16 + (16 if colour else 4)) + ntiles * 8 + area(region)
 
 
 def available_host_bytes():

@@ -49,8 +49,8 @@ from .engine import choose as choose_engine, source_of
 from .field import tiling as field_tiling
 from ..scene import Scene, as_scene
 from . import memory
-from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, classify_pixels, footprint_for,
-                       reached_pixels, tile_codes)
+from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, channel_footprints_for, classify_pixels,
+                       footprint_for, reached_pixels, tile_codes)
 
 __all__ = ["Plan", "Pass", "LayerOp", "plan", "DEFAULT_MAX_PASS"]
 #: largest pass edge (pixels) of the ray models by default: bigger frames run in passes even when
@@ -264,8 +264,10 @@ def _ray_shortcut(model, boundary, ap, cocs, bboxes, culled):
     """``auto``'s ray shortcut for the scene: ``(front, pair)`` (see :attr:`Plan.ray_front`).
 
     The convolution must be the ray model's own converged kernel and zero-padded like the
-    rays; the front is the front-most layer with content (not culled), and must be defocused."""
-    if model != "auto" or boundary != "zero" or not ap.ray_footprint_exact:
+    rays; the front is the front-most layer with content (not culled), and must be defocused.
+    Not for a colour aperture: the front's convolution would be three kernels' and its coverage
+    ratio three channels' (``Backend.rpb`` takes one ``front``)."""
+    if model != "auto" or boundary != "zero" or not ap.ray_footprint_exact or ap.channel_apertures is not None:
         return -1, False
     ks = [k for k in range(len(cocs)) if bboxes[k] is not None and not culled[k]]
     blurred = [ap.ray_footprint(cocs[k]).kind != "identity" for k in ks]
@@ -291,8 +293,12 @@ def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, back
     cocs = scene.cocs
     base = cocs if base is None else base
     pixel_bytes = backend.pixel_bytes
+    colour = ap.channel_apertures is not None
     for k, (lay, c) in enumerate(zip(scene.layers, cocs)):
         fp = footprint_for(ap, model, c)
+        fps = channel_footprints_for(ap, model, c) if colour else (fp,)
+        if colour and fp.kind == "identity" and any(f.kind != "identity" for f in fps):
+            fp = next(f for f in fps if f.kind != "identity")  # a channel's kernel blurs: the layer convolves
         r = ap.reach(c)
         name = lay.name or str(k)
         if culled[k]:
@@ -314,14 +320,15 @@ def _pass_ops(scene, ap, model, boundary, region, pass_win, bboxes, culled, back
             win = _dilate(out, r, frame)
         px = _area(win)
         nbytes = memory.layer_step_bytes(win, pixel_bytes, identity=fp.kind == "identity",
-                                         epc=boundary == "epc", rays=model == "rpb")
+                                         epc=boundary == "epc", rays=model == "rpb", colour=colour)
         op = "rays" if model == "rpb" else ("composite" if fp.kind == "identity" else "convolve")
         ops.append(LayerOp(k, name, base[k], op, fp.kind if model != "rpb" else "bilinear", abs(c), r, win, out,
-                           nbytes, _conv_cost(fp, px) if model != "rpb" else 0.0))
+                           nbytes, sum(_conv_cost(f, px) for f in fps) if model != "rpb" else 0.0))
         cost += ops[-1].cost
     live = [o for o in ops if o.window is not None]
-    scratch = memory.scratch_bytes(backend, [(o.window, footprint_for(ap, model, cocs[o.layer]))
-                                             for o in live if o.op == "convolve"])
+    scratch = memory.scratch_bytes(backend, [(o.window, f) for o in live if o.op == "convolve"
+                                             for f in (channel_footprints_for(ap, model, cocs[o.layer]) if colour
+                                                       else (footprint_for(ap, model, cocs[o.layer]),))])
     need_bytes = memory.pass_bytes(model, live, region, pass_win, pixel_bytes,
                                    keep=_pass_shortcut(*shortcut, live) if model == "auto" else 0,
                                    scratch=scratch)
@@ -447,7 +454,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
             win = _dilate(reg, halo, frame)
             ops, nbytes, cost = _pass_ops(sc, ap, model, boundary, reg, win, bboxes, culled, be, shortcut, base)
             if model in RAY_MODELS:
-                nbytes += memory.ray_table_bytes(n_samples, len(cocs), reg, AUTO_TILE)
+                nbytes += memory.ray_table_bytes(n_samples, len(cocs), reg, AUTO_TILE,
+                                                 colour=ap.channel_apertures is not None)
             passes.append(Pass(Box(*reg), Box(*win), ops, None, None, None, nbytes, cost))
         biggest = max(p.bytes for p in passes)
         biggest_buf = max([o.bytes // 2 for p in passes for o in p.ops] + [0])
@@ -468,8 +476,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
                 if op.op in ("convolve", "composite") or (model == "mcb" and op.region is not None):
                     if op.layer not in tilings:  # one grid per layer, whatever the pass
                         box = bboxes[op.layer] if bboxes[op.layer] is not None else frame
-                        tilings[op.layer] = field_tiling(field, ap, model, base[op.layer],
-                                                         _dilate(box, op.reach, frame))
+                        tilings[op.layer] = _layer_tiling(field, ap, model, base[op.layer],
+                                                          _dilate(box, op.reach, frame))
                     if op.op == "composite" and _identity_everywhere(tilings[op.layer]):
                         continue  # within half a pixel of focus over all its work: exact as it is
                     op.tiling = tilings[op.layer]
@@ -503,4 +511,22 @@ def _envelope(field, ap, c, box, frame):
 
 
 def _identity_everywhere(t) -> bool:
+    if isinstance(t, ChannelTilings):
+        return all(_identity_everywhere(c) for c in t)
     return all(t.kernel(i, j).kind == "identity" for i in range(t.xs.size) for j in range(t.ys.size))
+
+
+class ChannelTilings(tuple):
+    """A colour aperture's knot grids under a lens field: one :class:`~defocus_cl.planner.field.Tiling`
+    per colour channel (red, green, blue), each of that channel's aperture."""
+
+    def describe(self) -> str:
+        return "; ".join(f"{ch}: {t.describe()}" for ch, t in zip("rgb", self))
+
+
+def _layer_tiling(field, ap, model, c, box):
+    """The layer's knot grid (:func:`~defocus_cl.planner.field.tiling`); a colour aperture's
+    channels each their own (:class:`ChannelTilings`)."""
+    if ap.channel_apertures is None:
+        return field_tiling(field, ap, model, c, box)
+    return ChannelTilings(field_tiling(field, a, model, c, box) for a in ap.channel_apertures)
