@@ -10,7 +10,7 @@ TOML (paths relative to the file; distances in metres, ``coc`` in pixels)::
 
     [defaults]                    # optional; the command line overrides them
     model = "coombs"              # convolve | mcb | coombs | rpb | auto
-    aperture = "disk"             # disk | gaussian | polygon | polygon:N | an image ("bokeh.png")
+    aperture = "disk"             # disk | gaussian | polygon | polygon:N | an image ("bokeh.png"; "rgbimage:bokeh.png": a kernel per colour)
     squeeze = 2.0                 # optional: anamorphic, the blur twice as tall as wide (0.25..4)
     boundary = "epc"              # zero | epc
     samples = 128                 # rpb aperture samples
@@ -58,6 +58,7 @@ import re
 
 from . import io as dio
 from .aperture import check_squeeze, get_aperture, is_image_path
+from .aperture.registry import split_image_name
 from .camera import FIELDS, ThinLens
 from .errors import DefocusError
 from .options import APERTURE_OPTIONS, BOUNDARIES, MODELS, NONFINITE, RENDER_DEFAULTS, RENDER_KEYS
@@ -156,9 +157,11 @@ def _check_defaults(path, where, raw: dict) -> dict:
         elif key == "aperture":
             _string(path, where, key, value)
             if is_image_path(value) and value.partition(":")[0] not in ("polygon",):
-                # an image file (an ImageAperture), relative to the scene file
-                img = value[len("image:"):] if value.startswith("image:") else value
-                value = img if os.path.isabs(img) else os.path.join(os.path.dirname(os.path.abspath(path)), img)
+                # an image file (an ImageAperture), relative to the scene file; "rgbimage:" (a
+                # colour aperture) stays in front of it
+                prefix, img = split_image_name(value)
+                img = img if os.path.isabs(img) else os.path.join(os.path.dirname(os.path.abspath(path)), img)
+                value = ("rgbimage:" if prefix == "rgbimage:" else "") + img
             try:
                 get_aperture(value)
             except (ValueError, TypeError, dio.ImageIOError) as exc:

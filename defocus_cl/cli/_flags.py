@@ -17,7 +17,8 @@ from .progress import PROGRESS_ENV
 #: the bit depths an integer output takes (PNG 8/16, TIFF 8/16/32)
 _BITS = (8, 16, 32)
 #: what ``--aperture`` takes, for its help
-_APERTURE_HELP = " | ".join(list(APERTURES) + ["polygon:N", "an image file"])
+_APERTURE_HELP = " | ".join(list(APERTURES) + ["polygon:N", "an image file",
+                                                "rgbimage:FILE (an image, one kernel per colour channel)"])
 
 
 def _render_options(p, *, focus=True, base=None):
