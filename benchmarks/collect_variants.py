@@ -8,8 +8,11 @@ each ``(file, options)`` they are asked for, with the device profile that asked
 and the scenario it was asked in, while it renders small scenes (64x48, layers at circles of
 confusion 0, negative, small, middling and large) through
 
-* every model (``defocus_cl.MODELS``) x aperture kind (disk, polygon, gaussian, image) x
-  boundary (``defocus_cl.BOUNDARIES``), with the default sample count;
+* every model (``defocus_cl.MODELS``) x aperture kind (disk, polygon, gaussian, image, and a
+  colour image: ``rgbimage``, a kernel per channel) x boundary (``defocus_cl.BOUNDARIES``), with
+  the default sample count;
+* a lens field (tilt and vignetting) through every model, with a monochrome and a colour
+  aperture (``rpb_gather_field``, its ``-DCOLOUR_WEIGHTS=1`` build, ``add_weighted``);
 * ``rpb`` with enough samples that the ray tables leave constant memory
   (``-DSAMPLES_IN_CONSTANT=0``; the count needed depends on the device's constant memory);
 * ``dc.blur`` (1, 3 and 4 channels, ``mode="full"``, radii 0 to 40, every aperture and
@@ -44,7 +47,7 @@ import numpy as np
 
 TOP = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_OUT = TOP / "benchmarks" / "results" / "kernel_variants.json"
-APERTURES = ("disk", "polygon", "gaussian", "image")
+APERTURES = ("disk", "polygon", "gaussian", "image", "rgbimage")
 PROFILES = ("cpu", "gpu")  # "cpu": DEFOCUS_CL_PROFILE unset (the device's own limits)
 
 _seen: dict = {}          # (file, options, profile) -> {"kernels": set, "seen_in": set}
@@ -106,11 +109,14 @@ def _backend(profile):
 
 def _aperture(kind):
     import defocus_cl as dc
-    if kind != "image":
+    if kind not in ("image", "rgbimage"):
         return dc.get_aperture(kind)
     # an asymmetric two-level shape (a rounded triangle): mirrored for negative radii
     yy, xx = np.mgrid[-8:9, -8:9].astype(float)
     img = ((yy < 6) & (yy > 1.6 * np.abs(xx) - 7)).astype(float)
+    if kind == "rgbimage":  # a colour aperture: red the triangle, green and blue smaller disks
+        rr = np.hypot(xx, yy)
+        return dc.ImageAperture(np.stack([img, (rr < 6).astype(float), (rr < 4).astype(float)], -1), channels="rgb")
     return dc.ImageAperture(img)
 
 
@@ -143,6 +149,16 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
     log(f"  [{profile}] {len(models) * len(aps) * len(boundaries)} renders: {time.perf_counter() - t0:.1f} s")
     if not extras:
         return
+    # the lens field: per-pixel rays and the convolutions' blended tiles, monochrome and colour
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4, focus_tilt=(3.0, 5.0),
+                      vignetting=0.5)
+    field = dc.Scene(_layers(24, 32, cocs=(-2.0, 0.0, 3.0)), camera=cam)
+    for kind in ("disk", "rgbimage"):
+        ap = aps[kind] if kind in aps else _aperture(kind)
+        for model in models:
+            for boundary in boundaries:
+                with scenario(f"lens-field:{model}:{kind}:{boundary}"):
+                    dc.render(field, model=model, aperture=ap, boundary=boundary, backend=be)
     t0 = time.perf_counter()
     # ray tables too big for constant memory: S * L * 16 + S * 4 bytes above half of it (L >= 2)
     lim = be.rt.limits.max_constant_buffer_size

@@ -141,6 +141,32 @@ def main(argv=None) -> int:
                 ref = dc.render(sc, backend="numpy", **kw)
                 got = dc.render(sc, backend=be, **kw)
                 bad += check(f"render {sname} {h}x{w} {model} {boundary}", got, ref, tol=1e-5)
+    # a colour aperture (composite_channel, fold_channel, rpb_gather_colour) on tiny scenes, and
+    # a lens field (rpb_gather_field, with -DCOLOUR_WEIGHTS=1 too; add_weighted) with it and the disk
+    from defocus_cl.aperture import ImageAperture
+    yy, xx = np.mgrid[-4:5, -4:5]
+    rr = np.hypot(xx, yy)
+    colour = ImageAperture(np.stack([(rr < 4.5), (rr < 3.0), (rr < 2.0)], -1).astype(float), channels="rgb")
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4, focus_tilt=(3.0, 5.0),
+                      vignetting=0.5)
+    for (h, w) in [(1, 9), (7, 9)]:
+        fg = rng.random((h, w, 4))
+        fg[..., 3] = (rng.random((h, w)) < 0.5) * rng.random((h, w))
+        fg[..., :3] *= fg[..., 3:]
+        bgl = rng.random((h, w, 4))
+        bgl[..., 3] = 1.0
+        layers = [dc.Layer(fg, coc=-2.5), dc.Layer(np.where(fg > 0.3, fg, 0.0), coc=0.0), dc.Layer(bgl, coc=3.0)]
+        runs = [("colour", None, colour, m, b) for m, b in (("convolve", "zero"), ("mcb", "epc"), ("coombs", "zero"),
+                                                             ("coombs", "epc"), ("rpb", "zero"), ("rpb", "epc"),
+                                                             ("auto", "zero"))]
+        if h > 1:
+            runs += [("lens field", cam, ap, m, "zero") for ap in ("disk", colour) for m in ("mcb", "rpb")]
+        for cname, camera, ap, model, boundary in runs:
+            sc = dc.Scene(layers, camera=camera)
+            kw = dict(model=model, boundary=boundary, samples=8, aperture=ap)
+            ref = dc.render(sc, backend="numpy", **kw)
+            got = dc.render(sc, backend=be, **kw)
+            bad += check(f"render {cname} {getattr(ap, 'name', ap)} {h}x{w} {model} {boundary}", got, ref, tol=1e-5)
     # a 40x44 scene: several auto tiles, a partial last tile, tiled passes under a budget
     h, w = 40, 44
     fg = np.zeros((h, w, 4))
