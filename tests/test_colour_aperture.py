@@ -391,3 +391,35 @@ def test_the_measured_device_peak_stays_under_the_plans_estimate(model, boundary
         assert be.peak_bytes <= p.peak_device_bytes, (budget, be.peak_bytes, p.peak_device_bytes)
         if budget is not None:
             assert len(p.passes) > 1 and p.peak_device_bytes <= budget
+
+
+@pytest.mark.parametrize("model,boundary", [("coombs", "zero"), ("coombs", "epc"), ("mcb", "epc"), ("auto", "zero")])
+def test_the_fft_engine_convolves_each_channel(backend, model, boundary, rng, colour):
+    """``engine="fft"``: each channel's kernel through the host FFT engine, the same image."""
+    sc = _scene(rng, cocs=(-3.5, 0.0, 9.0))
+    want = _render(sc, model, colour, backend, boundary)
+    p = dc.plan(sc, model=model, aperture=colour, boundary=boundary, backend=backend, samples=256, engine="fft",
+                optimise=model != "auto")
+    assert any(op.engine == "fft" for op in p.ops)
+    assert_close(dc.execute(p, sc, backend), want, backend, factor=2, what=f"{model} {boundary}")
+
+
+def test_a_layer_takes_the_fft_only_where_every_channel_would(colour):
+    """The engine is chosen per channel kernel, the spatial side costed on the folded width."""
+    from defocus_cl.planner.engine import choose as choose_engine
+    from defocus_cl.planner.schedule import _choose_channels
+    from conftest import new_opencl_backend
+    be = new_opencl_backend()
+    if be.convolution_seconds((64, 64), colour.footprint(5.0)) is None:
+        pytest.skip("no cost model on this device (not a CPU)")
+    pixels = lambda: np.ones((2048, 2048, 4))   # noqa: E731
+    fps = colour.channel_footprints(60.0)
+    how, why = _choose_channels(be, fps, (2048, 2048), pixels, "auto", None)
+    picks = [choose_engine(be, f, (2048, 2048), pixels, "auto", None, spatial_shape=(2048, 1024 + f.half))
+             for f in fps]
+    assert how == ("fft" if all(h == "fft" for h, _ in picks) else "spatial"), (how, why, picks)
+    assert why.split(": ", 1)[0] in "RGB"
+    assert be.convolution_seconds((2048, 1024 + fps[0].half), fps[0]) < be.convolution_seconds((2048, 2048), fps[0])
+    assert _choose_channels(be, fps, (2048, 2048), pixels, "spatial", None) == ("spatial", "R: engine='spatial' asked")
+    how, why = _choose_channels(be, fps, (2048, 2048), pixels, "fft", None)
+    assert how == "fft" and why.count("engine='fft' asked") == 3

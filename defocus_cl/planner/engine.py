@@ -89,11 +89,12 @@ def _statistics(pixels, source):
     return st
 
 
-def choose(backend, footprint, shape, pixels, engine=None, source=None) -> tuple:
+def choose(backend, footprint, shape, pixels, engine=None, source=None, spatial_shape=None) -> tuple:
     """``(engine, why)`` for convolving an image of ``shape = (h, w)`` with ``footprint``;
     ``pixels()`` gives the image's host pixels (read only when the data decides; ``source``:
     where they come from, to keep their statistics).  ``engine`` as :func:`defocus_cl.plan`
-    takes it."""
+    takes it.  ``spatial_shape``: the image the spatial kernels would convolve instead, where
+    it is smaller (a colour aperture's channel, folded to about half the width)."""
     engine = resolve_engine(engine)
     if footprint.kind == "identity":
         return "spatial", "radius 0: no convolution"
@@ -104,7 +105,7 @@ def choose(backend, footprint, shape, pixels, engine=None, source=None) -> tuple
         return "spatial", "engine='spatial' asked"
     if engine == "fft":
         return "fft", f"engine='fft' asked ({L1}x{L0} grid, ~{t_fft * 1e3:.0f} ms)"
-    t_sp = backend.convolution_seconds((h, w), footprint)
+    t_sp = backend.convolution_seconds((h, w) if spatial_shape is None else tuple(spatial_shape), footprint)
     if t_sp is None:
         return "spatial", f"{backend.name}: spatial kernels (no host FFT for this backend)"
     if t_fft > FFT_MARGIN * t_sp:

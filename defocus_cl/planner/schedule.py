@@ -380,8 +380,26 @@ def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
         fp = footprint_for(ap, model, op.coc)
         wy0, wy1, wx0, wx1 = op.window
         layer = sc.layers[op.layer]
-        op.engine, op.why = choose_engine(be, fp, (wy1 - wy0, wx1 - wx0), lambda: layer.region(op.window), engine,
+        shape = (wy1 - wy0, wx1 - wx0)
+        if ap.channel_apertures is not None:
+            op.engine, op.why = _choose_channels(be, channel_footprints_for(ap, model, op.coc), shape,
+                                                 lambda: layer.region(op.window), engine, source_of(layer, op.window))
+            continue
+        op.engine, op.why = choose_engine(be, fp, shape, lambda: layer.region(op.window), engine,
                                           source_of(layer, op.window))
+
+
+def _choose_channels(be, fps, shape, pixels, engine, source):
+    """A colour aperture's layer: the FFT only where each channel's kernel would take it, the
+    spatial side costed as it runs (the channel and the alpha, folded to about half the width:
+    ``Backend.convolve_composite_channel``), the FFT's as a whole image per channel."""
+    h, w = shape
+    picks = [choose_engine(be, f, shape, pixels, engine, source,
+                           spatial_shape=(h, min(w, (w + 1) // 2 + f.half))) for f in fps]
+    for (how, why), ch in zip(picks, "RGB"):
+        if how != "fft":
+            return "spatial", f"{ch}: {why}"
+    return "fft", "; ".join(f"{ch}: {why}" for (_, why), ch in zip(picks, "RGB"))
 
 
 def _crop_box(box):
