@@ -423,3 +423,16 @@ def test_a_layer_takes_the_fft_only_where_every_channel_would(colour):
     assert _choose_channels(be, fps, (2048, 2048), pixels, "spatial", None) == ("spatial", "R: engine='spatial' asked")
     how, why = _choose_channels(be, fps, (2048, 2048), pixels, "fft", None)
     assert how == "fft" and why.count("engine='fft' asked") == 3
+
+
+def test_a_squeezed_colour_aperture_squeezes_every_channel(colour_image, colour):
+    made = ImageAperture(colour_image, channels="rgb", squeeze=2.0)
+    for ap in (made, colour.with_squeeze(2.0), get_aperture(colour, squeeze=2.0)):
+        assert ap.squeeze == 2.0 and all(a.squeeze == 2.0 for a in ap.channel_apertures)
+        assert ap.support == 2.0 * colour.support and all(a.support == ap.support for a in ap.channel_apertures)
+        for f, g, one in zip(ap.channel_footprints(6.0), made.channel_footprints(6.0), colour.channel_footprints(6.0)):
+            assert np.array_equal(f.weights, g.weights) and f.half > one.half
+        s, w = ap.channel_ray_samples(200)
+        s1, w1 = colour.channel_ray_samples(200)
+        assert np.array_equal(s[:, 1], 2.0 * s1[:, 1]) and np.array_equal(w, w1)
+    assert colour.squeeze == 1.0 and all(a.squeeze == 1.0 for a in colour.channel_apertures)
