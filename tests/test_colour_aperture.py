@@ -436,3 +436,14 @@ def test_a_squeezed_colour_aperture_squeezes_every_channel(colour_image, colour)
         s1, w1 = colour.channel_ray_samples(200)
         assert np.array_equal(s[:, 1], 2.0 * s1[:, 1]) and np.array_equal(w, w1)
     assert colour.squeeze == 1.0 and all(a.squeeze == 1.0 for a in colour.channel_apertures)
+
+
+@pytest.mark.parametrize("model", dc.MODELS)
+def test_an_outside_backend_renders_a_colour_aperture_as_numpy_does(model, rng, colour):
+    """A backend of the primitives only (test_backend_interface's): the channel steps come from
+    the defaults (a host-memory composite_channel), the rays' (m, 3) weights from its rpb."""
+    from test_backend_interface import Delegating
+    sc = _scene(rng)
+    got = dc.render(sc, model=model, aperture=colour, backend=Delegating(), samples=64)
+    want = dc.render(sc, model=model, aperture=colour, backend="numpy", samples=64)
+    assert np.array_equal(got, want), model
