@@ -65,7 +65,9 @@ def _scene(rng, h=32, w=40, cocs=(-3.5, 0.0, 5.0), camera=None):
     for img, c in zip(layers, cocs):
         img = img.copy()
         img[..., :3] *= img[..., 3:]
-        out.append(dc.Layer(img, coc=c))
+        # a tilted camera needs depths: the depth that has this radius at the frame's centre
+        out.append(dc.Layer(img, coc=c) if camera is None or not camera.tilted
+                   else dc.Layer(img, depth=camera.depth_at_coc(c)))
     return dc.Scene(out, camera=camera)
 
 
@@ -293,7 +295,7 @@ def test_opencl_matches_the_numpy_reference(model, boundary, rng, colour):
 def test_a_colour_aperture_under_a_lens_field(backend, rng, colour_image):
     """Tilt and vignetting: a grey image per channel renders as its luminance, and a colour one
     the same on both backends (each channel's own knot grid; the rays' per-channel weights)."""
-    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4, focus_tilt=(3.0, 5.0),
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5, focus_tilt=(3.0, 5.0),
                       vignetting=0.6)
     sc = _scene(rng, h=24, w=32, cocs=(-2.0, 3.0), camera=cam)
     grey = colour_image[..., 1]

@@ -89,9 +89,9 @@ def test_tilted_camera_adds_the_ramp_to_every_layers_c():
     # the same camera untilted: no ramp
     flat = dc.coc_map(_two_layers(dc.ThinLens(0.2, 1.0, 0.5, 1e-5), fg_at=0.4, bg_at=0.7))
     np.testing.assert_allclose(flat[ok], (want - ramp)[ok], atol=1e-9)
-    # coc layers in a tilted camera's scene gain the ramp too
-    c = dc.coc_map(_two_layers(cam))
-    np.testing.assert_allclose(c[ok], (dc.coc_map(_two_layers()) + ramp)[ok], atol=1e-9)
+    # a tilted camera needs every layer's depth: coc layers are refused, naming the layer
+    with pytest.raises(ValueError, match="placed by coc=.* and has no depth"):
+        _two_layers(cam)
 
 
 def test_vignetting_alone_changes_no_c():
@@ -218,7 +218,7 @@ def test_preview_shows_the_full_disk_at_the_centre_and_a_vignetted_one_at_the_co
 
 def test_preview_at_a_given_c_with_the_ramp():
     cam = _tilted(tilt=(30.0, 60.0))
-    s = dc.Scene([dc.Layer(np.ones((20, 24, 4)), coc=3.0)], camera=cam)
+    s = dc.Scene([dc.Layer(np.ones((20, 24, 4)), depth=cam.depth_at_coc(3.0))], camera=cam)
     ks = preview.preview_kernels(s, aperture="polygon:5", coc=-4.0)
     RA, D = cam.aperture_radius, cam.focus_distance
     tx, ty = (math.radians(t) for t in cam.focus_tilt)

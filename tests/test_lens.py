@@ -17,7 +17,7 @@ import pytest
 import defocus_cl as dc
 from defocus_cl.aperture import Disk
 from defocus_cl.lens import LensField, vignette_footprint, window_terms
-from defocus_cl.planner.field import kernel_at, tiling
+from defocus_cl.planner.field import FIELD_TOLERANCE, MIN_SPACING, kernel_at, tiling
 
 from _support.lens_reference import brute_force_pixel, exact_model
 
@@ -216,7 +216,9 @@ def test_the_plan_shows_the_tiles_and_their_bound(approx_case):
     text = str(p)
     assert "lens field: vignetting 1" in text
     assert "knots" in text and "kernel L1 error <=" in text
-    assert all(op.tiling.bound <= 2e-3 or min(op.tiling.spacing) <= 4.0 for op in p.ops if op.tiling)
+    # each grid is within the tolerance, or as fine as the planner goes (the bound then printed)
+    assert all(op.tiling.bound <= FIELD_TOLERANCE or min(op.tiling.spacing) < 2 * MIN_SPACING
+               for op in p.ops if op.tiling)
 
 
 # ---------------------------------------------------------------------------------------
