@@ -448,6 +448,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
         fields = [fields[0] if all(f == fields[0] for f in fields) else field]
         sc = sc.flattened()
         cocs = sc.cocs
+    if all(f is None for f in fields):
+        field = None  # every layer's c holds the tilt already (an RGB-D photo's slices): a plain render
     base = list(cocs)
     bboxes = [l.content_bbox() for l in sc.layers] if optimise else [frame] * len(cocs)
     if field is not None:  # plan by the c(x) that reaches farthest over each layer's work
