@@ -180,8 +180,10 @@ def cost_section(w, h, repeat):
 
 
 STAGES = (("inverse depth", "rgbd", "inverse_depth"), ("levels", "rgbd_device", "coc_slices"),
-          ("edge split", "scene", "split_edges"), ("per-pixel maps", "rgbd_device", "device_maps"),
-          ("per-pixel maps", "rgbd", "host_maps"), ("slices (continuation, fill)", "rgbd", "slices_from_maps"))
+          ("edge split", "_matte", "split_edges"), ("edge split", "rgbd_device", "device_split"),
+          ("per-pixel maps", "rgbd_device", "frame_maps"), ("per-pixel maps", "rgbd", "host_maps"),
+          ("slices (continuation, fill)", "rgbd", "slices_from_maps"),
+          ("slices (continuation, fill)", "rgbd_device", "device_slices"))
 
 
 def timed_stages():

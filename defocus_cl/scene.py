@@ -37,7 +37,6 @@ from .camera import ThinLens
 from .geometry import Box
 from .options import NONFINITE
 from .rgbd import DEFAULT_COC_TOLERANCE
-from ._matte import split_edges
 from ._policy import (ALPHA_TOLERANCE, as_float_image, check_alpha, check_colour, content_box, ingest, nonzero,
                       placement, storage_dtype)
 from ._validate import choice
@@ -767,11 +766,10 @@ def _sliced(source, camera, progress=None) -> Scene:
     c = camera.coc_of_inverse_depth(source.inverse_depth)
     c[np.abs(c) <= 1e-9] = 0.0   # focused through depth_at: 1/(1/w) may differ from w in its last bit
     slicing = rgbd_device.coc_slices(c, source.coc_tolerance, backend=source.backend)   # None: on the host
-    rgba, edges = source.rgba, None
-    if source.split_edges:
-        rgba, c, edges = split_edges(rgba, c, source.coc_tolerance)
-    slices = dict(rgbd_device.slice_layers(rgba, c, slicing, fill=source.fill, progress=progress,
-                                           backend=source.backend))
+    # the edge split (c is this call's own: the device's changes it in place), then the slices
+    slices, edges = rgbd_device.slice_photo(source.rgba, c, slicing, split_edges=source.split_edges,
+                                            fill=source.fill, progress=progress, backend=source.backend)
+    slices = dict(slices)
     at_level = {}
     if edges is not None:
         # each split edge pixel's near share, laid at the level nearest its surface's radius

@@ -102,3 +102,17 @@ __kernel void rgbd_pp_up(__global const float *lvl, const int h, const int w, __
         val[k * n + p] = a * own + (1.0f - a) * up;
     }
 }
+
+/* Whether a level has holes (a weight <= 0), without a wait per level: work-item q of Q reads
+ * the weights q, q + Q, ... of the level's n and writes holes[base + q]. */
+__kernel void rgbd_pp_holes(__global const float *lvl, const int n, const int base, const int Q,
+                            __global uchar *holes)
+{
+    const int q = get_global_id(0);
+    if (q >= Q)
+        return;
+    uchar any = 0;
+    for (int p = q; p < n; p += Q)
+        any |= lvl[(size_t)3 * n + p] <= 0.0f;
+    holes[base + q] = any;
+}

@@ -6,6 +6,7 @@
  *
  * No contraction: a fused multiply-add would round differently from the host's two roundings.
  * RGBD_PIX_DOUBLE: the photo is float64 (else float32); its alpha is read as the host reads it.
+ * The edge split (rgbd_edges.cl) runs first where it is on: rgbd_maps then reads its pixels.
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #pragma OPENCL FP_CONTRACT OFF
@@ -46,7 +47,8 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
                         const int W, const int H, __global const double *colmax,
                         __global char *front, __global char *back, __global float *t32,
                         __global float *gain32, __global uchar *opaque, __global uchar *edge,
-                        __global uchar *nonzero)
+                        __global uchar *nonzero, __global const uchar *done, const int use_done,
+                        __global float *rgba32, const int write32)
 {
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= W || y >= H)
@@ -72,8 +74,17 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
         bk = g;
         t = 0.0;
     }
-    /* the shares: the back level's weight, P t / (1 - a (1 - t)) over P */
-    const pix4_t pp = vload4(p, rgba);
+    /* the shares: the back level's weight, P t / (1 - a (1 - t)) over P.  A pixel the edge
+     * split gave to its far surface (done) is read from the float32 photo it wrote; every other
+     * one is written there where the slices need a float32 copy of the photo (write32). */
+    const int split = use_done && done[p] == 2;
+#ifdef RGBD_PIX_DOUBLE
+    const pix4_t pp = split ? convert_double4(vload4(p, rgba32)) : vload4(p, rgba);
+#else
+    const pix4_t pp = split ? vload4(p, rgba32) : vload4(p, rgba);
+#endif
+    if (write32 && !split)
+        vstore4(convert_float4(pp), p, rgba32);
     const double alpha = (double)pp.w;
     const double denom = 1.0 - alpha * (1.0 - t);
     const double back_alpha = denom > 0.0 ? alpha * t / denom : 1.0;
