@@ -1,13 +1,19 @@
-"""RGB-D slicing with its per-pixel pass on the OpenCL device (``defocus_cl.rgbd_device``,
-``Scene.from_depth(..., backend=...)``; docs/rgbd.md §6) against the host's (the reference).
+"""RGB-D slicing on the OpenCL device (``defocus_cl.rgbd_device``, ``Scene.from_depth(...,
+backend=...)``; docs/rgbd.md §6) against the host's (the reference).
 
 The device makes the maps every slice is made of: each pixel's two levels and its back share
 (the same float64 decision as ``Slicing.assign``), the back share's weight, opaque pixels,
-depth edges and where each level lies.  Tolerance: the level maps are *identical* (asserted
-with ``array_equal``) on random depths and on values exactly on levels, cluster ends, gaps
-and one ulp either side; the float32 weights are the host's bits on these devices (float64
-rounded once to float32 on both sides); so the slices' colours and alpha are the host's to
-the bit (within float32 rounding is the promise docs/rgbd.md makes; these devices keep more).
+depth edges and where each level lies; the edge split (``_matte.split_edges``: its float64
+searches and arithmetic in its order); and each slice's continuation and fill masks, their
+boxes and the fill's sources.  Tolerance: the level maps, the split's pixels, radii and
+colours, and every slice's masks and boxes are *identical* (asserted with ``array_equal``) on
+random depths and on values exactly on levels, cluster ends, gaps and one ulp either side, on
+occluders, thin strands of either surface, low-contrast and transparent edge pixels; the
+float32 weights and fills are the host's bits on these devices (float64 rounded once to
+float32 on both sides, float32 division correctly rounded); so the slices' colours and alpha
+are the host's to the bit (within float32 rounding is the promise docs/rgbd.md makes; these
+devices keep more).  The OpenCL device is the registry's (``DEFOCUS_CL_DEVICE``: CI runs the
+file on PoCL 3.0, and locally on PoCL 3.1 and Intel's CPU runtime too).
 """
 from __future__ import annotations
 
@@ -287,3 +293,222 @@ def test_a_device_without_float64_slices_on_the_host(opencl_backend, monkeypatch
         host = dc.Scene.from_depth(img, z, camera=CAM)
         dev = dc.Scene.from_depth(img, z, camera=CAM, backend=opencl_backend)
     _assert_same_scene(host, dev)
+
+
+# ---------------------------------------------------------------------------
+# the edge split, each slice's masks and boxes, and its fill on the device
+# ---------------------------------------------------------------------------
+def _blocks(rng, H, W, n=7, cocs=(-7.0, -3.0, 0.0, 2.5, 6.0)):
+    """Radii of a wall (a gentle slope) with ``n`` random rectangles nearer or farther, and a photo
+    with anti-aliased (mixed) edge pixels and a few transparent ones: depth edges the split and
+    the occluder test see, at tile borders and at the frame's."""
+    c = 4.0 + 2.0 * np.linspace(0.0, 1.0, W)[None, :] + 0.0 * np.arange(H)[:, None]
+    img = rng.random((H, W, 4))
+    img[..., 3] = 1.0
+    for _ in range(n):
+        y0, x0 = rng.integers(-10, H - 5), rng.integers(-10, W - 5)
+        y1, x1 = y0 + rng.integers(4, H // 2), x0 + rng.integers(4, W // 2)
+        sl = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
+        c[sl] = rng.choice(cocs)
+        img[sl][..., :3] = rng.random(3)
+    # mixed pixels: every pixel beside a depth step takes the mean of its neighbours' colours
+    step = (np.abs(np.diff(c, axis=1, prepend=c[:, :1])) > 1.0) | (np.abs(np.diff(c, axis=0, prepend=c[:1])) > 1.0)
+    blur = 0.25 * (np.roll(img, 1, 0) + np.roll(img, -1, 0) + np.roll(img, 1, 1) + np.roll(img, -1, 1))
+    img[step, :3] = blur[step, :3]
+    img[rng.random((H, W)) < 0.01, 3] = 0.5       # a few pixels not opaque: never split, never continued
+    img[..., :3] *= img[..., 3:]
+    return img, c
+
+
+def _strands(H=60, W=90):
+    """Thin surfaces whose clean pixels the split cannot find (its 'purest pixel' branch for the
+    near surface and for the far one: a near strand on the wall, a far one between two nearer
+    blocks), beside low-contrast edges (left whole)."""
+    c = np.full((H, W), 4.0)
+    img = np.zeros((H, W, 4))
+    img[..., 3] = 1.0
+    img[..., 0] = 0.8
+    c[:, 20] = -5.0                         # a near strand, 1 px: every pixel of it is mixed
+    img[:, 20, :3] = (0.1, 0.7, 0.2)
+    c[:, 40:50] = -5.0                      # two near blocks with a far strand between them
+    c[:, 51:60] = -5.0
+    img[:, 40:60, :3] = (0.2, 0.2, 0.9)
+    img[:, 50, :3] = (0.5, 0.45, 0.55)      # the far strand, mixed with both
+    c[10:30, 70:80] = -2.0                  # a card of (almost) the wall's colour: no contrast
+    img[10:30, 70:80, :3] = (0.8, 0.0, 0.001)
+    return img, c
+
+
+def _far_strand(H=50, W=70):
+    """A far strand, 1 px, in a nearer surface that covers the rest of the frame: every pixel of
+    it is within 1 px of a seed and none of the hidden pixels is continued, so its fill has no
+    sources but its fallback (its own pixels)."""
+    c = np.full((H, W), -5.0)
+    c[:, 33] = 4.0
+    img = np.zeros((H, W, 4))
+    img[..., 3] = 1.0
+    img[..., :3] = np.random.default_rng(2).random((H, W, 3))
+    return img, c
+
+
+def _edge_cases():
+    rng = np.random.default_rng(23)
+    img, c = _blocks(rng, 97, 131)
+    yield "blocks", img.astype(np.float32), c
+    img2, c2 = _blocks(np.random.default_rng(5), 70, 65)
+    yield "blocks float64", img2, c2
+    yield "strands", *_strands()
+    yield "far strand", *_far_strand()
+    himg, z = _hard_photo()
+    zz = np.where(np.isnan(z), 1e3, z)
+    hc = CAM.coc_of_inverse_depth(1.0 / zz)
+    yield "card and strand", np.concatenate([himg, np.ones(himg.shape[:2] + (1,))], axis=2).astype(np.float32), hc
+
+
+def _assert_same_edges(a, b):
+    (ra, ca, ea), (rb, cb, eb) = a, b
+    assert ra.dtype == rb.dtype and np.array_equal(ra, rb)
+    assert np.array_equal(ca, cb)
+    assert (ea is None) == (eb is None)
+    if ea is not None:
+        for x, y in zip(ea, eb):
+            assert x.dtype == y.dtype and np.array_equal(x, y)
+
+
+@pytest.mark.parametrize("tol", [0.5, 0.3])
+def test_the_device_edge_split_is_the_host_split(opencl_backend, tol):
+    """The same pixels split, the same far colours and radii, the same near shares: the split's
+    float64 arithmetic in the host's order, on mixed pixels of every kind (a thin strand of
+    either surface, low contrast, transparency, edges at tile borders and the frame's)."""
+    from defocus_cl import _matte, rgbd_device
+    split = 0
+    for name, img, c in _edge_cases():
+        host = _matte.split_edges(img, c, tol)
+        dev = rgbd_device.split_edges(img, c, tol, backend=opencl_backend)
+        _assert_same_edges(host, dev)
+        split += 0 if host[2] is None else host[2][0].size
+    assert split > 500
+    # and where nothing is split the inputs come back, as on the host
+    flat = np.ones((40, 40, 4), np.float32)
+    c = np.full((40, 40), 3.0)
+    out = rgbd_device.split_edges(flat, c, tol, backend=opencl_backend)
+    assert out[0] is flat and out[1] is c and out[2] is None
+
+
+def test_the_split_meets_both_of_its_fallbacks(opencl_backend):
+    """The strands case reaches the branches where a surface has no clean pixel near (near and
+    far), and leaves low-contrast edge pixels whole, on both paths alike."""
+    from defocus_cl import _matte, rgbd_device
+    img, c = _strands()
+    calls = []
+    purest = _matte._purest
+
+    def spy(ys, *a, **k):
+        calls.append(ys.size)
+        return purest(ys, *a, **k)
+    orig, _matte._purest = _matte._purest, spy
+    try:
+        host = _matte.split_edges(img, c, 0.5)
+    finally:
+        _matte._purest = orig
+    assert len(calls) == 2 and min(calls) > 0            # the near surface's misses, then the far one's
+    whole = (np.abs(img[10:30, 69:81, 0] - 0.8) < 1e-9) & (host[0][10:30, 69:81, 3] == 1.0)
+    assert whole.any()
+    _assert_same_edges(host, rgbd_device.split_edges(img, c, 0.5, backend=opencl_backend))
+
+
+def _assert_same_slices(host, dev):
+    """Slice by slice: the same level, bounding box, runs, patch boxes and masks (bit for bit),
+    and the same pixels (the fill where it is laid, and every region)."""
+    assert [lv for lv, _ in host] == [lv for lv, _ in dev]
+    for (lv, a), (_, b) in zip(host, dev):
+        assert a.bbox == b.bbox and a._runs == b._runs, lv
+        pa, pb = a._patch or [], b._patch or []
+        assert [p[0] for p in pa] == [p[0] for p in pb], lv
+        for (box, va, ma), (_, vb, mb) in zip(pa, pb):
+            assert ma.dtype == mb.dtype == bool and np.array_equal(ma, mb), (lv, box)
+            assert (va is None) == (vb is None), (lv, box)
+            if va is not None:
+                assert vb.dtype == np.float32 and np.array_equal(va[ma], vb[mb]), \
+                    (lv, box, np.abs(va[ma] - vb[mb]).max())
+        pa, pb = a.rgba, b.rgba
+        assert pa.dtype == pb.dtype == np.float32
+        assert np.array_equal(pa, pb), f"slice at {lv}: largest difference {np.abs(pa - pb).max():.3g}"
+
+
+@pytest.mark.parametrize("fill", [True, False])
+def test_device_slices_are_the_host_slices_mask_for_mask(opencl_backend, fill):
+    """Each slice's continuation mask and box, its fill's holes and box, and its bounding box
+    made by the kernels are the host's; its fill's colours too (float32, the host's bits here),
+    with and without the edge split, on photos with occluders, strands and transparency."""
+    from defocus_cl import rgbd_device
+    kinds = {True: 0, False: 0}
+    for name, img, c in _edge_cases():
+        s = rgbd.coc_slices(c)
+        for split in (True, False):
+            hs, he = rgbd_device.slice_photo(img, c.copy(), s, split_edges=split, fill=fill, backend=None)
+            ds, de = rgbd_device.slice_photo(img, c.copy(), s, split_edges=split, fill=fill, backend=opencl_backend)
+            _assert_same_slices(hs, ds)
+            assert (he is None) == (de is None)
+            if he is not None:
+                assert all(np.array_equal(x, y) for x, y in zip(he, de))
+            for _, sl in hs:
+                for _, values, _ in sl._patch or ():
+                    kinds[values is None] += 1
+    assert kinds[True] > 4 and (kinds[False] > 4 if fill else kinds[False] == 0)   # continued; filled
+
+
+def test_a_fill_without_sources_takes_its_fallback_on_both(opencl_backend):
+    """A far strand in a nearer surface: its fill's sources are its fallback (its own pixels),
+    on the device as on the host."""
+    from defocus_cl import _rgbd_masks, rgbd_device
+    img, c = _far_strand()
+    s = rgbd.coc_slices(c)
+    used = []
+    fill = _rgbd_masks._fill
+
+    def spy(res, hidden, src, fallback, reach, **k):
+        used.append(bool(src.any()))
+        return fill(res, hidden, src, fallback, reach, **k)
+    orig, rgbd._fill = rgbd._fill, spy
+    try:
+        host = rgbd.slice_layers(img, c, s)
+    finally:
+        rgbd._fill = orig
+    assert used == [False]
+    _assert_same_slices(host, rgbd_device.slice_layers(img, c, s, backend=opencl_backend))
+
+
+def test_slice_photo_may_split_in_place_of_its_coc(opencl_backend):
+    """``slice_photo`` may overwrite its radii (``Scene.from_depth`` hands it its own): where the
+    device works in the host's memory the split pixels take their far surface's radius there,
+    else the array is left as it was; no other value is written."""
+    from defocus_cl import _matte, rgbd_device
+    img, c = _strands()
+    s = rgbd.coc_slices(c)
+    host_c = _matte.split_edges(img, c, 0.5)[1]
+    assert not np.array_equal(host_c, c)
+    for mine in (c.copy(), np.asarray(host_empty_like(c))):
+        mine[...] = c
+        rgbd_device.slice_photo(img, mine, s, backend=opencl_backend)
+        assert np.array_equal(mine, host_c) or np.array_equal(mine, c)
+
+
+def host_empty_like(a):
+    from defocus_cl._arrays import host_empty
+    return host_empty(a.shape, a.dtype)
+
+
+def test_the_floor_and_occluders_of_the_benchmark_slice_alike(opencl_backend):
+    """bench_rgbd's 12-megapixel scene (a floor through depth, two occluders) at 400 x 300."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_rgbd
+    img, z = bench_rgbd.cost_inputs(400, 300)
+    host = dc.Scene.from_depth(img, z, camera=bench_rgbd.CAM)
+    dev = dc.Scene.from_depth(img, z, camera=bench_rgbd.CAM, backend=opencl_backend)
+    _assert_same_scene(host, dev)
+    for h, d in zip(host.layers, dev.layers):
+        if h.slice is not None:
+            assert [p[0] for p in h.slice._patch or ()] == [p[0] for p in d.slice._patch or ()]
