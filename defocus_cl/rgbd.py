@@ -393,7 +393,7 @@ def _tile_levels(front, back, n):
     return np.bitwise_or.reduce(np.bitwise_or.reduce(bits.reshape(th, TILE, tw, TILE), axis=3), axis=1)
 
 
-def _runs(here, box, H, W):
+def tile_runs(here, box, H, W):
     """``[((y0, y1), (x0, x1)), ...]``: the frame rows and columns a slice's own pixels lie in,
     inside ``box``: per run of tile rows of ``here`` (its tile map) with the same span of
     tiles, or ``box`` itself without a tile map."""
@@ -609,7 +609,7 @@ def slices_from_maps(maps: PixelMaps, coc, slicing: Slicing, *, fill=True, progr
         own_c = o_f | o_b
         if not own_c.any():
             return None
-        runs = _runs(here if tile_bits is not None else None, (y0, y1, x0, x1), H, W)
+        runs = tile_runs(here if tile_bits is not None else None, (y0, y1, x0, x1), H, W)
         if maps.share_rows is not None:   # counted in the device's pass
             bit = np.uint64(1) << np.uint64(m)
             rows_any, cols_any = (maps.share_rows & bit) != 0, (maps.share_cols & bit) != 0

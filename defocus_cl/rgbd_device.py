@@ -70,7 +70,6 @@ BIN_RANGE = Launcher(_FILE, "rgbd_bin_range", (
     ("coc", BUFFER), ("n", I32), ("origin", BUFFER), ("width", BUFFER), ("nb", I32), ("lo", BUFFER),
     ("hi", BUFFER)))
 _PP = "rgbd_fill.cl"
-PP_PREMUL = Launcher(_PP, "rgbd_pp_premul", (("lvl", BUFFER), ("n", I32)))
 PP_HALVE = Launcher(_PP, "rgbd_pp_halve", (("src", BUFFER), ("h", I32), ("w", I32), ("dst", BUFFER), ("h2", I32),
                                            ("w2", I32)), local=(16, 8))
 PP_TOP = Launcher(_PP, "rgbd_pp_top", (("lvl", BUFFER), ("n", I32), ("val", BUFFER)))
@@ -138,7 +137,7 @@ EDGE_APPLY = Launcher(_EDGES, "rgbd_edge_apply", (
     ("W", I32), ("coc", BUFFER), ("rgba32", BUFFER), ("done", BUFFER)))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
 LAUNCHERS = {(v.file, v.kernel): v for v in (
-    MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_PREMUL, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES,
+    MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES,
     NEARER_EXTENTS, BOX_CLASS, EDGE_RADII, DILATE_ROWS, DILATE_COLS, MAX_ROWS, MAX_COLS, SEEDS, SLICE_MASKS,
     OCCLUDERS, SLICE_SOURCES, MASK_EXTENTS, FILL_SOURCES, FILL_WRITE,
     EDGE_TILES, EDGE_BUSY, EDGE_MIXED, EDGE_COUNT, EDGE_LIST, EDGE_SPLIT, EDGE_APPLY)}
@@ -369,15 +368,15 @@ def _pp_options(rt):
 
 def push_pull(rt, colour, weight):
     """:func:`defocus_cl._rgbd_masks._push_pull` on ``rt``'s device: ``colour`` (3, h, w) and
-    ``weight`` (h, w, float32, >= 0) in, the three filled planes out (:func:`_pyramid`)."""
+    ``weight`` (h, w, float32, >= 0) in, the three filled planes out (:func:`_pyramid`; its level
+    0 weighted here, as the slices' is by ``rgbd_fill_sources``)."""
     cl = rt.cl
     h, w = weight.shape
     opts = _pp_options(rt)
     lvl0 = np.empty((4, h, w), np.float32)
-    lvl0[:3] = colour
+    np.multiply(np.asarray(colour, np.float32), weight, out=lvl0[:3])   # the host's float32 products
     lvl0[3] = weight
     buf = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=lvl0)
-    PP_PREMUL(rt, (h * w,), buf, h * w, options=opts)
     return _Transfers(rt).read((_pyramid(rt, buf, h, w, opts), (3, h, w), np.float32))
 
 
@@ -451,9 +450,9 @@ def device_split(fr: _Frame, tolerance):
     tx, ty = -(-W // tile), -(-H // tile)
     consts = tr.input(np.array([2.0 * tolerance, _matte.MIN_CONTRAST]))
     tmin, tmax = tr.output((ty, tx), np.float64), tr.output((ty, tx), np.float64)
-    EDGE_TILES(rt, (tx, ty), fr.c, W, H, tile, tx, ty, tmin[0], tmax[0])
+    EDGE_TILES(rt, (tx, ty), fr.c, W, H, tile, tx, ty, tmin[0], tmax[0], options=fr.pix_opts)
     busy = tr.output((ty, tx), np.uint8)
-    EDGE_BUSY(rt, (tx, ty), tmin[0], tmax[0], tx, ty, consts, busy[0])
+    EDGE_BUSY(rt, (tx, ty), tmin[0], tmax[0], tx, ty, consts, busy[0], options=fr.pix_opts)
     tiles = np.flatnonzero(tr.get(busy[0], (ty, tx), np.uint8)).astype(np.int32)
     fr.split = None
     if tiles.size == 0:
@@ -463,14 +462,14 @@ def device_split(fr: _Frame, tolerance):
     mixed = tr.zeros((H, W), np.uint8)
     EDGE_MIXED(rt, (tile * tile, nt), fr.c, fr.p, W, H, t_buf, nt, tile, tx, consts, mixed[0], options=fr.pix_opts)
     counts = tr.output((nt,), np.int32)
-    EDGE_COUNT(rt, (nt,), mixed[0], W, H, t_buf, nt, tile, tx, counts[0])
+    EDGE_COUNT(rt, (nt,), mixed[0], W, H, t_buf, nt, tile, tx, counts[0], options=fr.pix_opts)
     cnt = tr.get(counts[0], (nt,), np.int32)
     N = int(cnt.sum())
     if N == 0:
         return None
     offsets = tr.input(np.r_[0, np.cumsum(cnt)[:-1]].astype(np.int32))
     ys, xs = tr.output((N,), np.int32), tr.output((N,), np.int32)
-    EDGE_LIST(rt, (nt,), mixed[0], W, H, t_buf, nt, tile, tx, offsets, ys[0], xs[0])
+    EDGE_LIST(rt, (nt,), mixed[0], W, H, t_buf, nt, tile, tx, offsets, ys[0], xs[0], options=fr.pix_opts)
     off = np.array(_matte._offsets(_matte.SEARCH), np.int32)
     dy, dx = tr.input(off[:, 0]), tr.input(off[:, 1])
     split = tr.output((N,), np.uint8)
@@ -479,7 +478,8 @@ def device_split(fr: _Frame, tolerance):
     EDGE_SPLIT(rt, (N,), fr.c, fr.p, mixed[0], W, H, ys[0], xs[0], N, dy, dx, len(off), consts, split[0], far[0],
                c_far[0], c_near[0], share[0], options=fr.pix_opts)
     # the split pixels become their far surface's (the mixed plane, read no more, marks them)
-    EDGE_APPLY(rt, (N,), ys[0], xs[0], split[0], far[0], c_far[0], N, W, fr.c, fr.photo32()[0], mixed[0])
+    EDGE_APPLY(rt, (N,), ys[0], xs[0], split[0], far[0], c_far[0], N, W, fr.c, fr.photo32()[0], mixed[0],
+               options=fr.pix_opts)
     fr.done = mixed[0]
     sel = tr.get(split[0], (N,), np.uint8) != 0
     y, x = tr.get(ys[0], (N,), np.int32)[sel].astype(np.int64), tr.get(xs[0], (N,), np.int32)[sel].astype(np.int64)
@@ -532,6 +532,12 @@ def _grown(box, grow, h, w):
     return max(0, y0 - grow), min(h, y1 + grow), max(0, x0 - grow), min(w, x1 + grow)
 
 
+def _meet(a, b):
+    """The intersection of two boxes (None where empty)."""
+    y0, y1, x0, x1 = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
+    return (y0, y1, x0, x1) if y0 < y1 and x0 < x1 else None
+
+
 def _patch(fr, m, reach, box, tol, fill, opts):
     """Slice ``m``'s continuation and fill within ``box`` (the frame box its pixels' reach
     spans), as :func:`defocus_cl.rgbd.slices_from_maps` makes them: its patch (None: none)."""
@@ -539,11 +545,20 @@ def _patch(fr, m, reach, box, tol, fill, opts):
     W = fr.shape[1]
     front, back, t32, gain32, opaque, edge = fr.planes
     y0, y1, x0, x1 = box
-    nearer, edges = _extents(fr, NEARER_EXTENTS, front, back, opaque, edge, m, W, y0, x0, y1 - y0, x1 - x0)[:2]
-    if nearer is None:   # nothing nearer within reach: nothing hidden
+    sh, sw = y1 - y0, x1 - x0
+    nearer, edges, own = _extents(fr, NEARER_EXTENTS, front, back, opaque, edge, m, W, y0, x0, sh, sw)[:3]
+    if nearer is None or own is None:   # nothing nearer within reach: nothing hidden
         return None
-    # everything below happens within reach of a nearer pixel: on that box only
-    g = _grown(nearer, reach, y1 - y0, x1 - x0)
+    # The host works on the nearer pixels' box grown by the reach.  Every mask is in nearer
+    # pixels within reach + EDGE_WINDOW of the slice's own (continued, hidden) or of those (the
+    # fill's sources, on its box), so it is made on the box of such pixels, O, grown by the
+    # reach (every window a pixel of O reads): the same masks, on a fraction of the box where
+    # the nearer surface is large.
+    g = _grown(nearer, reach, sh, sw)
+    o = _meet(_grown(own, reach + rgbd.EDGE_WINDOW, sh, sw), nearer)
+    if o is None:
+        return None
+    g = _meet(_grown(o, reach, sh, sw), g)
     gy0, gx0 = y0 + g[0], x0 + g[2]
     gh, gw = g[1] - g[0], g[3] - g[2]
     n = gh * gw
@@ -619,7 +634,7 @@ def _slice(fr, maps, levels, m, tol, fill, opts):
     grow = 2 * reach + rgbd.EDGE_WINDOW + 1 if reach else 0
     box = (max(0, rows[0] - grow), min(H, rows[1] + 1 + grow), max(0, cols[0] - grow), min(W, cols[1] + 1 + grow))
     # (its own pixels are there: the tiles say where its front or back level is m)
-    runs = rgbd._runs(here, box, H, W)
+    runs = rgbd.tile_runs(here, box, H, W)
     patch = _patch(fr, m, reach, box, tol, fill, opts) if m and reach else None
     # its bounds: where its own share is non-zero (counted in the maps' pass), and the patch's
     # boxes, which bound pixels that are all non-zero (continued pixels are opaque, filled ones

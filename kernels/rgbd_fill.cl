@@ -3,21 +3,10 @@
  * host's order (no contraction; divisions correctly rounded where the device offers it), so
  * its pixels are the host's.
  *
- * A level is four planes of h x w floats: the weighted colours S0, S1, S2 and the weight W;
- * a fill (`val`) is three planes.
+ * A level is four planes of h x w floats: the weighted colours S0, S1, S2 and the weight W
+ * (level 0 is made by rgbd_masks.cl's rgbd_fill_sources); a fill (`val`) is three planes.
  */
 #pragma OPENCL FP_CONTRACT OFF
-
-/* Level 0: the colours weighted, S_k = C_k W, in place. */
-__kernel void rgbd_pp_premul(__global float *lvl, const int n)
-{
-    const int p = get_global_id(0);
-    if (p >= n)
-        return;
-    const float w = lvl[(size_t)3 * n + p];
-    for (int k = 0; k < 3; k++)
-        lvl[(size_t)k * n + p] = lvl[(size_t)k * n + p] * w;
-}
 
 /* The next level: means of 2 x 2 blocks (zero beyond an odd edge), ((a + b) + c) + d then a
  * quarter, as the host sums them. */

@@ -41,7 +41,7 @@ static void store_extents(__global int *ext, const int x, const int *first, cons
 
 /* One work-item per column of the box (h x w at (y0, x0) in the frame): the extents (first
  * and last row, 8 ints a column) of bit 0, a pixel in nearer slices only (both levels < m) and
- * opaque, and bit 1, a pixel on a depth edge. */
+ * opaque; bit 1, a pixel on a depth edge; bit 2, a pixel of slice m (its front or back level). */
 __kernel void rgbd_nearer_extents(__global const char *front, __global const char *back,
                                   __global const uchar *opaque, __global const uchar *edge, const int m,
                                   const int W, const int y0, const int x0, const int h, const int w,
@@ -53,7 +53,8 @@ __kernel void rgbd_nearer_extents(__global const char *front, __global const cha
     int first[4] = {h, h, h, h}, last[4] = {-1, -1, -1, -1};
     for (int y = 0; y < h; y++) {
         const size_t p = (size_t)(y0 + y) * W + (x0 + x);
-        const uchar b = (uchar)((front[p] < m && back[p] < m && opaque[p]) | ((edge[p] != 0) << 1));
+        const int fr = front[p], bk = back[p];
+        const uchar b = (uchar)((fr < m && bk < m && opaque[p]) | ((edge[p] != 0) << 1) | ((fr == m || bk == m) << 2));
         extend(y, b, first, last);
     }
     store_extents(ext, x, first, last);
