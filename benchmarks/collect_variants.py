@@ -209,6 +209,8 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
     with warnings.catch_warnings(), scenario("rgbd:slicing on the device"):
         warnings.simplefilter("ignore")
         dc.Scene.from_depth(img[..., :3], depth, camera=cam, backend=be).layers[0].region((0, 48, 0, 64))
+        # a float32 photo (as files give): the photo's kernels built without RGBD_PIX_DOUBLE
+        dc.Scene.from_depth(img[..., :3].astype(np.float32), depth, camera=cam, backend=be)
     for model in ("auto", "coombs"):
         with scenario(f"rgbd:{model}"):
             dc.render(rgbd, model=model, backend=be)

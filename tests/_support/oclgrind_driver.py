@@ -166,7 +166,8 @@ def main(argv=None) -> int:
     for shape in ((5, 9), (5, 9, 1), (4, 7, 2), (3, 65, 3)):
         img = rng.random(shape).astype(np.float32)
         bad += check(f"blur {shape}", dc.blur(img, 1.6, backend=be), dc.blur(img, 1.6, backend="numpy"))
-    # RGB-D slicing on the device (rgbd_slice.cl, rgbd_fill.cl): the same maps, levels, slices, fill
+    # RGB-D slicing on the device (rgbd_slice.cl, rgbd_fill.cl, rgbd_edges.cl, rgbd_masks.cl): the same
+    # maps, levels, split, slices, fill
     from defocus_cl import _rgbd_masks, rgbd, rgbd_device
     for (h, w) in ([(1, 1), (1, 9), (9, 1), (2, 2), (7, 9), (33, 65)] if not args.quick else [(1, 1), (7, 9)]):
         c = rng.uniform(-6.0, 8.0, (h, w))
@@ -185,6 +186,27 @@ def main(argv=None) -> int:
         colour = rng.random((3, h, w)).astype(np.float32)
         bad += check(f"rgbd push-pull {h}x{w}", rgbd_device.push_pull(be.rt, colour, weight),
                      np.stack(_rgbd_masks._push_pull(list(colour), weight)), tol=0)
+        # depth edges (rgbd_edges.cl, rgbd_masks.cl): a card over a wall, anti-aliased, and a
+        # strand; the split, then each slice's masks, boxes and fill, as on the host
+        ce = np.full((h, w), 5.0)
+        ce[h // 4:h - h // 4, : max(1, w // 2)] = -6.0
+        ce[:, w - 1 - w // 5] = -6.0
+        pe = rng.random((h, w, 4)).astype(np.float32)
+        pe[..., 3] = 1.0
+        pe[:, max(0, w // 2 - 1):w // 2 + 1, :3] *= 0.5
+        for split in (True, False):
+            hs, he = rgbd_device.slice_photo(pe, ce.copy(), rgbd.coc_slices(ce), split_edges=split, backend=None)
+            ds, de = rgbd_device.slice_photo(pe, ce.copy(), rgbd.coc_slices(ce), split_edges=split, backend=be)
+            if [lv for lv, _ in hs] != [lv for lv, _ in ds] or (he is None) != (de is None) or \
+                    [sl.bbox for _, sl in hs] != [sl.bbox for _, sl in ds]:
+                print(f"MISMATCH rgbd edge slices {h}x{w}", flush=True)
+                bad += 1
+                continue
+            for (_, a), (_, b) in zip(hs, ds):
+                bad += check(f"rgbd edge slice {h}x{w}", b.rgba, a.rgba, tol=0)
+            if he is not None:
+                for x, y in zip(he, de):
+                    bad += check(f"rgbd edges {h}x{w}", y, x, tol=0)
     be.finish()
     print("kernels launched:", " ".join(sorted(fetched)), flush=True)
     print(f"done: {bad} mismatch(es)", flush=True)
