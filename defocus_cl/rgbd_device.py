@@ -78,6 +78,10 @@ PP_ROWS = Launcher(_PP, "rgbd_pp_rows", (("coarse", BUFFER), ("hc", I32), ("wc",
 PP_UP = Launcher(_PP, "rgbd_pp_up", (("lvl", BUFFER), ("h", I32), ("w", I32), ("rows", BUFFER), ("wc", I32),
                                      ("val", BUFFER)), local=(16, 8))
 PP_HOLES = Launcher(_PP, "rgbd_pp_holes", (("lvl", BUFFER), ("n", I32), ("base", I32), ("Q", I32), ("holes", BUFFER)))
+FILL_UP = Launcher(_PP, "rgbd_fill_up", (
+    ("lvl", BUFFER), ("h", I32), ("w", I32), ("fill", BUFFER), ("wc", I32), ("up", I32), ("oy", I32), ("ox", I32),
+    ("masks", BUFFER), ("pw", I32), ("my0", I32), ("mx0", I32), ("hh", I32), ("hw", I32), ("out", BUFFER)),
+    local=(16, 8))
 _MASKS = "rgbd_masks.cl"
 _BOX = (("W", I32), ("y0", I32), ("x0", I32), ("h", I32), ("w", I32))
 NEARER_EXTENTS = Launcher(_MASKS, "rgbd_nearer_extents", (
@@ -111,9 +115,6 @@ FILL_SOURCES = Launcher(_MASKS, "rgbd_fill_sources", (
     ("front", BUFFER), ("back", BUFFER), ("t32", BUFFER), ("gain32", BUFFER), ("rgba32", BUFFER), ("W", I32),
     ("fy0", I32), ("fx0", I32), ("masks", BUFFER), ("pw", I32), ("my0", I32), ("mx0", I32), ("h", I32),
     ("w", I32), ("m", I32), ("source", I32), ("lvl", BUFFER)), local=(16, 8))
-FILL_WRITE = Launcher(_MASKS, "rgbd_fill_write", (
-    ("val", BUFFER), ("fw", I32), ("fn", I32), ("oy", I32), ("ox", I32), ("masks", BUFFER), ("pw", I32),
-    ("my0", I32), ("mx0", I32), ("h", I32), ("w", I32), ("out", BUFFER)), local=(16, 8))
 _EDGES = "rgbd_edges.cl"
 _TILES = (("tiles", BUFFER), ("nt", I32), ("tile", I32), ("tiles_x", I32))
 EDGE_TILES = Launcher(_EDGES, "rgbd_edge_tiles", (
@@ -137,9 +138,9 @@ EDGE_APPLY = Launcher(_EDGES, "rgbd_edge_apply", (
     ("W", I32), ("coc", BUFFER), ("rgba32", BUFFER), ("done", BUFFER)))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
 LAUNCHERS = {(v.file, v.kernel): v for v in (
-    MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES,
+    MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES, FILL_UP,
     NEARER_EXTENTS, BOX_CLASS, EDGE_RADII, DILATE_ROWS, DILATE_COLS, MAX_ROWS, MAX_COLS, SEEDS, SLICE_MASKS,
-    OCCLUDERS, SLICE_SOURCES, MASK_EXTENTS, FILL_SOURCES, FILL_WRITE,
+    OCCLUDERS, SLICE_SOURCES, MASK_EXTENTS, FILL_SOURCES,
     EDGE_TILES, EDGE_BUSY, EDGE_MIXED, EDGE_COUNT, EDGE_LIST, EDGE_SPLIT, EDGE_APPLY)}
 #: work-items of the holes count of a pyramid level (rgbd_pp_holes)
 HOLE_WORKERS = 64
@@ -377,17 +378,18 @@ def push_pull(rt, colour, weight):
     np.multiply(np.asarray(colour, np.float32), weight, out=lvl0[:3])   # the host's float32 products
     lvl0[3] = weight
     buf = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=lvl0)
-    return _Transfers(rt).read((_pyramid(rt, buf, h, w, opts), (3, h, w), np.float32))
+    return _Transfers(rt).read((_pyramid(rt, buf, h, w, opts)[0], (3, h, w), np.float32))
 
 
-def _pyramid(rt, lvl0, h, w, opts, scratch=None):
+def _pyramid(rt, lvl0, h, w, opts, scratch=None, last=0):
     """The fill of a push-pull pyramid whose level 0 (four planes: weighted colours, weight) is
     the buffer ``lvl0``: a buffer of the three filled planes.  Every level down to a strip is
     enqueued without a wait, with a count of its holes (``rgbd_pp_holes``); one read of the
     counts then finds the host's coarsest level (the first without holes, or the strip), and
     only the levels above it are filled back up.  A strip that still has holes is finished on
     the host with its NumPy mean, as there.  ``scratch(name, nbytes)``: where the levels' buffers
-    come from (default: new ones)."""
+    come from (default: new ones).  Returns ``(fill, k)``: the fill of level ``k``, ``last``
+    (the levels below it are not filled) or the coarsest level where that is finer."""
     cl = rt.cl
     mf = cl.mem_flags
     if scratch is None:
@@ -424,14 +426,14 @@ def _pyramid(rt, lvl0, h, w, opts, scratch=None):
     else:
         vbuf = scratch(f"pp_val{top}", 12 * ht * wt)
         PP_TOP(rt, (ht * wt,), top_buf, ht * wt, vbuf, options=opts)
-    for k in range(top - 1, -1, -1):   # up a level: from level k + 1 to level k
+    for k in range(top - 1, last - 1, -1):   # up a level: from level k + 1 to level k
         (buf, hh, ww), (_, hc, wc) = levels[k], levels[k + 1]
         rows = scratch(f"pp_rows{k}", 12 * hh * wc)
         PP_ROWS(rt, (wc, hh), vbuf, hc, wc, hh, rows, options=opts)
         out = scratch(f"pp_val{k}", 12 * hh * ww)
         PP_UP(rt, (ww, hh), buf, hh, ww, rows, wc, out, options=opts)
         vbuf = out
-    return vbuf
+    return vbuf, min(top, last)
 
 
 # ---------------------------------------------------------------------------
@@ -606,11 +608,17 @@ def _patch(fr, m, reach, box, tol, fill, opts):
         lvl0 = tr.scratch("pp0", 16 * fh * fw)
         FILL_SOURCES(rt, (fw, fh), front, back, t32, gain32, fr.rgba32[0], W, gy0 + fb[0], gx0 + fb[2], masks, gw,
                      fb[0], fb[2], fh, fw, m, source, lvl0, options=opts)
-        val = _pyramid(rt, lvl0, fh, fw, opts, tr.scratch)
+        # the pyramid up to level 1; its last step up made only on the hidden pixels' box
+        val, k = _pyramid(rt, lvl0, fh, fw, opts, tr.scratch, last=1)
+        wc = -(-fw // 2)
+        if k:   # level 1's fill at level 0's rows (rgbd_pp_rows), then the step up where it is laid
+            rows = tr.scratch("pp_rows0", 12 * fh * wc)
+            PP_ROWS(rt, (wc, fh), val, -(-fh // 2), wc, fh, rows, options=opts)
+            val = rows
         hh, hw = hb[1] - hb[0], hb[3] - hb[2]
         hv = tr.output((hh, hw, 4), np.float32)
-        FILL_WRITE(rt, (hw, hh), val, fw, fh * fw, hb[0] - fb[0], hb[2] - fb[2], masks, gw, hb[0], hb[2], hh, hw,
-                   hv[0], options=opts)
+        FILL_UP(rt, (hw, hh), lvl0, fh, fw, val, wc, k, hb[0] - fb[0], hb[2] - fb[2], masks, gw, hb[0], hb[2], hh, hw,
+                hv[0], options=opts)
         patch.append(((gy0 + hb[0], gy0 + hb[1], gx0 + hb[2], gx0 + hb[3]), tr.read(hv),
                       (tr.crop(masks, gw, hb) & BEHIND) != 0))
     return patch or None

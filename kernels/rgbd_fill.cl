@@ -5,6 +5,7 @@
  *
  * A level is four planes of h x w floats: the weighted colours S0, S1, S2 and the weight W
  * (level 0 is made by rgbd_masks.cl's rgbd_fill_sources); a fill (`val`) is three planes.
+ * The last step up, to level 0, is made only where the fill is laid (rgbd_fill_up).
  */
 #pragma OPENCL FP_CONTRACT OFF
 
@@ -104,4 +105,48 @@ __kernel void rgbd_pp_holes(__global const float *lvl, const int n, const int ba
     for (int p = q; p < n; p += Q)
         any |= lvl[(size_t)3 * n + p] <= 0.0f;
     holes[base + q] = any;
+}
+
+/* The last step up (rgbd_pp_up, the same operations) only where the fill is laid: one
+ * work-item per pixel of the hh x hw box of the hidden pixels, at (oy, ox) in level 0 (lvl,
+ * h x w) and at (my0, mx0) in the mask plane pw px wide (rgbd_masks.cl: bit 0 hidden).  `fill`:
+ * rgbd_pp_rows of level 1 at level 0's h rows (wc wide), or, where up is 0 (a level 0 with no
+ * coarser level), level 0's own fill.  Out: the fill, opaque, where the pixel is hidden (zero
+ * elsewhere: the slice reads only those). */
+__kernel void rgbd_fill_up(__global const float *lvl, const int h, const int w, __global const float *fill,
+                           const int wc, const int up, const int oy, const int ox, __global const uchar *masks,
+                           const int pw, const int my0, const int mx0, const int hh, const int hw,
+                           __global float *out)
+{
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= hw || y >= hh)
+        return;
+    const size_t o = (size_t)y * hw + x;
+    if (!(masks[(size_t)(my0 + y) * pw + (mx0 + x)] & 1)) {
+        vstore4((float4)(0.0f), o, out);
+        return;
+    }
+    const int i = oy + y, j = ox + x;
+    const size_t n = (size_t)h * w;
+    const size_t p = (size_t)i * w + j;
+    float v[3];
+    if (!up) {
+        for (int k = 0; k < 3; k++)
+            v[k] = fill[k * n + p];
+    } else {
+        const size_t nr = (size_t)h * wc;
+        const size_t r = (size_t)i * wc;
+        const float wt = lvl[3 * n + p];
+        const float a = fmin(fmax(wt, 0.0f), 1.0f);
+        const int pos = wt > 0.0f;
+        const float inv = pos ? wt : 1.0f;
+        const int jl = max(j - 1, 0) / 2, jm = j / 2, jr = min(j + 1, w - 1) / 2;
+        for (int k = 0; k < 3; k++) {
+            __global const float *yy = fill + k * nr + r;
+            const float own = pos ? lvl[k * n + p] / inv : 0.0f;
+            const float u = w >= 3 ? 0.25f * (yy[jl] + yy[jr]) + 0.5f * yy[jm] : yy[jm];
+            v[k] = a * own + (1.0f - a) * u;
+        }
+    }
+    vstore4((float4)(v[0], v[1], v[2], 1.0f), o, out);
 }

@@ -321,22 +321,3 @@ __kernel void rgbd_fill_sources(__global const char *front, __global const char 
     lvl[2 * n + o] = (a > 0.0f ? r.z / a : 0.0f) * wt;
     lvl[3 * n + o] = wt;
 }
-
-/* One work-item per pixel of the h x w box of the hidden pixels, at (oy, ox) in the fill's
- * box (fw px wide, its three filled planes of fn px in val) and at (my0, mx0) in the mask plane:
- * the fill, opaque, where the pixel is hidden (zero elsewhere: the slice reads only those). */
-__kernel void rgbd_fill_write(__global const float *val, const int fw, const int fn, const int oy, const int ox,
-                              __global const uchar *masks, const int pw, const int my0, const int mx0,
-                              const int h, const int w, __global float *out)
-{
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= w || y >= h)
-        return;
-    const size_t o = (size_t)y * w + x;
-    const size_t v = (size_t)(oy + y) * fw + (ox + x);
-    const size_t n = (size_t)fn;
-    float4 px = (float4)(0.0f);
-    if (masks[(size_t)(my0 + y) * pw + (mx0 + x)] & BEHIND)
-        px = (float4)(val[v], val[n + v], val[2 * n + v], 1.0f);
-    vstore4(px, o, out);
-}
