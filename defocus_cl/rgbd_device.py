@@ -55,11 +55,10 @@ _FILE = "rgbd_slice.cl"
 MAPS = Launcher(_FILE, "rgbd_maps", (
     ("coc", BUFFER), ("rgba", BUFFER), ("levels", BUFFER), ("snapped", BUFFER), ("first", BUFFER),
     ("last", BUFFER), ("lower", BUFFER), ("upper", BUFFER), ("nc", I32), ("n", I32), ("edge_step", BUFFER),
-    ("window", I32), ("W", I32), ("H", I32), ("colmax", BUFFER), ("front", BUFFER), ("back", BUFFER), ("t32", BUFFER),
+    ("window", I32), ("W", I32), ("H", I32), ("busy", BUFFER), ("tile", I32), ("tiles_x", I32), ("front", BUFFER),
+    ("back", BUFFER), ("t32", BUFFER),
     ("gain32", BUFFER), ("opaque", BUFFER), ("edge", BUFFER), ("nonzero", BUFFER), ("done", BUFFER),
     ("use_done", I32), ("rgba32", BUFFER), ("write32", I32)), local=(16, 8))
-COLUMN_MAX = Launcher(_FILE, "rgbd_column_max", (("coc", BUFFER), ("window", I32), ("W", I32), ("H", I32),
-                                                 ("colmax", BUFFER)), local=(16, 8))
 TILE_BITS = Launcher(_FILE, "rgbd_tile_bits", (
     ("front", BUFFER), ("back", BUFFER), ("W", I32), ("H", I32), ("tile", I32), ("tiles_x", I32),
     ("tiles_y", I32), ("bits", BUFFER)), local=(8, 8))
@@ -138,7 +137,7 @@ EDGE_APPLY = Launcher(_EDGES, "rgbd_edge_apply", (
     ("W", I32), ("coc", BUFFER), ("rgba32", BUFFER), ("done", BUFFER)))
 #: the kernels of this module, as ``backends.cl_launch.LAUNCHERS`` keys them
 LAUNCHERS = {(v.file, v.kernel): v for v in (
-    MAPS, COLUMN_MAX, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES, FILL_UP,
+    MAPS, TILE_BITS, SHARE_BITS, BIN_RANGE, PP_HALVE, PP_TOP, PP_ROWS, PP_UP, PP_HOLES, FILL_UP,
     NEARER_EXTENTS, BOX_CLASS, EDGE_RADII, DILATE_ROWS, DILATE_COLS, MAX_ROWS, MAX_COLS, SEEDS, SLICE_MASKS,
     OCCLUDERS, SLICE_SOURCES, MASK_EXTENTS, FILL_SOURCES,
     EDGE_TILES, EDGE_BUSY, EDGE_MIXED, EDGE_COUNT, EDGE_LIST, EDGE_SPLIT, EDGE_APPLY)}
@@ -268,12 +267,33 @@ class _Frame:
         self.done = None      # the split's plane: 2 where a pixel was given to its far surface
         self.rgba32 = None    # (buffer, shape, dtype) of the float32 photo the slices read, where a copy
         self.planes = None    # front, back, t32, gain32, opaque, edge buffers (frame_maps)
+        self.busy = None      # the tiles that can hold a depth edge (_busy_tiles)
 
     def photo32(self):
         if self.rgba32 is None:
             H, W = self.shape
             self.rgba32 = self.tr.output((H, W, 4), np.float32)
         return self.rgba32
+
+
+def _busy_tiles(fr: _Frame, tolerance):
+    """The busy tiles of the photo's radii (``rgbd_edge_busy``: those whose radii and their
+    neighbours' span more than ``2 tolerance``, the only ones that can hold a depth edge), a
+    byte per tile of ``_matte.EDGE_TILE`` px, and the tiles across: made once per frame, before
+    the split changes any radius (its radii come from the same neighbourhoods, so no tile they
+    leave idle can hold an edge after it)."""
+    if fr.busy is None:
+        rt, tr = fr.rt, fr.tr
+        H, W = fr.shape
+        tile = _matte.EDGE_TILE
+        tx, ty = -(-W // tile), -(-H // tile)
+        consts = tr.input(np.array([2.0 * tolerance, _matte.MIN_CONTRAST]))
+        tmin, tmax = tr.output((ty, tx), np.float64), tr.output((ty, tx), np.float64)
+        EDGE_TILES(rt, (tx, ty), fr.c, W, H, tile, tx, ty, tmin[0], tmax[0], options=fr.pix_opts)
+        busy = tr.output((ty, tx), np.uint8)
+        EDGE_BUSY(rt, (tx, ty), tmin[0], tmax[0], tx, ty, consts, busy[0], options=fr.pix_opts)
+        fr.busy = (busy[0], tx, ty, consts)
+    return fr.busy[:2]
 
 
 def frame_maps(fr: _Frame, slicing) -> "rgbd.PixelMaps":
@@ -290,13 +310,13 @@ def frame_maps(fr: _Frame, slicing) -> "rgbd.PixelMaps":
     outs = [tr.output((H, W), dt) for dt in (np.int8, np.int8, np.float32, np.float32, np.uint8, np.uint8,
                                              np.uint8)]
     r = rgbd.EDGE_WINDOW
-    colmax = tr.output((H, W + 2 * r), np.float64)
-    COLUMN_MAX(rt, (W + 2 * r, H), fr.c, r, W, H, colmax[0])
+    busy, tx_busy = _busy_tiles(fr, slicing.tolerance)
     step = tr.input(np.array([2.0 * slicing.tolerance]))
     write32 = fr.double or fr.done is not None     # the slices need a float32 copy of the photo
     dummy = tr.scratch("dummy", 16)
     rgba32 = fr.photo32()[0] if write32 else dummy
-    MAPS(rt, (W, H), fr.c, fr.p, *tables, first.size, n, step, r, W, H, colmax[0], *(o[0] for o in outs),
+    MAPS(rt, (W, H), fr.c, fr.p, *tables, first.size, n, step, r, W, H, busy, _matte.EDGE_TILE, tx_busy,
+         *(o[0] for o in outs),
          dummy if fr.done is None else fr.done, int(fr.done is not None), rgba32, int(write32),
          options=fr.pix_opts)
     tile = rgbd.TILE
@@ -449,13 +469,9 @@ def device_split(fr: _Frame, tolerance):
     rt, tr = fr.rt, fr.tr
     H, W = fr.shape
     tile = _matte.EDGE_TILE
-    tx, ty = -(-W // tile), -(-H // tile)
-    consts = tr.input(np.array([2.0 * tolerance, _matte.MIN_CONTRAST]))
-    tmin, tmax = tr.output((ty, tx), np.float64), tr.output((ty, tx), np.float64)
-    EDGE_TILES(rt, (tx, ty), fr.c, W, H, tile, tx, ty, tmin[0], tmax[0], options=fr.pix_opts)
-    busy = tr.output((ty, tx), np.uint8)
-    EDGE_BUSY(rt, (tx, ty), tmin[0], tmax[0], tx, ty, consts, busy[0], options=fr.pix_opts)
-    tiles = np.flatnonzero(tr.get(busy[0], (ty, tx), np.uint8)).astype(np.int32)
+    busy, tx = _busy_tiles(fr, tolerance)
+    ty, consts = fr.busy[2:]
+    tiles = np.flatnonzero(tr.get(busy, (ty, tx), np.uint8)).astype(np.int32)
     fr.split = None
     if tiles.size == 0:
         return None

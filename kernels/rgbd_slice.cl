@@ -44,7 +44,8 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
                         __global const int *first, __global const int *last,
                         __global const double *lower, __global const double *upper,
                         const int nc, const int n, __global const double *edge_step, const int window,
-                        const int W, const int H, __global const double *colmax,
+                        const int W, const int H, __global const uchar *busy, const int tile,
+                        const int tiles_x,
                         __global char *front, __global char *back, __global float *t32,
                         __global float *gain32, __global uchar *opaque, __global uchar *edge,
                         __global uchar *nonzero, __global const uchar *done, const int use_done,
@@ -95,33 +96,23 @@ __kernel void rgbd_maps(__global const double *coc, __global const pix_t *rgba,
     t32[p] = tf;
     gain32[p] = gf;
     opaque[p] = alpha >= 1.0;
-    /* a depth edge: c rises by more than edge_step within `window` px (edges replicated): the
-     * window's columns are reduced by rgbd_column_max into rows of W + 2 window */
-    const size_t q = (size_t)y * (W + 2 * window) + x;
-    double hi = c;
-    for (int dx = 0; dx <= 2 * window; dx++)
-        hi = fmax(hi, colmax[q + dx]);
-    edge[p] = (hi - c) > edge_step[0];
+    /* a depth edge: c rises by more than edge_step within `window` px (edges replicated).  Only
+     * a busy tile (rgbd_edges.cl's rgbd_edge_busy: its radii and its neighbours' span more than
+     * edge_step) can hold one, so the window is read there only. */
+    int e = 0;
+    if (busy[(size_t)(y / tile) * tiles_x + x / tile]) {
+        double hi = c;
+        for (int dy = -window; dy <= window; dy++) {
+            const size_t row = (size_t)clamp(y + dy, 0, H - 1) * W;
+            for (int dx = -window; dx <= window; dx++)
+                hi = fmax(hi, coc[row + clamp(x + dx, 0, W - 1)]);
+        }
+        e = (hi - c) > edge_step[0];
+    }
+    edge[p] = (uchar)e;
     /* which shares are non-zero, on the float32 photo the slices are made of */
     const float4 px = convert_float4(pp);
     nonzero[p] = (uchar)(share_nonzero(px, 1.0f - tf) | ((bk != fr && share_nonzero(px, gf)) << 1));
-}
-
-/* One work-item per pixel of a frame W + 2 window wide: the largest radius of the column of
- * 2 window + 1 px centred on it, the frame's edge rows and columns replicated (rgbd_maps reads
- * a row of these for each pixel). */
-__kernel void rgbd_column_max(__global const double *coc, const int window, const int W, const int H,
-                              __global double *colmax)
-{
-    const int x = get_global_id(0), y = get_global_id(1);
-    const int Wp = W + 2 * window;
-    if (x >= Wp || y >= H)
-        return;
-    const int xs = clamp(x - window, 0, W - 1);
-    double hi = coc[(size_t)y * W + xs];
-    for (int dy = -window; dy <= window; dy++)
-        hi = fmax(hi, coc[(size_t)clamp(y + dy, 0, H - 1) * W + xs]);
-    colmax[(size_t)y * Wp + x] = hi;
 }
 
 /* One work-item per tile of `tile` px: a bit per level that is a front or back level there. */
