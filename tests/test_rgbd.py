@@ -7,7 +7,6 @@ where you point, and the bad inputs.  Every scene is small: the whole file runs 
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
