@@ -267,11 +267,14 @@ def device_lines(d, w, h, repeat):
     mp = d["mp"]
     L = ["## 5. Slicing on the device", "",
          f"`Scene.from_depth(..., backend=None)` (the host) beside `backend=dc.get_backend('opencl')` ({d['device']}: "
-         "the levels, the per-pixel maps and the fill's push-pull pyramid as kernels; each slice's boxes, its "
-         "continuation and the edge split on the host), host to host: the photo in, the layers ready to render. "
+         "the levels, the edge split, the per-pixel maps, each slice's continuation and fill masks, their boxes, "
+         "the fill's sources and its push-pull pyramid as kernels; per slice its tile runs and the reductions of its "
+         "boxes, a few hundred values, on the host), host to host: the photo in, the layers ready to render. "
          f"Median of {repeat} runs each, taken in turn after one that builds the kernels; the machine is shared, so "
-         "the load average above matters. *levels*: `coc_slices`; *per-pixel maps*: assignment, share weights, "
-         "opaque and edge pixels, tile and row/column level bits (with their transfers, on the device path); "
+         "the load average above matters. *levels*: `coc_slices`; *edge split*: `_matte.split_edges` (host), "
+         "`rgbd_device.device_split` (device); *per-pixel maps*: assignment, share weights, "
+         "opaque and edge pixels, tile and row/column level bits (with their transfers, on the device path; there "
+         "also the float32 copy of the photo the split pixels are written into); "
          "*other*: decoding and checking the photo, the radii, the layer objects.", "",
          f"{w} x {h} px ({mp:.1f} MP), section 3's floor and occluders, {d['n']} levels (both paths: "
          f"{'the same' if d['same'] else 'DIFFERENT'} levels):", "",

@@ -13,7 +13,7 @@
   (:meth:`~defocus_cl.rgbd.Slicing.assign`'s float64 operations in its order, contraction
   off, so each pixel's two levels and back share ``t`` are the host's bits); the back level's
   weight ``t / (1 - a (1 - t))`` in float64 rounded once to float32; opaque pixels; depth
-  edges; a bit per level per tile of :data:`~defocus_cl.rgbd.TILE` px, and per row and column
+  edges (read only in the split's busy tiles); a bit per level per tile of :data:`~defocus_cl.rgbd.TILE` px, and per row and column
   a bit per level whose share is non-zero there (the host scans each slice's share for them).
 * :func:`device_slices`: each slice's continuation and fill (``kernels/rgbd_masks.cl``): the
   masks of :func:`defocus_cl.rgbd.slices_from_maps` on the slice's box (dilations by the reach
@@ -23,8 +23,8 @@
   operations in its order, the levels' holes counted on the device).
 
 The host keeps what is a few hundred values: the tile map's boxes and runs, the busy tiles'
-list and offsets, the boxes from the per-row and per-column reductions, a coarsest fill
-level that still has holes (a strip), and the slices' own objects.  A device without float64,
+list and offsets, the boxes reduced from each column's extents, a coarsest fill level that
+still has holes (a strip), and the slices' own objects.  A device without float64,
 or a slicing of more than 64 levels, slices on the host (:func:`device_reason` says why).
 """
 from __future__ import annotations
