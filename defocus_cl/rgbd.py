@@ -331,6 +331,30 @@ def inverse_depth(depth, *, kind="metric", scale=None, baseline=None, focal_px=N
     return w
 
 
+def read_photo(image, *, encoding=None, alpha_mode="premultiplied", highlights=False, name="rgbd"):
+    """``(rgba, name)``: the photograph :meth:`defocus_cl.Scene.from_depth` slices, from a file
+    (:func:`defocus_cl.io.read_image`) or an array (:func:`defocus_cl.io.decode_array`), with
+    the opt-in highlight recovery (:func:`recover_highlights`) applied."""
+    import os
+    from . import io
+    from ._validate import choice
+    choice("from_depth: encoding", "linear" if encoding is None else encoding, io.ENCODINGS)
+    choice("from_depth: alpha_mode", alpha_mode, io.ALPHA_MODES)
+    if isinstance(image, (str, os.PathLike)):
+        rgba, levels = io.read_image(image), None
+        name = name if name != "rgbd" else str(image)
+    else:
+        srgb = encoding == "srgb"
+        rgba, levels = io.decode_array(image, encoding="srgb" if srgb else "linear",
+                                       alpha_mode="auto" if srgb else alpha_mode, name="from_depth: image")
+    if highlights:
+        opts = dict(highlights) if isinstance(highlights, dict) else {}
+        levels = io.srgb_level(rgba) if levels is None else levels
+        rgba = np.array(rgba, np.float64)
+        rgba[..., :3] = recover_highlights(rgba[..., :3], levels, **opts)
+    return rgba, name
+
+
 def focus_inverse_depth(w, focus_at) -> float:
     """The inverse depth ``w`` (1/m) at the pixel ``focus_at = (x, y)`` that ``Scene.from_depth``
     focuses on; a clear error for a pixel outside the map or infinitely far."""

@@ -646,24 +646,10 @@ class Scene:
         ([-16.026, 8.013], 4.0)
         """
         from . import io, rgbd, rgbd_device
-        from ._validate import choice as _choice
-        _choice("from_depth: encoding", "linear" if encoding is None else encoding, io.ENCODINGS)
-        _choice("from_depth: alpha_mode", alpha_mode, io.ALPHA_MODES)
         if not isinstance(camera, ThinLens):
             raise TypeError(f"from_depth: camera must be a ThinLens, got {type(camera).__name__}")
-        if isinstance(image, (str, os.PathLike)):
-            rgba, levels = io.read_image(image), None
-            src_name = name if name != "rgbd" else str(image)
-        else:
-            srgb = encoding == "srgb"
-            rgba, levels = io.decode_array(image, encoding="srgb" if srgb else "linear",
-                                           alpha_mode="auto" if srgb else alpha_mode, name="from_depth: image")
-            src_name = name
-        if highlights:
-            opts = dict(highlights) if isinstance(highlights, dict) else {}
-            levels = io.srgb_level(rgba) if levels is None else levels
-            rgba = np.array(rgba, np.float64)
-            rgba[..., :3] = rgbd.recover_highlights(rgba[..., :3], levels, **opts)
+        rgba, src_name = rgbd.read_photo(image, encoding=encoding, alpha_mode=alpha_mode, highlights=highlights,
+                                         name=name)
         base = Layer(rgba, coc=0.0, nonfinite=nonfinite, name=src_name)
         if isinstance(depth, (str, os.PathLike)):
             dname = str(depth)
