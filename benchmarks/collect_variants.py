@@ -150,9 +150,10 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
     if not extras:
         return
     # the lens field: per-pixel rays and the convolutions' blended tiles, monochrome and colour
-    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4, focus_tilt=(3.0, 5.0),
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5, focus_tilt=(3.0, 5.0),
                       vignetting=0.5)
-    field = dc.Scene(_layers(24, 32, cocs=(-2.0, 0.0, 3.0)), camera=cam)
+    field = dc.Scene([dc.Layer(np.ascontiguousarray(l.rgba), depth=cam.depth_at_coc(l.coc))  # a tilt needs depths
+                      for l in _layers(24, 32, cocs=(-2.0, 0.0, 3.0))], camera=cam)
     for kind in ("disk", "rgbimage"):
         ap = aps[kind] if kind in aps else _aperture(kind)
         for model in models:
@@ -171,15 +172,6 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
         with scenario(f"auto-samples-beyond-constant:{boundary}"):
             dc.render(small, model="auto", boundary=boundary, samples=samples, backend=be)
             dc.render(pair, model="auto", boundary=boundary, samples=samples, backend=be)
-    # the lens field (docs/design.md §8): rays per pixel (rpb_gather_field), tiles blended (add_weighted)
-    cam = dc.ThinLens(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=6e-5,
-                      focus_tilt=(20.0, -30.0), vignetting=0.8)
-    lensed = dc.Scene([dc.Layer(np.ascontiguousarray(l.rgba), depth=d) for l, d in zip(_layers(24, 32), (1.6, 3.5))],
-                      camera=cam)
-    for boundary in boundaries:
-        for model in ("rpb", "auto", "coombs"):
-            with scenario(f"lens-field:{model}:{boundary}"):
-                dc.render(lensed, model=model, boundary=boundary, backend=be, samples=64)
     # dc.blur: channels 1/3/4, full mode, all path kinds (identity, direct, spans, separable)
     img = np.random.default_rng(1).random((48, 64, 4))
     for kind, ap in aps.items():
