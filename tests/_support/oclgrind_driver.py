@@ -147,7 +147,7 @@ def main(argv=None) -> int:
     yy, xx = np.mgrid[-4:5, -4:5]
     rr = np.hypot(xx, yy)
     colour = ImageAperture(np.stack([(rr < 4.5), (rr < 3.0), (rr < 2.0)], -1).astype(float), channels="rgb")
-    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-4, focus_tilt=(3.0, 5.0),
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5, focus_tilt=(3.0, 5.0),
                       vignetting=0.5)
     for (h, w) in [(1, 9), (7, 9)]:
         fg = rng.random((h, w, 4))
@@ -162,7 +162,9 @@ def main(argv=None) -> int:
         if h > 1:
             runs += [("lens field", cam, ap, m, "zero") for ap in ("disk", colour) for m in ("mcb", "rpb")]
         for cname, camera, ap, model, boundary in runs:
-            sc = dc.Scene(layers, camera=camera)
+            lays = layers if camera is None else [dc.Layer(lay.rgba, depth=camera.depth_at_coc(lay.coc))
+                                                  for lay in layers]  # a tilt needs depths
+            sc = dc.Scene(lays, camera=camera)
             kw = dict(model=model, boundary=boundary, samples=8, aperture=ap)
             ref = dc.render(sc, backend="numpy", **kw)
             got = dc.render(sc, backend=be, **kw)
