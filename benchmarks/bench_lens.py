@@ -12,8 +12,7 @@ one backend, host arrays out:
   camera slices the photo in its own ``c``.
 
 Effects: a tilted plane of focus (``focus_tilt=(-25, 0)``: a miniature look), vignetting
-(``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and, where the aperture supports it, a
-colour aperture.  Each time is the median of ``--repeat`` runs after one warm-up.  The
+(``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and a colour aperture (against the same image as luminance).  Each time is the median of ``--repeat`` runs after one warm-up.  The
 ratios are the effect's time over the plain render's in the same run.
 
 Writes ``benchmarks/results/bench_lens.md`` (``--out``).
@@ -48,16 +47,12 @@ def median_time(fn, repeat):
 
 
 def colour_aperture():
-    """A colour aperture image whose red disk is wider than its blue one (chromatic fringes),
-    or None where this version has no colour apertures."""
+    """A colour aperture image whose red disk is wider than its blue one (chromatic fringes)."""
     n = 65
     y, x = np.mgrid[:n, :n] - (n - 1) / 2
     r = np.hypot(x, y)
     img = np.stack([np.clip(32.5 - r, 0, 1), np.clip(30.5 - r, 0, 1), np.clip(28.5 - r, 0, 1)], -1)
-    try:
-        return dc.ImageAperture(img, channels="rgb", radius=32.0)
-    except TypeError:
-        return None
+    return dc.ImageAperture(img, channels="rgb", radius=32.0)
 
 
 def cases(scene):
@@ -68,10 +63,7 @@ def cases(scene):
            ("vignetting 1", scene.with_camera(cam.with_lens(vignetting=1.0)), "disk"),
            ("squeeze 2", scene, dc.Disk(squeeze=2.0))]
     grey = dc.ImageAperture(colour_aperture_grey(), radius=32.0)
-    colour = colour_aperture()
-    if colour is not None:
-        out += [("image (luminance)", scene, grey), ("image (colour)", scene, colour)]
-    return out
+    return out + [("image (luminance)", scene, grey), ("image (colour)", scene, colour_aperture())]
 
 
 def colour_aperture_grey():

@@ -25,11 +25,11 @@ COMMANDS = [
     ("miniature: a tilted plane of focus",
      f"render {SCENE} --model auto --focus-tilt=-70,0 -o OUT"),
     ("cat's eyes at the corners",
-     f"render {SCENE} --model auto --highlights --vignetting 1 -o OUT"),
+     f"render {SCENE} --model auto --f-number 0.5 --highlights --vignetting 1 -o OUT"),
     ("anamorphic bokeh",
-     f"render {SCENE} --model auto --highlights --squeeze 2 -o OUT"),
+     f"render {SCENE} --model auto --f-number 0.5 --highlights --squeeze 2 -o OUT"),
     ("colour fringes",
-     f"render {SCENE} --model auto --highlights --aperture rgbimage:DIR/fringe.exr -o OUT"),
+     f"render {SCENE} --model auto --f-number 0.5 --highlights --aperture rgbimage:DIR/fringe.exr -o OUT"),
 ]
 
 
