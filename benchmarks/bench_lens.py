@@ -7,6 +7,8 @@ Scenes, each rendered plain and with one effect at a time, one after the other i
 one backend, host arrays out:
 
 * **layered**: ``examples/scene/scene.toml`` (three file layers at 1.2, 2 and 10 m, 85 mm f/1.4);
+* **layered 1024**: the same kind of scene at 1024² made here (a textured wall at 6 m, a card in
+  focus at 2 m, a card at 1.2 m; 50 mm f/1.4, radii -10.2, 0 and +10.2 px);
 * **rgbd**: ``examples/rgbd/scene.toml`` (the Middlebury motorcycle, 14 slices); its time is
   ``scene.with_camera(camera)`` (slicing for the camera) plus the render, since a tilted
   camera slices the photo in its own ``c``.
@@ -72,6 +74,20 @@ def colour_aperture_grey():
     return np.clip(30.5 - np.hypot(x, y), 0, 1)
 
 
+def layered_1024():
+    rng = np.random.default_rng(0)
+    n = 1024
+    wall = np.ones((n, n, 4))
+    wall[..., :3] = np.kron(rng.random((n // 8, n // 8, 3)), np.ones((8, 8, 1)))
+    y, x = np.mgrid[:n, :n]
+    card = np.zeros((n, n, 4))
+    card[(abs(x - 400) < 200) & (abs(y - 500) < 300)] = (0.6, 0.3, 0.2, 1.0)
+    front = np.zeros((n, n, 4))
+    front[(abs(x - 760) < 120) & (abs(y - 620) < 200)] = (0.1, 0.4, 0.6, 1.0)
+    cam = dc.ThinLens(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=3e-5)
+    return dc.Scene([dc.Layer(front, depth=1.2), dc.Layer(card, depth=2.0), dc.Layer(wall, depth=6.0)], camera=cam)
+
+
 def run(label, scene, backend, repeat, reslice):
     rows = []
     for name, sc, ap in cases(scene):
@@ -116,7 +132,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--backend", default="opencl")
     ap.add_argument("--out", default=str(TOP / "benchmarks" / "results" / "bench_lens.md"))
-    ap.add_argument("--scenes", default="layered,rgbd")
+    ap.add_argument("--scenes", default="layered,layered1024,rgbd")
     args = ap.parse_args(argv)
     be = dc.get_backend(args.backend)
     print(be.describe())
@@ -125,6 +141,8 @@ def main(argv=None):
     wanted = args.scenes.split(",")
     if "layered" in wanted:
         rows += run("layered", dc.load_scene(TOP / "examples" / "scene" / "scene.toml").scene, be, args.repeat, False)
+    if "layered1024" in wanted:
+        rows += run("layered 1024", layered_1024(), be, args.repeat, False)
     if "rgbd" in wanted:
         rows += run("rgbd", dc.load_scene(TOP / "examples" / "rgbd" / "scene.toml").scene, be, args.repeat, True)
     text = report(rows, be, args.repeat, time.perf_counter() - t0)
