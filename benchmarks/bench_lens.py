@@ -33,19 +33,11 @@ import numpy as np
 import defocus_cl as dc
 from defocus_cl.bench.report import cpu_name
 
+from bench_blur import median_time  # noqa: E402  (benchmarks/ is on the path: the script's folder)
+
 TOP = pathlib.Path(__file__).resolve().parents[1]
 MODELS = ("coombs", "auto")
 TARGET = 2.0
-
-
-def median_time(fn, repeat):
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def colour_aperture():
