@@ -36,6 +36,7 @@ from .backends import fft_engine
 from .options import BOUNDARIES, RAY_MODELS, resolve_engine
 from .planner import plan as make_plan
 from .planner.classify import AUTO_TILE, channel_footprints_for, footprint_for
+from .planner.field import PixelKernel
 from .planner.engine import choose as choose_engine, pixel_tolerance, source_of
 from .scene import as_scene
 from ._interrupt import check, guard
@@ -353,6 +354,8 @@ def _field_convolved(be, img, window, region, tiling, boundary):
     with ``boundary="epc"``.  Pixels whose own kernel is the identity take ``img`` as it is."""
     wy0, wy1, wx0, wx1 = window
     oy0, oy1, ox0, ox1 = region
+    if isinstance(tiling, PixelKernel):  # the kernel at every pixel: one pass
+        return be.convolve_field(img, (oy0 - wy0, oy1 - wy0, ox0 - wx0, ox1 - wx0), tiling.spec(window, boundary))
     hp = be.zeros((oy1 - oy0, ox1 - ox0))
     ident = tiling.identity_mask(region)
     for key, (ya, yb, xa, xb), weights in tiling.cells(region):

@@ -212,11 +212,18 @@ def test_passes_equal_one_pass_under_a_field(approx_case, backend):
 
 def test_the_plan_shows_the_tiles_and_their_bound(approx_case):
     fg, bg = approx_case
+    # a tilt alone: levels in c; vignetting: the disk's own kernel at every pixel
+    p = dc.plan(scene_of("tilt", fg, bg, 4e-5), model="coombs", backend="numpy")
+    assert "radii from" in str(p) and "kernel L1 error <=" in str(p)
     p = dc.plan(scene_of("vignetting", fg, bg, 4e-5), model="coombs", backend="numpy")
     text = str(p)
     assert "lens field: vignetting 1" in text
-    assert "knots" in text and "kernel L1 error <=" in text
-    # each grid is within the tolerance, or as fine as the planner goes (the bound then printed)
+    assert "per-pixel disk kernel" in text and "kernel L1 error <=" in text
+    assert all(op.tiling.bound <= FIELD_TOLERANCE for op in p.ops if op.tiling)
+    # a polygon has no per-pixel kernel: knots, each grid within the tolerance or as fine as
+    # the planner goes (the bound then printed)
+    p = dc.plan(scene_of("vignetting", fg, bg, 4e-5), model="coombs", backend="numpy", aperture="polygon")
+    assert "knots" in str(p)
     assert all(op.tiling.bound <= FIELD_TOLERANCE or min(op.tiling.spacing) < 2 * MIN_SPACING
                for op in p.ops if op.tiling)
 

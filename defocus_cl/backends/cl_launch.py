@@ -158,6 +158,13 @@ RPB_GATHER_FIELD = Launcher("rpb_gather.cl", "rpb_gather_field", (
     *_pixels("n_layers", "H", "W", "out_w", "out_h", "ox", "oy"), ("mask", BUFFER), ("has_mask", I32),
     *((n, F32) for n in ("ramp0", "gx", "gy", "o0x", "o0y", "kv", "R"))), local=tile_groups)
 
+PREFIX_ROWS = Launcher("convolve_field.cl", "prefix_rows", (
+    ("img", BUFFER), ("pre", BUFFER), *_pixels("ww", "wh")), local=(64,), local_cpu=(1,))
+CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
+    ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "rx0", "ry0", "rw", "rh", "fx0", "fy0"),
+    *((n, F32) for n in ("c0", "gx", "gy", "o0x", "o0y", "kv", "R", "squeeze")), ("vig", I32), ("K", F32),
+    *_pixels("m_max", "epc")), local=(16, 8), local_cpu=(16, 4))
+
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
     ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),
     *_pixels("H", "W", "Q", "h", "pitch", "rows", "want_prefix")),
@@ -174,4 +181,5 @@ CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
 LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, COMPOSITE_CHANNEL, ZERO_FILL, ADD, ADD_WEIGHTED, UNDER, EPC_DIVIDE,
                                              COUNT_NONFINITE, EXPAND_CHANNELS, PACK_CHANNELS, FOLD_CHANNEL, ALPHA_PLANE,
                                              RPB_GATHER, RPB_GATHER_COLOUR, RPB_GATHER_PAIR, RPB_GATHER_FIELD,
+                                             PREFIX_ROWS, CONVOLVE_FIELD,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}

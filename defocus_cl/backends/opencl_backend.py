@@ -286,6 +286,24 @@ class OpenCLBackend(Backend):
                            wx.data, wy.data, int(plane))
         return a
 
+    def convolve_field(self, img, region, spec):
+        """The lens field's per-pixel disk kernel (``convolve_field.cl``): ``img`` (the window)
+        convolved over ``region = (y0, y1, x0, x1)`` of it, the result the region's size."""
+        buf, pitch, origin = self.mem.where(img)
+        wh, ww = img.shape[:2]
+        if pitch != ww or origin != 0:
+            img = self.mem.copy(img)
+        y0, y1, x0, x1 = region
+        opts = ("-DDC_RAY=1",) if spec.ray else ()
+        pre = self.mem.new((wh, 3 * (ww + 2), 4), np.float32)
+        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, options=opts)
+        out = self.mem.new((y1 - y0, x1 - x0, 4), np.float32)
+        K.CONVOLVE_FIELD(self.rt, (x1 - x0, y1 - y0), img.data, pre.data, out.data, ww, wh, x0, y0,
+                         x1 - x0, y1 - y0, spec.fx0, spec.fy0, *spec.args(), options=opts)
+        del pre
+        self.mem.note_peak()
+        return out
+
     def count_nonfinite(self, img) -> int:
         """Pixels of a device image with any NaN/Inf channel (counted on the device)."""
         import pyopencl.array as cla

@@ -1,5 +1,7 @@
 """The convolution models under a lens field (docs/design.md §8): a kernel that varies over the
-frame, approximated by tiles of constant kernel blended across their edges.
+frame.  A disk under vignetting (squeezed or not, tilted or not) takes its own kernel at every
+pixel (:class:`PixelKernel`, :mod:`defocus_cl.lens_kernel`); every other case is approximated by
+tiles of constant kernel blended across their edges (:class:`Tiling`).
 
 Knots sit on a grid over the whole frame, the first and last on its edge pixels, ``T`` pixels
 apart (per axis, ``T`` chosen per layer).  Knot ``(i, j)`` holds the exact kernel at its
@@ -20,11 +22,13 @@ import math
 
 import numpy as np
 
+from .. import lens_kernel
 from ..aperture import Aperture, Footprint
-from ..lens import LensField, vignette_footprint
+from ..aperture.disk import Disk
+from ..lens import LensField, vignette_footprint, window_terms
 from .classify import footprint_for
 
-__all__ = ["FIELD_TOLERANCE", "Tiling", "tiling", "kernel_at"]
+__all__ = ["FIELD_TOLERANCE", "PixelKernel", "Tiling", "tiling", "kernel_at"]
 
 #: the kernel's L1 interpolation error a tiling may leave (see the module docs): a pixel then errs
 #: by at most this share of the largest value its kernel covers, which for images in [0, 1] is
@@ -39,14 +43,98 @@ LEVEL_BLOCK = 64
 MIN_LEVEL_STEP = 1e-3
 
 
+#: the sub-row rule's ``K`` the planner tries for a :class:`PixelKernel`, least first (the cost
+#: grows about as ``K``), and its cap on sub-rows per row
+PIXEL_K = (24.0, 32.0, 48.0, 64.0, 96.0, 128.0, 192.0)
+PIXEL_M_MAX = 64
+
+
+def _per_pixel(field, ap) -> bool:
+    """Whether a layer's kernel is the per-pixel disk kernel: a disk (any squeeze) under vignetting."""
+    return field.vignetting > 0.0 and type(ap) is Disk
+
+
 def kernel_at(field: LensField, ap: Aperture, model: str, c: float, X: float, Y: float) -> Footprint:
     """The exact kernel a model convolves layer ``c`` with at frame pixel ``(X, Y)``: the
-    aperture at ``c(x)``, seen through the vignetting disk there."""
+    aperture at ``c(x)``, seen through the vignetting disk there.  A disk's is the area (or, for
+    ``auto``, the tent-smoothed) integral over the two regions' intersection, converged
+    (:func:`defocus_cl.lens_kernel.exact_weights`); other apertures' taps are weighted by the
+    share of each tap inside the vignetting disk."""
     cx, shift = field.at(c, X, Y)
     fp = footprint_for(ap, model, cx)
     if field.vignetting and fp.kind != "identity":
+        if _per_pixel(field, ap):
+            w = lens_kernel.exact_weights(cx, shift, ap.support, ap.squeeze, ray=model == "auto")
+            return Footprint(w, "spans", None, cx, fp.aperture + "+vignetting")
         fp = vignette_footprint(fp, cx, shift, ap.support, ray=model == "auto")
     return fp
+
+
+@dataclasses.dataclass(frozen=True)
+class PixelKernel:
+    """A layer whose kernel is computed at every pixel (:mod:`defocus_cl.lens_kernel`): the
+    field, the aperture (a disk), the model, the layer's base ``c``, the sub-row rule's ``K``
+    and its measured ``bound`` on the kernel's L1 error against the converged kernel."""
+
+    field: LensField
+    ap: Aperture
+    model: str
+    coc: float
+    K: float
+    bound: float
+    #: every pixel of the layer's work within its own pixel's kernel (nothing to convolve)
+    identity: bool = False
+    m_max: int = PIXEL_M_MAX
+
+    constant = False
+    levels = None
+
+    def describe(self) -> str:
+        return (f"lens field: per-pixel disk kernel, sub-rows m with m^1.5 r >= {self.K:g} (m <= {self.m_max}), "
+                f"kernel L1 error <= {self.bound:.2g}")
+
+    def identity_mask(self, region):
+        return None
+
+    def spec(self, window, boundary) -> lens_kernel.FieldDisk:
+        """The device kernel's terms over ``window`` (frame coordinates ``(y0, y1, x0, x1)``)."""
+        ramp0, gx, gy, o0x, o0y, kv = window_terms(self.field, (0, 0))
+        return lens_kernel.FieldDisk(self.coc + ramp0, gx, gy, o0x, o0y, kv, float(self.ap.support),
+                                     float(self.ap.squeeze), True, self.K, self.m_max, self.model == "auto",
+                                     boundary == "epc", int(window[2]), int(window[0]))
+
+
+def _pixel_kernel(field, ap, model, c, box, tolerance):
+    """The least ``K`` of :data:`PIXEL_K` whose rule keeps the measured L1 error within
+    ``tolerance`` at the probes: the box's corners and centre (their own ``c`` and shift), and at
+    each radius of the box's range where the rule steps to fewer sub-rows (``m^1.5 r = K``: just
+    there its error is largest) with the box's largest shift."""
+    y0, y1, x0, x1 = box
+    pts = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]
+    lo, hi = field.coc_range(c, box)
+    shifts = [field.shift(X, Y) for X, Y in pts]
+    far = max(shifts, key=lambda o: math.hypot(*o))
+    rlo = 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))
+    rhi = max(abs(lo), abs(hi))
+    ray = model == "auto"
+    s = float(ap.squeeze)
+    bound = math.inf
+    if (rhi == 0.0) if ray else rhi * max(1.0, s) <= 0.5:
+        return PixelKernel(field, ap, model, c, PIXEL_K[0], 0.0, True)
+    for K in PIXEL_K:
+        probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
+        m = 1
+        while m <= PIXEL_M_MAX:
+            r = K / m ** 1.5 / min(1.0, s)
+            if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
+                probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
+            m *= 2
+        bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX)
+                    for cc, o in probes if abs(cc) > 0.0)
+        if bound <= tolerance:
+            break
+    identity = rhi == 0.0 if ray else rhi * max(1.0, s) <= 0.5
+    return PixelKernel(field, ap, model, c, K, bound, identity)
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:
@@ -227,6 +315,8 @@ def tiling(field: LensField, ap: Aperture, model: str, c: float, box, tolerance=
     the box's corners stays within ``tolerance``."""
     H, W = field.shape
     y0, y1, x0, x1 = box
+    if _per_pixel(field, ap):
+        return _pixel_kernel(field, ap, model, c, box, tolerance)
     if field.tilted and not field.vignetting:
         return _levels(field, ap, model, c, box, tolerance)
     probes = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]

@@ -377,7 +377,9 @@ def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
         if op.op != "convolve":
             continue
         if op.tiling is not None:
-            op.engine, op.why = "spatial", "the lens field varies the kernel over the frame (tiles of constant kernel)"
+            op.engine, op.why = "spatial", ("the lens field varies the kernel over the frame ("
+                                            + ("its own at every pixel)" if op.tiling.levels is None and not
+                                               hasattr(op.tiling, "xs") else "tiles of constant kernel)"))
             continue
         if front >= 0 and (pair or op.layer == front):
             op.engine, op.why = "spatial", "the rays take this layer's convolution (the ray shortcut)"
@@ -544,6 +546,8 @@ def _envelope(field, ap, c, box, frame):
 def _identity_everywhere(t) -> bool:
     if isinstance(t, ChannelTilings):
         return all(_identity_everywhere(c) for c in t)
+    if t.levels is None and not hasattr(t, "xs"):  # a per-pixel kernel
+        return t.identity
     keys = range(t.levels.size) if t.levels is not None else [(i, j) for i in range(t.xs.size)
                                                                 for j in range(t.ys.size)]
     return all(t.kernel(k).kind == "identity" for k in keys)

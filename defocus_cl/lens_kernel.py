@@ -1,0 +1,256 @@
+"""The lens field's per-pixel disk kernel (docs/design.md §8): the disk (or squeezed ellipse) at
+each pixel's own ``c(x)``, cut by its vignetting disk, integrated along each chord exactly and
+across chords by a midpoint rule; ``kernels/convolve_field.cl`` on the device, this module's
+:func:`convolve_field` its float64 twin.
+
+Output pixel ``x`` (window coordinates) integrates the image over the region
+
+* ``E = {u : (u_x / rx)^2 + (u_y / ry)^2 <= 1}``, ``rx = |c|``, ``ry = s |c|`` (``s`` the squeeze),
+* and, with vignetting, ``|u - c o R| <= |c| R`` (``o`` the field's shift, ``R`` the support),
+
+divided by its area.  The image is the pixels as unit boxes (``ray=False``: the exact area
+coverage kernel) or their bilinear interpolant (``ray=True``: the kernel rays converge to, the
+region smoothed by the tent).  Each chord of the region along a sub-row is integrated exactly
+from row prefix sums; the sub-rows are ``m`` per pixel row (:func:`subrows`), so the kernel is
+the exact one up to the midpoint rule in ``y``, whose L1 error the planner measures against
+:data:`M_REF` sub-rows (:func:`kernel_error`) and keeps within its tolerance.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["FieldDisk", "M_REF", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
+
+#: the most sub-rows per pixel row of the converged kernel the planner measures against: it takes
+#: the least power of two ``m >= 64`` with ``m^1.5 min(r, s r) >= 2048`` (:func:`reference_subrows`),
+#: about 40 times the product the planner's rule reaches, so its own L1 error (about
+#: ``1 / (m^1.5 r)``) is a few hundredths of the rule's; at 512 it is below 2e-5 at every radius
+M_REF = 512
+
+_F = np.float32
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldDisk:
+    """The per-pixel kernel's terms: ``c = c0 + gx X + gy Y`` and shift ``(o0x + kv X, o0y + kv Y)``
+    at frame pixel ``(X, Y)`` (:func:`defocus_cl.lens.window_terms` at the frame's origin, with
+    the layer's base ``c`` added to ``ramp0``), the window's origin ``(fx0, fy0)`` in the frame
+    (window pixel ``(x, y)`` is frame pixel ``(x + fx0, y + fy0)``), the support ``R``, the squeeze, whether the
+    vignetting disk cuts it, the sub-row rule's ``K`` and ``m_max``, ``ray`` (the tent-smoothed
+    kernel of ``auto``) and ``epc`` (divide by the area inside the window)."""
+
+    c0: float
+    gx: float
+    gy: float
+    o0x: float
+    o0y: float
+    kv: float
+    R: float
+    squeeze: float
+    vignetting: bool
+    K: float
+    m_max: int
+    ray: bool
+    epc: bool
+    fx0: int = 0
+    fy0: int = 0
+
+    def args(self):
+        """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""
+        return (_F(self.c0), _F(self.gx), _F(self.gy), _F(self.o0x), _F(self.o0y), _F(self.kv), _F(self.R),
+                _F(self.squeeze), int(self.vignetting), _F(self.K), int(self.m_max), int(self.epc))
+
+
+def subrows(r, squeeze, K, m_max):
+    """Sub-rows per pixel row at radius ``r`` (arrays): the least power of two ``m`` with
+    ``m^1.5 min(r, s r) >= K`` (the rule's L1 error falls about as ``1 / (m^1.5 r)``), at most
+    ``m_max``, decided in float32 as the device does."""
+    r = np.abs(np.asarray(r, _F))
+    rmin = np.minimum(r, _F(squeeze) * r)
+    m = np.ones(r.shape, np.int64)
+    m15 = np.ones(r.shape, _F)
+    K = _F(K)
+    while True:
+        grow = (m < m_max) & (m15 * rmin < K)
+        if not grow.any():
+            return m
+        m = np.where(grow, 2 * m, m)
+        m15 = np.where(grow, m15 * _F(2.8284271), m15)
+
+
+def reference_subrows(r, squeeze=1.0) -> int:
+    """Sub-rows per row of the converged kernel at radius ``r`` (see :data:`M_REF`)."""
+    return max(64, int(subrows(r, squeeze, 2048.0, M_REF)))
+
+
+def _chords(y, rx, ry, vig, cx2, cy2, R2):
+    """The region's chord ``(a, b, ok)`` at sub-row offset ``y`` (arrays broadcast)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ry > 0, y / np.where(ry > 0, ry, 1.0), np.inf)
+    q = 1.0 - t * t
+    ok = q > 0
+    h = rx * np.sqrt(np.maximum(q, 0.0))
+    a, b = -h, h
+    if vig:
+        d = y - cy2
+        q2 = R2 * R2 - d * d
+        ok &= q2 > 0
+        h2 = np.sqrt(np.maximum(q2, 0.0))
+        a, b = np.maximum(a, cx2 - h2), np.minimum(b, cx2 + h2)
+    return a, b, ok & (b > a)
+
+
+def _tent_cdf(t):
+    t = np.clip(t, -1.0, 1.0)
+    return np.where(t < 0, 0.5 * (t + 1.0) ** 2, 1.0 - 0.5 * (1.0 - t) ** 2)
+
+
+def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=32.0, m_max=64, vignetting=True):
+    """The kernel at one pixel as taps ``[dy + half, dx + half]``, not normalised (its sum is the
+    region's area under the rule): signed radius ``c``, the field's ``shift`` ``(ox, oy)``
+    (units of ``R``), the support ``R``; ``m`` sub-rows per row (default: :func:`subrows`)."""
+    r = abs(float(c))
+    rx, ry = r, float(squeeze) * r
+    if m is None:
+        m = int(subrows(r, squeeze, K, m_max))
+    cx2, cy2, R2 = c * shift[0] * R, c * shift[1] * R, r * R
+    vig = bool(vignetting) and (shift[0] != 0.0 or shift[1] != 0.0)
+    half = int(math.ceil(max(rx, ry) + 1.0))
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    out = np.zeros((d.size, d.size))
+    if (not ray and rx <= 0.5 and ry <= 0.5) or r == 0.0:
+        out[half, half] = 1.0
+        return out
+    k = (np.arange(m) + 0.5) / m
+    if ray:
+        js = np.arange(-half, half)
+        fy = np.tile(k, js.size)
+        ys = np.repeat(js, m) + fy
+    else:
+        ys = np.repeat(d, m) - 0.5 + np.tile(k, d.size)
+    a, b, ok = _chords(ys, rx, ry, vig, cx2, cy2, R2)
+    a, b = a[ok, None], b[ok, None]
+    if ray:
+        w = _tent_cdf(b - d) - _tent_cdf(a - d)
+        j = np.repeat(js, m)[ok] + half
+        f = fy[ok, None]
+        np.add.at(out, j, (1.0 - f) * w / m)
+        np.add.at(out, j + 1, f * w / m)
+    else:
+        w = np.clip(np.minimum(b, d + 0.5) - np.maximum(a, d - 0.5), 0.0, None)
+        np.add.at(out, np.repeat(np.arange(d.size), m)[ok], w / m)
+    return out
+
+
+def exact_weights(c, shift, R, squeeze=1.0, *, ray=False, vignetting=True):
+    """The kernel converged in ``y`` (:func:`reference_subrows` sub-rows per row), normalised:
+    the exact per-pixel kernel the convolution models approximate."""
+    w = weights(c, shift, R, squeeze, ray=ray, m=reference_subrows(c, squeeze), vignetting=vignetting)
+    return w / w.sum()
+
+
+def kernel_error(c, shift, R, squeeze, ray, K, m_max, vignetting=True) -> float:
+    """L1 distance between the normalised kernel the rule gives at ``c`` and the converged one."""
+    a = weights(c, shift, R, squeeze, ray=ray, K=K, m_max=m_max, vignetting=vignetting)
+    b = exact_weights(c, shift, R, squeeze, ray=ray, vignetting=vignetting)
+    return float(np.abs(a / a.sum() - b).sum())
+
+
+def convolve_field(img: np.ndarray, region, spec: FieldDisk) -> np.ndarray:
+    """The device kernel's float64 twin: ``img`` (``(wh, ww, 4)``, the window) under the
+    per-pixel kernel of ``spec`` over ``region = (y0, y1, x0, x1)`` (window coordinates)."""
+    img = np.asarray(img, np.float64)
+    wh, ww = img.shape[:2]
+    y0, y1, x0, x1 = region
+    Y, X = np.meshgrid(np.arange(y0, y1), np.arange(x0, x1), indexing="ij")
+    XF, YF = (X + spec.fx0).astype(_F), (Y + spec.fy0).astype(_F)   # frame coordinates
+    c = (_F(spec.c0) + _F(spec.gx) * XF + _F(spec.gy) * YF).astype(_F)
+    r32 = np.abs(c)
+    ry32 = _F(spec.squeeze) * r32
+    ident = (r32 == 0) if spec.ray else ((r32 <= _F(0.5)) & (ry32 <= _F(0.5)))
+    out = np.empty((y1 - y0, x1 - x0, 4))
+    out[ident] = img[Y[ident], X[ident]]
+    todo = ~ident
+    if not todo.any():
+        return out
+    m_all = subrows(r32, spec.squeeze, spec.K, spec.m_max)
+    cf = c.astype(np.float64)
+    R = float(np.float32(spec.R))
+    ox = float(_F(spec.o0x)) + float(_F(spec.kv)) * XF.astype(np.float64)
+    oy = float(_F(spec.o0y)) + float(_F(spec.kv)) * YF.astype(np.float64)
+    rx = np.abs(cf)
+    ry = float(_F(spec.squeeze)) * rx
+    cx2, cy2, R2 = cf * ox * R, cf * oy * R, rx * R
+    if spec.ray:
+        pad = np.zeros((wh, ww + 2, 4))
+        pad[:, 1:ww + 1] = img
+        Q = np.concatenate([np.zeros((wh, 1, 4)), np.cumsum(0.5 * (pad[:, :-1] + pad[:, 1:]), axis=1)], axis=1)
+    else:
+        P = np.concatenate([np.zeros((wh, 1, 4)), np.cumsum(img, axis=1)], axis=1)
+    for m in np.unique(m_all[todo]):
+        sel = todo & (m_all == m)
+        Xs, Ys = X[sel].astype(np.float64), Y[sel]
+        g = dict(rx=rx[sel], ry=ry[sel], cx2=cx2[sel], cy2=cy2[sel], R2=R2[sel])
+        ylo, yhi = -g["ry"], g["ry"]
+        if spec.vignetting:
+            ylo, yhi = np.maximum(ylo, g["cy2"] - g["R2"]), np.minimum(yhi, g["cy2"] + g["R2"])
+        tot = np.zeros((Xs.size, 4))
+        area = np.zeros(Xs.size)
+        fk = (np.arange(m) + 0.5) / m
+        if spec.ray:
+            rows = range(int(np.floor(ylo.min())), int(np.ceil(yhi.max())))
+        else:
+            rows = range(int(np.floor(ylo.min() + 0.5)), int(np.floor(yhi.max() + 0.5)) + 1)
+        for d in rows:
+            for f in fk:
+                ys = d + f if spec.ray else d - 0.5 + f
+                a, b, ok = _chords(ys, g["rx"], g["ry"], spec.vignetting, g["cx2"], g["cy2"], g["R2"])
+                if not ok.any():
+                    continue
+                Xa, Xb = Xs + a, Xs + b
+                if spec.ray:
+                    for row, wt in ((Ys + d, 1.0 - f), (Ys + d + 1, f)):
+                        inr = ok & (row >= 0) & (row < wh)
+                        rr = np.clip(row, 0, wh - 1)
+                        tot += np.where(inr[:, None], wt * (_cum_lin(Q, pad, rr, Xb, ww) - _cum_lin(Q, pad, rr, Xa, ww)), 0.0)
+                        if spec.epc:
+                            area += np.where(inr, wt * (_cum_ones(ww, Xb) - _cum_ones(ww, Xa)), 0.0)
+                    if not spec.epc:
+                        area += np.where(ok, b - a, 0.0)
+                else:
+                    row = Ys + d
+                    inr = ok & (row >= 0) & (row < wh)
+                    rr = np.clip(row, 0, wh - 1)
+                    tot += np.where(inr[:, None], _cum_box(P, img, rr, Xb, ww) - _cum_box(P, img, rr, Xa, ww), 0.0)
+                    if spec.epc:
+                        xl, xr = -0.5 - Xs, ww - 0.5 - Xs
+                        area += np.where(inr, np.maximum(np.minimum(b, xr) - np.maximum(a, xl), 0.0), 0.0)
+                    else:
+                        area += np.where(ok, b - a, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[sel] = np.where(area[:, None] > 0, tot / np.where(area > 0, area, 1.0)[:, None], 0.0)
+    return out
+
+
+def _cum_box(P, img, rows, X, ww):
+    u = np.clip(X + 0.5, 0.0, ww)
+    k = np.minimum(np.floor(u).astype(np.int64), ww - 1)
+    return P[rows, k] + img[rows, k] * (u - k)[:, None]
+
+
+def _cum_lin(Q, pad, rows, X, ww):
+    X = np.clip(X, -1.0, ww)
+    k = np.minimum(np.floor(X).astype(np.int64), ww - 1)
+    t = (X - k)[:, None]
+    i0, i1 = pad[rows, k + 1], pad[rows, k + 2]
+    return Q[rows, k + 1] + i0 * t + (i1 - i0) * (0.5 * t * t)
+
+
+def _cum_ones(ww, X):
+    X = np.clip(X, -1.0, ww)
+    e = ww - 1.0
+    t = X - e
+    return np.where(X < 0, 0.5 * (X + 1.0) ** 2, np.where(X <= e, 0.5 + X, 0.5 + e + (t - 0.5 * t * t)))
