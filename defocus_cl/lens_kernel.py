@@ -31,6 +31,9 @@ __all__ = ["FieldDisk", "M_REF", "subrows", "reference_subrows", "weights", "exa
 M_REF = 512
 
 _F = np.float32
+#: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
+#: ``X0`` a multiple of 16
+SEGMENT = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +61,15 @@ class FieldDisk:
     fx0: int = 0
     fy0: int = 0
 
+    def pad(self, shape) -> int:
+        """Columns of zeros each side of a window of ``shape`` the device's prefix planes need:
+        the largest chord reach over the window, plus two 16-pixel segments and a margin."""
+        wh, ww = shape
+        X = np.array([self.fx0, self.fx0 + ww - 1] * 2, np.float64)
+        Y = np.array([self.fy0] * 2 + [self.fy0 + wh - 1] * 2, np.float64)
+        r = float(np.abs(self.c0 + self.gx * X + self.gy * Y).max())
+        return int(math.ceil(r)) + 2 * SEGMENT + 8
+
     def args(self):
         """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""
         return (_F(self.c0), _F(self.gx), _F(self.gy), _F(self.o0x), _F(self.o0y), _F(self.kv), _F(self.R),
@@ -79,6 +91,16 @@ def subrows(r, squeeze, K, m_max):
             return m
         m = np.where(grow, 2 * m, m)
         m15 = np.where(grow, m15 * _F(2.8284271), m15)
+
+
+def segment_radius(spec, XF, YF):
+    """The least ``|c|`` over each pixel's segment (float32 frame coordinates ``XF``, ``YF``), as
+    the device computes it: ``c`` is linear, so the smaller of its two ends, 0 where it changes
+    sign between them."""
+    S0 = (XF.astype(np.int64) // SEGMENT * SEGMENT).astype(_F)
+    ca = _F(spec.c0) + _F(spec.gx) * S0 + _F(spec.gy) * YF
+    cb = _F(spec.c0) + _F(spec.gx) * (S0 + _F(SEGMENT - 1)) + _F(spec.gy) * YF
+    return np.where(ca * cb <= 0, _F(0), np.minimum(np.abs(ca), np.abs(cb))).astype(_F)
 
 
 def reference_subrows(r, squeeze=1.0) -> int:
@@ -159,9 +181,10 @@ def kernel_error(c, shift, R, squeeze, ray, K, m_max, vignetting=True) -> float:
     return float(np.abs(a / a.sum() - b).sum())
 
 
-def convolve_field(img: np.ndarray, region, spec: FieldDisk) -> np.ndarray:
+def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.ndarray:
     """The device kernel's float64 twin: ``img`` (``(wh, ww, 4)``, the window) under the
-    per-pixel kernel of ``spec`` over ``region = (y0, y1, x0, x1)`` (window coordinates)."""
+    per-pixel kernel of ``spec`` over ``region = (y0, y1, x0, x1)`` (window coordinates);
+    pixels where ``need`` (a bool array of the region's shape) is False come out as 0."""
     img = np.asarray(img, np.float64)
     wh, ww = img.shape[:2]
     y0, y1, x0, x1 = region
@@ -171,12 +194,13 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk) -> np.ndarray:
     r32 = np.abs(c)
     ry32 = _F(spec.squeeze) * r32
     ident = (r32 == 0) if spec.ray else ((r32 <= _F(0.5)) & (ry32 <= _F(0.5)))
-    out = np.empty((y1 - y0, x1 - x0, 4))
-    out[ident] = img[Y[ident], X[ident]]
-    todo = ~ident
+    out = np.zeros((y1 - y0, x1 - x0, 4))
+    keep = np.ones(ident.shape, bool) if need is None else np.asarray(need, bool)
+    out[ident & keep] = img[Y[ident & keep], X[ident & keep]]
+    todo = ~ident & keep
     if not todo.any():
         return out
-    m_all = subrows(r32, spec.squeeze, spec.K, spec.m_max)
+    m_all = subrows(segment_radius(spec, XF, YF), spec.squeeze, spec.K, spec.m_max)
     cf = c.astype(np.float64)
     R = float(np.float32(spec.R))
     ox = float(_F(spec.o0x)) + float(_F(spec.kv)) * XF.astype(np.float64)

@@ -256,6 +256,9 @@ def _run_pass(be, sc, ap, plan, p):
     keep = plan.shortcut(p) if rays else 0
     convs = {}
     colour = ap.channel_apertures is not None
+    # auto: the pixels whose convolution the rays do not overwrite (the per-pixel field kernel
+    # computes only these)
+    conv_need = _convolution_need(p, rshape) if rays and plan.model == "auto" else None
     for op in reversed(live):  # back to front
         fft = op.engine == "fft" and plan.model != "rpb"
         # a layer the FFT convolves goes to the device only as its result (and for the rays)
@@ -271,7 +274,8 @@ def _run_pass(be, sc, ap, plan, p):
             continue
         if op.tiling is not None:  # the lens field: a kernel that varies over the frame
             oy0, oy1, ox0, ox1 = op.region
-            hp = _field_convolved(be, img, op.window, op.region, op.tiling, plan.boundary)
+            need = None if conv_need is None else conv_need[oy0 - ry0:oy1 - ry0, ox0 - rx0:ox1 - rx0]
+            hp = _field_convolved(be, img, op.window, op.region, op.tiling, plan.boundary, need)
             be.composite(acc, hp, None, at=Point(ox0 - rx0, oy0 - ry0), src_at=Point(0, 0),
                          size=(oy1 - oy0, ox1 - ox0))
             del img, hp
@@ -347,7 +351,22 @@ def _colour_step(be, acc, sc, ap, plan, op, img, fft, pass_region):
             del beta
 
 
-def _field_convolved(be, img, window, region, tiling, boundary):
+def _convolution_need(p, rshape):
+    """Region-shaped bool: the pixels of pass ``p`` outside its ray tiles' ray pixels (what
+    ``auto``'s convolutions must get right: the rays overwrite the rest)."""
+    ry0, _, rx0, _ = p.region
+    need = np.ones(rshape, bool)
+    t = np.asarray(p.rpb_tiles, np.int64).reshape(-1, 2)
+    oy, ox = np.mgrid[:AUTO_TILE, :AUTO_TILE]
+    Y, X = (t[:, 1:2] - ry0 + oy.ravel()).ravel(), (t[:, 0:1] - rx0 + ox.ravel()).ravel()
+    ok = (Y >= 0) & (Y < rshape[0]) & (X >= 0) & (X < rshape[1])
+    Y, X = Y[ok], X[ok]
+    mask = p.ray_mask
+    need[Y, X] = False if mask is None else ~mask[Y, X]
+    return need
+
+
+def _field_convolved(be, img, window, region, tiling, boundary, need=None):
     """``img`` (over ``window``, frame coordinates) convolved over ``region`` with the lens
     field's varying kernel: each knot of ``tiling`` convolves the crop its tent reaches, and the
     results blend with the tents' weights (docs/design.md §8); divided per knot by its beta
@@ -355,7 +374,8 @@ def _field_convolved(be, img, window, region, tiling, boundary):
     wy0, wy1, wx0, wx1 = window
     oy0, oy1, ox0, ox1 = region
     if isinstance(tiling, PixelKernel):  # the kernel at every pixel: one pass
-        return be.convolve_field(img, (oy0 - wy0, oy1 - wy0, ox0 - wx0, ox1 - wx0), tiling.spec(window, boundary))
+        return be.convolve_field(img, (oy0 - wy0, oy1 - wy0, ox0 - wx0, ox1 - wx0), tiling.spec(window, boundary),
+                                 need)
     hp = be.zeros((oy1 - oy0, ox1 - ox0))
     ident = tiling.identity_mask(region)
     for key, (ya, yb, xa, xb), weights in tiling.cells(region):

@@ -1,39 +1,55 @@
 /* convolve_field.cl -- the lens field's per-pixel disk kernel (docs/design.md §8).
  *
- * Math.  Output pixel x (window coordinates xw, yw) has its own kernel: the region
+ * Math.  Output pixel x, at frame pixel (X, Y) = (xw + fx0, yw + fy0) (xw, yw its window
+ * coordinates), has its own kernel: the region
  *     E  = { u : (u_x / rx)^2 + (u_y / ry)^2 <= 1 },  rx = |c|, ry = s |c|
  * (the disk, or with squeeze s the ellipse), and with vignetting also inside the disk
  *     V  = { u : |u - c o R| <= |c| R }
- * with c = c0 + gx X + gy Y, o = (o0x + kv X, o0y + kv Y) at frame pixel (X, Y) = (xw + fx0,
- * yw + fy0) (frame coordinates, so that a render in passes computes each pixel's kernel as the
- * one-pass render does), R the aperture's support.
+ * with c = c0 + gx X + gy Y, o = (o0x + kv X, o0y + kv Y) (frame coordinates, so that a render
+ * in passes computes each pixel's kernel as the one-pass render does), R the support.
  * The output is the region's integral of the image, divided by its area:
  *   box (DC_RAY 0, area coverage):  int_region Ibox(x + u) du / area, Ibox the image constant
  *       over each unit pixel -- the exact coverage kernel's convolution;
  *   ray (DC_RAY 1, the rays' limit): int_region Ilin(x + u) du / area, Ilin the image's
  *       bilinear interpolant -- the convolution with the region smoothed by the tent.
  * Along x each chord of the region is integrated exactly from row prefix sums; along y the
- * integral is the midpoint rule on m sub-rows per pixel row, m = the least power of two with
- * m * min(rx, ry) >= K, at most m_max (the planner measures the rule's L1 kernel error
- * against a converged one and picks K: defocus_cl/planner/field.py, PixelKernel).
+ * integral is the midpoint rule on m sub-rows per pixel row:
  *   box: sub-row y_s = dy - 1/2 + (k + 1/2) / m of pixel row dy reads image row yw + dy;
  *   ray: sub-row y_s = j + (k + 1/2) / m reads rows yw + j and yw + j + 1 blended by its
- *        fraction.
- * Boundary.  Rows and columns outside the window are zero.  epc != 0: the area is the part
- * of the region inside the window (the same rule over an image of ones), so the result is
- * divided by beta; else the full area.  The planner's window covers the kernel's reach
+ *        fraction (k + 1/2) / m.
+ * m is the least power of two with m^1.5 rmin >= K (at most m_max), rmin = min(1, s) times the
+ * least |c| over the pixel's segment: the DC_SEG frame pixels X0 .. X0 + DC_SEG - 1 of its row,
+ * X0 a multiple of DC_SEG (c is linear: the smaller |c| of the two ends, 0 where c changes sign
+ * between them).  The planner measures the rule's L1 kernel error against a converged one and
+ * picks K (defocus_cl/planner/field.py, PixelKernel).
+ * Boundary.  Image rows and columns outside the window are zero.  epc != 0: the area is the
+ * part of the region inside the window (the same rule over an image of ones), so the result
+ * is divided by beta; else the full area.  The planner's window covers the kernel's reach
  * wherever it is not the frame's edge.
- * Identity.  box: a region within its own pixel (rx, ry <= 1/2) returns the pixel as it is.
+ * Identity.  box: a region within its own pixel (rx, ry <= 1/2) returns the pixel as it is;
  *   ray: c == 0 does.
- * Prefix rows.  prefix_rows writes per window row, pitch ww + 2 float4:
- *   box: P[i] = sum_{k < i} I[k], i = 0 .. ww;
- *   ray: Q[k + 1] = int_{-1}^{k} Ilin, k = -1 .. ww (I[-1] = I[ww] = 0);
- * as a compensated pair hi + lo (Knuth's two-sum; FP_CONTRACT off), so a chord's sum keeps
- * float32's relative precision however far along the row it lies.
- * Buffers: img ww x wh float4 row-major (the window); hi, lo wh x (ww + 2) float4; dst
- * rw x rh float4 (the region, at (rx0, ry0) in the window).
- * Work: prefix_rows one work-item per row; convolve_field a 2-D range over (rw, rh).
- * -D switches: DC_RAY 0 (default) box, 1 ray.
+ *
+ * Prefix planes (prefix_rows, one work-item per window row).  Per row, 12 planes of pitch
+ * pad + ww + pad floats, column k (any integer in [-pad, ww + pad)) at offset pad + k:
+ *   planes 0-3 hi, 4-7 lo: a compensated pair (Knuth's two-sum; FP_CONTRACT off) per channel of
+ *     box: P(k) = sum_{i < k} I(i);   ray: Q(k) = int_{-1}^{k} Ilin  (Q(k) = 0 for k <= -1);
+ *   planes 8-11: I(k), 0 outside [0, ww).
+ * A chord end u (box: X + 1/2, ray: X, window coordinates) is read from any column k0 <=
+ * floor(u) (the end's slots t = 0 .. D):
+ *   box: G(u) = P(k0) + sum_t I(k0 + t) clamp(u - k0 - t, 0, 1);
+ *   ray: H(u) = Q(k0) + sum_t [I(k0 + t) A(s_t) + I(k0 + t + 1) B(s_t)],
+ *        s_t = clamp(u - k0 - t, 0, 1), A(s) = s - s^2 / 2, B(s) = s^2 / 2;
+ * so a work-item whose lanes are consecutive pixels reads the same slots of consecutive
+ * columns: contiguous loads, no gathers.  pad >= the largest chord reach + 2 DC_LANES + 4.
+ *
+ * Work.  convolve_field: a 2-D range (segments, rh); a work-item is DC_LANES consecutive
+ * pixels of one row (DC_LANES 16: one segment, explicit float16 lanes, the CPU profile; 1: one
+ * pixel, the GPU profile), starting at frame column sx0 + DC_LANES * get_global_id(0); pixels
+ * outside the region [rx0, rx0 + rw) x [ry0, ry0 + rh) (window coordinates) are not written.
+ * Buffers: img ww x wh float4 (the window, row-major); pre wh x 12 x (ww + 2 pad) floats; dst
+ * rw x rh float4 (the region); need (has_need != 0) rw x rh bytes: a work-item none of whose
+ * pixels is needed (0) writes zeros there and stops.
+ * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 16 (default) or 1.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
  * defocus_cl.lens_kernel.convolve_field.
@@ -42,134 +58,250 @@
 #ifndef DC_RAY
 #define DC_RAY 0
 #endif
+#ifndef DC_LANES
+#define DC_LANES 16
+#endif
+#define DC_SEG 16
 
-__kernel void prefix_rows(__global const float4 *img, __global float4 *pre, const int ww, const int wh)
+#if DC_LANES == 16
+typedef float16 vf;
+typedef int16 vi;
+#define VLOAD(p, off) vload16(0, (p) + (off))
+#define LANE_IDS ((vf)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f, 12.0f, 13.0f, \
+                       14.0f, 15.0f))
+#define VTRUE(m) ((m) != 0)  /* a lane mask of a vector comparison is -1 where true */
+inline float dc_hmin(vf v)
+{
+    float8 a = fmin(v.lo, v.hi);
+    float4 b = fmin(a.lo, a.hi);
+    float2 c = fmin(b.lo, b.hi);
+    return fmin(c.x, c.y);
+}
+inline float dc_hmax(vf v)
+{
+    float8 a = fmax(v.lo, v.hi);
+    float4 b = fmax(a.lo, a.hi);
+    float2 c = fmax(b.lo, b.hi);
+    return fmax(c.x, c.y);
+}
+inline int dc_any(vi m) { return any(m); }
+#elif DC_LANES == 1
+typedef float vf;
+typedef int vi;
+#define VLOAD(p, off) ((p)[off])
+#define LANE_IDS 0.0f
+#define VTRUE(m) ((m) != 0)
+inline float dc_hmin(vf v) { return v; }
+inline float dc_hmax(vf v) { return v; }
+inline int dc_any(vi m) { return m != 0; }
+#else
+#error "DC_LANES must be 16 or 1"
+#endif
+
+__kernel void prefix_rows(__global const float4 *img, __global float *pre, const int ww, const int wh,
+                          const int pad)
 {
     const int y = get_global_id(0);
     if (y >= wh)
         return;
     __global const float4 *row = img + (size_t)y * ww;
-    __global float4 *p = pre + (size_t)y * (ww + 2) * 3;
+    const size_t pitch = (size_t)ww + 2 * (size_t)pad;
+    __global float *p = pre + (size_t)y * 12 * pitch;
     float4 s = (float4)(0.0f), e = (float4)(0.0f);
 #if DC_RAY
-    /* entry k + 1: Q(k) = int_{-1}^{k} Ilin, and I[k] (entry 0: Q(-1) = 0, I[-1] = 0) */
     float4 prev = (float4)(0.0f);
-    p[0] = s; p[1] = e; p[2] = prev;
-    for (int k = 0; k <= ww; ++k) {
-        const float4 cur = k < ww ? row[k] : (float4)(0.0f);
+#endif
+    for (int k = -pad; k < ww + pad; ++k) {
+        const float4 cur = (k >= 0 && k < ww) ? row[k] : (float4)(0.0f);
+        const size_t o = (size_t)(k + pad);
+#if DC_RAY
+        /* Q(k) = Q(k - 1) + (I(k - 1) + I(k)) / 2 */
         const float4 v = 0.5f * (prev + cur);
         prev = cur;
-#else
-    /* entry k: P[k] = sum_{i < k} I[i], and I[k] (I[ww] = 0) */
-    for (int k = 0; k <= ww; ++k) {
-        const float4 cur = k < ww ? row[k] : (float4)(0.0f);
-        p[(size_t)3 * k] = s; p[(size_t)3 * k + 1] = e; p[(size_t)3 * k + 2] = cur;
-        const float4 v = cur;
+        {
+            const float4 t = s + v;
+            const float4 bp = t - s;
+            e += (s - (t - bp)) + (v - bp);
+            s = t;
+        }
 #endif
-        const float4 t = s + v;
-        const float4 bp = t - s;
-        e += (s - (t - bp)) + (v - bp);
-        s = t;
-#if DC_RAY
-        p[(size_t)3 * (k + 1)] = s; p[(size_t)3 * (k + 1) + 1] = e; p[(size_t)3 * (k + 1) + 2] = cur;
+        p[o] = s.x; p[pitch + o] = s.y; p[2 * pitch + o] = s.z; p[3 * pitch + o] = s.w;
+        p[4 * pitch + o] = e.x; p[5 * pitch + o] = e.y; p[6 * pitch + o] = e.z; p[7 * pitch + o] = e.w;
+        p[8 * pitch + o] = cur.x; p[9 * pitch + o] = cur.y; p[10 * pitch + o] = cur.z; p[11 * pitch + o] = cur.w;
+#if !DC_RAY
+        /* P(k + 1) = P(k) + I(k) */
+        {
+            const float4 t = s + cur;
+            const float4 bp = t - s;
+            e += (s - (t - bp)) + (cur - bp);
+            s = t;
+        }
 #endif
     }
-#if !DC_RAY
-    p[(size_t)3 * (ww + 1)] = s; p[(size_t)3 * (ww + 1) + 1] = e; p[(size_t)3 * (ww + 1) + 2] = (float4)(0.0f);
-#endif
 }
 
-/* the chord [a, b] of the kernel's region at sub-row offset y (pixels from the centre);
- * returns 0 where the sub-row misses it */
-inline int dc_chord(float y, float rx, float ry, int vig, float cx2, float cy2, float R2, float *a, float *b)
+/* the chord [*a, *b] of each lane's region at sub-row offset y; the lanes it misses are 0 in
+ * the returned mask.  rx2 = rx^2, is = 1 / s (the ellipse's half-width is sqrt(rx^2 - (y / s)^2)),
+ * R2s = (|c| R)^2 */
+inline vi dc_chord(float y, vf rx2, float is, int vig, vf cx2, vf cy2, vf R2s, vf *a, vf *b)
 {
-    const float t = y / ry;
-    const float q = 1.0f - t * t;
-    if (!(q > 0.0f))
-        return 0;
-    const float h = rx * sqrt(q);
-    float lo = -h, up = h;
+    const float ys = y * is;
+    const vf q = rx2 - ys * ys;
+    vi ok = q > 0.0f;
+    const vf h = sqrt(fmax(q, 0.0f));
+    vf lo = -h, up = h;
     if (vig) {
-        const float d = y - cy2;
-        const float q2 = R2 * R2 - d * d;
-        if (!(q2 > 0.0f))
-            return 0;
-        const float h2 = sqrt(q2);
+        const vf d = y - cy2;
+        const vf q2 = R2s - d * d;
+        ok = ok & (q2 > 0.0f);
+        const vf h2 = sqrt(fmax(q2, 0.0f));
         lo = fmax(lo, cx2 - h2);
         up = fmin(up, cx2 + h2);
     }
     *a = lo;
     *b = up;
-    return up > lo;
+    return ok & (up > lo);
+}
+
+/* the least and greatest of sqrt(max(q0 - (y - yc)^2, 0)) over y in [ya, yb] (per lane) */
+inline void dc_hrange(float ya, float yb, vf yc, vf q0, vf *hmin, vf *hmax)
+{
+    const vf dm = clamp(yc, ya, yb) - yc;           /* the nearest point to the centre */
+    const vf da = ya - yc, db = yb - yc;
+    const vf df = fmax(fabs(da), fabs(db));          /* the farthest */
+    *hmax = sqrt(fmax(q0 - dm * dm, 0.0f));
+    *hmin = sqrt(fmax(q0 - df * df, 0.0f));
+}
+
+/* an end u (window coordinates as in the header) of every lane of ok, read from one row's planes
+ * (p: plane 0 at column 0; lane i's column is xw0 + i): the hi parts at k0 into h*, and the rest
+ * (lo at k0 and the slots) times w added to r* per channel */
+inline void dc_end(__global const float *p, size_t pitch, int xw0, vf u, vf xw, vi ok, vf w,
+                   vf *h0, vf *h1, vf *h2, vf *h3, vf *r0, vf *r1, vf *r2, vf *r3, int lim)
+{
+    const vf rel = floor(u) - xw;  /* an integer per lane */
+    const int k0 = (int)dc_hmin(select((vf)(3.0e38f), rel, ok));
+    int D = (int)dc_hmax(select((vf)(-3.0e38f), rel, ok)) - k0;
+    D = min(D, lim);  /* the planner's pad holds every reach: never cut */
+    const ptrdiff_t base = (ptrdiff_t)xw0 + k0;
+    const vf kb = xw + (float)k0;
+    *h0 = VLOAD(p, base);
+    *h1 = VLOAD(p + pitch, base);
+    *h2 = VLOAD(p + 2 * pitch, base);
+    *h3 = VLOAD(p + 3 * pitch, base);
+    *r0 += w * VLOAD(p + 4 * pitch, base);
+    *r1 += w * VLOAD(p + 5 * pitch, base);
+    *r2 += w * VLOAD(p + 6 * pitch, base);
+    *r3 += w * VLOAD(p + 7 * pitch, base);
+    for (int t = 0; t <= D; ++t) {
+        const vf s = clamp(u - (kb + (float)t), 0.0f, 1.0f);
+#if DC_RAY
+        const vf B = 0.5f * s * s;
+        const vf wa = w * (s - B), wb = w * B;
+        *r0 += wa * VLOAD(p + 8 * pitch, base + t) + wb * VLOAD(p + 8 * pitch, base + t + 1);
+        *r1 += wa * VLOAD(p + 9 * pitch, base + t) + wb * VLOAD(p + 9 * pitch, base + t + 1);
+        *r2 += wa * VLOAD(p + 10 * pitch, base + t) + wb * VLOAD(p + 10 * pitch, base + t + 1);
+        *r3 += wa * VLOAD(p + 11 * pitch, base + t) + wb * VLOAD(p + 11 * pitch, base + t + 1);
+#else
+        const vf ws = w * s;
+        *r0 += ws * VLOAD(p + 8 * pitch, base + t);
+        *r1 += ws * VLOAD(p + 9 * pitch, base + t);
+        *r2 += ws * VLOAD(p + 10 * pitch, base + t);
+        *r3 += ws * VLOAD(p + 11 * pitch, base + t);
+#endif
+    }
+}
+
+/* one chord [a, b] of every lane of ok on one image row: sum hi (b) - hi (a) times wt into hs*,
+ * the rest times wt into rs* (the path of a row whose ends spread over more than DC_SLOTS
+ * columns) */
+inline void dc_chord_row(__global const float *p, size_t pitch, int xw0, vf xw, vf a, vf b, vi ok, vf wt,
+                         vf *hs0, vf *hs1, vf *hs2, vf *hs3, vf *rs0, vf *rs1, vf *rs2, vf *rs3, int lim)
+{
+#if DC_RAY
+    const vf ua = xw + a, ub = xw + b;
+#else
+    const vf ua = xw + a + 0.5f, ub = xw + b + 0.5f;
+#endif
+    const vf w = select((vf)(0.0f), wt, ok);
+    vf b0, b1, b2, b3, a0, a1, a2, a3;
+    dc_end(p, pitch, xw0, ub, xw, ok, w, &b0, &b1, &b2, &b3, rs0, rs1, rs2, rs3, lim);
+    dc_end(p, pitch, xw0, ua, xw, ok, -w, &a0, &a1, &a2, &a3, rs0, rs1, rs2, rs3, lim);
+    *hs0 += w * (b0 - a0);
+    *hs1 += w * (b1 - a1);
+    *hs2 += w * (b2 - a2);
+    *hs3 += w * (b3 - a3);
 }
 
 #if DC_RAY
-/* int_{-1}^{X} Ilin over a row (X in window pixel coordinates), as (hi part, rest) */
-inline float4 dc_cum(__global const float4 *p, int ww, float X, float4 *rest)
+/* int_{-1}^{X} of the bilinear interpolant of an image of ones over the window's width */
+inline vf dc_cum1(int ww, vf X)
 {
     X = clamp(X, -1.0f, (float)ww);
-    const int k = min((int)floor(X), ww - 1);
-    const float t = X - (float)k;
-    __global const float4 *e = p + (ptrdiff_t)3 * (k + 1);
-    const float4 i0 = e[2], i1 = e[5];
-    *rest = e[1] + (i0 * t + (i1 - i0) * (0.5f * t * t));
-    return e[0];
-}
-
-/* the same for an image of ones over the window's width */
-inline float dc_cum1(int ww, float X)
-{
-    X = clamp(X, -1.0f, (float)ww);
-    if (X < 0.0f)
-        return 0.5f * (X + 1.0f) * (X + 1.0f);
     const float e = (float)(ww - 1);
-    if (X <= e)
-        return 0.5f + X;
-    const float t = X - e;
-    return 0.5f + e + (t - 0.5f * t * t);
-}
-#else
-/* int_{-1/2}^{X} Ibox over a row, as (hi part, rest) */
-inline float4 dc_cum(__global const float4 *p, int ww, float X, float4 *rest)
-{
-    const float u = clamp(X + 0.5f, 0.0f, (float)ww);
-    const int k = min((int)floor(u), ww - 1);
-    __global const float4 *e = p + (size_t)3 * k;
-    *rest = e[1] + e[2] * (u - (float)k);
-    return e[0];
+    const vf t = X - e;
+    return select(select(0.5f + e + (t - 0.5f * t * t), 0.5f + X, X <= e), 0.5f * (X + 1.0f) * (X + 1.0f), X < 0.0f);
 }
 #endif
 
-__kernel void convolve_field(__global const float4 *img, __global const float4 *pre, __global float4 *dst, const int ww, const int wh, const int rx0, const int ry0,
-                             const int rw, const int rh, const int fx0, const int fy0, const float c0, const float gx, const float gy,
-                             const float o0x, const float o0y, const float kv, const float R, const float squeeze,
-                             const int vig, const float K, const int m_max, const int epc)
-{
-    const int i = get_global_id(0), j = get_global_id(1);
-    if (i >= rw || j >= rh)
-        return;
-    const int xw = rx0 + i, yw = ry0 + j;
-    const float X = (float)(xw + fx0), Y = (float)(yw + fy0);
-    const float c = c0 + gx * X + gy * Y;
-    const float r = fabs(c);
-    const float rx = r, ry = squeeze * r;
-    __global float4 *out = dst + (size_t)j * rw + i;
-    const float4 self = img[(size_t)yw * ww + xw];
-#if DC_RAY
-    if (r == 0.0f) {
-#else
-    if (rx <= 0.5f && ry <= 0.5f) {
+/* the slots a row's ends are read from (DC_SLOTS columns from k0; a row whose ends spread over
+ * more takes dc_chord_row per sub-row) */
+#ifndef DC_SLOTS
+#define DC_SLOTS 8
 #endif
-        *out = self;
+
+/* the sub-rows an image row reads: box, the m of its own pixel row dy (weight 1); ray, those of
+ * the intervals dy - 1 (weight fy) and dy (weight 1 - fy) */
+#if DC_RAY
+#define DC_NSUB (2 * m)
+#define DC_SUB(n, y, wt) do { const int kk = (n) % m; const float f = ((float)kk + 0.5f) * inv_m; \
+        if ((n) < m) { y = (float)dy + f; wt = 1.0f - f; } else { y = (float)(dy - 1) + f; wt = f; } } while (0)
+#else
+#define DC_NSUB m
+#define DC_SUB(n, y, wt) do { y = (float)dy - 0.5f + ((float)(n) + 0.5f) * inv_m; wt = 1.0f; } while (0)
+#endif
+
+__kernel void convolve_field(__global const float4 *img, __global const float *pre, __global float4 *dst,
+                             const int ww, const int wh, const int pad, const int rx0, const int ry0, const int rw,
+                             const int rh, const int fx0, const int fy0, const int sx0, const float c0,
+                             const float gx, const float gy, const float o0x, const float o0y, const float kv,
+                             const float R, const float squeeze, const int vig, const float K, const int m_max,
+                             const int epc, __global const uchar *need, const int has_need)
+{
+    const int j = get_global_id(1);
+    if (j >= rh)
         return;
+    const int X0 = sx0 + DC_LANES * (int)get_global_id(0);  /* frame column of lane 0 */
+    const int xw0 = X0 - fx0;                               /* its window column */
+    if (xw0 >= rx0 + rw)
+        return;
+    const int yw = ry0 + j;
+    if (has_need) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
+        int any_need = 0;
+        for (int i = max(xw0, rx0); i < min(xw0 + DC_LANES, rx0 + rw); ++i)
+            any_need |= need[(size_t)j * rw + (i - rx0)];
+        if (!any_need) {
+            for (int i = max(xw0, rx0); i < min(xw0 + DC_LANES, rx0 + rw); ++i)
+                dst[(size_t)j * rw + (i - rx0)] = (float4)(0.0f);
+            return;
+        }
     }
-    const float cx2 = c * (o0x + kv * X) * R, cy2 = c * (o0y + kv * Y) * R, R2 = r * R;
-    float ylo = -ry, yhi = ry;
-    if (vig) {
-        ylo = fmax(ylo, cy2 - R2);
-        yhi = fmin(yhi, cy2 + R2);
-    }
-    const float rmin = fmin(rx, ry);
+    const float Y = (float)(yw + fy0);
+    const vf X = (float)X0 + LANE_IDS;
+    const vf xw = (float)xw0 + LANE_IDS;
+    const vf c = c0 + gx * X + gy * Y;
+    const vf r = fabs(c);
+    const vf rx = r, ry = squeeze * r;
+#if DC_RAY
+    const vi ident = r == 0.0f;
+#else
+    const vi ident = (rx <= 0.5f) & (ry <= 0.5f);
+#endif
+    /* the segment's sub-rows */
+    const int S0 = X0 - (X0 % DC_SEG + DC_SEG) % DC_SEG;
+    const float ca = c0 + gx * (float)S0 + gy * Y, cb = c0 + gx * (float)(S0 + DC_SEG - 1) + gy * Y;
+    const float rs = (ca * cb <= 0.0f) ? 0.0f : fmin(fabs(ca), fabs(cb));
+    const float rmin = fmin(rs, squeeze * rs);
     int m = 1;
     float m15 = 1.0f;  /* m^1.5 */
     while (m < m_max && m15 * rmin < K) {
@@ -177,67 +309,169 @@ __kernel void convolve_field(__global const float4 *img, __global const float4 *
         m15 *= 2.8284271f;
     }
     const float inv_m = 1.0f / (float)m;
-    const size_t pitch = ((size_t)ww + 2) * 3;
-    const float xl = -0.5f - (float)xw, xr = (float)ww - 0.5f - (float)xw;  /* the window in offsets (box) */
-    float4 tot = (float4)(0.0f);
-    float area = 0.0f;
+    const float is = 1.0f / squeeze;
+    const vf rx2 = rx * rx;
+    const vf cx2 = c * (o0x + kv * X) * R, cy2 = c * (o0y + kv * Y) * R, R2 = r * R, R2s = R2 * R2;
+    vf ylo = -ry, yhi = ry;
+    if (vig) {
+        ylo = fmax(ylo, cy2 - R2);
+        yhi = fmin(yhi, cy2 + R2);
+    }
+    const vi live = !ident;
+    const float Ylo = dc_hmin(select((vf)(3.0e38f), ylo, live)), Yhi = dc_hmax(select((vf)(-3.0e38f), yhi, live));
+    const size_t pitch = (size_t)ww + 2 * (size_t)pad;
+    const int lim = pad;
 #if DC_RAY
-    const int j0 = (int)floor(ylo), j1 = (int)ceil(yhi);
-    for (int dj = j0; dj < j1; ++dj) {
-        const int r0 = yw + dj, r1 = r0 + 1;
-        const int in0 = r0 >= 0 && r0 < wh, in1 = r1 >= 0 && r1 < wh;
-        float4 hs0 = (float4)(0.0f), rs0 = (float4)(0.0f), hs1 = (float4)(0.0f), rs1 = (float4)(0.0f);
-        for (int k = 0; k < m; ++k) {
-            const float fy = ((float)k + 0.5f) * inv_m;
-            float a, b;
-            if (!dc_chord((float)dj + fy, rx, ry, vig, cx2, cy2, R2, &a, &b))
-                continue;
-            const float Xa = (float)xw + a, Xb = (float)xw + b;
-            if (epc)
-                area += ((in0 ? (1.0f - fy) : 0.0f) + (in1 ? fy : 0.0f)) * (dc_cum1(ww, Xb) - dc_cum1(ww, Xa));
-            else
-                area += b - a;
-            float4 ra, rb;
-            if (in0) {
-                const float4 hb = dc_cum(pre + (size_t)r0 * pitch, ww, Xb, &rb);
-                const float4 ha = dc_cum(pre + (size_t)r0 * pitch, ww, Xa, &ra);
-                hs0 += (1.0f - fy) * (hb - ha);
-                rs0 += (1.0f - fy) * (rb - ra);
+    const float ext = 1.0f;   /* an image row's sub-rows lie within [dy - 1, dy + 1] */
+    const float uofs = 0.0f;
+#else
+    const float ext = 0.5f;   /* within [dy - 1/2, dy + 1/2] */
+    const float uofs = 0.5f;
+    const vf xl = -0.5f - xw, xr = (float)ww - 0.5f - xw;  /* the window in offsets */
+#endif
+    vf h0 = 0.0f, h1 = 0.0f, h2 = 0.0f, h3 = 0.0f, q0 = 0.0f, q1 = 0.0f, q2 = 0.0f, q3 = 0.0f;
+    vf area = 0.0f;
+    if (dc_any(live)) {
+#if DC_RAY
+        const int d0 = (int)floor(Ylo), d1 = (int)ceil(Yhi);
+#else
+        const int d0 = (int)floor(Ylo + 0.5f), d1 = (int)floor(Yhi + 0.5f);
+#endif
+        for (int dy = d0; dy <= d1; ++dy) {
+            const int row_y = yw + dy;
+            const int in = row_y >= 0 && row_y < wh;
+            const float ya = (float)dy - ext, yb = (float)dy + ext;
+            __global const float *p = pre + (size_t)(in ? row_y : 0) * 12 * pitch + pad;
+            /* the ends' columns over the row's sub-rows, per lane, from the regions' extremes there */
+            const vi here = live & (ylo < yb) & (yhi > ya);
+            int kb0 = 0, kb1 = 0, ka0 = 0, ka1 = 0, mode = 0;  /* 0: area only, 1: slots, 2: sub-row by sub-row */
+            if (in && dc_any(here)) {
+                vf e1lo, e1hi, e2lo, e2hi;
+                dc_hrange(ya * is, yb * is, (vf)(0.0f), rx2, &e1lo, &e1hi);
+                vf bmin = e1lo, bmax = e1hi, amin = -e1hi, amax = -e1lo;
+                if (vig) {
+                    dc_hrange(ya, yb, cy2, R2s, &e2lo, &e2hi);
+                    bmin = fmin(bmin, cx2 + e2lo);
+                    bmax = fmin(bmax, cx2 + e2hi);
+                    amin = fmax(amin, cx2 - e2hi);
+                    amax = fmax(amax, cx2 - e2lo);
+                }
+                kb0 = (int)dc_hmin(select((vf)(3.0e38f), floor(bmin + uofs - 0.01f), here));
+                kb1 = (int)dc_hmax(select((vf)(-3.0e38f), floor(bmax + uofs + 0.01f), here));
+                ka0 = (int)dc_hmin(select((vf)(3.0e38f), floor(amin + uofs - 0.01f), here));
+                ka1 = (int)dc_hmax(select((vf)(-3.0e38f), floor(amax + uofs + 0.01f), here));
+#if DC_RAY
+                mode = (kb1 - kb0 + 2 <= DC_SLOTS && ka1 - ka0 + 2 <= DC_SLOTS) ? 1 : 2;
+#else
+                mode = (kb1 - kb0 + 1 <= DC_SLOTS && ka1 - ka0 + 1 <= DC_SLOTS) ? 1 : 2;
+#endif
+            } else if (epc && !in) {
+                continue;  /* nothing of the window here: no area, no image */
             }
-            if (in1) {
-                const float4 hb = dc_cum(pre + (size_t)r1 * pitch, ww, Xb, &rb);
-                const float4 ha = dc_cum(pre + (size_t)r1 * pitch, ww, Xa, &ra);
-                hs1 += fy * (hb - ha);
-                rs1 += fy * (rb - ra);
+#if DC_RAY
+            const int nb = kb1 - kb0 + 2, na = ka1 - ka0 + 2;
+#else
+            const int nb = kb1 - kb0 + 1, na = ka1 - ka0 + 1;
+#endif
+            const int ns = max(nb, na);
+            /* slot weights: end e at slot t (column k0 + t) of every sub-row */
+            vf wb[DC_SLOTS], wa[DC_SLOTS];
+            for (int t = 0; t < DC_SLOTS; ++t) {
+                wb[t] = 0.0f;
+                wa[t] = 0.0f;
+            }
+            vf om = 0.0f;  /* sum of the sub-rows' weights, per lane */
+            const vf kbb = xw + (float)kb0, kaa = xw + (float)ka0;
+            for (int n = 0; n < DC_NSUB; ++n) {
+                float y, wt;
+                DC_SUB(n, y, wt);
+                vf a, b;
+                const vi ok = live & dc_chord(y, rx2, is, vig, cx2, cy2, R2s, &a, &b);
+                if (!dc_any(ok))
+                    continue;
+                if (!epc)
+                    area += select((vf)(0.0f), wt * (b - a), ok);
+                else
+#if DC_RAY
+                    area += select((vf)(0.0f), wt * (dc_cum1(ww, xw + b) - dc_cum1(ww, xw + a)), ok);
+#else
+                    area += select((vf)(0.0f), fmax(fmin(b, xr) - fmax(a, xl), 0.0f), ok);
+#endif
+                if (mode == 2) {
+                    dc_chord_row(p, pitch, xw0, xw, a, b, ok, (vf)(wt), &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3, lim);
+                    continue;
+                }
+                if (mode == 0)
+                    continue;
+                const vf w = select((vf)(0.0f), (vf)(wt), ok);
+                om += w;
+                const vf ub = xw + b + uofs - kbb, ua = xw + a + uofs - kaa;
+                for (int t = 0; t < DC_SLOTS; ++t) {
+                    if (t >= ns)
+                        break;
+                    const vf sb = clamp(ub - (float)t, 0.0f, 1.0f), sa = clamp(ua - (float)t, 0.0f, 1.0f);
+#if DC_RAY
+                    const vf Bb = 0.5f * sb * sb, Ba = 0.5f * sa * sa;
+                    wb[t] += w * (sb - Bb);
+                    wa[t] += w * (sa - Ba);
+                    if (t + 1 < DC_SLOTS) {
+                        wb[t + 1] += w * Bb;
+                        wa[t + 1] += w * Ba;
+                    }
+#else
+                    wb[t] += w * sb;
+                    wa[t] += w * sa;
+#endif
+                }
+            }
+            if (mode != 1)
+                continue;
+            /* hi parts: om (P(kb0) - P(ka0)); the rest: om (lo(kb0) - lo(ka0)) + the slots */
+            h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
+            h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
+            h2 += om * (VLOAD(p + 2 * pitch, xw0 + kb0) - VLOAD(p + 2 * pitch, xw0 + ka0));
+            h3 += om * (VLOAD(p + 3 * pitch, xw0 + kb0) - VLOAD(p + 3 * pitch, xw0 + ka0));
+            q0 += om * (VLOAD(p + 4 * pitch, xw0 + kb0) - VLOAD(p + 4 * pitch, xw0 + ka0));
+            q1 += om * (VLOAD(p + 5 * pitch, xw0 + kb0) - VLOAD(p + 5 * pitch, xw0 + ka0));
+            q2 += om * (VLOAD(p + 6 * pitch, xw0 + kb0) - VLOAD(p + 6 * pitch, xw0 + ka0));
+            q3 += om * (VLOAD(p + 7 * pitch, xw0 + kb0) - VLOAD(p + 7 * pitch, xw0 + ka0));
+            for (int t = 0; t < DC_SLOTS; ++t) {
+                if (t < nb) {
+                    const ptrdiff_t o = (ptrdiff_t)xw0 + kb0 + t;
+                    q0 += wb[t] * VLOAD(p + 8 * pitch, o);
+                    q1 += wb[t] * VLOAD(p + 9 * pitch, o);
+                    q2 += wb[t] * VLOAD(p + 10 * pitch, o);
+                    q3 += wb[t] * VLOAD(p + 11 * pitch, o);
+                }
+                if (t < na) {
+                    const ptrdiff_t o = (ptrdiff_t)xw0 + ka0 + t;
+                    q0 -= wa[t] * VLOAD(p + 8 * pitch, o);
+                    q1 -= wa[t] * VLOAD(p + 9 * pitch, o);
+                    q2 -= wa[t] * VLOAD(p + 10 * pitch, o);
+                    q3 -= wa[t] * VLOAD(p + 11 * pitch, o);
+                }
             }
         }
-        tot += (hs0 + rs0) + (hs1 + rs1);
+    }
+    const vf inv = select((vf)(0.0f), 1.0f / area, area > 0.0f);
+    const vf o0 = (h0 + q0) * inv, o1 = (h1 + q1) * inv, o2 = (h2 + q2) * inv, o3 = (h3 + q3) * inv;
+#if DC_LANES == 16
+    float vals[4][16];
+    vstore16(o0, 0, vals[0]);
+    vstore16(o1, 0, vals[1]);
+    vstore16(o2, 0, vals[2]);
+    vstore16(o3, 0, vals[3]);
+    int idm[16];
+    vstore16(ident, 0, idm);
+    for (int i = 0; i < 16; ++i) {
+        const int x = xw0 + i;
+        if (x < rx0 || x >= rx0 + rw)
+            continue;
+        const float4 v = idm[i] ? img[(size_t)yw * ww + x] : (float4)(vals[0][i], vals[1][i], vals[2][i], vals[3][i]);
+        dst[(size_t)j * rw + (x - rx0)] = v;
     }
 #else
-    const int d0 = (int)floor(ylo + 0.5f), d1 = (int)floor(yhi + 0.5f);
-    for (int dy = d0; dy <= d1; ++dy) {
-        const int row_y = yw + dy;
-        const int in = row_y >= 0 && row_y < wh;
-        __global const float4 *row = pre + (size_t)(in ? row_y : 0) * pitch;
-        float4 hs = (float4)(0.0f), rs = (float4)(0.0f);
-        for (int k = 0; k < m; ++k) {
-            float a, b;
-            if (!dc_chord((float)dy - 0.5f + ((float)k + 0.5f) * inv_m, rx, ry, vig, cx2, cy2, R2, &a, &b))
-                continue;
-            if (!epc)
-                area += b - a;
-            if (!in)
-                continue;
-            if (epc)
-                area += fmax(fmin(b, xr) - fmax(a, xl), 0.0f);
-            float4 ra, rb;
-            const float4 hb = dc_cum(row, ww, (float)xw + b, &rb);
-            const float4 ha = dc_cum(row, ww, (float)xw + a, &ra);
-            hs += hb - ha;
-            rs += rb - ra;
-        }
-        tot += hs + rs;
-    }
+    if (xw0 >= rx0)
+        dst[(size_t)j * rw + (xw0 - rx0)] = ident ? img[(size_t)yw * ww + xw0] : (float4)(o0, o1, o2, o3);
 #endif
-    *out = area > 0.0f ? tot / area : (float4)(0.0f);
 }

@@ -113,11 +113,13 @@ class Backend(abc.ABC):
         a host ``(h, w)`` plane of weights (the lens field's blend of tile kernels,
         docs/design.md §8).  Returns ``a``."""
 
-    def convolve_field(self, img, region, spec):
+    def convolve_field(self, img, region, spec, need=None):
         """The lens field's per-pixel disk kernel (:mod:`defocus_cl.lens_kernel`, docs/design.md
         §8): ``img`` (the window) convolved over ``region = (y0, y1, x0, x1)`` of it with the
         kernel ``spec`` (a :class:`~defocus_cl.lens_kernel.FieldDisk`) gives at each pixel, as an
-        image of the region's size.  A backend without it leaves the planner's tiles to do it."""
+        image of the region's size.  ``need``: a host bool array of the region's shape; pixels
+        where it is False may come out as 0 (``auto``'s rays overwrite them).  A backend without
+        it leaves the planner's tiles to do it."""
         raise NotImplementedError(f"{type(self).__name__} has no per-pixel field kernel")
 
     @abc.abstractmethod

@@ -159,11 +159,12 @@ RPB_GATHER_FIELD = Launcher("rpb_gather.cl", "rpb_gather_field", (
     *((n, F32) for n in ("ramp0", "gx", "gy", "o0x", "o0y", "kv", "R"))), local=tile_groups)
 
 PREFIX_ROWS = Launcher("convolve_field.cl", "prefix_rows", (
-    ("img", BUFFER), ("pre", BUFFER), *_pixels("ww", "wh")), local=(64,), local_cpu=(1,))
+    ("img", BUFFER), ("pre", BUFFER), *_pixels("ww", "wh", "pad")), local=(64,), local_cpu=(1,))
 CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
-    ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "rx0", "ry0", "rw", "rh", "fx0", "fy0"),
+    ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "pad", "rx0", "ry0", "rw", "rh", "fx0",
+                                                                 "fy0", "sx0"),
     *((n, F32) for n in ("c0", "gx", "gy", "o0x", "o0y", "kv", "R", "squeeze")), ("vig", I32), ("K", F32),
-    *_pixels("m_max", "epc")), local=(16, 8), local_cpu=(16, 4))
+    *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32)), local=(16, 8), local_cpu=(1, 1))
 
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
     ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),

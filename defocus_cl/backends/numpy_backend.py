@@ -353,9 +353,9 @@ class NumpyBackend(Backend):
         np.clip(region[..., 3], 0.0, 1.0, out=region[..., 3])  # MCB's summed alpha passes 1 at edges
         return a
 
-    def convolve_field(self, img, region, spec):
+    def convolve_field(self, img, region, spec, need=None):
         from ..lens_kernel import convolve_field
-        return convolve_field(img, region, spec)
+        return convolve_field(img, region, spec, need)
 
     def rpb(self, layers, cocs, samples, weights, *, out=None, tiles=None, tile_size=16, offset=Point(0, 0),
             mask=None, boundary="zero", front=None, back=None, field=None, support=1.0, ramps=None):

@@ -286,20 +286,28 @@ class OpenCLBackend(Backend):
                            wx.data, wy.data, int(plane))
         return a
 
-    def convolve_field(self, img, region, spec):
+    def convolve_field(self, img, region, spec, need=None):
         """The lens field's per-pixel disk kernel (``convolve_field.cl``): ``img`` (the window)
-        convolved over ``region = (y0, y1, x0, x1)`` of it, the result the region's size."""
+        convolved over ``region = (y0, y1, x0, x1)`` of it, the result the region's size.  On a
+        CPU a work-item is 16 pixels of a row in explicit vector lanes (contiguous loads); on a
+        GPU one pixel."""
         buf, pitch, origin = self.mem.where(img)
         wh, ww = img.shape[:2]
         if pitch != ww or origin != 0:
             img = self.mem.copy(img)
         y0, y1, x0, x1 = region
-        opts = ("-DDC_RAY=1",) if spec.ray else ()
-        pre = self.mem.new((wh, 3 * (ww + 2), 4), np.float32)
-        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, options=opts)
+        lanes = 16 if self.rt.is_cpu else 1
+        opts = (f"-DDC_LANES={lanes}",) + (("-DDC_RAY=1",) if spec.ray else ())
+        pad = spec.pad((wh, ww))
+        pre = self.mem.new((wh, 3 * (ww + 2 * pad), 4), np.float32)   # 12 planes of ww + 2 pad floats
+        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, pad, options=opts[1:])
         out = self.mem.new((y1 - y0, x1 - x0, 4), np.float32)
-        K.CONVOLVE_FIELD(self.rt, (x1 - x0, y1 - y0), img.data, pre.data, out.data, ww, wh, x0, y0,
-                         x1 - x0, y1 - y0, spec.fx0, spec.fy0, *spec.args(), options=opts)
+        first = spec.fx0 + x0
+        sx0 = first - first % lanes
+        n = -(-(spec.fx0 + x1 - sx0) // lanes)
+        nd = self.mem.to_device(np.ascontiguousarray(need, dtype=np.uint8)) if need is not None else pre
+        K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0,
+                         spec.fx0, spec.fy0, sx0, *spec.args(), nd.data, int(need is not None), options=opts)
         del pre
         self.mem.note_peak()
         return out
