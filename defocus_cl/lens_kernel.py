@@ -18,6 +18,7 @@ the exact one up to the midpoint rule in ``y``, whose L1 error the planner measu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -26,8 +27,9 @@ __all__ = ["FieldDisk", "M_REF", "subrows", "reference_subrows", "weights", "exa
 
 #: the most sub-rows per pixel row of the converged kernel the planner measures against: it takes
 #: the least power of two ``m >= 64`` with ``m^1.5 min(r, s r) >= 2048`` (:func:`reference_subrows`),
-#: about 40 times the product the planner's rule reaches, so its own L1 error (about
-#: ``1 / (m^1.5 r)``) is a few hundredths of the rule's; at 512 it is below 2e-5 at every radius
+#: at most this.  Against the disk's closed forms (no vignetting) its L1 error is at most 2.5e-4
+#: (radii 0.51 to 40, area and ray kernels, measured by tests/test_lens_kernel.py), 4.5 % of the
+#: planner's tolerance
 M_REF = 512
 
 _F = np.float32
@@ -76,14 +78,19 @@ class FieldDisk:
                 _F(self.squeeze), int(self.vignetting), _F(self.K), int(self.m_max), int(self.epc))
 
 
-def subrows(r, squeeze, K, m_max):
-    """Sub-rows per pixel row at radius ``r`` (arrays): the least power of two ``m`` with
-    ``m^1.5 min(r, s r) >= K`` (the rule's L1 error falls about as ``1 / (m^1.5 r)``), at most
-    ``m_max``, decided in float32 as the device does."""
-    r = np.abs(np.asarray(r, _F))
-    rmin = np.minimum(r, _F(squeeze) * r)
-    m = np.ones(r.shape, np.int64)
-    m15 = np.ones(r.shape, _F)
+def subrows(rr, K, m_max):
+    """Sub-rows per pixel row for the rule radius ``rr`` (arrays; :func:`segment_radius`,
+    :func:`pixel_radius`): the least power of two ``m`` with ``m^1.5 rr >= K`` (the rule's L1
+    error falls about as ``1 / (m^1.5 rr)``), at most ``m_max``, decided in float32 as the
+    device does."""
+    rmin = np.asarray(rr, _F)
+    if rmin.ndim == 0:  # one radius: the same float32 steps, without the array machinery
+        m, m15, K32 = 1, _F(1.0), _F(K)
+        while m < m_max and m15 * rmin < K32:
+            m, m15 = 2 * m, m15 * _F(2.8284271)
+        return m
+    m = np.ones(rmin.shape, np.int64)
+    m15 = np.ones(rmin.shape, _F)
     K = _F(K)
     while True:
         grow = (m < m_max) & (m15 * rmin < K)
@@ -93,19 +100,51 @@ def subrows(r, squeeze, K, m_max):
         m15 = np.where(grow, m15 * _F(2.8284271), m15)
 
 
+def _lens_half(r, ox, oy, R, squeeze):
+    """Half the vignetted region's width along its shift, from below (float32, the device's
+    order of operations): ``((e + |c| R) - |c| R (|ox| + |oy|)) / 2``, ``e = min(1, s) |c|`` the
+    aperture's least half-extent, ``|c| R`` the vignetting disk's radius and ``|c| R (|ox| +
+    |oy|)`` the centres' distance in the 1-norm (at least the Euclidean one); 0 where negative."""
+    r = np.asarray(r, _F)
+    t = (r * _F(R)).astype(_F)
+    e = np.minimum(r, (_F(squeeze) * r).astype(_F))
+    b = (t * (np.abs(ox) + np.abs(oy)).astype(_F)).astype(_F)
+    return np.maximum((_F(0.5) * (((e + t).astype(_F) - b).astype(_F))).astype(_F), _F(0))
+
+
+def pixel_radius(c, shift, R, squeeze, vignetting=True):
+    """The rule radius of one pixel: ``min(|c|, s |c|)``, and with vignetting also
+    :func:`_lens_half` (a thin lens needs as many sub-rows as a small disk)."""
+    r = np.abs(np.asarray(c, _F))
+    rr = np.minimum(r, _F(squeeze) * r)
+    if vignetting:
+        rr = np.minimum(rr, _lens_half(r, np.asarray(shift[0], _F), np.asarray(shift[1], _F), R, squeeze))
+    return rr
+
+
 def segment_radius(spec, XF, YF):
-    """The least ``|c|`` over each pixel's segment (float32 frame coordinates ``XF``, ``YF``), as
-    the device computes it: ``c`` is linear, so the smaller of its two ends, 0 where it changes
-    sign between them."""
+    """The rule radius of each pixel's segment (float32 frame coordinates ``XF``, ``YF``), as the
+    device computes it: the least of ``min(1, s) |c|`` over the segment (``c`` is linear: the
+    smaller of its two ends, 0 where it changes sign between them) and, with vignetting, of
+    :func:`_lens_half` at the two ends."""
     S0 = (XF.astype(np.int64) // SEGMENT * SEGMENT).astype(_F)
-    ca = _F(spec.c0) + _F(spec.gx) * S0 + _F(spec.gy) * YF
-    cb = _F(spec.c0) + _F(spec.gx) * (S0 + _F(SEGMENT - 1)) + _F(spec.gy) * YF
-    return np.where(ca * cb <= 0, _F(0), np.minimum(np.abs(ca), np.abs(cb))).astype(_F)
+    S1 = (S0 + _F(SEGMENT - 1)).astype(_F)
+    ca = (_F(spec.c0) + _F(spec.gx) * S0 + _F(spec.gy) * YF).astype(_F)
+    cb = (_F(spec.c0) + _F(spec.gx) * S1 + _F(spec.gy) * YF).astype(_F)
+    rs = np.where(ca * cb <= 0, _F(0), np.minimum(np.abs(ca), np.abs(cb))).astype(_F)
+    rr = np.minimum(rs, (_F(spec.squeeze) * rs).astype(_F))
+    if spec.vignetting:
+        oy = (_F(spec.o0y) + (_F(spec.kv) * YF).astype(_F)).astype(_F)
+        for X, c in ((S0, ca), (S1, cb)):
+            ox = (_F(spec.o0x) + (_F(spec.kv) * X).astype(_F)).astype(_F)
+            rr = np.minimum(rr, _lens_half(np.abs(c), ox, oy, spec.R, spec.squeeze))
+    return rr
 
 
-def reference_subrows(r, squeeze=1.0) -> int:
-    """Sub-rows per row of the converged kernel at radius ``r`` (see :data:`M_REF`)."""
-    return max(64, int(subrows(r, squeeze, 2048.0, M_REF)))
+def reference_subrows(c, shift=(0.0, 0.0), R=1.0, squeeze=1.0, vignetting=False) -> int:
+    """Sub-rows per row of the converged kernel at ``c`` (see :data:`M_REF`; a thin lens takes
+    its half-width as the radius, as the rule does)."""
+    return max(64, int(subrows(pixel_radius(c, shift, R, squeeze, vignetting), 2048.0, M_REF)))
 
 
 def _chords(y, rx, ry, vig, cx2, cy2, R2):
@@ -137,7 +176,8 @@ def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=32.0, m_max=64, vi
     r = abs(float(c))
     rx, ry = r, float(squeeze) * r
     if m is None:
-        m = int(subrows(r, squeeze, K, m_max))
+        m = int(subrows(pixel_radius(c, shift, R, squeeze, bool(vignetting) and (shift[0] != 0.0 or shift[1] != 0.0)),
+                        K, m_max))
     cx2, cy2, R2 = c * shift[0] * R, c * shift[1] * R, r * R
     vig = bool(vignetting) and (shift[0] != 0.0 or shift[1] != 0.0)
     half = int(math.ceil(max(rx, ry) + 1.0))
@@ -169,16 +209,53 @@ def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=32.0, m_max=64, vi
 
 def exact_weights(c, shift, R, squeeze=1.0, *, ray=False, vignetting=True):
     """The kernel converged in ``y`` (:func:`reference_subrows` sub-rows per row), normalised:
-    the exact per-pixel kernel the convolution models approximate."""
-    w = weights(c, shift, R, squeeze, ray=ray, m=reference_subrows(c, squeeze), vignetting=vignetting)
-    return w / w.sum()
+    the exact per-pixel kernel the convolution models approximate (a read-only array, kept for
+    the planner's next probes of the same pixel)."""
+    return _exact(float(c), (float(shift[0]), float(shift[1])), float(R), float(squeeze), bool(ray), bool(vignetting))
+
+
+def _exact(c, shift, R, squeeze, ray, vignetting):
+    w, total = _exact_raw(c, shift, R, squeeze, ray, vignetting)
+    if not total > 0:
+        raise ValueError(f"the kernel at c={c!r}, shift={shift!r} is empty: the vignetting disk misses the "
+                         f"aperture (squeeze {squeeze!r})")
+    return w
+
+
+@functools.lru_cache(maxsize=256)
+def _exact_raw(c, shift, R, squeeze, ray, vignetting):
+    """``(normalised kernel, its raw sum)`` (read-only; the kernel is the raw one where empty)."""
+    vig = vignetting and (shift[0] != 0.0 or shift[1] != 0.0)
+    w = weights(c, shift, R, squeeze, ray=ray, m=reference_subrows(c, shift, R, squeeze, vig), vignetting=vignetting)
+    total = float(w.sum())
+    if total > 0:
+        w = w / total
+    w.flags.writeable = False
+    return w, total
 
 
 def kernel_error(c, shift, R, squeeze, ray, K, m_max, vignetting=True) -> float:
-    """L1 distance between the normalised kernel the rule gives at ``c`` and the converged one."""
+    """L1 distance between the normalised kernel the rule gives at ``c`` and the converged one
+    (0 where both are empty: a squeeze below 1 under strong vignetting can leave no aperture
+    point; 2 where only one is)."""
     a = weights(c, shift, R, squeeze, ray=ray, K=K, m_max=m_max, vignetting=vignetting)
-    b = exact_weights(c, shift, R, squeeze, ray=ray, vignetting=vignetting)
-    return float(np.abs(a / a.sum() - b).sum())
+    ra = _exact_raw(float(c), (float(shift[0]), float(shift[1])), float(R), float(squeeze), bool(ray),
+                    bool(vignetting))
+    if not a.sum() > 0 or not ra[1] > 0:
+        return 0.0 if not a.sum() > 0 and not ra[1] > 0 else 2.0
+    b = ra[0]
+    n = max(a.shape[0], b.shape[0])
+    A, B = _centred(a / a.sum(), n), _centred(b, n)
+    return float(np.abs(A - B).sum())
+
+
+def _centred(k, n):
+    if k.shape[0] == n:
+        return k
+    h, H = k.shape[0] // 2, n // 2
+    out = np.zeros((n, n))
+    out[H - h:H + h + 1, H - h:H + h + 1] = k
+    return out
 
 
 def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.ndarray:
@@ -200,7 +277,7 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.nd
     todo = ~ident & keep
     if not todo.any():
         return out
-    m_all = subrows(segment_radius(spec, XF, YF), spec.squeeze, spec.K, spec.m_max)
+    m_all = subrows(segment_radius(spec, XF, YF), spec.K, spec.m_max)
     cf = c.astype(np.float64)
     R = float(np.float32(spec.R))
     ox = float(_F(spec.o0x)) + float(_F(spec.kv)) * XF.astype(np.float64)

@@ -17,10 +17,11 @@
  *   box: sub-row y_s = dy - 1/2 + (k + 1/2) / m of pixel row dy reads image row yw + dy;
  *   ray: sub-row y_s = j + (k + 1/2) / m reads rows yw + j and yw + j + 1 blended by its
  *        fraction (k + 1/2) / m.
- * m is the least power of two with m^1.5 rmin >= K (at most m_max), rmin = min(1, s) times the
- * least |c| over the pixel's segment: the DC_SEG frame pixels X0 .. X0 + DC_SEG - 1 of its row,
- * X0 a multiple of DC_SEG (c is linear: the smaller |c| of the two ends, 0 where c changes sign
- * between them).  The planner measures the rule's L1 kernel error against a converged one and
+ * m is the least power of two with m^1.5 rmin >= K (at most m_max), rmin the least over the
+ * pixel's segment (the DC_SEG frame pixels X0 .. X0 + DC_SEG - 1 of its row, X0 a multiple of
+ * DC_SEG) of min(1, s) |c| (c is linear: the smaller |c| of the two ends, 0 where c changes sign
+ * between them) and, with vignetting, of half the region's width along its shift, from below, at
+ * the two ends: ((e + |c| R) - |c| R (|ox| + |oy|)) / 2, e = min(1, s) |c| (at least 0).  The planner measures the rule's L1 kernel error against a converged one and
  * picks K (defocus_cl/planner/field.py, PixelKernel).
  * Boundary.  Image rows and columns outside the window are zero.  epc != 0: the area is the
  * part of the region inside the window (the same rule over an image of ones), so the result
@@ -48,7 +49,9 @@
  * outside the region [rx0, rx0 + rw) x [ry0, ry0 + rh) (window coordinates) are not written.
  * Buffers: img ww x wh float4 (the window, row-major); pre wh x 12 x (ww + 2 pad) floats; dst
  * rw x rh float4 (the region); need (has_need != 0) rw x rh bytes: a work-item none of whose
- * pixels is needed (0) writes zeros there and stops.
+ * pixels is needed (0) writes zeros there and stops; tiles: tile_content's flags of the window's
+ * 16 x 16 tiles: a work-item with no flagged tile within its largest reach (+ 2 px) writes
+ * zeros (what its sums would give) and stops.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 16 (default) or 1.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
@@ -138,6 +141,26 @@ __kernel void prefix_rows(__global const float4 *img, __global float *pre, const
         }
 #endif
     }
+}
+
+/* tiles[ty * ntx + tx] = 1 where the window's 16 x 16 tile (tx, ty) has a pixel with a channel
+ * other than 0 (one work-item per tile): convolve_field skips the pixels whose reach has none */
+__kernel void tile_content(__global const float4 *img, __global uchar *tiles, const int ww, const int wh,
+                           const int ntx, const int nty)
+{
+    const int tx = get_global_id(0), ty = get_global_id(1);
+    if (tx >= ntx || ty >= nty)
+        return;
+    int any_px = 0;
+    for (int y = ty * 16; y < min(ty * 16 + 16, wh) && !any_px; ++y)
+        for (int x = tx * 16; x < min(tx * 16 + 16, ww); ++x) {
+            const float4 v = img[(size_t)y * ww + x];
+            if (v.x != 0.0f || v.y != 0.0f || v.z != 0.0f || v.w != 0.0f) {
+                any_px = 1;
+                break;
+            }
+        }
+    tiles[(size_t)ty * ntx + tx] = (uchar)any_px;
 }
 
 /* the chord [*a, *b] of each lane's region at sub-row offset y; the lanes it misses are 0 in
@@ -266,7 +289,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                              const int rh, const int fx0, const int fy0, const int sx0, const float c0,
                              const float gx, const float gy, const float o0x, const float o0y, const float kv,
                              const float R, const float squeeze, const int vig, const float K, const int m_max,
-                             const int epc, __global const uchar *need, const int has_need)
+                             const int epc, __global const uchar *need, const int has_need,
+                             __global const uchar *tiles)
 {
     const int j = get_global_id(1);
     if (j >= rh)
@@ -301,7 +325,16 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const int S0 = X0 - (X0 % DC_SEG + DC_SEG) % DC_SEG;
     const float ca = c0 + gx * (float)S0 + gy * Y, cb = c0 + gx * (float)(S0 + DC_SEG - 1) + gy * Y;
     const float rs = (ca * cb <= 0.0f) ? 0.0f : fmin(fabs(ca), fabs(cb));
-    const float rmin = fmin(rs, squeeze * rs);
+    float rmin = fmin(rs, squeeze * rs);
+    if (vig) {  /* a thin lens needs as many sub-rows as a small disk: half its width, from below */
+        const float oyv = o0y + kv * Y;
+        const float oxa = o0x + kv * (float)S0, oxb = o0x + kv * (float)(S0 + DC_SEG - 1);
+        const float ra = fabs(ca), rb = fabs(cb);
+        const float ta = ra * R, tb = rb * R;
+        const float ea = fmin(ra, squeeze * ra), eb = fmin(rb, squeeze * rb);
+        rmin = fmin(rmin, fmax(0.5f * ((ea + ta) - ta * (fabs(oxa) + fabs(oyv))), 0.0f));
+        rmin = fmin(rmin, fmax(0.5f * ((eb + tb) - tb * (fabs(oxb) + fabs(oyv))), 0.0f));
+    }
     int m = 1;
     float m15 = 1.0f;  /* m^1.5 */
     while (m < m_max && m15 * rmin < K) {
@@ -316,6 +349,26 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     if (vig) {
         ylo = fmax(ylo, cy2 - R2);
         yhi = fmin(yhi, cy2 + R2);
+    }
+    {   /* nothing but zeros within the work-item's reach: zeros (exactly what the sums give) */
+        const float reach = dc_hmax(fmax(rx, ry)) + 2.0f;
+        const int ntx = (ww + 15) / 16, nty = (wh + 15) / 16;
+        const int tx0 = max((int)floor(((float)xw0 - reach) / 16.0f), 0);
+        const int tx1 = min((int)floor(((float)(xw0 + DC_LANES - 1) + reach) / 16.0f), ntx - 1);
+        const int ty0 = max((int)floor(((float)yw - reach) / 16.0f), 0);
+        const int ty1 = min((int)floor(((float)yw + reach) / 16.0f), nty - 1);
+        int found = 0;
+        for (int ty = ty0; ty <= ty1 && !found; ++ty)
+            for (int tx = tx0; tx <= tx1; ++tx)
+                if (tiles[(size_t)ty * ntx + tx]) {
+                    found = 1;
+                    break;
+                }
+        if (!found) {
+            for (int i = max(xw0, rx0); i < min(xw0 + DC_LANES, rx0 + rw); ++i)
+                dst[(size_t)j * rw + (i - rx0)] = (float4)(0.0f);
+            return;
+        }
     }
     const vi live = !ident;
     const float Ylo = dc_hmin(select((vf)(3.0e38f), ylo, live)), Yhi = dc_hmax(select((vf)(-3.0e38f), yhi, live));

@@ -475,7 +475,13 @@ inline float4 tap1(__global const float4 *img, const int H, const int W, const i
  * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
  * n_layers factors on the ramp (1, or 0 for a layer whose radius holds the tilt already).
  * -DCOLOUR_WEIGHTS=1 (default 0): a colour aperture's weights, 4 floats per sample (w_r, w_g,
- * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule). */
+ * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule).
+ * -DFIELD_FLAT=1 (default 0; not with COLOUR_WEIGHTS): no ramp (gx = gy = ramp0 = 0, or every
+ * factor 0), so c_k = cocs[k] at every pixel: a work-item's 4 pixels share each sample's taps,
+ * two contiguous float16 loads per row as in rpb_gather, with a passing weight per pixel. */
+#ifndef FIELD_FLAT
+#define FIELD_FLAT 0
+#endif
 #ifndef COLOUR_WEIGHTS
 #define COLOUR_WEIGHTS 0
 #endif
@@ -521,6 +527,47 @@ __kernel void rpb_gather_field(__global float4 *out,
     if (!wanted(mask, has_mask, xo, yo, out_w, want))
         return;
     const size_t plane = (size_t)H * W;
+#if FIELD_FLAT && !COLOUR_WEIGHTS
+    {   /* no ramp: every layer's c is cocs[k], so the 4 pixels share each sample's taps (two
+         * contiguous float16 loads per row, as rpb_gather), each with its own passing set */
+        const int x = xo + ox, y = yo + oy;
+        const float4 vx = R * (o0x + kv * ((float)x + (float4)(0.0f, 1.0f, 2.0f, 3.0f)));
+        const float vy = R * (o0y + kv * (float)y);
+        float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
+        float4 ws = (float4)(0.0f), ws_c = (float4)(0.0f), blk_w = (float4)(0.0f);
+        for (int s = 0; s < n_samples; ++s) {
+            const float2 sp = points[s];
+            const float4 dx = sp.x - vx;
+            const float dy = sp.y - vy;
+            const float4 w4 = (kv == 0.0f) ? (float4)(weights[s])
+                : select((float4)(0.0f), (float4)(weights[s]), islessequal(dx * dx + dy * dy, (float4)(R * R)));
+            blk_w += w4;
+            if (any(w4 != (float4)(0.0f))) {
+                float4 T = w4;  /* the weight times the transmittance, per pixel */
+                for (int k = 0; k < n_layers; ++k) {
+                    const float c = cocs[k];
+                    const float offx = c * sp.x, offy = c * sp.y;
+                    const float fx = floor(offx), fy = floor(offy);
+                    const float16 v = tap4(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,
+                                           offx - fx, offy - fy);
+                    blk += spread(T) * v;
+                    T = T * (1.0f - alphas(v));
+                    if (all(T == (float4)(0.0f)))
+                        break;
+                }
+            }
+            if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
+                kahan16(&acc, &acc_c, blk);
+                kahan4(&ws, &ws_c, blk_w);
+                blk = (float16)(0.0f);
+                blk_w = (float4)(0.0f);
+            }
+        }
+        const float4 inv = select((float4)(0.0f), 1.0f / ws, isgreater(ws, (float4)(0.0f)));
+        store4(out, acc * spread(inv), want, xo, yo, out_w, x, y, H, W);
+        return;
+    }
+#endif
     for (int p = 0; p < 4; ++p) {
         const int x = xo + p + ox, y = yo + oy;
         if (!want[p] || x < 0 || x >= W || y < 0 || y >= H)

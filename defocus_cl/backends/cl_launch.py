@@ -164,7 +164,10 @@ CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
     ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "pad", "rx0", "ry0", "rw", "rh", "fx0",
                                                                  "fy0", "sx0"),
     *((n, F32) for n in ("c0", "gx", "gy", "o0x", "o0y", "kv", "R", "squeeze")), ("vig", I32), ("K", F32),
-    *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32)), local=(16, 8), local_cpu=(1, 1))
+    *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32), ("tiles", BUFFER)), local=(16, 8),
+    local_cpu=(1, 1))
+TILE_CONTENT = Launcher("convolve_field.cl", "tile_content", (
+    ("img", BUFFER), ("tiles", BUFFER), *_pixels("ww", "wh", "ntx", "nty")), local=(8, 8), local_cpu=(1, 1))
 
 CONVOLVE_LAYOUT = Launcher("convolve_layout.cl", "convolve_layout", (
     ("src", BUFFER), ("src_pitch", I32), ("src_origin", I64), ("lay", BUFFER),
@@ -182,5 +185,5 @@ CONVOLVE_BETA = Launcher("convolve_beta.cl", "convolve_beta", (
 LAUNCHERS = {(v.file, v.kernel): v for v in (COMPOSITE, COMPOSITE_CHANNEL, ZERO_FILL, ADD, ADD_WEIGHTED, UNDER, EPC_DIVIDE,
                                              COUNT_NONFINITE, EXPAND_CHANNELS, PACK_CHANNELS, FOLD_CHANNEL, ALPHA_PLANE,
                                              RPB_GATHER, RPB_GATHER_COLOUR, RPB_GATHER_PAIR, RPB_GATHER_FIELD,
-                                             PREFIX_ROWS, CONVOLVE_FIELD,
+                                             PREFIX_ROWS, CONVOLVE_FIELD, TILE_CONTENT,
                                              CONVOLVE_LAYOUT, CONVOLVE_SPANS, CONVOLVE_BETA)}

@@ -306,8 +306,12 @@ class OpenCLBackend(Backend):
         sx0 = first - first % lanes
         n = -(-(spec.fx0 + x1 - sx0) // lanes)
         nd = self.mem.to_device(np.ascontiguousarray(need, dtype=np.uint8)) if need is not None else pre
+        ntx, nty = -(-ww // 16), -(-wh // 16)
+        tiles = self.mem.new((nty, ntx), np.uint8)
+        K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=opts[1:])
         K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0,
-                         spec.fx0, spec.fy0, sx0, *spec.args(), nd.data, int(need is not None), options=opts)
+                         spec.fx0, spec.fy0, sx0, *spec.args(), nd.data, int(need is not None), tiles.data,
+                         options=opts)
         del pre
         self.mem.note_peak()
         return out
@@ -422,8 +426,11 @@ class OpenCLBackend(Backend):
         w_d = self.mem.to_device(np.ascontiguousarray(weights[:, [0, 1, 2, 1]] if colour else weights, dtype=np.float32))
         c_d = self.mem.to_device(np.concatenate([np.asarray(cocs, np.float32), np.asarray(ramps, np.float32)]))
         in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
+        # no ramp at any layer: the 4 pixels of a work-item share their taps
+        flat = not colour and all(float(r) * float(t) == 0.0 for r in ramps for t in field[:3])
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
-                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f") + (("-DCOLOUR_WEIGHTS=1",) if colour else ())
+                   f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f") + (("-DCOLOUR_WEIGHTS=1",) if colour else ()) \
+            + (("-DFIELD_FLAT=1",) if flat else ())
         tiles_d = self.mem.to_device(np.ascontiguousarray(np.asarray(tiles, np.int32).reshape(-1)))
         mask_d = self.mem.to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)),
                                                          dtype=np.uint8))

@@ -43,10 +43,12 @@ LEVEL_BLOCK = 64
 MIN_LEVEL_STEP = 1e-3
 
 
-#: the sub-row rule's ``K`` the planner tries for a :class:`PixelKernel`, least first (the cost
-#: grows about as ``K``), and its cap on sub-rows per row
-PIXEL_K = (24.0, 32.0, 48.0, 64.0, 96.0, 128.0, 192.0)
-PIXEL_M_MAX = 64
+#: the sub-row rule's ``K`` and its cap on sub-rows per row for a :class:`PixelKernel`: the least
+#: ``K`` of the calibration (benchmarks/calibrate_field_kernel.py, results in
+#: benchmarks/results/field_kernel.md) whose largest L1 error over random geometries (radii 0.51
+#: to 60, shifts up to 1.95, squeeze 0.5 to 2, both kernels) stays within the tolerance
+PIXEL_K = 96.0
+PIXEL_M_MAX = 128
 
 
 def _per_pixel(field, ap) -> bool:
@@ -91,7 +93,7 @@ class PixelKernel:
 
     def describe(self) -> str:
         return (f"lens field: per-pixel disk kernel, sub-rows m with m^1.5 r >= {self.K:g} (m <= {self.m_max}), "
-                f"kernel L1 error <= {self.bound:.2g}")
+                f"kernel L1 error <= {self.bound:.2g} at its probes")
 
     def identity_mask(self, region):
         return None
@@ -105,10 +107,11 @@ class PixelKernel:
 
 
 def _pixel_kernel(field, ap, model, c, box, tolerance):
-    """The least ``K`` of :data:`PIXEL_K` whose rule keeps the measured L1 error within
-    ``tolerance`` at the probes: the box's corners and centre (their own ``c`` and shift), and at
-    each radius of the box's range where the rule steps to fewer sub-rows (``m^1.5 r = K``: just
-    there its error is largest) with the box's largest shift."""
+    """The per-pixel kernel of a layer of base ``c`` over ``box``, its rule's L1 error measured
+    at probes: the box's corners and centre (their own ``c`` and shift), and each radius of the
+    box's range where the rule steps to fewer sub-rows (``m^1.5 r = K``, where its error is
+    largest) with the box's largest shift.  The probes sample the error, which varies from pixel
+    to pixel; the calibration (:data:`PIXEL_K`) bounds it over the whole range."""
     y0, y1, x0, x1 = box
     pts = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]
     lo, hi = field.coc_range(c, box)
@@ -118,23 +121,19 @@ def _pixel_kernel(field, ap, model, c, box, tolerance):
     rhi = max(abs(lo), abs(hi))
     ray = model == "auto"
     s = float(ap.squeeze)
-    bound = math.inf
     if (rhi == 0.0) if ray else rhi * max(1.0, s) <= 0.5:
-        return PixelKernel(field, ap, model, c, PIXEL_K[0], 0.0, True)
-    for K in PIXEL_K:
-        probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
-        m = 1
-        while m <= PIXEL_M_MAX:
-            r = K / m ** 1.5 / min(1.0, s)
-            if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
-                probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
-            m *= 2
-        bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX)
-                    for cc, o in probes if abs(cc) > 0.0)
-        if bound <= tolerance:
-            break
-    identity = rhi == 0.0 if ray else rhi * max(1.0, s) <= 0.5
-    return PixelKernel(field, ap, model, c, K, bound, identity)
+        return PixelKernel(field, ap, model, c, PIXEL_K, 0.0, True)
+    K = PIXEL_K
+    probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
+    m = 1
+    while m <= PIXEL_M_MAX:
+        r = K / m ** 1.5 / min(1.0, s)
+        if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
+            probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
+        m *= 2
+    bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX)
+                for cc, o in probes if abs(cc) > 0.0)
+    return PixelKernel(field, ap, model, c, K, bound)
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:

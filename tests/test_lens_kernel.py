@@ -1,0 +1,181 @@
+"""The lens field's per-pixel disk kernel (defocus_cl/lens_kernel.py, kernels/convolve_field.cl;
+docs/design.md §8).
+
+* the converged kernel against the disk's closed forms (no vignetting) and the lens's exact area;
+* the NumPy twin against the explicit per-pixel taps it stands for (both boundaries);
+* the device kernel against the twin, in both launch profiles (16 pixels in vector lanes; one
+  pixel per work-item), with a tilt through focus, squeeze, windows off the 16-pixel grid, the
+  pixels ``auto`` needs and an image mostly zeros (the culled work-items), and HDR values;
+* the planner's stated bound at pixels it did not probe, and the vignetting-only rays.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import defocus_cl as dc
+from defocus_cl.aperture import Disk
+from defocus_cl.aperture.disk import disk_coverage, disk_ray_coverage
+from defocus_cl.lens import LensField
+from defocus_cl.lens_kernel import FieldDisk, M_REF, convolve_field, exact_weights, kernel_error, weights
+from defocus_cl.planner.field import FIELD_TOLERANCE, PixelKernel, tiling
+
+
+def _l1(a, b):
+    n = max(a.shape[0], b.shape[0])
+
+    def pad(k):
+        h, H = k.shape[0] // 2, n // 2
+        out = np.zeros((n, n))
+        out[H - h:H + h + 1, H - h:H + h + 1] = k / k.sum()
+        return out
+    return float(np.abs(pad(a) - pad(b)).sum())
+
+
+def test_converged_kernel_is_the_disks_closed_forms_without_vignetting():
+    """The reference the planner measures against (lens_kernel.M_REF: at most 2.5e-4 in L1)."""
+    worst = 0.0
+    for r in np.concatenate([np.linspace(0.51, 3.0, 60), np.linspace(3.0, 40.0, 12)]):
+        worst = max(worst, _l1(exact_weights(r, (0.0, 0.0), 1.0), disk_coverage(r)),
+                    _l1(exact_weights(r, (0.0, 0.0), 1.0, ray=True), disk_ray_coverage(r)))
+    assert worst <= 2.5e-4, worst
+    for r in (0.7, 3.0, 12.0):
+        assert _l1(exact_weights(r, (0.0, 0.0), 2.0, 2.0), disk_coverage(r, squeeze=2.0)) <= 2.5e-4
+
+
+def test_the_corner_lens_has_the_exact_area_of_two_unit_disks_one_radius_apart():
+    lens = (2 * math.pi / 3 - math.sqrt(3) / 2) / math.pi
+    for c in (40.0, -40.0):
+        w = weights(c, (-0.8, -0.6), 1.0, m=M_REF)
+        assert w.sum() / (math.pi * c * c) == pytest.approx(lens, rel=2e-5)
+
+
+def _spec(**kw):
+    base = dict(c0=6.3, gx=0.02, gy=-0.03, o0x=-0.5, o0y=-0.4, kv=0.01, R=1.0, squeeze=1.0, vignetting=True,
+                K=48.0, m_max=64, ray=False, epc=False, fx0=0, fy0=0)
+    base.update(kw)
+    return FieldDisk(**base)
+
+
+def _explicit(img, spec, y, x, m):
+    """Pixel (x, y) of the window from its own taps (``weights``), zero outside, or with epc
+    divided by the taps' sum inside the window."""
+    X, Y = x + spec.fx0, y + spec.fy0
+    c = float(np.float32(spec.c0) + np.float32(spec.gx) * np.float32(X) + np.float32(spec.gy) * np.float32(Y))
+    shift = (float(np.float32(spec.o0x)) + float(np.float32(spec.kv)) * X,
+             float(np.float32(spec.o0y)) + float(np.float32(spec.kv)) * Y)
+    w = weights(c, shift, spec.R, spec.squeeze, ray=spec.ray, m=m)
+    h = w.shape[0] // 2
+    H, W = img.shape[:2]
+    pad = np.zeros((H + 2 * h, W + 2 * h, 4))
+    pad[h:h + H, h:h + W] = img
+    ones = np.zeros((H + 2 * h, W + 2 * h))
+    ones[h:h + H, h:h + W] = 1.0
+    num = np.tensordot(w, pad[y:y + 2 * h + 1, x:x + 2 * h + 1], axes=([0, 1], [0, 1]))
+    den = (w * ones[y:y + 2 * h + 1, x:x + 2 * h + 1]).sum() if spec.epc else w.sum()
+    return num / den
+
+
+@pytest.mark.parametrize("ray", [False, True])
+@pytest.mark.parametrize("epc", [False, True])
+def test_the_twin_is_the_explicit_per_pixel_taps(ray, epc):
+    rng = np.random.default_rng(3)
+    img = rng.random((40, 52, 4))
+    spec = _spec(ray=ray, epc=epc, squeeze=1.3, R=1.3, fx0=5, fy0=2)
+    out = convolve_field(img, (0, 40, 0, 52), spec)
+    from defocus_cl.lens_kernel import segment_radius, subrows
+    for y, x in [(0, 0), (20, 26), (39, 51), (5, 47), (33, 3)]:
+        XF, YF = np.float32(x + spec.fx0), np.float32(y + spec.fy0)
+        m = int(subrows(segment_radius(spec, np.array([XF]), np.array([YF]))[0], spec.K, spec.m_max))
+        np.testing.assert_allclose(out[y, x], _explicit(img, spec, y, x, m), atol=1e-12)
+
+
+def _device_cases():
+    yield "tilt through focus", _spec(c0=-3.0, gx=0.11, gy=0.07), (3, 37, 5, 49)
+    yield "epc, squeeze", _spec(epc=True, squeeze=2.0, R=2.0, c0=4.0, gx=0.0, gy=0.0), (0, 40, 0, 52)
+    yield "ray", _spec(ray=True, c0=5.5), (0, 40, 0, 52)
+    yield "ray epc, tilt", _spec(ray=True, epc=True, c0=-2.0, gx=0.09, gy=0.0), (2, 38, 1, 50)
+    yield "off the grid", _spec(fx0=7, fy0=3, c0=9.0, gx=-0.05, gy=0.02), (4, 31, 9, 45)
+
+
+@pytest.mark.parametrize("case", list(_device_cases()), ids=lambda c: c[0])
+def test_the_device_kernel_is_its_twin(case, opencl_profiled):
+    _, spec, region = case
+    rng = np.random.default_rng(7)
+    img = rng.random((40, 52, 4))
+    img[10:20, 30:44, 3] = 1.0
+    be = opencl_profiled
+    ref = convolve_field(img, region, spec)
+    got = be.download(be.convolve_field(be.upload(img), region, spec))
+    assert got.shape == ref.shape
+    assert np.abs(got - ref).max() < 3e-6
+
+
+def test_the_device_kernel_keeps_hdr_darks_next_to_highlights(opencl_profiled):
+    """A 1e4 highlight beside 1e-3 darks: the compensated prefix keeps each pixel to float32's
+    relative precision of what its kernel covers."""
+    img = np.full((48, 300, 4), 1e-3)
+    img[20:28, 150:158] = 1e4
+    spec = _spec(c0=5.0, gx=0.0, gy=0.0, kv=0.003, fx0=0, fy0=0)   # shifts within (-0.5, 0.4) .. (0.4, -0.26)
+    be = opencl_profiled
+    ref = convolve_field(img, (0, 48, 0, 300), spec)
+    got = be.download(be.convolve_field(be.upload(img), (0, 48, 0, 300), spec))
+    far = np.ones(ref.shape[:2], bool)
+    far[10:38, 135:173] = False  # the darks beyond the highlight's reach
+    assert np.abs(got - ref)[far].max() / 1e-3 < 1e-5
+    assert np.abs(got - ref).max() / ref.max() < 1e-6
+
+
+def test_pixels_auto_does_not_need_and_empty_reaches_are_zeros(opencl_profiled):
+    img = np.zeros((64, 96, 4))
+    img[40:48, 70:80] = (0.5, 0.2, 0.1, 1.0)     # content in one corner only
+    spec = _spec(c0=4.0, gx=0.0, gy=0.0)
+    need = np.ones((64, 96), bool)
+    need[:, :20] = False
+    be = opencl_profiled
+    ref = convolve_field(img, (0, 64, 0, 96), spec, need)
+    got = be.download(be.convolve_field(be.upload(img), (0, 64, 0, 96), spec, need))
+    assert np.all(ref[:, :20] == 0) and np.all(got[:, :16] == 0)
+    np.testing.assert_allclose(got[:, 20:], ref[:, 20:], atol=3e-6)
+    assert np.abs(ref[36:52, 60:90]).max() > 0.1   # the content's blur is there
+
+
+@pytest.mark.parametrize("model", ["coombs", "auto"])
+@pytest.mark.parametrize("v", [1.0, 1.9])
+def test_the_rule_is_within_the_tolerance_at_pixels_the_planner_did_not_probe(model, v):
+    """The planner measures its rule at a few probes; at other pixels (random, a tilt and strong
+    vignetting, radii through focus to 17 px, squeeze 1 and 2) the rule's kernel is still within
+    the tolerance of the converged one."""
+    rng = np.random.default_rng(int(v * 10))
+    for s in (1.0, 2.0):
+        f = LensField((300, 400), gx=0.004, gy=-0.003, vignetting=v)
+        ap = Disk(squeeze=s)
+        for c in (-9.0, 2.5, 14.0):
+            t = tiling(f, ap, model, c, (0, 300, 0, 400))
+            assert isinstance(t, PixelKernel) and t.bound <= FIELD_TOLERANCE
+            for X, Y in rng.integers(0, [400, 300], size=(6, 2)):
+                cc, o = f.at(c, float(X), float(Y))
+                if abs(cc) * s <= 0.5:
+                    continue
+                err = kernel_error(cc, o, ap.support, s, model == "auto", t.K, t.m_max)
+                assert err <= FIELD_TOLERANCE, (s, c, X, Y, err)
+
+
+def test_vignetting_alone_rays_share_their_taps_and_match_numpy(opencl_backend):
+    """Without a tilt the field gather takes its flat path (a work-item's 4 pixels share each
+    sample's taps); it is the NumPy field gather."""
+    rng = np.random.default_rng(5)
+    fg, bg = rng.random((30, 44, 4)), rng.random((30, 44, 4))
+    fg[..., 3] = (rng.random((30, 44)) > 0.4).astype(float)
+    bg[..., 3] = 1.0
+    s, w = Disk().samples(500)
+    terms = (0.0, 0.0, 0.0, -0.6, -0.45, 0.025)
+    nb = dc.get_backend("numpy")
+    ref = nb.rpb([fg, bg], [-3.0, 4.0], s, w, field=terms, tile_size=8)
+    got = opencl_backend.download(opencl_backend.rpb([opencl_backend.upload(fg), opencl_backend.upload(bg)],
+                                                     [-3.0, 4.0], s, w, field=terms, tile_size=8))
+    # float32 positions: a sample on the vignetting disk's rim may fall either side
+    assert np.abs(got - ref).max() < 2e-3
+    assert float(np.mean(np.abs(got - ref))) < 2e-5
