@@ -12,7 +12,8 @@ confusion 0, negative, small, middling and large) through
   colour image: ``rgbimage``, a kernel per channel) x boundary (``defocus_cl.BOUNDARIES``), with
   the default sample count;
 * a lens field (tilt and vignetting) through every model, with a monochrome and a colour
-  aperture (``rpb_gather_field``, its ``-DCOLOUR_WEIGHTS=1`` build, ``add_weighted``);
+  aperture (``rpb_gather_field``, its ``-DCOLOUR_WEIGHTS=1`` build, ``add_weighted``, the
+  per-pixel disk kernel ``convolve_field.cl``), and vignetting alone (``-DFIELD_FLAT=1``);
 * ``rpb`` with enough samples that the ray tables leave constant memory
   (``-DSAMPLES_IN_CONSTANT=0``; the count needed depends on the device's constant memory);
 * ``dc.blur`` (1, 3 and 4 channels, ``mode="full"``, radii 0 to 40, every aperture and
@@ -160,6 +161,14 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
             for boundary in boundaries:
                 with scenario(f"lens-field:{model}:{kind}:{boundary}"):
                     dc.render(field, model=model, aperture=ap, boundary=boundary, backend=be)
+    # vignetting alone: the rays' shared taps (-DFIELD_FLAT=1) and the per-pixel disk kernel
+    flat = dc.Scene(_layers(24, 32, cocs=(-2.0, 0.0, 3.0)),
+                    camera=dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5,
+                                       vignetting=0.5))
+    for model in models:
+        for boundary in boundaries:
+            with scenario(f"lens-vignetting:{model}:disk:{boundary}"):
+                dc.render(flat, model=model, boundary=boundary, backend=be)
     t0 = time.perf_counter()
     # ray tables too big for constant memory: S * L * 16 + S * 4 bytes above half of it (L >= 2)
     lim = be.rt.limits.max_constant_buffer_size

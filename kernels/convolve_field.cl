@@ -52,7 +52,7 @@
  * pixels is needed (0) writes zeros there and stops; tiles: tile_content's flags of the window's
  * 16 x 16 tiles: a work-item with no flagged tile within its largest reach (+ 2 px) writes
  * zeros (what its sums would give) and stops.
- * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 16 (default) or 1.
+ * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
  * defocus_cl.lens_kernel.convolve_field.
@@ -62,38 +62,61 @@
 #define DC_RAY 0
 #endif
 #ifndef DC_LANES
-#define DC_LANES 16
+#define DC_LANES 1
 #endif
 #define DC_SEG 16
 
 #if DC_LANES == 16
+/* 16 lanes.  No builtin takes or returns a 16-wide vector (where the compiler targets a core
+ * without AVX-512 that changes the calling convention, and PyPI's PoCL 3.0 then returned the
+ * upper half as garbage, tests/test_kernel_sources.py): these helpers apply the float4
+ * builtins quarter by quarter, and are compiled with the kernel. */
 typedef float16 vf;
 typedef int16 vi;
-#define VLOAD(p, off) vload16(0, (p) + (off))
+#define DC_Q4(f, v) (vf)(f((v).s0123), f((v).s4567), f((v).s89ab), f((v).scdef))
+#define DC_Q4B(f, a, b) (vf)(f((a).s0123, (b).s0123), f((a).s4567, (b).s4567), f((a).s89ab, (b).s89ab), \
+                             f((a).scdef, (b).scdef))
+inline vf vsqrt(vf v) { return DC_Q4(sqrt, v); }
+inline vf vfloor(vf v) { return DC_Q4(floor, v); }
+inline vf vfabs(vf v) { return DC_Q4(fabs, v); }
+inline vf vfmin(vf a, vf b) { return DC_Q4B(fmin, a, b); }
+inline vf vfmax(vf a, vf b) { return DC_Q4B(fmax, a, b); }
+inline vf vclamp(vf x, float lo, float hi) { return vfmin(vfmax(x, (vf)(lo)), (vf)(hi)); }
+inline vf vsel(vf a, vf b, vi m)  /* m < 0 (true): b, else a */
+{
+    return (vf)(select(a.s0123, b.s0123, m.s0123), select(a.s4567, b.s4567, m.s4567),
+                select(a.s89ab, b.s89ab, m.s89ab), select(a.scdef, b.scdef, m.scdef));
+}
+inline vf dc_load16(__global const float *q)
+{
+    return (vf)(vload4(0, q), vload4(1, q), vload4(2, q), vload4(3, q));
+}
+#define VLOAD(p, off) dc_load16((p) + (off))
 #define LANE_IDS ((vf)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f, 12.0f, 13.0f, \
                        14.0f, 15.0f))
-#define VTRUE(m) ((m) != 0)  /* a lane mask of a vector comparison is -1 where true */
 inline float dc_hmin(vf v)
 {
-    float8 a = fmin(v.lo, v.hi);
-    float4 b = fmin(a.lo, a.hi);
-    float2 c = fmin(b.lo, b.hi);
-    return fmin(c.x, c.y);
+    const float4 b = fmin(fmin(v.s0123, v.s4567), fmin(v.s89ab, v.scdef));
+    return fmin(fmin(b.x, b.y), fmin(b.z, b.w));
 }
 inline float dc_hmax(vf v)
 {
-    float8 a = fmax(v.lo, v.hi);
-    float4 b = fmax(a.lo, a.hi);
-    float2 c = fmax(b.lo, b.hi);
-    return fmax(c.x, c.y);
+    const float4 b = fmax(fmax(v.s0123, v.s4567), fmax(v.s89ab, v.scdef));
+    return fmax(fmax(b.x, b.y), fmax(b.z, b.w));
 }
-inline int dc_any(vi m) { return any(m); }
+inline int dc_any(vi m) { return any(m.s0123) | any(m.s4567) | any(m.s89ab) | any(m.scdef); }
 #elif DC_LANES == 1
 typedef float vf;
 typedef int vi;
+#define vsqrt sqrt
+#define vfloor floor
+#define vfabs fabs
+#define vfmin fmin
+#define vfmax fmax
+#define vclamp clamp
+#define vsel select
 #define VLOAD(p, off) ((p)[off])
 #define LANE_IDS 0.0f
-#define VTRUE(m) ((m) != 0)
 inline float dc_hmin(vf v) { return v; }
 inline float dc_hmax(vf v) { return v; }
 inline int dc_any(vi m) { return m != 0; }
@@ -171,15 +194,15 @@ inline vi dc_chord(float y, vf rx2, float is, int vig, vf cx2, vf cy2, vf R2s, v
     const float ys = y * is;
     const vf q = rx2 - ys * ys;
     vi ok = q > 0.0f;
-    const vf h = sqrt(fmax(q, 0.0f));
+    const vf h = vsqrt(vfmax(q, 0.0f));
     vf lo = -h, up = h;
     if (vig) {
         const vf d = y - cy2;
         const vf q2 = R2s - d * d;
         ok = ok & (q2 > 0.0f);
-        const vf h2 = sqrt(fmax(q2, 0.0f));
-        lo = fmax(lo, cx2 - h2);
-        up = fmin(up, cx2 + h2);
+        const vf h2 = vsqrt(vfmax(q2, 0.0f));
+        lo = vfmax(lo, cx2 - h2);
+        up = vfmin(up, cx2 + h2);
     }
     *a = lo;
     *b = up;
@@ -189,11 +212,11 @@ inline vi dc_chord(float y, vf rx2, float is, int vig, vf cx2, vf cy2, vf R2s, v
 /* the least and greatest of sqrt(max(q0 - (y - yc)^2, 0)) over y in [ya, yb] (per lane) */
 inline void dc_hrange(float ya, float yb, vf yc, vf q0, vf *hmin, vf *hmax)
 {
-    const vf dm = clamp(yc, ya, yb) - yc;           /* the nearest point to the centre */
+    const vf dm = vclamp(yc, ya, yb) - yc;           /* the nearest point to the centre */
     const vf da = ya - yc, db = yb - yc;
-    const vf df = fmax(fabs(da), fabs(db));          /* the farthest */
-    *hmax = sqrt(fmax(q0 - dm * dm, 0.0f));
-    *hmin = sqrt(fmax(q0 - df * df, 0.0f));
+    const vf df = vfmax(vfabs(da), vfabs(db));          /* the farthest */
+    *hmax = vsqrt(vfmax(q0 - dm * dm, 0.0f));
+    *hmin = vsqrt(vfmax(q0 - df * df, 0.0f));
 }
 
 /* an end u (window coordinates as in the header) of every lane of ok, read from one row's planes
@@ -202,35 +225,35 @@ inline void dc_hrange(float ya, float yb, vf yc, vf q0, vf *hmin, vf *hmax)
 inline void dc_end(__global const float *p, size_t pitch, int xw0, vf u, vf xw, vi ok, vf w,
                    vf *h0, vf *h1, vf *h2, vf *h3, vf *r0, vf *r1, vf *r2, vf *r3, int lim)
 {
-    const vf rel = floor(u) - xw;  /* an integer per lane */
-    const int k0 = (int)dc_hmin(select((vf)(3.0e38f), rel, ok));
-    int D = (int)dc_hmax(select((vf)(-3.0e38f), rel, ok)) - k0;
+    const vf rel = vfloor(u) - xw;  /* an integer per lane */
+    const int k0 = (int)dc_hmin(vsel((vf)(3.0e38f), rel, ok));
+    int D = (int)dc_hmax(vsel((vf)(-3.0e38f), rel, ok)) - k0;
     D = min(D, lim);  /* the planner's pad holds every reach: never cut */
     const ptrdiff_t base = (ptrdiff_t)xw0 + k0;
     const vf kb = xw + (float)k0;
     *h0 = VLOAD(p, base);
     *h1 = VLOAD(p + pitch, base);
-    *h2 = VLOAD(p + 2 * pitch, base);
-    *h3 = VLOAD(p + 3 * pitch, base);
-    *r0 += w * VLOAD(p + 4 * pitch, base);
-    *r1 += w * VLOAD(p + 5 * pitch, base);
-    *r2 += w * VLOAD(p + 6 * pitch, base);
-    *r3 += w * VLOAD(p + 7 * pitch, base);
+    *h2 = VLOAD(p + (size_t)2 * pitch, base);
+    *h3 = VLOAD(p + (size_t)3 * pitch, base);
+    *r0 += w * VLOAD(p + (size_t)4 * pitch, base);
+    *r1 += w * VLOAD(p + (size_t)5 * pitch, base);
+    *r2 += w * VLOAD(p + (size_t)6 * pitch, base);
+    *r3 += w * VLOAD(p + (size_t)7 * pitch, base);
     for (int t = 0; t <= D; ++t) {
-        const vf s = clamp(u - (kb + (float)t), 0.0f, 1.0f);
+        const vf s = vclamp(u - (kb + (float)t), 0.0f, 1.0f);
 #if DC_RAY
         const vf B = 0.5f * s * s;
         const vf wa = w * (s - B), wb = w * B;
-        *r0 += wa * VLOAD(p + 8 * pitch, base + t) + wb * VLOAD(p + 8 * pitch, base + t + 1);
-        *r1 += wa * VLOAD(p + 9 * pitch, base + t) + wb * VLOAD(p + 9 * pitch, base + t + 1);
-        *r2 += wa * VLOAD(p + 10 * pitch, base + t) + wb * VLOAD(p + 10 * pitch, base + t + 1);
-        *r3 += wa * VLOAD(p + 11 * pitch, base + t) + wb * VLOAD(p + 11 * pitch, base + t + 1);
+        *r0 += wa * VLOAD(p + (size_t)8 * pitch, base + t) + wb * VLOAD(p + (size_t)8 * pitch, base + t + 1);
+        *r1 += wa * VLOAD(p + (size_t)9 * pitch, base + t) + wb * VLOAD(p + (size_t)9 * pitch, base + t + 1);
+        *r2 += wa * VLOAD(p + (size_t)10 * pitch, base + t) + wb * VLOAD(p + (size_t)10 * pitch, base + t + 1);
+        *r3 += wa * VLOAD(p + (size_t)11 * pitch, base + t) + wb * VLOAD(p + (size_t)11 * pitch, base + t + 1);
 #else
         const vf ws = w * s;
-        *r0 += ws * VLOAD(p + 8 * pitch, base + t);
-        *r1 += ws * VLOAD(p + 9 * pitch, base + t);
-        *r2 += ws * VLOAD(p + 10 * pitch, base + t);
-        *r3 += ws * VLOAD(p + 11 * pitch, base + t);
+        *r0 += ws * VLOAD(p + (size_t)8 * pitch, base + t);
+        *r1 += ws * VLOAD(p + (size_t)9 * pitch, base + t);
+        *r2 += ws * VLOAD(p + (size_t)10 * pitch, base + t);
+        *r3 += ws * VLOAD(p + (size_t)11 * pitch, base + t);
 #endif
     }
 }
@@ -246,7 +269,7 @@ inline void dc_chord_row(__global const float *p, size_t pitch, int xw0, vf xw, 
 #else
     const vf ua = xw + a + 0.5f, ub = xw + b + 0.5f;
 #endif
-    const vf w = select((vf)(0.0f), wt, ok);
+    const vf w = vsel((vf)(0.0f), wt, ok);
     vf b0, b1, b2, b3, a0, a1, a2, a3;
     dc_end(p, pitch, xw0, ub, xw, ok, w, &b0, &b1, &b2, &b3, rs0, rs1, rs2, rs3, lim);
     dc_end(p, pitch, xw0, ua, xw, ok, -w, &a0, &a1, &a2, &a3, rs0, rs1, rs2, rs3, lim);
@@ -260,10 +283,10 @@ inline void dc_chord_row(__global const float *p, size_t pitch, int xw0, vf xw, 
 /* int_{-1}^{X} of the bilinear interpolant of an image of ones over the window's width */
 inline vf dc_cum1(int ww, vf X)
 {
-    X = clamp(X, -1.0f, (float)ww);
+    X = vclamp(X, -1.0f, (float)ww);
     const float e = (float)(ww - 1);
     const vf t = X - e;
-    return select(select(0.5f + e + (t - 0.5f * t * t), 0.5f + X, X <= e), 0.5f * (X + 1.0f) * (X + 1.0f), X < 0.0f);
+    return vsel(vsel(0.5f + e + (t - 0.5f * t * t), 0.5f + X, X <= e), 0.5f * (X + 1.0f) * (X + 1.0f), X < 0.0f);
 }
 #endif
 
@@ -314,7 +337,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const vf X = (float)X0 + LANE_IDS;
     const vf xw = (float)xw0 + LANE_IDS;
     const vf c = c0 + gx * X + gy * Y;
-    const vf r = fabs(c);
+    const vf r = vfabs(c);
     const vf rx = r, ry = squeeze * r;
 #if DC_RAY
     const vi ident = r == 0.0f;
@@ -347,11 +370,11 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const vf cx2 = c * (o0x + kv * X) * R, cy2 = c * (o0y + kv * Y) * R, R2 = r * R, R2s = R2 * R2;
     vf ylo = -ry, yhi = ry;
     if (vig) {
-        ylo = fmax(ylo, cy2 - R2);
-        yhi = fmin(yhi, cy2 + R2);
+        ylo = vfmax(ylo, cy2 - R2);
+        yhi = vfmin(yhi, cy2 + R2);
     }
     {   /* nothing but zeros within the work-item's reach: zeros (exactly what the sums give) */
-        const float reach = dc_hmax(fmax(rx, ry)) + 2.0f;
+        const float reach = dc_hmax(vfmax(rx, ry)) + 2.0f;
         const int ntx = (ww + 15) / 16, nty = (wh + 15) / 16;
         const int tx0 = max((int)floor(((float)xw0 - reach) / 16.0f), 0);
         const int tx1 = min((int)floor(((float)(xw0 + DC_LANES - 1) + reach) / 16.0f), ntx - 1);
@@ -371,7 +394,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
         }
     }
     const vi live = !ident;
-    const float Ylo = dc_hmin(select((vf)(3.0e38f), ylo, live)), Yhi = dc_hmax(select((vf)(-3.0e38f), yhi, live));
+    const float Ylo = dc_hmin(vsel((vf)(3.0e38f), ylo, live)), Yhi = dc_hmax(vsel((vf)(-3.0e38f), yhi, live));
     const size_t pitch = (size_t)ww + 2 * (size_t)pad;
     const int lim = pad;
 #if DC_RAY
@@ -404,15 +427,15 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 vf bmin = e1lo, bmax = e1hi, amin = -e1hi, amax = -e1lo;
                 if (vig) {
                     dc_hrange(ya, yb, cy2, R2s, &e2lo, &e2hi);
-                    bmin = fmin(bmin, cx2 + e2lo);
-                    bmax = fmin(bmax, cx2 + e2hi);
-                    amin = fmax(amin, cx2 - e2hi);
-                    amax = fmax(amax, cx2 - e2lo);
+                    bmin = vfmin(bmin, cx2 + e2lo);
+                    bmax = vfmin(bmax, cx2 + e2hi);
+                    amin = vfmax(amin, cx2 - e2hi);
+                    amax = vfmax(amax, cx2 - e2lo);
                 }
-                kb0 = (int)dc_hmin(select((vf)(3.0e38f), floor(bmin + uofs - 0.01f), here));
-                kb1 = (int)dc_hmax(select((vf)(-3.0e38f), floor(bmax + uofs + 0.01f), here));
-                ka0 = (int)dc_hmin(select((vf)(3.0e38f), floor(amin + uofs - 0.01f), here));
-                ka1 = (int)dc_hmax(select((vf)(-3.0e38f), floor(amax + uofs + 0.01f), here));
+                kb0 = (int)dc_hmin(vsel((vf)(3.0e38f), vfloor(bmin + uofs - 0.01f), here));
+                kb1 = (int)dc_hmax(vsel((vf)(-3.0e38f), vfloor(bmax + uofs + 0.01f), here));
+                ka0 = (int)dc_hmin(vsel((vf)(3.0e38f), vfloor(amin + uofs - 0.01f), here));
+                ka1 = (int)dc_hmax(vsel((vf)(-3.0e38f), vfloor(amax + uofs + 0.01f), here));
 #if DC_RAY
                 mode = (kb1 - kb0 + 2 <= DC_SLOTS && ka1 - ka0 + 2 <= DC_SLOTS) ? 1 : 2;
 #else
@@ -443,12 +466,12 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 if (!dc_any(ok))
                     continue;
                 if (!epc)
-                    area += select((vf)(0.0f), wt * (b - a), ok);
+                    area += vsel((vf)(0.0f), wt * (b - a), ok);
                 else
 #if DC_RAY
-                    area += select((vf)(0.0f), wt * (dc_cum1(ww, xw + b) - dc_cum1(ww, xw + a)), ok);
+                    area += vsel((vf)(0.0f), wt * (dc_cum1(ww, xw + b) - dc_cum1(ww, xw + a)), ok);
 #else
-                    area += select((vf)(0.0f), fmax(fmin(b, xr) - fmax(a, xl), 0.0f), ok);
+                    area += vsel((vf)(0.0f), vfmax(vfmin(b, xr) - vfmax(a, xl), 0.0f), ok);
 #endif
                 if (mode == 2) {
                     dc_chord_row(p, pitch, xw0, xw, a, b, ok, (vf)(wt), &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3, lim);
@@ -456,13 +479,13 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 }
                 if (mode == 0)
                     continue;
-                const vf w = select((vf)(0.0f), (vf)(wt), ok);
+                const vf w = vsel((vf)(0.0f), (vf)(wt), ok);
                 om += w;
                 const vf ub = xw + b + uofs - kbb, ua = xw + a + uofs - kaa;
                 for (int t = 0; t < DC_SLOTS; ++t) {
                     if (t >= ns)
                         break;
-                    const vf sb = clamp(ub - (float)t, 0.0f, 1.0f), sa = clamp(ua - (float)t, 0.0f, 1.0f);
+                    const vf sb = vclamp(ub - (float)t, 0.0f, 1.0f), sa = vclamp(ua - (float)t, 0.0f, 1.0f);
 #if DC_RAY
                     const vf Bb = 0.5f * sb * sb, Ba = 0.5f * sa * sa;
                     wb[t] += w * (sb - Bb);
@@ -482,47 +505,42 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
             /* hi parts: om (P(kb0) - P(ka0)); the rest: om (lo(kb0) - lo(ka0)) + the slots */
             h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
             h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
-            h2 += om * (VLOAD(p + 2 * pitch, xw0 + kb0) - VLOAD(p + 2 * pitch, xw0 + ka0));
-            h3 += om * (VLOAD(p + 3 * pitch, xw0 + kb0) - VLOAD(p + 3 * pitch, xw0 + ka0));
-            q0 += om * (VLOAD(p + 4 * pitch, xw0 + kb0) - VLOAD(p + 4 * pitch, xw0 + ka0));
-            q1 += om * (VLOAD(p + 5 * pitch, xw0 + kb0) - VLOAD(p + 5 * pitch, xw0 + ka0));
-            q2 += om * (VLOAD(p + 6 * pitch, xw0 + kb0) - VLOAD(p + 6 * pitch, xw0 + ka0));
-            q3 += om * (VLOAD(p + 7 * pitch, xw0 + kb0) - VLOAD(p + 7 * pitch, xw0 + ka0));
+            h2 += om * (VLOAD(p + (size_t)2 * pitch, xw0 + kb0) - VLOAD(p + (size_t)2 * pitch, xw0 + ka0));
+            h3 += om * (VLOAD(p + (size_t)3 * pitch, xw0 + kb0) - VLOAD(p + (size_t)3 * pitch, xw0 + ka0));
+            q0 += om * (VLOAD(p + (size_t)4 * pitch, xw0 + kb0) - VLOAD(p + (size_t)4 * pitch, xw0 + ka0));
+            q1 += om * (VLOAD(p + (size_t)5 * pitch, xw0 + kb0) - VLOAD(p + (size_t)5 * pitch, xw0 + ka0));
+            q2 += om * (VLOAD(p + (size_t)6 * pitch, xw0 + kb0) - VLOAD(p + (size_t)6 * pitch, xw0 + ka0));
+            q3 += om * (VLOAD(p + (size_t)7 * pitch, xw0 + kb0) - VLOAD(p + (size_t)7 * pitch, xw0 + ka0));
             for (int t = 0; t < DC_SLOTS; ++t) {
                 if (t < nb) {
                     const ptrdiff_t o = (ptrdiff_t)xw0 + kb0 + t;
-                    q0 += wb[t] * VLOAD(p + 8 * pitch, o);
-                    q1 += wb[t] * VLOAD(p + 9 * pitch, o);
-                    q2 += wb[t] * VLOAD(p + 10 * pitch, o);
-                    q3 += wb[t] * VLOAD(p + 11 * pitch, o);
+                    q0 += wb[t] * VLOAD(p + (size_t)8 * pitch, o);
+                    q1 += wb[t] * VLOAD(p + (size_t)9 * pitch, o);
+                    q2 += wb[t] * VLOAD(p + (size_t)10 * pitch, o);
+                    q3 += wb[t] * VLOAD(p + (size_t)11 * pitch, o);
                 }
                 if (t < na) {
                     const ptrdiff_t o = (ptrdiff_t)xw0 + ka0 + t;
-                    q0 -= wa[t] * VLOAD(p + 8 * pitch, o);
-                    q1 -= wa[t] * VLOAD(p + 9 * pitch, o);
-                    q2 -= wa[t] * VLOAD(p + 10 * pitch, o);
-                    q3 -= wa[t] * VLOAD(p + 11 * pitch, o);
+                    q0 -= wa[t] * VLOAD(p + (size_t)8 * pitch, o);
+                    q1 -= wa[t] * VLOAD(p + (size_t)9 * pitch, o);
+                    q2 -= wa[t] * VLOAD(p + (size_t)10 * pitch, o);
+                    q3 -= wa[t] * VLOAD(p + (size_t)11 * pitch, o);
                 }
             }
         }
     }
-    const vf inv = select((vf)(0.0f), 1.0f / area, area > 0.0f);
+    const vf inv = vsel((vf)(0.0f), 1.0f / area, area > 0.0f);
     const vf o0 = (h0 + q0) * inv, o1 = (h1 + q1) * inv, o2 = (h2 + q2) * inv, o3 = (h3 + q3) * inv;
 #if DC_LANES == 16
-    float vals[4][16];
-    vstore16(o0, 0, vals[0]);
-    vstore16(o1, 0, vals[1]);
-    vstore16(o2, 0, vals[2]);
-    vstore16(o3, 0, vals[3]);
-    int idm[16];
-    vstore16(ident, 0, idm);
-    for (int i = 0; i < 16; ++i) {
-        const int x = xw0 + i;
-        if (x < rx0 || x >= rx0 + rw)
-            continue;
-        const float4 v = idm[i] ? img[(size_t)yw * ww + x] : (float4)(vals[0][i], vals[1][i], vals[2][i], vals[3][i]);
-        dst[(size_t)j * rw + (x - rx0)] = v;
-    }
+    /* lane by lane, by swizzle (no vstore16: see the header) */
+#define DC_LANE(i, s)                                                                                   \
+    if (xw0 + (i) >= rx0 && xw0 + (i) < rx0 + rw)                                                       \
+        dst[(size_t)j * rw + (xw0 + (i) - rx0)] = ident.s ? img[(size_t)yw * ww + xw0 + (i)]            \
+                                                           : (float4)(o0.s, o1.s, o2.s, o3.s);
+    DC_LANE(0, s0) DC_LANE(1, s1) DC_LANE(2, s2) DC_LANE(3, s3) DC_LANE(4, s4) DC_LANE(5, s5) DC_LANE(6, s6)
+    DC_LANE(7, s7) DC_LANE(8, s8) DC_LANE(9, s9) DC_LANE(10, sa) DC_LANE(11, sb) DC_LANE(12, sc) DC_LANE(13, sd)
+    DC_LANE(14, se) DC_LANE(15, sf)
+#undef DC_LANE
 #else
     if (xw0 >= rx0)
         dst[(size_t)j * rw + (xw0 - rx0)] = ident ? img[(size_t)yw * ww + xw0] : (float4)(o0, o1, o2, o3);

@@ -29,6 +29,7 @@ TOP = Path(__file__).resolve().parents[1]
     ("bench_fit.py", ["--fit-time-only", "--size", "48"], (0,)),
     ("bench_colour.py", ["--size", "64", "--repeat", "1"], (0,)),
     ("bench_lens.py", ["--scenes", "layered", "--repeat", "1"], (0,)),
+    ("calibrate_field_kernel.py", ["--samples", "8", "--size", "64", "--repeat", "1"], (0,)),
 ])
 def test_benchmark_script_runs_to_its_report(tmp_path, script, args, ok):
     require_opencl()

@@ -179,3 +179,11 @@ def test_vignetting_alone_rays_share_their_taps_and_match_numpy(opencl_backend):
     # float32 positions: a sample on the vignetting disk's rim may fall either side
     assert np.abs(got - ref).max() < 2e-3
     assert float(np.mean(np.abs(got - ref))) < 2e-5
+
+
+def test_a_squeeze_the_vignetting_disk_can_miss_is_refused_with_the_values():
+    cam = dc.ThinLens(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=3e-5, vignetting=1.6)
+    sc = dc.Scene([dc.Layer(np.ones((20, 24, 4)), depth=4.0)], camera=cam)
+    with pytest.raises(ValueError, match=r"vignetting 1.6 with the aperture's squeeze 0.5.*1 \+ squeeze = 1.5"):
+        dc.render(sc, aperture=Disk(squeeze=0.5), backend="numpy")
+    assert np.isfinite(dc.render(sc, aperture=Disk(squeeze=0.7), backend="numpy")).all()

@@ -297,10 +297,11 @@ class OpenCLBackend(Backend):
             img = self.mem.copy(img)
         y0, y1, x0, x1 = region
         lanes = 16 if self.rt.is_cpu else 1
-        opts = (f"-DDC_LANES={lanes}",) + (("-DDC_RAY=1",) if spec.ray else ())
+        opts = (("-DDC_LANES=16",) if lanes == 16 else ()) + (("-DDC_RAY=1",) if spec.ray else ())
         pad = spec.pad((wh, ww))
         pre = self.mem.new((wh, 3 * (ww + 2 * pad), 4), np.float32)   # 12 planes of ww + 2 pad floats
-        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, pad, options=opts[1:])
+        aux = ("-DDC_RAY=1",) if spec.ray else ()  # the prefix and tile kernels do not read DC_LANES
+        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, pad, options=aux)
         out = self.mem.new((y1 - y0, x1 - x0, 4), np.float32)
         first = spec.fx0 + x0
         sx0 = first - first % lanes
@@ -308,7 +309,7 @@ class OpenCLBackend(Backend):
         nd = self.mem.to_device(np.ascontiguousarray(need, dtype=np.uint8)) if need is not None else pre
         ntx, nty = -(-ww // 16), -(-wh // 16)
         tiles = self.mem.new((nty, ntx), np.uint8)
-        K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=opts[1:])
+        K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=aux)
         K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0,
                          spec.fx0, spec.fy0, sx0, *spec.args(), nd.data, int(need is not None), tiles.data,
                          options=opts)

@@ -46,7 +46,7 @@ from ..errors import DeviceMemoryError
 from ..geometry import Box  # (y0, y1, x0, x1), half-open, frame coordinates
 from ..options import RAY_MODELS, check_model_options, default_samples, resolve_engine
 from .engine import choose as choose_engine, source_of
-from .field import tiling as field_tiling
+from .field import PixelKernel, tiling as field_tiling
 from ..scene import Scene, as_scene
 from . import memory
 from .classify import (AUTO_TILE, COOMBS, CONVOLVE, EMPTY, MCB, NAMES, RPB, channel_footprints_for, classify_pixels,
@@ -378,8 +378,8 @@ def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
             continue
         if op.tiling is not None:
             op.engine, op.why = "spatial", ("the lens field varies the kernel over the frame ("
-                                            + ("its own at every pixel)" if op.tiling.levels is None and not
-                                               hasattr(op.tiling, "xs") else "tiles of constant kernel)"))
+                                            + ("its own at every pixel)" if isinstance(op.tiling, PixelKernel)
+                                               else "tiles of constant kernel)"))
             continue
         if front >= 0 and (pair or op.layer == front):
             op.engine, op.why = "spatial", "the rays take this layer's convolution (the ray shortcut)"
@@ -444,6 +444,8 @@ def plan(scene, *, model="coombs", aperture="disk", boundary="zero", backend="au
     H, W = sc.shape
     frame = (0, H, 0, W)
     field = sc.camera.field(sc.shape) if sc.camera is not None else None
+    if field is not None and field.vignetting:
+        refuse_empty_apertures(ap, field.vignetting)
     cocs = sc.cocs
     fields = [None if field is None else field.for_layer(l) for l in sc.layers]
     if model == "convolve":
@@ -543,10 +545,21 @@ def _envelope(field, ap, c, box, frame):
     return env
 
 
+def refuse_empty_apertures(ap, v):
+    """A squeeze ``s < 1`` leaves the aperture ``s`` high and the vignetting disk ``R = 1``
+    wide: past ``v = 1 + s`` the disk can miss the aperture altogether above and below the
+    frame's centre, and those pixels would see no light.  Refused with the values."""
+    s = float(getattr(ap, "squeeze", 1.0))
+    if s < 1.0 and v >= 1.0 + s:
+        raise ValueError(f"vignetting {v!r} with the aperture's squeeze {s!r}: past vignetting 1 + squeeze "
+                         f"= {1.0 + s:g} the vignetting disk misses the squeezed aperture at some pixels, which "
+                         "would then see no light; use vignetting below that or a squeeze of at least 1")
+
+
 def _identity_everywhere(t) -> bool:
     if isinstance(t, ChannelTilings):
         return all(_identity_everywhere(c) for c in t)
-    if t.levels is None and not hasattr(t, "xs"):  # a per-pixel kernel
+    if isinstance(t, PixelKernel):
         return t.identity
     keys = range(t.levels.size) if t.levels is not None else [(i, j) for i in range(t.xs.size)
                                                                 for j in range(t.ys.size)]
