@@ -273,8 +273,9 @@ class PreviewKernel:
     ``coc`` is the signed radius there (the representative one plus the tilt ramp), ``shift``
     the vignetting disk's centre in units of the aperture's support (:meth:`LensField.shift`),
     ``passed`` the share of the aperture the vignetting lets through (1 without), and
-    ``footprint`` the normalised kernel the convolutions use there
-    (:func:`defocus_cl.lens.vignette_footprint` of :meth:`Aperture.footprint`)."""
+    ``footprint`` the normalised kernel the convolutions use there (a disk's: the exact
+    intersection with the vignetting disk, :mod:`defocus_cl.lens_kernel`; other apertures':
+    :func:`defocus_cl.lens.vignette_footprint` of :meth:`Aperture.footprint`)."""
 
     x: float
     y: float
@@ -303,7 +304,8 @@ def preview_kernels(scene, *, aperture="disk", coc=None):
     """The nine :class:`PreviewKernel` of :func:`preview_positions` for ``scene`` (its shape
     and camera) and ``aperture`` (a name or an :class:`Aperture`) at signed radius ``coc``
     (default :func:`representative_coc`)."""
-    from .aperture import get_aperture
+    from . import lens_kernel
+    from .aperture import Disk, Footprint, get_aperture
     from .lens import vignette_footprint
     from .scene import as_scene
     scene = as_scene(scene)
@@ -316,8 +318,15 @@ def preview_kernels(scene, *, aperture="disk", coc=None):
         fp = ap.footprint(c)
         passed = 1.0
         if shift != (0.0, 0.0) and fp.kind != "identity":
-            passed = float(vignette_footprint(fp, c, shift, ap.support, raw=True).sum())
-            fp = vignette_footprint(fp, c, shift, ap.support)
+            if type(ap) is Disk:  # the convolutions' kernel: the two regions' exact intersection
+                m = lens_kernel.reference_subrows(c, shift, ap.support, ap.squeeze, True)
+                w = lens_kernel.weights(c, shift, ap.support, ap.squeeze, m=m)
+                passed = float(w.sum() / lens_kernel.weights(c, shift, ap.support, ap.squeeze, m=m,
+                                                             vignetting=False).sum())
+                fp = Footprint(w / w.sum(), "spans", None, c, fp.aperture + "+vignetting")
+            else:
+                passed = float(vignette_footprint(fp, c, shift, ap.support, raw=True).sum())
+                fp = vignette_footprint(fp, c, shift, ap.support)
         out.append(PreviewKernel(X, Y, c, shift, passed, fp))
     return out
 

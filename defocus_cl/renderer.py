@@ -368,9 +368,11 @@ def _convolution_need(p, rshape):
 
 def _field_convolved(be, img, window, region, tiling, boundary, need=None):
     """``img`` (over ``window``, frame coordinates) convolved over ``region`` with the lens
-    field's varying kernel: each knot of ``tiling`` convolves the crop its tent reaches, and the
-    results blend with the tents' weights (docs/design.md §8); divided per knot by its beta
-    with ``boundary="epc"``.  Pixels whose own kernel is the identity take ``img`` as it is."""
+    field's varying kernel (docs/design.md §8): a :class:`PixelKernel` in one pass of the
+    backend's per-pixel kernel (only the pixels ``need`` marks, when given); else each knot of
+    ``tiling`` convolves the crop its tent reaches, and the results blend with the tents'
+    weights, divided per knot by its beta with ``boundary="epc"``.  Pixels whose own kernel is
+    the identity take ``img`` as it is."""
     wy0, wy1, wx0, wx1 = window
     oy0, oy1, ox0, ox1 = region
     if isinstance(tiling, PixelKernel):  # the kernel at every pixel: one pass
