@@ -5,7 +5,7 @@ Run:  python benchmarks/calibrate_field_kernel.py [--samples 1000] [--size 1024]
 
 * **Error**: the L1 distance between the rule's normalised kernel and the converged one
   (``lens_kernel.kernel_error``), over ``--samples`` random geometries drawn with a fixed seed:
-  radii log-uniform in [0.51, 60] of either sign, shifts |o| uniform in [0, 1.95] (a fifth in
+  radii log-uniform in [0.05, 60] of either sign (area kernels below 1/2 are the identity), shifts |o| uniform in [0, 1.95] (a fifth in
   [0, 1]) in a random direction, squeeze 1 (half the draws), 2 or 0.5, area and ray kernels
   alike.  The largest, the 99th percentile and the median per ``K``.
 * **Speed**: one layer of ``--size``^2 under vignetting 1 at c = 3, 10 and 30 px through the
@@ -35,14 +35,14 @@ from defocus_cl.planner.field import FIELD_TOLERANCE, PIXEL_K, PIXEL_M_MAX
 from bench_blur import median_time  # noqa: E402  (benchmarks/ is on the path: the script's folder)
 
 TOP = pathlib.Path(__file__).resolve().parents[1]
-KS = (24.0, 48.0, 96.0, 192.0)
+KS = (32.0, 48.0, 64.0, 96.0)
 
 
 def geometries(n, seed=0):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        r = float(np.exp(rng.uniform(np.log(0.51), np.log(60.0))))
+        r = float(np.exp(rng.uniform(np.log(0.05), np.log(60.0))))
         c = r if rng.random() < 0.5 else -r
         om = rng.uniform(0.0, 1.95) if rng.random() < 0.8 else rng.uniform(0.0, 1.0)
         th = rng.uniform(0.0, 2 * np.pi)

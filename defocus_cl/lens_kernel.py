@@ -79,11 +79,12 @@ class FieldDisk:
 
 
 def subrows(rr, K, m_max):
-    """Sub-rows per pixel row for the rule radius ``rr`` (arrays; :func:`segment_radius`,
-    :func:`pixel_radius`): the least power of two ``m`` with ``m^1.5 rr >= K`` (the rule's L1
-    error falls about as ``1 / (m^1.5 rr)``), at most ``m_max``, decided in float32 as the
-    device does."""
-    rmin = np.asarray(rr, _F)
+    """Sub-rows per interval for the rule radius ``rr`` (arrays; :func:`segment_radius`,
+    :func:`pixel_radius`): the least power of two ``m`` with ``m^1.5 max(rr, 1) >= K``, at most
+    ``m_max``, decided in float32 as the device does.  The sub-rows are clipped to the region's
+    own rows, so the rule's L1 error falls about as ``m^-1.5`` at every radius, largest near
+    ``r = 1`` and falling as ``r^-1/2`` beyond."""
+    rmin = np.maximum(np.asarray(rr, _F), _F(1.0))   # below a pixel the error no longer grows
     if rmin.ndim == 0:  # one radius: the same float32 steps, without the array machinery
         m, m15, K32 = 1, _F(1.0), _F(K)
         while m < m_max and m15 * rmin < K32:
@@ -186,24 +187,29 @@ def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=32.0, m_max=64, vi
     if (not ray and rx <= 0.5 and ry <= 0.5) or r == 0.0:
         out[half, half] = 1.0
         return out
-    k = (np.arange(m) + 0.5) / m
-    if ray:
-        js = np.arange(-half, half)
-        fy = np.tile(k, js.size)
-        ys = np.repeat(js, m) + fy
+    if vig:
+        ylo, yhi = max(-ry, cy2 - R2), min(ry, cy2 + R2)
     else:
-        ys = np.repeat(d, m) - 0.5 + np.tile(k, d.size)
+        ylo, yhi = -ry, ry
+    # the m midpoints of the region's part of each interval (ray: [j, j + 1]) or strip (box)
+    starts = np.arange(-half, half, dtype=np.float64) if ray else d - 0.5
+    sa = np.maximum(ylo, starts)
+    h = np.maximum(np.minimum(yhi, starts + 1.0) - sa, 0.0) / m
+    ys = (sa[:, None] + (np.arange(m) + 0.5)[None, :] * h[:, None]).ravel()
+    hs = np.repeat(h, m)
     a, b, ok = _chords(ys, rx, ry, vig, cx2, cy2, R2)
+    ok &= hs > 0
     a, b = a[ok, None], b[ok, None]
+    hk = hs[ok, None]
     if ray:
         w = _tent_cdf(b - d) - _tent_cdf(a - d)
-        j = np.repeat(js, m)[ok] + half
-        f = fy[ok, None]
-        np.add.at(out, j, (1.0 - f) * w / m)
-        np.add.at(out, j + 1, f * w / m)
+        j = np.repeat(np.arange(starts.size), m)[ok]   # interval j: rows j - half and j + 1 - half
+        f = (ys[ok] - np.repeat(starts, m)[ok])[:, None]
+        np.add.at(out, j, (1.0 - f) * hk * w)
+        np.add.at(out, j + 1, f * hk * w)
     else:
         w = np.clip(np.minimum(b, d + 0.5) - np.maximum(a, d - 0.5), 0.0, None)
-        np.add.at(out, np.repeat(np.arange(d.size), m)[ok], w / m)
+        np.add.at(out, np.repeat(np.arange(d.size), m)[ok], hk * w)
     return out
 
 
@@ -300,37 +306,43 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.nd
             ylo, yhi = np.maximum(ylo, g["cy2"] - g["R2"]), np.minimum(yhi, g["cy2"] + g["R2"])
         tot = np.zeros((Xs.size, 4))
         area = np.zeros(Xs.size)
-        fk = (np.arange(m) + 0.5) / m
         if spec.ray:
             rows = range(int(np.floor(ylo.min())), int(np.ceil(yhi.max())))
         else:
             rows = range(int(np.floor(ylo.min() + 0.5)), int(np.floor(yhi.max() + 0.5)) + 1)
         for d in rows:
-            for f in fk:
-                ys = d + f if spec.ray else d - 0.5 + f
+            lo = float(d) if spec.ray else d - 0.5          # the interval [lo, lo + 1] of rows (ray) or strip
+            sa = np.maximum(ylo, lo)
+            h = np.maximum(np.minimum(yhi, lo + 1.0) - sa, 0.0) / m
+            for k in range(m):
+                ys = sa + (k + 0.5) * h
                 a, b, ok = _chords(ys, g["rx"], g["ry"], spec.vignetting, g["cx2"], g["cy2"], g["R2"])
+                ok &= h > 0
                 if not ok.any():
                     continue
                 Xa, Xb = Xs + a, Xs + b
                 if spec.ray:
-                    for row, wt in ((Ys + d, 1.0 - f), (Ys + d + 1, f)):
+                    f = ys - lo
+                    for row, wt in ((Ys + d, h * (1.0 - f)), (Ys + d + 1, h * f)):
                         inr = ok & (row >= 0) & (row < wh)
                         rr = np.clip(row, 0, wh - 1)
-                        tot += np.where(inr[:, None], wt * (_cum_lin(Q, pad, rr, Xb, ww) - _cum_lin(Q, pad, rr, Xa, ww)), 0.0)
+                        tot += np.where(inr[:, None], wt[:, None] * (_cum_lin(Q, pad, rr, Xb, ww)
+                                                                     - _cum_lin(Q, pad, rr, Xa, ww)), 0.0)
                         if spec.epc:
                             area += np.where(inr, wt * (_cum_ones(ww, Xb) - _cum_ones(ww, Xa)), 0.0)
                     if not spec.epc:
-                        area += np.where(ok, b - a, 0.0)
+                        area += np.where(ok, h * (b - a), 0.0)
                 else:
                     row = Ys + d
                     inr = ok & (row >= 0) & (row < wh)
                     rr = np.clip(row, 0, wh - 1)
-                    tot += np.where(inr[:, None], _cum_box(P, img, rr, Xb, ww) - _cum_box(P, img, rr, Xa, ww), 0.0)
+                    tot += np.where(inr[:, None], h[:, None] * (_cum_box(P, img, rr, Xb, ww)
+                                                                - _cum_box(P, img, rr, Xa, ww)), 0.0)
                     if spec.epc:
                         xl, xr = -0.5 - Xs, ww - 0.5 - Xs
-                        area += np.where(inr, np.maximum(np.minimum(b, xr) - np.maximum(a, xl), 0.0), 0.0)
+                        area += np.where(inr, h * np.maximum(np.minimum(b, xr) - np.maximum(a, xl), 0.0), 0.0)
                     else:
-                        area += np.where(ok, b - a, 0.0)
+                        area += np.where(ok, h * (b - a), 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[sel] = np.where(area[:, None] > 0, tot / np.where(area > 0, area, 1.0)[:, None], 0.0)
     return out

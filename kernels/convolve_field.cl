@@ -13,11 +13,13 @@
  *   ray (DC_RAY 1, the rays' limit): int_region Ilin(x + u) du / area, Ilin the image's
  *       bilinear interpolant -- the convolution with the region smoothed by the tent.
  * Along x each chord of the region is integrated exactly from row prefix sums; along y the
- * integral is the midpoint rule on m sub-rows per pixel row:
- *   box: sub-row y_s = dy - 1/2 + (k + 1/2) / m of pixel row dy reads image row yw + dy;
- *   ray: sub-row y_s = j + (k + 1/2) / m reads rows yw + j and yw + j + 1 blended by its
- *        fraction (k + 1/2) / m.
- * m is the least power of two with m^1.5 rmin >= K (at most m_max), rmin the least over the
+ * integral is the midpoint rule on m sub-rows in each interval where the image is smooth in y,
+ * clipped to the region's own rows [ylo, yhi] (so that a region smaller than a pixel is never
+ * missed, and a cap is sampled where it is):
+ *   box: the strip [dy - 1/2, dy + 1/2] of pixel row dy, read from image row yw + dy;
+ *   ray: the interval [j, j + 1], its sub-rows reading rows yw + j and yw + j + 1 blended by
+ *        their fraction y - j.
+ * m is the least power of two with m^1.5 max(rmin, 1) >= K (at most m_max), rmin the least over the
  * pixel's segment (the DC_SEG frame pixels X0 .. X0 + DC_SEG - 1 of its row, X0 a multiple of
  * DC_SEG) of min(1, s) |c| (c is linear: the smaller |c| of the two ends, 0 where c changes sign
  * between them) and, with vignetting, of half the region's width along its shift, from below, at
@@ -189,9 +191,9 @@ __kernel void tile_content(__global const float4 *img, __global uchar *tiles, co
 /* the chord [*a, *b] of each lane's region at sub-row offset y; the lanes it misses are 0 in
  * the returned mask.  rx2 = rx^2, is = 1 / s (the ellipse's half-width is sqrt(rx^2 - (y / s)^2)),
  * R2s = (|c| R)^2 */
-inline vi dc_chord(float y, vf rx2, float is, int vig, vf cx2, vf cy2, vf R2s, vf *a, vf *b)
+inline vi dc_chord(vf y, vf rx2, float is, int vig, vf cx2, vf cy2, vf R2s, vf *a, vf *b)
 {
-    const float ys = y * is;
+    const vf ys = y * is;
     const vf q = rx2 - ys * ys;
     vi ok = q > 0.0f;
     const vf h = vsqrt(vfmax(q, 0.0f));
@@ -225,12 +227,11 @@ inline void dc_hrange(float ya, float yb, vf yc, vf q0, vf *hmin, vf *hmax)
 inline void dc_end(__global const float *p, size_t pitch, int xw0, vf u, vf xw, vi ok, vf w,
                    vf *h0, vf *h1, vf *h2, vf *h3, vf *r0, vf *r1, vf *r2, vf *r3, int lim)
 {
-    const vf rel = vfloor(u) - xw;  /* an integer per lane */
+    const vf rel = vfloor(u);  /* u: the end's offset from the lane's own column (an integer's floor) */
     const int k0 = (int)dc_hmin(vsel((vf)(3.0e38f), rel, ok));
     int D = (int)dc_hmax(vsel((vf)(-3.0e38f), rel, ok)) - k0;
     D = min(D, lim);  /* the planner's pad holds every reach: never cut */
     const ptrdiff_t base = (ptrdiff_t)xw0 + k0;
-    const vf kb = xw + (float)k0;
     *h0 = VLOAD(p, base);
     *h1 = VLOAD(p + pitch, base);
     *h2 = VLOAD(p + (size_t)2 * pitch, base);
@@ -240,7 +241,7 @@ inline void dc_end(__global const float *p, size_t pitch, int xw0, vf u, vf xw, 
     *r2 += w * VLOAD(p + (size_t)6 * pitch, base);
     *r3 += w * VLOAD(p + (size_t)7 * pitch, base);
     for (int t = 0; t <= D; ++t) {
-        const vf s = vclamp(u - (kb + (float)t), 0.0f, 1.0f);
+        const vf s = vclamp(u - (float)(k0 + t), 0.0f, 1.0f);
 #if DC_RAY
         const vf B = 0.5f * s * s;
         const vf wa = w * (s - B), wb = w * B;
@@ -265,9 +266,9 @@ inline void dc_chord_row(__global const float *p, size_t pitch, int xw0, vf xw, 
                          vf *hs0, vf *hs1, vf *hs2, vf *hs3, vf *rs0, vf *rs1, vf *rs2, vf *rs3, int lim)
 {
 #if DC_RAY
-    const vf ua = xw + a, ub = xw + b;
+    const vf ua = a, ub = b;  /* offsets from each lane's column: exact for a chord far from column 0 */
 #else
-    const vf ua = xw + a + 0.5f, ub = xw + b + 0.5f;
+    const vf ua = a + 0.5f, ub = b + 0.5f;
 #endif
     const vf w = vsel((vf)(0.0f), wt, ok);
     vf b0, b1, b2, b3, a0, a1, a2, a3;
@@ -288,6 +289,14 @@ inline vf dc_cum1(int ww, vf X)
     const vf t = X - e;
     return vsel(vsel(0.5f + e + (t - 0.5f * t * t), 0.5f + X, X <= e), 0.5f * (X + 1.0f) * (X + 1.0f), X < 0.0f);
 }
+
+/* dc_cum1 (xw + b) - dc_cum1 (xw + a), as b - a where both ends lie where the interpolant of ones
+ * is 1 (no rounding of the absolute columns) */
+inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
+{
+    const vi inner = (xw + a >= 0.0f) & (xw + b <= (float)(ww - 1));
+    return vsel(dc_cum1(ww, xw + b) - dc_cum1(ww, xw + a), b - a, inner);
+}
 #endif
 
 /* the slots a row's ends are read from (DC_SLOTS columns from k0; a row whose ends spread over
@@ -296,15 +305,22 @@ inline vf dc_cum1(int ww, vf X)
 #define DC_SLOTS 8
 #endif
 
-/* the sub-rows an image row reads: box, the m of its own pixel row dy (weight 1); ray, those of
- * the intervals dy - 1 (weight fy) and dy (weight 1 - fy) */
+/* the sub-rows an image row reads, per lane: the m midpoints of the part of the lane's region
+ * (its rows ylo .. yhi) inside each interval the row spans, their offset y and weight wt (the
+ * sub-row's height; 0 where the region misses the interval).  box: the pixel row's strip
+ * [dy - 1/2, dy + 1/2].  ray: the intervals [dy, dy + 1] (blend 1 - f) and [dy - 1, dy]
+ * (blend f), f = y - floor(y), since row dy's weight in the bilinear blend falls off linearly */
 #if DC_RAY
 #define DC_NSUB (2 * m)
-#define DC_SUB(n, y, wt) do { const int kk = (n) % m; const float f = ((float)kk + 0.5f) * inv_m; \
-        if ((n) < m) { y = (float)dy + f; wt = 1.0f - f; } else { y = (float)(dy - 1) + f; wt = f; } } while (0)
+#define DC_SUB(n, y, wt) do { const int kk = (n) % m; const float lo_ = (float)((n) < m ? dy : dy - 1);   \
+        const vf sa_ = vfmax(ylo, (vf)(lo_)), h_ = vfmax(vfmin(yhi, (vf)(lo_ + 1.0f)) - sa_, 0.0f) * inv_m; \
+        y = sa_ + ((float)kk + 0.5f) * h_;                                                                  \
+        wt = (n) < m ? h_ * (1.0f - (y - lo_)) : h_ * (y - lo_); } while (0)
 #else
 #define DC_NSUB m
-#define DC_SUB(n, y, wt) do { y = (float)dy - 0.5f + ((float)(n) + 0.5f) * inv_m; wt = 1.0f; } while (0)
+#define DC_SUB(n, y, wt) do { const vf sa_ = vfmax(ylo, (vf)((float)dy - 0.5f));                           \
+        wt = vfmax(vfmin(yhi, (vf)((float)dy + 0.5f)) - sa_, 0.0f) * inv_m;                                \
+        y = sa_ + ((float)(n) + 0.5f) * wt; } while (0)
 #endif
 
 __kernel void convolve_field(__global const float4 *img, __global const float *pre, __global float4 *dst,
@@ -358,6 +374,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
         rmin = fmin(rmin, fmax(0.5f * ((ea + ta) - ta * (fabs(oxa) + fabs(oyv))), 0.0f));
         rmin = fmin(rmin, fmax(0.5f * ((eb + tb) - tb * (fabs(oxb) + fabs(oyv))), 0.0f));
     }
+    rmin = fmax(rmin, 1.0f);  /* below a pixel the rule's error no longer grows */
     int m = 1;
     float m15 = 1.0f;  /* m^1.5 */
     while (m < m_max && m15 * rmin < K) {
@@ -457,31 +474,32 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 wa[t] = 0.0f;
             }
             vf om = 0.0f;  /* sum of the sub-rows' weights, per lane */
-            const vf kbb = xw + (float)kb0, kaa = xw + (float)ka0;
             for (int n = 0; n < DC_NSUB; ++n) {
-                float y, wt;
+                vf y, wt;
                 DC_SUB(n, y, wt);
                 vf a, b;
-                const vi ok = live & dc_chord(y, rx2, is, vig, cx2, cy2, R2s, &a, &b);
+                const vi ok = live & (wt > 0.0f) & dc_chord(y, rx2, is, vig, cx2, cy2, R2s, &a, &b);
                 if (!dc_any(ok))
                     continue;
                 if (!epc)
                     area += vsel((vf)(0.0f), wt * (b - a), ok);
                 else
 #if DC_RAY
-                    area += vsel((vf)(0.0f), wt * (dc_cum1(ww, xw + b) - dc_cum1(ww, xw + a)), ok);
+                    area += vsel((vf)(0.0f), wt * dc_cum1_span(ww, xw, a, b), ok);
 #else
-                    area += vsel((vf)(0.0f), vfmax(vfmin(b, xr) - vfmax(a, xl), 0.0f), ok);
+                    area += vsel((vf)(0.0f), wt * vfmax(vfmin(b, xr) - vfmax(a, xl), 0.0f), ok);
 #endif
                 if (mode == 2) {
-                    dc_chord_row(p, pitch, xw0, xw, a, b, ok, (vf)(wt), &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3, lim);
+                    dc_chord_row(p, pitch, xw0, xw, a, b, ok, wt, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3, lim);
                     continue;
                 }
                 if (mode == 0)
                     continue;
-                const vf w = vsel((vf)(0.0f), (vf)(wt), ok);
+                const vf w = vsel((vf)(0.0f), wt, ok);
                 om += w;
-                const vf ub = xw + b + uofs - kbb, ua = xw + a + uofs - kaa;
+                /* the ends from each slot's start, in offsets from the lane's own column (not
+                 * through the absolute column, whose float32 rounding a short chord would feel) */
+                const vf ub = b + (uofs - (float)kb0), ua = a + (uofs - (float)ka0);
                 for (int t = 0; t < DC_SLOTS; ++t) {
                     if (t >= ns)
                         break;

@@ -212,8 +212,11 @@ def test_passes_equal_one_pass_under_a_field(approx_case, backend):
 
 def test_the_plan_shows_the_tiles_and_their_bound(approx_case):
     fg, bg = approx_case
-    # a tilt alone: levels in c; vignetting: the disk's own kernel at every pixel
+    # a disk: its own kernel at every pixel, under a tilt and under vignetting; a polygon under a
+    # tilt alone: levels in c
     p = dc.plan(scene_of("tilt", fg, bg, 4e-5), model="coombs", backend="numpy")
+    assert "per-pixel disk kernel" in str(p)
+    p = dc.plan(scene_of("tilt", fg, bg, 4e-5), model="coombs", backend="numpy", aperture="polygon")
     assert "radii from" in str(p) and "kernel L1 error <=" in str(p)
     p = dc.plan(scene_of("vignetting", fg, bg, 4e-5), model="coombs", backend="numpy")
     text = str(p)

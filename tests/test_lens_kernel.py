@@ -110,7 +110,10 @@ def test_the_device_kernel_is_its_twin(case, opencl_profiled):
     ref = convolve_field(img, region, spec)
     got = be.download(be.convolve_field(be.upload(img), region, spec))
     assert got.shape == ref.shape
-    assert np.abs(got - ref).max() < 3e-6
+    # float32 positions: next to a tilted plane of focus a ray kernel's chords are hundredths of
+    # a pixel, whose two ends' rounding is a part in 1e5 of them (5.8e-6 measured at c = -0.02)
+    assert np.abs(got - ref).max() < 1e-5
+    assert float(np.mean(np.abs(got - ref))) < 3e-7
 
 
 def test_the_device_kernel_keeps_hdr_darks_next_to_highlights(opencl_profiled):

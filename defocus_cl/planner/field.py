@@ -1,6 +1,6 @@
 """The convolution models under a lens field (docs/design.md §8): a kernel that varies over the
-frame.  A disk under vignetting (squeezed or not, tilted or not) takes its own kernel at every
-pixel (:class:`PixelKernel`, :mod:`defocus_cl.lens_kernel`); every other case is approximated by
+frame.  A disk under a tilt or vignetting (squeezed or not) takes its own kernel at every pixel
+(:class:`PixelKernel`, :mod:`defocus_cl.lens_kernel`); every other aperture's is approximated by
 tiles of constant kernel blended across their edges (:class:`Tiling`).
 
 Knots sit on a grid over the whole frame, the first and last on its edge pixels, ``T`` pixels
@@ -45,15 +45,16 @@ MIN_LEVEL_STEP = 1e-3
 
 #: the sub-row rule's ``K`` and its cap on sub-rows per row for a :class:`PixelKernel`: the least
 #: ``K`` of the calibration (benchmarks/calibrate_field_kernel.py, results in
-#: benchmarks/results/field_kernel.md) whose largest L1 error over random geometries (radii 0.51
+#: benchmarks/results/field_kernel.md) whose largest L1 error over random geometries (radii 0.05
 #: to 60, shifts up to 1.95, squeeze 0.5 to 2, both kernels) stays within the tolerance
-PIXEL_K = 96.0
+PIXEL_K = 64.0
 PIXEL_M_MAX = 128
 
 
 def _per_pixel(field, ap) -> bool:
-    """Whether a layer's kernel is the per-pixel disk kernel: a disk (any squeeze) under vignetting."""
-    return field.vignetting > 0.0 and type(ap) is Disk
+    """Whether a layer's kernel is the per-pixel disk kernel: a disk (any squeeze) under a tilt
+    or vignetting."""
+    return (field.vignetting > 0.0 or field.tilted) and type(ap) is Disk
 
 
 def kernel_at(field: LensField, ap: Aperture, model: str, c: float, X: float, Y: float) -> Footprint:
@@ -102,8 +103,8 @@ class PixelKernel:
         """The device kernel's terms over ``window`` (frame coordinates ``(y0, y1, x0, x1)``)."""
         ramp0, gx, gy, o0x, o0y, kv = window_terms(self.field, (0, 0))
         return lens_kernel.FieldDisk(self.coc + ramp0, gx, gy, o0x, o0y, kv, float(self.ap.support),
-                                     float(self.ap.squeeze), True, self.K, self.m_max, self.model == "auto",
-                                     boundary == "epc", int(window[2]), int(window[0]))
+                                     float(self.ap.squeeze), self.field.vignetting > 0.0, self.K, self.m_max,
+                                     self.model == "auto", boundary == "epc", int(window[2]), int(window[0]))
 
 
 def _pixel_kernel(field, ap, model, c, box, tolerance):
@@ -131,7 +132,8 @@ def _pixel_kernel(field, ap, model, c, box, tolerance):
         if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
             probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
         m *= 2
-    bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX)
+    vig = field.vignetting > 0.0
+    bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX, vignetting=vig)
                 for cc, o in probes if abs(cc) > 0.0)
     return PixelKernel(field, ap, model, c, K, bound)
 
