@@ -114,8 +114,9 @@ def report(rows, be, repeat, wall):
         base = lum[(s, m)] if n == "image (colour)" else plain[(s, m)]
         ratio = t / base
         lines.append(f"| {s} | {n} | {m} | {t * 1e3:.1f} | {ratio:.2f} | {'yes' if ratio <= TARGET else 'no'} |")
-    lines += ["", "What the times are made of is in docs/design.md §8 (the knots of vignetting and the levels "
-              "of a tilt, printed by `defocus-cl plan`).", ""]
+    lines += ["", "What the times are made of is in docs/design.md §8 (a disk's per-pixel kernel under a tilt "
+              "or vignetting, its speed against its error in field_kernel.md; other apertures' knots and "
+              "levels, printed by `defocus-cl plan`).", ""]
     return "\n".join(lines)
 
 

@@ -142,6 +142,33 @@ def test_squeezed_vignetted_rays_match_brute_force(backend):
         assert np.abs(out[Y, X] - want).max() < 1.5e-3, (X, Y, out[Y, X], want)
 
 
+def test_colour_aperture_rays_match_brute_force_under_the_field(backend):
+    """A colour aperture (red disk wider than green, green than blue) under a tilt and vignetting:
+    each channel's rays against a brute-force integration of that channel's own weights."""
+    rng = np.random.default_rng(11)
+    H, W = 24, 32
+    fg, bg = two_layers(rng, H, W)
+    sc = scene_of("both", fg, bg, 6e-5)
+    n = 65
+    yy, xx = np.mgrid[:n, :n] - (n - 1) / 2
+    rr = np.hypot(xx, yy)
+    img = np.stack([rr <= 32.0, rr <= 26.0, rr <= 20.0], axis=-1).astype(np.float64)
+    ap = dc.ImageAperture(img, channels="rgb", radius=32.5)
+    edges = (np.arange(n + 1) - n / 2) / 32.5    # the image's pixel edges in aperture units
+
+    def weights(sx, sy):
+        px = np.clip(np.searchsorted(edges, sx, side="right") - 1, 0, n - 1)
+        py = np.clip(np.searchsorted(edges, sy, side="right") - 1, 0, n - 1)
+        inside = (sx >= edges[0]) & (sx < edges[-1]) & (sy >= edges[0]) & (sy < edges[-1])
+        return img[py, px] * inside[..., None]
+    out = dc.render(sc, model="rpb", aperture=ap, backend=backend, samples=20000)
+    for X, Y in ((0, 0), (W - 1, 0), (0, H - 1), (W - 1, H - 1), (W // 2, H // 2)):
+        want = brute_force_pixel([fg, bg], sc.cocs, sc.camera, X, Y, support=ap.support, n=801,
+                                 inside=lambda x, y: np.ones(x.shape, bool), channel_weights=weights)
+        # measured: <= 3.6e-4 on both backends
+        assert np.abs(out[Y, X] - want).max() < 1.5e-3, (X, Y, out[Y, X], want)
+
+
 def test_field_gather_without_a_field_is_the_plain_gather(backend):
     rng = np.random.default_rng(1)
     fg, bg = two_layers(rng, 20, 24)

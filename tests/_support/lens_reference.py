@@ -30,10 +30,12 @@ def _tap(img, x, y, boundary="zero"):
             + fy * ((1 - fx) * px(x0, y0 + 1) + fx * px(x0 + 1, y0 + 1)))
 
 
-def brute_force_pixel(layers, cocs, camera, X, Y, *, inside, support=1.0, n=601):
+def brute_force_pixel(layers, cocs, camera, X, Y, *, inside, support=1.0, n=601, channel_weights=None):
     """The ray integral at frame pixel ``(X, Y)``: layers front to back (base radii ``cocs``), the
     camera's tilt and vignetting straight from their definitions, the aperture ``inside(sx, sy)``
-    (a bool of aperture points; support ``support``) on an ``n x n`` grid."""
+    (a bool of aperture points; support ``support``) on an ``n x n`` grid.  A colour aperture's
+    ``channel_weights(sx, sy)`` (``(..., 3)``, red, green, blue) weighs each channel's rays on its
+    own, normalised by its own sum, the alpha by the green's (docs/design.md §7)."""
     H, W = layers[0].shape[:2]
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     tx, ty = (math.radians(t) for t in camera.focus_tilt)
@@ -47,15 +49,22 @@ def brute_force_pixel(layers, cocs, camera, X, Y, *, inside, support=1.0, n=601)
         ux, uy = (X - cx) / math.hypot(X - cx, Y - cy), (Y - cy) / math.hypot(X - cx, Y - cy)
         ox, oy = camera.vignetting * rho * support * ux, camera.vignetting * rho * support * uy
         keep &= (sx - ox) ** 2 + (sy - oy) ** 2 <= support * support
+    wch = None if channel_weights is None else channel_weights(sx, sy)[keep]
     sx, sy = sx[keep], sy[keep]
     T = np.ones(sx.shape)
-    acc = np.zeros(4)
+    acc = np.zeros(4) if wch is None else np.zeros((sx.size, 4))
     for lay, c0 in zip(layers, cocs):
         c = c0 + ramp
         v = _tap(lay, X + c * sx, Y + c * sy)
-        acc += (T[:, None] * v).sum(axis=0)
+        if wch is None:
+            acc += (T[:, None] * v).sum(axis=0)
+        else:
+            acc += T[:, None] * v
         T = T * (1.0 - v[:, 3])
-    return acc / sx.size
+    if wch is None:
+        return acc / sx.size
+    w = wch[:, [0, 1, 2, 1]]   # the alpha by the green's weights
+    return (w * acc).sum(axis=0) / w.sum(axis=0)
 
 
 def _per_pixel(img, kern):
