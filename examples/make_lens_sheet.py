@@ -1,7 +1,7 @@
 """The README's lens contact sheet: the effects of docs/design.md §8 (and the anamorphic squeeze
 and colour apertures) on the RGB-D example, each made by one ``defocus-cl`` command.
 
-Run:  python examples/make_lens_sheet.py        (a few minutes: vignetting's knots cost)
+Run:  python examples/make_lens_sheet.py        (under a minute: 48 s on 2 cores of an AMD EPYC)
 
 Runs the commands of ``COMMANDS`` (the same ones README.md lists) into a temporary folder and
 lays the results out at half size, two by two, as ``examples/rgbd/lens_sheet.png``.
