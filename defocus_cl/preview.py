@@ -323,6 +323,8 @@ def preview_kernels(scene, *, aperture="disk", coc=None):
                 w = lens_kernel.weights(c, shift, ap.support, ap.squeeze, m=m)
                 passed = float(w.sum() / lens_kernel.weights(c, shift, ap.support, ap.squeeze, m=m,
                                                              vignetting=False).sum())
+                h, H = fp.half, w.shape[0] // 2   # the lens lies inside the disk: the disk's taps hold it
+                w = w[H - h:H + h + 1, H - h:H + h + 1] if H > h else w
                 fp = Footprint(w / w.sum(), "spans", None, c, fp.aperture + "+vignetting")
             else:
                 passed = float(vignette_footprint(fp, c, shift, ap.support, raw=True).sum())

@@ -150,6 +150,9 @@ class Aperture:
     #: ``"luminance"``: one kernel for every colour channel; ``"rgb"``: a colour aperture, whose
     #: red, green and blue each have their own (:attr:`channel_apertures`; docs/design.md §7)
     channels = "luminance"
+    #: the anamorphic squeeze (vertical over horizontal radius; ``Disk``, ``Polygon`` and
+    #: ``ImageAperture`` take ``squeeze=``): 1 for every other aperture
+    squeeze = 1.0
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)

@@ -549,7 +549,7 @@ def refuse_empty_apertures(ap, v):
     """A squeeze ``s < 1`` leaves the aperture ``s`` high and the vignetting disk ``R = 1``
     wide: past ``v = 1 + s`` the disk can miss the aperture altogether above and below the
     frame's centre, and those pixels would see no light.  Refused with the values."""
-    s = float(getattr(ap, "squeeze", 1.0))
+    s = float(ap.squeeze)
     if s < 1.0 and v >= 1.0 + s:
         raise ValueError(f"vignetting {v!r} with the aperture's squeeze {s!r}: past vignetting 1 + squeeze "
                          f"= {1.0 + s:g} the vignetting disk misses the squeezed aperture at some pixels, which "
