@@ -356,10 +356,10 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const vf r = vfabs(c);
     const vf rx = r, ry = squeeze * r;
 #if DC_RAY
-    const vi ident = r == 0.0f;
+    const vi ident = r == 0.0f, live = r != 0.0f;
 #else
-    const vi ident = (rx <= 0.5f) & (ry <= 0.5f);
-#endif
+    const vi ident = (rx <= 0.5f) & (ry <= 0.5f), live = (rx > 0.5f) | (ry > 0.5f);
+#endif  /* live spelt out: Oclgrind 21.10 evaluated a vector's ! as 0 */
     /* the segment's sub-rows */
     const int S0 = X0 - (X0 % DC_SEG + DC_SEG) % DC_SEG;
     const float ca = c0 + gx * (float)S0 + gy * Y, cb = c0 + gx * (float)(S0 + DC_SEG - 1) + gy * Y;
@@ -410,7 +410,6 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
             return;
         }
     }
-    const vi live = !ident;
     const float Ylo = dc_hmin(vsel((vf)(3.0e38f), ylo, live)), Yhi = dc_hmax(vsel((vf)(-3.0e38f), yhi, live));
     const size_t pitch = (size_t)ww + 2 * (size_t)pad;
     const int lim = pad;
