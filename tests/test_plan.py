@@ -247,19 +247,23 @@ def test_disk_reach_holds_every_tap_and_matches_brute_force(rng):
             assert np.array_equal(_bool_reach_disk(m, radius), brute), (shape, radius)
 
 
-@pytest.mark.parametrize("model,boundary,aperture", [("coombs", "zero", "disk"), ("coombs", "epc", "gaussian"),
-                                                      ("mcb", "epc", "disk"), ("auto", "zero", "disk"),
-                                                      ("rpb", "epc", "polygon:6")])
-def test_measured_device_peak_stays_under_the_plans_estimate(model, boundary, aperture, rng):
+@pytest.mark.parametrize("model,boundary,aperture,vignetting", [
+    ("coombs", "zero", "disk", 0.0), ("coombs", "epc", "gaussian", 0.0), ("mcb", "epc", "disk", 0.0),
+    ("auto", "zero", "disk", 0.0), ("rpb", "epc", "polygon:6", 0.0),
+    # the lens field's per-pixel disk kernel and its prefix planes
+    ("coombs", "epc", "disk", 1.0), ("mcb", "zero", "disk", 1.0), ("auto", "zero", "disk", 1.0)])
+def test_measured_device_peak_stays_under_the_plans_estimate(model, boundary, aperture, vignetting, rng):
     from conftest import require_opencl
     require_opencl()
     import gc
     be = dc.backends.opencl_backend.OpenCLBackend()
     h, w = 120, 150
     yy, xx = _grid(h, w)
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5,
+                      vignetting=vignetting) if vignetting else None
     sc = dc.Scene([_layer(rng, (((xx - 60) ** 2 + (yy - 50) ** 2) < 30 ** 2).astype(float), -3.0),
                    _layer(rng, ((xx > 80) & (yy > 30)).astype(float) * 0.6, 0.0),
-                   _layer(rng, np.ones((h, w)), 9.0)])
+                   _layer(rng, np.ones((h, w)), 9.0)], camera=cam)
     for budget in (None, 1_500_000):
         kw = dict(model=model, boundary=boundary, aperture=aperture, samples=16, max_device_bytes=budget)
         p = dc.plan(sc, backend=be, **kw)
