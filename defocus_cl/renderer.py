@@ -258,7 +258,9 @@ def _run_pass(be, sc, ap, plan, p):
     colour = ap.channel_apertures is not None
     # auto: the pixels whose convolution the rays do not overwrite (the per-pixel field kernel
     # computes only these)
-    conv_need = _convolution_need(p, rshape) if rays and plan.model == "auto" else None
+    ray_mask = p.ray_mask if rays else None   # unpacked once: the rays and the field kernel both read it
+    conv_need = (_convolution_need(p, rshape, ray_mask) if rays and plan.model == "auto" and plan.field is not None
+                 else None)
     for op in reversed(live):  # back to front
         fft = op.engine == "fft" and plan.model != "rpb"
         # a layer the FFT convolves goes to the device only as its result (and for the rays)
@@ -311,7 +313,7 @@ def _run_pass(be, sc, ap, plan, p):
         lens = None if plan.field is None else dict(field=window_terms(plan.field, (wx0, wy0)), support=ap.support,
                                                      ramps=[plan.ramps[k] for k in ks])
         tiles = p.rpb_tiles - np.array([rx0, ry0], dtype=np.int32)
-        mask = p.ray_mask
+        mask = ray_mask
         if keep == 2:
             mask = _estimators(mask, sc.layers[ks[0]].region(p.region)[..., 3])
         be.rpb([uploaded[k] for k in ks], cocs, s, w, out=acc, tiles=tiles, tile_size=AUTO_TILE,
@@ -351,9 +353,9 @@ def _colour_step(be, acc, sc, ap, plan, op, img, fft, pass_region):
             del beta
 
 
-def _convolution_need(p, rshape):
-    """Region-shaped bool: the pixels of pass ``p`` outside its ray tiles' ray pixels (what
-    ``auto``'s convolutions must get right: the rays overwrite the rest)."""
+def _convolution_need(p, rshape, mask):
+    """Region-shaped bool: the pixels of pass ``p`` outside its ray tiles' ray pixels (``mask``:
+    its ``ray_mask``), what ``auto``'s convolutions must get right: the rays overwrite the rest."""
     ry0, _, rx0, _ = p.region
     need = np.ones(rshape, bool)
     t = np.asarray(p.rpb_tiles, np.int64).reshape(-1, 2)
@@ -361,7 +363,6 @@ def _convolution_need(p, rshape):
     Y, X = (t[:, 1:2] - ry0 + oy.ravel()).ravel(), (t[:, 0:1] - rx0 + ox.ravel()).ravel()
     ok = (Y >= 0) & (Y < rshape[0]) & (X >= 0) & (X < rshape[1])
     Y, X = Y[ok], X[ok]
-    mask = p.ray_mask
     need[Y, X] = False if mask is None else ~mask[Y, X]
     return need
 
