@@ -496,7 +496,7 @@ def _one(scene, photo_a, region, model, ap_name, ap, mode, boundary, be, samples
     for name, why in at:
         notes.append(f"{name}: the optimum sits at a bound: {why}")
     ray_radii = None
-    squeeze = float(getattr(ap, "squeeze", 1.0))
+    squeeze = float(ap.squeeze)
     if model not in RAY_KERNEL_MODELS and isinstance(ap, Disk):
         # equal second moments, the two axes summed: (1 + s^2) r^2 / 4 + 2/12 against ... + 2/6
         bias, rule = (1.0 / 3.0, "1/3") if squeeze == 1.0 else (2.0 / 3.0 / (1.0 + squeeze * squeeze), None)

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-__all__ = ["FieldDisk", "M_REF", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
+__all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_M_MAX", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
 
 #: the most sub-rows per pixel row of the converged kernel the planner measures against: it takes
 #: the least power of two ``m >= 64`` with ``m^1.5 min(r, s r) >= 2048`` (:func:`reference_subrows`),
@@ -33,6 +33,12 @@ __all__ = ["FieldDisk", "M_REF", "subrows", "reference_subrows", "weights", "exa
 M_REF = 512
 
 _F = np.float32
+#: the sub-row rule's ``K`` and its cap on sub-rows per interval: the least ``K`` of the
+#: calibration (benchmarks/calibrate_field_kernel.py, results in benchmarks/results/field_kernel.md)
+#: whose largest L1 error over random geometries (radii 0.05 to 60, shifts up to 1.95, squeeze 0.5
+#: to 2, both kernels) stays within the planner's tolerance
+RULE_K = 64.0
+RULE_M_MAX = 128
 #: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
 #: ``X0`` a multiple of 16
 SEGMENT = 16
@@ -170,7 +176,7 @@ def _tent_cdf(t):
     return np.where(t < 0, 0.5 * (t + 1.0) ** 2, 1.0 - 0.5 * (1.0 - t) ** 2)
 
 
-def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=32.0, m_max=64, vignetting=True):
+def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=RULE_K, m_max=RULE_M_MAX, vignetting=True):
     """The kernel at one pixel as taps ``[dy + half, dx + half]``, not normalised (its sum is the
     region's area under the rule): signed radius ``c``, the field's ``shift`` ``(ox, oy)``
     (units of ``R``), the support ``R``; ``m`` sub-rows per row (default: :func:`subrows`)."""

@@ -180,11 +180,13 @@ def test_field_gather_without_a_field_is_the_plain_gather(backend):
     np.testing.assert_allclose(field, plain, atol=2e-6 if backend == "opencl" else 1e-12)
 
 
-def test_opencl_field_gather_matches_numpy(opencl_backend):
+@pytest.mark.parametrize("terms", [(0.3, 0.05, -0.04, -0.5, -0.4, 0.02),
+                                   # vignetting alone: the flat path, a work-item's 4 pixels sharing taps
+                                   (0.0, 0.0, 0.0, -0.6, -0.45, 0.025)], ids=["tilt and vignetting", "flat"])
+def test_opencl_field_gather_matches_numpy(opencl_backend, terms):
     rng = np.random.default_rng(2)
     fg, bg = two_layers(rng, 40, 48)
     s, w = Disk().ray_samples(2000)
-    terms = (0.3, 0.05, -0.04, -0.5, -0.4, 0.02)
     nb = dc.get_backend("numpy")
     ref = nb.rpb([fg, bg], [-3.0, 4.0], s, w, field=terms, tile_size=8)
     got = opencl_backend.download(opencl_backend.rpb([opencl_backend.upload(fg), opencl_backend.upload(bg)],

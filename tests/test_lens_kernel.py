@@ -6,7 +6,8 @@ docs/design.md §8).
 * the device kernel against the twin, in both launch profiles (16 pixels in vector lanes; one
   pixel per work-item), with a tilt through focus, squeeze, windows off the 16-pixel grid, the
   pixels ``auto`` needs and an image mostly zeros (the culled work-items), and HDR values;
-* the planner's stated bound at pixels it did not probe, and the vignetting-only rays.
+* the rule at pixels the planner did not probe; the squeeze vignetting can empty, refused
+  (the vignetting-only rays are in tests/test_lens.py's field gather test).
 """
 from __future__ import annotations
 
@@ -164,24 +165,6 @@ def test_the_rule_is_within_the_tolerance_at_pixels_the_planner_did_not_probe(mo
                     continue
                 err = kernel_error(cc, o, ap.support, s, model == "auto", t.K, t.m_max)
                 assert err <= FIELD_TOLERANCE, (s, c, X, Y, err)
-
-
-def test_vignetting_alone_rays_share_their_taps_and_match_numpy(opencl_backend):
-    """Without a tilt the field gather takes its flat path (a work-item's 4 pixels share each
-    sample's taps); it is the NumPy field gather."""
-    rng = np.random.default_rng(5)
-    fg, bg = rng.random((30, 44, 4)), rng.random((30, 44, 4))
-    fg[..., 3] = (rng.random((30, 44)) > 0.4).astype(float)
-    bg[..., 3] = 1.0
-    s, w = Disk().samples(500)
-    terms = (0.0, 0.0, 0.0, -0.6, -0.45, 0.025)
-    nb = dc.get_backend("numpy")
-    ref = nb.rpb([fg, bg], [-3.0, 4.0], s, w, field=terms, tile_size=8)
-    got = opencl_backend.download(opencl_backend.rpb([opencl_backend.upload(fg), opencl_backend.upload(bg)],
-                                                     [-3.0, 4.0], s, w, field=terms, tile_size=8))
-    # float32 positions: a sample on the vignetting disk's rim may fall either side
-    assert np.abs(got - ref).max() < 2e-3
-    assert float(np.mean(np.abs(got - ref))) < 2e-5
 
 
 def test_a_squeeze_the_vignetting_disk_can_miss_is_refused_with_the_values():

@@ -43,12 +43,9 @@ LEVEL_BLOCK = 64
 MIN_LEVEL_STEP = 1e-3
 
 
-#: the sub-row rule's ``K`` and its cap on sub-rows per row for a :class:`PixelKernel`: the least
-#: ``K`` of the calibration (benchmarks/calibrate_field_kernel.py, results in
-#: benchmarks/results/field_kernel.md) whose largest L1 error over random geometries (radii 0.05
-#: to 60, shifts up to 1.95, squeeze 0.5 to 2, both kernels) stays within the tolerance
-PIXEL_K = 64.0
-PIXEL_M_MAX = 128
+#: the sub-row rule of a :class:`PixelKernel` (calibrated: :data:`defocus_cl.lens_kernel.RULE_K`)
+PIXEL_K = lens_kernel.RULE_K
+PIXEL_M_MAX = lens_kernel.RULE_M_MAX
 
 
 def _per_pixel(field, ap) -> bool:
@@ -107,7 +104,7 @@ class PixelKernel:
                                      self.model == "auto", boundary == "epc", int(window[2]), int(window[0]))
 
 
-def _pixel_kernel(field, ap, model, c, box, tolerance):
+def _pixel_kernel(field, ap, model, c, box):
     """The per-pixel kernel of a layer of base ``c`` over ``box``, its rule's L1 error measured
     at probes: the box's corners and centre (their own ``c`` and shift), and each radius of the
     box's range where the rule steps to fewer sub-rows (``m^1.5 r = K``, where its error is
@@ -317,7 +314,7 @@ def tiling(field: LensField, ap: Aperture, model: str, c: float, box, tolerance=
     H, W = field.shape
     y0, y1, x0, x1 = box
     if _per_pixel(field, ap):
-        return _pixel_kernel(field, ap, model, c, box, tolerance)
+        return _pixel_kernel(field, ap, model, c, box)
     if field.tilted and not field.vignetting:
         return _levels(field, ap, model, c, box, tolerance)
     probes = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]
