@@ -71,23 +71,21 @@
 #if DC_LANES == 16
 /* 16 lanes.  No builtin takes or returns a 16-wide vector (where the compiler targets a core
  * without AVX-512 that changes the calling convention, and PyPI's PoCL 3.0 then returned the
- * upper half as garbage, tests/test_kernel_sources.py): these helpers apply the float4
- * builtins quarter by quarter, and are compiled with the kernel. */
+ * upper half as garbage, tests/test_kernel_sources.py): sqrt and floor go float4 by float4;
+ * min, max, abs and select are the vector ?: operator, no call at all (the quarter-wise
+ * builtins cost a fifth of the kernel's time on Intel's runtime, AVX-512). */
 typedef float16 vf;
 typedef int16 vi;
 #define DC_Q4(f, v) (vf)(f((v).s0123), f((v).s4567), f((v).s89ab), f((v).scdef))
-#define DC_Q4B(f, a, b) (vf)(f((a).s0123, (b).s0123), f((a).s4567, (b).s4567), f((a).s89ab, (b).s89ab), \
-                             f((a).scdef, (b).scdef))
 inline vf vsqrt(vf v) { return DC_Q4(sqrt, v); }
 inline vf vfloor(vf v) { return DC_Q4(floor, v); }
-inline vf vfabs(vf v) { return DC_Q4(fabs, v); }
-inline vf vfmin(vf a, vf b) { return DC_Q4B(fmin, a, b); }
-inline vf vfmax(vf a, vf b) { return DC_Q4B(fmax, a, b); }
+inline vf vfabs(vf v) { return v < 0.0f ? -v : v; }
+inline vf vfmin(vf a, vf b) { return b < a ? b : a; }
+inline vf vfmax(vf a, vf b) { return b > a ? b : a; }
 inline vf vclamp(vf x, float lo, float hi) { return vfmin(vfmax(x, (vf)(lo)), (vf)(hi)); }
 inline vf vsel(vf a, vf b, vi m)  /* m < 0 (true): b, else a */
 {
-    return (vf)(select(a.s0123, b.s0123, m.s0123), select(a.s4567, b.s4567, m.s4567),
-                select(a.s89ab, b.s89ab, m.s89ab), select(a.scdef, b.scdef, m.scdef));
+    return m < 0 ? b : a;
 }
 inline vf dc_load16(__global const float *q)
 {
