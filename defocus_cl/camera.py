@@ -23,11 +23,14 @@ import numpy as np
 
 from ._validate import finite_positive, finite_real
 
-__all__ = ["ThinLens", "FIELDS"]
+__all__ = ["ThinLens", "FIELDS", "LENS_FIELDS"]
 
 #: the parameters of a :class:`ThinLens`, as file headers name them (after a prefix:
 #: ``defocus_cl:focal_length`` ...; :meth:`ThinLens.to_attributes`)
 FIELDS = ("focal_length", "f_number", "focus_distance", "pixel_pitch")
+#: the lens's optional parameters in a header, written only where they differ from a plain lens:
+#: ``focus_tilt`` as its two angles ``(tx, ty)`` (degrees), and ``vignetting``
+LENS_FIELDS = ("focus_tilt_x", "focus_tilt_y", "vignetting")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,24 +198,42 @@ class ThinLens:
     # -- the camera in a file's header ------------------------------------
     def to_attributes(self, prefix) -> dict:
         """The header attributes that describe this camera: ``{prefix + field: value}`` for
-        each of :data:`FIELDS` (files use ``defocus_cl.io.ATTR_PREFIX``).
+        each of :data:`FIELDS` (files use ``defocus_cl.io.ATTR_PREFIX``), and for each of
+        :data:`LENS_FIELDS` where the lens has a tilt or vignetting.
 
         >>> cam = ThinLens(focal_length=0.05, f_number=2, focus_distance=2.0, pixel_pitch=5e-6)
         >>> ThinLens.from_attributes(cam.to_attributes("lens:"), "lens:") == cam
         True
+        >>> sorted(cam.with_lens(vignetting=1.0).to_attributes("")) == sorted(FIELDS + ("vignetting",))
+        True
         """
-        return {prefix + f: float(getattr(self, f)) for f in FIELDS}
+        out = {prefix + f: float(getattr(self, f)) for f in FIELDS}
+        if self.tilted:
+            out[prefix + "focus_tilt_x"], out[prefix + "focus_tilt_y"] = (float(t) for t in self.focus_tilt)
+        if self.vignetting:
+            out[prefix + "vignetting"] = float(self.vignetting)
+        return out
 
     @classmethod
     def from_attributes(cls, attributes, prefix):
         """The camera that :meth:`to_attributes` wrote into ``attributes`` (a header's dict),
-        or None when it holds none of the four.  Raises ``ValueError`` naming the missing
-        attributes of a partial camera, and ``ValueError``/``TypeError`` naming the attribute
-        for a value that is not a finite positive number."""
-        present = [f for f in FIELDS if prefix + f in attributes]
+        or None when it holds none of them.  Raises ``ValueError`` naming the missing
+        attributes of a partial camera (a tilt or vignetting without the four is one), and
+        ``ValueError``/``TypeError`` naming the attribute for a value that is not a finite
+        positive number (a finite one for :data:`LENS_FIELDS`) or a lens value out of range."""
+        present = [f for f in FIELDS + LENS_FIELDS if prefix + f in attributes]
         if not present:
             return None
         missing = [prefix + f for f in FIELDS if f not in present]
         if missing:
             raise ValueError(f"has a partial camera: missing {', '.join(missing)}")
-        return cls(**{f: finite_positive(prefix + f, attributes[prefix + f]) for f in FIELDS})
+        cam = cls(**{f: finite_positive(prefix + f, attributes[prefix + f]) for f in FIELDS})
+        lens = {k: finite_real(prefix + k, attributes[prefix + k]) for k in LENS_FIELDS if prefix + k in attributes}
+        if not lens:
+            return cam
+        tilt = (lens.get("focus_tilt_x", 0.0), lens.get("focus_tilt_y", 0.0))
+        try:
+            return cam.with_lens(focus_tilt=tilt, vignetting=lens.get("vignetting", 0.0))
+        except ValueError as exc:
+            named = ", ".join(f"{prefix}{k} = {v!r}" for k, v in lens.items())
+            raise ValueError(f"has a lens out of range ({named}): {exc}") from None

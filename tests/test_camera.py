@@ -179,3 +179,24 @@ def test_camera_attributes_round_trip_and_their_errors(cam):
         dc.ThinLens.from_attributes({**attrs, "defocus_cl:f_number": -2.0}, "defocus_cl:")
     with pytest.raises(TypeError, match=r"defocus_cl:f_number must be a real number, got 'x'"):
         dc.ThinLens.from_attributes({**attrs, "defocus_cl:f_number": "x"}, "defocus_cl:")
+
+
+def test_a_tilt_and_vignetting_round_trip_through_the_attributes(cam):
+    """A lens's tilt and vignetting are in the header too (a render's output file, a layered
+    or deep file written from a scene): read back, the camera is the same lens."""
+    P = "defocus_cl:"
+    lens = cam.with_lens(focus_tilt=(-25.0, 4.5), vignetting=0.75)
+    attrs = lens.to_attributes(P)
+    assert {k: attrs[P + k] for k in dc.camera.LENS_FIELDS} == {"focus_tilt_x": -25.0, "focus_tilt_y": 4.5,
+                                                                "vignetting": 0.75}
+    assert dc.ThinLens.from_attributes(attrs, P) == lens
+    only_v = cam.with_lens(vignetting=1.0).to_attributes(P)
+    assert P + "focus_tilt_x" not in only_v and dc.ThinLens.from_attributes(only_v, P).vignetting == 1.0
+    with pytest.raises(ValueError, match=r"partial camera: missing defocus_cl:focal_length"):
+        dc.ThinLens.from_attributes({P + "vignetting": 1.0}, P)
+    with pytest.raises(ValueError, match=r"defocus_cl:focus_tilt_x = 95\.0.*strictly between -90 and 90"):
+        dc.ThinLens.from_attributes({**attrs, P + "focus_tilt_x": 95.0}, P)
+    with pytest.raises(ValueError, match=r"defocus_cl:vignetting = 2\.5.*vignetting must be >= 0 and < 2"):
+        dc.ThinLens.from_attributes({**attrs, P + "vignetting": 2.5}, P)
+    with pytest.raises(ValueError, match=r"defocus_cl:vignetting must be finite"):
+        dc.ThinLens.from_attributes({**attrs, P + "vignetting": float("nan")}, P)

@@ -366,3 +366,18 @@ def test_scene_size_and_the_camera_attributes_of_a_layered_exr(tmp_path):
     assert dc.ThinLens.from_attributes(dio.read_header(path), dio.ATTR_PREFIX) == cam
     assert dc.scenefile.scene_size(path) == (5, 7, 2)
     assert load_scene(path).camera == cam
+
+
+def test_a_layered_exr_keeps_the_lens_tilt_and_vignetting(tmp_path):
+    """A scene written from a tilted, vignetted camera loads with the same lens, and renders as
+    the scene it was written from."""
+    cam = dc.ThinLens(focal_length=0.05, f_number=2.8, focus_distance=3.0, pixel_pitch=1e-5,
+                      focus_tilt=(-10.0, 3.0), vignetting=0.5)
+    rng = np.random.default_rng(3)
+    img = rng.random((24, 20, 4)).astype(np.float32)
+    scene = dc.Scene([dc.Layer(img, depth=2.0, name="a"), dc.Layer(np.ones_like(img), depth=6.0, name="b")],
+                     camera=cam)
+    back = load_scene(save_layered_exr(tmp_path / "s.exr", scene)).scene
+    assert back.camera == cam
+    ref = dc.render(scene, model="coombs", backend="numpy")
+    np.testing.assert_allclose(dc.render(back, model="coombs", backend="numpy"), ref, atol=1e-6)
