@@ -18,6 +18,7 @@ pixel then errs by at most that share of the largest value the kernel covers.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -73,21 +74,32 @@ def kernel_at(field: LensField, ap: Aperture, model: str, c: float, X: float, Y:
 @dataclasses.dataclass(frozen=True)
 class PixelKernel:
     """A layer whose kernel is computed at every pixel (:mod:`defocus_cl.lens_kernel`): the
-    field, the aperture (a disk), the model, the layer's base ``c``, the sub-row rule's ``K``
-    and its measured ``bound`` on the kernel's L1 error against the converged kernel."""
+    field, the aperture (a disk), the model, the layer's base ``c``, the sub-row rule's ``K``,
+    and the ``probes`` ``(c, shift)`` where :attr:`bound` measures the kernel's L1 error
+    against the converged kernel (on first use: a render does not need it, its plan's text
+    does)."""
 
     field: LensField
     ap: Aperture
     model: str
     coc: float
     K: float
-    bound: float
+    probes: tuple = ()
     #: every pixel of the layer's work within its own pixel's kernel (nothing to convolve)
     identity: bool = False
     m_max: int = PIXEL_M_MAX
 
     constant = False
     levels = None
+
+    @functools.cached_property
+    def bound(self) -> float:
+        """The rule's largest L1 kernel error at the probes (0 for an identity layer)."""
+        if self.identity or not self.probes:
+            return 0.0
+        vig = self.field.vignetting > 0.0
+        return max(lens_kernel.kernel_error(cc, o, self.ap.support, float(self.ap.squeeze), self.model == "auto",
+                                            self.K, self.m_max, vignetting=vig) for cc, o in self.probes)
 
     def describe(self) -> str:
         return (f"lens field: per-pixel disk kernel, sub-rows m with m^1.5 r >= {self.K:g} (m <= {self.m_max}), "
@@ -120,7 +132,7 @@ def _pixel_kernel(field, ap, model, c, box):
     ray = model == "auto"
     s = float(ap.squeeze)
     if (rhi == 0.0) if ray else rhi * max(1.0, s) <= 0.5:
-        return PixelKernel(field, ap, model, c, PIXEL_K, 0.0, True)
+        return PixelKernel(field, ap, model, c, PIXEL_K, (), True)
     K = PIXEL_K
     probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
     m = 1
@@ -129,10 +141,8 @@ def _pixel_kernel(field, ap, model, c, box):
         if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
             probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
         m *= 2
-    vig = field.vignetting > 0.0
-    bound = max(lens_kernel.kernel_error(cc, o, ap.support, s, ray, K, PIXEL_M_MAX, vignetting=vig)
-                for cc, o in probes if abs(cc) > 0.0)
-    return PixelKernel(field, ap, model, c, K, bound)
+    return PixelKernel(field, ap, model, c, K, tuple((float(cc), (float(o[0]), float(o[1])))
+                                                    for cc, o in probes if abs(cc) > 0.0))
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:
