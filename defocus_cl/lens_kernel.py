@@ -44,6 +44,11 @@ RULE_M_MAX = 128
 SEGMENT = 16
 
 
+#: floats per output row and per image row of the device's row table (``convolve_field.cl``'s
+#: DC_THEAD and DC_TENTRY with DC_SLOTS = 8)
+TABLE_HEAD, TABLE_ENTRY = 4, 6 + 2 * 8
+
+
 @dataclasses.dataclass(frozen=True)
 class FieldDisk:
     """The per-pixel kernel's terms: ``c = c0 + gx X + gy Y`` and shift ``(o0x + kv X, o0y + kv Y)``
@@ -77,6 +82,26 @@ class FieldDisk:
         Y = np.array([self.fy0] * 2 + [self.fy0 + wh - 1] * 2, np.float64)
         r = float(np.abs(self.c0 + self.gx * X + self.gy * Y).max())
         return int(math.ceil(r)) + 2 * SEGMENT + 8
+
+    @property
+    def row_shared(self) -> bool:
+        """Whether every pixel of a row has the same kernel (no vignetting, ``c`` constant along
+        rows: a tilt about the horizontal axis alone), so that the device computes each row's
+        kernel once."""
+        return not self.vignetting and self.gx == 0.0
+
+    def table_rows(self, shape) -> int:
+        """Image rows a row-shared kernel spans at most over a window of ``shape``: its
+        vertical radius ``squeeze |c|`` both sides, and a margin."""
+        wh, ww = shape
+        X = np.array([self.fx0, self.fx0 + ww - 1] * 2, np.float64)
+        Y = np.array([self.fy0] * 2 + [self.fy0 + wh - 1] * 2, np.float64)
+        r = float(np.abs(self.c0 + self.gx * X + self.gy * Y).max()) * max(1.0, float(self.squeeze))
+        return 2 * int(math.ceil(r)) + 4
+
+    def table_floats(self, shape) -> int:
+        """Floats per output row of the row table over a window of ``shape``."""
+        return TABLE_HEAD + self.table_rows(shape) * TABLE_ENTRY
 
     def args(self):
         """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""

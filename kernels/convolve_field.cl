@@ -54,6 +54,16 @@
  * pixels is needed (0) writes zeros there and stops; tiles: tile_content's flags of the window's
  * 16 x 16 tiles: a work-item with no flagged tile within its largest reach (+ 2 px) writes
  * zeros (what its sums would give) and stops.
+ * Row table (table_mode, runtime).  Without vignetting and with c constant along rows (gx = 0: a
+ * tilt about the horizontal axis alone), every pixel of an output row has the same kernel, so
+ * its terms need computing once per row, not per work-item: table_mode 1, launched with one
+ * work-item per output row, runs the same code for lane geometry that is the same in every lane
+ * and writes lane 0's terms (per image row dy: mode, kb0, ka0, nb, na, om and the slot weights;
+ * per output row: d0, d1, the area, and a flag); table_mode 2 reads them and does only the
+ * loads.  The flag is 0 (the lanes' own path) where a row would be read sub-row by sub-row
+ * (mode 2) or the rows outgrow trows; with epc the table serves only work-items whose chords
+ * stay off the window's sides (its area is the full chords').  The result is the same
+ * arithmetic as the lanes' own path.  table_mode 0: table is not read.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
@@ -105,6 +115,7 @@ inline float dc_hmax(vf v)
     return fmax(fmax(b.x, b.y), fmax(b.z, b.w));
 }
 inline int dc_any(vi m) { return any(m.s0123) | any(m.s4567) | any(m.s89ab) | any(m.scdef); }
+inline float dc_lane0(vf v) { return v.s0; }
 #elif DC_LANES == 1
 typedef float vf;
 typedef int vi;
@@ -120,6 +131,7 @@ typedef int vi;
 inline float dc_hmin(vf v) { return v; }
 inline float dc_hmax(vf v) { return v; }
 inline int dc_any(vi m) { return m != 0; }
+inline float dc_lane0(vf v) { return v; }
 #else
 #error "DC_LANES must be 16 or 1"
 #endif
@@ -321,13 +333,53 @@ inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
         y = sa_ + ((float)(n) + 0.5f) * wt; } while (0)
 #endif
 
+/* a mode-1 row's reads (p: the row's planes, plane 0 at column 0): hi parts om (P(kb0) - P(ka0)),
+ * the rest om (lo(kb0) - lo(ka0)) plus the slots' weights wb (nb slots from kb0) and wa (na from
+ * ka0), added to h* and q* */
+inline void dc_row_loads(__global const float *p, size_t pitch, int xw0, int kb0, int ka0, int nb, int na, vf om,
+                         const vf *wb, const vf *wa, vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1, vf *q2,
+                         vf *q3)
+{
+    *h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
+    *h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
+    *h2 += om * (VLOAD(p + (size_t)2 * pitch, xw0 + kb0) - VLOAD(p + (size_t)2 * pitch, xw0 + ka0));
+    *h3 += om * (VLOAD(p + (size_t)3 * pitch, xw0 + kb0) - VLOAD(p + (size_t)3 * pitch, xw0 + ka0));
+    *q0 += om * (VLOAD(p + (size_t)4 * pitch, xw0 + kb0) - VLOAD(p + (size_t)4 * pitch, xw0 + ka0));
+    *q1 += om * (VLOAD(p + (size_t)5 * pitch, xw0 + kb0) - VLOAD(p + (size_t)5 * pitch, xw0 + ka0));
+    *q2 += om * (VLOAD(p + (size_t)6 * pitch, xw0 + kb0) - VLOAD(p + (size_t)6 * pitch, xw0 + ka0));
+    *q3 += om * (VLOAD(p + (size_t)7 * pitch, xw0 + kb0) - VLOAD(p + (size_t)7 * pitch, xw0 + ka0));
+    for (int t = 0; t < DC_SLOTS; ++t) {
+        if (t < nb) {
+            const ptrdiff_t o = (ptrdiff_t)xw0 + kb0 + t;
+            *q0 += wb[t] * VLOAD(p + (size_t)8 * pitch, o);
+            *q1 += wb[t] * VLOAD(p + (size_t)9 * pitch, o);
+            *q2 += wb[t] * VLOAD(p + (size_t)10 * pitch, o);
+            *q3 += wb[t] * VLOAD(p + (size_t)11 * pitch, o);
+        }
+        if (t < na) {
+            const ptrdiff_t o = (ptrdiff_t)xw0 + ka0 + t;
+            *q0 -= wa[t] * VLOAD(p + (size_t)8 * pitch, o);
+            *q1 -= wa[t] * VLOAD(p + (size_t)9 * pitch, o);
+            *q2 -= wa[t] * VLOAD(p + (size_t)10 * pitch, o);
+            *q3 -= wa[t] * VLOAD(p + (size_t)11 * pitch, o);
+        }
+    }
+}
+
+/* a row table (table_mode 1 writes it, 2 reads it): per output row DC_THEAD floats (usable flag,
+ * d0, d1, area) and then per image row dy = d0 .. d1 DC_TENTRY floats (mode, kb0, ka0, nb, na,
+ * om, wb[DC_SLOTS], wa[DC_SLOTS]) */
+#define DC_THEAD 4
+#define DC_TENTRY (6 + 2 * DC_SLOTS)
+
 __kernel void convolve_field(__global const float4 *img, __global const float *pre, __global float4 *dst,
                              const int ww, const int wh, const int pad, const int rx0, const int ry0, const int rw,
                              const int rh, const int fx0, const int fy0, const int sx0, const float c0,
                              const float gx, const float gy, const float o0x, const float o0y, const float kv,
                              const float R, const float squeeze, const int vig, const float K, const int m_max,
                              const int epc, __global const uchar *need, const int has_need,
-                             __global const uchar *tiles)
+                             __global const uchar *tiles, __global float *table, const int table_mode,
+                             const int trows)
 {
     const int j = get_global_id(1);
     if (j >= rh)
@@ -337,7 +389,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     if (xw0 >= rx0 + rw)
         return;
     const int yw = ry0 + j;
-    if (has_need) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
+    const int writing = table_mode == 1;  /* this launch fills the row table (one work-item per row) */
+    if (has_need && !writing) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
         int any_need = 0;
         for (int i = max(xw0, rx0); i < min(xw0 + DC_LANES, rx0 + rw); ++i)
             any_need |= need[(size_t)j * rw + (i - rx0)];
@@ -388,7 +441,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
         ylo = vfmax(ylo, cy2 - R2);
         yhi = vfmin(yhi, cy2 + R2);
     }
-    {   /* nothing but zeros within the work-item's reach: zeros (exactly what the sums give) */
+    if (!writing) {   /* nothing but zeros within the work-item's reach: zeros (exactly what the sums give) */
         const float reach = dc_hmax(vfmax(rx, ry)) + 2.0f;
         const int ntx = (ww + 15) / 16, nty = (wh + 15) / 16;
         const int tx0 = max((int)floor(((float)xw0 - reach) / 16.0f), 0);
@@ -421,13 +474,44 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #endif
     vf h0 = 0.0f, h1 = 0.0f, h2 = 0.0f, h3 = 0.0f, q0 = 0.0f, q1 = 0.0f, q2 = 0.0f, q3 = 0.0f;
     vf area = 0.0f;
-    if (dc_any(live)) {
+    int tabled = 0;
+    __global float *T = table + (size_t)j * (DC_THEAD + (size_t)trows * DC_TENTRY);
+    if (table_mode == 2 && T[0] != 0.0f) {
+        /* every pixel of this row has the same kernel (the host's condition: no vignetting, c
+         * constant along rows), computed once by the writing launch: only the reads here.  With
+         * epc, only where no chord reaches the window's sides (the area is then the table's). */
+        const float reach = dc_hmax(rx) + 2.0f;
+        if (!epc || ((float)xw0 - reach >= 0.0f && (float)(xw0 + DC_LANES - 1) + reach <= (float)(ww - 1))) {
+            tabled = 1;
+            area = (vf)(T[3]);
+            const int d0 = (int)T[1], d1 = (int)T[2];
+            for (int dy = d0; dy <= d1; ++dy) {
+                __global const float *e = T + DC_THEAD + (size_t)(dy - d0) * DC_TENTRY;
+                if (e[0] != 1.0f)
+                    continue;  /* only mode-1 rows read the image (mode 2 leaves the flag 0) */
+                vf wb[DC_SLOTS], wa[DC_SLOTS];
+                for (int t = 0; t < DC_SLOTS; ++t) {
+                    wb[t] = (vf)(e[6 + t]);
+                    wa[t] = (vf)(e[6 + DC_SLOTS + t]);
+                }
+                dc_row_loads(pre + (size_t)(yw + dy) * 12 * pitch + pad, pitch, xw0, (int)e[1], (int)e[2], (int)e[3],
+                             (int)e[4], (vf)(e[5]), wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
+            }
+        }
+    }
+    int usable = 1;  /* writing: no mode-2 row, and the rows fit the table */
+    if (!tabled && dc_any(live)) {
 #if DC_RAY
         const int d0 = (int)floor(Ylo), d1 = (int)ceil(Yhi);
 #else
         const int d0 = (int)floor(Ylo + 0.5f), d1 = (int)floor(Yhi + 0.5f);
 #endif
-        for (int dy = d0; dy <= d1; ++dy) {
+        if (writing) {
+            T[1] = (float)d0;
+            T[2] = (float)d1;
+            usable = d1 - d0 + 1 <= trows;
+        }
+        for (int dy = d0; dy <= d1 && usable; ++dy) {
             const int row_y = yw + dy;
             const int in = row_y >= 0 && row_y < wh;
             const float ya = (float)dy - ext, yb = (float)dy + ext;
@@ -456,8 +540,12 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 mode = (kb1 - kb0 + 1 <= DC_SLOTS && ka1 - ka0 + 1 <= DC_SLOTS) ? 1 : 2;
 #endif
             } else if (epc && !in) {
+                if (writing)
+                    T[DC_THEAD + (size_t)(dy - d0) * DC_TENTRY] = 0.0f;
                 continue;  /* nothing of the window here: no area, no image */
             }
+            if (writing && mode == 2)
+                usable = 0;  /* a row read sub-row by sub-row: this output row takes the lanes' own path */
 #if DC_RAY
             const int nb = kb1 - kb0 + 2, na = ka1 - ka0 + 2;
 #else
@@ -478,7 +566,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 const vi ok = live & (wt > 0.0f) & dc_chord(y, rx2, is, vig, cx2, cy2, R2s, &a, &b);
                 if (!dc_any(ok))
                     continue;
-                if (!epc)
+                if (!epc || writing)
                     area += vsel((vf)(0.0f), wt * (b - a), ok);
                 else
 #if DC_RAY
@@ -486,7 +574,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #else
                     area += vsel((vf)(0.0f), wt * vfmax(vfmin(b, xr) - vfmax(a, xl), 0.0f), ok);
 #endif
-                if (mode == 2) {
+                if (mode == 2 && !writing) {
                     dc_chord_row(p, pitch, xw0, xw, a, b, ok, wt, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3, lim);
                     continue;
                 }
@@ -515,34 +603,29 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #endif
                 }
             }
+            if (writing) {  /* lane 0's terms: every lane's are the same */
+                __global float *e = T + DC_THEAD + (size_t)(dy - d0) * DC_TENTRY;
+                e[0] = (float)mode;
+                e[1] = (float)kb0;
+                e[2] = (float)ka0;
+                e[3] = (float)nb;
+                e[4] = (float)na;
+                e[5] = dc_lane0(om);
+                for (int t = 0; t < DC_SLOTS; ++t) {
+                    e[6 + t] = dc_lane0(wb[t]);
+                    e[6 + DC_SLOTS + t] = dc_lane0(wa[t]);
+                }
+                continue;
+            }
             if (mode != 1)
                 continue;
-            /* hi parts: om (P(kb0) - P(ka0)); the rest: om (lo(kb0) - lo(ka0)) + the slots */
-            h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
-            h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
-            h2 += om * (VLOAD(p + (size_t)2 * pitch, xw0 + kb0) - VLOAD(p + (size_t)2 * pitch, xw0 + ka0));
-            h3 += om * (VLOAD(p + (size_t)3 * pitch, xw0 + kb0) - VLOAD(p + (size_t)3 * pitch, xw0 + ka0));
-            q0 += om * (VLOAD(p + (size_t)4 * pitch, xw0 + kb0) - VLOAD(p + (size_t)4 * pitch, xw0 + ka0));
-            q1 += om * (VLOAD(p + (size_t)5 * pitch, xw0 + kb0) - VLOAD(p + (size_t)5 * pitch, xw0 + ka0));
-            q2 += om * (VLOAD(p + (size_t)6 * pitch, xw0 + kb0) - VLOAD(p + (size_t)6 * pitch, xw0 + ka0));
-            q3 += om * (VLOAD(p + (size_t)7 * pitch, xw0 + kb0) - VLOAD(p + (size_t)7 * pitch, xw0 + ka0));
-            for (int t = 0; t < DC_SLOTS; ++t) {
-                if (t < nb) {
-                    const ptrdiff_t o = (ptrdiff_t)xw0 + kb0 + t;
-                    q0 += wb[t] * VLOAD(p + (size_t)8 * pitch, o);
-                    q1 += wb[t] * VLOAD(p + (size_t)9 * pitch, o);
-                    q2 += wb[t] * VLOAD(p + (size_t)10 * pitch, o);
-                    q3 += wb[t] * VLOAD(p + (size_t)11 * pitch, o);
-                }
-                if (t < na) {
-                    const ptrdiff_t o = (ptrdiff_t)xw0 + ka0 + t;
-                    q0 -= wa[t] * VLOAD(p + (size_t)8 * pitch, o);
-                    q1 -= wa[t] * VLOAD(p + (size_t)9 * pitch, o);
-                    q2 -= wa[t] * VLOAD(p + (size_t)10 * pitch, o);
-                    q3 -= wa[t] * VLOAD(p + (size_t)11 * pitch, o);
-                }
-            }
+            dc_row_loads(p, pitch, xw0, kb0, ka0, nb, na, om, wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
         }
+    }
+    if (writing) {
+        T[0] = (float)(usable && dc_any(live));
+        T[3] = dc_lane0(area);
+        return;
     }
     const vf inv = vsel((vf)(0.0f), 1.0f / area, area > 0.0f);
     const vf o0 = (h0 + q0) * inv, o1 = (h1 + q1) * inv, o2 = (h2 + q2) * inv, o3 = (h3 + q3) * inv;

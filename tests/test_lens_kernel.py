@@ -99,11 +99,24 @@ def _device_cases():
     yield "ray", _spec(ray=True, c0=5.5), (0, 40, 0, 52)
     yield "ray epc, tilt", _spec(ray=True, epc=True, c0=-2.0, gx=0.09, gy=0.0), (2, 38, 1, 50)
     yield "off the grid", _spec(fx0=7, fy0=3, c0=9.0, gx=-0.05, gy=0.02), (4, 31, 9, 45)
+    # a tilt about the horizontal axis alone: every pixel of a row has the same kernel, which
+    # the device computes once per row (FieldDisk.row_shared); with epc the segments whose chords
+    # reach the window's sides take the lanes' own path
+    flat = dict(vignetting=False, gx=0.0)
+    yield "rows share: through focus", _spec(**flat, c0=-3.0, gy=0.21), (0, 40, 0, 52)
+    yield "rows share: epc, squeeze", _spec(**flat, c0=4.0, gy=0.05, epc=True, squeeze=2.0), (0, 40, 0, 52)
+    yield "rows share: ray", _spec(**flat, c0=-1.0, gy=0.1, ray=True, fx0=3, fy0=5), (2, 37, 4, 50)
+    yield "rows share: ray epc", _spec(**flat, c0=3.0, gy=-0.08, ray=True, epc=True), (0, 40, 0, 52)
+    yield "rows share: squeeze below 1", _spec(**flat, c0=6.0, gy=0.03, squeeze=0.5, fy0=11), (1, 39, 0, 52)
+    # radii past 25: a cap row's ends spread over more than the 8 slots (read sub-row by sub-row),
+    # so those rows' pixels take the lanes' own path
+    yield "rows share: wide", _spec(**flat, c0=28.0, gy=0.2), (0, 40, 0, 52)
 
 
 @pytest.mark.parametrize("case", list(_device_cases()), ids=lambda c: c[0])
 def test_the_device_kernel_is_its_twin(case, opencl_profiled):
-    _, spec, region = case
+    name, spec, region = case
+    assert spec.row_shared == name.startswith("rows share")
     rng = np.random.default_rng(7)
     img = rng.random((40, 52, 4))
     img[10:20, 30:44, 3] = 1.0

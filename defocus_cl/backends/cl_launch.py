@@ -164,7 +164,8 @@ CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
     ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "pad", "rx0", "ry0", "rw", "rh", "fx0",
                                                                  "fy0", "sx0"),
     *((n, F32) for n in ("c0", "gx", "gy", "o0x", "o0y", "kv", "R", "squeeze")), ("vig", I32), ("K", F32),
-    *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32), ("tiles", BUFFER)), local=(16, 8),
+    *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32), ("tiles", BUFFER), ("table", BUFFER),
+    ("table_mode", I32), ("trows", I32)), local=(16, 8),
     local_cpu=(1, 1))
 TILE_CONTENT = Launcher("convolve_field.cl", "tile_content", (
     ("img", BUFFER), ("tiles", BUFFER), *_pixels("ww", "wh", "ntx", "nty")), local=(8, 8), local_cpu=(1, 1))

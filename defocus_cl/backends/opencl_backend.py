@@ -310,9 +310,16 @@ class OpenCLBackend(Backend):
         ntx, nty = -(-ww // 16), -(-wh // 16)
         tiles = self.mem.new((nty, ntx), np.uint8)
         K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=aux)
-        K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0,
-                         spec.fx0, spec.fy0, sx0, *spec.args(), nd.data, int(need is not None), tiles.data,
-                         options=opts)
+        common = (img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0, spec.fx0, spec.fy0, sx0,
+                  *spec.args(), nd.data, int(need is not None), tiles.data)
+        if spec.row_shared:  # one kernel per row: a launch of one work-item per row fills its table first
+            trows = spec.table_rows((wh, ww))
+            table = self.mem.new(((y1 - y0) * spec.table_floats((wh, ww)),), np.float32)
+            K.CONVOLVE_FIELD(self.rt, (1, y1 - y0), *common, table.data, 1, trows, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 2, trows, options=opts)
+            del table
+        else:
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, pre.data, 0, 0, options=opts)
         del pre
         self.mem.note_peak()
         return out
