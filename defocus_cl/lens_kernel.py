@@ -44,9 +44,10 @@ RULE_M_MAX = 128
 SEGMENT = 16
 
 
-#: floats per output row and per image row of the device's row table (``convolve_field.cl``'s
-#: DC_THEAD and DC_TENTRY with DC_SLOTS = 8)
-TABLE_HEAD, TABLE_ENTRY = 4, 6 + 2 * 8
+#: the device's kernel table (``convolve_field.cl``'s DC_THEAD and DC_TENTRY, DC_SLOTS = 8): floats
+#: per key and per image row, ``a + b nv`` with ``nv`` the floats of one value (1 for a row key,
+#: the lanes for a column key)
+TABLE_HEAD, TABLE_ENTRY = (3, 1), (5, 17)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +91,13 @@ class FieldDisk:
         kernel once."""
         return not self.vignetting and self.gx == 0.0
 
+    @property
+    def column_shared(self) -> bool:
+        """Whether every pixel of a column has the same kernel (no vignetting, ``c`` constant
+        along columns: a tilt about the vertical axis alone), so that the device computes each
+        column's kernel once."""
+        return not self.vignetting and self.gy == 0.0 and self.gx != 0.0
+
     def table_rows(self, shape) -> int:
         """Image rows a row-shared kernel spans at most over a window of ``shape``: its
         vertical radius ``squeeze |c|`` both sides, and a margin."""
@@ -99,9 +107,9 @@ class FieldDisk:
         r = float(np.abs(self.c0 + self.gx * X + self.gy * Y).max()) * max(1.0, float(self.squeeze))
         return 2 * int(math.ceil(r)) + 4
 
-    def table_floats(self, shape) -> int:
-        """Floats per output row of the row table over a window of ``shape``."""
-        return TABLE_HEAD + self.table_rows(shape) * TABLE_ENTRY
+    def table_floats(self, shape, nv=1) -> int:
+        """Floats per key of the kernel table over a window of ``shape``, ``nv`` floats a value."""
+        return TABLE_HEAD[0] + TABLE_HEAD[1] * nv + self.table_rows(shape) * (TABLE_ENTRY[0] + TABLE_ENTRY[1] * nv)
 
     def args(self):
         """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""

@@ -54,16 +54,18 @@
  * pixels is needed (0) writes zeros there and stops; tiles: tile_content's flags of the window's
  * 16 x 16 tiles: a work-item with no flagged tile within its largest reach (+ 2 px) writes
  * zeros (what its sums would give) and stops.
- * Row table (table_mode, runtime).  Without vignetting and with c constant along rows (gx = 0: a
- * tilt about the horizontal axis alone), every pixel of an output row has the same kernel, so
- * its terms need computing once per row, not per work-item: table_mode 1, launched with one
- * work-item per output row, runs the same code for lane geometry that is the same in every lane
- * and writes lane 0's terms (per image row dy: mode, kb0, ka0, nb, na, om and the slot weights;
- * per output row: d0, d1, the area, and a flag); table_mode 2 reads them and does only the
+ * Kernel table (table_mode, runtime).  Without vignetting, and with c constant along rows (gx = 0:
+ * a tilt about the horizontal axis alone) or along columns (gy = 0), every pixel of an output row
+ * (column) has the same kernel, so its terms need computing once, not per work-item.  A first
+ * launch (table_mode 1: one work-item per output row; 3: one per work-item column, any one row)
+ * runs the same code and writes the terms (per image row dy: mode, kb0, ka0, nb, na, om and the
+ * slot weights; per key: d0, d1, the area, and a flag), lane 0's for a row key (every lane's are
+ * the same) and every lane's for a column key; the second (2, 4) reads them and does only the
  * loads.  The flag is 0 (the lanes' own path) where a row would be read sub-row by sub-row
- * (mode 2) or the rows outgrow trows; with epc the table serves only work-items whose chords
- * stay off the window's sides (its area is the full chords').  The result is the same
- * arithmetic as the lanes' own path.  table_mode 0: table is not read.
+ * (mode 2) or the rows outgrow trows.  With epc the table serves only work-items whose chords
+ * stay inside the window (its area is the full chords'; a row key also knows which rows are
+ * outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
+ * not read.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
@@ -366,11 +368,32 @@ inline void dc_row_loads(__global const float *p, size_t pitch, int xw0, int kb0
     }
 }
 
-/* a row table (table_mode 1 writes it, 2 reads it): per output row DC_THEAD floats (usable flag,
- * d0, d1, area) and then per image row dy = d0 .. d1 DC_TENTRY floats (mode, kb0, ka0, nb, na,
- * om, wb[DC_SLOTS], wa[DC_SLOTS]) */
-#define DC_THEAD 4
-#define DC_TENTRY (6 + 2 * DC_SLOTS)
+/* the kernel table (table_mode 1 and 3 write it, 2 and 4 read it), per key (an output row for
+ * modes 1, 2; a work-item's column of segments for 3, 4): DC_THEAD(nv) floats (usable flag, d0,
+ * d1, then the area as nv floats) and per image row dy = d0 .. d1 DC_TENTRY(nv) floats (mode,
+ * kb0, ka0, nb, na, then om, wb[DC_SLOTS], wa[DC_SLOTS] as nv floats each).  nv: the floats of a
+ * value, 1 where every lane's is the same (a row key), DC_LANES where lanes differ (a column key) */
+#define DC_THEAD(nv) (3 + (nv))
+#define DC_TENTRY(nv) (5 + (1 + 2 * DC_SLOTS) * (nv))
+inline vf dc_tget(__global const float *e, int v, int nv)
+{
+#if DC_LANES == 16
+    if (nv != 1)
+        return dc_load16(e + (size_t)v * 16);
+#endif
+    return (vf)(e[v]);
+}
+inline void dc_tput(__global float *e, int v, int nv, vf x)
+{
+#if DC_LANES == 16
+    if (nv != 1) {
+        __global float *q = e + (size_t)v * 16;
+        vstore4(x.s0123, 0, q); vstore4(x.s4567, 1, q); vstore4(x.s89ab, 2, q); vstore4(x.scdef, 3, q);
+        return;
+    }
+#endif
+    e[v] = dc_lane0(x);
+}
 
 __kernel void convolve_field(__global const float4 *img, __global const float *pre, __global float4 *dst,
                              const int ww, const int wh, const int pad, const int rx0, const int ry0, const int rw,
@@ -389,7 +412,12 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     if (xw0 >= rx0 + rw)
         return;
     const int yw = ry0 + j;
-    const int writing = table_mode == 1;  /* this launch fills the row table (one work-item per row) */
+    /* table_mode 1 (3): this launch fills the table, one work-item per output row (per column of
+     * segments, for any one row); 2 (4) reads it */
+    const int writing = table_mode == 1 || table_mode == 3, reading = table_mode == 2 || table_mode == 4;
+    const int by_col = table_mode >= 3, nv = by_col ? DC_LANES : 1;
+    if (writing && (by_col ? j : (int)get_global_id(0)) != 0)
+        return;  /* one writer per key (the launch's size is rounded up to the work-group's) */
     if (has_need && !writing) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
         int any_need = 0;
         for (int i = max(xw0, rx0); i < min(xw0 + DC_LANES, rx0 + rw); ++i)
@@ -475,27 +503,30 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     vf h0 = 0.0f, h1 = 0.0f, h2 = 0.0f, h3 = 0.0f, q0 = 0.0f, q1 = 0.0f, q2 = 0.0f, q3 = 0.0f;
     vf area = 0.0f;
     int tabled = 0;
-    __global float *T = table + (size_t)j * (DC_THEAD + (size_t)trows * DC_TENTRY);
-    if (table_mode == 2 && T[0] != 0.0f) {
-        /* every pixel of this row has the same kernel (the host's condition: no vignetting, c
-         * constant along rows), computed once by the writing launch: only the reads here.  With
-         * epc, only where no chord reaches the window's sides (the area is then the table's). */
-        const float reach = dc_hmax(rx) + 2.0f;
-        if (!epc || ((float)xw0 - reach >= 0.0f && (float)(xw0 + DC_LANES - 1) + reach <= (float)(ww - 1))) {
+    const size_t key = by_col ? get_global_id(0) : (size_t)j;
+    __global float *T = table + key * (DC_THEAD(nv) + (size_t)trows * DC_TENTRY(nv));
+    if (reading && T[0] != 0.0f) {
+        /* every pixel of this row (of this column) has the same kernel (the host's condition: no
+         * vignetting, c constant along rows (columns)), computed once by the writing launch: only
+         * the reads here.  With epc, only where no chord leaves the window (the area is then the
+         * table's, which counts every row of the full chords). */
+        const float reach = dc_hmax(rx) + 2.0f;  /* the chords' horizontal reach */
+        const int d0 = (int)T[1], d1 = (int)T[2];
+        if (!epc || ((float)xw0 - reach >= 0.0f && (float)(xw0 + DC_LANES - 1) + reach <= (float)(ww - 1) &&
+                     (!by_col || (yw + d0 >= 0 && yw + d1 < wh)))) {
             tabled = 1;
-            area = (vf)(T[3]);
-            const int d0 = (int)T[1], d1 = (int)T[2];
+            area = dc_tget(T + 3, 0, nv);
             for (int dy = d0; dy <= d1; ++dy) {
-                __global const float *e = T + DC_THEAD + (size_t)(dy - d0) * DC_TENTRY;
-                if (e[0] != 1.0f)
-                    continue;  /* only mode-1 rows read the image (mode 2 leaves the flag 0) */
+                __global const float *e = T + DC_THEAD(nv) + (size_t)(dy - d0) * DC_TENTRY(nv);
+                if (e[0] != 1.0f || yw + dy < 0 || yw + dy >= wh)
+                    continue;  /* only mode-1 rows of the window read the image (mode 2 leaves the flag 0) */
                 vf wb[DC_SLOTS], wa[DC_SLOTS];
                 for (int t = 0; t < DC_SLOTS; ++t) {
-                    wb[t] = (vf)(e[6 + t]);
-                    wa[t] = (vf)(e[6 + DC_SLOTS + t]);
+                    wb[t] = dc_tget(e + 5, 1 + t, nv);
+                    wa[t] = dc_tget(e + 5, 1 + DC_SLOTS + t, nv);
                 }
                 dc_row_loads(pre + (size_t)(yw + dy) * 12 * pitch + pad, pitch, xw0, (int)e[1], (int)e[2], (int)e[3],
-                             (int)e[4], (vf)(e[5]), wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
+                             (int)e[4], dc_tget(e + 5, 0, nv), wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
             }
         }
     }
@@ -513,9 +544,9 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
         }
         for (int dy = d0; dy <= d1 && usable; ++dy) {
             const int row_y = yw + dy;
-            const int in = row_y >= 0 && row_y < wh;
+            const int in = (row_y >= 0 && row_y < wh) || (writing && by_col);  /* a column key: any row */
             const float ya = (float)dy - ext, yb = (float)dy + ext;
-            __global const float *p = pre + (size_t)(in ? row_y : 0) * 12 * pitch + pad;
+            __global const float *p = pre + (size_t)(row_y >= 0 && row_y < wh ? row_y : 0) * 12 * pitch + pad;
             /* the ends' columns over the row's sub-rows, per lane, from the regions' extremes there */
             const vi here = live & (ylo < yb) & (yhi > ya);
             int kb0 = 0, kb1 = 0, ka0 = 0, ka1 = 0, mode = 0;  /* 0: area only, 1: slots, 2: sub-row by sub-row */
@@ -541,7 +572,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #endif
             } else if (epc && !in) {
                 if (writing)
-                    T[DC_THEAD + (size_t)(dy - d0) * DC_TENTRY] = 0.0f;
+                    T[DC_THEAD(nv) + (size_t)(dy - d0) * DC_TENTRY(nv)] = 0.0f;
                 continue;  /* nothing of the window here: no area, no image */
             }
             if (writing && mode == 2)
@@ -603,17 +634,17 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #endif
                 }
             }
-            if (writing) {  /* lane 0's terms: every lane's are the same */
-                __global float *e = T + DC_THEAD + (size_t)(dy - d0) * DC_TENTRY;
+            if (writing) {  /* a row key: lane 0's terms (every lane's are the same); a column key: each lane's */
+                __global float *e = T + DC_THEAD(nv) + (size_t)(dy - d0) * DC_TENTRY(nv);
                 e[0] = (float)mode;
                 e[1] = (float)kb0;
                 e[2] = (float)ka0;
                 e[3] = (float)nb;
                 e[4] = (float)na;
-                e[5] = dc_lane0(om);
+                dc_tput(e + 5, 0, nv, om);
                 for (int t = 0; t < DC_SLOTS; ++t) {
-                    e[6 + t] = dc_lane0(wb[t]);
-                    e[6 + DC_SLOTS + t] = dc_lane0(wa[t]);
+                    dc_tput(e + 5, 1 + t, nv, wb[t]);
+                    dc_tput(e + 5, 1 + DC_SLOTS + t, nv, wa[t]);
                 }
                 continue;
             }
@@ -624,7 +655,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     }
     if (writing) {
         T[0] = (float)(usable && dc_any(live));
-        T[3] = dc_lane0(area);
+        dc_tput(T + 3, 0, nv, area);
         return;
     }
     const vf inv = vsel((vf)(0.0f), 1.0f / area, area > 0.0f);

@@ -111,12 +111,21 @@ def _device_cases():
     # radii past 25: a cap row's ends spread over more than the 8 slots (read sub-row by sub-row),
     # so those rows' pixels take the lanes' own path
     yield "rows share: wide", _spec(**flat, c0=28.0, gy=0.2), (0, 40, 0, 52)
+    # a tilt about the vertical axis alone: every pixel of a column has the same kernel
+    # (FieldDisk.column_shared); with epc the pixels whose chords leave the window take their own
+    col = dict(vignetting=False, gy=0.0)
+    yield "columns share: through focus", _spec(**col, c0=-3.0, gx=0.17), (0, 40, 0, 52)
+    yield "columns share: epc, squeeze", _spec(**col, c0=2.0, gx=0.05, epc=True, squeeze=0.5, fx0=9), (0, 40, 0, 52)
+    yield "columns share: ray", _spec(**col, c0=-1.0, gx=0.1, ray=True, fx0=3, fy0=5), (2, 37, 4, 50)
+    yield "columns share: ray epc", _spec(**col, c0=3.0, gx=-0.08, ray=True, epc=True), (0, 40, 0, 52)
+    yield "columns share: wide", _spec(**col, c0=28.0, gx=0.2, squeeze=0.5), (0, 40, 0, 52)
 
 
 @pytest.mark.parametrize("case", list(_device_cases()), ids=lambda c: c[0])
 def test_the_device_kernel_is_its_twin(case, opencl_profiled):
     name, spec, region = case
     assert spec.row_shared == name.startswith("rows share")
+    assert spec.column_shared == name.startswith("columns share")
     rng = np.random.default_rng(7)
     img = rng.random((40, 52, 4))
     img[10:20, 30:44, 3] = 1.0

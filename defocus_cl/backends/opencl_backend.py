@@ -312,11 +312,16 @@ class OpenCLBackend(Backend):
         K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=aux)
         common = (img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0, spec.fx0, spec.fy0, sx0,
                   *spec.args(), nd.data, int(need is not None), tiles.data)
-        if spec.row_shared:  # one kernel per row: a launch of one work-item per row fills its table first
+        if spec.row_shared or spec.column_shared:
+            # one kernel per row (per column): a launch of one work-item per row (per work-item
+            # column) fills its table first, the second reads it
+            by_col = spec.column_shared
+            keys, nv = (n, lanes) if by_col else (y1 - y0, 1)
             trows = spec.table_rows((wh, ww))
-            table = self.mem.new(((y1 - y0) * spec.table_floats((wh, ww)),), np.float32)
-            K.CONVOLVE_FIELD(self.rt, (1, y1 - y0), *common, table.data, 1, trows, options=opts)
-            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 2, trows, options=opts)
+            table = self.mem.new((keys * spec.table_floats((wh, ww), nv),), np.float32)
+            K.CONVOLVE_FIELD(self.rt, (n, 1) if by_col else (1, y1 - y0), *common, table.data, 3 if by_col else 1,
+                             trows, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 4 if by_col else 2, trows, options=opts)
             del table
         else:
             K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, pre.data, 0, 0, options=opts)

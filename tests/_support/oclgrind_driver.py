@@ -150,6 +150,7 @@ def main(argv=None) -> int:
     cam = dc.ThinLens(focal_length=0.05, f_number=2.0, focus_distance=2.0, pixel_pitch=2e-5, focus_tilt=(3.0, 5.0),
                       vignetting=0.5)
     flat = cam.with_lens(focus_tilt=(6.0, 0.0), vignetting=0.0)
+    side = cam.with_lens(focus_tilt=(0.0, -6.0), vignetting=0.0)
     for (h, w) in [(1, 9), (7, 9)]:
         fg = rng.random((h, w, 4))
         fg[..., 3] = (rng.random((h, w)) < 0.5) * rng.random((h, w))
@@ -162,8 +163,9 @@ def main(argv=None) -> int:
                                                              ("auto", "zero"))]
         if h > 1:
             runs += [("lens field", cam, ap, m, "zero") for ap in ("disk", colour) for m in ("mcb", "rpb")]
-            # a tilt about the horizontal axis alone: convolve_field's row table
+            # a tilt about one axis alone: convolve_field's kernel table by rows, by columns
             runs += [("row tilt", flat, "disk", m, b) for m, b in (("mcb", "zero"), ("coombs", "epc"), ("auto", "zero"))]
+            runs += [("column tilt", side, "disk", m, b) for m, b in (("mcb", "epc"), ("auto", "zero"))]
         for cname, camera, ap, model, boundary in runs:
             lays = layers if camera is None else [dc.Layer(lay.rgba, depth=camera.depth_at_coc(lay.coc))
                                                   for lay in layers]  # a tilt needs depths
