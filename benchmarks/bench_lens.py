@@ -13,8 +13,9 @@ one backend, host arrays out:
   ``scene.with_camera(camera)`` (slicing for the camera) plus the render, since a tilted
   camera slices the photo in its own ``c``.
 
-Effects: a tilted plane of focus (``focus_tilt=(-25, 0)``: a miniature look), vignetting
-(``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and a colour aperture (against the same image as luminance).  Each time is the median of ``--repeat`` runs after one warm-up.  The
+Effects: a tilted plane of focus (``focus_tilt=(-25, 0)``: a miniature look, about the
+horizontal axis; ``(0, -25)``, about the vertical one; ``(-20, -20)``, about both, whose kernel
+varies along rows and columns alike), vignetting (``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and a colour aperture (against the same image as luminance).  Each time is the median of ``--repeat`` runs after one warm-up.  The
 ratios are the effect's time over the plain render's in the same run.
 
 Writes ``benchmarks/results/bench_lens.md`` (``--out``).
@@ -54,6 +55,8 @@ def cases(scene):
     cam = scene.camera
     out = [("plain", scene, "disk"),
            ("tilt (-25, 0)", scene.with_camera(cam.with_lens(focus_tilt=(-25.0, 0.0))), "disk"),
+           ("tilt (0, -25)", scene.with_camera(cam.with_lens(focus_tilt=(0.0, -25.0))), "disk"),
+           ("tilt (-20, -20)", scene.with_camera(cam.with_lens(focus_tilt=(-20.0, -20.0))), "disk"),
            ("vignetting 1", scene.with_camera(cam.with_lens(vignetting=1.0)), "disk"),
            ("squeeze 2", scene, dc.Disk(squeeze=2.0))]
     grey = dc.ImageAperture(colour_aperture_grey(), radius=32.0)
