@@ -195,3 +195,19 @@ def test_a_squeeze_the_vignetting_disk_can_miss_is_refused_with_the_values():
     with pytest.raises(ValueError, match=r"vignetting 1.6 with the aperture's squeeze 0.5.*1 \+ squeeze = 1.5"):
         dc.render(sc, aperture=Disk(squeeze=0.5), backend="numpy")
     assert np.isfinite(dc.render(sc, aperture=Disk(squeeze=0.7), backend="numpy")).all()
+
+
+def test_the_plan_says_where_a_row_or_a_column_shares_one_kernel():
+    """A tilt about one axis alone gives a row (a column) one kernel, which the device computes
+    once (FieldDisk.row_shared / column_shared); the plan says so, and not under vignetting."""
+    ap = Disk()
+    for field, words in ((LensField((300, 400), gx=0.0, gy=-0.003), "one kernel per row"),
+                         (LensField((300, 400), gx=0.004, gy=0.0), "one kernel per column"),
+                         (LensField((300, 400), gx=0.004, gy=-0.003), None),
+                         (LensField((300, 400), gx=0.0, gy=-0.003, vignetting=1.0), None)):
+        t = tiling(field, ap, "coombs", 6.0, (0, 300, 0, 400))
+        spec = t.spec((0, 300, 0, 400), "zero")
+        assert spec.row_shared == (words == "one kernel per row")
+        assert spec.column_shared == (words == "one kernel per column")
+        text = t.describe()
+        assert (words in text) if words else ("one kernel per" not in text), text

@@ -102,8 +102,11 @@ class PixelKernel:
                                             self.K, self.m_max, vignetting=vig) for cc, o in self.probes)
 
     def describe(self) -> str:
-        return (f"lens field: per-pixel disk kernel, sub-rows m with m^1.5 r >= {self.K:g} (m <= {self.m_max}), "
-                f"kernel L1 error <= {self.bound:.2g} at its probes")
+        spec = self.spec((0, 0, 0, 0), "zero")
+        shared = (", one kernel per row (computed once a row)" if spec.row_shared else
+                  ", one kernel per column (computed once a column)" if spec.column_shared else "")
+        return (f"lens field: per-pixel disk kernel{shared}, sub-rows m with m^1.5 r >= {self.K:g} "
+                f"(m <= {self.m_max}), kernel L1 error <= {self.bound:.2g} at its probes")
 
     def identity_mask(self, region):
         return None
