@@ -476,9 +476,11 @@ inline float4 tap1(__global const float4 *img, const int H, const int W, const i
  * n_layers factors on the ramp (1, or 0 for a layer whose radius holds the tilt already).
  * -DCOLOUR_WEIGHTS=1 (default 0): a colour aperture's weights, 4 floats per sample (w_r, w_g,
  * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule).
- * -DFIELD_FLAT=1 (default 0; not with COLOUR_WEIGHTS): no ramp (gx = gy = ramp0 = 0, or every
- * factor 0), so c_k = cocs[k] at every pixel: a work-item's 4 pixels share each sample's taps,
- * two contiguous float16 loads per row as in rpb_gather, with a passing weight per pixel. */
+ * -DFIELD_FLAT=1 (default 0; not with COLOUR_WEIGHTS): the ramp constant along rows (gx = 0, or
+ * every factor 0: no tilt, or a tilt about the horizontal axis alone), so c_k = cocs[k] +
+ * cocs[n_layers + k] (ramp0 + gy y) is the same for a work-item's 4 pixels (one row): they share
+ * each sample's taps, two contiguous float16 loads per row as in rpb_gather, with a passing
+ * weight per pixel. */
 #ifndef FIELD_FLAT
 #define FIELD_FLAT 0
 #endif
@@ -528,9 +530,11 @@ __kernel void rpb_gather_field(__global float4 *out,
         return;
     const size_t plane = (size_t)H * W;
 #if FIELD_FLAT && !COLOUR_WEIGHTS
-    {   /* no ramp: every layer's c is cocs[k], so the 4 pixels share each sample's taps (two
-         * contiguous float16 loads per row, as rpb_gather), each with its own passing set */
+    {   /* the ramp constant along the row: every layer's c is the same at the 4 pixels, which
+         * share each sample's taps (two contiguous float16 loads per row, as rpb_gather), each
+         * with its own passing set */
         const int x = xo + ox, y = yo + oy;
+        const float ramp = ramp0 + gy * (float)y;
         const float4 vx = R * (o0x + kv * ((float)x + (float4)(0.0f, 1.0f, 2.0f, 3.0f)));
         const float vy = R * (o0y + kv * (float)y);
         float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
@@ -545,7 +549,7 @@ __kernel void rpb_gather_field(__global float4 *out,
             if (any(w4 != (float4)(0.0f))) {
                 float4 T = w4;  /* the weight times the transmittance, per pixel */
                 for (int k = 0; k < n_layers; ++k) {
-                    const float c = cocs[k];
+                    const float c = cocs[k] + cocs[n_layers + k] * ramp;
                     const float offx = c * sp.x, offy = c * sp.y;
                     const float fx = floor(offx), fy = floor(offy);
                     const float16 v = tap4(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,

@@ -181,8 +181,13 @@ def test_field_gather_without_a_field_is_the_plain_gather(backend):
 
 
 @pytest.mark.parametrize("terms", [(0.3, 0.05, -0.04, -0.5, -0.4, 0.02),
-                                   # vignetting alone: the flat path, a work-item's 4 pixels sharing taps
-                                   (0.0, 0.0, 0.0, -0.6, -0.45, 0.025)], ids=["tilt and vignetting", "flat"])
+                                   # vignetting alone, and a tilt about the horizontal axis (with and
+                                   # without vignetting): the flat path, a work-item's 4 pixels (one
+                                   # row, one c) sharing taps
+                                   (0.0, 0.0, 0.0, -0.6, -0.45, 0.025),
+                                   (0.4, 0.0, -0.09, -0.6, -0.45, 0.025),
+                                   (-0.2, 0.0, 0.07, 0.0, 0.0, 0.0)],
+                         ids=["tilt and vignetting", "flat", "row tilt and vignetting", "row tilt"])
 def test_opencl_field_gather_matches_numpy(opencl_backend, terms):
     rng = np.random.default_rng(2)
     fg, bg = two_layers(rng, 40, 48)

@@ -439,8 +439,9 @@ class OpenCLBackend(Backend):
         w_d = self.mem.to_device(np.ascontiguousarray(weights[:, [0, 1, 2, 1]] if colour else weights, dtype=np.float32))
         c_d = self.mem.to_device(np.concatenate([np.asarray(cocs, np.float32), np.asarray(ramps, np.float32)]))
         in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
-        # no ramp at any layer: the 4 pixels of a work-item share their taps
-        flat = not colour and all(float(r) * float(t) == 0.0 for r in ramps for t in field[:3])
+        # the ramp constant along rows at every layer (no tilt, or one about the horizontal axis):
+        # the 4 pixels of a work-item (one row) share their taps
+        flat = not colour and all(float(r) * float(field[1]) == 0.0 for r in ramps)
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f") + (("-DCOLOUR_WEIGHTS=1",) if colour else ()) \
             + (("-DFIELD_FLAT=1",) if flat else ())
