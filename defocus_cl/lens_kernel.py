@@ -44,10 +44,11 @@ RULE_M_MAX = 128
 SEGMENT = 16
 
 
-#: the device's kernel table (``convolve_field.cl``'s DC_THEAD and DC_TENTRY, DC_SLOTS = 8): floats
-#: per key and per image row, ``a + b nv`` with ``nv`` the floats of one value (1 for a row key,
-#: the lanes for a column key)
-TABLE_HEAD, TABLE_ENTRY = (3, 1), (5, 17)
+#: the device's kernel table (``convolve_field.cl``'s DC_THEAD and DC_TENTRY): floats per key and
+#: per image row, ``a + b nv`` with ``nv`` the floats of one value (1 for a row key, the lanes for a
+#: column key); an entry holds ``1 + 2 DC_SLOTS`` values, DC_SLOTS 8 (area kernels) or 12 (ray)
+TABLE_HEAD = (3, 1)
+SLOTS = {False: 8, True: 12}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +110,8 @@ class FieldDisk:
 
     def table_floats(self, shape, nv=1) -> int:
         """Floats per key of the kernel table over a window of ``shape``, ``nv`` floats a value."""
-        return TABLE_HEAD[0] + TABLE_HEAD[1] * nv + self.table_rows(shape) * (TABLE_ENTRY[0] + TABLE_ENTRY[1] * nv)
+        entry = 5 + (1 + 2 * SLOTS[bool(self.ray)]) * nv
+        return TABLE_HEAD[0] + TABLE_HEAD[1] * nv + self.table_rows(shape) * entry
 
     def args(self):
         """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""

@@ -312,9 +312,15 @@ inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
 #endif
 
 /* the slots a row's ends are read from (DC_SLOTS columns from k0; a row whose ends spread over
- * more takes dc_chord_row per sub-row) */
+ * more takes dc_chord_row per sub-row, and keeps a kernel table's key off the table).  The ray
+ * kernel's rows span two intervals, so its ends spread further: with 12 slots a ray table serves
+ * radii to about 30 (8 slots stopped it near 10); an area table with 8, to about 50 */
 #ifndef DC_SLOTS
+#if DC_RAY
+#define DC_SLOTS 12
+#else
 #define DC_SLOTS 8
+#endif
 #endif
 
 /* the sub-rows an image row reads, per lane: the m midpoints of the part of the lane's region

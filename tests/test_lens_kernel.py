@@ -107,6 +107,8 @@ def _device_cases():
     yield "rows share: epc, squeeze", _spec(**flat, c0=4.0, gy=0.05, epc=True, squeeze=2.0), (0, 40, 0, 52)
     yield "rows share: ray", _spec(**flat, c0=-1.0, gy=0.1, ray=True, fx0=3, fy0=5), (2, 37, 4, 50)
     yield "rows share: ray epc", _spec(**flat, c0=3.0, gy=-0.08, ray=True, epc=True), (0, 40, 0, 52)
+    # radii 14 to 18: a ray row spans two intervals, its ends spread past 8 slots (it has 12)
+    yield "rows share: ray, larger radii", _spec(**flat, c0=14.0, gy=0.1, ray=True), (0, 40, 0, 52)
     yield "rows share: squeeze below 1", _spec(**flat, c0=6.0, gy=0.03, squeeze=0.5, fy0=11), (1, 39, 0, 52)
     # radii past 25: a cap row's ends spread over more than the 8 slots (read sub-row by sub-row),
     # so those rows' pixels take the lanes' own path
