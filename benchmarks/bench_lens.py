@@ -15,8 +15,9 @@ one backend, host arrays out:
 
 Effects: a tilted plane of focus (``focus_tilt=(-25, 0)``: a miniature look, about the
 horizontal axis; ``(0, -25)``, about the vertical one; ``(-20, -20)``, about both, whose kernel
-varies along rows and columns alike), vignetting (``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and a colour aperture (against the same image as luminance).  Each time is the median of ``--repeat`` runs after one warm-up.  The
-ratios are the effect's time over the plain render's in the same run.
+varies along rows and columns alike), vignetting (``v = 1``), anamorphic squeeze (``Disk(squeeze=2)``) and a colour aperture (against the same image as luminance).  Each time is the median of ``--repeat`` runs after one warm-up.  Each
+run is paired with a run of the plain render right before it, and the ratio is the median of
+the pairs' ratios (a 2-core shared machine's speed drifts between runs; a pair sees the same).
 
 Writes ``benchmarks/results/bench_lens.md`` (``--out``).
 """
@@ -34,7 +35,6 @@ import numpy as np
 import defocus_cl as dc
 from defocus_cl.bench.report import cpu_name
 
-from bench_blur import median_time  # noqa: E402  (benchmarks/ is on the path: the script's folder)
 
 TOP = pathlib.Path(__file__).resolve().parents[1]
 MODELS = ("coombs", "auto")
@@ -83,25 +83,42 @@ def layered_1024():
     return dc.Scene([dc.Layer(front, depth=1.2), dc.Layer(card, depth=2.0), dc.Layer(wall, depth=6.0)], camera=cam)
 
 
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def run(label, scene, backend, repeat, reslice):
+    """``(scene, effect, model, median time, median ratio)`` per case.  Each effect's run is
+    paired with a run of its baseline (the plain render; the luminance image for the colour
+    aperture) right before it, and the ratio is the median of the pairs' ratios: this machine's
+    speed drifts between runs, and a pair sees the same drift."""
+    def render_fn(sc, ap, model):
+        if reslice:
+            return lambda: dc.render(sc.with_camera(sc.camera), model=model, aperture=ap, backend=backend)
+        return lambda: dc.render(sc, model=model, aperture=ap, backend=backend)
+    cs = cases(scene)
+    base_of = {name: ("image (luminance)" if name == "image (colour)" else "plain") for name, _, _ in cs}
+    by_name = {name: (sc, ap) for name, sc, ap in cs}
     rows = []
-    for name, sc, ap in cases(scene):
+    for name, sc, ap in cs:
         for model in MODELS:
-            if reslice:
-                def go(sc=sc, ap=ap, model=model):
-                    dc.render(sc.with_camera(sc.camera), model=model, aperture=ap, backend=backend)
-            else:
-                def go(sc=sc, ap=ap, model=model):
-                    dc.render(sc, model=model, aperture=ap, backend=backend)
-            t = median_time(go, repeat)
-            rows.append((label, name, model, t))
-            print(f"  {label:8s} {name:18s} {model:7s} {t * 1e3:9.1f} ms", flush=True)
+            fn, base = render_fn(sc, ap, model), render_fn(*by_name[base_of[name]], model)
+            fn(), base()  # warm-up (kernel builds, tables, allocation)
+            ts, ratios = [], []
+            for _ in range(repeat):
+                tb = _timed(base)
+                t = _timed(fn)
+                ts.append(t)
+                ratios.append(t / tb)
+            t, ratio = float(np.median(ts)), float(np.median(ratios))
+            rows.append((label, name, model, t, ratio))
+            print(f"  {label:8s} {name:18s} {model:7s} {t * 1e3:9.1f} ms  {ratio:5.2f}x", flush=True)
     return rows
 
 
 def report(rows, be, repeat, wall):
-    plain = {(s, m): t for s, n, m, t in rows if n == "plain"}
-    lum = {(s, m): t for s, n, m, t in rows if n == "image (luminance)"}
     lines = ["# Lens effects: cost against the plain render", "",
              f"Measured {datetime.date.today().isoformat()} by `python benchmarks/bench_lens.py --repeat {repeat}` "
              f"({wall:.0f} s).", "",
@@ -109,13 +126,13 @@ def report(rows, be, repeat, wall):
              f"- backend: {be.describe()}",
              f"- numpy {np.__version__}, Python {platform.python_version()}",
              f"- load average before the run: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", "",
-             "Median of the runs after one warm-up; host arrays out.  *ratio*: over the plain render of "
-             "the same scene and model in this run (the colour aperture also over the same image aperture "
-             f"as luminance).  The issue's target is at most {TARGET:g}x.", "",
+             "Host arrays out; one warm-up per case.  *time*: the median of the case's runs.  *ratio*: each "
+             "run is paired with a run of the same scene and model plain (the colour aperture: with the same "
+             "image aperture as luminance) right before it, and the ratio is the median of the pairs' ratios "
+             "(the plain rows: plain against plain, the pairing's own spread).  The issue's target is at most "
+             f"{TARGET:g}x.", "",
              "| scene | effect | model | time (ms) | ratio | within 2x |", "|---|---|---|---:|---:|:-:|"]
-    for s, n, m, t in rows:
-        base = lum[(s, m)] if n == "image (colour)" else plain[(s, m)]
-        ratio = t / base
+    for s, n, m, t, ratio in rows:
         lines.append(f"| {s} | {n} | {m} | {t * 1e3:.1f} | {ratio:.2f} | {'yes' if ratio <= TARGET else 'no'} |")
     lines += ["", "What the times are made of is in docs/design.md §8 (a disk's per-pixel kernel under a tilt "
               "or vignetting, its speed against its error in field_kernel.md; other apertures' knots and "
