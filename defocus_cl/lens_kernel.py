@@ -100,8 +100,8 @@ class FieldDisk:
         return not self.vignetting and self.gy == 0.0 and self.gx != 0.0
 
     def table_rows(self, shape) -> int:
-        """Image rows a row-shared kernel spans at most over a window of ``shape``: its
-        vertical radius ``squeeze |c|`` both sides, and a margin."""
+        """Image rows a shared kernel (by rows or by columns) spans at most over a window of
+        ``shape``: its vertical radius ``squeeze |c|`` both sides, and a margin."""
         wh, ww = shape
         X = np.array([self.fx0, self.fx0 + ww - 1] * 2, np.float64)
         Y = np.array([self.fy0] * 2 + [self.fy0 + wh - 1] * 2, np.float64)
