@@ -467,6 +467,19 @@ inline float4 tap1(__global const float4 *img, const int H, const int W, const i
     return (1.0f - fy) * ((1.0f - fx) * a + fx * b) + fy * ((1.0f - fx) * c + fx * d);
 }
 
+/* Where the ray through aperture point sp crosses layer k under a lens field: its radius there
+ * is cocs[k] + cocs[n_layers + k] * ramp (the ramp at the pixel), and the crossing lies at the
+ * returned whole-pixel offset plus *frac (in [0, 1) per axis) from the pixel. */
+inline int2 field_crossing(SAMPLE_SPACE const float *cocs, const int n_layers, const int k, const float ramp,
+                           const float2 sp, float2 *frac)
+{
+    const float c = cocs[k] + cocs[n_layers + k] * ramp;
+    const float offx = c * sp.x, offy = c * sp.y;
+    const float fx = floor(offx), fy = floor(offy);
+    *frac = (float2)(offx - fx, offy - fy);
+    return (int2)((int)fx, (int)fy);
+}
+
 /* The ray gather under a lens field (docs/design.md §8): a tilted plane of focus gives every
  * layer the same ramp, c_k(x) = cocs[k] + ramp0 + gx x + gy y (layer-window coordinates), and
  * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
@@ -549,11 +562,9 @@ __kernel void rpb_gather_field(__global float4 *out,
             if (any(w4 != (float4)(0.0f))) {
                 float4 T = w4;  /* the weight times the transmittance, per pixel */
                 for (int k = 0; k < n_layers; ++k) {
-                    const float c = cocs[k] + cocs[n_layers + k] * ramp;
-                    const float offx = c * sp.x, offy = c * sp.y;
-                    const float fx = floor(offx), fy = floor(offy);
-                    const float16 v = tap4(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,
-                                           offx - fx, offy - fy);
+                    float2 f;
+                    const int2 d = field_crossing(cocs, n_layers, k, ramp, sp, &f);
+                    const float16 v = tap4(layers + (size_t)k * plane, H, W, x + d.x, y + d.y, f.x, f.y);
                     blk += spread(T) * v;
                     T = T * (1.0f - alphas(v));
                     if (all(T == (float4)(0.0f)))
@@ -592,11 +603,9 @@ __kernel void rpb_gather_field(__global float4 *out,
                 float T = w;      /* the weight times the transmittance */
 #endif
                 for (int k = 0; k < n_layers; ++k) {
-                    const float c = cocs[k] + cocs[n_layers + k] * ramp;
-                    const float offx = c * sp.x, offy = c * sp.y;
-                    const float fx = floor(offx), fy = floor(offy);
-                    const float4 v = tap1(layers + (size_t)k * plane, H, W, x + (int)fx, y + (int)fy,
-                                          offx - fx, offy - fy);
+                    float2 f;
+                    const int2 d = field_crossing(cocs, n_layers, k, ramp, sp, &f);
+                    const float4 v = tap1(layers + (size_t)k * plane, H, W, x + d.x, y + d.y, f.x, f.y);
 #if COLOUR_WEIGHTS
                     blk += (T * w) * v;
 #else
