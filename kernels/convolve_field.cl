@@ -62,9 +62,9 @@
  * slot weights; per key: d0, d1, the area, and a flag), lane 0's for a row key (every lane's are
  * the same) and every lane's for a column key; the second (2, 4) reads them and does only the
  * loads.  The flag is 0 (the lanes' own path) where a row would be read sub-row by sub-row
- * (mode 2) or the rows outgrow trows.  With epc the table serves only work-items whose chords
- * stay inside the window (its area is the full chords'; a row key also knows which rows are
- * outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
+ * (mode 2) or the rows outgrow the host's stride (tstride, floats per key).  With epc the
+ * table serves only work-items whose chords stay inside the window (its area is the full
+ * chords'; a row key also knows which rows are outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
  * not read.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16.
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
@@ -408,7 +408,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                              const float R, const float squeeze, const int vig, const float K, const int m_max,
                              const int epc, __global const uchar *need, const int has_need,
                              __global const uchar *tiles, __global float *table, const int table_mode,
-                             const int trows)
+                             const int tstride)
 {
     const int j = get_global_id(1);
     if (j >= rh)
@@ -422,6 +422,9 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
      * segments, for any one row); 2 (4) reads it */
     const int writing = table_mode == 1 || table_mode == 3, reading = table_mode == 2 || table_mode == 4;
     const int by_col = table_mode >= 3, nv = by_col ? DC_LANES : 1;
+    /* tstride: the host's floats per key; the image rows a key holds follow from this build's
+     * entry size, so a table the host sized for fewer slots holds fewer rows, never overruns */
+    const int trows = table_mode ? (tstride - DC_THEAD(nv)) / DC_TENTRY(nv) : 0;
     if (writing && (by_col ? j : (int)get_global_id(0)) != 0)
         return;  /* one writer per key (the launch's size is rounded up to the work-group's) */
     if (has_need && !writing) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
@@ -510,7 +513,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     vf area = 0.0f;
     int tabled = 0;
     const size_t key = by_col ? get_global_id(0) : (size_t)j;
-    __global float *T = table + key * (DC_THEAD(nv) + (size_t)trows * DC_TENTRY(nv));
+    __global float *T = table + key * (size_t)tstride;
     if (reading && T[0] != 0.0f) {
         /* every pixel of this row (of this column) has the same kernel (the host's condition: no
          * vignetting, c constant along rows (columns)), computed once by the writing launch: only

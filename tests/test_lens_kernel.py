@@ -213,3 +213,51 @@ def test_the_plan_says_where_a_row_or_a_column_shares_one_kernel():
         assert spec.column_shared == (words == "one kernel per column")
         text = t.describe()
         assert (words in text) if words else ("one kernel per" not in text), text
+
+
+def _table_flags(be, spec, shape):
+    """The usable flag of each key of the kernel table ``be.convolve_field`` writes for ``spec``
+    over a window of ``shape`` (the table read back: the one 1-D float32 array it allocates)."""
+    made = []
+    new = be.mem.new
+
+    def record(shape_, dtype=np.float32):
+        a = new(shape_, dtype)
+        if len(a.shape) == 1:
+            made.append(a)
+        return a
+    be.mem.new = record
+    try:
+        img = np.random.default_rng(0).random(shape + (4,))
+        be.download(be.convolve_field(be.upload(img), (0, shape[0], 0, shape[1]), spec))
+    finally:
+        be.mem.new = new
+    (table,) = made
+    lanes = 16 if be.rt.is_cpu else 1
+    stride = spec.table_floats(shape, lanes if spec.column_shared else 1)
+    return table.get()[::stride]
+
+
+@pytest.mark.parametrize("ray, c, used", [(False, 40.0, True), (False, 60.0, False), (True, 25.0, True),
+                                          (True, 40.0, False)])
+def test_the_kernel_table_serves_the_radii_the_docs_give(opencl_profiled, ray, c, used):
+    """docs/design.md §8: a row whose ends spread past the slots keeps its key off the table,
+    which starts past |c| 50 for the area kernels and 30 for the ray kernel; below, every key
+    is served (so a host whose slot count went stale, sizing too small a table, fails here)."""
+    spec = FieldDisk(c0=c, gx=0.0, gy=1e-4, o0x=0.0, o0y=0.0, kv=0.0, R=1.0, squeeze=1.0, vignetting=False,
+                     K=64.0, m_max=128, ray=ray, epc=False)
+    assert spec.row_shared
+    flags = _table_flags(opencl_profiled, spec, (120, 96))
+    assert flags.size == 120
+    assert bool(np.all(flags == 1.0)) if used else bool(np.all(flags == 0.0)), flags
+
+
+def test_the_host_sizes_the_table_for_the_kernels_slot_counts():
+    """lens_kernel.SLOTS mirrors convolve_field.cl's DC_SLOTS (8 area, 12 ray)."""
+    import re
+    from pathlib import Path
+    from defocus_cl import lens_kernel
+    src = (Path(__file__).resolve().parents[1] / "kernels" / "convolve_field.cl").read_text()
+    block = re.search(r"#ifndef DC_SLOTS\n#if DC_RAY\n#define DC_SLOTS (\d+)\n#else\n#define DC_SLOTS (\d+)", src)
+    assert block, "DC_SLOTS's definition moved: update this test and lens_kernel.SLOTS together"
+    assert lens_kernel.SLOTS == {True: int(block.group(1)), False: int(block.group(2))}

@@ -317,11 +317,11 @@ class OpenCLBackend(Backend):
             # column) fills its table first, the second reads it
             by_col = spec.column_shared
             keys, nv = (n, lanes) if by_col else (y1 - y0, 1)
-            trows = spec.table_rows((wh, ww))
-            table = self.mem.new((keys * spec.table_floats((wh, ww), nv),), np.float32)
+            stride = spec.table_floats((wh, ww), nv)
+            table = self.mem.new((keys * stride,), np.float32)
             K.CONVOLVE_FIELD(self.rt, (n, 1) if by_col else (1, y1 - y0), *common, table.data, 3 if by_col else 1,
-                             trows, options=opts)
-            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 4 if by_col else 2, trows, options=opts)
+                             stride, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 4 if by_col else 2, stride, options=opts)
             del table
         else:
             K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, pre.data, 0, 0, options=opts)
