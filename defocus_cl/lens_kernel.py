@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-__all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_M_MAX", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
+__all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_K_RAY", "RULE_M_MAX", "rule_k", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
 
 #: the most sub-rows per pixel row of the converged kernel the planner measures against: it takes
 #: the least power of two ``m >= 64`` with ``m^1.5 min(r, s r) >= 2048`` (:func:`reference_subrows`),
@@ -33,12 +33,20 @@ __all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_M_MAX", "subrows", "reference_s
 M_REF = 512
 
 _F = np.float32
-#: the sub-row rule's ``K`` and its cap on sub-rows per interval: the least ``K`` of the
-#: calibration (benchmarks/calibrate_field_kernel.py, results in benchmarks/results/field_kernel.md)
-#: whose largest L1 error over random geometries (radii 0.05 to 60, shifts up to 1.95, squeeze 0.5
-#: to 2, both kernels) stays within the planner's tolerance
+#: the sub-row rule's ``K`` for the area-coverage kernel, the ray kernel's (``auto``'s), and the
+#: cap on sub-rows per interval: for each kernel the least ``K`` of the calibration
+#: (benchmarks/calibrate_field_kernel.py, results in benchmarks/results/field_kernel.md) whose
+#: largest L1 error over random geometries of that kernel (radii 0.05 to 60, shifts up to 1.95,
+#: squeeze 0.5 to 2) stays within the planner's tolerance.  The ray kernel is the region smoothed
+#: by the tent, so its midpoint rule errs less at the same ``m``
 RULE_K = 64.0
+RULE_K_RAY = 32.0
 RULE_M_MAX = 128
+
+
+def rule_k(ray: bool) -> float:
+    """The sub-row rule's ``K`` of the ray kernel (``ray``) or the area-coverage kernel."""
+    return RULE_K_RAY if ray else RULE_K
 #: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
 #: ``X0`` a multiple of 16
 SEGMENT = 16
@@ -211,10 +219,13 @@ def _tent_cdf(t):
     return np.where(t < 0, 0.5 * (t + 1.0) ** 2, 1.0 - 0.5 * (1.0 - t) ** 2)
 
 
-def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=RULE_K, m_max=RULE_M_MAX, vignetting=True):
+def weights(c, shift, R, squeeze=1.0, *, ray=False, m=None, K=None, m_max=RULE_M_MAX, vignetting=True):
     """The kernel at one pixel as taps ``[dy + half, dx + half]``, not normalised (its sum is the
     region's area under the rule): signed radius ``c``, the field's ``shift`` ``(ox, oy)``
-    (units of ``R``), the support ``R``; ``m`` sub-rows per row (default: :func:`subrows`)."""
+    (units of ``R``), the support ``R``; ``m`` sub-rows per row (default: :func:`subrows` with
+    ``K``, by default the kernel's :func:`rule_k`)."""
+    if K is None:
+        K = rule_k(ray)
     r = abs(float(c))
     rx, ry = r, float(squeeze) * r
     if m is None:

@@ -20,6 +20,7 @@ import defocus_cl as dc
 from defocus_cl.aperture import Disk
 from defocus_cl.aperture.disk import disk_coverage, disk_ray_coverage
 from defocus_cl.lens import LensField
+from defocus_cl import lens_kernel
 from defocus_cl.lens_kernel import FieldDisk, M_REF, convolve_field, exact_weights, kernel_error, weights
 from defocus_cl.planner.field import FIELD_TOLERANCE, PixelKernel, tiling
 
@@ -183,6 +184,7 @@ def test_the_rule_is_within_the_tolerance_at_pixels_the_planner_did_not_probe(mo
         for c in (-9.0, 2.5, 14.0):
             t = tiling(f, ap, model, c, (0, 300, 0, 400))
             assert isinstance(t, PixelKernel) and t.bound <= FIELD_TOLERANCE
+            assert t.K == (lens_kernel.RULE_K_RAY if model == "auto" else lens_kernel.RULE_K)  # each kernel's own rule
             for X, Y in rng.integers(0, [400, 300], size=(6, 2)):
                 cc, o = f.at(c, float(X), float(Y))
                 if abs(cc) * s <= 0.5:

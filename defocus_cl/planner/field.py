@@ -29,7 +29,7 @@ from ..aperture.disk import Disk
 from ..lens import LensField, vignette_footprint, window_terms
 from .classify import footprint_for
 
-__all__ = ["FIELD_TOLERANCE", "PixelKernel", "Tiling", "tiling", "kernel_at"]
+__all__ = ["FIELD_TOLERANCE", "PIXEL_K", "PIXEL_K_RAY", "PixelKernel", "Tiling", "tiling", "kernel_at"]
 
 #: the kernel's L1 interpolation error a tiling may leave (see the module docs): a pixel then errs
 #: by at most this share of the largest value its kernel covers, which for images in [0, 1] is
@@ -44,8 +44,10 @@ LEVEL_BLOCK = 64
 MIN_LEVEL_STEP = 1e-3
 
 
-#: the sub-row rule of a :class:`PixelKernel` (calibrated: :data:`defocus_cl.lens_kernel.RULE_K`)
+#: the sub-row rule of a :class:`PixelKernel`, the area-coverage kernel's and the ray kernel's
+#: (``auto``'s; calibrated: :data:`defocus_cl.lens_kernel.RULE_K`, ``RULE_K_RAY``)
 PIXEL_K = lens_kernel.RULE_K
+PIXEL_K_RAY = lens_kernel.RULE_K_RAY
 PIXEL_M_MAX = lens_kernel.RULE_M_MAX
 
 
@@ -124,7 +126,7 @@ def _pixel_kernel(field, ap, model, c, box):
     at probes: the box's corners and centre (their own ``c`` and shift), and each radius of the
     box's range where the rule steps to fewer sub-rows (``m^1.5 r = K``, where its error is
     largest) with the box's largest shift.  The probes sample the error, which varies from pixel
-    to pixel; the calibration (:data:`PIXEL_K`) bounds it over the whole range."""
+    to pixel; the calibration (:data:`PIXEL_K`, :data:`PIXEL_K_RAY`) bounds it over the whole range."""
     y0, y1, x0, x1 = box
     pts = [(float(x), float(y)) for x in (x0, x1 - 1) for y in (y0, y1 - 1)] + [((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)]
     lo, hi = field.coc_range(c, box)
@@ -136,7 +138,7 @@ def _pixel_kernel(field, ap, model, c, box):
     s = float(ap.squeeze)
     if (rhi == 0.0) if ray else rhi * max(1.0, s) <= 0.5:
         return PixelKernel(field, ap, model, c, PIXEL_K, (), True)
-    K = PIXEL_K
+    K = PIXEL_K_RAY if ray else PIXEL_K
     probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
     m = 1
     while m <= PIXEL_M_MAX:
