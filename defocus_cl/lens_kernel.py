@@ -301,19 +301,24 @@ def kernel_error(c, shift, R, squeeze, ray, K, m_max, vignetting=True) -> float:
                     bool(vignetting))
     if not a.sum() > 0 or not ra[1] > 0:
         return 0.0 if not a.sum() > 0 and not ra[1] > 0 else 2.0
-    b = ra[0]
-    n = max(a.shape[0], b.shape[0])
-    A, B = _centred(a / a.sum(), n), _centred(b, n)
-    return float(np.abs(A - B).sum())
+    return l1_distance(a / a.sum(), ra[0])
 
 
-def _centred(k, n):
+def centred(k: np.ndarray, n: int) -> np.ndarray:
+    """The square kernel ``k`` (odd side, centre tap in the middle) in the middle of ``n x n``
+    zeros (``n`` odd, at least its side)."""
     if k.shape[0] == n:
         return k
     h, H = k.shape[0] // 2, n // 2
     out = np.zeros((n, n))
     out[H - h:H + h + 1, H - h:H + h + 1] = k
     return out
+
+
+def l1_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """The L1 distance between two square kernels of odd sides, centre on centre."""
+    n = max(a.shape[0], b.shape[0])
+    return float(np.abs(centred(a, n) - centred(b, n)).sum())
 
 
 def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.ndarray:

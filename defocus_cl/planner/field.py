@@ -151,13 +151,7 @@ def _pixel_kernel(field, ap, model, c, box):
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:
-    h = max(a.shape[0], b.shape[0]) // 2
-    A = np.zeros((2 * h + 1,) * 2)
-    B = np.zeros_like(A)
-    ha, hb = a.shape[0] // 2, b.shape[0] // 2
-    A[h - ha:h + ha + 1, h - ha:h + ha + 1] = a
-    B[h - hb:h + hb + 1, h - hb:h + hb + 1] = b
-    return float(np.abs(A - B).sum())
+    return lens_kernel.l1_distance(a, b)
 
 
 def _knots(n_pixels: int, spacing: float) -> np.ndarray:
@@ -382,8 +376,4 @@ def _levels(field, ap, model, c, box, tolerance):
 
 def _pad_to(a, b):
     """``a`` padded with zeros to the larger of the two sides."""
-    h = max(a.shape[0], b.shape[0]) // 2
-    ha = a.shape[0] // 2
-    out = np.zeros((2 * h + 1,) * 2)
-    out[h - ha:h + ha + 1, h - ha:h + ha + 1] = a
-    return out
+    return lens_kernel.centred(a, max(a.shape[0], b.shape[0]))
