@@ -272,7 +272,7 @@ def main(argv=None):
 
     load = os.getloadavg()
     cpu = cpu_name()
-    L = [f"# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
+    L = ["# bench_distributed: frames and tiles on a Dask LocalCluster against the serial run",
          "",
          f"Run {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')} on {cpu} ({os.cpu_count()} cores), "
          f"{be.describe()}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the end (the machine is "

@@ -368,7 +368,6 @@ def _slice(deep: DeepImage, camera: ThinLens, tolerance: float, progress=None):
         t_lo, t_hi, t_src = val[:-1][same], val[1:][same], own[:-1][same]
         t_k = slice_of(camera.coc(0.5 * (t_lo + t_hi)))
 
-    H, W = deep.height, deep.width
     layers, error = [], 0.0
     for k in range(n):
         # the other samples' pieces in slice k, already by pixel and depth

@@ -639,10 +639,9 @@ def fit(scene, photo, *, model="auto", aperture="disk", region=None, fit="radii"
     be = get_backend(backend)
     results = {}
     for i, (name, ap) in enumerate(resolved):
-        part = None
-        if progress is not None:
-            def part(done, total, what, i=i, name=name):
-                progress(i * 1000 + int(1000 * done / max(total, 1)), 1000 * len(resolved), f"{name}: {what}")
+        def report(done, total, what, i=i, name=name):
+            progress(i * 1000 + int(1000 * done / max(total, 1)), 1000 * len(resolved), f"{name}: {what}")
+        part = report if progress is not None else None
         with fft_engine.keep_spectra():  # the window layers' forward transforms, reused at every radius
             results[name] = _one(sc, photo_a, reg, model, name, ap, fit, boundary, be, samples, max_radius,
                                  focus_range, f_number, f_number_range, tol, sweeps, part, start, saturation)

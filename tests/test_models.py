@@ -23,7 +23,7 @@ dc.available_backends()   # fill the backend registry first: see test_backend_re
 from defocus_cl.backends.numpy_backend import convolve as np_convolve  # noqa: E402
 from _support.literal_epc import coombs_literal
 
-from conftest import REL_L2, assert_close, rel_l2
+from conftest import assert_close, rel_l2
 
 F32 = lambda a: np.asarray(a, np.float32).astype(np.float64)   # noqa: E731  float32-representable copy
 

@@ -16,7 +16,6 @@ tolerance table; memory layouts and byte orders give identical results.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
 import defocus_cl as dc
