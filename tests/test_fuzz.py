@@ -16,7 +16,6 @@ the case that caused it.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
