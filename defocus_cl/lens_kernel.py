@@ -47,6 +47,12 @@ RULE_M_MAX = 128
 def rule_k(ray: bool) -> float:
     """The sub-row rule's ``K`` of the ray kernel (``ray``) or the area-coverage kernel."""
     return RULE_K_RAY if ray else RULE_K
+#: the ray kernel's radius below which it is the identity (``DC_RAY_IDENT``): its L1 distance from
+#: the identity is about ``1.7 |c|`` (1.7e-3 here, within the ray rule's own calibrated 4.3e-3), while
+#: the float32 device kernel's own error grows as ``1.2e-7 / |c|`` (its chords' ends round away
+#: their length: 0.19 at ``|c| = 1e-6``, a pixel within a hair of focus under a tilt came out as
+#: garbage), 1.2e-4 at this radius
+RAY_IDENTITY = 1e-3
 #: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
 #: ``X0`` a multiple of 16
 SEGMENT = 16
@@ -333,7 +339,7 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.nd
     c = (_F(spec.c0) + _F(spec.gx) * XF + _F(spec.gy) * YF).astype(_F)
     r32 = np.abs(c)
     ry32 = _F(spec.squeeze) * r32
-    ident = (r32 == 0) if spec.ray else ((r32 <= _F(0.5)) & (ry32 <= _F(0.5)))
+    ident = (r32 < _F(RAY_IDENTITY)) if spec.ray else ((r32 <= _F(0.5)) & (ry32 <= _F(0.5)))
     out = np.zeros((y1 - y0, x1 - x0, 4))
     keep = np.ones(ident.shape, bool) if need is None else np.asarray(need, bool)
     out[ident & keep] = img[Y[ident & keep], X[ident & keep]]

@@ -30,7 +30,7 @@
  * is divided by beta; else the full area.  The planner's window covers the kernel's reach
  * wherever it is not the frame's edge.
  * Identity.  box: a region within its own pixel (rx, ry <= 1/2) returns the pixel as it is;
- *   ray: c == 0 does.
+ *   ray: |c| < DC_RAY_IDENT does.
  *
  * Prefix planes (prefix_rows, one work-item per window row).  Per row, 12 planes of pitch
  * pad + ww + pad floats, column k (any integer in [-pad, ww + pad)) at offset pad + k:
@@ -79,6 +79,10 @@
 #define DC_LANES 1
 #endif
 #define DC_SEG 16
+/* the ray kernel below this |c| is the identity (lens_kernel.RAY_IDENTITY): it is within 1.7 |c| of
+ * it in L1, and a float32 chord that short loses its length to its ends' rounding (the kernel's
+ * error grows as 1.2e-7 / |c|: 0.19 at 1e-6) */
+#define DC_RAY_IDENT 1.0e-3f
 
 #if DC_LANES == 16
 /* 16 lanes.  No builtin takes or returns a 16-wide vector (where the compiler targets a core
@@ -444,7 +448,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const vf r = vfabs(c);
     const vf rx = r, ry = squeeze * r;
 #if DC_RAY
-    const vi ident = r == 0.0f, live = r != 0.0f;
+    const vi ident = r < DC_RAY_IDENT, live = r >= DC_RAY_IDENT;
 #else
     const vi ident = (rx <= 0.5f) & (ry <= 0.5f), live = (rx > 0.5f) | (ry > 0.5f);
 #endif  /* live spelt out: Oclgrind 21.10 evaluated a vector's ! as 0 */

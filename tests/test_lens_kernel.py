@@ -142,6 +142,21 @@ def test_the_device_kernel_is_its_twin(case, opencl_profiled):
     assert float(np.mean(np.abs(got - ref))) < 3e-7
 
 
+@pytest.mark.parametrize("r", [1e-6, 1e-5, 3e-4, 9.9e-4])
+def test_a_ray_kernel_within_a_hair_of_focus_is_the_pixel_itself(r, opencl_profiled):
+    """Below lens_kernel.RAY_IDENTITY the ray kernel is the identity on both backends: a float32
+    chord that short had lost its length to its ends' rounding (0.19 off at 1e-6, a speck on a
+    pixel next to a tilted plane of focus), while the kernel itself is within 1.7 |c| of it in L1."""
+    rng = np.random.default_rng(11)
+    img = rng.random((24, 40, 4))
+    spec = _spec(c0=r, gx=1e-9, gy=1e-9, vignetting=False, ray=True, K=32.0, m_max=128)
+    be = opencl_profiled
+    got = be.download(be.convolve_field(be.upload(img), (0, 24, 0, 40), spec))
+    np.testing.assert_allclose(got, img, atol=1e-6)
+    np.testing.assert_allclose(convolve_field(img, (0, 24, 0, 40), spec), img, atol=0)
+    assert _l1(exact_weights(r, (0.0, 0.0), 1.0, ray=True), np.ones((1, 1))) <= 1.75 * r
+
+
 def test_the_device_kernel_keeps_hdr_darks_next_to_highlights(opencl_profiled):
     """A 1e4 highlight beside 1e-3 darks: the compensated prefix keeps each pixel to float32's
     relative precision of what its kernel covers."""

@@ -136,7 +136,7 @@ def _pixel_kernel(field, ap, model, c, box):
     rhi = max(abs(lo), abs(hi))
     ray = model == "auto"
     s = float(ap.squeeze)
-    if (rhi == 0.0) if ray else rhi * max(1.0, s) <= 0.5:
+    if (rhi < lens_kernel.RAY_IDENTITY) if ray else rhi * max(1.0, s) <= 0.5:
         return PixelKernel(field, ap, model, c, PIXEL_K, (), True)
     K = PIXEL_K_RAY if ray else PIXEL_K
     probes = [(c + float(field.ramp(X, Y)), o) for (X, Y), o in zip(pts, shifts)]
