@@ -13,7 +13,8 @@ confusion 0, negative, small, middling and large) through
   the default sample count;
 * a lens field (tilt and vignetting) through every model, with a monochrome and a colour
   aperture (``rpb_gather_field``, its ``-DCOLOUR_WEIGHTS=1`` build, ``add_weighted``, the
-  per-pixel disk kernel ``convolve_field.cl``), and vignetting alone (``-DFIELD_FLAT=1``);
+  per-pixel disk kernel ``convolve_field.cl``), vignetting alone (``-DFIELD_FLAT=1``), and a tilt
+  about both axes alone (the level blend, ``-DDC_LEVEL_BLEND=1``);
 * ``rpb`` with enough samples that the ray tables leave constant memory
   (``-DSAMPLES_IN_CONSTANT=0``; the count needed depends on the device's constant memory);
 * ``dc.blur`` (1, 3 and 4 channels, ``mode="full"``, radii 0 to 40, every aperture and
@@ -169,6 +170,14 @@ def run_scenarios(be, profile, models, apertures, boundaries, extras=True, log=p
         for boundary in boundaries:
             with scenario(f"lens-vignetting:{model}:disk:{boundary}"):
                 dc.render(flat, model=model, boundary=boundary, backend=be)
+    # a tilt about both axes alone: the disk's kernel blended in |c| (-DDC_LEVEL_BLEND=1)
+    both = cam.with_lens(vignetting=0.0)
+    tilted = dc.Scene([dc.Layer(np.ascontiguousarray(l.rgba), depth=both.depth_at_coc(l.coc))
+                       for l in _layers(24, 32, cocs=(-2.0, 0.0, 3.0))], camera=both)
+    for model in models:
+        for boundary in boundaries:
+            with scenario(f"lens-two-axis-tilt:{model}:disk:{boundary}"):
+                dc.render(tilted, model=model, boundary=boundary, backend=be)
     t0 = time.perf_counter()
     # ray tables too big for constant memory: S * L * 16 + S * 4 bytes above half of it (L >= 2)
     lim = be.rt.limits.max_constant_buffer_size

@@ -48,11 +48,18 @@ def rule_k(ray: bool) -> float:
     """The sub-row rule's ``K`` of the ray kernel (``ray``) or the area-coverage kernel."""
     return RULE_K_RAY if ray else RULE_K
 #: the ray kernel's radius below which it is the identity (``DC_RAY_IDENT``): its L1 distance from
-#: the identity is about ``1.7 |c|`` (1.7e-3 here, within the ray rule's own calibrated 4.3e-3), while
-#: the float32 device kernel's own error grows as ``1.2e-7 / |c|`` (its chords' ends round away
-#: their length: 0.19 at ``|c| = 1e-6``, a pixel within a hair of focus under a tilt came out as
-#: garbage), 1.2e-4 at this radius
+#: the identity is about ``1.7 |c|`` (1.7e-3 here, within the ray rule's own calibrated 4.3e-3), while the float32 device kernel's own error grows
+#: as ``1.2e-7 / |c|`` (its chords' ends round away their length: 0.19 at ``|c| = 1e-6``, a pixel
+#: within a hair of focus under a tilt came out as garbage), 1.2e-4 at this radius
 RAY_IDENTITY = 1e-3
+#: the level blend's own sub-row ``K`` (its levels are computed once a layer, not per pixel) and that
+#: rule's largest L1 error over the calibration's geometries, area and ray kernels
+#: (benchmarks/results/field_kernel.md, ``K = 96``): what the planner's blend budget leaves for it
+LEVEL_K = 96.0
+LEVEL_RULE_ERROR = {False: 1.57e-3, True: 9.51e-4}
+#: the most levels of ``|c|`` one device work-item blends (``DC_LEVELS``); the planner's least
+#: level step keeps a 16-pixel segment within three
+LEVELS_AT_ONCE = 4
 #: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
 #: ``X0`` a multiple of 16
 SEGMENT = 16
@@ -89,6 +96,12 @@ class FieldDisk:
     epc: bool
     fx0: int = 0
     fy0: int = 0
+    #: the level blend (no vignetting, a tilt about both axes): the levels of ``|c|`` (ascending),
+    #: per interval whether it is blended (the planner's bound holds there), and the levels' own
+    #: sub-row ``K``; empty: every pixel's own kernel
+    levels: tuple = ()
+    level_flags: tuple = ()
+    level_K: float = 0.0
 
     def pad(self, shape) -> int:
         """Columns of zeros each side of a window of ``shape`` the device's prefix planes need:
@@ -127,10 +140,22 @@ class FieldDisk:
         entry = 5 + (1 + 2 * SLOTS[bool(self.ray)]) * nv
         return TABLE_HEAD[0] + TABLE_HEAD[1] * nv + self.table_rows(shape) * entry
 
-    def args(self):
-        """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``)."""
+    def group_floats(self, shape) -> int:
+        """Floats per group of two or three levels (``DC_GENTRY``): their rows, then per row a
+        flag, the bases and counts, and ``om`` and both ends' slots as one level's value and two
+        differences."""
+        return 2 + self.table_rows(shape) * (8 + 6 * SLOTS[bool(self.ray)])
+
+    def args(self, K=None):
+        """The float32 scalars the device kernel takes, in its order (``c0`` .. ``m_max``, ``epc``);
+        ``K`` in place of the rule's (the levels' writer)."""
         return (_F(self.c0), _F(self.gx), _F(self.gy), _F(self.o0x), _F(self.o0y), _F(self.kv), _F(self.R),
-                _F(self.squeeze), int(self.vignetting), _F(self.K), int(self.m_max), int(self.epc))
+                _F(self.squeeze), int(self.vignetting), _F(self.K if K is None else K), int(self.m_max),
+                int(self.epc))
+
+    def level_array(self) -> np.ndarray:
+        """The device's ``levels`` buffer: the levels, then each interval's flag (float32)."""
+        return np.array(list(self.levels) + [float(f) for f in self.level_flags], np.float32)
 
 
 def subrows(rr, K, m_max):
@@ -332,6 +357,8 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.nd
     per-pixel kernel of ``spec`` over ``region = (y0, y1, x0, x1)`` (window coordinates);
     pixels where ``need`` (a bool array of the region's shape) is False come out as 0."""
     img = np.asarray(img, np.float64)
+    if spec.levels:
+        return _convolve_levels(img, region, spec, need)
     wh, ww = img.shape[:2]
     y0, y1, x0, x1 = region
     Y, X = np.meshgrid(np.arange(y0, y1), np.arange(x0, x1), indexing="ij")
@@ -430,3 +457,83 @@ def _cum_ones(ww, X):
     e = ww - 1.0
     t = X - e
     return np.where(X < 0, 0.5 * (X + 1.0) ** 2, np.where(X <= e, 0.5 + X, 0.5 + e + (t - 0.5 * t * t)))
+
+
+def _level_rows(L, squeeze, ray):
+    """The image rows ``(d0, d1)`` a level's kernel spans, as the device's writer finds them."""
+    ry = (_F(squeeze) * _F(L)).astype(_F)
+    if ray:
+        return int(np.floor(-ry)), int(np.ceil(ry))
+    return int(np.floor((-ry + _F(0.5)).astype(_F))), int(np.floor((ry + _F(0.5)).astype(_F)))
+
+
+def _convolve_levels(img, region, spec, need):
+    """:func:`convolve_field` under the level blend (``spec.levels``): each pixel's kernel is the
+    tent blend in ``|c|`` of the levels' normalised kernels, where the device blends its
+    16-pixel segment (within :data:`LEVELS_AT_ONCE` levels, over flagged intervals and, with
+    ``epc``, with every chord inside the window); elsewhere its own kernel."""
+    wh, ww = img.shape[:2]
+    y0, y1, x0, x1 = region
+    L = np.asarray(spec.levels, _F)
+    n = L.size
+    flags = np.asarray(spec.level_flags, bool)
+    Y, X = np.meshgrid(np.arange(y0, y1), np.arange(x0, x1), indexing="ij")
+    YF = (Y + spec.fy0).astype(_F)
+    XF = (X + spec.fx0).astype(_F)
+    X0 = (XF.astype(np.int64) // SEGMENT * SEGMENT)
+    # every lane of the pixel's segment, as the device's work-item has them
+    lanes = (X0[..., None] + np.arange(SEGMENT)).astype(_F)
+    cl = ((_F(spec.c0) + (_F(spec.gx) * lanes).astype(_F)).astype(_F) + (_F(spec.gy) * YF[..., None]).astype(_F))
+    rl = np.clip(np.abs(cl.astype(_F)), L[0], L[-1])
+    rlo, rhi = rl.min(axis=-1), rl.max(axis=-1)
+    l0 = np.minimum((L[None, 1:n - 1] <= rlo.reshape(-1, 1)).sum(axis=1), n - 2).reshape(rlo.shape)
+    ss = np.searchsorted(L, rhi.ravel(), side="left").reshape(rhi.shape)
+    l1 = np.minimum(np.maximum(l0 + 1, ss), n - 1)
+    ok = l1 - l0 < LEVELS_AT_ONCE
+    cum = np.concatenate([[0], np.cumsum(~flags)])          # unflagged intervals before each level
+    ok &= cum[l1] - cum[l0] == 0
+    if spec.epc:
+        rows = np.array([_level_rows(v, spec.squeeze, spec.ray) for v in L])
+        ident = _level_identity(L, spec.squeeze, spec.ray)
+        lo = np.where(ident, 1 << 30, rows[:, 0])
+        hi = np.where(ident, -(1 << 30), rows[:, 1])
+        # a level's rows grow with its radius: the span's widest is its last level's
+        d0, d1 = lo[l1], hi[l1]
+        reach = (L[l1] + _F(2.0)).astype(_F)
+        xw0 = (X0 - spec.fx0).astype(_F)
+        ok &= ((xw0 - reach) >= 0) & ((xw0 + _F(SEGMENT - 1) + reach) <= _F(ww - 1)) & (Y + d0 >= 0) & (Y + d1 < wh)
+    keep = np.ones(ok.shape, bool) if need is None else np.asarray(need, bool)
+    plain = dataclasses.replace(spec, levels=(), level_flags=(), level_K=0.0)
+    out = convolve_field(img, region, plain, ~ok & keep) if (~ok & keep).any() else np.zeros((y1 - y0, x1 - x0, 4))
+    r = np.clip(np.abs(((_F(spec.c0) + _F(spec.gx) * XF).astype(_F) + _F(spec.gy) * YF).astype(_F)), L[0], L[-1])
+    r = r.astype(np.float64)
+    Ld = L.astype(np.float64)
+    blend = ok & keep
+    for lv in range(n):
+        w = np.zeros(r.shape)
+        # the interval [L_i, L_i+1] holding r: the last i with L_i <= r (at most n - 2)
+        if lv + 1 < n:
+            on = (r >= Ld[lv]) & ((lv + 2 == n) | (r < Ld[lv + 1]))
+            w = np.where(on, (Ld[lv + 1] - r) / (Ld[lv + 1] - Ld[lv]), w)
+        if lv > 0:
+            on = (r >= Ld[lv - 1]) & ((lv + 1 == n) | (r < Ld[lv]))
+            w = np.where(on, (r - Ld[lv - 1]) / (Ld[lv] - Ld[lv - 1]), w)
+        use = blend & (w > 0) & (l0 <= lv) & (lv <= l1)
+        if not use.any():
+            continue
+        one = dataclasses.replace(plain, c0=float(L[lv]), gx=0.0, gy=0.0, vignetting=False, epc=False, K=spec.level_K)
+        out += np.where(use[..., None], w[..., None] * convolve_field(img, region, one, use), 0.0)
+    # the pixels within their own pixel's kernel are the pixel itself, as everywhere
+    c32 = ((_F(spec.c0) + _F(spec.gx) * XF).astype(_F) + _F(spec.gy) * YF).astype(_F)
+    own = _level_identity(np.abs(c32), spec.squeeze, spec.ray) & blend
+    out[own] = img[Y[own], X[own]]
+    return out
+
+
+def _level_identity(r, squeeze, ray):
+    """Where ``|c| = r`` (float32) is the identity kernel, as the device decides."""
+    r = np.asarray(r, _F)
+    if ray:
+        return r < _F(RAY_IDENTITY)
+    return (r <= _F(0.5)) & ((_F(squeeze) * r).astype(_F) <= _F(0.5))
+

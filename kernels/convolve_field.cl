@@ -66,7 +66,20 @@
  * table serves only work-items whose chords stay inside the window (its area is the full
  * chords'; a row key also knows which rows are outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
  * not read.
- * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16.
+ * Levels of |c| (table_mode 5, 6; no vignetting, a tilt about both axes).  The kernel is then |c|'s
+ * alone, so the host gives levels L_0 < .. < L_{n-1} of |c| (levels[0 .. nlev), then per interval
+ * [L_l, L_{l+1}] a flag, 1 where the planner blends it within its bound) and each lane's kernel is
+ * the tent blend in |c| of the levels' kernels, each normalised by its own area (an approximation:
+ * defocus_cl/planner/field.py bounds it).  Mode 5 (one work-item per level, every lane at |c| = L_l,
+ * its K the host's level K) writes each level's terms as a row key does, for any row; mode 6 finds
+ * the levels l0 .. l1 its lanes' |c| (clamped to [L_0, L_{n-1}]) span, moves their slots to common
+ * bases and does one pass of loads per image row (a row whose moved slots exceed DC_SLOTS: one per
+ * level).  An identity level (within its own pixel; ray: 0) adds its share of the pixel itself.
+ * The lanes' own path instead where the span is more than DC_LEVELS levels, crosses an interval
+ * not flagged, or (epc) a chord leaves the window.
+ * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16; DC_LEVEL_BLEND 1: table_mode
+ * 5-7 (the level blend) are built, 0 (default): they are not (its code would cost every other
+ * build registers on a GPU).
  * Launched by OpenCLBackend.convolve_field (defocus_cl/backends/opencl_backend.py) through
  * cl_launch.PREFIX_ROWS and cl_launch.CONVOLVE_FIELD; its NumPy twin is
  * defocus_cl.lens_kernel.convolve_field.
@@ -77,6 +90,9 @@
 #endif
 #ifndef DC_LANES
 #define DC_LANES 1
+#endif
+#ifndef DC_LEVEL_BLEND
+#define DC_LEVEL_BLEND 0
 #endif
 #define DC_SEG 16
 /* the ray kernel below this |c| is the identity (lens_kernel.RAY_IDENTITY): it is within 1.7 |c| of
@@ -319,6 +335,16 @@ inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
  * more takes dc_chord_row per sub-row, and keeps a kernel table's key off the table).  The ray
  * kernel's rows span two intervals, so its ends spread further: with 12 slots a ray table serves
  * radii to about 30 (8 slots stopped it near 10); an area table with 8, to about 50 */
+/* the most levels of |c| one work-item blends (table_mode 6; the planner's least level step keeps
+ * a segment within two intervals, three levels) */
+#define DC_LEVELS 4
+/* a level whose kernel is the identity (a region within its own pixel; ray: c == 0), as the lanes'
+ * own ident */
+#if DC_RAY
+#define DC_IDENT_R(L) ((L) < DC_RAY_IDENT)
+#else
+#define DC_IDENT_R(L) ((L) <= 0.5f && squeeze * (L) <= 0.5f)
+#endif
 #ifndef DC_SLOTS
 #if DC_RAY
 #define DC_SLOTS 12
@@ -348,9 +374,11 @@ inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
 /* a mode-1 row's reads (p: the row's planes, plane 0 at column 0): hi parts om (P(kb0) - P(ka0)),
  * the rest om (lo(kb0) - lo(ka0)) plus the slots' weights wb (nb slots from kb0) and wa (na from
  * ka0), added to h* and q* */
-inline void dc_row_loads(__global const float *p, size_t pitch, int xw0, int kb0, int ka0, int nb, int na, vf om,
-                         const vf *wb, const vf *wa, vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1, vf *q2,
-                         vf *q3)
+/* always inlined: a GPU build that kept it a call left ptxas an unresolved extern (C99 inline) */
+__attribute__((always_inline)) inline void dc_row_loads(__global const float *p, size_t pitch, int xw0, int kb0,
+                                                        int ka0, int nb, int na, vf om, const vf *wb, const vf *wa,
+                                                        vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1, vf *q2,
+                                                        vf *q3)
 {
     *h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
     *h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
@@ -405,6 +433,173 @@ inline void dc_tput(__global float *e, int v, int nv, vf x)
     e[v] = dc_lane0(x);
 }
 
+#if DC_LEVEL_BLEND
+/* The level blend's tables (table_mode 5-7, see the header).  A group is two or three
+ * consecutive levels (group g < nlev - 1: levels g, g + 1; else g - (nlev - 1) .. + 2), its table
+ * after the levels' (nlev keys of tstride floats), 2 + trows DC_GENTRY floats each: its rows d0, d1,
+ * then per image row: a flag (1: as below; 0: no level reads the row; -1: the moved slots exceed
+ * DC_SLOTS, read level by level), the common bases kb, ka and slot counts nb, na, then om and the
+ * b end's and the a end's slots, each as level 0's value (over its area) and the other levels'
+ * differences from it (so that a lane's weight is v0 + t1 (v1 - v0) + t2 (v2 - v0), t the tent
+ * weights of levels 1, 2) */
+#define DC_GENTRY (8 + 6 * DC_SLOTS)
+
+/* level l's entry for image row dy (its kernel table), or 0 where the level reads nothing there */
+inline __global const float *dc_level_entry(__global const float *table, int tstride, int l, int dy)
+{
+    __global const float *Tl = table + (size_t)l * tstride;
+    if (Tl[0] == 0.0f || dy < (int)Tl[1] || dy > (int)Tl[2])
+        return 0;
+    __global const float *e = Tl + DC_THEAD(1) + (size_t)(dy - (int)Tl[1]) * DC_TENTRY(1);
+    return e[0] == 1.0f ? e : 0;
+}
+
+/* entry e's end (0: b, 1: a) moved to a base s columns below its own: slot t's weight.  The prefix
+ * over those s columns becomes slots of the full weight om (box: P(k + 1) - P(k) = I(k); ray:
+ * Q(k + 1) - Q(k) = (I(k) + I(k + 1)) / 2) */
+inline float dc_moved(__global const float *e, int end, int s, int t)
+{
+    const float om = e[5];
+#if DC_RAY
+    float v = (t < s ? 0.5f * om : 0.0f) + (t >= 1 && t <= s ? 0.5f * om : 0.0f);
+#else
+    float v = t < s ? om : 0.0f;
+#endif
+    __global const float *w = end ? e + 6 + DC_SLOTS : e + 6;  /* the end's slots */
+    if (t >= s && t - s < (int)e[3 + end])
+        v += w[t - s];
+    return v;
+}
+
+/* the common bases and slot counts of levels l0 .. l0 + k - 1 at image row dy; the levels that read it */
+inline int dc_level_bases(__global const float *table, int tstride, int l0, int k, int dy, int *kb, int *ka, int *nb,
+                          int *na)
+{
+    int n = 0;
+    *kb = 1 << 30;
+    *ka = 1 << 30;
+    *nb = 0;
+    *na = 0;
+    for (int i = 0; i < k; ++i) {
+        __global const float *e = dc_level_entry(table, tstride, l0 + i, dy);
+        if (e) {
+            *kb = min(*kb, (int)e[1]);
+            *ka = min(*ka, (int)e[2]);
+            ++n;
+        }
+    }
+    for (int i = 0; i < k; ++i) {
+        __global const float *e = dc_level_entry(table, tstride, l0 + i, dy);
+        if (e) {
+            *nb = max(*nb, (int)e[1] - *kb + (int)e[3]);
+            *na = max(*na, (int)e[2] - *ka + (int)e[4]);
+        }
+    }
+    return n;
+}
+
+/* one image row of levels l0 .. l0 + k - 1 (lam: each lane's tent weight over the level's area),
+ * their slots moved to common bases (one pass of loads) or, past DC_SLOTS, level by level */
+__attribute__((always_inline)) inline void dc_level_row(__global const float *table, int tstride, int l0, int k,
+                                                        int dy, const vf *lam, __global const float *p, size_t pitch,
+                                                        int xw0, vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1,
+                                                        vf *q2, vf *q3)
+{
+    int kb, ka, nb, na;
+    if (!dc_level_bases(table, tstride, l0, k, dy, &kb, &ka, &nb, &na))
+        return;
+    const int merged = nb <= DC_SLOTS && na <= DC_SLOTS;
+    vf wb[DC_SLOTS], wa[DC_SLOTS], om = 0.0f;
+    for (int t = 0; t < DC_SLOTS; ++t) {
+        wb[t] = 0.0f;
+        wa[t] = 0.0f;
+    }
+    for (int i = 0; i < k; ++i) {
+        __global const float *e = dc_level_entry(table, tstride, l0 + i, dy);
+        if (!e)
+            continue;
+        const vf lw = lam[i];
+        if (!merged) {
+            vf ob[DC_SLOTS], oa[DC_SLOTS];
+            for (int t = 0; t < DC_SLOTS; ++t) {
+                ob[t] = lw * e[6 + t];
+                oa[t] = lw * e[6 + DC_SLOTS + t];
+            }
+            dc_row_loads(p, pitch, xw0, (int)e[1], (int)e[2], (int)e[3], (int)e[4], lw * e[5], ob, oa, h0, h1, h2, h3,
+                         q0, q1, q2, q3);
+            continue;
+        }
+        om += lw * e[5];
+        const int sb = (int)e[1] - kb, sa = (int)e[2] - ka, ns = max(nb, na);
+        for (int t = 0; t < DC_SLOTS; ++t) {
+            if (t >= ns)
+                break;
+            wb[t] += lw * dc_moved(e, 0, sb, t);
+            wa[t] += lw * dc_moved(e, 1, sa, t);
+        }
+    }
+    if (merged)
+        dc_row_loads(p, pitch, xw0, kb, ka, nb, na, om, wb, wa, h0, h1, h2, h3, q0, q1, q2, q3);
+}
+
+/* table_mode 7: group g's table from the levels' (one work-item per group) */
+void dc_level_group(__global float *table, int tstride, int nlev, int g)
+{
+    const int trows = (tstride - DC_THEAD(1)) / DC_TENTRY(1);
+    const int k = g < nlev - 1 ? 2 : 3, l0 = g < nlev - 1 ? g : g - (nlev - 1);
+    __global float *G = table + (size_t)nlev * tstride + (size_t)g * (2 + trows * DC_GENTRY);
+    int d0 = 1 << 30, d1 = -(1 << 30);
+    for (int i = 0; i < k; ++i) {
+        __global const float *Tl = table + (size_t)(l0 + i) * tstride;
+        if (Tl[0] != 0.0f) {
+            d0 = min(d0, (int)Tl[1]);
+            d1 = max(d1, (int)Tl[2]);
+        }
+    }
+    G[0] = (float)d0;
+    G[1] = (float)d1;
+    for (int dy = d0; dy <= d1 && dy - d0 < trows; ++dy) {
+        __global float *E = G + 2 + (size_t)(dy - d0) * DC_GENTRY;
+        int kb, ka, nb, na;
+        if (!dc_level_bases(table, tstride, l0, k, dy, &kb, &ka, &nb, &na)) {
+            E[0] = 0.0f;
+            continue;
+        }
+        if (nb > DC_SLOTS || na > DC_SLOTS) {
+            E[0] = -1.0f;
+            continue;
+        }
+        E[0] = 1.0f;
+        E[1] = (float)kb;
+        E[2] = (float)ka;
+        E[3] = (float)nb;
+        E[4] = (float)na;
+        __global const float *e[3];
+        float inv[3];
+        for (int i = 0; i < 3; ++i) {
+            e[i] = i < k ? dc_level_entry(table, tstride, l0 + i, dy) : 0;
+            inv[i] = e[i] ? 1.0f / table[(size_t)(l0 + i) * tstride + 3] : 0.0f;
+        }
+        float om[3];
+        for (int i = 0; i < 3; ++i)
+            om[i] = e[i] ? e[i][5] * inv[i] : 0.0f;
+        E[5] = om[0];
+        E[6] = om[1] - om[0];
+        E[7] = k == 3 ? om[2] - om[0] : 0.0f;
+        for (int end = 0; end < 2; ++end)
+            for (int t = 0; t < DC_SLOTS; ++t) {
+                float v[3];
+                for (int i = 0; i < 3; ++i)
+                    v[i] = e[i] ? dc_moved(e[i], end, (int)e[i][1 + end] - (end ? ka : kb), t) * inv[i] : 0.0f;
+                __global float *o = E + 8 + end * 3 * DC_SLOTS;
+                o[t] = v[0];
+                o[DC_SLOTS + t] = v[1] - v[0];
+                o[2 * DC_SLOTS + t] = k == 3 ? v[2] - v[0] : 0.0f;
+            }
+    }
+}
+#endif
+
 __kernel void convolve_field(__global const float4 *img, __global const float *pre, __global float4 *dst,
                              const int ww, const int wh, const int pad, const int rx0, const int ry0, const int rw,
                              const int rh, const int fx0, const int fy0, const int sx0, const float c0,
@@ -412,10 +607,19 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                              const float R, const float squeeze, const int vig, const float K, const int m_max,
                              const int epc, __global const uchar *need, const int has_need,
                              __global const uchar *tiles, __global float *table, const int table_mode,
-                             const int tstride)
+                             const int tstride, __global const float *levels, const int nlev)
 {
+#if DC_LEVEL_BLEND
+    if (table_mode == 7) {  /* the level groups' table, from the levels' (one work-item per group) */
+        if (get_global_id(1) == 0 && (int)get_global_id(0) < 2 * nlev - 3)
+            dc_level_group(table, tstride, nlev, (int)get_global_id(0));
+        return;
+    }
+#endif
     const int j = get_global_id(1);
-    if (j >= rh)
+    /* table_mode 5: one work-item per level of |c| (j), writing its kernel; 6 reads the levels */
+    const int lvl_w = DC_LEVEL_BLEND && table_mode == 5, lvl_r = DC_LEVEL_BLEND && table_mode == 6;
+    if (lvl_w ? j >= nlev : j >= rh)
         return;
     const int X0 = sx0 + DC_LANES * (int)get_global_id(0);  /* frame column of lane 0 */
     const int xw0 = X0 - fx0;                               /* its window column */
@@ -424,12 +628,12 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const int yw = ry0 + j;
     /* table_mode 1 (3): this launch fills the table, one work-item per output row (per column of
      * segments, for any one row); 2 (4) reads it */
-    const int writing = table_mode == 1 || table_mode == 3, reading = table_mode == 2 || table_mode == 4;
-    const int by_col = table_mode >= 3, nv = by_col ? DC_LANES : 1;
+    const int writing = table_mode == 1 || table_mode == 3 || lvl_w, reading = table_mode == 2 || table_mode == 4;
+    const int by_col = table_mode == 3 || table_mode == 4, nv = by_col ? DC_LANES : 1;
     /* tstride: the host's floats per key; the image rows a key holds follow from this build's
      * entry size, so a table the host sized for fewer slots holds fewer rows, never overruns */
     const int trows = table_mode ? (tstride - DC_THEAD(nv)) / DC_TENTRY(nv) : 0;
-    if (writing && (by_col ? j : (int)get_global_id(0)) != 0)
+    if (writing && (lvl_w ? (int)get_global_id(0) : by_col ? j : (int)get_global_id(0)) != 0)
         return;  /* one writer per key (the launch's size is rounded up to the work-group's) */
     if (has_need && !writing) {  /* only the pixels the plan needs (auto: not those its rays overwrite) */
         int any_need = 0;
@@ -444,7 +648,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     const float Y = (float)(yw + fy0);
     const vf X = (float)X0 + LANE_IDS;
     const vf xw = (float)xw0 + LANE_IDS;
-    const vf c = c0 + gx * X + gy * Y;
+    /* a level's writer: every lane at the level's radius (no vignetting: the kernel is |c|'s alone) */
+    const vf c = lvl_w ? (vf)(levels[j]) : c0 + gx * X + gy * Y;
     const vf r = vfabs(c);
     const vf rx = r, ry = squeeze * r;
 #if DC_RAY
@@ -454,7 +659,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #endif  /* live spelt out: Oclgrind 21.10 evaluated a vector's ! as 0 */
     /* the segment's sub-rows */
     const int S0 = X0 - (X0 % DC_SEG + DC_SEG) % DC_SEG;
-    const float ca = c0 + gx * (float)S0 + gy * Y, cb = c0 + gx * (float)(S0 + DC_SEG - 1) + gy * Y;
+    const float ca = lvl_w ? levels[j] : c0 + gx * (float)S0 + gy * Y;
+    const float cb = lvl_w ? levels[j] : c0 + gx * (float)(S0 + DC_SEG - 1) + gy * Y;
     const float rs = (ca * cb <= 0.0f) ? 0.0f : fmin(fabs(ca), fabs(cb));
     float rmin = fmin(rs, squeeze * rs);
     if (vig) {  /* a thin lens needs as many sub-rows as a small disk: half its width, from below */
@@ -516,8 +722,123 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
     vf h0 = 0.0f, h1 = 0.0f, h2 = 0.0f, h3 = 0.0f, q0 = 0.0f, q1 = 0.0f, q2 = 0.0f, q3 = 0.0f;
     vf area = 0.0f;
     int tabled = 0;
-    const size_t key = by_col ? get_global_id(0) : (size_t)j;
+    const size_t key = by_col ? get_global_id(0) : (size_t)j;  /* a level's writer: j, the level */
     __global float *T = table + key * (size_t)tstride;
+    vf wid = 0.0f;  /* the level blend: the identity level's share (its kernel is the pixel itself) */
+#if DC_LEVEL_BLEND
+    if (lvl_r && dc_any(live)) {
+        /* each lane's kernel is the tent blend in |c| of the levels' kernels, each normalised by its
+         * own area; this work-item's lanes span the levels l0 .. l1 (see the header) */
+        const vf rr = vclamp(r, levels[0], levels[nlev - 1]);
+        /* the levels and the fallbacks are the 16-pixel segment's, in both profiles */
+#if DC_LANES == 16
+        const float rlo = dc_hmin(rr), rhi = dc_hmax(rr);
+#else
+        float rlo = 3.0e38f, rhi = -3.0e38f;
+        for (int i = 0; i < DC_SEG; ++i) {
+            const float ri = clamp(fabs(c0 + gx * ((float)S0 + (float)i) + gy * Y), levels[0], levels[nlev - 1]);
+            rlo = fmin(rlo, ri);
+            rhi = fmax(rhi, ri);
+        }
+#endif
+        int l0 = 0;
+        while (l0 + 2 < nlev && levels[l0 + 1] <= rlo)
+            ++l0;
+        int l1 = l0 + 1;
+        while (l1 + 1 < nlev && levels[l1] < rhi)
+            ++l1;
+        int ok = l1 - l0 < DC_LEVELS;
+        for (int l = l0; l < l1 && ok; ++l)
+            ok = levels[nlev + l] != 0.0f;  /* an interval the planner could not blend within its bound */
+        int d0 = 1 << 30, d1 = -(1 << 30);
+        for (int l = l0; l <= l1 && ok; ++l) {
+            __global const float *Tl = table + (size_t)l * tstride;
+            if (Tl[0] != 0.0f) {
+                d0 = min(d0, (int)Tl[1]);
+                d1 = max(d1, (int)Tl[2]);
+            } else if (!DC_IDENT_R(levels[l])) {
+                ok = 0;  /* a level off the table (never, within the table's radii): the lanes' own path */
+            }
+        }
+        if (ok && epc) {  /* with epc, only where no chord leaves the window */
+            const float reach = levels[l1] + 2.0f;
+            ok = (float)(S0 - fx0) - reach >= 0.0f && (float)(S0 - fx0 + DC_SEG - 1) + reach <= (float)(ww - 1) &&
+                 yw + d0 >= 0 && yw + d1 < wh;
+        }
+        if (ok) {
+            tabled = 1;
+            area = 1.0f;  /* the levels' kernels are normalised */
+            const int k = l1 - l0 + 1;
+            vf tw[DC_LEVELS], lam[DC_LEVELS];  /* the lanes' tent weights; over each level's area */
+            for (int i = 0; i < DC_LEVELS; ++i) {
+                tw[i] = 0.0f;
+                lam[i] = 0.0f;
+            }
+            for (int i = 0; i < k; ++i) {
+                const int l = l0 + i;
+                const float L = levels[l];
+                vf w = 0.0f;
+                /* the interval [L_i, L_{i+1}] holding rr: the last i with L_i <= rr (at most n - 2) */
+                if (l + 1 < nlev) {
+                    const float Lb = levels[l + 1];
+                    const vi in = l + 2 == nlev ? (rr == rr) : (rr < Lb);
+                    w = vsel(w, (Lb - rr) / (Lb - L), (rr >= L) & in);
+                }
+                if (l > 0) {
+                    const float La = levels[l - 1];
+                    const vi in = l + 1 == nlev ? (rr == rr) : (rr < L);
+                    w = vsel(w, (rr - La) / (L - La), (rr >= La) & in);
+                }
+                tw[i] = w;
+                __global const float *Tl = table + (size_t)l * tstride;
+                if (Tl[0] == 0.0f)
+                    wid += w;
+                else
+                    lam[i] = w * (1.0f / Tl[3]);
+            }
+            if (k <= 3) {
+                /* two or three levels: their moved slots, over their areas, are in the group table */
+                const int g = k == 2 ? l0 : nlev - 1 + l0;
+                __global const float *G = table + (size_t)nlev * tstride + (size_t)g * (2 + trows * DC_GENTRY);
+                const int g0 = (int)G[0], g1 = (int)G[1];
+                const vf t1 = tw[1], t2 = tw[2];
+                for (int dy = g0; dy <= g1; ++dy) {
+                    if (yw + dy < 0 || yw + dy >= wh)
+                        continue;
+                    __global const float *E = G + 2 + (size_t)(dy - g0) * DC_GENTRY;
+                    if (E[0] == 0.0f)
+                        continue;
+                    __global const float *p = pre + (size_t)(yw + dy) * 12 * pitch + pad;
+                    if (E[0] < 0.0f) {  /* the moved slots would exceed DC_SLOTS: level by level */
+                        dc_level_row(table, tstride, l0, k, dy, lam, p, pitch, xw0, &h0, &h1, &h2, &h3, &q0, &q1,
+                                     &q2, &q3);
+                        continue;
+                    }
+                    const int nb = (int)E[3], na = (int)E[4], ns = max(nb, na);
+                    vf wb[DC_SLOTS], wa[DC_SLOTS];
+                    for (int t = 0; t < DC_SLOTS; ++t) {
+                        wb[t] = 0.0f;
+                        wa[t] = 0.0f;
+                    }
+                    for (int t = 0; t < DC_SLOTS; ++t) {
+                        if (t >= ns)
+                            break;
+                        wb[t] = E[8 + t] + t1 * E[8 + DC_SLOTS + t] + t2 * E[8 + 2 * DC_SLOTS + t];
+                        wa[t] = E[8 + 3 * DC_SLOTS + t] + t1 * E[8 + 4 * DC_SLOTS + t] + t2 * E[8 + 5 * DC_SLOTS + t];
+                    }
+                    const vf om = E[5] + t1 * E[6] + t2 * E[7];
+                    dc_row_loads(p, pitch, xw0, (int)E[1], (int)E[2], nb, na, om, wb, wa, &h0, &h1, &h2, &h3, &q0,
+                                 &q1, &q2, &q3);
+                }
+            } else {
+                for (int dy = d0; dy <= d1; ++dy)
+                    if (yw + dy >= 0 && yw + dy < wh)
+                        dc_level_row(table, tstride, l0, k, dy, lam, pre + (size_t)(yw + dy) * 12 * pitch + pad,
+                                     pitch, xw0, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
+            }
+        }
+    }
+#endif
     if (reading && T[0] != 0.0f) {
         /* every pixel of this row (of this column) has the same kernel (the host's condition: no
          * vignetting, c constant along rows (columns)), computed once by the writing launch: only
@@ -557,7 +878,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
         }
         for (int dy = d0; dy <= d1 && usable; ++dy) {
             const int row_y = yw + dy;
-            const int in = (row_y >= 0 && row_y < wh) || (writing && by_col);  /* a column key: any row */
+            /* a column key's or a level's writer: any row (its readers are other rows) */
+            const int in = (row_y >= 0 && row_y < wh) || (writing && (by_col || lvl_w));
             const float ya = (float)dy - ext, yb = (float)dy + ext;
             __global const float *p = pre + (size_t)(row_y >= 0 && row_y < wh ? row_y : 0) * 12 * pitch + pad;
             /* the ends' columns over the row's sub-rows, per lane, from the regions' extremes there */
@@ -676,15 +998,19 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
 #if DC_LANES == 16
     /* lane by lane, by swizzle (no vstore16: see the header) */
 #define DC_LANE(i, s)                                                                                   \
-    if (xw0 + (i) >= rx0 && xw0 + (i) < rx0 + rw)                                                       \
-        dst[(size_t)j * rw + (xw0 + (i) - rx0)] = ident.s ? img[(size_t)yw * ww + xw0 + (i)]            \
-                                                           : (float4)(o0.s, o1.s, o2.s, o3.s);
+    if (xw0 + (i) >= rx0 && xw0 + (i) < rx0 + rw) {                                                     \
+        const float4 px_ = img[(size_t)yw * ww + xw0 + (i)];                                            \
+        const float4 o_ = (float4)(o0.s, o1.s, o2.s, o3.s);                                             \
+        dst[(size_t)j * rw + (xw0 + (i) - rx0)] = ident.s ? px_ : (wid.s != 0.0f ? o_ + wid.s * px_ : o_);  \
+    }
     DC_LANE(0, s0) DC_LANE(1, s1) DC_LANE(2, s2) DC_LANE(3, s3) DC_LANE(4, s4) DC_LANE(5, s5) DC_LANE(6, s6)
     DC_LANE(7, s7) DC_LANE(8, s8) DC_LANE(9, s9) DC_LANE(10, sa) DC_LANE(11, sb) DC_LANE(12, sc) DC_LANE(13, sd)
     DC_LANE(14, se) DC_LANE(15, sf)
 #undef DC_LANE
 #else
-    if (xw0 >= rx0)
-        dst[(size_t)j * rw + (xw0 - rx0)] = ident ? img[(size_t)yw * ww + xw0] : (float4)(o0, o1, o2, o3);
+    if (xw0 >= rx0) {
+        const float4 px_ = img[(size_t)yw * ww + xw0], o_ = (float4)(o0, o1, o2, o3);
+        dst[(size_t)j * rw + (xw0 - rx0)] = ident ? px_ : (wid != 0.0f ? o_ + wid * px_ : o_);
+    }
 #endif
 }

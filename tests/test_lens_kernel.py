@@ -11,6 +11,7 @@ docs/design.md §8).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,7 +23,8 @@ from defocus_cl.aperture.disk import disk_coverage, disk_ray_coverage
 from defocus_cl.lens import LensField
 from defocus_cl import lens_kernel
 from defocus_cl.lens_kernel import FieldDisk, M_REF, convolve_field, exact_weights, kernel_error, weights
-from defocus_cl.planner.field import FIELD_TOLERANCE, PixelKernel, tiling
+from defocus_cl.planner.field import (FIELD_TOLERANCE, LEVEL_MAX_RADIUS, PixelKernel, _level_kernel, radius_levels,
+                                     tiling)
 
 
 def _l1(a, b):
@@ -122,6 +124,113 @@ def _device_cases():
     yield "columns share: ray", _spec(**col, c0=-1.0, gx=0.1, ray=True, fx0=3, fy0=5), (2, 37, 4, 50)
     yield "columns share: ray epc", _spec(**col, c0=3.0, gx=-0.08, ray=True, epc=True), (0, 40, 0, 52)
     yield "columns share: wide", _spec(**col, c0=28.0, gx=0.2, squeeze=0.5), (0, 40, 0, 52)
+
+
+def _levelled(spec, region):
+    """``spec`` with the planner's levels of ``|c|`` over ``region`` (the level blend)."""
+    y0, y1, x0, x1 = region
+    X = np.array([x0, x1 - 1] * 2, float) + spec.fx0
+    Y = np.array([y0] * 2 + [y1 - 1] * 2, float) + spec.fy0
+    c = spec.c0 + spec.gx * X + spec.gy * Y
+    rlo = 0.0 if c.min() <= 0.0 <= c.max() else float(np.abs(c).min())
+    found = radius_levels(rlo, float(np.abs(c).max()), abs(spec.gx) * lens_kernel.SEGMENT, spec.R, spec.squeeze,
+                          spec.ray, FIELD_TOLERANCE - lens_kernel.LEVEL_RULE_ERROR[spec.ray])
+    levels, flags, _ = found
+    return dataclasses.replace(spec, levels=levels, level_flags=flags, level_K=lens_kernel.LEVEL_K)
+
+
+def _level_cases():
+    # a tilt about both axes, no vignetting: each pixel's kernel is the tent blend in |c| of the
+    # levels' kernels (FieldDisk.levels); epc's segments whose chords leave the window, and those
+    # that span an interval the planner could not blend, take their own kernel
+    lv = dict(vignetting=False)
+    yield "levels: through focus", dict(lv, c0=-3.0, gx=0.004, gy=0.09), (0, 40, 0, 52)
+    yield "levels: ray through focus", dict(lv, c0=-2.2, gx=0.0041, gy=0.0731, ray=True, fx0=3, fy0=5), (2, 37, 4, 50)
+    yield "levels: epc, squeeze 2", dict(lv, c0=4.0, gx=0.005, gy=0.05, epc=True, squeeze=2.0, fx0=7, fy0=3), \
+        (0, 40, 0, 52)
+    yield "levels: ray epc", dict(lv, c0=6.0, gx=-0.005, gy=0.06, ray=True, epc=True), (0, 40, 0, 52)
+    yield "levels: squeeze below 1", dict(lv, c0=5.0, gx=0.004, gy=0.04, squeeze=0.5, fy0=11), (1, 39, 0, 52)
+    yield "levels: larger radii", dict(lv, c0=14.0, gx=0.006, gy=0.1), (0, 40, 0, 52)
+    # a steep tilt: a segment spans more |c| than the blend allows near focus, so those
+    # intervals are flagged and their pixels take their own kernel
+    yield "levels: steep, some unflagged", dict(lv, c0=-1.0, gx=0.01, gy=0.25), (3, 37, 5, 49)
+
+
+@pytest.mark.parametrize("case", list(_level_cases()), ids=lambda c: c[0])
+def test_the_device_level_blend_is_its_twin(case, opencl_profiled):
+    name, kw, region = case
+    spec = _levelled(_spec(**kw), region)
+    assert not spec.row_shared and not spec.column_shared and len(spec.levels) >= 2
+    assert any(spec.level_flags)
+    if name.endswith("some unflagged"):
+        assert not all(spec.level_flags)
+    rng = np.random.default_rng(7)
+    img = rng.random((40, 52, 4))
+    img[10:20, 30:44, 3] = 1.0
+    be = opencl_profiled
+    ref = convolve_field(img, region, spec)
+    got = be.download(be.convolve_field(be.upload(img), region, spec))
+    assert np.abs(got - ref).max() < 1e-5
+    assert float(np.mean(np.abs(got - ref))) < 3e-7
+    # the blend is not each pixel's own kernel, but within the planner's bound of it here
+    own = convolve_field(img, region, dataclasses.replace(spec, levels=(), level_flags=(), level_K=0.0))
+    assert 0.0 < np.abs(ref - own).max() <= FIELD_TOLERANCE
+
+
+def test_the_twin_level_blend_is_the_tent_blend_of_the_levels_explicit_taps():
+    rng = np.random.default_rng(5)
+    img = rng.random((40, 52, 4))
+    for ray in (False, True):
+        spec = _levelled(_spec(vignetting=False, o0x=0.0, o0y=0.0, kv=0.0, c0=6.0, gx=0.004, gy=0.05, ray=ray,
+                               squeeze=1.3, R=1.3), (0, 40, 0, 52))
+        assert all(spec.level_flags)
+        out = convolve_field(img, (0, 40, 0, 52), spec)
+        L = np.array(spec.levels, np.float32).astype(float)
+        for y, x in [(20, 26), (12, 30), (30, 20)]:
+            c = float(np.float32(spec.c0) + np.float32(spec.gx) * np.float32(x) + np.float32(spec.gy) * np.float32(y))
+            r = abs(c)
+            i = int(np.searchsorted(L, r, side="right")) - 1
+            t = (r - L[i]) / (L[i + 1] - L[i])
+            want = 0.0
+            for lvl, wt in ((i, 1 - t), (i + 1, t)):
+                one = dataclasses.replace(spec, c0=float(L[lvl]), gx=0.0, gy=0.0, levels=(), level_flags=(),
+                                          level_K=0.0, K=spec.level_K)
+                from defocus_cl.lens_kernel import segment_radius, subrows
+                m = int(subrows(segment_radius(one, np.array([np.float32(x)]), np.array([np.float32(y)]))[0],
+                                one.K, one.m_max))
+                want = want + wt * _explicit(img, one, y, x, m)
+            np.testing.assert_allclose(out[y, x], want, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["coombs", "auto"])
+def test_the_level_blend_is_within_the_tolerance_at_radii_between_its_levels(model):
+    """The planner measures each interval at its quarter points; at random radii between (a tilt
+    about both axes, squeeze 1, 2 and 0.5, through focus to 17 px) the blend of the levels'
+    kernels is still within the tolerance of the converged kernel."""
+    rng = np.random.default_rng(3)
+    ray = model == "auto"
+    for s in (1.0, 2.0, 0.5):
+        f = LensField((300, 400), gx=0.004, gy=-0.003)
+        ap = Disk(squeeze=s)
+        for c in (-9.0, 2.5, 14.0):
+            t = tiling(f, ap, model, c, (0, 300, 0, 400))
+            assert isinstance(t, PixelKernel)
+            if not t.radius_levels:   # past the radii the kernel table serves: each pixel's own kernel
+                assert 17.0 * max(s, 1 / s) > LEVEL_MAX_RADIUS[ray], (s, c)
+                continue
+            assert "blended in |c|" in t.describe()
+            L = np.array(t.radius_levels)
+            for r in rng.uniform(L[0], L[-1], 8):
+                i = min(int(np.searchsorted(L, r, side="right")) - 1, L.size - 2)
+                if not t.level_flags[i]:
+                    continue
+                w = (r - L[i]) / (L[i + 1] - L[i])
+                ka, kb = (_level_kernel(float(L[j]), ap.support, s, ray) for j in (i, i + 1))
+                n = max(ka.shape[0], kb.shape[0])
+                blend = (1 - w) * lens_kernel.centred(ka, n) + w * lens_kernel.centred(kb, n)
+                err = lens_kernel.l1_distance(blend, exact_weights(r, (0.0, 0.0), ap.support, s, ray=ray,
+                                                                   vignetting=False))
+                assert err <= FIELD_TOLERANCE, (s, c, r, err)
 
 
 @pytest.mark.parametrize("case", list(_device_cases()), ids=lambda c: c[0])

@@ -165,7 +165,7 @@ CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
                                                                  "fy0", "sx0"),
     *((n, F32) for n in ("c0", "gx", "gy", "o0x", "o0y", "kv", "R", "squeeze")), ("vig", I32), ("K", F32),
     *_pixels("m_max", "epc"), ("need", BUFFER), ("has_need", I32), ("tiles", BUFFER), ("table", BUFFER),
-    ("table_mode", I32), ("tstride", I32)), local=(16, 8),
+    ("table_mode", I32), ("tstride", I32), ("levels", BUFFER), ("nlev", I32)), local=(16, 8),
     local_cpu=(1, 1))
 TILE_CONTENT = Launcher("convolve_field.cl", "tile_content", (
     ("img", BUFFER), ("tiles", BUFFER), *_pixels("ww", "wh", "ntx", "nty")), local=(8, 8), local_cpu=(1, 1))

@@ -297,7 +297,8 @@ class OpenCLBackend(Backend):
             img = self.mem.copy(img)
         y0, y1, x0, x1 = region
         lanes = 16 if self.rt.is_cpu else 1
-        opts = (("-DDC_LANES=16",) if lanes == 16 else ()) + (("-DDC_RAY=1",) if spec.ray else ())
+        opts = (("-DDC_LANES=16",) if lanes == 16 else ()) + (("-DDC_RAY=1",) if spec.ray else ()) + \
+            (("-DDC_LEVEL_BLEND=1",) if spec.levels else ())
         pad = spec.pad((wh, ww))
         pre = self.mem.new((wh, 3 * (ww + 2 * pad), 4), np.float32)   # 12 planes of ww + 2 pad floats
         aux = ("-DDC_RAY=1",) if spec.ray else ()  # the prefix and tile kernels do not read DC_LANES
@@ -312,7 +313,22 @@ class OpenCLBackend(Backend):
         K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=aux)
         common = (img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0, spec.fx0, spec.fy0, sx0,
                   *spec.args(), nd.data, int(need is not None), tiles.data)
-        if spec.row_shared or spec.column_shared:
+        if spec.levels:
+            # the level blend: a launch of one work-item per level fills the table with each
+            # level's kernel (its own K), the second blends them
+            nlev = len(spec.levels)
+            stride = spec.table_floats((wh, ww), 1)
+            groups = 2 * nlev - 3     # each two and each three consecutive levels
+            table = self.mem.new((nlev * stride + groups * spec.group_floats((wh, ww)),), np.float32)
+            lv = self.mem.to_device(spec.level_array())
+            head = common[:13]
+            tail = common[13 + len(spec.args()):]
+            K.CONVOLVE_FIELD(self.rt, (1, nlev), *head, *spec.args(K=spec.level_K), *tail, table.data, 5, stride,
+                             lv.data, nlev, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (groups, 1), *common, table.data, 7, stride, lv.data, nlev, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 6, stride, lv.data, nlev, options=opts)
+            del table, lv
+        elif spec.row_shared or spec.column_shared:
             # one kernel per row (per column): a launch of one work-item per row (per work-item
             # column) fills its table first, the second reads it
             by_col = spec.column_shared
@@ -320,11 +336,12 @@ class OpenCLBackend(Backend):
             stride = spec.table_floats((wh, ww), nv)
             table = self.mem.new((keys * stride,), np.float32)
             K.CONVOLVE_FIELD(self.rt, (n, 1) if by_col else (1, y1 - y0), *common, table.data, 3 if by_col else 1,
-                             stride, options=opts)
-            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 4 if by_col else 2, stride, options=opts)
+                             stride, pre.data, 0, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 4 if by_col else 2, stride, pre.data, 0,
+                             options=opts)
             del table
         else:
-            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, pre.data, 0, 0, options=opts)
+            K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, pre.data, 0, 0, pre.data, 0, options=opts)
         del pre
         self.mem.note_peak()
         return out

@@ -90,6 +90,11 @@ class PixelKernel:
     #: every pixel of the layer's work within its own pixel's kernel (nothing to convolve)
     identity: bool = False
     m_max: int = PIXEL_M_MAX
+    #: the level blend (a tilt about both axes, no vignetting; :func:`radius_levels`): the
+    #: levels of ``|c|``, each interval's flag, and the blend's largest measured L1 error
+    radius_levels: tuple = ()
+    level_flags: tuple = ()
+    level_error: float = 0.0
 
     constant = False
     levels = None
@@ -107,6 +112,13 @@ class PixelKernel:
         spec = self.spec((0, 0, 0, 0), "zero")
         shared = (", one kernel per row (computed once a row)" if spec.row_shared else
                   ", one kernel per column (computed once a column)" if spec.column_shared else "")
+        if self.radius_levels:
+            L = self.radius_levels
+            shared = (f", blended in |c| between {len(L)} levels from {L[0]:.3g} to {L[-1]:.3g} px "
+                      f"(L1 error <= {self.level_error:.2g} at their quarter points, plus the levels' own rule's "
+                      f"calibrated {lens_kernel.LEVEL_RULE_ERROR[self.model == 'auto']:.2g})")
+            if not all(self.level_flags):
+                shared += f", {sum(1 for f in self.level_flags if not f)} intervals by each pixel's own kernel"
         return (f"lens field: per-pixel disk kernel{shared}, sub-rows m with m^1.5 r >= {self.K:g} "
                 f"(m <= {self.m_max}), kernel L1 error <= {self.bound:.2g} at its probes")
 
@@ -118,7 +130,9 @@ class PixelKernel:
         ramp0, gx, gy, o0x, o0y, kv = window_terms(self.field, (0, 0))
         return lens_kernel.FieldDisk(self.coc + ramp0, gx, gy, o0x, o0y, kv, float(self.ap.support),
                                      float(self.ap.squeeze), self.field.vignetting > 0.0, self.K, self.m_max,
-                                     self.model == "auto", boundary == "epc", int(window[2]), int(window[0]))
+                                     self.model == "auto", boundary == "epc", int(window[2]), int(window[0]),
+                                     self.radius_levels, self.level_flags,
+                                     lens_kernel.LEVEL_K if self.radius_levels else 0.0)
 
 
 def _pixel_kernel(field, ap, model, c, box):
@@ -146,8 +160,78 @@ def _pixel_kernel(field, ap, model, c, box):
         if rlo <= r <= rhi and r > 0.5 / max(1.0, s):
             probes.append((math.copysign(r * (1 + 1e-6), hi if abs(hi) >= abs(lo) else lo), far))
         m *= 2
+    levels, flags, err = (), (), 0.0
+    _, gx, gy, _, _, _ = window_terms(field, (0, 0))
+    if not field.vignetting and gx != 0.0 and gy != 0.0 and rhi * max(1.0, s, 1.0 / s) <= LEVEL_MAX_RADIUS[ray]:
+        found = radius_levels(rlo, rhi, abs(gx) * lens_kernel.SEGMENT, float(ap.support), s, ray,
+                              FIELD_TOLERANCE - lens_kernel.LEVEL_RULE_ERROR[ray])
+        if found is not None:
+            levels, flags, err = found
     return PixelKernel(field, ap, model, c, K, tuple((float(cc), (float(o[0]), float(o[1])))
-                                                    for cc, o in probes if abs(cc) > 0.0))
+                                                    for cc, o in probes if abs(cc) > 0.0),
+                       radius_levels=levels, level_flags=flags, level_error=err)
+
+
+#: the level blend's largest radius (times the squeeze's larger axis ratio): within the radii the
+#: kernel table serves (|c| to 50 for the area kernels, 30 for the ray kernel,
+#: tests/test_lens_kernel.py), so that every level is on the table
+LEVEL_MAX_RADIUS = {False: 40.0, True: 25.0}
+#: the most levels a layer takes (more: each pixel's own kernel)
+MAX_LEVELS = 256
+
+
+@functools.lru_cache(maxsize=4096)
+def _level_kernel(r, R, s, ray):
+    """The normalised kernel of one level (the levels' own rule, ``LEVEL_K``), the identity within
+    its own pixel (ray: below ``RAY_IDENTITY``) as the device has it."""
+    if (r < lens_kernel.RAY_IDENTITY) if ray else (r <= 0.5 and s * r <= 0.5):
+        return np.ones((1, 1))
+    w = lens_kernel.weights(r, (0.0, 0.0), R, s, ray=ray, K=lens_kernel.LEVEL_K, vignetting=False)
+    return w / w.sum()
+
+
+def radius_levels(rlo, rhi, step, R, s, ray, budget):
+    """Levels of ``|c|`` over ``[rlo, rhi]`` for the level blend, ``(levels, flags, error)``, or
+    None past :data:`MAX_LEVELS`.  An interval is halved while the tent blend of its ends' kernels
+    errs by more than ``budget`` (L1, at its quarter points) from the kernel there, down to
+    ``step`` (a 16-pixel segment's span of ``|c|``, so that a segment's pixels blend at most three
+    levels); an interval still over it is flagged 0 (its pixels take their own kernel).  The
+    identity's radius is the lowest level where the range reaches it."""
+    ident = 0.0 if ray else 0.5 / max(1.0, s)
+    lo = max(float(rlo), 0.0)
+    if lo <= ident:
+        lo = ident
+    hi = max(float(rhi), lo + step)
+    step = max(step * 1.001, 1e-3)
+    out, flags, worst = [lo], [], 0.0
+
+    def error(a, b):
+        ka, kb = _level_kernel(float(np.float32(a)), R, s, ray), _level_kernel(float(np.float32(b)), R, s, ray)
+        e = 0.0
+        for t in (0.25, 0.5, 0.75):
+            n = max(ka.shape[0], kb.shape[0])
+            blend = (1 - t) * lens_kernel.centred(ka, n) + t * lens_kernel.centred(kb, n)
+            mid = _level_kernel(float(np.float32(a + t * (b - a))), R, s, ray)
+            e = max(e, lens_kernel.l1_distance(blend, mid))
+        return e
+
+    stack = [(lo, hi)]
+    while stack:
+        a, b = stack.pop()
+        e = error(a, b)
+        if e > budget and (b - a) / 2 >= step:
+            m = float(np.float32(0.5 * (a + b)))
+            stack += [(m, b), (a, m)]   # the lower half first
+            continue
+        ok = e <= budget
+        out.append(b)
+        flags.append(1 if ok else 0)
+        if ok:
+            worst = max(worst, e)
+        if len(out) > MAX_LEVELS:
+            return None
+    levels = tuple(float(np.float32(v)) for v in out)
+    return levels, tuple(flags), worst
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:

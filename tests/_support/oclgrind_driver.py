@@ -151,6 +151,7 @@ def main(argv=None) -> int:
                       vignetting=0.5)
     flat = cam.with_lens(focus_tilt=(6.0, 0.0), vignetting=0.0)
     side = cam.with_lens(focus_tilt=(0.0, -6.0), vignetting=0.0)
+    both = cam.with_lens(vignetting=0.0)  # a tilt about both axes: the level blend in |c|
     for (h, w) in [(1, 9), (7, 9)]:
         fg = rng.random((h, w, 4))
         fg[..., 3] = (rng.random((h, w)) < 0.5) * rng.random((h, w))
@@ -166,6 +167,8 @@ def main(argv=None) -> int:
             # a tilt about one axis alone: convolve_field's kernel table by rows, by columns
             runs += [("row tilt", flat, "disk", m, b) for m, b in (("mcb", "zero"), ("coombs", "epc"), ("auto", "zero"))]
             runs += [("column tilt", side, "disk", m, b) for m, b in (("mcb", "epc"), ("auto", "zero"))]
+            runs += [("two-axis tilt", both, "disk", m, b) for m, b in (("mcb", "zero"), ("coombs", "epc"),
+                                                                         ("auto", "zero"))]
         for cname, camera, ap, model, boundary in runs:
             lays = layers if camera is None else [dc.Layer(lay.rgba, depth=camera.depth_at_coc(lay.coc))
                                                   for lay in layers]  # a tilt needs depths
