@@ -126,6 +126,22 @@ def _device_cases():
     yield "columns share: wide", _spec(**col, c0=28.0, gx=0.2, squeeze=0.5), (0, 40, 0, 52)
 
 
+def _against_twin(be, spec, region):
+    """``(image, twin's result)``: the tests' 40 x 52 image through ``be``'s kernel and its twin,
+    which agree within the device's float32."""
+    rng = np.random.default_rng(7)
+    img = rng.random((40, 52, 4))
+    img[10:20, 30:44, 3] = 1.0
+    ref = convolve_field(img, region, spec)
+    got = be.download(be.convolve_field(be.upload(img), region, spec))
+    assert got.shape == ref.shape
+    # float32 positions: next to a tilted plane of focus a ray kernel's chords are hundredths of
+    # a pixel, whose two ends' rounding is a part in 1e5 of them (5.8e-6 measured at c = -0.02)
+    assert np.abs(got - ref).max() < 1e-5
+    assert float(np.mean(np.abs(got - ref))) < 3e-7
+    return img, ref
+
+
 def _levelled(spec, region):
     """``spec`` with the planner's levels of ``|c|`` over ``region`` (the level blend)."""
     y0, y1, x0, x1 = region
@@ -164,14 +180,7 @@ def test_the_device_level_blend_is_its_twin(case, opencl_profiled):
     assert any(spec.level_flags)
     if name.endswith("some unflagged"):
         assert not all(spec.level_flags)
-    rng = np.random.default_rng(7)
-    img = rng.random((40, 52, 4))
-    img[10:20, 30:44, 3] = 1.0
-    be = opencl_profiled
-    ref = convolve_field(img, region, spec)
-    got = be.download(be.convolve_field(be.upload(img), region, spec))
-    assert np.abs(got - ref).max() < 1e-5
-    assert float(np.mean(np.abs(got - ref))) < 3e-7
+    img, ref = _against_twin(opencl_profiled, spec, region)
     # the blend is not each pixel's own kernel, but within the planner's bound of it here
     own = convolve_field(img, region, dataclasses.replace(spec, levels=(), level_flags=(), level_K=0.0))
     assert 0.0 < np.abs(ref - own).max() <= FIELD_TOLERANCE
@@ -238,17 +247,7 @@ def test_the_device_kernel_is_its_twin(case, opencl_profiled):
     name, spec, region = case
     assert spec.row_shared == name.startswith("rows share")
     assert spec.column_shared == name.startswith("columns share")
-    rng = np.random.default_rng(7)
-    img = rng.random((40, 52, 4))
-    img[10:20, 30:44, 3] = 1.0
-    be = opencl_profiled
-    ref = convolve_field(img, region, spec)
-    got = be.download(be.convolve_field(be.upload(img), region, spec))
-    assert got.shape == ref.shape
-    # float32 positions: next to a tilted plane of focus a ray kernel's chords are hundredths of
-    # a pixel, whose two ends' rounding is a part in 1e5 of them (5.8e-6 measured at c = -0.02)
-    assert np.abs(got - ref).max() < 1e-5
-    assert float(np.mean(np.abs(got - ref))) < 3e-7
+    _against_twin(opencl_profiled, spec, region)
 
 
 @pytest.mark.parametrize("r", [1e-6, 1e-5, 3e-4, 9.9e-4])
