@@ -386,3 +386,12 @@ def test_the_host_sizes_the_table_for_the_kernels_slot_counts():
     block = re.search(r"#ifndef DC_SLOTS\n#if DC_RAY\n#define DC_SLOTS (\d+)\n#else\n#define DC_SLOTS (\d+)", src)
     assert block, "DC_SLOTS's definition moved: update this test and lens_kernel.SLOTS together"
     assert lens_kernel.SLOTS == {True: int(block.group(1)), False: int(block.group(2))}
+
+
+def test_the_plan_says_where_a_tilt_about_both_axes_blends_levels():
+    cam = dc.ThinLens(focal_length=0.05, f_number=1.4, focus_distance=2.0, pixel_pitch=3e-5, focus_tilt=(-2.0, -2.0))
+    sc = dc.Scene([dc.Layer(np.ones((48, 64, 4)), depth=4.0)], camera=cam)
+    text = str(dc.plan(sc, model="coombs"))
+    assert "a blend of levels of |c| at every pixel" in text and "blended in |c| between" in text
+    vig = str(dc.plan(sc.with_camera(cam.with_lens(focus_tilt=(0.0, 0.0), vignetting=1.0)), model="coombs"))
+    assert "its own at every pixel" in vig and "blended in |c|" not in vig

@@ -378,7 +378,8 @@ def _choose_engines(p: Pass, sc, ap, model, be, engine, shortcut=(-1, False)):
             continue
         if op.tiling is not None:
             op.engine, op.why = "spatial", ("the lens field varies the kernel over the frame ("
-                                            + ("its own at every pixel)" if isinstance(op.tiling, PixelKernel)
+                                            + (("a blend of levels of |c| at every pixel)" if op.tiling.radius_levels
+                                                else "its own at every pixel)") if isinstance(op.tiling, PixelKernel)
                                                else "tiles of constant kernel)"))
             continue
         if front >= 0 and (pair or op.layer == front):
