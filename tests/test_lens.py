@@ -26,6 +26,8 @@ EFFECTS = {
     "tilt": dict(focus_tilt=(40.0, -50.0)),
     "vignetting": dict(vignetting=1.0),
     "both": dict(focus_tilt=(-30.0, 20.0), vignetting=0.7),
+    # a gentle tilt about both axes: the disk's kernel blended in |c| between levels
+    "gentle tilt": dict(focus_tilt=(3.0, -4.0)),
 }
 
 
@@ -212,7 +214,7 @@ def approx_case():
 
 
 @pytest.mark.parametrize("model", ["coombs", "mcb", "convolve"])
-@pytest.mark.parametrize("effect", ["tilt", "vignetting"])
+@pytest.mark.parametrize("effect", ["tilt", "vignetting", "gentle tilt"])
 def test_planned_tiles_are_within_45_db_of_the_exact_per_pixel_kernel(approx_case, model, effect, backend):
     fg, bg = approx_case
     sc = scene_of(effect, fg, bg, 4e-5)
@@ -221,6 +223,8 @@ def test_planned_tiles_are_within_45_db_of_the_exact_per_pixel_kernel(approx_cas
     got = dc.render(sc, model=model, backend=backend)
     p = dc.plan(sc, model=model, backend=backend)
     assert any(op.tiling is not None and not op.tiling.constant for op in p.ops)  # the tiles ran
+    blended = [op for op in p.ops if getattr(op.tiling, "radius_levels", ())]
+    assert bool(blended) == (effect == "gentle tilt")   # the level blend, where it is within its bound
     assert psnr(got, ref) >= 45.0, psnr(got, ref)
 
 
@@ -234,9 +238,10 @@ def test_auto_is_within_40_db_of_the_converged_rays(approx_case, effect, backend
     assert psnr(got, truth) >= 40.0, psnr(got, truth)
 
 
-def test_passes_equal_one_pass_under_a_field(approx_case, backend):
+@pytest.mark.parametrize("effect", ["both", "gentle tilt"])
+def test_passes_equal_one_pass_under_a_field(approx_case, effect, backend):
     fg, bg = approx_case
-    sc = scene_of("both", fg, bg, 4e-5)
+    sc = scene_of(effect, fg, bg, 4e-5)
     one = dc.render(sc, model="coombs", backend=backend)
     p = dc.plan(sc, model="coombs", backend=backend, max_pass=16)
     assert len(p.passes) > 4

@@ -195,8 +195,8 @@ def radius_levels(rlo, rhi, step, R, s, ray, budget):
     None past :data:`MAX_LEVELS`.  An interval is halved while the tent blend of its ends' kernels
     errs by more than ``budget`` (L1, at its quarter points) from the kernel there, down to
     ``step`` (a 16-pixel segment's span of ``|c|``, so that a segment's pixels blend at most three
-    levels); an interval still over it is flagged 0 (its pixels take their own kernel).  The
-    identity's radius is the lowest level where the range reaches it."""
+    levels); an interval still over it is flagged 0 (its pixels take their own kernel), and where
+    none is within it, None.  The identity's radius is the lowest level where the range reaches it."""
     ident = 0.0 if ray else 0.5 / max(1.0, s)
     lo = max(float(rlo), 0.0)
     if lo <= ident:
@@ -230,6 +230,8 @@ def radius_levels(rlo, rhi, step, R, s, ray, budget):
             worst = max(worst, e)
         if len(out) > MAX_LEVELS:
             return None
+    if not any(flags):
+        return None   # no interval within the bound: every pixel's own kernel, without the tables
     levels = tuple(float(np.float32(v)) for v in out)
     return levels, tuple(flags), worst
 
