@@ -59,7 +59,7 @@ LEVEL_K = 96.0
 LEVEL_RULE_ERROR = {False: 1.57e-3, True: 9.51e-4}
 #: the most levels of ``|c|`` one device work-item blends (``DC_LEVELS``); the planner's least
 #: level step keeps a 16-pixel segment within three
-LEVELS_AT_ONCE = 4
+LEVELS_AT_ONCE = 3
 #: the frame columns that share one sub-row count (``DC_SEG`` in the kernel): ``X0 .. X0 + 15``,
 #: ``X0`` a multiple of 16
 SEGMENT = 16

@@ -66,15 +66,15 @@
  * table serves only work-items whose chords stay inside the window (its area is the full
  * chords'; a row key also knows which rows are outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
  * not read.
- * Levels of |c| (table_mode 5, 6; no vignetting, a tilt about both axes).  The kernel is then |c|'s
+ * Levels of |c| (table_mode 5-7; no vignetting, a tilt about both axes).  The kernel is then |c|'s
  * alone, so the host gives levels L_0 < .. < L_{n-1} of |c| (levels[0 .. nlev), then per interval
  * [L_l, L_{l+1}] a flag, 1 where the planner blends it within its bound) and each lane's kernel is
  * the tent blend in |c| of the levels' kernels, each normalised by its own area (an approximation:
  * defocus_cl/planner/field.py bounds it).  Mode 5 (one work-item per level, every lane at |c| = L_l,
- * its K the host's level K) writes each level's terms as a row key does, for any row; mode 6 finds
- * the levels l0 .. l1 its lanes' |c| (clamped to [L_0, L_{n-1}]) span, moves their slots to common
- * bases and does one pass of loads per image row (a row whose moved slots exceed DC_SLOTS: one per
- * level).  An identity level (within its own pixel; ray: 0) adds its share of the pixel itself.
+ * its K the host's level K) writes each level's terms as a row key does, for any row; mode 7 (one
+ * work-item per group of two or three consecutive levels) moves their slots to common bases; mode 6
+ * finds the levels l0 .. l1 its segment's |c| (clamped to [L_0, L_{n-1}]) spans and does one pass
+ * of loads per image row from their group (a row whose moved slots exceed DC_SLOTS: one per level).  An identity level (within its own pixel; ray: 0) adds its share of the pixel itself.
  * The lanes' own path instead where the span is more than DC_LEVELS levels, crosses an interval
  * not flagged, or (epc) a chord leaves the window.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16; DC_LEVEL_BLEND 1: table_mode
@@ -335,11 +335,11 @@ inline vf dc_cum1_span(int ww, vf xw, vf a, vf b)
  * more takes dc_chord_row per sub-row, and keeps a kernel table's key off the table).  The ray
  * kernel's rows span two intervals, so its ends spread further: with 12 slots a ray table serves
  * radii to about 30 (8 slots stopped it near 10); an area table with 8, to about 50 */
-/* the most levels of |c| one work-item blends (table_mode 6; the planner's least level step keeps
- * a segment within two intervals, three levels) */
-#define DC_LEVELS 4
-/* a level whose kernel is the identity (a region within its own pixel; ray: c == 0), as the lanes'
- * own ident */
+/* the most levels of |c| one work-item blends (table_mode 6, a group of two or three; the
+ * planner's least level step keeps a segment within two intervals) */
+#define DC_LEVELS 3
+/* a level whose kernel is the identity (a region within its own pixel; ray: |c| < DC_RAY_IDENT), as
+ * the lanes' own ident */
 #if DC_RAY
 #define DC_IDENT_R(L) ((L) < DC_RAY_IDENT)
 #else
@@ -498,48 +498,26 @@ inline int dc_level_bases(__global const float *table, int tstride, int l0, int 
     return n;
 }
 
-/* one image row of levels l0 .. l0 + k - 1 (lam: each lane's tent weight over the level's area),
- * their slots moved to common bases (one pass of loads) or, past DC_SLOTS, level by level */
+/* one image row of levels l0 .. l0 + k - 1 level by level (lam: each lane's tent weight over the
+ * level's area): a group table row whose moved slots would exceed DC_SLOTS */
 __attribute__((always_inline)) inline void dc_level_row(__global const float *table, int tstride, int l0, int k,
                                                         int dy, const vf *lam, __global const float *p, size_t pitch,
                                                         int xw0, vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1,
                                                         vf *q2, vf *q3)
 {
-    int kb, ka, nb, na;
-    if (!dc_level_bases(table, tstride, l0, k, dy, &kb, &ka, &nb, &na))
-        return;
-    const int merged = nb <= DC_SLOTS && na <= DC_SLOTS;
-    vf wb[DC_SLOTS], wa[DC_SLOTS], om = 0.0f;
-    for (int t = 0; t < DC_SLOTS; ++t) {
-        wb[t] = 0.0f;
-        wa[t] = 0.0f;
-    }
     for (int i = 0; i < k; ++i) {
         __global const float *e = dc_level_entry(table, tstride, l0 + i, dy);
         if (!e)
             continue;
         const vf lw = lam[i];
-        if (!merged) {
-            vf ob[DC_SLOTS], oa[DC_SLOTS];
-            for (int t = 0; t < DC_SLOTS; ++t) {
-                ob[t] = lw * e[6 + t];
-                oa[t] = lw * e[6 + DC_SLOTS + t];
-            }
-            dc_row_loads(p, pitch, xw0, (int)e[1], (int)e[2], (int)e[3], (int)e[4], lw * e[5], ob, oa, h0, h1, h2, h3,
-                         q0, q1, q2, q3);
-            continue;
-        }
-        om += lw * e[5];
-        const int sb = (int)e[1] - kb, sa = (int)e[2] - ka, ns = max(nb, na);
+        vf ob[DC_SLOTS], oa[DC_SLOTS];
         for (int t = 0; t < DC_SLOTS; ++t) {
-            if (t >= ns)
-                break;
-            wb[t] += lw * dc_moved(e, 0, sb, t);
-            wa[t] += lw * dc_moved(e, 1, sa, t);
+            ob[t] = lw * e[6 + t];
+            oa[t] = lw * e[6 + DC_SLOTS + t];
         }
+        dc_row_loads(p, pitch, xw0, (int)e[1], (int)e[2], (int)e[3], (int)e[4], lw * e[5], ob, oa, h0, h1, h2, h3, q0,
+                     q1, q2, q3);
     }
-    if (merged)
-        dc_row_loads(p, pitch, xw0, kb, ka, nb, na, om, wb, wa, h0, h1, h2, h3, q0, q1, q2, q3);
 }
 
 /* table_mode 7: group g's table from the levels' (one work-item per group) */
@@ -796,7 +774,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 else
                     lam[i] = w * (1.0f / Tl[3]);
             }
-            if (k <= 3) {
+            {
                 /* two or three levels: their moved slots, over their areas, are in the group table */
                 const int g = k == 2 ? l0 : nlev - 1 + l0;
                 __global const float *G = table + (size_t)nlev * tstride + (size_t)g * (2 + trows * DC_GENTRY);
@@ -830,11 +808,6 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                     dc_row_loads(p, pitch, xw0, (int)E[1], (int)E[2], nb, na, om, wb, wa, &h0, &h1, &h2, &h3, &q0,
                                  &q1, &q2, &q3);
                 }
-            } else {
-                for (int dy = d0; dy <= d1; ++dy)
-                    if (yw + dy >= 0 && yw + dy < wh)
-                        dc_level_row(table, tstride, l0, k, dy, lam, pre + (size_t)(yw + dy) * 12 * pitch + pad,
-                                     pitch, xw0, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
             }
         }
     }
