@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-__all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_K_RAY", "RULE_M_MAX", "rule_k", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field"]
+__all__ = ["FieldDisk", "M_REF", "RULE_K", "RULE_K_RAY", "RULE_M_MAX", "rule_k", "subrows", "reference_subrows", "weights", "exact_weights", "kernel_error", "convolve_field", "identity", "centred", "l1_distance"]
 
 #: the most sub-rows per pixel row of the converged kernel the planner measures against: it takes
 #: the least power of two ``m >= 64`` with ``m^1.5 min(r, s r) >= 2048`` (:func:`reference_subrows`),
@@ -365,8 +365,7 @@ def convolve_field(img: np.ndarray, region, spec: FieldDisk, need=None) -> np.nd
     XF, YF = (X + spec.fx0).astype(_F), (Y + spec.fy0).astype(_F)   # frame coordinates
     c = (_F(spec.c0) + _F(spec.gx) * XF + _F(spec.gy) * YF).astype(_F)
     r32 = np.abs(c)
-    ry32 = _F(spec.squeeze) * r32
-    ident = (r32 < _F(RAY_IDENTITY)) if spec.ray else ((r32 <= _F(0.5)) & (ry32 <= _F(0.5)))
+    ident = identity(r32, spec.squeeze, spec.ray)
     out = np.zeros((y1 - y0, x1 - x0, 4))
     keep = np.ones(ident.shape, bool) if need is None else np.asarray(need, bool)
     out[ident & keep] = img[Y[ident & keep], X[ident & keep]]
@@ -494,7 +493,7 @@ def _convolve_levels(img, region, spec, need):
     ok &= cum[l1] - cum[l0] == 0
     if spec.epc:
         rows = np.array([_level_rows(v, spec.squeeze, spec.ray) for v in L])
-        ident = _level_identity(L, spec.squeeze, spec.ray)
+        ident = identity(L, spec.squeeze, spec.ray)
         lo = np.where(ident, 1 << 30, rows[:, 0])
         hi = np.where(ident, -(1 << 30), rows[:, 1])
         # a level's rows grow with its radius: the span's widest is its last level's
@@ -505,8 +504,8 @@ def _convolve_levels(img, region, spec, need):
     keep = np.ones(ok.shape, bool) if need is None else np.asarray(need, bool)
     plain = dataclasses.replace(spec, levels=(), level_flags=(), level_K=0.0)
     out = convolve_field(img, region, plain, ~ok & keep) if (~ok & keep).any() else np.zeros((y1 - y0, x1 - x0, 4))
-    r = np.clip(np.abs(((_F(spec.c0) + _F(spec.gx) * XF).astype(_F) + _F(spec.gy) * YF).astype(_F)), L[0], L[-1])
-    r = r.astype(np.float64)
+    c32 = ((_F(spec.c0) + _F(spec.gx) * XF).astype(_F) + _F(spec.gy) * YF).astype(_F)
+    r = np.clip(np.abs(c32), L[0], L[-1]).astype(np.float64)
     Ld = L.astype(np.float64)
     blend = ok & keep
     for lv in range(n):
@@ -524,14 +523,14 @@ def _convolve_levels(img, region, spec, need):
         one = dataclasses.replace(plain, c0=float(L[lv]), gx=0.0, gy=0.0, vignetting=False, epc=False, K=spec.level_K)
         out += np.where(use[..., None], w[..., None] * convolve_field(img, region, one, use), 0.0)
     # the pixels within their own pixel's kernel are the pixel itself, as everywhere
-    c32 = ((_F(spec.c0) + _F(spec.gx) * XF).astype(_F) + _F(spec.gy) * YF).astype(_F)
-    own = _level_identity(np.abs(c32), spec.squeeze, spec.ray) & blend
+    own = identity(np.abs(c32), spec.squeeze, spec.ray) & blend
     out[own] = img[Y[own], X[own]]
     return out
 
 
-def _level_identity(r, squeeze, ray):
-    """Where ``|c| = r`` (float32) is the identity kernel, as the device decides."""
+def identity(r, squeeze, ray):
+    """Where ``|c| = r`` (float32) is the identity kernel, as the device decides (its ``ident``):
+    a region within its own pixel, or a ray kernel below :data:`RAY_IDENTITY`."""
     r = np.asarray(r, _F)
     if ray:
         return r < _F(RAY_IDENTITY)

@@ -184,7 +184,7 @@ MAX_LEVELS = 256
 def _level_kernel(r, R, s, ray):
     """The normalised kernel of one level (the levels' own rule, ``LEVEL_K``), the identity within
     its own pixel (ray: below ``RAY_IDENTITY``) as the device has it."""
-    if (r < lens_kernel.RAY_IDENTITY) if ray else (r <= 0.5 and s * r <= 0.5):
+    if lens_kernel.identity(r, s, ray):
         return np.ones((1, 1))
     w = lens_kernel.weights(r, (0.0, 0.0), R, s, ray=ray, K=lens_kernel.LEVEL_K, vignetting=False)
     return w / w.sum()
