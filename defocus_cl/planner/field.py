@@ -202,8 +202,6 @@ def radius_levels(rlo, rhi, step, R, s, ray, budget):
     if lo <= ident:
         lo = ident
     hi = max(float(rhi), lo + step)
-    step = max(step * 1.001, 1e-3)
-    out, flags, worst = [lo], [], 0.0
 
     def error(a, b):
         ka, kb = _level_kernel(float(np.float32(a)), R, s, ray), _level_kernel(float(np.float32(b)), R, s, ray)
@@ -215,25 +213,36 @@ def radius_levels(rlo, rhi, step, R, s, ray, budget):
             e = max(e, lens_kernel.l1_distance(blend, mid))
         return e
 
-    stack = [(lo, hi)]
-    while stack:
-        a, b = stack.pop()
-        e = error(a, b)
-        if e > budget and (b - a) / 2 >= step:
-            m = float(np.float32(0.5 * (a + b)))
-            stack += [(m, b), (a, m)]   # the lower half first
-            continue
-        ok = e <= budget
-        out.append(b)
-        flags.append(1 if ok else 0)
-        if ok:
-            worst = max(worst, e)
-        if len(out) > MAX_LEVELS:
-            return None
+    found = _halved([lo, hi], error, budget, max(step * 1.001, MIN_LEVEL_STEP), MAX_LEVELS)
+    if found is None:
+        return None
+    out, errs = found
+    flags = tuple(1 if e <= budget else 0 for e in errs)
     if not any(flags):
         return None   # no interval within the bound: every pixel's own kernel, without the tables
     levels = tuple(float(np.float32(v)) for v in out)
-    return levels, tuple(flags), worst
+    return levels, flags, max(e for e in errs if e <= budget)
+
+
+def _halved(points, error, tolerance, min_step, most=None):
+    """``(points, errors)``: the sorted ``points`` with each interval between them halved while
+    ``error(a, b)`` exceeds ``tolerance`` and its halves stay at least ``min_step`` wide, and each
+    final interval's error; None past ``most`` points (the levels of :func:`radius_levels` and
+    of :func:`_levels`)."""
+    out, errs = [points[0]], []
+    stack = [(a, b) for a, b in zip(points[:-1], points[1:])][::-1]
+    while stack:
+        a, b = stack.pop()
+        e = error(a, b)
+        if e > tolerance and (b - a) / 2 >= min_step:
+            m = 0.5 * (a + b)
+            stack += [(m, b), (a, m)]   # the lower half first
+            continue
+        out.append(b)
+        errs.append(e)
+        if most is not None and len(out) > most:
+            return None
+    return out, errs
 
 
 def _l1(a: np.ndarray, b: np.ndarray) -> float:
@@ -441,21 +450,14 @@ def _levels(field, ap, model, c, box, tolerance):
     for e in (-r, r):
         if lo < e < hi:
             pts.add(e)
-    todo = sorted(pts)
-    out, worst = [todo[0]], 0.0
-    stack = [(a, b) for a, b in zip(todo[:-1], todo[1:])][::-1]
 
     def fp(v):
         return footprint_for(ap, model, v).weights
-    while stack:
-        a, b = stack.pop()
-        err = _l1(0.5 * _pad_to(fp(a), fp(b)) + 0.5 * _pad_to(fp(b), fp(a)), fp(0.5 * (a + b)))
-        if err > tolerance and b - a > 2 * MIN_LEVEL_STEP:
-            m = 0.5 * (a + b)
-            stack.extend([(m, b), (a, m)])
-            continue
-        worst = max(worst, err)
-        out.append(b)
+
+    def error(a, b):
+        return _l1(0.5 * _pad_to(fp(a), fp(b)) + 0.5 * _pad_to(fp(b), fp(a)), fp(0.5 * (a + b)))
+    out, errs = _halved(sorted(pts), error, tolerance, MIN_LEVEL_STEP)
+    worst = max(errs)
     levels = np.unique(np.asarray(out))
     return Tiling(field, ap, model, c, np.zeros(1), np.zeros(1), worst, levels)
 
