@@ -119,9 +119,14 @@ inline vf vsel(vf a, vf b, vi m)  /* m < 0 (true): b, else a */
 {
     return m < 0 ? b : a;
 }
+/* a load of 16 floats is one dereference of a float16 aligned as a float (an unaligned vector
+ * load, no builtin): composed of four vload4, PoCL kept four loads and the inserts (the lens
+ * field's 1024^2 wall under a tilt: 158 -> 92 ms on PoCL 3.1, 336 -> 107 ms on PoCL 3.0, 75 ->
+ * 62 ms on Intel's runtime; benchmarks/bench_lens.md has the renders) */
+typedef float16 dc_uf16 __attribute__((aligned(4)));
 inline vf dc_load16(__global const float *q)
 {
-    return (vf)(vload4(0, q), vload4(1, q), vload4(2, q), vload4(3, q));
+    return *(__global const dc_uf16 *)q;
 }
 #define VLOAD(p, off) dc_load16((p) + (off))
 #define LANE_IDS ((vf)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f, 12.0f, 13.0f, \
