@@ -832,13 +832,14 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 __global const float *e = T + DC_THEAD(nv) + (size_t)(dy - d0) * DC_TENTRY(nv);
                 if (e[0] != 1.0f || yw + dy < 0 || yw + dy >= wh)
                     continue;  /* only mode-1 rows of the window read the image (mode 2 leaves the flag 0) */
-                vf wb[DC_SLOTS], wa[DC_SLOTS];
+                vf wb[DC_SLOTS], wa[DC_SLOTS];   /* only the slots the row reads (a column key's are loads) */
+                const int nb = (int)e[3], na = (int)e[4];
                 for (int t = 0; t < DC_SLOTS; ++t) {
-                    wb[t] = dc_tget(e + 5, 1 + t, nv);
-                    wa[t] = dc_tget(e + 5, 1 + DC_SLOTS + t, nv);
+                    wb[t] = t < nb ? dc_tget(e + 5, 1 + t, nv) : (vf)(0.0f);
+                    wa[t] = t < na ? dc_tget(e + 5, 1 + DC_SLOTS + t, nv) : (vf)(0.0f);
                 }
-                dc_row_loads(pre + (size_t)(yw + dy) * 12 * pitch + pad, pitch, xw0, (int)e[1], (int)e[2], (int)e[3],
-                             (int)e[4], dc_tget(e + 5, 0, nv), wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
+                dc_row_loads(pre + (size_t)(yw + dy) * 12 * pitch + pad, pitch, xw0, (int)e[1], (int)e[2], nb,
+                             na, dc_tget(e + 5, 0, nv), wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
             }
         }
     }
