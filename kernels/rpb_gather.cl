@@ -480,12 +480,44 @@ inline int2 field_crossing(SAMPLE_SPACE const float *cocs, const int n_layers, c
     return (int2)((int)fx, (int)fy);
 }
 
+/* field_crossing for 4 pixels of a row, each at its own ramp: the whole-pixel offsets along x
+ * (returned) and y (*iy), and the fractions *fx, *fy, lane by lane the scalar one's arithmetic */
+inline int4 field_crossing4(SAMPLE_SPACE const float *cocs, const int n_layers, const int k, const float4 ramp,
+                            const float2 sp, float4 *fx, float4 *fy, int4 *iy)
+{
+    const float4 c = cocs[k] + cocs[n_layers + k] * ramp;
+    const float4 offx = c * sp.x, offy = c * sp.y;
+    const float4 flx = floor(offx), fly = floor(offy);
+    *fx = offx - flx;
+    *fy = offy - fly;
+    *iy = convert_int4(fly);
+    return convert_int4(flx);
+}
+
+/* tap4 with a fraction per pixel (fx, fy: lane p is pixel x0 + p's): the same 4 float16 loads,
+ * each pixel blending them as tap1 does */
+inline float16 tap4_each(__global const float4 *img, const int H, const int W, const int x0, const int y0,
+                         const float4 fx, const float4 fy)
+{
+    float16 v = fetch4(img, H, W, x0, y0);
+    if (any(fx != (float4)(0.0f)) || any(fy != (float4)(0.0f))) {
+        const float16 v10 = fetch4(img, H, W, x0 + 1, y0);
+        const float16 v01 = fetch4(img, H, W, x0, y0 + 1);
+        const float16 v11 = fetch4(img, H, W, x0 + 1, y0 + 1);
+        const float16 gx = spread(fx), gy = spread(fy);
+        v = (1.0f - gy) * ((1.0f - gx) * v + gx * v10) + gy * ((1.0f - gx) * v01 + gx * v11);
+    }
+    return v;
+}
+
 /* The ray gather under a lens field (docs/design.md §8): a tilted plane of focus gives every
  * layer the same ramp, c_k(x) = cocs[k] + ramp0 + gx x + gy y (layer-window coordinates), and
  * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
- * renormalised per pixel by the weights that pass.  The taps differ from pixel to pixel, so
- * each of a work-item's 4 pixels runs its own loop: same tiles, mask and launch shape as
- * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
+ * renormalised per pixel by the weights that pass.  A work-item's 4 pixels (one row) run in
+ * vector lanes, each with its own c and passing set; a sample's 4 crossings that fall in the same
+ * whole-pixel offset share its loads (the ramp moves them by gx a pixel, so most do), each pixel
+ * blending them by its own fractions, and the others tap pixel by pixel (a colour aperture's
+ * gather is pixel by pixel throughout).  Same tiles, mask and launch shape as rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
  * n_layers factors on the ramp (1, or 0 for a layer whose radius holds the tilt already).
  * -DCOLOUR_WEIGHTS=1 (default 0): a colour aperture's weights, 4 floats per sample (w_r, w_g,
  * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule).
@@ -499,15 +531,6 @@ inline int2 field_crossing(SAMPLE_SPACE const float *cocs, const int n_layers, c
 #endif
 #ifndef COLOUR_WEIGHTS
 #define COLOUR_WEIGHTS 0
-#endif
-#if COLOUR_WEIGHTS
-typedef float4 weight_t;
-#define WEIGHT_AT(w, s) vload4((s), (w))
-#define WEIGHTED(v, ws) select((float4)(0.0f), (v) / (ws), isgreater((ws), (float4)(0.0f)))
-#else
-typedef float weight_t;
-#define WEIGHT_AT(w, s) ((w)[(s)])
-#define WEIGHTED(v, ws) ((ws) > 0.0f ? (v) / (ws) : (float4)(0.0f))
 #endif
 __kernel void rpb_gather_field(__global float4 *out,
                                __global const int *tiles,
@@ -542,13 +565,21 @@ __kernel void rpb_gather_field(__global float4 *out,
     if (!wanted(mask, has_mask, xo, yo, out_w, want))
         return;
     const size_t plane = (size_t)H * W;
-#if FIELD_FLAT && !COLOUR_WEIGHTS
-    {   /* the ramp constant along the row: every layer's c is the same at the 4 pixels, which
-         * share each sample's taps (two contiguous float16 loads per row, as rpb_gather), each
-         * with its own passing set */
+#if !COLOUR_WEIGHTS
+    {   /* the 4 pixels (one row) in vector lanes, each with its own passing set.  FIELD_FLAT: the
+         * ramp constant along the row, so every layer's c is the same at the 4 pixels, which share
+         * each sample's taps (two contiguous float16 loads per row, as rpb_gather).  Else each
+         * pixel has its own c: where the 4 crossings fall in the same whole-pixel offset (the
+         * ramp moves them by gx a pixel) they still share the loads, each blending them by its
+         * own fractions; where not, each pixel taps on its own. */
         const int x = xo + ox, y = yo + oy;
+        const float4 xs = (float)x + (float4)(0.0f, 1.0f, 2.0f, 3.0f);
+#if FIELD_FLAT
         const float ramp = ramp0 + gy * (float)y;
-        const float4 vx = R * (o0x + kv * ((float)x + (float4)(0.0f, 1.0f, 2.0f, 3.0f)));
+#else
+        const float4 ramp4 = ramp0 + gx * xs + gy * (float)y;
+#endif
+        const float4 vx = R * (o0x + kv * xs);
         const float vy = R * (o0y + kv * (float)y);
         float16 acc = (float16)(0.0f), acc_c = (float16)(0.0f), blk = (float16)(0.0f);
         float4 ws = (float4)(0.0f), ws_c = (float4)(0.0f), blk_w = (float4)(0.0f);
@@ -562,9 +593,24 @@ __kernel void rpb_gather_field(__global float4 *out,
             if (any(w4 != (float4)(0.0f))) {
                 float4 T = w4;  /* the weight times the transmittance, per pixel */
                 for (int k = 0; k < n_layers; ++k) {
+                    __global const float4 *img = layers + (size_t)k * plane;
+#if FIELD_FLAT
                     float2 f;
                     const int2 d = field_crossing(cocs, n_layers, k, ramp, sp, &f);
-                    const float16 v = tap4(layers + (size_t)k * plane, H, W, x + d.x, y + d.y, f.x, f.y);
+                    const float16 v = tap4(img, H, W, x + d.x, y + d.y, f.x, f.y);
+#else
+                    float4 fx, fy;
+                    int4 iy;
+                    const int4 ix = field_crossing4(cocs, n_layers, k, ramp4, sp, &fx, &fy, &iy);
+                    float16 v;
+                    if (all(ix == ix.x) && all(iy == iy.x))
+                        v = tap4_each(img, H, W, x + ix.x, y + iy.x, fx, fy);
+                    else
+                        v = (float16)(tap1(img, H, W, x + ix.x, y + iy.x, fx.x, fy.x),
+                                      tap1(img, H, W, x + 1 + ix.y, y + iy.y, fx.y, fy.y),
+                                      tap1(img, H, W, x + 2 + ix.z, y + iy.z, fx.z, fy.z),
+                                      tap1(img, H, W, x + 3 + ix.w, y + iy.w, fx.w, fy.w));
+#endif
                     blk += spread(T) * v;
                     T = T * (1.0f - alphas(v));
                     if (all(T == (float4)(0.0f)))
@@ -583,6 +629,8 @@ __kernel void rpb_gather_field(__global float4 *out,
         return;
     }
 #endif
+#if COLOUR_WEIGHTS
+    /* a colour aperture: pixel by pixel, 4 weights per sample */
     for (int p = 0; p < 4; ++p) {
         const int x = xo + p + ox, y = yo + oy;
         if (!want[p] || x < 0 || x >= W || y < 0 || y >= H)
@@ -590,27 +638,19 @@ __kernel void rpb_gather_field(__global float4 *out,
         const float ramp = ramp0 + gx * (float)x + gy * (float)y;
         const float vx = R * (o0x + kv * (float)x), vy = R * (o0y + kv * (float)y);
         float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f), blk = (float4)(0.0f);
-        weight_t ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
+        float4 ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
         for (int s = 0; s < n_samples; ++s) {
             const float2 sp = points[s];
             const float dx = sp.x - vx, dy = sp.y - vy;
             if (kv == 0.0f || dx * dx + dy * dy <= R * R) {
-                const weight_t w = WEIGHT_AT(weights, s);
+                const float4 w = vload4(s, weights);
                 blk_w += w;
-#if COLOUR_WEIGHTS
                 float T = 1.0f;   /* the transmittance; the weights per channel */
-#else
-                float T = w;      /* the weight times the transmittance */
-#endif
                 for (int k = 0; k < n_layers; ++k) {
                     float2 f;
                     const int2 d = field_crossing(cocs, n_layers, k, ramp, sp, &f);
                     const float4 v = tap1(layers + (size_t)k * plane, H, W, x + d.x, y + d.y, f.x, f.y);
-#if COLOUR_WEIGHTS
                     blk += (T * w) * v;
-#else
-                    blk += T * v;
-#endif
                     T = T * (1.0f - v.w);
                     if (T == 0.0f)
                         break;
@@ -618,15 +658,15 @@ __kernel void rpb_gather_field(__global float4 *out,
             }
             if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
                 kahan4(&acc, &acc_c, blk);
-                const weight_t yw = blk_w - ws_c, tw = ws + yw;
-                ws_c = (tw - ws) - yw;
-                ws = tw;
+                kahan4(&ws, &ws_c, blk_w);
                 blk = (float4)(0.0f);
                 blk_w = 0.0f;
             }
         }
-        store1(out, WEIGHTED(acc, ws), 1, xo + p, yo, out_w, x, y, H, W);
+        store1(out, select((float4)(0.0f), acc / ws, isgreater(ws, (float4)(0.0f))), 1, xo + p, yo, out_w, x, y, H,
+               W);
     }
+#endif
 }
 
 

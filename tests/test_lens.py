@@ -188,8 +188,15 @@ def test_field_gather_without_a_field_is_the_plain_gather(backend):
                                    # row, one c) sharing taps
                                    (0.0, 0.0, 0.0, -0.6, -0.45, 0.025),
                                    (0.4, 0.0, -0.09, -0.6, -0.45, 0.025),
-                                   (-0.2, 0.0, 0.07, 0.0, 0.0, 0.0)],
-                         ids=["tilt and vignetting", "flat", "row tilt and vignetting", "row tilt"])
+                                   (-0.2, 0.0, 0.07, 0.0, 0.0, 0.0),
+                                   # a tilt about both axes: each of the 4 pixels has its own c; most
+                                   # samples' crossings share a whole-pixel offset (one set of loads,
+                                   # each pixel's own fractions), and where gx is steep most do not
+                                   # (pixel by pixel)
+                                   (0.3, 0.05, -0.04, 0.0, 0.0, 0.0),
+                                   (-2.0, 0.3, 0.05, 0.0, 0.0, 0.0)],
+                         ids=["tilt and vignetting", "flat", "row tilt and vignetting", "row tilt", "two-axis tilt",
+                              "steep two-axis tilt"])
 def test_opencl_field_gather_matches_numpy(opencl_backend, terms):
     rng = np.random.default_rng(2)
     fg, bg = two_layers(rng, 40, 48)
