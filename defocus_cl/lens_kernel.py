@@ -103,14 +103,23 @@ class FieldDisk:
     level_flags: tuple = ()
     level_K: float = 0.0
 
-    def pad(self, shape) -> int:
-        """Columns of zeros each side of a window of ``shape`` the device's prefix planes need:
-        the largest chord reach over the window, plus two 16-pixel segments and a margin."""
+    def _largest_radius(self, shape) -> float:
+        """The largest ``|c|`` over a window of ``shape`` (``c`` is linear: at a corner)."""
         wh, ww = shape
         X = np.array([self.fx0, self.fx0 + ww - 1] * 2, np.float64)
         Y = np.array([self.fy0] * 2 + [self.fy0 + wh - 1] * 2, np.float64)
-        r = float(np.abs(self.c0 + self.gx * X + self.gy * Y).max())
-        return int(math.ceil(r)) + 2 * SEGMENT + 8
+        return float(np.abs(self.c0 + self.gx * X + self.gy * Y).max())
+
+    def pad(self, shape) -> int:
+        """Columns of zeros each side of a window of ``shape`` the device's prefix planes need:
+        the largest chord reach over the window, plus two 16-pixel segments and a margin."""
+        return int(math.ceil(self._largest_radius(shape))) + 2 * SEGMENT + 8
+
+    def row_reach(self, shape) -> int:
+        """Image rows above and below an output row that its kernel reads, at most, over a window
+        of ``shape``: the largest vertical radius (``max(1, s) |c|``), the ray kernel's one row
+        beyond, and a margin (the device's prefix planes are made only for these rows)."""
+        return int(math.ceil(self._largest_radius(shape) * max(1.0, self.squeeze))) + 2
 
     @property
     def row_shared(self) -> bool:

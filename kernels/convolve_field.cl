@@ -32,7 +32,8 @@
  * Identity.  box: a region within its own pixel (rx, ry <= 1/2) returns the pixel as it is;
  *   ray: |c| < DC_RAY_IDENT does.
  *
- * Prefix planes (prefix_rows, one work-item per window row).  Per row, 12 planes of pitch
+ * Prefix planes (prefix_rows, one work-item per window row from row0: the host makes only the rows
+ * its region's kernels reach, FieldDisk.row_reach).  Per row, 12 planes of pitch
  * pad + ww + pad floats, column k (any integer in [-pad, ww + pad)) at offset pad + k:
  *   planes 0-3 hi, 4-7 lo: a compensated pair (Knuth's two-sum; FP_CONTRACT off) per channel of
  *     box: P(k) = sum_{i < k} I(i);   ray: Q(k) = int_{-1}^{k} Ilin  (Q(k) = 0 for k <= -1);
@@ -164,9 +165,9 @@ inline float dc_lane0(vf v) { return v; }
 #endif
 
 __kernel void prefix_rows(__global const float4 *img, __global float *pre, const int ww, const int wh,
-                          const int pad)
+                          const int pad, const int row0)
 {
-    const int y = get_global_id(0);
+    const int y = row0 + (int)get_global_id(0);
     if (y >= wh)
         return;
     __global const float4 *row = img + (size_t)y * ww;

@@ -102,6 +102,8 @@ def _device_cases():
     yield "ray", _spec(ray=True, c0=5.5), (0, 40, 0, 52)
     yield "ray epc, tilt", _spec(ray=True, epc=True, c0=-2.0, gx=0.09, gy=0.0), (2, 38, 1, 50)
     yield "off the grid", _spec(fx0=7, fy0=3, c0=9.0, gx=-0.05, gy=0.02), (4, 31, 9, 45)
+    # a band of rows: the device makes the prefix planes only for the rows its kernels reach
+    yield "a band of rows", _spec(c0=6.0, gx=0.03, gy=-0.04, squeeze=1.5), (16, 22, 0, 52)
     # a tilt about the horizontal axis alone: every pixel of a row has the same kernel, which
     # the device computes once per row (FieldDisk.row_shared); with epc the segments whose chords
     # reach the window's sides take the lanes' own path

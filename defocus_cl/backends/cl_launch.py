@@ -159,7 +159,7 @@ RPB_GATHER_FIELD = Launcher("rpb_gather.cl", "rpb_gather_field", (
     *((n, F32) for n in ("ramp0", "gx", "gy", "o0x", "o0y", "kv", "R"))), local=tile_groups)
 
 PREFIX_ROWS = Launcher("convolve_field.cl", "prefix_rows", (
-    ("img", BUFFER), ("pre", BUFFER), *_pixels("ww", "wh", "pad")), local=(64,), local_cpu=(1,))
+    ("img", BUFFER), ("pre", BUFFER), *_pixels("ww", "wh", "pad", "row0")), local=(64,), local_cpu=(1,))
 CONVOLVE_FIELD = Launcher("convolve_field.cl", "convolve_field", (
     ("img", BUFFER), ("pre", BUFFER), ("dst", BUFFER), *_pixels("ww", "wh", "pad", "rx0", "ry0", "rw", "rh", "fx0",
                                                                  "fy0", "sx0"),

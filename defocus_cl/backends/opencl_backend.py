@@ -302,7 +302,10 @@ class OpenCLBackend(Backend):
         pad = spec.pad((wh, ww))
         pre = self.mem.new((wh, 3 * (ww + 2 * pad), 4), np.float32)   # 12 planes of ww + 2 pad floats
         aux = ("-DDC_RAY=1",) if spec.ray else ()  # the prefix and tile kernels do not read DC_LANES
-        K.PREFIX_ROWS(self.rt, (wh,), img.data, pre.data, ww, wh, pad, options=aux)
+        # only the rows the region's kernels reach (a layer's window can be the whole frame
+        # around a small region: auto uploads every layer over its pass)
+        ra, rb = max(0, y0 - spec.row_reach((wh, ww))), min(wh, y1 + spec.row_reach((wh, ww)))
+        K.PREFIX_ROWS(self.rt, (rb - ra,), img.data, pre.data, ww, wh, pad, ra, options=aux)
         out = self.mem.new((y1 - y0, x1 - x0, 4), np.float32)
         first = spec.fx0 + x0
         sx0 = first - first % lanes
