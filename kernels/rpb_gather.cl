@@ -513,11 +513,14 @@ inline float16 tap4_each(__global const float4 *img, const int H, const int W, c
 /* The ray gather under a lens field (docs/design.md §8): a tilted plane of focus gives every
  * layer the same ramp, c_k(x) = cocs[k] + ramp0 + gx x + gy y (layer-window coordinates), and
  * vignetting lets only the samples s with |s - R (o0x + kv x, o0y + kv y)| <= R through,
- * renormalised per pixel by the weights that pass.  A work-item's 4 pixels (one row) run in
- * vector lanes, each with its own c and passing set; a sample's 4 crossings that fall in the same
- * whole-pixel offset share its loads (the ramp moves them by gx a pixel, so most do), each pixel
- * blending them by its own fractions, and the others tap pixel by pixel (a colour aperture's
- * gather is pixel by pixel throughout).  Same tiles, mask and launch shape as rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
+ * renormalised per pixel by the weights that pass.  Each of a work-item's 4 pixels runs its own
+ * loop; with -DFIELD_VECTOR=1 (a CPU's build) or FIELD_FLAT they run in vector lanes instead,
+ * each with its own c and passing set: a sample's 4 crossings that fall in the same whole-pixel
+ * offset share its loads (the ramp moves them by gx a pixel, so most do), each pixel blending
+ * them by its own fractions, and the others tap pixel by pixel.  (A GPU keeps the pixel loop:
+ * the lanes' float16 state took its registers from about 60 to 190, gpu_compile.md.)  A colour
+ * aperture's gather is pixel by pixel throughout.  Same tiles, mask and launch shape as
+ * rpb_gather.  points: n_samples (x, y) aperture points; cocs: n_layers base radii, then
  * n_layers factors on the ramp (1, or 0 for a layer whose radius holds the tilt already).
  * -DCOLOUR_WEIGHTS=1 (default 0): a colour aperture's weights, 4 floats per sample (w_r, w_g,
  * w_b, w_g), each channel weighted and renormalised by its own (rpb_gather_colour's rule).
@@ -531,6 +534,18 @@ inline float16 tap4_each(__global const float4 *img, const int H, const int W, c
 #endif
 #ifndef COLOUR_WEIGHTS
 #define COLOUR_WEIGHTS 0
+#endif
+#ifndef FIELD_VECTOR
+#define FIELD_VECTOR 0
+#endif
+#if COLOUR_WEIGHTS
+typedef float4 weight_t;
+#define WEIGHT_AT(w, s) vload4((s), (w))
+#define WEIGHTED(v, ws) select((float4)(0.0f), (v) / (ws), isgreater((ws), (float4)(0.0f)))
+#else
+typedef float weight_t;
+#define WEIGHT_AT(w, s) ((w)[(s)])
+#define WEIGHTED(v, ws) ((ws) > 0.0f ? (v) / (ws) : (float4)(0.0f))
 #endif
 __kernel void rpb_gather_field(__global float4 *out,
                                __global const int *tiles,
@@ -565,7 +580,7 @@ __kernel void rpb_gather_field(__global float4 *out,
     if (!wanted(mask, has_mask, xo, yo, out_w, want))
         return;
     const size_t plane = (size_t)H * W;
-#if !COLOUR_WEIGHTS
+#if (FIELD_FLAT || FIELD_VECTOR) && !COLOUR_WEIGHTS
     {   /* the 4 pixels (one row) in vector lanes, each with its own passing set.  FIELD_FLAT: the
          * ramp constant along the row, so every layer's c is the same at the 4 pixels, which share
          * each sample's taps (two contiguous float16 loads per row, as rpb_gather).  Else each
@@ -629,8 +644,7 @@ __kernel void rpb_gather_field(__global float4 *out,
         return;
     }
 #endif
-#if COLOUR_WEIGHTS
-    /* a colour aperture: pixel by pixel, 4 weights per sample */
+    /* pixel by pixel (a colour aperture's weights; a GPU's build without FIELD_VECTOR) */
     for (int p = 0; p < 4; ++p) {
         const int x = xo + p + ox, y = yo + oy;
         if (!want[p] || x < 0 || x >= W || y < 0 || y >= H)
@@ -638,19 +652,27 @@ __kernel void rpb_gather_field(__global float4 *out,
         const float ramp = ramp0 + gx * (float)x + gy * (float)y;
         const float vx = R * (o0x + kv * (float)x), vy = R * (o0y + kv * (float)y);
         float4 acc = (float4)(0.0f), acc_c = (float4)(0.0f), blk = (float4)(0.0f);
-        float4 ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
+        weight_t ws = 0.0f, ws_c = 0.0f, blk_w = 0.0f;
         for (int s = 0; s < n_samples; ++s) {
             const float2 sp = points[s];
             const float dx = sp.x - vx, dy = sp.y - vy;
             if (kv == 0.0f || dx * dx + dy * dy <= R * R) {
-                const float4 w = vload4(s, weights);
+                const weight_t w = WEIGHT_AT(weights, s);
                 blk_w += w;
+#if COLOUR_WEIGHTS
                 float T = 1.0f;   /* the transmittance; the weights per channel */
+#else
+                float T = w;      /* the weight times the transmittance */
+#endif
                 for (int k = 0; k < n_layers; ++k) {
                     float2 f;
                     const int2 d = field_crossing(cocs, n_layers, k, ramp, sp, &f);
                     const float4 v = tap1(layers + (size_t)k * plane, H, W, x + d.x, y + d.y, f.x, f.y);
+#if COLOUR_WEIGHTS
                     blk += (T * w) * v;
+#else
+                    blk += T * v;
+#endif
                     T = T * (1.0f - v.w);
                     if (T == 0.0f)
                         break;
@@ -658,15 +680,15 @@ __kernel void rpb_gather_field(__global float4 *out,
             }
             if ((s + 1) % BLOCK == 0 || s + 1 == n_samples) {
                 kahan4(&acc, &acc_c, blk);
-                kahan4(&ws, &ws_c, blk_w);
+                const weight_t yw = blk_w - ws_c, tw = ws + yw;
+                ws_c = (tw - ws) - yw;
+                ws = tw;
                 blk = (float4)(0.0f);
                 blk_w = 0.0f;
             }
         }
-        store1(out, select((float4)(0.0f), acc / ws, isgreater(ws, (float4)(0.0f))), 1, xo + p, yo, out_w, x, y, H,
-               W);
+        store1(out, WEIGHTED(acc, ws), 1, xo + p, yo, out_w, x, y, H, W);
     }
-#endif
 }
 
 

@@ -460,11 +460,13 @@ class OpenCLBackend(Backend):
         c_d = self.mem.to_device(np.concatenate([np.asarray(cocs, np.float32), np.asarray(ramps, np.float32)]))
         in_const = pts.nbytes + w_d.nbytes + c_d.nbytes <= self.rt.limits.max_constant_buffer_size // 2
         # the ramp constant along rows at every layer (no tilt, or one about the horizontal axis):
-        # the 4 pixels of a work-item (one row) share their taps
+        # the 4 pixels of a work-item (one row) share their taps; else on a CPU they run in vector
+        # lanes all the same (a GPU keeps each pixel's own loop, with a third of the registers)
         flat = not colour and all(float(r) * float(field[1]) == 0.0 for r in ramps)
         options = (f"-DSAMPLES_IN_CONSTANT={int(in_const)}", f"-DBOUNDARY_EPC={int(boundary == 'epc')}",
                    f"-DMIN_RATIO_COVERAGE={MIN_RATIO_COVERAGE!r}f") + (("-DCOLOUR_WEIGHTS=1",) if colour else ()) \
-            + (("-DFIELD_FLAT=1",) if flat else ())
+            + (("-DFIELD_FLAT=1",) if flat else ()) \
+            + (("-DFIELD_VECTOR=1",) if self.rt.is_cpu and not colour and not flat else ())
         tiles_d = self.mem.to_device(np.ascontiguousarray(np.asarray(tiles, np.int32).reshape(-1)))
         mask_d = self.mem.to_device(np.ascontiguousarray(mask if mask is not None else np.ones((1, 1)),
                                                          dtype=np.uint8))
