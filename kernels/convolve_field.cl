@@ -405,43 +405,50 @@ inline void dc_tput(__global float *e, int v, int nv, vf x)
 }
 
 /* a mode-1 row's reads (p: the row's planes, plane 0 at column 0): hi parts om (P(kb0) - P(ka0)),
- * the rest om (lo(kb0) - lo(ka0)) plus the slots' weights wb (nb slots from kb0) and wa (na from
- * ka0), added to h* and q*.  The weights are wb[t], wa[t], or (tw != 0) read where they are used
- * from the table entry tw (nv floats each: slot t of wb at 1 + t, of wa at 1 + DC_SLOTS + t), so
- * that a table's reader keeps no array of them in registers */
+ * the rest om (lo(kb0) - lo(ka0)) plus the slots' weights WB(t) (nb slots from kb0) and WA(t) (na
+ * from ka0), added to h* and q* (a macro: the table's reader reads each weight from the table where
+ * it is used, holding no array of them in registers; passing it a null array instead made clang
+ * emit llvm.assume, which Oclgrind cannot run) */
+#define DC_ROW_LOADS(p, pitch, xw0, kb0, ka0, nb, na, om, WB, WA, h0, h1, h2, h3, q0, q1, q2, q3) do {          \
+    const vf om_ = (om);                                                                                  \
+    (h0) += om_ * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));                                            \
+    (h1) += om_ * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));                            \
+    (h2) += om_ * (VLOAD(p + (size_t)2 * pitch, xw0 + kb0) - VLOAD(p + (size_t)2 * pitch, xw0 + ka0));    \
+    (h3) += om_ * (VLOAD(p + (size_t)3 * pitch, xw0 + kb0) - VLOAD(p + (size_t)3 * pitch, xw0 + ka0));    \
+    (q0) += om_ * (VLOAD(p + (size_t)4 * pitch, xw0 + kb0) - VLOAD(p + (size_t)4 * pitch, xw0 + ka0));    \
+    (q1) += om_ * (VLOAD(p + (size_t)5 * pitch, xw0 + kb0) - VLOAD(p + (size_t)5 * pitch, xw0 + ka0));    \
+    (q2) += om_ * (VLOAD(p + (size_t)6 * pitch, xw0 + kb0) - VLOAD(p + (size_t)6 * pitch, xw0 + ka0));    \
+    (q3) += om_ * (VLOAD(p + (size_t)7 * pitch, xw0 + kb0) - VLOAD(p + (size_t)7 * pitch, xw0 + ka0));    \
+    for (int t = 0; t < DC_SLOTS; ++t) {                                                                  \
+        if (t < (nb)) {                                                                                   \
+            const ptrdiff_t o = (ptrdiff_t)(xw0) + (kb0) + t;                                             \
+            const vf w = WB(t);                                                                           \
+            (q0) += w * VLOAD(p + (size_t)8 * pitch, o);                                                  \
+            (q1) += w * VLOAD(p + (size_t)9 * pitch, o);                                                  \
+            (q2) += w * VLOAD(p + (size_t)10 * pitch, o);                                                 \
+            (q3) += w * VLOAD(p + (size_t)11 * pitch, o);                                                 \
+        }                                                                                                 \
+        if (t < (na)) {                                                                                   \
+            const ptrdiff_t o = (ptrdiff_t)(xw0) + (ka0) + t;                                             \
+            const vf w = WA(t);                                                                           \
+            (q0) -= w * VLOAD(p + (size_t)8 * pitch, o);                                                  \
+            (q1) -= w * VLOAD(p + (size_t)9 * pitch, o);                                                  \
+            (q2) -= w * VLOAD(p + (size_t)10 * pitch, o);                                                 \
+            (q3) -= w * VLOAD(p + (size_t)11 * pitch, o);                                                 \
+        }                                                                                                 \
+    } } while (0)
+/* the row's reads with its slot weights in arrays wb, wa */
 /* always inlined: a GPU build that kept it a call left ptxas an unresolved extern (C99 inline) */
 __attribute__((always_inline)) inline void dc_row_loads(__global const float *p, size_t pitch, int xw0, int kb0,
                                                         int ka0, int nb, int na, vf om, const vf *wb, const vf *wa,
-                                                        __global const float *tw, int nv,
                                                         vf *h0, vf *h1, vf *h2, vf *h3, vf *q0, vf *q1, vf *q2,
                                                         vf *q3)
 {
-    *h0 += om * (VLOAD(p, xw0 + kb0) - VLOAD(p, xw0 + ka0));
-    *h1 += om * (VLOAD(p + pitch, xw0 + kb0) - VLOAD(p + pitch, xw0 + ka0));
-    *h2 += om * (VLOAD(p + (size_t)2 * pitch, xw0 + kb0) - VLOAD(p + (size_t)2 * pitch, xw0 + ka0));
-    *h3 += om * (VLOAD(p + (size_t)3 * pitch, xw0 + kb0) - VLOAD(p + (size_t)3 * pitch, xw0 + ka0));
-    *q0 += om * (VLOAD(p + (size_t)4 * pitch, xw0 + kb0) - VLOAD(p + (size_t)4 * pitch, xw0 + ka0));
-    *q1 += om * (VLOAD(p + (size_t)5 * pitch, xw0 + kb0) - VLOAD(p + (size_t)5 * pitch, xw0 + ka0));
-    *q2 += om * (VLOAD(p + (size_t)6 * pitch, xw0 + kb0) - VLOAD(p + (size_t)6 * pitch, xw0 + ka0));
-    *q3 += om * (VLOAD(p + (size_t)7 * pitch, xw0 + kb0) - VLOAD(p + (size_t)7 * pitch, xw0 + ka0));
-    for (int t = 0; t < DC_SLOTS; ++t) {
-        if (t < nb) {
-            const ptrdiff_t o = (ptrdiff_t)xw0 + kb0 + t;
-            const vf w = tw ? dc_tget(tw, 1 + t, nv) : wb[t];
-            *q0 += w * VLOAD(p + (size_t)8 * pitch, o);
-            *q1 += w * VLOAD(p + (size_t)9 * pitch, o);
-            *q2 += w * VLOAD(p + (size_t)10 * pitch, o);
-            *q3 += w * VLOAD(p + (size_t)11 * pitch, o);
-        }
-        if (t < na) {
-            const ptrdiff_t o = (ptrdiff_t)xw0 + ka0 + t;
-            const vf w = tw ? dc_tget(tw, 1 + DC_SLOTS + t, nv) : wa[t];
-            *q0 -= w * VLOAD(p + (size_t)8 * pitch, o);
-            *q1 -= w * VLOAD(p + (size_t)9 * pitch, o);
-            *q2 -= w * VLOAD(p + (size_t)10 * pitch, o);
-            *q3 -= w * VLOAD(p + (size_t)11 * pitch, o);
-        }
-    }
+#define DC_WB_(t) wb[t]
+#define DC_WA_(t) wa[t]
+    DC_ROW_LOADS(p, pitch, xw0, kb0, ka0, nb, na, om, DC_WB_, DC_WA_, *h0, *h1, *h2, *h3, *q0, *q1, *q2, *q3);
+#undef DC_WB_
+#undef DC_WA_
 }
 
 
@@ -527,8 +534,8 @@ __attribute__((always_inline)) inline void dc_level_row(__global const float *ta
             ob[t] = lw * e[6 + t];
             oa[t] = lw * e[6 + DC_SLOTS + t];
         }
-        dc_row_loads(p, pitch, xw0, (int)e[1], (int)e[2], (int)e[3], (int)e[4], lw * e[5], ob, oa, 0, 1, h0, h1, h2, h3,
-                     q0, q1, q2, q3);
+        dc_row_loads(p, pitch, xw0, (int)e[1], (int)e[2], (int)e[3], (int)e[4], lw * e[5], ob, oa, h0, h1, h2, h3, q0,
+                     q1, q2, q3);
     }
 }
 
@@ -817,8 +824,8 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                         wa[t] = E[8 + 3 * DC_SLOTS + t] + t1 * E[8 + 4 * DC_SLOTS + t] + t2 * E[8 + 5 * DC_SLOTS + t];
                     }
                     const vf om = E[5] + t1 * E[6] + t2 * E[7];
-                    dc_row_loads(p, pitch, xw0, (int)E[1], (int)E[2], nb, na, om, wb, wa, 0, 1, &h0, &h1, &h2, &h3,
-                                 &q0, &q1, &q2, &q3);
+                    dc_row_loads(p, pitch, xw0, (int)E[1], (int)E[2], nb, na, om, wb, wa, &h0, &h1, &h2, &h3, &q0,
+                                 &q1, &q2, &q3);
                 }
             }
         }
@@ -840,9 +847,14 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
                 if (e[0] != 1.0f || yw + dy < 0 || yw + dy >= wh)
                     continue;  /* only mode-1 rows of the window read the image (mode 2 leaves the flag 0) */
                 /* the slot weights read where they are used, only the slots the row reads */
-                dc_row_loads(pre + (size_t)(yw + dy) * 12 * pitch + pad, pitch, xw0, (int)e[1], (int)e[2], (int)e[3],
-                             (int)e[4], dc_tget(e + 5, 0, nv), 0, 0, e + 5, nv, &h0, &h1, &h2, &h3, &q0, &q1, &q2,
-                             &q3);
+                __global const float *rp = pre + (size_t)(yw + dy) * 12 * pitch + pad;
+                const int kb0 = (int)e[1], ka0 = (int)e[2], nb = (int)e[3], na = (int)e[4];
+#define DC_WB_(t) dc_tget(e + 5, 1 + (t), nv)
+#define DC_WA_(t) dc_tget(e + 5, 1 + DC_SLOTS + (t), nv)
+                DC_ROW_LOADS(rp, pitch, xw0, kb0, ka0, nb, na, dc_tget(e + 5, 0, nv), DC_WB_, DC_WA_, h0, h1, h2, h3,
+                             q0, q1, q2, q3);
+#undef DC_WB_
+#undef DC_WA_
             }
         }
     }
@@ -967,7 +979,7 @@ __kernel void convolve_field(__global const float4 *img, __global const float *p
             }
             if (mode != 1)
                 continue;
-            dc_row_loads(p, pitch, xw0, kb0, ka0, nb, na, om, wb, wa, 0, 1, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
+            dc_row_loads(p, pitch, xw0, kb0, ka0, nb, na, om, wb, wa, &h0, &h1, &h2, &h3, &q0, &q1, &q2, &q3);
         }
     }
     if (writing) {
