@@ -161,11 +161,11 @@ class DeviceMemory:
             view.host_backed = True
             return view
         arr = self.new((h, w, 4), np.float32)
-        cl.enqueue_copy(self.queue, arr.data, host, buffer_origin=(0, 0, 0), host_origin=(x0 * 16, y0, 0),
-                        region=(w * 16, h, 1), buffer_pitches=(w * 16, 0), host_pitches=(W * 16, 0),
-                        is_blocking=not self.async_transfers)
+        ev = cl.enqueue_copy(self.queue, arr.data, host, buffer_origin=(0, 0, 0), host_origin=(x0 * 16, y0, 0),
+                             region=(w * 16, h, 1), buffer_pitches=(w * 16, 0), host_pitches=(W * 16, 0),
+                             is_blocking=not self.async_transfers)
         if self.async_transfers:
-            self.pending.append(host)
+            self.pending.append((host, ev))   # the event too: see to_device
         self.bytes_uploaded += h * w * 16
         return arr
 
@@ -202,10 +202,15 @@ class DeviceMemory:
     def to_device(self, host):
         """A tracked device copy of a contiguous host array (asynchronous when enabled: the
         host array is kept until the queue has run the copy).  Not counted as an image upload."""
+        import pyopencl as cl
         arr = self.new(host.shape, host.dtype)
         if self.async_transfers:
-            arr.set(host, queue=self.queue, async_=True)
-            self.pending.append(host)
+            # the copy's event is kept with the host array, not dropped nor left on the array:
+            # pyopencl's event for a copy from host memory waits for it when it is destroyed, and
+            # the copy waits for everything enqueued before it, so a temporary deleted while the
+            # device was busy stalled the host there (1.3 ms of a 5 ms render, measured)
+            ev = cl.enqueue_copy(self.queue, arr.data, host, is_blocking=False)
+            self.pending.append((host, ev))
         else:
             arr.set(host, queue=self.queue)
         return arr
