@@ -235,6 +235,25 @@ def test_async_transfers_give_the_same_image_and_release_host_copies():
     assert asyn.mem.pending == [] and out.shape == (h, w, 4)
 
 
+def test_an_async_upload_keeps_its_event_with_its_host_copy_not_on_the_array():
+    """pyopencl's event for a copy from host memory waits for the copy when destroyed, and the
+    copy waits for all the work enqueued before it: an array holding it stalled the host
+    wherever a temporary was deleted while the device was busy.  The event stays in ``pending``
+    with the host copy, released once the queue is known to have run it."""
+    require_opencl()
+    import pyopencl as cl
+    from defocus_cl.backends.opencl_backend import OpenCLBackend
+    be = OpenCLBackend(async_transfers=True)
+    host = np.arange(64, dtype=np.float32)
+    arr = be.mem.to_device(host)
+    assert not arr.events
+    held = [x for x in be.mem.pending if isinstance(x, tuple) and x[0] is host]
+    assert len(held) == 1 and isinstance(held[0][1], cl.Event)
+    img = be.upload(np.ones((6, 8, 4), np.float32))
+    assert be.download(img).shape == (6, 8, 4) and be.mem.pending == []   # a blocking read: all ran
+    np.testing.assert_array_equal(arr.get(), host)
+
+
 def test_the_ray_shortcut_builds_no_program_of_its_own(opencl_backend, rng):
     """auto's front shortcut launches alpha_plane from the gather's own program (the same file
     and switches): a render builds each kernel file once, and rpb_gather.cl with one set of
