@@ -121,9 +121,7 @@ inline vf vsel(vf a, vf b, vi m)  /* m < 0 (true): b, else a */
     return m < 0 ? b : a;
 }
 /* a load of 16 floats is one dereference of a float16 aligned as a float (an unaligned vector
- * load, no builtin): composed of four vload4, PoCL kept four loads and the inserts (the lens
- * field's 1024^2 wall under a tilt: 158 -> 92 ms on PoCL 3.1, 336 -> 107 ms on PoCL 3.0, 75 ->
- * 62 ms on Intel's runtime; benchmarks/bench_lens.md has the renders) */
+ * load, no builtin): composed of four vload4, PoCL kept four loads and the inserts */
 typedef float16 dc_uf16 __attribute__((aligned(4)));
 inline vf dc_load16(__global const float *q)
 {
