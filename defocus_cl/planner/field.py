@@ -190,13 +190,15 @@ def _level_kernel(r, R, s, ray):
     return w / w.sum()
 
 
+@functools.lru_cache(maxsize=256)
 def radius_levels(rlo, rhi, step, R, s, ray, budget):
     """Levels of ``|c|`` over ``[rlo, rhi]`` for the level blend, ``(levels, flags, error)``, or
     None past :data:`MAX_LEVELS`.  An interval is halved while the tent blend of its ends' kernels
     errs by more than ``budget`` (L1, at its quarter points) from the kernel there, down to
     ``step`` (a 16-pixel segment's span of ``|c|``, so that a segment's pixels blend at most three
     levels); an interval still over it is flagged 0 (its pixels take their own kernel), and where
-    none is within it, None.  The identity's radius is the lowest level where the range reaches it."""
+    none is within it, None.  The identity's radius is the lowest level where the range reaches it.
+    Cached (numbers in, an immutable result out): a layer rendered again plans its levels once."""
     ident = 0.0 if ray else 0.5 / max(1.0, s)
     lo = max(float(rlo), 0.0)
     if lo <= ident:
