@@ -48,9 +48,10 @@ def rule_k(ray: bool) -> float:
     """The sub-row rule's ``K`` of the ray kernel (``ray``) or the area-coverage kernel."""
     return RULE_K_RAY if ray else RULE_K
 #: the ray kernel's radius below which it is the identity (``DC_RAY_IDENT``): its L1 distance from
-#: the identity is about ``1.7 |c|`` (1.7e-3 here, within the ray rule's own calibrated 4.3e-3), while the float32 device kernel's own error grows
-#: as ``1.2e-7 / |c|`` (its chords' ends round away their length: 0.19 at ``|c| = 1e-6``, a pixel
-#: within a hair of focus under a tilt came out as garbage), 1.2e-4 at this radius
+#: the identity is about ``1.7 |c|`` (1.7e-3 here, within the ray rule's own calibrated 4.3e-3),
+#: while the float32 device kernel's own error grows as ``1.2e-7 / |c|`` (its chords' ends round
+#: away their length: 0.19 at ``|c| = 1e-6``, a pixel within a hair of focus under a tilt came out
+#: as garbage), 1.2e-4 at this radius
 RAY_IDENTITY = 1e-3
 #: the level blend's own sub-row ``K`` (its levels are computed once a layer, not per pixel) and that
 #: rule's largest L1 error over the calibration's geometries, area and ray kernels
@@ -544,4 +545,3 @@ def identity(r, squeeze, ray):
     if ray:
         return r < _F(RAY_IDENTITY)
     return (r <= _F(0.5)) & ((_F(squeeze) * r).astype(_F) <= _F(0.5))
-

@@ -65,8 +65,8 @@
  * loads.  The flag is 0 (the lanes' own path) where a row would be read sub-row by sub-row
  * (mode 2) or the rows outgrow the host's stride (tstride, floats per key).  With epc the
  * table serves only work-items whose chords stay inside the window (its area is the full
- * chords'; a row key also knows which rows are outside).  The result is the same arithmetic as the lanes' own path.  table_mode 0: table is
- * not read.
+ * chords'; a row key also knows which rows are outside).  The result is the same arithmetic as
+ * the lanes' own path.  table_mode 0: table is not read.
  * Levels of |c| (table_mode 5-7; no vignetting, a tilt about both axes).  The kernel is then |c|'s
  * alone, so the host gives levels L_0 < .. < L_{n-1} of |c| (levels[0 .. nlev), then per interval
  * [L_l, L_{l+1}] a flag, 1 where the planner blends it within its bound) and each lane's kernel is
@@ -75,7 +75,8 @@
  * its K the host's level K) writes each level's terms as a row key does, for any row; mode 7 (one
  * work-item per group of two or three consecutive levels) moves their slots to common bases; mode 6
  * finds the levels l0 .. l1 its segment's |c| (clamped to [L_0, L_{n-1}]) spans and does one pass
- * of loads per image row from their group (a row whose moved slots exceed DC_SLOTS: one per level).  An identity level (within its own pixel; ray: 0) adds its share of the pixel itself.
+ * of loads per image row from their group (a row whose moved slots exceed DC_SLOTS: one per
+ * level).  An identity level (within its own pixel; ray: 0) adds its share of the pixel itself.
  * The lanes' own path instead where the span is more than DC_LEVELS levels, crosses an interval
  * not flagged, or (epc) a chord leaves the window.
  * -D switches: DC_RAY 0 (default) box, 1 ray; DC_LANES 1 (default) or 16; DC_LEVEL_BLEND 1: table_mode
@@ -448,7 +449,6 @@ __attribute__((always_inline)) inline void dc_row_loads(__global const float *p,
 #undef DC_WB_
 #undef DC_WA_
 }
-
 
 #if DC_LEVEL_BLEND
 /* The level blend's tables (table_mode 5-7, see the header).  A group is two or three

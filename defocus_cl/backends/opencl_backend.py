@@ -304,7 +304,8 @@ class OpenCLBackend(Backend):
         aux = ("-DDC_RAY=1",) if spec.ray else ()  # the prefix and tile kernels do not read DC_LANES
         # only the rows the region's kernels reach (a layer's window can be the whole frame
         # around a small region: auto uploads every layer over its pass)
-        ra, rb = max(0, y0 - spec.row_reach((wh, ww))), min(wh, y1 + spec.row_reach((wh, ww)))
+        reach = spec.row_reach((wh, ww))
+        ra, rb = max(0, y0 - reach), min(wh, y1 + reach)
         K.PREFIX_ROWS(self.rt, (rb - ra,), img.data, pre.data, ww, wh, pad, ra, options=aux)
         out = self.mem.new((y1 - y0, x1 - x0, 4), np.float32)
         first = spec.fx0 + x0
@@ -314,8 +315,10 @@ class OpenCLBackend(Backend):
         ntx, nty = -(-ww // 16), -(-wh // 16)
         tiles = self.mem.new((nty, ntx), np.uint8)
         K.TILE_CONTENT(self.rt, (ntx, nty), img.data, tiles.data, ww, wh, ntx, nty, options=aux)
-        common = (img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0, spec.fx0, spec.fy0, sx0,
-                  *spec.args(), nd.data, int(need is not None), tiles.data)
+        # the arguments every launch shares, around the kernel's terms (the levels' writer takes its K)
+        lead = (img.data, pre.data, out.data, ww, wh, pad, x0, y0, x1 - x0, y1 - y0, spec.fx0, spec.fy0, sx0)
+        trail = (nd.data, int(need is not None), tiles.data)
+        common = (*lead, *spec.args(), *trail)
         if spec.levels:
             # the level blend: a launch of one work-item per level fills the table with each
             # level's kernel (its own K), the second blends them
@@ -324,9 +327,7 @@ class OpenCLBackend(Backend):
             groups = 2 * nlev - 3     # each two and each three consecutive levels
             table = self.mem.new((nlev * stride + groups * spec.group_floats((wh, ww)),), np.float32)
             lv = self.mem.to_device(spec.level_array())
-            head = common[:13]
-            tail = common[13 + len(spec.args()):]
-            K.CONVOLVE_FIELD(self.rt, (1, nlev), *head, *spec.args(K=spec.level_K), *tail, table.data, 5, stride,
+            K.CONVOLVE_FIELD(self.rt, (1, nlev), *lead, *spec.args(K=spec.level_K), *trail, table.data, 5, stride,
                              lv.data, nlev, options=opts)
             K.CONVOLVE_FIELD(self.rt, (groups, 1), *common, table.data, 7, stride, lv.data, nlev, options=opts)
             K.CONVOLVE_FIELD(self.rt, (n, y1 - y0), *common, table.data, 6, stride, lv.data, nlev, options=opts)
